@@ -1,0 +1,84 @@
+"""Newmark-beta time integration, average acceleration (gamma = 1/2, beta = 1/4).
+
+MODEL.md section 6: A s''_k = Q_k - C (s'_{k-1} + dt/2 s''_{k-1}) - K (s_{k-1} + dt s'_{k-1} +
+dt^2/4 s''_{k-1}), A = M + dt/2 C + dt^2/4 K, then the velocity and displacement updates. The
+same update integrates measured accelerations in the inverse map (`integrate_acceleration`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+GAMMA = 0.5
+BETA = 0.25
+
+
+def integrate_acceleration(
+    acc: np.ndarray, dt: float, axis: int = -1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and displacement from accelerations by the Newmark update, from rest.
+
+    s'_k = s'_{k-1} + dt/2 (a_{k-1} + a_k) and s_k = s_{k-1} + dt s'_{k-1} + dt^2/4 (a_{k-1} + a_k)
+    = s_{k-1} + dt/2 (s'_{k-1} + s'_k): two cumulative trapezoid sums along `axis`.
+    """
+    a = np.moveaxis(np.asarray(acc, dtype=float), axis, -1)
+
+    def trapezoid(f: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(f)
+        np.cumsum(0.5 * dt * (f[..., 1:] + f[..., :-1]), axis=-1, out=out[..., 1:])
+        return out
+
+    vel = trapezoid(a)
+    disp = trapezoid(vel)
+    return np.moveaxis(vel, -1, axis), np.moveaxis(disp, -1, axis)
+
+
+def newmark_linear(
+    M: np.ndarray,
+    C: np.ndarray,
+    K: np.ndarray,
+    Q: np.ndarray,
+    dt: float,
+    s0: np.ndarray | None = None,
+    v0: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plain step-by-step Newmark for constant matrices: the reference integrator.
+
+    Q: (n_steps, n) loads at t_k. Returns displacement, velocity, acceleration, each
+    (n_steps, n); s''_0 from the equation of motion at t = 0.
+    """
+    Q = np.asarray(Q, dtype=float)
+    n_steps, n = Q.shape
+    s = np.zeros((n_steps, n))
+    v = np.zeros((n_steps, n))
+    a = np.zeros((n_steps, n))
+    s[0] = 0.0 if s0 is None else s0
+    v[0] = 0.0 if v0 is None else v0
+    a[0] = np.linalg.solve(M, Q[0] - C @ v[0] - K @ s[0])
+    lu = scipy.linalg.lu_factor(M + 0.5 * dt * C + 0.25 * dt * dt * K)
+    for k in range(1, n_steps):
+        rhs = (
+            Q[k]
+            - C @ (v[k - 1] + 0.5 * dt * a[k - 1])
+            - K @ (s[k - 1] + dt * v[k - 1] + 0.25 * dt * dt * a[k - 1])
+        )
+        a[k] = scipy.linalg.lu_solve(lu, rhs)
+        v[k] = v[k - 1] + 0.5 * dt * (a[k - 1] + a[k])
+        s[k] = s[k - 1] + dt * v[k - 1] + 0.25 * dt * dt * (a[k - 1] + a[k])
+    return s, v, a
+
+
+def discrete_frequency(omega: np.ndarray | float, dt: float) -> np.ndarray:
+    """Frequency (rad/s) at which undamped average-acceleration Newmark oscillates.
+
+    The update is the bilinear transform, so its free vibration is exactly
+    cos(Omega t_k) with Omega = (2/dt) arctan(omega dt / 2): amplitude kept, period longer.
+    """
+    return 2.0 / dt * np.arctan(0.5 * np.asarray(omega) * dt)
+
+
+def period_elongation(omega: np.ndarray | float, dt: float) -> np.ndarray:
+    """Relative period error of the scheme for modes of circular frequency omega."""
+    omega = np.asarray(omega, dtype=float)
+    return omega / discrete_frequency(omega, dt) - 1.0

@@ -1,0 +1,228 @@
+"""Forward simulation of a vehicle crossing a bridge, and the sensor that records it.
+
+`simulate(model)` builds the vehicle, bridge and road of a model file, integrates the coupled
+system and returns a `Simulation`; `Simulation.to_dataset()` gives the dataset written by
+`vbi-bayes simulate` (schema in the README).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import xarray as xr
+
+from . import __version__
+from .config import MeasurementConfig, Model, model_to_toml
+from .physics.bridge import Bridge
+from .physics.coupling import AxleInputs, CoupledResponse, solve_coupled
+from .physics.newmark import period_elongation
+from .physics.road import RoadProfile
+from .physics.vehicle import VehicleModel, build_vehicle, engine_force
+
+#: Largest period elongation of the Newmark scheme tolerated without a warning.
+MAX_PERIOD_ELONGATION = 0.05
+#: Bridge modes checked by the time-step warning (a fine mesh has high modes no dt resolves).
+CHECKED_BRIDGE_MODES = 3
+
+
+def build_road(model: Model) -> RoadProfile:
+    r = model.road
+    return RoadProfile.iso8608(
+        r.road_class,
+        r.seed,
+        x_start=model.scenario.x0,
+        n_min=r.n_min,
+        n_max=r.n_max,
+        n_harmonics=r.n_harmonics,
+        taper_length=r.taper_length,
+    )
+
+
+def time_step_warnings(vehicle: VehicleModel, bridge: Bridge, dt: float) -> list[str]:
+    """Messages for modes that the time step resolves poorly (period error > 5 %).
+
+    Average-acceleration Newmark is unconditionally stable, so this is advice, not an error.
+    """
+    out = []
+    checks = [
+        ("vehicle", vehicle.natural_frequencies_hz()),
+        ("bridge", bridge.frequencies_hz[:CHECKED_BRIDGE_MODES]),
+    ]
+    for what, freqs in checks:
+        for n, f in enumerate(freqs, start=1):
+            err = float(period_elongation(2 * np.pi * f, dt))
+            if err > MAX_PERIOD_ELONGATION:
+                out.append(
+                    f"[scenario] dt = {dt:g} s resolves {what} mode {n} ({f:.3g} Hz) with "
+                    f"{1 / (f * dt):.1f} steps per period (period error {100 * err:.1f} %); "
+                    f"dt <= {0.1 / f:.3g} s is advised"
+                )
+    return out
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """The outcome of one simulated crossing (SI units, displacements positive up)."""
+
+    model: Model
+    vehicle: VehicleModel
+    bridge: Bridge
+    time: np.ndarray  # (n_steps,)
+    axle_position: np.ndarray  # (n_steps, n_axles)
+    road_profile: np.ndarray  # r_i(t), (n_steps, n_axles)
+    bridge_profile: np.ndarray  # y~_i(t), (n_steps, n_axles)
+    engine_force: np.ndarray  # f(t), (n_steps,)
+    response: CoupledResponse
+
+    @property
+    def input_profile(self) -> np.ndarray:
+        """u_i = r_i + y~_i."""
+        return self.road_profile + self.bridge_profile
+
+    @property
+    def contact_force(self) -> np.ndarray:
+        """Downward force of each axle on the road or bridge (N)."""
+        return self.response.contact_force
+
+    @property
+    def acceleration_clean(self) -> np.ndarray:
+        """The vehicle DOF accelerations (n_steps, n_dof), as a noise-free sensor records them."""
+        return self.response.z_ddot
+
+    @property
+    def loss_of_contact(self) -> np.ndarray:
+        """(n_steps, n_axles) True where the contact force is negative (the wheel lifts off)."""
+        return self.contact_force < 0.0
+
+    @cached_property
+    def midspan_displacement(self) -> np.ndarray:
+        return self.bridge.deflection(self.response.y, np.array([0.5 * self.bridge.length]))[:, 0]
+
+    def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
+        """Accelerations with sensor noise per MODEL.md section 10 (seeded, reproducible)."""
+        m = measurement or self.model.measurement
+        return self.acceleration_clean + measurement_noise(
+            self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed
+        )
+
+    def to_dataset(self, measurement: MeasurementConfig | None = None) -> xr.Dataset:
+        """The dataset schema of `vbi-bayes simulate` (see the README)."""
+        m = measurement or self.model.measurement
+        sc = self.model.scenario
+        channels = list(self.vehicle.dof_names)
+        axles = list(self.vehicle.axle_names)
+        tx = ("time", "axle")
+        lost = self.loss_of_contact
+        ds = xr.Dataset(
+            {
+                "acceleration": (("time", "channel"), self.measure(m)),
+                "acceleration_clean": (("time", "channel"), self.acceleration_clean),
+                "displacement_clean": (("time", "channel"), self.response.z),
+                "axle_position": (tx, self.axle_position),
+                "contact_force": (tx, self.contact_force),
+                "road_profile": (tx, self.road_profile),
+                "bridge_profile": (tx, self.bridge_profile),
+                "bridge_midspan_displacement": ("time", self.midspan_displacement),
+                "engine_force": ("time", self.engine_force),
+                "coupling_iterations": ("time", self.response.iterations),
+            },
+            coords={"time": self.time, "channel": channels, "axle": axles},
+        )
+        units = {
+            "time": "s",
+            "acceleration": "m/s^2",
+            "acceleration_clean": "m/s^2",
+            "displacement_clean": "m",
+            "axle_position": "m",
+            "contact_force": "N",
+            "road_profile": "m",
+            "bridge_profile": "m",
+            "bridge_midspan_displacement": "m",
+            "engine_force": "N",
+            "coupling_iterations": "1",
+        }
+        for name, unit in units.items():
+            ds[name].attrs["units"] = unit
+        ds["contact_force"].attrs["positive"] = "down"
+        ds.attrs.update(
+            {
+                "title": "vbi_bayes simulated vehicle-bridge crossing",
+                "vbi_bayes_version": __version__,
+                "model_toml": model_to_toml(self.model),
+                "vehicle_type": self.vehicle.kind,
+                "speed": sc.speed,
+                "x0": sc.x0,
+                "dt": sc.dt,
+                "axle_offsets": json.dumps(self.vehicle.axle_offsets.tolist()),
+                "coupling": sc.coupling,
+                "road_seed": self.model.road.seed,
+                "noise_seed": m.seed,
+                "noise_percent": m.noise_percent,
+                "noise_kind": m.noise_kind,
+                "noise_amplitude": noise_amplitude(
+                    self.acceleration_clean, self.vehicle, m.noise_percent
+                ),
+                "loss_of_contact_steps": int(lost.any(axis=1).sum()),
+                "max_coupling_iterations": int(self.response.iterations.max()),
+                "simulated": 1,
+            }
+        )
+        return ds
+
+
+def noise_amplitude(acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent: float) -> float:
+    """A = p/100 x the largest absolute acceleration of the contact (unsprung) channels."""
+    ref = [j for j in vehicle.contact_dof if j >= 0]
+    if not ref or noise_percent == 0:
+        return 0.0
+    return float(noise_percent / 100.0 * np.max(np.abs(acc_clean[:, ref])))
+
+
+def measurement_noise(
+    acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent: float, kind: str, seed: int
+) -> np.ndarray:
+    """Sensor noise, independent per sample and channel, the same amplitude A on all channels.
+
+    kind "uniform": U[-A, A] (the paper); "gaussian": N(0, A^2).
+    """
+    A = noise_amplitude(acc_clean, vehicle, noise_percent)
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        return rng.uniform(-A, A, size=acc_clean.shape)
+    if kind == "gaussian":
+        return rng.normal(0.0, A, size=acc_clean.shape) if A > 0 else np.zeros(acc_clean.shape)
+    raise ValueError(f"unknown noise kind {kind!r}")
+
+
+def simulate(model: Model, *, warn: bool = True) -> Simulation:
+    """Simulate the crossing described by a model file."""
+    sc = model.scenario
+    vehicle = build_vehicle(model.vehicle)
+    bridge = Bridge(model.bridge)
+    if warn:
+        for msg in time_step_warnings(vehicle, bridge, sc.dt):
+            warnings.warn(msg, stacklevel=2)
+    time = sc.time
+    positions = sc.x0 + sc.speed * time[:, None] - vehicle.axle_offsets[None, :]
+    road = build_road(model)
+    r, slope = np.stack(
+        [road.evaluate_grid(x, sc.speed * sc.dt, time.size) for x in positions[0]], axis=-1
+    )
+    shapes = bridge.shapes(positions)
+    nb = bridge.n_dof
+    N = shapes.dense(nb).reshape(time.size, vehicle.n_axles, nb)
+    Nx = shapes.dense(nb, derivative=True).reshape(time.size, vehicle.n_axles, nb)
+    e = model.engine
+    f = engine_force(time, e.amplitude, e.frequency, e.phase)
+    axles = AxleInputs(
+        N=N, Nx=Nx, road=r, road_rate=sc.speed * slope, engine=f[:, None] * vehicle.engine_vector
+    )
+    response = solve_coupled(
+        vehicle, bridge, axles, sc.speed, sc.dt, sc.coupling, sc.tolerance, sc.max_iterations
+    )
+    bridge_profile = np.einsum("tab,tb->ta", N, response.y)
+    return Simulation(model, vehicle, bridge, time, positions, r, bridge_profile, f, response)
