@@ -155,8 +155,8 @@ def _iterative(
     iters = np.zeros(n_steps, dtype=np.int64)
     Av_inv = np.zeros((nv, nv))
     if nv > 0:
-        Av_inv = np.linalg.inv(Mv + 0.5 * dt * Cv + 0.25 * dt * dt * Kv)
-    Ab_inv = np.linalg.inv(Mb + 0.5 * dt * Cb + 0.25 * dt * dt * Kb)
+        Av_inv = np.ascontiguousarray(np.linalg.inv(Mv + 0.5 * dt * Cv + 0.25 * dt * dt * Kv))
+    Ab_inv = np.ascontiguousarray(np.linalg.inv(Mb + 0.5 * dt * Cb + 0.25 * dt * dt * Kb))
     weight = W.sum()
     Qv = np.empty(nv)
     Fb = np.empty(nb)
