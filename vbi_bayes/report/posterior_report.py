@@ -1,0 +1,431 @@
+"""A self-contained HTML report of one posterior file: figures, summary table and warnings.
+
+`write_report(posterior_path, out_dir)` writes into out_dir:
+
+    index.html     run facts, warnings, summary table, correlation matrix and the figures
+    corner.png     corner plot, 5/50/95 % quantiles, truths marked when known
+    trace.png      draws of every walker (coloured by ensemble) and the marginal per ensemble
+    rank.png       rank histograms per walker as a heat map (uniform when the chains agree)
+    marginals.png  each marginal posterior against its prior density, truth line
+    summary.csv    the `summarize` table, full precision
+    summary.md     the same table, rounded, as Markdown
+    warnings.txt   one warning a line (empty when every diagnostic passed)
+
+Everything is written to a temporary folder beside out_dir first and moved into place at the
+end, so a failed run leaves no half-written report.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import corner
+import numpy as np
+import pandas as pd
+import scipy.stats
+import xarray as xr
+from matplotlib.colors import TwoSlopeNorm
+from matplotlib.figure import Figure
+
+from vbi_bayes.errors import DataError
+from vbi_bayes.inference.diagnostics import (
+    RunInfo,
+    ci_columns,
+    diagnostic_warnings,
+    posterior_correlation,
+    summarize,
+    validate_tree,
+)
+
+CI_PROB = 0.9
+FIGURES = {
+    "corner.png": "Corner plot (5, 50, 95 % quantiles dashed; truth in blue)",
+    "trace.png": "Trace of every walker and marginal per ensemble",
+    "rank.png": "Rank histograms per walker (uniform, i.e. white, when chains agree)",
+    "marginals.png": "Marginal posteriors against their priors",
+}
+MAX_CORNER_SAMPLES = 50_000
+MAX_TRACE_POINTS = 1_000
+RANK_BINS = 20
+DPI = 100
+
+
+def load_posterior(path: str | Path) -> xr.DataTree:
+    """Read a posterior file into memory and check its structure.
+
+    Raises DataError naming the file when it is missing, unreadable, or not a posterior file
+    (missing group, attribute or parameter variable).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: posterior file not found")
+    try:
+        with xr.open_datatree(path, engine="h5netcdf") as tree:
+            tree = tree.load()
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DataError(f"{path}: not a readable NetCDF posterior file ({reason})") from None
+    try:
+        validate_tree(tree)
+    except DataError as exc:
+        raise DataError(f"{path}: not a posterior file: {exc}") from None
+    return tree
+
+
+def drop_draws(tree: xr.DataTree, n: int) -> xr.DataTree:
+    """A copy of `tree` without the first `n` draws of its posterior and sample_stats."""
+    draws = tree["posterior"].sizes["draw"]
+    if not 0 <= n <= draws - 4:
+        raise DataError(f"burn_in_extra = {n}: must lie in [0, {draws - 4}] ({draws} draws)")
+    tree = tree.copy()
+    for group in ("posterior", "sample_stats"):
+        if group in tree.children:
+            tree[group] = tree[group].to_dataset().isel(draw=slice(n, None))
+    return tree
+
+
+def write_report(
+    posterior_path: str | Path, out_dir: str | Path, *, burn_in_extra: int = 0
+) -> Path:
+    """Write the report of `posterior_path` into `out_dir` and return the index.html path.
+
+    `burn_in_extra` drops that many more draws from the start of every chain. An existing
+    out_dir is replaced. Bad input raises DataError naming the file and creates nothing.
+    """
+    tree = load_posterior(posterior_path)
+    if burn_in_extra:
+        tree = drop_draws(tree, burn_in_extra)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise DataError(f"{out_dir}: report folder exists and is not a folder")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        _write_all(tree, Path(posterior_path), staging, burn_in_extra)
+        _move_into_place(staging, out_dir)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out_dir / "index.html"
+
+
+def _move_into_place(staging: Path, out_dir: Path) -> None:
+    if not out_dir.exists():
+        staging.rename(out_dir)
+        return
+    old = staging.with_name(staging.name + ".old")
+    out_dir.rename(old)
+    staging.rename(out_dir)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_all(tree: xr.DataTree, source: Path, folder: Path, burn_in_extra: int) -> None:
+    info = RunInfo.from_tree(tree)
+    summary = summarize(tree, ci_prob=CI_PROB)
+    correlation = posterior_correlation(tree)
+    warnings = diagnostic_warnings(summary, correlation)
+    samples = _samples(tree, info)
+    plotters: dict[str, Callable[[], Figure]] = {
+        "corner.png": lambda: _corner_figure(samples, info),
+        "trace.png": lambda: _trace_figure(samples, info),
+        "rank.png": lambda: _rank_figure(samples, info),
+        "marginals.png": lambda: _marginals_figure(tree, samples, info),
+    }
+    for name, plot in plotters.items():
+        plot().savefig(folder / name, dpi=DPI)
+    summary.to_csv(folder / "summary.csv")
+    table = _formatted(summary)
+    (folder / "summary.md").write_text(_markdown_table(table), encoding="utf-8")
+    (folder / "warnings.txt").write_text("".join(w + "\n" for w in warnings), encoding="utf-8")
+    page = _html_page(source, info, summary, table, correlation, warnings, burn_in_extra)
+    (folder / "index.html").write_text(page, encoding="utf-8")
+
+
+def _samples(tree: xr.DataTree, info: RunInfo) -> dict[str, np.ndarray]:
+    """Posterior draws per parameter, shape (ensemble, walker, draw)."""
+    shape = (info.n_ensembles, info.nwalkers, -1)
+    return {
+        name: np.asarray(tree["posterior"][name].values, dtype=float).reshape(shape)
+        for name in info.free_parameters
+    }
+
+
+# --- figures --------------------------------------------------------------------------------
+
+
+def _corner_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    names = list(info.free_parameters)
+    flat = np.column_stack([samples[n].ravel() for n in names])
+    if len(flat) > MAX_CORNER_SAMPLES:
+        flat = flat[:: math.ceil(len(flat) / MAX_CORNER_SAMPLES)]
+    size = max(4.0, 2.2 * len(names))
+    fig = Figure(figsize=(size, size))
+    truths = [info.truths.get(n) for n in names] if info.truths else None
+    quantiles = [0.05, 0.5, 0.95]
+    corner.corner(
+        flat,
+        fig=fig,
+        labels=names,
+        truths=truths,
+        truth_color="tab:blue",
+        quantiles=quantiles,
+        show_titles=True,
+        title_quantiles=quantiles,
+        title_fmt=".3g",
+        title_kwargs={"fontsize": 9},
+        label_kwargs={"fontsize": 10},
+        bins=40,
+    )
+    return fig
+
+
+def _ensemble_colors(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if n <= 10 else "turbo"]
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _trace_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    names = list(info.free_parameters)
+    fig = Figure(figsize=(12, 1.9 * len(names) + 0.8), layout="constrained")
+    axes = fig.subplots(len(names), 2, squeeze=False, width_ratios=[3, 1])
+    colors = _ensemble_colors(info.n_ensembles)
+    alpha = float(np.clip(4.0 / info.nwalkers, 0.05, 0.8))
+    for row, name in enumerate(names):
+        values = samples[name]
+        stride = max(1, math.ceil(values.shape[-1] / MAX_TRACE_POINTS))
+        draws = np.arange(values.shape[-1])[::stride]
+        trace_ax, dist_ax = axes[row]
+        for e, color in enumerate(colors):
+            trace_ax.plot(draws, values[e, :, ::stride].T, color=color, lw=0.5, alpha=alpha)
+            dist_ax.hist(
+                values[e].ravel(), bins=50, density=True, histtype="step", color=color, lw=1.2
+            )
+        truth = info.truths.get(name)
+        if truth is not None:
+            trace_ax.axhline(truth, color="k", ls="--", lw=1)
+            dist_ax.axvline(truth, color="k", ls="--", lw=1)
+        trace_ax.set_ylabel(name)
+        dist_ax.set_yticks([])
+        trace_ax.margins(x=0)
+    axes[-1, 0].set_xlabel("draw (after burn-in)")
+    axes[-1, 1].set_xlabel("value")
+    layout = f"{info.n_ensembles} ensembles x " if info.n_ensembles > 1 else ""
+    colours = ", one colour per ensemble" if info.n_ensembles > 1 else ""
+    fig.suptitle(f"{layout}{info.nwalkers} walkers{colours}")
+    return fig
+
+
+def _rank_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    names = list(info.free_parameters)
+    n_chains = info.n_ensembles * info.nwalkers
+    height = min(3.0, 0.6 + 0.03 * n_chains)
+    fig = Figure(figsize=(9, height * len(names) + 0.8), layout="constrained")
+    axes = fig.subplots(len(names), 1, squeeze=False)[:, 0]
+    norm = TwoSlopeNorm(vcenter=1.0, vmin=0.0, vmax=2.0)
+    for ax, name in zip(axes, names, strict=True):
+        values = samples[name].reshape(n_chains, -1)
+        ranks = scipy.stats.rankdata(values, axis=None).reshape(values.shape) / values.size
+        edges = np.linspace(0, 1, RANK_BINS + 1)
+        counts = np.stack([np.histogram(r, bins=edges)[0] for r in ranks])
+        relative = counts / (values.shape[1] / RANK_BINS)
+        image = ax.imshow(
+            relative,
+            aspect="auto",
+            cmap="RdBu_r",
+            norm=norm,
+            interpolation="nearest",
+            extent=(0, 1, n_chains - 0.5, -0.5),
+        )
+        for boundary in range(1, info.n_ensembles):
+            ax.axhline(boundary * info.nwalkers - 0.5, color="k", lw=1.5)
+        ax.set_ylabel(f"{name}\nchain")
+    axes[-1].set_xlabel("fractional rank among all draws")
+    fig.colorbar(image, ax=list(axes), label="draws per rank bin / expected", shrink=0.6, aspect=40)
+    return fig
+
+
+def prior_density(
+    spec: dict[str, Any] | None, prior_draws: np.ndarray, x: np.ndarray
+) -> np.ndarray:
+    """Prior density on `x`: exact for a uniform spec, otherwise a KDE of the prior draws."""
+    if spec and spec.get("dist") == "uniform" and {"lower", "upper"} <= spec.keys():
+        return scipy.stats.uniform.pdf(x, spec["lower"], spec["upper"] - spec["lower"])
+    finite = prior_draws[np.isfinite(prior_draws)]
+    if finite.size < 2 or np.ptp(finite) == 0:
+        return np.full_like(x, np.nan)
+    return scipy.stats.gaussian_kde(finite)(x)
+
+
+def _marginals_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    names = list(info.free_parameters)
+    ncols = min(3, len(names))
+    nrows = math.ceil(len(names) / ncols)
+    fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, name in zip(axes, names, strict=False):
+        values = samples[name].ravel()
+        truth = info.truths.get(name)
+        lo, hi = np.quantile(values, [0.001, 0.999])
+        if truth is not None:
+            lo, hi = min(lo, truth), max(hi, truth)
+        pad = 0.15 * (hi - lo) or 0.1 * max(abs(lo), 1.0)
+        x = np.linspace(lo - pad, hi + pad, 400)
+        ax.hist(
+            values,
+            bins=60,
+            range=(x[0], x[-1]),
+            density=True,
+            color="tab:blue",
+            alpha=0.6,
+            label="posterior",
+        )
+        prior = np.asarray(tree["prior"][name].values).ravel() if name in tree["prior"] else []
+        ax.plot(
+            x,
+            prior_density(info.priors.get(name), np.asarray(prior, float), x),
+            color="tab:orange",
+            lw=2,
+            label="prior",
+        )
+        if truth is not None:
+            ax.axvline(truth, color="k", ls="--", lw=1.2, label="truth")
+        ax.set_title(name)
+        ax.set_yticks([])
+    for ax in axes[len(names) :]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=8)
+    return fig
+
+
+# --- tables and page ------------------------------------------------------------------------
+
+
+def _format_value(value: Any) -> str:
+    if value is None or value is pd.NA:
+        return ""
+    if isinstance(value, bool | np.bool_):
+        return "yes" if value else "no"
+    if isinstance(value, float | np.floating):
+        if math.isnan(value):
+            return ""
+        return f"{value:.0f}" if 1e4 <= abs(value) < 1e9 else f"{value:.4g}"
+    return str(value)
+
+
+def _formatted(summary: pd.DataFrame) -> pd.DataFrame:
+    """The summary as strings: 4 significant digits, ESS as integers, R-hat to 3 decimals."""
+    table = summary.astype(object).map(_format_value)
+    for col, fmt in (("ess_bulk", ".0f"), ("ess_tail", ".0f"), ("r_hat", ".3f")):
+        table[col] = [format(v, fmt) if np.isfinite(v) else "" for v in summary[col]]
+    return table
+
+
+def _markdown_table(table: pd.DataFrame) -> str:
+    header = [table.index.name or "", *table.columns]
+    rows = [[str(i), *r] for i, r in zip(table.index, table.to_numpy().tolist(), strict=True)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _run_facts(
+    source: Path, info: RunInfo, draws: int, burn_in_extra: int
+) -> list[tuple[str, str]]:
+    def fact(value: Any, unit: str = "") -> str:
+        return "n/a" if value is None or value == () or value == {} else f"{value}{unit}"
+
+    tau = ", ".join(f"{k} {v:.3g}" for k, v in info.tau.items()) or None
+    burn_in = info.burn_in
+    if burn_in is not None and burn_in_extra:
+        burn_in = f"{burn_in} + {burn_in_extra} more dropped in this report"
+    converged = None if info.converged is None else ("yes" if info.converged else "no")
+    return [
+        ("posterior file", str(source)),
+        ("parameters", ", ".join(info.free_parameters)),
+        ("likelihood", fact(info.likelihood)),
+        ("data file", fact(info.data_file)),
+        ("walkers per ensemble", str(info.nwalkers)),
+        ("ensembles", str(info.n_ensembles)),
+        ("steps per ensemble", fact(", ".join(map(str, info.steps)) or None)),
+        ("burn-in", fact(burn_in)),
+        ("thin", fact(info.thin)),
+        ("draws per walker in report", str(draws)),
+        ("moves", fact(info.moves)),
+        ("seed", fact(info.seed)),
+        ("autocorrelation time tau", fact(tau)),
+        ("converged (sampler flag)", fact(converged)),
+        ("log-probability evaluations", fact(info.evaluations)),
+        ("wall time", fact(None if info.wall_s is None else f"{info.wall_s:.1f}", " s")),
+        ("vbi_bayes version", fact(info.vbi_bayes_version)),
+    ]
+
+
+CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1300px; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
+th, td { padding: 0.25em 0.7em; border-bottom: 1px solid #ddd; text-align: right; }
+table.facts td, table.facts th { text-align: left; }
+.warnings { background: #fff3cd; border: 2px solid #d39e00; padding: 0.6em 1.2em; }
+.warnings li { margin: 0.3em 0; }
+.passed { background: #d4edda; border: 2px solid #28a745; padding: 0.6em 1.2em; }
+figure { margin: 1em 0 2em; } figure img { max-width: 100%; border: 1px solid #eee; }
+pre { background: #f6f6f6; padding: 0.6em; }
+"""
+
+
+def _html_page(
+    source: Path,
+    info: RunInfo,
+    summary: pd.DataFrame,
+    table: pd.DataFrame,
+    correlation: pd.DataFrame,
+    warnings: Sequence[str],
+    burn_in_extra: int,
+) -> str:
+    esc = html.escape
+    facts = _run_facts(source, info, int(summary.attrs["draws"]), burn_in_extra)
+    facts_rows = "".join(f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in facts)
+    if warnings:
+        items = "".join(f"<li>{esc(w)}</li>" for w in warnings)
+        verdict = (
+            f'<div class="warnings"><strong>{len(warnings)} diagnostic warning'
+            f"{'s' if len(warnings) != 1 else ''}</strong><ul>{items}</ul></div>"
+        )
+    else:
+        verdict = '<div class="passed"><strong>All diagnostics passed.</strong></div>'
+    lb, ub = ci_columns(CI_PROB)
+    basis = summary.attrs["rhat_basis"]
+    figures = "".join(
+        f'<figure><img src="{name}" alt="{esc(caption)}"><figcaption>{esc(caption)}'
+        "</figcaption></figure>"
+        for name, caption in FIGURES.items()
+    )
+    model = (
+        f"<details><summary>model TOML</summary><pre>{esc(info.model_toml)}</pre></details>"
+        if info.model_toml
+        else ""
+    )
+    title = f"Posterior report: {source.name}"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<style>{CSS}</style></head><body>
+<h1>{esc(title)}</h1>
+<h2>Run</h2><table class="facts">{facts_rows}</table>{model}
+<h2>Diagnostics</h2>{verdict}
+<h2>Summary</h2>
+<p>{lb}/{ub}: equal-tailed {CI_PROB:.0%} credible interval. R-hat is computed across {basis};
+ESS and MCSE from arviz-stats; chain_over_tau = min(steps) / tau. Also in
+<a href="summary.csv">summary.csv</a> and <a href="summary.md">summary.md</a>.</p>
+{table.to_html(classes="summary", border=0, index_names=False)}
+<h2>Posterior correlation</h2>
+{correlation.map(lambda v: f"{v:+.3f}").to_html(classes="correlation", border=0, index_names=False)}
+<h2>Figures</h2>{figures}
+</body></html>
+"""
