@@ -1,0 +1,365 @@
+"""The inverse map of VBI system identification and its objective (MODEL.md section 9).
+
+From measured vehicle accelerations and a parameter set theta:
+
+1. integrate the accelerations to z', z (Newmark update, from rest; once per data set);
+2. input profile under each axle u_i = row_ci(M z'' + C z' + K z) / k_i (the contact DOF's
+   equation of motion: its tyre term k_i u_i is the only road input);
+3. contact force P_i = W_i + k_i (u_i - z_ci) (independent of k_i and of the bridge);
+4. bridge response to F = -sum_i N(x_i) P_i, bridge profile y~_i = N(x_i)^T y;
+5. road under each axle r_i = u_i - y~_i, R_i(x_i(t)) = r_i(t);
+6. both on one spatial grid: the front axle's sample positions over the window both axles
+   covered; the rear axle's road is linearly interpolated in time (exact when the wheelbase
+   is a whole number of samples);
+7. J(theta) = sum_x (R_1(x) - R_2(x))^2, optionally after a spatial high-pass filter.
+
+Everything that does not depend on the bridge parameters is done once in `InverseProblem`;
+only the samples at which an axle is on the bridge enter the bridge-dependent part of J.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.signal
+import xarray as xr
+
+from ..config import Model
+from ..errors import DataError
+from ..physics.newmark import integrate_acceleration
+from ..physics.vehicle import VehicleModel, build_vehicle
+from .bridge_engine import (
+    MovingLoadCase,
+    ResidualGrid,
+    bridge_profiles,
+    bridge_profiles_reference,
+    mismatch_objective,
+    mismatch_residual,
+)
+from .parameters import ParameterSpace
+
+#: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
+HIGHPASS_ORDER = 2
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Vehicle accelerations at a constant speed: what the inverse map needs from a data set.
+
+    acceleration: (n_steps, n_channels) in the vehicle's DOF order; x0: front axle position at
+    t = 0 (m); speed (m/s); dt (s).
+    """
+
+    acceleration: np.ndarray
+    dt: float
+    speed: float
+    x0: float
+    source: str = "<array>"
+
+    @classmethod
+    def from_dataset(cls, ds: xr.Dataset, channels: Sequence[str], source: str = "<dataset>"):
+        """Take the accelerations (in `channels` order), dt, speed and x0 from a dataset."""
+        missing = [c for c in channels if c not in ds["channel"].values]
+        if missing:
+            raise DataError(f"{source}: channel(s) {', '.join(missing)} missing from acceleration")
+        for key in ("speed", "x0"):
+            if key not in ds.attrs:
+                raise DataError(f"{source}: attribute '{key}' missing (speed and start position)")
+        time = np.asarray(ds["time"].values, dtype=float)
+        acc = np.asarray(ds["acceleration"].sel(channel=list(channels)).values, dtype=float)
+        return cls(acc, float(time[1] - time[0]), float(ds.attrs["speed"]), float(ds.attrs["x0"]),
+                   source)  # fmt: skip
+
+    @property
+    def n_steps(self) -> int:
+        return self.acceleration.shape[0]
+
+
+@dataclass(frozen=True)
+class RoadEstimate:
+    """Roads back-calculated under each axle for a batch of parameter sets.
+
+    x: (n_grid,) positions (m); road: (n_sets, n_axles, n_grid) R_i(x); residual:
+    (n_sets, n_grid) R_1 - R_2 (after the high-pass filter when one is set); objective:
+    (n_sets,) J; engine_force: (n_sets, n_steps) f(t) from the body's vertical equation.
+    """
+
+    x: np.ndarray
+    road: np.ndarray
+    residual: np.ndarray
+    objective: np.ndarray
+    engine_force: np.ndarray
+    time: np.ndarray
+
+
+class InverseProblem:
+    """The objective J(theta) of one data set under one model file.
+
+    measurement: the accelerations; model: nominal parameters; free: names of the free
+    parameters (see `parameters`); window: (x_start, x_end) in m over which J is summed
+    (default: everything both axles covered); highpass: cut-off in cycles/m of a zero-phase
+    spatial high-pass filter on R_1 - R_2 (default: none); engine: "fast" or "reference".
+    """
+
+    def __init__(
+        self,
+        measurement: Measurement,
+        model: Model,
+        free: Sequence[str],
+        *,
+        window: tuple[float, float] | None = None,
+        highpass: float | None = None,
+        engine: str = "fast",
+    ):
+        self.measurement = measurement
+        self.model = model
+        self.space = ParameterSpace(model, free)
+        self.vehicle: VehicleModel = build_vehicle(model.vehicle)
+        if self.vehicle.n_axles != 2 or self.vehicle.kind != "half_car":
+            raise DataError(
+                f"the inverse map needs a two-axle vehicle (half_car); the model has "
+                f"{self.vehicle.kind}"
+            )
+        if measurement.acceleration.shape[1] != self.vehicle.n_dof:
+            raise DataError(
+                f"{measurement.source}: {measurement.acceleration.shape[1]} acceleration "
+                f"channels, the {self.vehicle.kind} has {self.vehicle.n_dof}"
+            )
+        if not np.all(np.isfinite(measurement.acceleration)):
+            raise DataError(f"{measurement.source}: acceleration holds NaN or inf")
+        if engine not in ("fast", "reference"):
+            raise DataError(f"unknown engine {engine!r} (fast, reference)")
+        if highpass is not None and not highpass > 0:
+            raise DataError(f"high-pass cut-off must be > 0 cycles/m, got {highpass}")
+        self.engine = engine
+        self.highpass = highpass
+        self._setup_kinematics()
+        self._setup_grid(window)
+
+    # ---------------------------------------------------------------- data-set-wide precompute
+
+    def _setup_kinematics(self) -> None:
+        m = self.measurement
+        self.time = np.arange(m.n_steps) * m.dt
+        self.z_ddot = m.acceleration
+        self.z_dot, self.z = integrate_acceleration(m.acceleration, m.dt, axis=0)
+        self.positions = (
+            m.x0 + m.speed * self.time[None, :] - self.vehicle.axle_offsets[:, None]
+        )  # (n_axles, n_steps)
+        L = self.model.bridge.length
+        on = (self.positions >= 0.0) & (self.positions <= L)
+        steps = np.flatnonzero(on.any(axis=0))
+        if steps.size == 0:
+            raise DataError(f"{m.source}: no axle is on the bridge during the record")
+        # Start one step before the first loaded step, where the bridge is at rest under no
+        # load, so that the window reproduces a whole-record integration exactly.
+        self.k_start = max(int(steps[0]) - 1, 0)
+        self.k_stop = int(steps[-1]) + 1
+        window_pos = self.positions[:, self.k_start : self.k_stop]
+        self.load_case = MovingLoadCase.from_positions(
+            window_pos, L, self.model.bridge.n_elements, m.dt
+        )
+
+    def _setup_grid(self, window: tuple[float, float] | None) -> None:
+        m = self.measurement
+        dx = m.speed * m.dt
+        offsets = self.vehicle.axle_offsets
+        x_lo = m.x0
+        x_hi = m.x0 + m.speed * self.time[-1] - offsets[-1]
+        if window is not None:
+            lo, hi = map(float, window)
+            if not lo < hi:
+                raise DataError(f"window start {lo} must be below its end {hi}")
+            if lo < x_lo - 1e-9 or hi > x_hi + 1e-9:
+                raise DataError(
+                    f"window [{lo}, {hi}] m is outside what both axles covered "
+                    f"[{x_lo:.6g}, {x_hi:.6g}] m"
+                )
+            x_lo, x_hi = lo, hi
+        j0 = int(np.ceil((x_lo - m.x0) / dx - 1e-9))
+        j1 = int(np.floor((x_hi - m.x0) / dx + 1e-9))
+        grid = np.arange(j0, j1 + 1)
+        self.x = m.x0 + dx * grid
+        # Axle i passes grid point x at time index (x - x0 + offset_i) / dx.
+        frac_index = (self.x[None, :] - m.x0 + offsets[:, None]) / dx
+        lo_idx = np.floor(frac_index + 1e-9).astype(int)
+        w1 = np.clip(frac_index - lo_idx, 0.0, 1.0)
+        w1[w1 < 1e-9] = 0.0
+        lo_idx = np.minimum(lo_idx, m.n_steps - 1)
+        self.sample_index = lo_idx  # (n_axles, n_grid)
+        self.sample_weight = np.stack([1.0 - w1, w1], axis=-1)  # (n_axles, n_grid, 2)
+        # Only samples taken while that axle is on the bridge carry a bridge profile (y~ = 0
+        # elsewhere), and only grid points that use one depend on the bridge parameters.
+        n_win = self.k_stop - self.k_start
+        L = self.model.bridge.length
+        axes = np.arange(lo_idx.shape[0])[:, None]
+        hi_idx = np.minimum(lo_idx + 1, m.n_steps - 1)
+
+        def loaded(idx: np.ndarray) -> np.ndarray:
+            x = self.positions[axes, idx]
+            return (x >= 0.0) & (x <= L) & (idx >= self.k_start) & (idx < self.k_stop)
+
+        use = np.stack([loaded(lo_idx), loaded(hi_idx) & (w1 > 0)], axis=-1)
+        self.bridge_points = np.flatnonzero(use.any(axis=(0, 2)))
+        glob = lo_idx[:, self.bridge_points]
+        local = np.clip(glob - self.k_start, 0, n_win - 1)
+        weight = self.sample_weight[:, self.bridge_points] * use[:, self.bridge_points]
+        # The window's first step is unloaded, so local + 1 never crosses into the window end.
+        weight[..., 1] *= glob + 1 < self.k_stop
+        self._grid_local = local
+        self._grid_weight = weight
+        if self.highpass is not None:
+            fs = 1.0 / dx  # samples per metre
+            if self.highpass >= 0.5 * fs:
+                raise DataError(f"high-pass cut-off {self.highpass} >= Nyquist {0.5 * fs}")
+            self._sos = scipy.signal.butter(
+                HIGHPASS_ORDER, self.highpass, btype="highpass", fs=fs, output="sos"
+            )
+
+    def resample(self, signal: np.ndarray) -> np.ndarray:
+        """Per-axle time signals (..., n_axles, n_steps) on the grid: (..., n_axles, n_grid)."""
+        idx = self.sample_index
+        hi = np.minimum(idx + 1, signal.shape[-1] - 1)
+        axes = np.arange(idx.shape[0])[:, None]
+        w = self.sample_weight
+        return w[..., 0] * signal[..., axes, idx] + w[..., 1] * signal[..., axes, hi]
+
+    # ---------------------------------------------------------------- vehicle-dependent part
+
+    def _vehicles(self, values: dict[str, np.ndarray], n_sets: int) -> list[VehicleModel]:
+        if not values:
+            return [self.vehicle]
+        return [
+            build_vehicle(self.space.vehicle_config({k: float(v[s]) for k, v in values.items()}))
+            for s in range(n_sets)
+        ]
+
+    def vehicle_terms(
+        self, vehicles: Sequence[VehicleModel]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Input profiles u (n_v, n_axles, n_steps), contact forces P (same) and engine force
+        (n_v, n_steps) for each vehicle."""
+        z, zd, zdd = self.z, self.z_dot, self.z_ddot
+        us, Ps, fs = [], [], []
+        for veh in vehicles:
+            rows = np.asarray(veh.contact_dof)
+            lhs = zdd @ veh.M.T + zd @ veh.C.T + z @ veh.K.T  # (n_steps, n_dof)
+            u = (lhs[:, rows] / veh.contact_k).T
+            P = veh.static_loads[:, None] + lhs[:, rows].T - veh.contact_k[:, None] * z[:, rows].T
+            us.append(u)
+            Ps.append(P)
+            fs.append(lhs[:, 0] / veh.engine_vector[0])
+        return np.stack(us), np.stack(Ps), np.stack(fs)
+
+    @cached_property
+    def _nominal_vehicle_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.vehicle_terms([self.vehicle])
+
+    # ---------------------------------------------------------------- objective
+
+    def _split(self, theta: np.ndarray):
+        phys = self.space.physical(theta)
+        n_sets = phys.EI.shape[0]
+        if phys.vehicle:
+            u, P, f = self.vehicle_terms(self._vehicles(phys.vehicle, n_sets))
+        else:
+            u, P, f = self._nominal_vehicle_terms
+        return phys, u, P, f
+
+    def _mismatch_free_of_bridge(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """e0 = u_1 - u_2 on the grid (n_v, n_grid), and the part of J from the grid points
+        that no axle on the bridge touches (n_v,)."""
+        u_grid = self.resample(u)
+        e0 = u_grid[:, 0] - u_grid[:, 1]
+        off = np.sum(e0**2, axis=-1) - np.sum(e0[:, self.bridge_points] ** 2, axis=-1)
+        return e0, off
+
+    @cached_property
+    def _nominal_mismatch(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._mismatch_free_of_bridge(self._nominal_vehicle_terms[0])
+
+    def _grid(self, e0_bridge: np.ndarray) -> ResidualGrid:
+        return ResidualGrid(
+            e0=e0_bridge, index=self._grid_local, weight=self._grid_weight,
+            sign=np.array([1.0, -1.0]),
+        )  # fmt: skip
+
+    def _bridge_window_loads(self, P: np.ndarray) -> np.ndarray:
+        return P[:, :, self.k_start : self.k_stop]
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        """R_1 - R_2 on the grid (filtered when a high-pass is set), (n_sets, n_grid).
+
+        Non-physical parameter sets give rows of NaN.
+        """
+        phys, u, P, _ = self._split(theta)
+        n_sets = phys.EI.shape[0]
+        e0 = self._nominal_mismatch[0] if not phys.vehicle else self._mismatch_free_of_bridge(u)[0]
+        e = np.broadcast_to(e0, (n_sets, e0.shape[-1])).copy()
+        pts = self.bridge_points
+        if self.engine == "fast":
+            e[:, pts] = mismatch_residual(
+                self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
+                phys.damping_ratio, self._grid(e[:, pts]),
+            )  # fmt: skip
+        else:
+            yt = bridge_profiles_reference(
+                self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
+                phys.damping_ratio,
+            )  # fmt: skip
+            e[:, pts] -= self._grid_contribution(yt)
+        e[~phys.valid] = np.nan
+        if self.highpass is not None:
+            e = scipy.signal.sosfiltfilt(self._sos, e, axis=-1)
+        return e
+
+    def _grid_contribution(self, yt: np.ndarray) -> np.ndarray:
+        """sum_i sign_i y~_i interpolated at the bridge-dependent grid points."""
+        loc, w = self._grid_local, self._grid_weight
+        hi = np.minimum(loc + 1, yt.shape[-1] - 1)
+        axes = np.arange(loc.shape[0])[:, None]
+        vals = w[..., 0] * yt[:, axes, loc] + w[..., 1] * yt[:, axes, hi]
+        return vals[:, 0] - vals[:, 1]
+
+    def objective(self, theta: np.ndarray) -> np.ndarray:
+        """J(theta) for a batch (n_sets, n_free) -> (n_sets,); +inf for non-physical sets."""
+        if self.highpass is not None or self.engine != "fast":
+            e = self.residual(theta)
+            J = np.sum(e * e, axis=-1)
+            return np.where(np.isfinite(J), J, np.inf)
+        # Fused path: J = (part off the bridge, fixed per vehicle) + (bridge-dependent part).
+        phys, u, P, _ = self._split(theta)
+        e0, off = self._mismatch_free_of_bridge(u) if phys.vehicle else self._nominal_mismatch
+        e0_bridge = e0[:, self.bridge_points]
+        J = off + mismatch_objective(
+            self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
+            phys.damping_ratio, self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
+        )  # fmt: skip
+        return np.where(phys.valid & np.isfinite(J), J, np.inf)
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        return self.objective(theta)
+
+    # ---------------------------------------------------------------- full outputs
+
+    def roads(self, theta: np.ndarray) -> RoadEstimate:
+        """Back-calculated roads, residual, J and engine force for a batch of sets."""
+        phys, u, P, f = self._split(theta)
+        loads = self._bridge_window_loads(P)
+        if self.engine == "fast":
+            yt = bridge_profiles(self.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio)
+        else:
+            yt = bridge_profiles_reference(
+                self.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio
+            )
+        n_sets = phys.EI.shape[0]
+        y_full = np.zeros((n_sets, self.vehicle.n_axles, self.measurement.n_steps))
+        y_full[:, :, self.k_start : self.k_stop] = yt
+        road = self.resample(u - y_full)
+        residual = self.residual(theta)
+        J = np.where(np.isfinite(residual).all(-1), np.sum(residual**2, axis=-1), np.inf)
+        return RoadEstimate(self.x, road, residual, J, np.broadcast_to(f, (n_sets, f.shape[-1])),
+                            self.time)  # fmt: skip

@@ -1,0 +1,128 @@
+"""Free parameters of the inverse problem.
+
+A parameter set is a vector of *multipliers* of the model file's nominal values, one per free
+parameter, so that 1.0 is the nominal (and, for simulated data, usually the true) value.
+Names: `EI` (one multiplier on every element), `EI_1`..`EI_n` (per element, 1-based),
+`rhoA`, `rhoA_1`..`rhoA_n`, `damping_ratio`, and the vehicle's own keys (`k_s1`, `c_s2`,
+`m_u1`, ...). The axle geometry (d1, d2) is fixed: it defines the spatial grid of the data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import VEHICLE_KEYS, Model
+from ..errors import ConfigError
+
+#: Vehicle keys that cannot be free: they fix where each axle is at each sample.
+FIXED_VEHICLE_KEYS = ("d1", "d2")
+
+
+def valid_parameter_names(model: Model) -> tuple[str, ...]:
+    """Every name a free parameter of this model may have."""
+    n = model.bridge.n_elements
+    vehicle = tuple(k for k in VEHICLE_KEYS[model.vehicle.type] if k not in FIXED_VEHICLE_KEYS)
+    return (
+        ("EI", *(f"EI_{i}" for i in range(1, n + 1)))
+        + ("rhoA", *(f"rhoA_{i}" for i in range(1, n + 1)))
+        + ("damping_ratio",)
+        + vehicle
+    )
+
+
+@dataclass(frozen=True)
+class PhysicalBatch:
+    """Physical values of a batch of parameter sets (SI).
+
+    EI, rhoA: (n_sets, n_elements); damping_ratio: (n_sets,); vehicle: per vehicle key that is
+    free, (n_sets,) values; valid: (n_sets,) False where a value is non-physical or non-finite.
+    """
+
+    EI: np.ndarray
+    rhoA: np.ndarray
+    damping_ratio: np.ndarray
+    vehicle: dict[str, np.ndarray]
+    valid: np.ndarray
+
+
+class ParameterSpace:
+    """Maps named multipliers to physical bridge and vehicle parameters."""
+
+    def __init__(self, model: Model, names: Sequence[str]):
+        names = tuple(names)
+        valid = valid_parameter_names(model)
+        for name in names:
+            if name not in valid:
+                hint = " (the axle geometry is fixed)" if name in FIXED_VEHICLE_KEYS else ""
+                raise ConfigError(
+                    f"unknown free parameter '{name}'{hint}; valid names: {', '.join(valid)}"
+                )
+        if len(set(names)) != len(names):
+            raise ConfigError(f"free parameters listed twice: {', '.join(names)}")
+        for group in ("EI", "rhoA"):
+            if group in names and any(n.startswith(group + "_") for n in names):
+                raise ConfigError(
+                    f"'{group}' (all elements) and per-element '{group}_i' cannot both be free"
+                )
+        self.model = model
+        self.names = names
+
+    @property
+    def ndim(self) -> int:
+        return len(self.names)
+
+    @property
+    def vehicle_names(self) -> tuple[str, ...]:
+        return tuple(n for n in self.names if n in VEHICLE_KEYS[self.model.vehicle.type])
+
+    @property
+    def bridge_names(self) -> tuple[str, ...]:
+        return tuple(n for n in self.names if n not in self.vehicle_names)
+
+    def as_batch(self, theta: np.ndarray) -> np.ndarray:
+        """theta as a float (n_sets, n_free) array; a single set (n_free,) is accepted."""
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        if theta.ndim != 2 or theta.shape[1] != self.ndim:
+            raise ConfigError(
+                f"parameter sets must have shape (n_sets, {self.ndim}) for "
+                f"{', '.join(self.names)}; got {np.shape(theta)}"
+            )
+        return theta
+
+    def physical(self, theta: np.ndarray) -> PhysicalBatch:
+        """Physical values of a batch of multipliers (n_sets, n_free)."""
+        theta = self.as_batch(theta)
+        n_sets = theta.shape[0]
+        b = self.model.bridge
+        EI = np.tile(np.asarray(b.EI, dtype=float), (n_sets, 1))
+        rhoA = np.tile(np.asarray(b.rhoA, dtype=float), (n_sets, 1))
+        zeta = np.full(n_sets, float(b.damping_ratio))
+        vehicle = {}
+        for col, name in zip(theta.T, self.names, strict=True):
+            if name in ("EI", "rhoA"):
+                (EI if name == "EI" else rhoA)[:] *= col[:, None]
+            elif name.startswith(("EI_", "rhoA_")):
+                group, index = name.split("_")
+                (EI if group == "EI" else rhoA)[:, int(index) - 1] *= col
+            elif name == "damping_ratio":
+                zeta = zeta * col
+            else:
+                vehicle[name] = getattr(self.model.vehicle, name) * col
+        ok = np.all(np.isfinite(theta), axis=1)
+        ok &= np.all(EI > 0, axis=1) & np.all(rhoA > 0, axis=1) & (zeta >= 0) & (zeta < 1)
+        for name, values in vehicle.items():
+            # Dampings may be zero; every other vehicle quantity must stay positive.
+            ok &= values >= 0 if name.startswith("c_") else values > 0
+        return PhysicalBatch(EI, rhoA, zeta, vehicle, ok)
+
+    def vehicle_config(self, values: dict[str, float]):
+        """The model's vehicle section with some keys replaced by physical values."""
+        return dataclasses.replace(self.model.vehicle, **values)
+
+    def nominal(self) -> np.ndarray:
+        """The all-ones parameter set (the model file's values)."""
+        return np.ones(self.ndim)
