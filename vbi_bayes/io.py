@@ -1,0 +1,255 @@
+"""Reading and writing datasets, and the checks every measurement passes.
+
+A dataset is an :class:`xarray.Dataset` stored as NetCDF-4 (HDF5, written with h5netcdf). The
+schema of a simulated dataset is in the README; what *any* measurement must hold (a simulated
+file or, later, an imported CSV) is checked by :func:`validate_measurement`:
+
+- a 1-D coordinate ``time`` (s), finite, strictly increasing and uniformly spaced;
+- a variable ``acceleration`` with dims ``(time, channel)`` and a ``channel`` coordinate of
+  unique names, holding finite numbers only.
+
+Every problem is one :class:`~vbi_bayes.errors.DataError` line ``<source>: <problem>``. Every
+write is atomic: the file is written to a temporary file in the same folder and renamed over
+the target, so a failure never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import stat
+import tempfile
+from collections.abc import Iterator
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .config import Model, parse_model
+from .errors import ConfigError, DataError
+
+__all__ = [
+    "NETCDF_ENGINE",
+    "TIME_UNIFORMITY_RTOL",
+    "atomic_path",
+    "dataset_model",
+    "dataset_source",
+    "read_dataset",
+    "validate_measurement",
+    "write_dataset",
+]
+
+NETCDF_ENGINE = "h5netcdf"
+#: Largest deviation of a time step from the median step, relative to it, for a uniform grid.
+TIME_UNIFORMITY_RTOL = 1e-6
+
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+
+
+def _one_line(text: object) -> str:
+    """The first line of a message, stripped (error messages stay on one line)."""
+    lines = [s.strip() for s in str(text).strip().splitlines() if s.strip()]
+    return lines[0] if lines else ""
+
+
+# --------------------------------------------------------------------------- atomic writes
+
+
+def _new_file_mode(target: Path) -> int:
+    """The mode of the existing target, else 0666 less the umask."""
+    with contextlib.suppress(OSError):
+        return stat.S_IMODE(target.stat().st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success rename it to ``path``.
+
+    On any failure (an exception, Ctrl-C) the temporary file is removed and ``path`` is left as
+    it was. The temporary name keeps the suffix of ``path`` so that writers that look at it
+    (matplotlib) pick the right format.
+    """
+    target = Path(path)
+    folder = target.parent
+    if not folder.is_dir():
+        raise FileNotFoundError(
+            errno.ENOENT, f"output folder {str(folder)!r} does not exist", str(target)
+        )
+    if target.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(target))
+    try:
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder
+        )
+    except OSError as exc:  # name the target, not the temporary file
+        raise type(exc)(exc.errno, exc.strerror, str(target)) from None
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        # mkstemp makes the file private (0600): give it the mode a plain open() would.
+        os.chmod(tmp, _new_file_mode(target))
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def write_dataset(ds: xr.Dataset, path: str | PathLike[str]) -> Path:
+    """Write ``ds`` to ``path`` as NetCDF-4 (h5netcdf), atomically. Returns the path.
+
+    An OSError (folder missing, no permission, disk full) propagates as it is; any other
+    failure to serialise the dataset becomes a DataError. Either way nothing is left at
+    ``path`` that was not there before.
+    """
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        try:
+            ds.to_netcdf(tmp, engine=NETCDF_ENGINE)
+        except OSError:
+            raise
+        except Exception as exc:
+            raise DataError(
+                f"{target}: cannot write the dataset: {type(exc).__name__}: {_one_line(exc)}"
+            ) from exc
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+    return target
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def read_dataset(path: str | PathLike[str]) -> xr.Dataset:
+    """Read a dataset file into memory (the file is closed again) and validate it.
+
+    Raises DataError, naming the file, if it is missing, not a NetCDF file, or fails
+    :func:`validate_measurement`.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"{p}: dataset file not found")
+    if p.is_dir():
+        raise DataError(f"{p}: is a folder, not a dataset file")
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(8)
+    except OSError as exc:
+        raise DataError(f"{p}: cannot read dataset file: {exc.strerror or exc}") from None
+    if head[:3] == b"CDF":
+        engine = "scipy"  # NetCDF-3 classic, which h5netcdf does not read
+    elif head == _HDF5_MAGIC:
+        engine = NETCDF_ENGINE
+    else:
+        raise DataError(f"{p}: not a NetCDF file (no NetCDF/HDF5 signature)")
+    try:
+        ds = xr.load_dataset(p, engine=engine)
+    except Exception as exc:  # h5py/xarray raise OSError, ValueError, KeyError, ...
+        raise DataError(
+            f"{p}: not a readable NetCDF dataset: {type(exc).__name__}: {_one_line(exc)}"
+        ) from None
+    ds.encoding.setdefault("source", str(p))
+    return validate_measurement(ds, source=str(p))
+
+
+def dataset_source(ds: xr.Dataset, default: str = "<dataset>") -> str:
+    """The file a dataset was read from, for messages (``default`` if it was not read)."""
+    return str(ds.encoding.get("source", default))
+
+
+def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Dataset:
+    """Check that ``ds`` holds a usable measurement; return it unchanged.
+
+    Required: coordinate ``time`` (1-D, numeric, >= 2 samples, finite, strictly increasing,
+    uniform within TIME_UNIFORMITY_RTOL of the median step), variable ``acceleration`` with
+    dims (time, channel), a ``channel`` coordinate of unique names, only finite values.
+    ``source`` names the data in messages (default: the file it was read from).
+    """
+    if not isinstance(ds, xr.Dataset):
+        raise DataError(
+            f"{source or '<data>'}: expected an xarray Dataset, got {type(ds).__name__}"
+        )
+    src = source if source is not None else dataset_source(ds)
+
+    def fail(problem: str) -> DataError:
+        return DataError(f"{src}: {problem}")
+
+    if "acceleration" not in ds.data_vars:
+        present = ", ".join(map(str, ds.data_vars)) or "none"
+        raise fail(f"missing variable 'acceleration' (variables present: {present})")
+    if "time" not in ds.coords:
+        raise fail("missing coordinate 'time' (s)")
+    acc = ds["acceleration"]
+    if acc.dims != ("time", "channel"):
+        raise fail(f"variable 'acceleration' has dims {acc.dims}, expected ('time', 'channel')")
+    if "channel" not in ds.coords:
+        raise fail("missing coordinate 'channel' (the names of the acceleration channels)")
+    names = [str(c) for c in ds["channel"].values]
+    dupes = sorted({c for c in names if names.count(c) > 1})
+    if dupes:
+        raise fail(f"coordinate 'channel' repeats the name(s) {', '.join(map(repr, dupes))}")
+
+    time = ds["time"]
+    if time.ndim != 1:
+        raise fail(f"coordinate 'time' must be 1-D, has dims {time.dims}")
+    if not np.issubdtype(time.dtype, np.number) or np.issubdtype(time.dtype, np.complexfloating):
+        raise fail(f"coordinate 'time' must hold real numbers (s), has dtype {time.dtype}")
+    t = np.asarray(time.values, dtype=float)
+    if t.size < 2:
+        raise fail(f"coordinate 'time' has {t.size} sample(s), need at least 2")
+    bad = ~np.isfinite(t)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise fail(
+            f"coordinate 'time' holds {int(bad.sum())} non-finite value(s), first at index {k}"
+        )
+    step = np.diff(t)
+    if (step <= 0).any():
+        k = int(np.argmax(step <= 0))
+        raise fail(
+            f"coordinate 'time' is not strictly increasing: t[{k + 1}] = {t[k + 1]!r} s "
+            f"after t[{k}] = {t[k]!r} s"
+        )
+    dt = float(np.median(step))
+    dev = np.abs(step - dt)
+    k = int(np.argmax(dev))
+    if dev[k] > TIME_UNIFORMITY_RTOL * dt:
+        raise fail(
+            f"coordinate 'time' is not uniformly spaced: step {k} (t = {t[k]:.6g} s) is "
+            f"{step[k]:.6g} s, the median step is {dt:.6g} s"
+        )
+
+    if not np.issubdtype(acc.dtype, np.number) or np.issubdtype(acc.dtype, np.complexfloating):
+        raise fail(f"variable 'acceleration' must hold real numbers, has dtype {acc.dtype}")
+    a = np.asarray(acc.values, dtype=float)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        k, j = np.unravel_index(int(np.argmax(bad)), a.shape)
+        kind = "NaN" if np.isnan(a[k, j]) else f"{a[k, j]!r}"
+        raise fail(
+            f"variable 'acceleration' holds {int(bad.sum())} non-finite value(s), first "
+            f"{kind} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
+        )
+    return ds
+
+
+def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:
+    """The model a simulated dataset was made with (its ``model_toml`` attribute)."""
+    src = source if source is not None else dataset_source(ds)
+    text = ds.attrs.get("model_toml")
+    if text is None:
+        raise DataError(
+            f"{src}: no 'model_toml' attribute (not a dataset written by vbi-bayes simulate)"
+        )
+    if not isinstance(text, str):
+        raise DataError(f"{src}: attribute 'model_toml' must be text, got {type(text).__name__}")
+    try:
+        return parse_model(text, source=f"{src} [model_toml]")
+    except ConfigError as exc:
+        raise DataError(_one_line(exc)) from None
