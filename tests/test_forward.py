@@ -290,3 +290,22 @@ def test_simulation_is_deterministic(paper_pair):
     again = simulate(make_model(measurement=dict(noise_percent=0.01)), warn=False)
     np.testing.assert_array_equal(again.acceleration_clean, paper_pair[0].acceleration_clean)
     np.testing.assert_array_equal(again.road_profile, paper_pair[0].road_profile)
+
+
+def test_contact_forces_obey_newtons_law_on_the_vehicle(paper_pair):
+    """MODEL.md section 3: the dynamic tyre force from the unsprung-mass equation, and the
+    vertical force balance of the whole vehicle, sum_i (P_i - W_i) = m_s z_G'' + m_u1 z_u1''
+    + m_u2 z_u2'' - f (engine force f upward on the body, P downward on the road)."""
+    sim = paper_pair[0]
+    p, r = sim.model.vehicle, sim.response
+    z, zd, zdd = r.z, r.z_dot, r.z_ddot
+    dyn = sim.contact_force - sim.vehicle.static_loads
+    scale = np.max(np.abs(dyn))
+    for i, (m_u, c_s, k_s) in enumerate([(p.m_u1, p.c_s1, p.k_s1), (p.m_u2, p.c_s2, p.k_s2)]):
+        tyre = m_u * zdd[:, 2 + i] + c_s * (zd[:, 2 + i] - zd[:, i]) + k_s * (z[:, 2 + i] - z[:, i])
+        assert np.max(np.abs(dyn[:, i] - tyre)) < 1e-12 * scale
+    l = p.d1 + p.d2  # noqa: E741
+    z_g = (p.d2 * zdd[:, 0] + p.d1 * zdd[:, 1]) / l
+    total = p.m_s * z_g + p.m_u1 * zdd[:, 2] + p.m_u2 * zdd[:, 3] - sim.engine_force
+    assert np.max(np.abs(dyn.sum(axis=1) - total)) < 1e-12 * scale
+    assert np.max(np.abs(sim.engine_force)) == pytest.approx(1000.0, rel=1e-3)
