@@ -137,6 +137,7 @@ def coverage_study(
     n_replicates: int = 20,
     noise_percent: float = 0.01,
     prob: float = 0.9,
+    grid_points: int = 41,
 ) -> tuple[np.ndarray, list[GridSummary]]:
     """Coverage of the truth by the `prob` credible intervals over replicates.
 
@@ -149,7 +150,7 @@ def coverage_study(
         ds = simulate(m, warn=False).to_dataset()
         post = build_posterior(ds, m, dataclasses.replace(settings))
         # A global search first: the iid posterior peaks far from the truth.
-        summary = grid_intervals(post, post.fit(seed=r, maxiter=30), prob=prob)
+        summary = grid_intervals(post, post.fit(seed=r, maxiter=30), prob=prob, n=grid_points)
         hits += summary.covers(np.ones(len(post.names)))
         out.append(summary)
     return hits, out

@@ -144,7 +144,7 @@ class PosteriorProblem:
 
         res = scipy.optimize.differential_evolution(
             neg, list(zip(lo, hi, strict=True)), seed=seed, maxiter=maxiter, polish=False,
-            vectorized=True, tol=1e-10, popsize=16,
+            vectorized=True, updating="deferred", tol=1e-10, popsize=16,
         )  # fmt: skip
         local = scipy.optimize.minimize(
             lambda x: float(neg(x)[0]), res.x, method="Nelder-Mead",

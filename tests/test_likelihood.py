@@ -1,0 +1,148 @@
+"""The likelihoods against independent references: a dense Gaussian built from the inverse
+map's linear algebra, Monte Carlo through the real map, and grid posteriors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from vbi_bayes.config import load_model, model_to_dict, parse_model
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.identify.inverse import InverseProblem, Measurement
+from vbi_bayes.inference.calibration import coverage_study
+from vbi_bayes.inference.likelihood import WhitenedNoiseModel, make_likelihood
+from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+from vbi_bayes.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def short_problem():
+    """The paper scenario at dt = 10 ms: small enough for a dense covariance."""
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"].update(dt=0.01, duration=6.0)
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    return m, meas, InverseProblem(meas, m, ["EI", "rhoA"])
+
+
+def dense_noise_map(problem: InverseProblem) -> np.ndarray:
+    """L with residual noise = L (stacked channel noises): trapezoid matrices, no recursion."""
+    meas, veh = problem.measurement, problem.vehicle
+    nt, dt = meas.n_steps, meas.dt
+    T = np.zeros((nt, nt))
+    for k in range(1, nt):
+        T[k] = T[k - 1]
+        T[k, k - 1] += dt / 2
+        T[k, k] += dt / 2
+    L = np.zeros((problem.x.size, 4 * nt))
+    for i, sign in ((0, 1.0), (1, -1.0)):
+        j, k = veh.contact_dof[i], veh.contact_k[i]
+        U = np.hstack(
+            [veh.M[j, c] / k * np.eye(nt) + veh.C[j, c] / k * T + veh.K[j, c] / k * T @ T
+             for c in range(4)]
+        )  # fmt: skip
+        idx, w = problem.sample_index[i], problem.sample_weight[i]
+        L += sign * (w[:, :1] * U[idx] + w[:, 1:] * U[np.minimum(idx + 1, nt - 1)])
+    return L
+
+
+def test_kalman_equals_dense_gaussian(short_problem):
+    _, _, problem = short_problem
+    S = dense_noise_map(problem) @ dense_noise_map(problem).T
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(3, S.shape[0])) @ np.linalg.cholesky(S).T
+    model = WhitenedNoiseModel(problem, problem.vehicle)
+    mine = -0.5 * model.mahalanobis(e) - 0.5 * model.logdet - 0.5 * S.shape[0] * np.log(2 * np.pi)
+    ref = multivariate_normal(np.zeros(S.shape[0]), S).logpdf(e)
+    np.testing.assert_allclose(mine, ref, rtol=1e-10)
+
+
+def test_conditioning_on_fixed_part_is_exact(short_problem):
+    _, _, problem = short_problem
+    model = WhitenedNoiseModel(problem, problem.vehicle)
+    rng = np.random.default_rng(2)
+    e = rng.normal(size=(4, problem.x.size)) * 1e-6
+    pts = problem.bridge_points
+    fixed = e[0]
+    e[:, : pts[0]] = fixed[: pts[0]]
+    e[:, pts[-1] + 1 :] = fixed[pts[-1] + 1 :]
+    full = model.mahalanobis(e)
+    model.condition_on(fixed, int(pts[0]), int(pts[-1]) + 1)
+    np.testing.assert_allclose(model.mahalanobis(e), full, rtol=1e-9)
+
+
+def test_noise_through_the_real_map_is_white_after_filtering(short_problem):
+    """Monte Carlo: sensor noise through InverseProblem (bridge term included) whitens to unit
+    variance, so the neglected bridge share of the noise is invisible."""
+    m, meas, problem = short_problem
+    clean = problem.residual(np.ones((1, 2)))[0]
+    rng = np.random.default_rng(5)
+    scale = 1e-3
+    reps = []
+    for _ in range(120):
+        noisy = dataclasses.replace(
+            meas, acceleration=meas.acceleration + scale * rng.normal(size=meas.acceleration.shape)
+        )
+        p = InverseProblem(noisy, m, ["EI", "rhoA"])
+        reps.append((p.residual(np.ones((1, 2)))[0] - clean) / scale)
+    q = WhitenedNoiseModel(problem, problem.vehicle).mahalanobis(np.array(reps)) / clean.size
+    # Each q is chi^2_n / n: mean 1, sd sqrt(2/n); the mean of 120 has sd ~0.005.
+    assert abs(q.mean() - 1.0) < 0.02
+    assert abs(q.std() - np.sqrt(2 / clean.size)) < 0.3 * np.sqrt(2 / clean.size)
+
+
+def test_sigma_treatments_agree_where_they_must(short_problem):
+    _, _, problem = short_problem
+    theta = np.array([[1.0, 1.0], [1.01, 1.0]])
+    fixed = make_likelihood("iid", problem, sigma=2e-4)
+    J = problem.objective(theta)
+    n = problem.x.size
+    expected = -J / (2 * 2e-4**2) - n * np.log(2e-4) - 0.5 * n * np.log(2 * np.pi)
+    np.testing.assert_allclose(fixed(theta), expected, rtol=1e-12)
+    sampled = make_likelihood("iid", problem, sigma="sample")
+    np.testing.assert_allclose(sampled(np.c_[theta, [2e-4, 2e-4]]), fixed(theta), rtol=1e-12)
+    marginal = make_likelihood("iid", problem, sigma=None)
+    np.testing.assert_allclose(
+        marginal(theta) - marginal(theta)[0], -0.5 * n * np.log(J / J[0]), rtol=1e-9
+    )
+    with pytest.raises(ConfigError, match="sigma"):
+        make_likelihood("iid", problem, sigma=-1.0)
+    with pytest.raises(ConfigError, match="unknown likelihood"):
+        make_likelihood("gauss", problem)
+
+
+def test_noise_free_posterior_concentrates_at_truth():
+    m = load_model("paper2021")
+    ds = simulate(m, warn=False).to_dataset()
+    free = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")
+    post = build_posterior(ds, m, InferenceSettings(free=free, sigma=1e-9, init="prior"))
+    truth = np.ones((1, 7))
+    lp0 = post.log_posterior(truth)[0]
+    rng = np.random.default_rng(0)
+    off = truth * (1 + 0.002 * rng.standard_normal((32, 7)))
+    assert np.all(post.log_posterior(off) < lp0 - 1e3)
+
+
+@pytest.mark.parametrize(("kind", "minimum", "maximum"), [("whitened", 16, 20), ("iid", 0, 12)])
+def test_calibration_of_90_percent_intervals(kind, minimum, maximum):
+    """20 replicates (new road and noise each) at 0.01 % noise, exact 2-D grid posterior of
+    (EI, rhoA): the whitened intervals cover the truth in >= 16/20, iid's do not."""
+    settings = InferenceSettings(
+        free=("EI", "rhoA"), likelihood=kind,
+        priors={"EI": "uniform:0.5:1.5", "rhoA": "uniform:0.5:1.5"},
+    )  # fmt: skip
+    hits, summaries = coverage_study(load_model("paper2021"), settings, n_replicates=20)
+    print(f"{kind}: 90 % intervals covered the truth in {hits.tolist()} of 20 (EI, rhoA)")
+    assert np.all(hits >= minimum) and np.all(hits <= maximum)
+    if kind == "whitened":
+        corr = [
+            np.cov(np.stack([s.grids[0].ravel(), s.grids[1].ravel()]), aweights=s.density.ravel())
+            for s in summaries
+        ]
+        corr = [c[0, 1] / np.sqrt(c[0, 0] * c[1, 1]) for c in corr]
+        print(f"median posterior correlation of EI and rhoA: {np.median(corr):.3f}")
+        assert np.median(corr) > 0.9
