@@ -201,6 +201,190 @@ DEMO_NOISE_PERCENT = 0.01
 
 @command(
     "demo",
+    "the whole pipeline on the paper scenario: simulate, sample the posterior, report",
+    arg(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("demo-output"),
+        metavar="DIR",
+        help="output folder (default: demo-output)",
+    ),
+    arg("--steps", type=int, default=3000, help="most sampler steps (default 3000)"),
+    arg("--walkers", type=int, default=16, help="walkers (default 16)"),
+)
+def _demo(args: argparse.Namespace) -> int:
+    """Simulate the paper scenario (preset paper2021) with 0.01 % uniform noise, sample the
+    posterior of EI and rhoA with the whitened likelihood, and write DIR/data.nc,
+    DIR/simulation.png, DIR/posterior.nc and the report DIR/report/index.html."""
+    from .config import load_model
+    from .io import atomic_path, write_dataset
+    from .report.posterior_report import write_report
+    from .report.simulation_plots import plot_simulation
+
+    out: Path = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
+    ds = _simulate_dataset(model)
+    data, figure = out / "data.nc", out / "simulation.png"
+    # Both files appear together, or neither does.
+    with atomic_path(data) as tmp_data, atomic_path(figure) as tmp_figure:
+        write_dataset(ds, tmp_data)
+        ds.encoding["source"] = str(data)
+        plot_simulation(ds, tmp_figure)
+    _say(f"wrote {data} (dataset)")
+    _say(f"wrote {figure} (simulation figure)")
+    sample_args = build_parser().parse_args(
+        ["sample", str(data), "-o", str(out / "posterior.nc"), "--free", "EI,rhoA",
+         "--walkers", str(args.walkers), "--steps", str(args.steps),
+         "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
+    )  # fmt: skip
+    _run_sampling(sample_args, ds, model, out / "posterior.nc", str(data))
+    index = write_report(out / "posterior.nc", out / "report")
+    _say(f"wrote {index} (report)")
+    return 0
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+#: The model file and its overrides, shared by every command that takes a model.
+MODEL_ARGS: tuple[Arg, ...] = (
+    arg(
+        "model",
+        metavar="MODEL",
+        help="model file (.toml) or preset name (e.g. paper2021)",
+    ),
+    arg(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one key of the model file (repeatable), e.g. --set road.class=B",
+    ),
+)
+
+MEASUREMENT_ARGS: tuple[Arg, ...] = (
+    arg("--noise", type=float, metavar="PERCENT", help="measurement.noise_percent"),
+    arg("--seed", type=int, metavar="N", help="measurement.seed (seed of the sensor noise)"),
+)
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+def _warn(message: str) -> None:
+    print(f"warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+
+def _one_line(text: object) -> str:
+    lines = [s.strip() for s in str(text).strip().splitlines() if s.strip()]
+    return " ".join(lines) if lines else "unknown error"
+
+
+@contextlib.contextmanager
+def _printed_warnings() -> Iterator[None]:
+    """Print the Python warnings raised inside the block as ``warning: ...`` lines."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            seen = set()
+            for w in caught:
+                text = str(w.message)
+                if text not in seen:
+                    seen.add(text)
+                    _warn(text)
+
+
+def _load(args: argparse.Namespace):
+    """The model of MODEL_ARGS (and MEASUREMENT_ARGS, where the command has them)."""
+    from .config import load_model
+
+    overrides = list(args.overrides)
+    if getattr(args, "noise", None) is not None:
+        overrides.append(f"measurement.noise_percent={args.noise!r}")
+    if getattr(args, "seed", None) is not None:
+        overrides.append(f"measurement.seed={args.seed!r}")
+    return load_model(args.model, overrides)
+
+
+def _simulate_dataset(model):
+    """Simulate a model, print its summary and warnings; return the dataset."""
+    from .simulate import simulate
+
+    with _printed_warnings():
+        sim = simulate(model)
+    ds = sim.to_dataset()
+    sc = model.scenario
+    lost = sim.loss_of_contact
+    for i, axle in enumerate(sim.vehicle.axle_names):
+        if lost[:, i].any():
+            k = int(lost[:, i].argmax())
+            _warn(
+                f"the {axle} wheel loses contact (contact force < 0) in "
+                f"{int(lost[:, i].sum())} steps, first at t = {sim.time[k]:.4g} s"
+            )
+    iters = sim.response.iterations
+    m = model.measurement
+    _say(f"model: {model.source} ({sim.vehicle.kind}, {sc.coupling} coupling)")
+    _say(f"steps: {sim.time.size} of dt = {sc.dt:g} s ({sc.n_steps * sc.dt:g} s)")
+    _say(f"max coupling iterations: {int(iters.max())} (mean {float(iters.mean()):.3g})")
+    _say(f"loss-of-contact steps: {int(lost.any(axis=1).sum())}")
+    _say(f"bridge midspan min: {1e3 * float(sim.midspan_displacement.min()):.4g} mm")
+    _say(
+        f"noise: {m.noise_kind} {m.noise_percent:g} % "
+        f"(A = {ds.attrs['noise_amplitude']:.3g} m/s^2, seed {m.seed})"
+    )
+    return ds
+
+
+# --------------------------------------------------------------------------- commands
+
+
+@command(
+    "simulate",
+    "simulate a vehicle crossing a bridge and write the dataset (NetCDF)",
+    *MODEL_ARGS,
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
+    *MEASUREMENT_ARGS,
+)
+def _simulate(args: argparse.Namespace) -> int:
+    """Simulate the crossing of MODEL and write the measured accelerations, the true
+    responses and the model to DATA.nc (schema in the README)."""
+    from .io import write_dataset
+
+    ds = _simulate_dataset(_load(args))
+    write_dataset(ds, args.output)
+    _say(f"wrote {args.output}")
+    return 0
+
+
+@command(
+    "plot-sim",
+    "draw the vehicle, bridge and contact-force histories of a simulated dataset",
+    arg("data", type=Path, metavar="DATA.nc", help="dataset written by 'vbi-bayes simulate'"),
+    arg("-o", "--output", required=True, type=Path, metavar="FIG.png", help="figure to write"),
+)
+def _plot_sim(args: argparse.Namespace) -> int:
+    """Draw what the paper's figures 3 and 4 show (vehicle displacements with the input
+    profile, bridge midspan displacement) and the contact forces."""
+    from .io import read_dataset
+    from .report.simulation_plots import plot_simulation
+
+    plot_simulation(read_dataset(args.data), args.output)
+    _say(f"wrote {args.output}")
+    return 0
+
+
+DEMO_MODEL = "paper2021"
+DEMO_NOISE_PERCENT = 0.01
+
+
+@command(
+    "demo",
     "run the main job on the paper scenario and write its outputs to a folder",
     arg(
         "-o",
@@ -230,6 +414,329 @@ def _demo(args: argparse.Namespace) -> int:
         plot_simulation(ds, tmp_figure)
     _say(f"wrote {data} (dataset)")
     _say(f"wrote {figure} (simulation figure)")
+    return 0
+
+
+# --------------------------------------------------------------------------- identification
+
+DATA_ARGS: tuple[Arg, ...] = (
+    arg("data", type=Path, metavar="DATA.nc", help="dataset (vbi-bayes simulate or import-csv)"),
+    arg(
+        "--model",
+        metavar="MODEL",
+        help="model file or preset with the nominal parameters (default: the dataset's own)",
+    ),
+    arg(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one key of the model (repeatable)",
+    ),
+    arg("--highpass", type=float, metavar="CYCLES_PER_M", help="spatial high-pass on R1 - R2"),
+    arg("--window", metavar="X0:X1", help="spatial window of J in m (default: both axles)"),
+)
+
+
+def _data_and_model(args: argparse.Namespace):
+    from .config import apply_overrides, load_model, model_to_dict, parse_model
+    from .io import dataset_model, read_dataset
+
+    ds = read_dataset(args.data)
+    if args.model:
+        model = load_model(args.model, args.overrides)
+    else:
+        model = dataset_model(ds)
+        if args.overrides:
+            model = parse_model(apply_overrides(model_to_dict(model), args.overrides), model.source)
+    return ds, model
+
+
+def _window(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise VBIError(f"--window: expected X0:X1 in m, got {text!r}") from None
+    return lo, hi
+
+
+def _problem(args: argparse.Namespace, free: Sequence[str]):
+    from .identify.inverse import InverseProblem, Measurement
+    from .physics.vehicle import build_vehicle
+
+    ds, model = _data_and_model(args)
+    channels = build_vehicle(model.vehicle).dof_names
+    meas = Measurement.from_dataset(ds, channels, str(args.data))
+    problem = InverseProblem(meas, model, free, window=_window(args.window), highpass=args.highpass)
+    return ds, model, problem
+
+
+def _name_values(items: Sequence[str], what: str) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise VBIError(f"{what}: expected NAME=VALUE, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise VBIError(f"{what}: not a number: {text!r}") from None
+
+
+def _print_json(obj: Any) -> None:
+    import json
+
+    print(json.dumps(obj, indent=2, allow_nan=False, default=float))
+
+
+@command(
+    "objective",
+    "print the road-mismatch objective J for one parameter set",
+    *DATA_ARGS,
+    arg("--param", action="append", default=[], metavar="NAME=VALUE",
+        help="a free parameter and its multiplier of the nominal value (repeatable)"),
+    arg("--json", action="store_true", help="print JSON"),
+)  # fmt: skip
+def _objective(args: argparse.Namespace) -> int:
+    """J(theta) = sum_x (R_1(x) - R_2(x))^2 with the given multipliers (others nominal)."""
+    import numpy as np
+
+    params = _name_values(args.param, "--param") or {"EI": "1.0"}
+    _, _, problem = _problem(args, list(params))
+    theta = np.array([[_float(v, f"--param {k}") for k, v in params.items()]])
+    J = float(problem.objective(theta)[0])
+    if args.json:
+        values = {k: float(v) for k, v in zip(params, theta[0], strict=True)}
+        finite = J if np.isfinite(J) else None
+        _print_json({"parameters": values, "J": finite, "n_grid": int(problem.x.size)})
+    else:
+        _say(f"J = {J:.10g} (over {problem.x.size} grid points)")
+    return 0
+
+
+def _range(text: str, what: str):
+    import numpy as np
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise VBIError(f"{what}: expected START:STOP:N, got {text!r}")
+    start, stop = _float(parts[0], what), _float(parts[1], what)
+    try:
+        n = int(parts[2])
+    except ValueError:
+        raise VBIError(f"{what}: N must be an integer, got {parts[2]!r}") from None
+    if n < 2:
+        raise VBIError(f"{what}: N must be >= 2, got {n}")
+    return np.linspace(start, stop, n)
+
+
+@command(
+    "scan",
+    "brute-force 1-D or 2-D scan of J, written to NetCDF and plotted",
+    *DATA_ARGS,
+    arg("--param", required=True, metavar="NAME", help="parameter to scan"),
+    arg("--range", required=True, metavar="START:STOP:N", help="multipliers to scan"),
+    arg("--param2", metavar="NAME2", help="second parameter (2-D scan)"),
+    arg("--range2", metavar="START:STOP:N", help="multipliers of the second parameter"),
+    arg("-o", "--output", required=True, type=Path, metavar="SCAN.nc", help="scan to write"),
+    arg("--plot", type=Path, metavar="SCAN.png", help="also draw the scan"),
+    arg("--log", action="store_true", help="logarithmic J axis (1-D plots)"),
+)
+def _scan(args: argparse.Namespace) -> int:
+    """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
+    from .identify.scan import scan_1d, scan_2d, scan_minima, write_scan
+    from .report.scan_plots import plot_scan
+
+    if (args.param2 is None) != (args.range2 is None):
+        raise VBIError("--param2 and --range2 go together")
+    free = [args.param] + ([args.param2] if args.param2 else [])
+    ds, _, problem = _problem(args, free)
+    if args.param2:
+        scan = scan_2d(problem, args.param, _range(args.range, "--range"), args.param2,
+                       _range(args.range2, "--range2"), data=ds)  # fmt: skip
+    else:
+        scan = scan_1d(problem, args.param, _range(args.range, "--range"), data=ds)
+    write_scan(scan, args.output)
+    _say(f"wrote {args.output}")
+    if args.plot:
+        plot_scan(scan, args.plot, log=args.log)
+        _say(f"wrote {args.plot}")
+    minima, best = scan_minima(scan)
+    if best:
+        _say("minimum: " + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()))
+    _say(f"local minima: {len(minima)}")
+    for m in minima:
+        _say("  " + ", ".join(f"{k} = {v:.6g}" for k, v in m.items()))
+    return 0
+
+
+@command(
+    "fit",
+    "point estimates of free parameters by minimising J",
+    *DATA_ARGS,
+    arg("--free", required=True, metavar="NAMES", help="comma-separated free parameters"),
+    arg("--method", default="local", metavar="METHOD",
+        help="secant-paper, secant, local, global or pso (default: local)"),
+    arg("--bounds", action="append", default=[], metavar="NAME=LO:HI",
+        help="bounds of a parameter (repeatable; default 0.5:1.5)"),
+    arg("--fit-seed", type=int, default=0, metavar="N", help="seed of global and pso"),
+    arg("--json", action="store_true", help="print JSON"),
+)  # fmt: skip
+def _fit(args: argparse.Namespace) -> int:
+    """Estimate the free parameters; report the estimate, J and the evaluations used."""
+    from .identify.fit import fit
+
+    free = [f.strip() for f in args.free.split(",") if f.strip()]
+    _, _, problem = _problem(args, free)
+    bounds = {}
+    for name, text in _name_values(args.bounds, "--bounds").items():
+        lo, _, hi = text.partition(":")
+        bounds[name] = (_float(lo, f"--bounds {name}"), _float(hi, f"--bounds {name}"))
+    res = fit(problem, free, method=args.method, bounds=bounds or None, seed=args.fit_seed)
+    if args.json:
+        out = res.to_dict()
+        out.pop("history", None)
+        _print_json(out)
+    else:
+        est = ", ".join(f"{k} = {v:.8g}" for k, v in res.as_mapping().items())
+        _say(f"{res.method}: {est}")
+        _say(f"J = {res.objective:.6g}, evaluations: {res.evaluations}, "
+             f"converged: {res.converged}")  # fmt: skip
+    return 0
+
+
+@command(
+    "import-csv",
+    "turn a CSV table of measured accelerations into a dataset",
+    arg("csv", type=Path, metavar="DATA.csv",
+        help="header row, then columns time, z_s1, z_s2, z_u1, z_u2 (and optional speed, x0)"),
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
+    arg("--model", default="paper2021", metavar="MODEL",
+        help="model whose vehicle names the channels (default: paper2021)"),
+    arg("--speed", type=float, metavar="M_PER_S", help="vehicle speed (else the speed column)"),
+    arg("--x0", type=float, metavar="M", help="front axle position at t = 0 (else column x0)"),
+)  # fmt: skip
+def _import_csv(args: argparse.Namespace) -> int:
+    """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
+    from .config import load_model, model_to_toml
+    from .io import read_csv_measurement, write_dataset
+    from .physics.vehicle import build_vehicle
+
+    model = load_model(args.model)
+    ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed, args.x0)
+    ds.attrs["model_toml"] = model_to_toml(model)
+    write_dataset(ds, args.output)
+    _say(f"wrote {args.output} ({ds.sizes['time']} samples)")
+    return 0
+
+
+# --------------------------------------------------------------------------- posteriors
+
+SAMPLE_ARGS: tuple[Arg, ...] = (
+    arg("--free", metavar="NAMES", help="comma-separated free parameters (default: [inference])"),
+    arg("--likelihood", choices=("whitened", "iid", "highpass"), help="default: whitened"),
+    arg("--sigma", metavar="S", help="noise scale: a number, 'marginal' or 'sample'"),
+    arg("--prior", action="append", default=[], metavar="NAME=SPEC",
+        help="prior, e.g. EI=uniform:0.5:1.5 or rhoA=normal:1:0.1 (repeatable)"),
+    arg("--walkers", type=int, help="walkers per ensemble (default 32)"),
+    arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
+    arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
+    arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
+    arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 1)"),
+    arg("--sample-seed", type=int, help="sampler seed (default 0)"),
+    arg("--init", choices=("fit", "prior"), help="walkers around the MAP, or from the prior"),
+    arg("--checkpoint", type=Path, metavar="FILE.h5", help="HDF5 checkpoint (emcee backend)"),
+    arg("--resume", action="store_true", help="continue from --checkpoint"),
+    arg("--no-progress", action="store_true", help="no progress bar"),
+)  # fmt: skip
+
+
+def _inference_settings(args: argparse.Namespace, model):
+    from .inference.posterior import InferenceSettings
+
+    st = InferenceSettings.from_model(model)
+    if args.free:
+        st.free = tuple(f.strip() for f in args.free.split(",") if f.strip())
+    if args.likelihood:
+        st.likelihood = args.likelihood
+    if args.highpass is not None:
+        st.highpass = args.highpass
+    if args.sigma is not None:
+        st.sigma = (
+            args.sigma if args.sigma in ("marginal", "sample") else _float(args.sigma, "--sigma")
+        )
+    if args.init:
+        st.init = args.init
+    st.priors.update(_name_values(args.prior, "--prior"))
+    st.validate(model.source)
+    return st
+
+
+def _run_sampling(args: argparse.Namespace, ds, model, output: Path, source: str):
+    from .inference.posterior import build_posterior, sample_posterior, sampler_settings
+    from .inference.result import save_posterior
+
+    st = _inference_settings(args, model)
+    post = build_posterior(ds, model, st, source=source)
+    sampler = sampler_settings(
+        st, nwalkers=args.walkers, max_steps=args.steps, min_steps=args.min_steps,
+        moves=args.moves, n_ensembles=args.ensembles, seed=args.sample_seed,
+        checkpoint=args.checkpoint, resume=args.resume or None,
+        progress=False if args.no_progress else None,
+    )  # fmt: skip
+    _say(f"sampling {', '.join(post.names)} with the {post.likelihood.describe()} likelihood")
+    tree = sample_posterior(post, sampler, model=model, data_file=source,
+                            observed=ds[["acceleration"]])  # fmt: skip
+    save_posterior(tree, output)
+    a = tree.attrs
+    _say(f"wrote {output}: converged {a['converged']}, steps {a['steps']}, tau {a['tau']}, "
+         f"evaluations {a['evaluations']}, {float(a['wall_s']):.1f} s")  # fmt: skip
+    return tree
+
+
+@command(
+    "sample",
+    "sample the posterior of the free parameters with emcee (ArviZ NetCDF output)",
+    *DATA_ARGS,
+    *SAMPLE_ARGS,
+    arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
+        help="posterior file to write"),
+)  # fmt: skip
+def _sample(args: argparse.Namespace) -> int:
+    """Ensemble MCMC of prior x likelihood of the road mismatch; stops once the chain is
+    longer than 50 autocorrelation times; checkpoints with --checkpoint."""
+    ds, model = _data_and_model(args)
+    if args.window:
+        raise VBIError("sample: --window is not supported (the likelihood uses the full grid)")
+    _run_sampling(args, ds, model, args.output, str(args.data))
+    return 0
+
+
+@command(
+    "report",
+    "corner, trace, rank and marginal plots, summary table and index.html of a posterior",
+    arg("posterior", type=Path, metavar="POSTERIOR.nc", help="file written by 'sample'"),
+    arg("-o", "--output", required=True, type=Path, metavar="DIR", help="report folder"),
+)
+def _report(args: argparse.Namespace) -> int:
+    """Write the posterior report and print its diagnostic warnings."""
+    from .report.posterior_report import write_report
+
+    index = write_report(args.posterior, args.output)
+    warnings_file = Path(args.output) / "warnings.txt"
+    if warnings_file.exists():
+        for line in warnings_file.read_text().splitlines():
+            if line.strip():
+                _warn(line)
+    _say(f"wrote {index}")
     return 0
 
 

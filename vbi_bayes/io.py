@@ -20,7 +20,7 @@ import errno
 import os
 import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 
@@ -253,3 +253,61 @@ def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:
         return parse_model(text, source=f"{src} [model_toml]")
     except ConfigError as exc:
         raise DataError(_one_line(exc)) from None
+
+
+def read_csv_measurement(
+    path: str | PathLike[str],
+    channels: Sequence[str],
+    speed: float | None = None,
+    x0: float | None = None,
+) -> xr.Dataset:
+    """A measured data set from a CSV table: a header row, then one row per sample.
+
+    Columns: ``time`` (s), one column per acceleration channel (m/s^2, names as the model's
+    vehicle DOFs, e.g. z_s1, z_s2, z_u1, z_u2), and optionally ``speed`` (m/s) and ``x0``
+    (m, front axle position at t = 0), constant columns; the options override them. The
+    result passes `validate_measurement` and has the dataset schema's ``acceleration``.
+    """
+    src = str(path)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            header = fh.readline().strip()
+        table = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, ndmin=2)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(f"{src}: cannot read CSV ({_one_line(exc)})") from None
+    cols = [c.strip() for c in header.split(",")]
+    needed = ["time", *channels]
+    missing = [c for c in needed if c not in cols]
+    if missing:
+        raise DataError(
+            f"{src}: missing column(s) {', '.join(missing)} (header: {', '.join(cols)})"
+        )
+    if table.size == 0 or table.shape[1] != len(cols):
+        raise DataError(f"{src}: expected {len(cols)} comma-separated values per row")
+
+    def constant(name: str, given: float | None) -> float:
+        if given is not None:
+            value = float(given)
+        elif name in cols:
+            values = table[:, cols.index(name)]
+            if not np.all(values == values[0]):
+                raise DataError(f"{src}: column '{name}' must be constant (constant speed)")
+            value = float(values[0])
+        else:
+            raise DataError(f"{src}: no '{name}' column: give --{name}")
+        if not np.isfinite(value) or (name == "speed" and value <= 0):
+            raise DataError(f"{src}: {name} must be finite{' and > 0' if name == 'speed' else ''}")
+        return value
+
+    ds = xr.Dataset(
+        {"acceleration": (("time", "channel"), table[:, [cols.index(c) for c in channels]])},
+        coords={"time": table[:, cols.index("time")], "channel": list(channels)},
+    )
+    ds["acceleration"].attrs["units"] = "m/s^2"
+    ds.attrs.update(
+        {"speed": constant("speed", speed), "x0": constant("x0", x0), "source_csv": src,
+         "simulated": 0}
+    )  # fmt: skip
+    validate_measurement(ds, src)
+    ds.attrs["dt"] = float(np.median(np.diff(ds["time"].values)))
+    return ds
