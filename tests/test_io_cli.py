@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -181,15 +182,76 @@ def test_plot_sim_writes_a_png(simulated, tmp_path):
     assert listing(tmp_path) == {"fig.png"}
 
 
-def test_demo_writes_dataset_and_figure(tmp_path):
+def test_demo_runs_the_whole_pipeline(tmp_path):
     folder = tmp_path / "demo"
-    code, out, err = run(["demo", "-o", folder])
+    code, out, err = run(["demo", "-o", folder, "--steps", "600", "--walkers", "8"])
     assert code == 0, err
-    assert listing(folder) == {"data.nc", "simulation.png"}
+    assert {"data.nc", "simulation.png", "posterior.nc", "report"} <= listing(folder)
     assert f"wrote {folder / 'data.nc'}" in out and f"wrote {folder / 'simulation.png'}" in out
+    assert (folder / "report" / "index.html").stat().st_size > 1000
     ds = read_dataset(folder / "data.nc")
     assert ds.attrs["noise_percent"] == 0.01 and ds.attrs["noise_kind"] == "uniform"
     assert not np.array_equal(ds["acceleration"], ds["acceleration_clean"])
+
+
+def test_identification_commands(tmp_path):
+    data = tmp_path / "d.nc"
+    assert run(["simulate", "paper2021", "-o", data])[0] == 0
+    code, out, err = run(["objective", data, "--param", "EI_1=1.1", "--json"])
+    assert code == 0, err
+    J10 = json.loads(out)["J"]
+    code, out, _ = run(["objective", data, "--param", "EI_1=1.0", "--json"])
+    assert json.loads(out)["J"] < 1e-12 * J10
+    code, out, err = run(["scan", data, "--param", "EI", "--range", "0.8:1.2:21", "-o",
+                          tmp_path / "s.nc", "--plot", tmp_path / "s.png"])  # fmt: skip
+    assert code == 0, err
+    assert "minimum: EI = 1" in out and (tmp_path / "s.png").stat().st_size > 1000
+    code, out, err = run(["fit", data, "--free", "rhoA", "--method", "global", "--json"])
+    assert code == 0, err
+    assert abs(json.loads(out)["estimate"]["rhoA"] - 1.0) < 1e-4
+    expect_error(["objective", data, "--param", "EX=1"], tmp_path, "EX", "valid names")
+    expect_error(["scan", data, "--param", "EI", "--range", "1:2", "-o", tmp_path / "x.nc"],
+                 tmp_path, "--range")  # fmt: skip
+
+
+def test_import_csv(tmp_path):
+    t = np.arange(200) * 0.001
+    rows = ["time,z_s1,z_s2,z_u1,z_u2"] + [f"{v},0.1,0.2,0.3,0.4" for v in t]
+    good = tmp_path / "good.csv"
+    good.write_text("\n".join(rows) + "\n")
+    code, out, err = run(["import-csv", good, "-o", tmp_path / "m.nc", "--speed", "10",
+                          "--x0", "-20"])  # fmt: skip
+    assert code == 0, err
+    ds = read_dataset(tmp_path / "m.nc")
+    assert ds.attrs["speed"] == 10.0 and list(ds["channel"].values) == ["z_s1", "z_s2", "z_u1",
+                                                                           "z_u2"]  # fmt: skip
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(rows[:6] + ["0.005,nan,0.2,0.3,0.4"] + rows[7:]) + "\n")
+    expect_error(["import-csv", bad, "-o", tmp_path / "b.nc", "--speed", "10", "--x0", "0"],
+                 tmp_path, "bad.csv", "NaN")  # fmt: skip
+    missing = tmp_path / "missing.csv"
+    missing.write_text("time,z_s1,z_s2,z_u1\n0,1,2,3\n0.001,1,2,3\n")
+    expect_error(["import-csv", missing, "-o", tmp_path / "c.nc", "--speed", "10", "--x0", "0"],
+                 tmp_path, "z_u2")  # fmt: skip
+    expect_error(["import-csv", good, "-o", tmp_path / "e.nc", "--x0", "0"], tmp_path, "speed")
+
+
+def test_sample_report_and_resume(tmp_path):
+    data = tmp_path / "d.nc"
+    assert run(["simulate", "paper2021", "-o", data, "--noise", "0.01"])[0] == 0
+    argv = ["sample", data, "--free", "rhoA", "--walkers", "8", "--steps", "400",
+            "--min-steps", "400", "--no-progress", "--checkpoint", tmp_path / "c.h5",
+            "-o", tmp_path / "p.nc"]  # fmt: skip
+    code, out, err = run(argv)
+    assert code == 0, err
+    code, out, err = run(["report", tmp_path / "p.nc", "-o", tmp_path / "rep"])
+    assert code == 0, err
+    assert (tmp_path / "rep" / "corner.png").exists() and (tmp_path / "rep" / "index.html").exists()
+    # A second run on the same checkpoint without --resume is refused; with it, it completes.
+    expect_error(argv[:-2] + ["-o", tmp_path / "q.nc"], tmp_path, "resume")
+    assert run(argv[:-2] + ["--resume", "-o", tmp_path / "q.nc"])[0] == 0
+    expect_error(["sample", data, "--free", "rhoA", "--prior", "rhoA=unifrom:0:1", "-o",
+                  tmp_path / "z.nc"], tmp_path, "unifrom")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- errors

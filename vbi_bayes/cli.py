@@ -383,40 +383,6 @@ DEMO_MODEL = "paper2021"
 DEMO_NOISE_PERCENT = 0.01
 
 
-@command(
-    "demo",
-    "run the main job on the paper scenario and write its outputs to a folder",
-    arg(
-        "-o",
-        "--output",
-        type=Path,
-        default=Path("demo-output"),
-        metavar="DIR",
-        help="output folder (default: demo-output)",
-    ),
-)
-def _demo(args: argparse.Namespace) -> int:
-    """Simulate the paper scenario (preset paper2021) with the paper's 0.01 % uniform noise
-    and write DIR/data.nc and DIR/simulation.png."""
-    from .config import load_model
-    from .io import atomic_path, write_dataset
-    from .report.simulation_plots import plot_simulation
-
-    out: Path = args.output
-    out.mkdir(parents=True, exist_ok=True)
-    model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
-    ds = _simulate_dataset(model)
-    data, figure = out / "data.nc", out / "simulation.png"
-    # Both files appear together, or neither does.
-    with atomic_path(data) as tmp_data, atomic_path(figure) as tmp_figure:
-        write_dataset(ds, tmp_data)
-        ds.encoding["source"] = str(data)
-        plot_simulation(ds, tmp_figure)
-    _say(f"wrote {data} (dataset)")
-    _say(f"wrote {figure} (simulation figure)")
-    return 0
-
-
 # --------------------------------------------------------------------------- identification
 
 DATA_ARGS: tuple[Arg, ...] = (

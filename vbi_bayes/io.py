@@ -213,8 +213,8 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
     if (step <= 0).any():
         k = int(np.argmax(step <= 0))
         raise fail(
-            f"coordinate 'time' is not strictly increasing: t[{k + 1}] = {t[k + 1]!r} s "
-            f"after t[{k}] = {t[k]!r} s"
+            f"coordinate 'time' is not strictly increasing: t[{k + 1}] = {float(t[k + 1])!r} s "
+            f"after t[{k}] = {float(t[k])!r} s"
         )
     dt = float(np.median(step))
     dev = np.abs(step - dt)

@@ -205,7 +205,8 @@ def sample_posterior(
     observed: xr.Dataset | None = None,
 ) -> xr.DataTree:
     """Run the ensemble sampler on a posterior problem; return the posterior DataTree."""
-    if post.settings.init == "fit" and sampler.init == "prior" and not sampler.resume:
+    # Deterministic for a seed, so a resumed run finds the same centre as the first.
+    if post.settings.init == "fit" and sampler.init == "prior":
         center = post.fit(seed=sampler.seed)
         sampler = dataclasses.replace(sampler, init="ball", init_center=tuple(center))
     attrs = {

@@ -166,6 +166,10 @@ def _corner_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
     size = max(4.0, 2.2 * len(names))
     fig = Figure(figsize=(size, size))
     truths = [info.truths.get(n) for n in names] if info.truths else None
+    # corner 2.3 cannot overplot truths on the single Axes of a 1-D posterior: draw it here.
+    line_1d = truths[0] if truths and len(names) == 1 else None
+    if len(names) == 1:
+        truths = None
     quantiles = [0.05, 0.5, 0.95]
     corner.corner(
         flat,
@@ -181,6 +185,8 @@ def _corner_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
         label_kwargs={"fontsize": 10},
         bins=40,
     )
+    if line_1d is not None:
+        fig.axes[0].axvline(line_1d, color="tab:blue")
     return fig
 
 
