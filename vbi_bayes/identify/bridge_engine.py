@@ -44,6 +44,7 @@ from vbi_bayes.physics.bridge import (
     assemble_matrices,
     evaluate_shapes,
     free_dofs,
+    hermite_shape_functions,
     rayleigh_coefficients,
 )
 
@@ -84,7 +85,10 @@ class MovingLoadCase:
     (n_axles, n_steps, 4) float64 Hermite shape values of that element's DOFs [w_e, theta_e,
     w_e+1, theta_e+1] (zero off the bridge); free_index: (n_axles, n_steps, 4) int64 positions of
     those DOFs in the free-DOF vector (-1 for a constrained DOF, whose entry is dropped). Step 0 is
-    the first step of the window; the bridge is at rest there.
+    the first step of the window; the bridge is at rest there. The constructor checks that each
+    shape row is the Hermite functions of one local coordinate a = N_3 + (N_2 + N_4) / h in
+    [0, 1] (the fast engine evaluates mode shapes from a) and converts the arrays to contiguous
+    int64 / float64.
     """
 
     length: float
@@ -116,6 +120,12 @@ class MovingLoadCase:
         expected = _element_free_index(self.n_elements)[element[on]]
         if not np.array_equal(free_index[on], expected):
             raise DataError("free_index does not match the element's DOFs")
+        h = self.length / self.n_elements
+        a = shape[on, 2] + (shape[on, 1] + shape[on, 3]) / h
+        hermite, _ = hermite_shape_functions(a, h)
+        dev = np.abs(hermite - shape[on]) / np.array([1.0, h, 1.0, h])
+        if a.size and (np.max(dev) > 1e-12 or np.min(a) < -1e-12 or np.max(a) > 1.0 + 1e-12):
+            raise DataError("shape values are not the Hermite functions of a point in the element")
         object.__setattr__(self, "element", element)
         object.__setattr__(self, "shape", shape)
         object.__setattr__(self, "free_index", free_index)
@@ -545,6 +555,7 @@ def _group_filters(
     Phi: np.ndarray,
     zeta: np.ndarray,
     dof: np.ndarray,
+    he: float,
     dt: float,
     blocks: np.ndarray,
     c1: np.ndarray,
@@ -553,14 +564,17 @@ def _group_filters(
 ) -> None:
     """Modal filters of a group from its modes (see `newmark_biquad_coefficients`).
 
-    zeta (LANES,); dof (n_elements, 4) free DOF of each element's local DOFs (-1 constrained).
-    Writes c1, c2 (>= n_modes, LANES) = a1, a2 and blocks (n_elements + 1, 4, n_modes, LANES) =
-    the mode shapes at each element's DOFs times sqrt(b_n); the extra element n_elements is all
-    zero and stands for an axle off the bridge.
+    zeta (LANES,); dof (n_elements, 4) free DOF of each element's local DOFs (-1 constrained);
+    he the element length. Writes c1, c2 (>= n_modes, LANES) = a1, a2 and blocks
+    (n_elements + 1, 4, n_modes, LANES): on element e, mode i times sqrt(b_i) is the cubic
+    sum_m blocks[e, m, i] a^m of the local coordinate a (the Hermite interpolation of the mode's
+    values at the element's four DOFs, expanded in powers of a). The extra element n_elements is
+    all zero and stands for an axle off the bridge.
     """
     n = lam.shape[0]
     n_e = dof.shape[0]
     h = 0.25 * dt * dt
+    dv = np.empty(4)
     for v in range(LANES):
         # Rayleigh damping fitted to the two lowest modes (`rayleigh_coefficients`).
         w1 = np.inf
@@ -584,9 +598,16 @@ def _group_filters(
                 ok[v] = 0.0
             scale = np.sqrt(h / A)
             for e in range(n_e):
+                # Mode i at the element's DOFs [w_e, theta_e, w_e+1, theta_e+1], times sqrt(b);
+                # then its cubic in the local coordinate a: the Hermite functions expanded.
                 for j in range(4):
                     d = dof[e, j]
-                    blocks[e, j, i, v] = Phi[d, i, v] * scale if d >= 0 else 0.0
+                    dv[j] = Phi[d, i, v] * scale if d >= 0 else 0.0
+                wa, ta, wb, tb = dv[0], he * dv[1], dv[2], he * dv[3]
+                blocks[e, 0, i, v] = wa
+                blocks[e, 1, i, v] = ta
+                blocks[e, 2, i, v] = 3.0 * (wb - wa) - 2.0 * ta - tb
+                blocks[e, 3, i, v] = 2.0 * (wa - wb) + ta + tb
             for j in range(4):
                 blocks[n_e, j, i, v] = 0.0
         if ok[v] == 0.0:
@@ -597,6 +618,69 @@ def _group_filters(
                 for e in range(n_e + 1):
                     for j in range(4):
                         blocks[e, j, i, v] = 0.0
+
+
+@njit(**_JIT)
+def _group_model(
+    EI: np.ndarray,
+    rhoA: np.ndarray,
+    zeta: np.ndarray,
+    lanes: np.ndarray,
+    fill: int,
+    Kb: np.ndarray,
+    Mb: np.ndarray,
+    dof: np.ndarray,
+    he: float,
+    dt: float,
+    src: np.ndarray,
+    blocks: np.ndarray,
+    c1: np.ndarray,
+    c2: np.ndarray,
+    ok: np.ndarray,
+) -> None:
+    """Modal filters of one group: lanes (LANES,) are set indices, -1 for padding (which
+    computes set `fill`). Writes src (the set each lane computes), blocks, c1, c2, ok."""
+    n_e, n = Kb.shape[0], Kb.shape[1]
+    zg = np.empty(LANES)
+    EIg = np.empty((n_e, LANES))
+    rhoAg = np.empty((n_e, LANES))
+    lam = np.empty((n, LANES))
+    Phi = np.empty((n, n, LANES))
+    for v in range(LANES):
+        src[v] = lanes[v] if lanes[v] >= 0 else fill
+        zg[v] = zeta[src[v]]
+        for e in range(n_e):
+            EIg[e, v] = EI[src[v], e]
+            rhoAg[e, v] = rhoA[src[v], e]
+    _group_modes(EIg, rhoAg, Kb, Mb, lam, Phi, ok)
+    _group_filters(lam, Phi, zg, dof, he, dt, blocks, c1, c2, ok)
+
+
+@njit(**_JIT)
+def _modal_model(
+    EI: np.ndarray,
+    rhoA: np.ndarray,
+    zeta: np.ndarray,
+    lane_set: np.ndarray,
+    Kb: np.ndarray,
+    Mb: np.ndarray,
+    dof: np.ndarray,
+    he: float,
+    dt: float,
+    blocks: np.ndarray,
+    c1: np.ndarray,
+    c2: np.ndarray,
+    ok: np.ndarray,
+) -> None:
+    """`_group_model` of every group into arrays with a leading group axis (for inspection and
+    timing; `_engine` builds each group's model just before its time loop)."""
+    src = np.empty(LANES, dtype=np.int64)
+    for grp in range(lane_set.shape[0] // LANES):
+        lanes = lane_set[grp * LANES : (grp + 1) * LANES]
+        _group_model(
+            EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, blocks[grp], c1[grp],
+            c2[grp], ok[grp * LANES : (grp + 1) * LANES],
+        )  # fmt: skip
 
 
 @njit(**_JIT)
@@ -612,6 +696,7 @@ def _engine(
     Kb: np.ndarray,
     Mb: np.ndarray,
     dof: np.ndarray,
+    he: float,
     dt: float,
     e0: np.ndarray,
     g_index: np.ndarray,
@@ -626,18 +711,22 @@ def _engine(
 
     lane_set (n_groups * LANES,): the set of each lane, -1 for padding (which computes set
     lane_set[0]). One or two axles. Outputs are written only for sets whose model is finite.
-    The mode shapes in the blocks carry a factor sqrt(b_n), so each mode's filter runs on the
-    scaled force g~ = sqrt(b) g with unit numerator gain and its state is q / sqrt(b): the
-    product phi~ q~ that gives the deflection is unchanged and b leaves the loop. Transposed
-    direct form II per mode: q = alpha g + s1; s1 = beta g - a1 q + s2; s2 = g - a2 q, with
-    (alpha, beta) = (1, 2), except (0, 1) at step 0, which from the zero state gives exactly the
-    Newmark start q_0 = 0, s1 = s2 = g_0 (see `newmark_biquad_coefficients`).
+
+    Per step and mode, for all lanes at once: phi~_n at each axle (a cubic in its local
+    coordinate, see `_group_filters`), the modal force g~ = -sum_i P_i phi~_n(x_i), one filter
+    step and y~_i += phi~_n(x_i) q~_n. The mode shapes carry a factor sqrt(b_n), so each filter
+    runs on g~ = sqrt(b) g with unit numerator gain and its state is q / sqrt(b): the product
+    phi~ q~ is the deflection and b leaves the loop. Transposed direct form II: q = alpha g + s1;
+    s1 = s2 + beta g - a1 q; s2 = g - a2 q, with (alpha, beta) = (1, 2), except (0, 1) at step
+    0, which from the zero state gives exactly the Newmark start q_0 = 0, s1 = s2 = g_0 (see
+    `newmark_biquad_coefficients`).
     """
     n_groups = lane_set.shape[0] // LANES
     n_axles, n_steps = element.shape
     n_modes = Kb.shape[1]
     n_e = Kb.shape[0]
     off = n_e  # the all-zero element: an axle off the bridge
+    inv_h = 1.0 / he
     two = n_axles == 2
     shared_loads = loads.shape[0] == 1
     shared_e0 = e0.shape[0] == 1
@@ -655,23 +744,11 @@ def _engine(
     res = carray(_stack_f64(LANES), (LANES,))
     ok = np.empty(LANES)
     src = np.empty(LANES, dtype=np.int64)
-    zg = np.empty(LANES)
-    EIg = np.empty((n_e, LANES))
-    rhoAg = np.empty((n_e, LANES))
-    lam = np.empty((n_modes, LANES))
-    Phi = np.empty((n_modes, n_modes, LANES))
     B = np.empty((n_e + 1, 4, n_modes, LANES))
     prof = np.zeros((n_axles, n_steps, LANES))
     for grp in range(n_groups):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]
-        for v in range(LANES):
-            src[v] = lanes[v] if lanes[v] >= 0 else lane_set[0]
-            zg[v] = zeta[src[v]]
-            for e in range(n_e):
-                EIg[e, v] = EI[src[v], e]
-                rhoAg[e, v] = rhoA[src[v], e]
-        _group_modes(EIg, rhoAg, Kb, Mb, lam, Phi, ok)
-        _group_filters(lam, Phi, zg, dof, dt, B, c1, c2, ok)
+        _group_model(EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok)
         for n in range(n_modes):
             for v in range(LANES):
                 s1[n, v] = 0.0
@@ -679,27 +756,22 @@ def _engine(
         for k in range(n_steps):
             ea = element[0, k]
             ea = off if ea < 0 else ea
-            N00 = shape[0, k, 0]
-            N01 = shape[0, k, 1]
-            N02 = shape[0, k, 2]
-            N03 = shape[0, k, 3]
+            # Local coordinate of each axle in its element, exactly a = N_3 + (N_2 + N_4) / h.
+            xa = shape[0, k, 2] + (shape[0, k, 1] + shape[0, k, 3]) * inv_h
             eb = off
-            N10 = N11 = N12 = N13 = 0.0
+            xb = 0.0
             if two:
                 eb = element[1, k]
                 eb = off if eb < 0 else eb
-                N10 = shape[1, k, 0]
-                N11 = shape[1, k, 1]
-                N12 = shape[1, k, 2]
-                N13 = shape[1, k, 3]
+                xb = shape[1, k, 2] + (shape[1, k, 1] + shape[1, k, 3]) * inv_h
             if shared_loads:
                 for v in range(LANES):
-                    p0[v] = loads[0, 0, k]
-                    p1[v] = loads[0, 1, k] if two else 0.0
+                    p0[v] = -loads[0, 0, k]
+                    p1[v] = -loads[0, 1, k] if two else 0.0
             else:
                 for v in range(LANES):
-                    p0[v] = loads[src[v], 0, k]
-                    p1[v] = loads[src[v], 1, k] if two else 0.0
+                    p0[v] = -loads[src[v], 0, k]
+                    p1[v] = -loads[src[v], 1, k] if two else 0.0
             alpha = 0.0 if k == 0 else 1.0
             beta = 1.0 if k == 0 else 2.0
             for v in range(LANES):
@@ -707,22 +779,14 @@ def _engine(
                 y1[v] = 0.0
             for n in range(n_modes):
                 for v in range(LANES):
-                    # phi~_n at each axle from the 4 DOFs of its element.
-                    f0 = (
-                        N00 * B[ea, 0, n, v]
-                        + N01 * B[ea, 1, n, v]
-                        + N02 * B[ea, 2, n, v]
-                        + N03 * B[ea, 3, n, v]
-                    )
-                    f1 = (
-                        N10 * B[eb, 0, n, v]
-                        + N11 * B[eb, 1, n, v]
-                        + N12 * B[eb, 2, n, v]
-                        + N13 * B[eb, 3, n, v]
-                    )
-                    g = -(p0[v] * f0 + p1[v] * f1)
+                    # phi~_n at each axle: a cubic in a on the axle's element (Horner).
+                    f0 = ((B[ea, 3, n, v] * xa + B[ea, 2, n, v]) * xa + B[ea, 1, n, v]) * xa
+                    f0 += B[ea, 0, n, v]
+                    f1 = ((B[eb, 3, n, v] * xb + B[eb, 2, n, v]) * xb + B[eb, 1, n, v]) * xb
+                    f1 += B[eb, 0, n, v]
+                    g = p0[v] * f0 + p1[v] * f1  # p = -P: the load acts downward
                     q = alpha * g + s1[n, v]
-                    s1[n, v] = beta * g - c1[n, v] * q + s2[n, v]
+                    s1[n, v] = s2[n, v] + beta * g - c1[n, v] * q
                     s2[n, v] = g - c2[n, v] * q
                     y0[v] += f0 * q
                     y1[v] += f1 * q
@@ -768,6 +832,48 @@ def _engine(
                 out_J[lanes[v]] = offset + acc[v]
 
 
+def _pack_lanes(valid: np.ndarray) -> np.ndarray:
+    """Lanes of the valid sets, padded with -1 to whole groups of LANES."""
+    sets = np.flatnonzero(valid)
+    lane_set = np.full(-(-sets.size // LANES) * LANES, -1, dtype=np.int64)
+    lane_set[: sets.size] = sets
+    return lane_set
+
+
+def _modal_groups(
+    case: MovingLoadCase,
+    EI: np.ndarray,
+    rhoA: np.ndarray,
+    zeta: np.ndarray,
+    valid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The fast engine's modal model of the valid sets, by groups (for tests and benchmarks).
+
+    EI, rhoA (n_sets, n_elements), zeta (n_sets,) as `_prepare` returns them. Returns blocks
+    (n_groups, n_elements + 1, 4, n_modes, LANES) (the cubics of the mode shapes times sqrt(b_n)
+    on each element, see `_group_filters`), a1, a2 (n_groups, n_modes, LANES) and lane_set (the
+    set of each lane, -1 for padding or for a set whose model is not finite); `valid` is cleared
+    in place for the latter.
+    """
+    lane_set = _pack_lanes(valid)
+    n_groups, n, n_e = lane_set.size // LANES, case.n_free, case.n_elements
+    blocks = np.zeros((n_groups, n_e + 1, 4, n, LANES))
+    a1 = np.zeros((n_groups, n, LANES))
+    a2 = np.zeros((n_groups, n, LANES))
+    ok = np.zeros(lane_set.size)
+    if lane_set.size:
+        Kb, Mb = _unit_element_matrices(n_e, case.length)
+        _modal_model(
+            np.ascontiguousarray(EI), np.ascontiguousarray(rhoA), np.ascontiguousarray(zeta),
+            lane_set, Kb, Mb, _element_free_index(n_e), case.length / n_e, case.dt, blocks, a1, a2,
+            ok,
+        )  # fmt: skip
+    bad = (ok == 0.0) & (lane_set >= 0)
+    valid[lane_set[bad]] = False
+    lane_set[ok == 0.0] = -1
+    return blocks, a1, a2, lane_set
+
+
 def _run(
     mode: int,
     case: MovingLoadCase,
@@ -797,11 +903,8 @@ def _run(
     profiles = np.full((n_sets if mode == _PROFILES else 0, case.n_axles, case.n_steps), np.nan)
     residual = np.full((n_sets if mode == _RESIDUAL else 0, g_index.shape[1]), np.nan)
     J = np.full(n_sets, np.inf)
-    sets = np.flatnonzero(valid_parameter_sets(EI, rhoA, zeta))
-    if sets.size:
-        n_groups = -(-sets.size // LANES)
-        lane_set = np.full(n_groups * LANES, -1, dtype=np.int64)
-        lane_set[: sets.size] = sets
+    lane_set = _pack_lanes(valid_parameter_sets(EI, rhoA, zeta))
+    if lane_set.size:
         Kb, Mb = _unit_element_matrices(case.n_elements, case.length)
         _engine(
             mode,
@@ -815,6 +918,7 @@ def _run(
             Kb,
             Mb,
             _element_free_index(case.n_elements),
+            case.length / case.n_elements,
             case.dt,
             e0,
             g_index,
