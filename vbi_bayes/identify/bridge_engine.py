@@ -19,9 +19,14 @@ Two implementations:
   is diagonal in the undamped modes, so the bridge decouples exactly into n_free modal
   oscillators. Average-acceleration Newmark on one oscillator is the trapezoidal rule, i.e. the
   bilinear (Tustin) transform, so each mode's Newmark recurrence *is* a second-order IIR filter
-  (biquad) of the modal force; see `newmark_biquad_coefficients` for the exact start-up. One
-  compiled loop over time runs all modes of a group of `LANES` parameter sets side by side, the
-  sets being the contiguous innermost axis so that LLVM vectorises across them.
+  (biquad) of the modal force; see `newmark_biquad_coefficients` for the exact start-up. All of
+  it is compiled (numba) and runs on groups of `LANES` parameter sets side by side, the sets
+  being the contiguous innermost axis of every array so that LLVM vectorises across them: per
+  group the modal analysis (Cholesky of M, cyclic Jacobi on L^-1 K L^-T), the filter
+  coefficients, then one loop over time with the mode shapes at the axles evaluated from the 4
+  DOFs of their element, and finally the profiles, the residual or J. Results equal the
+  reference to round-off, which grows with the conditioning of K: about 1e-13 relative for the
+  6-element paper bridge, 1e-9 at 32 elements.
 
 Parameter sets that are not physical (EI or rhoA <= 0 or non-finite, zeta outside [0, 1)) give
 NaN profiles and residuals and J = +inf, without affecting the other sets of the batch.
@@ -295,11 +300,18 @@ def bridge_profiles_reference(
     valid = valid_parameter_sets(EI, rhoA, zeta)
     for s in np.flatnonzero(valid):
         K, M = assemble_matrices(EI[s], rhoA[s], case.length)
-        # Independent of `modal_analysis`: scipy's generalised symmetric eigensolver.
-        w = np.sqrt(scipy.linalg.eigh(K, M, eigvals_only=True, subset_by_index=(0, 1)))
-        a, b = rayleigh_coefficients(w[0], w[1], zeta[s])
-        C = a * M + b * K
-        A = M + 0.5 * dt * C + 0.25 * dt * dt * K
+        with np.errstate(all="ignore"):
+            try:
+                # Independent of the engine's modes: scipy's generalised symmetric eigensolver.
+                lam = scipy.linalg.eigh(K, M, eigvals_only=True, subset_by_index=(0, 1))
+            except (ValueError, np.linalg.LinAlgError):
+                continue  # matrices that overflow: the set stays NaN
+            w = np.sqrt(np.clip(lam, 0.0, None))
+            a, b = rayleigh_coefficients(w[0], w[1], zeta[s])
+            C = a * M + b * K
+            A = M + 0.5 * dt * C + 0.25 * dt * dt * K
+        if not np.all(np.isfinite(A)):
+            continue
         lu = scipy.linalg.lu_factor(A)
         P = loads[min(s, loads.shape[0] - 1)]
         F = -np.einsum("ik,ikf->kf", P, rows)
