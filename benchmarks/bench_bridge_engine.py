@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import os
 
-# One core: set before NumPy / numba are imported.
+# One core (the engine is single-threaded; so are BLAS and numba here): set before NumPy / numba
+# are imported.
 for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
@@ -82,8 +83,6 @@ def main() -> None:
     parser.add_argument("--ref-sets", type=int, default=4, help="sets timed on the reference")
     parser.add_argument("--ref-repeat", type=int, default=3, help="timed reference batches")
     args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
     case, loads, EI, rhoA, zeta, grid = paper_problem()
 

@@ -66,9 +66,10 @@ __all__ = [
     "valid_parameter_sets",
 ]
 
-# Parameter sets processed side by side in the compiled loop (a group). A compile-time constant,
+# Parameter sets processed side by side in the compiled loops (a group). A compile-time constant,
 # so that the innermost loops over a group's sets have a fixed trip count and LLVM turns them into
-# whole SIMD vectors; 16 measured best on this machine (8 is about 20 % slower).
+# whole SIMD vectors; 16 measured best on this machine (8 and 32: about 10 % and 20 % slower). A
+# batch is padded to whole groups, so batches of fewer than 16 sets cost as much as 16.
 LANES = 16
 # Bound on the number of modes (2 n_elements), for the stack buffers of the filter state.
 MAX_MODES = 64
@@ -757,7 +758,7 @@ def _engine(
     ok = np.empty(LANES)
     src = np.empty(LANES, dtype=np.int64)
     B = np.empty((n_e + 1, 4, n_modes, LANES))
-    prof = np.zeros((n_axles, n_steps, LANES))
+    prof = np.empty((n_axles, n_steps, LANES))  # every entry is written each group
     for grp in range(n_groups):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]
         _group_model(EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok)
