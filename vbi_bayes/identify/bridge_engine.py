@@ -372,7 +372,7 @@ def _unit_element_matrices(n_elements: int, length: float) -> tuple[np.ndarray, 
 
 
 @intrinsic
-def _stack_f64(typingctx, n):  # noqa: ANN001, ANN202 (numba intrinsic signature)
+def _stack_f64(typingctx, n):  # numba intrinsic: typing context and literal size
     """Pointer to n float64 on the stack of the calling compiled function (n a literal int).
 
     Why: LLVM knows that a non-escaping stack buffer aliases no argument array, so loops over
@@ -383,7 +383,7 @@ def _stack_f64(typingctx, n):  # noqa: ANN001, ANN202 (numba intrinsic signature
         return None
     size = n.literal_value
 
-    def codegen(context, builder, sig, args):  # noqa: ANN001, ANN202
+    def codegen(context, builder, sig, args):
         return cgutils.alloca_once(builder, context.get_value_type(types.float64), size=size)
 
     return types.CPointer(types.float64)(n), codegen
