@@ -21,10 +21,8 @@ NetCDF-4 (h5netcdf), atomically.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from itertools import product
@@ -38,6 +36,7 @@ import xarray as xr
 from .. import __version__
 from ..config import Model, model_to_toml, parse_model
 from ..errors import ConfigError, DataError
+from ..io import NETCDF_ENGINE, atomic_path
 from .parameters import ParameterSpace
 
 __all__ = [
@@ -57,7 +56,6 @@ __all__ = [
 BATCH_SIZE = 256
 #: Scans with more batches than this show a progress bar (unless told otherwise).
 PROGRESS_MIN_BATCHES = 4
-NETCDF_ENGINE = "h5netcdf"
 
 
 # --------------------------------------------------------------------------- local minima
@@ -392,33 +390,13 @@ def scan_parameters(ds: xr.Dataset) -> list[str]:
 # --------------------------------------------------------------------------- files
 
 
-def _default_permissions(path: Path) -> None:
-    """mkstemp makes files 0600; give the result the usual 0666 & ~umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
 def write_scan(ds: xr.Dataset, path: str | PathLike[str]) -> Path:
-    """Write a scan to NetCDF-4 (h5netcdf) atomically: a temporary file in the same folder,
-    renamed over `path` once complete. Returns the path."""
-    target = Path(path)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=".tmp", dir=target.parent if str(target.parent) else "."
-    )
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    """Write a scan to NetCDF-4 (h5netcdf) atomically (`io.atomic_path`). Returns the path."""
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine=NETCDF_ENGINE)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        _default_permissions(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return target
+    return Path(path)
 
 
 def read_scan(path: str | PathLike[str]) -> xr.Dataset:

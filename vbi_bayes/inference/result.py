@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 import xarray as xr
 
 from vbi_bayes.errors import DataError
+from vbi_bayes.io import atomic_path
 
 ENGINE = "h5netcdf"
 
@@ -24,15 +24,8 @@ def save_posterior(tree: xr.DataTree, path: str | os.PathLike) -> Path:
     """Write `tree` to `path` atomically: a failed write leaves any old file untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Same folder as the target, so that os.replace is a rename within one file system.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         tree.to_netcdf(tmp, engine=ENGINE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

@@ -8,10 +8,7 @@ and the minimum (red circle); local minima as small markers. Figures are written
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from os import PathLike
 from pathlib import Path
 
@@ -19,6 +16,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import DataError
+from ..io import atomic_path
 
 __all__ = ["plot_scan", "scan_title"]
 
@@ -28,29 +26,10 @@ _TRUTH = "red"
 _MAX_LISTED = 12
 
 
-def _default_permissions(path: Path) -> None:
-    """mkstemp makes files 0600; give the result the usual 0666 & ~umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
-
 def _save_atomic(fig, path: str | PathLike[str], dpi: int) -> Path:
     target = Path(path)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=f".tmp{target.suffix or '.png'}",
-        dir=target.parent if str(target.parent) else ".",
-    )  # fmt: skip
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(target) as tmp:
         fig.savefig(tmp, dpi=dpi, format=(target.suffix[1:] or "png"))
-        _default_permissions(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
     return target
 
 
