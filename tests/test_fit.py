@@ -9,21 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.fit import METHODS, fit
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.simulate import simulate
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("paper2021")
-
-
-@pytest.fixture(scope="module")
-def sim(model):
-    return simulate(model)
 
 
 def _problem(ds, model, names, **kw):

@@ -12,7 +12,6 @@ import json
 import numpy as np
 import pytest
 
-from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.identify.scan import (
@@ -25,20 +24,9 @@ from vbi_bayes.identify.scan import (
     write_scan,
 )
 from vbi_bayes.report.scan_plots import plot_scan
-from vbi_bayes.simulate import simulate
 
 #: Local minima of J(rhoA) over 0.5..3 (grid step 0.01) on the noise-free paper data.
 RHOA_MINIMA = [0.56, 0.62, 0.76, 1.0, 1.16, 1.34, 1.65, 2.01, 2.35]
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("paper2021")
-
-
-@pytest.fixture(scope="module")
-def sim(model):
-    return simulate(model)
 
 
 @pytest.fixture(scope="module")

@@ -12,22 +12,11 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.simulate import simulate
 
 SEVEN = [f"EI_{i}" for i in range(1, 7)] + ["rhoA"]
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("paper2021")
-
-
-@pytest.fixture(scope="module")
-def sim(model):
-    return simulate(model)
 
 
 @pytest.fixture(scope="module")
