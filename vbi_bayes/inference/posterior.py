@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ import xarray as xr
 from ..config import Model, model_to_toml
 from ..errors import ConfigError
 from ..identify.inverse import InverseProblem, Measurement
+from ..physics.vehicle import build_vehicle
 from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
 from .priors import PriorSet, Uniform
 from .sampling import SamplerSettings, run_sampler
@@ -173,8 +173,6 @@ def build_posterior(
     """Inverse problem, likelihood and priors for a dataset under a model file."""
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
-    from ..physics.vehicle import build_vehicle
-
     channels = build_vehicle(model.vehicle).dof_names
     measurement = Measurement.from_dataset(ds, channels, source)
     highpass = settings.highpass if settings.likelihood == "highpass" else None
@@ -224,34 +222,3 @@ def _sha256(path: str) -> str:
     if not path or not Path(path).is_file():
         return ""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def grid_posterior(
-    post: PosteriorProblem, grids: Sequence[np.ndarray], batch: int = 4096
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Exact posterior on a grid (1-D or 2-D): normalised density and the grids.
-
-    Used as the reference for the sampler and for the calibration study.
-    """
-    mesh = np.meshgrid(*grids, indexing="ij")
-    pts = np.stack([m.ravel() for m in mesh], axis=-1)
-    logp = np.concatenate(
-        [post.log_posterior(pts[i : i + batch]) for i in range(0, len(pts), batch)]
-    ).reshape(mesh[0].shape)
-    p = np.exp(logp - np.max(logp))
-    cell = np.prod([np.mean(np.diff(g)) for g in grids])  # uniform grids
-    p /= np.sum(p) * cell
-    return p, list(grids)
-
-
-def marginal_quantiles(
-    density: np.ndarray, grids: Sequence[np.ndarray], axis: int, q: Sequence[float]
-) -> np.ndarray:
-    """Quantiles of one marginal of a grid density (linear interpolation of the CDF)."""
-    other = tuple(i for i in range(density.ndim) if i != axis)
-    g = grids[axis]
-    marg = density.sum(axis=other) if other else density
-    # Trapezoid CDF on the grid.
-    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (marg[1:] + marg[:-1]) * np.diff(g))])
-    cdf /= cdf[-1]
-    return np.interp(q, cdf, g)
