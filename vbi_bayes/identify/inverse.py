@@ -306,12 +306,18 @@ class InverseProblem:
                 phys.damping_ratio, self._grid(e[:, pts]),
             )  # fmt: skip
         else:
-            yt = bridge_profiles_reference(
-                self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
-                phys.damping_ratio,
-            )  # fmt: skip
-            e[:, pts] -= self._grid_contribution(yt)
-        e[~phys.valid] = np.nan
+            e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
+        return self._finish_residual(e, phys.valid)
+
+    def _profiles(self, phys, P: np.ndarray) -> np.ndarray:
+        """Bridge profiles y~_i over the on-bridge window with the chosen engine."""
+        engine = bridge_profiles if self.engine == "fast" else bridge_profiles_reference
+        return engine(self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
+                      phys.damping_ratio)  # fmt: skip
+
+    def _finish_residual(self, e: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """NaN rows for non-physical sets, then the optional high-pass filter."""
+        e[~valid] = np.nan
         if self.highpass is not None:
             e = scipy.signal.sosfiltfilt(self._sos, e, axis=-1)
         return e
@@ -348,18 +354,11 @@ class InverseProblem:
     def roads(self, theta: np.ndarray) -> RoadEstimate:
         """Back-calculated roads, residual, J and engine force for a batch of sets."""
         phys, u, P, f = self._split(theta)
-        loads = self._bridge_window_loads(P)
-        if self.engine == "fast":
-            yt = bridge_profiles(self.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio)
-        else:
-            yt = bridge_profiles_reference(
-                self.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio
-            )
         n_sets = phys.EI.shape[0]
         y_full = np.zeros((n_sets, self.vehicle.n_axles, self.measurement.n_steps))
-        y_full[:, :, self.k_start : self.k_stop] = yt
+        y_full[:, :, self.k_start : self.k_stop] = self._profiles(phys, P)
         road = self.resample(u - y_full)
-        residual = self.residual(theta)
+        residual = self._finish_residual(road[:, 0] - road[:, 1], phys.valid)
         J = np.where(np.isfinite(residual).all(-1), np.sum(residual**2, axis=-1), np.inf)
         return RoadEstimate(self.x, road, residual, J, np.broadcast_to(f, (n_sets, f.shape[-1])),
                             self.time)  # fmt: skip
