@@ -6,7 +6,8 @@ After a warm-up (numba compilation or cache load), times `InverseProblem(..., en
 calls: the fast engine `--repeat` batches (best and median), the plain per-step Newmark
 reference `--ref-repeat` batches. Then the parts of one fast call:
 
-- modal analysis: `assemble_matrices` + `modal_analysis` for the 64 sets (NumPy, batched);
+- modal analysis: `assemble_matrices` + `modal_analysis` for the 64 sets (NumPy, batched), for
+  comparison only: the engine does its modal analysis in compiled code inside `_modal_groups`;
 - modal packing: the engine's `_modal_groups` (modal analysis + biquad coefficients + packing);
 - engine call: `mismatch_objective` as InverseProblem calls it (input checks + modal packing +
   the compiled kernel); kernel = engine call - modal packing;
@@ -175,7 +176,7 @@ def main() -> None:
         ("inverse_problem_call", "InverseProblem.__call__ (all)"),
         ("engine_call", "  mismatch_objective (engine call)"),
         ("modal_packing", "    modal analysis + packing (_modal_groups)"),
-        ("modal_analysis", "      of which assemble + modal_analysis"),
+        ("modal_analysis", "      (NumPy assemble + modal_analysis, not used)"),
         ("kernel", "    compiled kernel (engine call - packing)"),
         ("python_layer", "  Python layer in inverse.py (all - engine call)"),
     ]:
