@@ -69,15 +69,13 @@ def python_layer_items(p: InverseProblem, theta: np.ndarray, repeat: int) -> dic
         items[name] = best_and_median(fn, repeat)[1]
 
     phys = p.space.physical(theta)
-    e0, _off = p._nominal_mismatch
+    e0, _off, loads = p._nominal_bridge_inputs
     med("space.physical (multipliers -> EI, rhoA, validity)", lambda: p.space.physical(theta))
     med("e0[:, bridge_points] (fancy-index copy)", lambda: e0[:, p.bridge_points])
     e0b = e0[:, p.bridge_points]
     med("ResidualGrid(...) construction", lambda: p._grid(e0b[0]))
     grid = p._grid(e0b[0])
-    P = p._nominal_vehicle_terms[1]
-    med("loads slice + contiguous copy", lambda: np.ascontiguousarray(p._bridge_window_loads(P)))
-    loads = p._bridge_window_loads(P)
+    med("nominal vehicle inputs (cached lookup)", lambda: p._nominal_bridge_inputs)
     med("grid.check (index bounds)", lambda: grid.check(p.load_case, theta.shape[0]))
     med("engine _prepare (broadcast, checks)", lambda: bridge_engine._prepare(
         p.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio))  # fmt: skip
@@ -120,8 +118,8 @@ def main() -> None:
     phys = fast.space.physical(theta)
     EI, rhoA, zeta = phys.EI, phys.rhoA, phys.damping_ratio
     case = fast.load_case
-    loads = fast._bridge_window_loads(fast._nominal_vehicle_terms[1])
-    e0 = fast._nominal_mismatch[0][:, fast.bridge_points]
+    e0, _off, loads = fast._nominal_bridge_inputs
+    e0 = e0[:, fast.bridge_points]
     grid = fast._grid(e0[0])
     reps = max(args.repeat // 2, 5)
 

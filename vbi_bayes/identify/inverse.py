@@ -237,49 +237,79 @@ class InverseProblem:
             for s in range(n_sets)
         ]
 
+    @staticmethod
+    def _contact_coefficients(vehicles: Sequence[VehicleModel], rows: np.ndarray):
+        """Rows [M | C | K] of the given DOFs per vehicle, (n_v, len(rows), 3 n_dof)."""
+        return np.stack([np.hstack([v.M[rows], v.C[rows], v.K[rows]]) for v in vehicles])
+
+    @cached_property
+    def _motion(self) -> np.ndarray:
+        """[z''; z'; z] stacked by channel, (3 n_dof, n_steps): M, C, K rows act on it."""
+        return np.ascontiguousarray(np.hstack([self.z_ddot, self.z_dot, self.z]).T)
+
     def vehicle_terms(
         self, vehicles: Sequence[VehicleModel]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Input profiles u (n_v, n_axles, n_steps), contact forces P (same) and engine force
-        (n_v, n_steps) for each vehicle."""
-        z, zd, zdd = self.z, self.z_dot, self.z_ddot
-        us, Ps, fs = [], [], []
-        for veh in vehicles:
-            rows = np.asarray(veh.contact_dof)
-            lhs = zdd @ veh.M.T + zd @ veh.C.T + z @ veh.K.T  # (n_steps, n_dof)
-            u = (lhs[:, rows] / veh.contact_k).T
-            P = veh.static_loads[:, None] + lhs[:, rows].T - veh.contact_k[:, None] * z[:, rows].T
-            us.append(u)
-            Ps.append(P)
-            fs.append(lhs[:, 0] / veh.engine_vector[0])
-        return np.stack(us), np.stack(Ps), np.stack(fs)
+        (n_v, n_steps) for each vehicle, over the whole record."""
+        rows = np.asarray(vehicles[0].contact_dof)
+        # Row 0 is the body's vertical equation, whose right-hand side is the engine force.
+        coef = self._contact_coefficients(vehicles, np.r_[rows, 0])
+        lhs = (coef.reshape(-1, coef.shape[-1]) @ self._motion).reshape(coef.shape[:2] + (-1,))
+        k = np.stack([v.contact_k for v in vehicles])[:, :, None]
+        W = np.stack([v.static_loads for v in vehicles])[:, :, None]
+        u = lhs[:, :-1] / k
+        P = W + lhs[:, :-1] - k * self.z[:, rows].T[None]
+        f = lhs[:, -1] / np.array([v.engine_vector[0] for v in vehicles])[:, None]
+        return u, P, f
 
     @cached_property
-    def _nominal_vehicle_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self.vehicle_terms([self.vehicle])
+    def _motion_on_grid(self) -> np.ndarray:
+        """The motion resampled at each axle's grid samples, (n_axles, 3 n_dof, n_grid)."""
+        motion = self._motion
+        shape = (motion.shape[0], self.vehicle.n_axles, motion.shape[1])
+        return np.ascontiguousarray(
+            self.resample(np.broadcast_to(motion[:, None], shape)).swapaxes(0, 1)
+        )
+
+    @cached_property
+    def _motion_window(self) -> np.ndarray:
+        """The motion over the on-bridge window, (3 n_dof, n_window), contiguous."""
+        return np.ascontiguousarray(self._motion[:, self.k_start : self.k_stop])
+
+    def bridge_inputs(
+        self, vehicles: Sequence[VehicleModel]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the bridge-dependent part of J needs from each vehicle, computed only where
+        it is used: e0 = u_1 - u_2 on the grid (n_v, n_grid); the part of J at the grid points
+        that no axle on the bridge touches (n_v,); the contact forces over the on-bridge
+        window (n_v, n_axles, n_window)."""
+        rows = np.asarray(vehicles[0].contact_dof)
+        coef = self._contact_coefficients(vehicles, rows)  # (n_v, n_axles, 3 n_dof)
+        k = np.stack([v.contact_k for v in vehicles])
+        W = np.stack([v.static_loads for v in vehicles])
+        mg = self._motion_on_grid
+        u_grid = [coef[:, i] @ mg[i] / k[:, i, None] for i in range(rows.size)]
+        e0 = u_grid[0] - u_grid[1]
+        off = np.sum(e0**2, axis=-1) - np.sum(e0[:, self.bridge_points] ** 2, axis=-1)
+        mw = self._motion_window
+        lhs = (coef.reshape(-1, coef.shape[-1]) @ mw).reshape(coef.shape[:2] + (-1,))
+        # The tyre term k z_c, where z_c is row 2 n_dof + c of the stacked motion.
+        P = W[:, :, None] + lhs - k[:, :, None] * mw[2 * self.vehicle.n_dof + rows][None]
+        return e0, off, np.ascontiguousarray(P)
+
+    @cached_property
+    def _nominal_bridge_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.bridge_inputs([self.vehicle])
 
     # ---------------------------------------------------------------- objective
 
     def _split(self, theta: np.ndarray):
+        """Physical values of theta and the vehicle part of the map (see bridge_inputs)."""
         phys = self.space.physical(theta)
-        n_sets = phys.EI.shape[0]
         if phys.vehicle:
-            u, P, f = self.vehicle_terms(self._vehicles(phys.vehicle, n_sets))
-        else:
-            u, P, f = self._nominal_vehicle_terms
-        return phys, u, P, f
-
-    def _mismatch_free_of_bridge(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """e0 = u_1 - u_2 on the grid (n_v, n_grid), and the part of J from the grid points
-        that no axle on the bridge touches (n_v,)."""
-        u_grid = self.resample(u)
-        e0 = u_grid[:, 0] - u_grid[:, 1]
-        off = np.sum(e0**2, axis=-1) - np.sum(e0[:, self.bridge_points] ** 2, axis=-1)
-        return e0, off
-
-    @cached_property
-    def _nominal_mismatch(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._mismatch_free_of_bridge(self._nominal_vehicle_terms[0])
+            return phys, *self.bridge_inputs(self._vehicles(phys.vehicle, phys.EI.shape[0]))
+        return phys, *self._nominal_bridge_inputs
 
     def _grid(self, e0_bridge: np.ndarray) -> ResidualGrid:
         return ResidualGrid(
@@ -287,33 +317,28 @@ class InverseProblem:
             sign=np.array([1.0, -1.0]),
         )  # fmt: skip
 
-    def _bridge_window_loads(self, P: np.ndarray) -> np.ndarray:
-        return P[:, :, self.k_start : self.k_stop]
-
     def residual(self, theta: np.ndarray) -> np.ndarray:
         """R_1 - R_2 on the grid (filtered when a high-pass is set), (n_sets, n_grid).
 
         Non-physical parameter sets give rows of NaN.
         """
-        phys, u, P, _ = self._split(theta)
+        phys, e0, _, P = self._split(theta)
         n_sets = phys.EI.shape[0]
-        e0 = self._nominal_mismatch[0] if not phys.vehicle else self._mismatch_free_of_bridge(u)[0]
         e = np.broadcast_to(e0, (n_sets, e0.shape[-1])).copy()
         pts = self.bridge_points
         if self.engine == "fast":
             e[:, pts] = mismatch_residual(
-                self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
-                phys.damping_ratio, self._grid(e[:, pts]),
+                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
+                self._grid(e[:, pts]),
             )  # fmt: skip
         else:
             e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
         return self._finish_residual(e, phys.valid)
 
-    def _profiles(self, phys, P: np.ndarray) -> np.ndarray:
+    def _profiles(self, phys, P_window: np.ndarray) -> np.ndarray:
         """Bridge profiles y~_i over the on-bridge window with the chosen engine."""
         engine = bridge_profiles if self.engine == "fast" else bridge_profiles_reference
-        return engine(self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
-                      phys.damping_ratio)  # fmt: skip
+        return engine(self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio)
 
     def _finish_residual(self, e: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """NaN rows for non-physical sets, then the optional high-pass filter."""
@@ -337,12 +362,11 @@ class InverseProblem:
             J = np.sum(e * e, axis=-1)
             return np.where(np.isfinite(J), J, np.inf)
         # Fused path: J = (part off the bridge, fixed per vehicle) + (bridge-dependent part).
-        phys, u, P, _ = self._split(theta)
-        e0, off = self._mismatch_free_of_bridge(u) if phys.vehicle else self._nominal_mismatch
+        phys, e0, off, P = self._split(theta)
         e0_bridge = e0[:, self.bridge_points]
         J = off + mismatch_objective(
-            self.load_case, self._bridge_window_loads(P), phys.EI, phys.rhoA,
-            phys.damping_ratio, self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
+            self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
         )  # fmt: skip
         return np.where(phys.valid & np.isfinite(J), J, np.inf)
 
@@ -353,10 +377,14 @@ class InverseProblem:
 
     def roads(self, theta: np.ndarray) -> RoadEstimate:
         """Back-calculated roads, residual, J and engine force for a batch of sets."""
-        phys, u, P, f = self._split(theta)
+        phys = self.space.physical(theta)
         n_sets = phys.EI.shape[0]
+        vehicles = self._vehicles(phys.vehicle, n_sets)
+        u, P, f = self.vehicle_terms(vehicles)
         y_full = np.zeros((n_sets, self.vehicle.n_axles, self.measurement.n_steps))
-        y_full[:, :, self.k_start : self.k_stop] = self._profiles(phys, P)
+        y_full[:, :, self.k_start : self.k_stop] = self._profiles(
+            phys, P[:, :, self.k_start : self.k_stop]
+        )
         road = self.resample(u - y_full)
         residual = self._finish_residual(road[:, 0] - road[:, 1], phys.valid)
         J = np.where(np.isfinite(residual).all(-1), np.sum(residual**2, axis=-1), np.inf)
