@@ -209,6 +209,10 @@ def test_identification_commands(tmp_path):
     code, out, err = run(["fit", data, "--free", "rhoA", "--method", "global", "--json"])
     assert code == 0, err
     assert abs(json.loads(out)["estimate"]["rhoA"] - 1.0) < 1e-4
+    code, out, err = run(["fit", data, "--free", "EI", "--x0", "EI=0.8", "--json"])
+    assert code == 0, err
+    result = json.loads(out)
+    assert abs(result["estimate"]["EI"] - 1.0) < 1e-4 and result["evaluations"] > 5
     expect_error(["objective", data, "--param", "EX=1"], tmp_path, "EX", "valid names")
     expect_error(["scan", data, "--param", "EI", "--range", "1:2", "-o", tmp_path / "x.nc"],
                  tmp_path, "--range")  # fmt: skip

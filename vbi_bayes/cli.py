@@ -415,6 +415,8 @@ def _scan(args: argparse.Namespace) -> int:
         help="secant-paper, secant, local, global or pso (default: local)"),
     arg("--bounds", action="append", default=[], metavar="NAME=LO:HI",
         help="bounds of a parameter (repeatable; default 0.5:1.5)"),
+    arg("--x0", action="append", default=[], metavar="NAME=VALUE",
+        help="start of secant and local (repeatable; default: the middle of the bounds)"),
     arg("--fit-seed", type=int, default=0, metavar="N", help="seed of global and pso"),
     arg("--json", action="store_true", help="print JSON"),
 )  # fmt: skip
@@ -428,7 +430,9 @@ def _fit(args: argparse.Namespace) -> int:
     for name, text in _name_values(args.bounds, "--bounds").items():
         lo, _, hi = text.partition(":")
         bounds[name] = (_float(lo, f"--bounds {name}"), _float(hi, f"--bounds {name}"))
-    res = fit(problem, free, method=args.method, bounds=bounds or None, seed=args.fit_seed)
+    x0 = {k: _float(v, f"--x0 {k}") for k, v in _name_values(args.x0, "--x0").items()}
+    res = fit(problem, free, method=args.method, bounds=bounds or None, x0=x0 or None,
+              seed=args.fit_seed)  # fmt: skip
     if args.json:
         out = res.to_dict()
         out.pop("history", None)
