@@ -21,6 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 import xarray as xr
 
+from ...errors import ConfigError
 from ..priors import PriorSet
 
 LogLikelihood = Callable[[np.ndarray], np.ndarray]
@@ -108,6 +109,24 @@ class Engine(Protocol):
         """Sample target. checkpoint: the engine's own file (a resume continues it to the same
         end; a fingerprint mismatch is a ConfigError); start: optional initial positions
         (n, ndim) for engines that take them (walkers seeded in every mode)."""
+
+
+def check_fingerprint(
+    path: Path, saved: Mapping[str, JSONValue], expected: Mapping[str, JSONValue]
+) -> None:
+    """Refuse to resume checkpoint `path` unless every key of `expected` matches `saved`.
+
+    Raises ConfigError naming the file, the first differing key and both values.
+    """
+    import json
+
+    for key, value in expected.items():
+        if key not in saved or saved[key] != value:
+            raise ConfigError(
+                f"checkpoint file '{path}' was written with {key} = "
+                f"{json.dumps(saved.get(key))}, not {json.dumps(value)}: "
+                "restore the setting or delete the file"
+            )
 
 
 #: name -> engine; filled by the engine modules (see engines/__init__.py).
