@@ -311,8 +311,20 @@ def test_bad_values_raise_one_line(name: str) -> None:
     assert "\n" not in message
     for fragment in fragments:
         assert fragment in message, (fragment, message)
-    if "override" not in message:
-        assert message.startswith(str(config.PRESET_DIR / "paper2021.toml") + ": [")
+    if "override" not in message:  # the flag is blamed, then the file it was applied to
+        preset = config.PRESET_DIR / "paper2021.toml"
+        assert message.startswith(f"--set {overrides[-1]} (applied to {preset}): ["), message
+
+
+def test_override_errors_blame_the_culprit_not_the_file(tmp_path) -> None:
+    """Only the override that set the bad key is named; a bad file alone is blamed itself."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text(model_to_toml(load_model("paper2021")).replace("m_s = 9000.0", "m_s = -1.0"))
+    with pytest.raises(ConfigError, match=r"^.*bad\.toml: \[vehicle\] m_s: must be > 0"):
+        load_model(bad, ["road.class=B"])
+    with pytest.raises(ConfigError, match=r"^--set scenario\.dt=8 \(applied to .*\[scenario\] "
+                       r"duration: must be >= 2 dt"):  # fmt: skip
+        load_model("paper2021", ["road.class=B", "scenario.dt=8"])
 
 
 def _drop(section: str, key: str | None = None) -> dict:

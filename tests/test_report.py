@@ -8,7 +8,7 @@ import pytest
 from posterior_fixtures import ar1_draws, make_posterior_tree, write_posterior
 
 import vbi_bayes.report.posterior_report as report
-from vbi_bayes.errors import DataError
+from vbi_bayes.errors import DataError, OutputError
 from vbi_bayes.inference.diagnostics import (
     diagnostic_warnings,
     posterior_correlation,
@@ -118,10 +118,7 @@ def test_rerun_replaces_report_and_failed_run_keeps_old_one(tmp_path, monkeypatc
     draws = _draws(3, ridge=False, nwalkers=4, n_ensembles=1)
     posterior = write_posterior(tmp_path / "p.nc", draws, nwalkers=4)
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "stale.txt").write_text("old")
     write_report(posterior, out)
-    assert not (out / "stale.txt").exists()
     before = (out / "summary.csv").read_text()
 
     def broken(*args, **kwargs):
@@ -132,6 +129,70 @@ def test_rerun_replaces_report_and_failed_run_keeps_old_one(tmp_path, monkeypatc
         write_report(posterior, out, burn_in_extra=10)
     assert (out / "summary.csv").read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "p.nc"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
+
+
+def test_report_never_destroys_files_it_did_not_write(tmp_path):
+    """A folder holding the input or other files is refused; --force writes beside them."""
+    draws = _draws(6, ridge=False, nwalkers=4, n_ensembles=1)
+    folder = tmp_path / "p"
+    folder.mkdir()
+    posterior = write_posterior(folder / "posterior.nc", draws, nwalkers=4)
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match=r"input posterior.*notes\.txt.*posterior\.nc.*--force"):
+        write_report(posterior, folder)
+    assert sorted(p.name for p in folder.iterdir()) == ["notes.txt", "posterior.nc"]
+    write_report(posterior, folder, force=True)
+    assert sorted(p.name for p in folder.iterdir()) == sorted([*FILES, "notes.txt", "posterior.nc"])
+    assert (folder / "notes.txt").read_text() == "mine"
+    # A rerun in another format replaces the report's own figures and nothing else.
+    write_report(posterior, folder, force=True, fmt="svg")
+    names = sorted(p.name for p in folder.iterdir())
+    assert "corner.svg" in names and "corner.png" not in names and "notes.txt" in names
+    assert (folder / "corner.svg").read_text().lstrip().startswith("<?xml")
+    assert 'src="corner.svg"' in (folder / "index.html").read_text()
+    with pytest.raises(OutputError, match="format 'jpg'"):
+        write_report(posterior, tmp_path / "new", fmt="jpg")
+    with pytest.raises(OutputError, match="does not exist"):
+        write_report(posterior, tmp_path / "missing" / "report")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p"]
+
+
+def test_physical_values_and_readable_figures(tmp_path):
+    """Multipliers are shown with the physical value and unit; corner.png >= 1000 px."""
+    from matplotlib.image import imread
+
+    from vbi_bayes.config import load_model, model_to_toml
+
+    rng = np.random.default_rng(7)
+    draws = {
+        "EI": ar1_draws(rng, 8, 400, 0.3, loc=0.9994, scale=0.002),
+        "rhoA": ar1_draws(rng, 8, 400, 0.3, loc=1.0, scale=0.002),
+    }
+    tree = make_posterior_tree(draws, nwalkers=8, n_ensembles=1)
+    tree.attrs["model_toml"] = model_to_toml(load_model("paper2021"))
+    tree.to_netcdf(tmp_path / "p.nc", engine="h5netcdf")
+    index = write_report(tmp_path / "p.nc", tmp_path / "rep")
+    mean = float(np.mean(draws["EI"]))
+    expected = f"EI = 1.56e+11 N m^2 x {mean:.5g} = {1.56e11 * mean:.5g} N m^2"
+    assert expected in (index.parent / "summary.md").read_text()
+    assert html.escape(expected) in index.read_text()
+    assert "rhoA = 3000 kg/m x" in index.read_text()
+    height, width = imread(index.parent / "corner.png").shape[:2]
+    assert min(height, width) >= 1000
+    fig = report._marginals_figure(
+        load_posterior(tmp_path / "p.nc"),
+        report._samples(tree, report.RunInfo.from_tree(tree)),
+        report.RunInfo.from_tree(tree),
+        report.physical_scales(report.RunInfo.from_tree(tree)),
+    )
+    axes = fig.axes + [c for a in fig.axes for c in a.child_axes]  # the top axis is a child
+    labels = [a.get_ylabel() for a in axes] + [a.get_xlabel() for a in axes]
+    assert "prior density" in labels and "posterior density" in labels
+    assert "EI (N m^2)" in labels and "EI multiplier" in labels
+    # The prior (uniform 0.5..2, density 2/3) has its own axis, so it is not flat at zero.
+    prior_axis = next(a for a in fig.axes if a.get_ylabel() == "prior density")
+    assert prior_axis.get_ylim()[1] == pytest.approx(1.15 / 1.5)
 
 
 def test_bad_input_raises_data_error_and_writes_nothing(tmp_path):

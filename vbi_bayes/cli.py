@@ -3,8 +3,10 @@
 Each subcommand is one function registered with :func:`command`, which also declares its
 arguments; :func:`main` builds the parser from the registry. A command returns its exit code.
 Every user error (:class:`~vbi_bayes.errors.VBIError`, or an OSError on an output file) becomes
-one line ``error: ...`` on stderr and exit code 2; warnings print as ``warning: ...``. Outputs
-are written atomically, so a failed command leaves no output file behind.
+one line ``error: ...`` on stderr and exit code 2; warnings print as ``warning: ...``. Every
+command checks all of its inputs and output paths before it does any work, creates no folder
+but the one it is asked to write (``report -o DIR``, ``demo -o DIR``, whose parent must exist)
+and writes atomically, so a failed command leaves no output file behind.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import inspect
+import math
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -101,30 +104,55 @@ def _one_line(text: object) -> str:
 
 @contextlib.contextmanager
 def _printed_warnings() -> Iterator[None]:
-    """Print the Python warnings raised inside the block as ``warning: ...`` lines."""
-    with warnings.catch_warnings(record=True) as caught:
+    """Print the Python warnings raised inside the block as ``warning: ...`` lines, each once,
+    as they happen (a long run announces itself before it starts)."""
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        text = str(message)
+        if text not in seen:
+            seen.add(text)
+            _warn(text)
+
+    with warnings.catch_warnings():
         warnings.simplefilter("always")
-        try:
-            yield
-        finally:
-            seen = set()
-            for w in caught:
-                text = str(w.message)
-                if text not in seen:
-                    seen.add(text)
-                    _warn(text)
+        warnings.showwarning = show
+        yield
 
 
 def _load(args: argparse.Namespace):
     """The model of MODEL_ARGS (and MEASUREMENT_ARGS, where the command has them)."""
     from .config import load_model
+    from .errors import ConfigError
 
     overrides = list(args.overrides)
-    if getattr(args, "noise", None) is not None:
-        overrides.append(f"measurement.noise_percent={args.noise!r}")
-    if getattr(args, "seed", None) is not None:
-        overrides.append(f"measurement.seed={args.seed!r}")
-    return load_model(args.model, overrides)
+    flags = {}  # the override a flag stands for -> the flag, for error messages
+    for flag, key in (("noise", "noise_percent"), ("seed", "seed")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides.append(f"measurement.{key}={value!r}")
+            flags[f"--set {overrides[-1]}"] = f"--{flag} {value!r} (measurement.{key})"
+    try:
+        return load_model(args.model, overrides)
+    except ConfigError as exc:
+        message = str(exc)
+        for override, flag in flags.items():
+            message = message.replace(override, flag)
+        raise ConfigError(message) from None
+
+
+def _check_output(path: Path | None, what: str, figure: bool = False) -> None:
+    """Refuse an output path that cannot be written, before the command does any work."""
+    from .io import check_output_file
+
+    if path is not None:
+        check_output_file(path, what, _figure_formats() if figure else ())
+
+
+def _figure_formats() -> tuple[str, ...]:
+    from matplotlib.figure import Figure
+
+    return tuple(Figure().canvas.get_supported_filetypes())
 
 
 def _simulate_dataset(model):
@@ -172,6 +200,7 @@ def _simulate(args: argparse.Namespace) -> int:
     responses and the model to DATA.nc (schema in the README)."""
     from .io import write_dataset
 
+    _check_output(args.output, "dataset")
     ds = _simulate_dataset(_load(args))
     write_dataset(ds, args.output)
     _say(f"wrote {args.output}")
@@ -190,6 +219,7 @@ def _plot_sim(args: argparse.Namespace) -> int:
     from .io import read_dataset
     from .report.simulation_plots import plot_simulation
 
+    _check_output(args.output, "figure", figure=True)
     plot_simulation(read_dataset(args.data), args.output)
     _say(f"wrote {args.output}")
     return 0
@@ -208,25 +238,40 @@ DEMO_NOISE_PERCENT = 0.01
         type=Path,
         default=Path("demo-output"),
         metavar="DIR",
-        help="output folder (default: demo-output)",
+        help="output folder, created if missing (its parent must exist; default: demo-output)",
     ),
     arg("--steps", type=int, default=3000, help="most sampler steps (default 3000)"),
-    arg("--walkers", type=int, default=16, help="walkers (default 16)"),
+    arg("--walkers", type=int, default=16, help="walkers, >= 4 (default 16)"),
+    arg("--no-progress", action="store_true", help="no progress bar"),
 )
 def _demo(args: argparse.Namespace) -> int:
     """Simulate the paper scenario (preset paper2021) with 0.01 % uniform noise, sample the
     posterior of EI and rhoA with the whitened likelihood, and write DIR/data.nc,
     DIR/simulation.png, DIR/posterior.nc and the report DIR/report/index.html."""
     from .config import load_model
-    from .io import atomic_path, write_dataset
-    from .report.posterior_report import write_report
+    from .io import atomic_path, check_output_folder, write_dataset
+    from .report.posterior_report import check_report_folder, write_report
     from .report.simulation_plots import plot_simulation
 
     out: Path = args.output
-    out.mkdir(parents=True, exist_ok=True)
+    check_output_folder(out, "demo folder")
     model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
+    data, figure, posterior = out / "data.nc", out / "simulation.png", out / "posterior.nc"
+    sample_args = build_parser().parse_args(
+        ["sample", str(data), "-o", str(posterior), "--free", "EI,rhoA",
+         "--walkers", str(args.walkers), "--steps", str(args.steps),
+         "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
+        + (["--no-progress"] if args.no_progress else [])
+    )  # fmt: skip
+    # Everything is checked before the first file is written.
+    plan = _sampling_plan(sample_args, model)
+    for path in (data, figure, posterior):
+        if path.is_dir():
+            raise VBIError(f"{path}: is a folder; the demo writes a file there")
+    if out.is_dir():
+        check_report_folder(out / "report", posterior, force=False)
+    out.mkdir(exist_ok=True)
     ds = _simulate_dataset(model)
-    data, figure = out / "data.nc", out / "simulation.png"
     # Both files appear together, or neither does.
     with atomic_path(data) as tmp_data, atomic_path(figure) as tmp_figure:
         write_dataset(ds, tmp_data)
@@ -234,13 +279,8 @@ def _demo(args: argparse.Namespace) -> int:
         plot_simulation(ds, tmp_figure)
     _say(f"wrote {data} (dataset)")
     _say(f"wrote {figure} (simulation figure)")
-    sample_args = build_parser().parse_args(
-        ["sample", str(data), "-o", str(out / "posterior.nc"), "--free", "EI,rhoA",
-         "--walkers", str(args.walkers), "--steps", str(args.steps),
-         "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
-    )  # fmt: skip
-    _run_sampling(sample_args, ds, model, out / "posterior.nc", str(data))
-    index = write_report(out / "posterior.nc", out / "report")
+    _run_sampling(plan, ds, model, posterior, str(data))
+    index = write_report(posterior, out / "report")
     _say(f"wrote {index} (report)")
     return 0
 
@@ -263,12 +303,13 @@ DATA_ARGS: tuple[Arg, ...] = (
         help="override one key of the model (repeatable)",
     ),
     arg("--highpass", type=float, metavar="CYCLES_PER_M", help="spatial high-pass on R1 - R2"),
-    arg("--window", metavar="X0:X1", help="spatial window of J in m (default: both axles)"),
 )
+#: The spatial window of J: objective, scan and fit only (the likelihood uses the full grid).
+WINDOW_ARG = arg("--window", metavar="X0:X1", help="spatial window of J in m (default: both axles)")
 
 
 def _data_and_model(args: argparse.Namespace):
-    from .config import apply_overrides, load_model, model_to_dict, parse_model
+    from .config import load_model, model_to_dict, parse_with_overrides
     from .io import dataset_model, read_dataset
 
     ds = read_dataset(args.data)
@@ -277,7 +318,7 @@ def _data_and_model(args: argparse.Namespace):
     else:
         model = dataset_model(ds)
         if args.overrides:
-            model = parse_model(apply_overrides(model_to_dict(model), args.overrides), model.source)
+            model = parse_with_overrides(model_to_dict(model), args.overrides, model.source)
     return ds, model
 
 
@@ -288,6 +329,8 @@ def _window(text: str | None) -> tuple[float, float] | None:
         lo, hi = (float(v) for v in text.split(":"))
     except ValueError:
         raise VBIError(f"--window: expected X0:X1 in m, got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise VBIError(f"--window {text}: expected finite X0 < X1 in m")
     return lo, hi
 
 
@@ -314,9 +357,20 @@ def _name_values(items: Sequence[str], what: str) -> dict[str, str]:
 
 def _float(text: str, what: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise VBIError(f"{what}: not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise VBIError(f"{what}: must be finite, got {text!r}")
+    return value
+
+
+def _multiplier(text: str, what: str) -> float:
+    """A parameter multiplier: a finite number > 0 (1.0 = the model's value)."""
+    value = _float(text, what)
+    if value <= 0:
+        raise VBIError(f"{what}: a multiplier of the model's value must be > 0, got {text!r}")
+    return value
 
 
 def _print_json(obj: Any) -> None:
@@ -329,8 +383,10 @@ def _print_json(obj: Any) -> None:
     "objective",
     "print the road-mismatch objective J for one parameter set",
     *DATA_ARGS,
+    WINDOW_ARG,
     arg("--param", action="append", default=[], metavar="NAME=VALUE",
-        help="a free parameter and its multiplier of the nominal value (repeatable)"),
+        help="a free parameter and its multiplier of the nominal value, > 0 (repeatable; "
+             "default EI=1.0)"),
     arg("--json", action="store_true", help="print JSON"),
 )  # fmt: skip
 def _objective(args: argparse.Namespace) -> int:
@@ -339,8 +395,14 @@ def _objective(args: argparse.Namespace) -> int:
 
     params = _name_values(args.param, "--param") or {"EI": "1.0"}
     _, _, problem = _problem(args, list(params))
-    theta = np.array([[_float(v, f"--param {k}") for k, v in params.items()]])
+    theta = np.array([[_multiplier(v, f"--param {k}") for k, v in params.items()]])
     J = float(problem.objective(theta)[0])
+    if not np.isfinite(J):
+        given = " ".join(f"{k}={v}" for k, v in params.items())
+        raise VBIError(
+            f"--param {given}: J is not finite: the parameters make the model non-physical "
+            "(every value must stay > 0 and damping_ratio < 1)"
+        )
     if args.json:
         values = {k: float(v) for k, v in zip(params, theta[0], strict=True)}
         finite = J if np.isfinite(J) else None
@@ -370,6 +432,7 @@ def _range(text: str, what: str):
     "scan",
     "brute-force 1-D or 2-D scan of J, written to NetCDF and plotted",
     *DATA_ARGS,
+    WINDOW_ARG,
     arg("--param", required=True, metavar="NAME", help="parameter to scan"),
     arg("--range", required=True, metavar="START:STOP:N", help="multipliers to scan"),
     arg("--param2", metavar="NAME2", help="second parameter (2-D scan)"),
@@ -381,21 +444,30 @@ def _range(text: str, what: str):
 def _scan(args: argparse.Namespace) -> int:
     """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
     from .identify.scan import scan_1d, scan_2d, scan_minima, write_scan
+    from .io import atomic_path
     from .report.scan_plots import plot_scan
 
     if (args.param2 is None) != (args.range2 is None):
         raise VBIError("--param2 and --range2 go together")
+    _check_output(args.output, "scan file")
+    _check_output(args.plot, "figure", figure=True)
+    if args.plot is not None and Path(args.plot).resolve() == Path(args.output).resolve():
+        raise VBIError(f"--plot {args.plot}: the same file as -o")
+    grid = _range(args.range, "--range")
+    grid2 = _range(args.range2, "--range2") if args.param2 else None
     free = [args.param] + ([args.param2] if args.param2 else [])
     ds, _, problem = _problem(args, free)
     if args.param2:
-        scan = scan_2d(problem, args.param, _range(args.range, "--range"), args.param2,
-                       _range(args.range2, "--range2"), data=ds)  # fmt: skip
+        scan = scan_2d(problem, args.param, grid, args.param2, grid2, data=ds)
     else:
-        scan = scan_1d(problem, args.param, _range(args.range, "--range"), data=ds)
-    write_scan(scan, args.output)
+        scan = scan_1d(problem, args.param, grid, data=ds)
+    # The scan and its figure appear together, or neither does.
+    with contextlib.ExitStack() as stack:
+        write_scan(scan, stack.enter_context(atomic_path(args.output)))
+        if args.plot:
+            plot_scan(scan, stack.enter_context(atomic_path(args.plot)), log=args.log)
     _say(f"wrote {args.output}")
     if args.plot:
-        plot_scan(scan, args.plot, log=args.log)
         _say(f"wrote {args.plot}")
     minima, best = scan_minima(scan)
     if best:
@@ -410,6 +482,7 @@ def _scan(args: argparse.Namespace) -> int:
     "fit",
     "point estimates of free parameters by minimising J",
     *DATA_ARGS,
+    WINDOW_ARG,
     arg("--free", required=True, metavar="NAMES", help="comma-separated free parameters"),
     arg("--method", default="local", metavar="METHOD",
         help="secant-paper, secant, local, global or pso (default: local)"),
@@ -417,20 +490,23 @@ def _scan(args: argparse.Namespace) -> int:
         help="bounds of a parameter (repeatable; default 0.5:1.5)"),
     arg("--x0", action="append", default=[], metavar="NAME=VALUE",
         help="start of secant and local (repeatable; default: the middle of the bounds)"),
-    arg("--fit-seed", type=int, default=0, metavar="N", help="seed of global and pso"),
+    arg("--fit-seed", type=int, default=0, metavar="N", help="seed of global and pso (default 0)"),
     arg("--json", action="store_true", help="print JSON"),
 )  # fmt: skip
 def _fit(args: argparse.Namespace) -> int:
     """Estimate the free parameters; report the estimate, J and the evaluations used."""
     from .identify.fit import fit
 
-    free = [f.strip() for f in args.free.split(",") if f.strip()]
-    _, _, problem = _problem(args, free)
+    free = _free_names(args.free)
     bounds = {}
     for name, text in _name_values(args.bounds, "--bounds").items():
         lo, _, hi = text.partition(":")
-        bounds[name] = (_float(lo, f"--bounds {name}"), _float(hi, f"--bounds {name}"))
-    x0 = {k: _float(v, f"--x0 {k}") for k, v in _name_values(args.x0, "--x0").items()}
+        what = f"--bounds {name}={text}"
+        bounds[name] = (_float(lo, what), _float(hi, what))
+        if not 0 <= bounds[name][0] < bounds[name][1]:
+            raise VBIError(f"{what}: expected 0 <= LO < HI")
+    x0 = {k: _multiplier(v, f"--x0 {k}") for k, v in _name_values(args.x0, "--x0").items()}
+    _, _, problem = _problem(args, free)
     res = fit(problem, free, method=args.method, bounds=bounds or None, x0=x0 or None,
               seed=args.fit_seed)  # fmt: skip
     if args.json:
@@ -462,6 +538,7 @@ def _import_csv(args: argparse.Namespace) -> int:
     from .io import read_csv_measurement, write_dataset
     from .physics.vehicle import build_vehicle
 
+    _check_output(args.output, "dataset")
     model = load_model(args.model)
     ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed, args.x0)
     ds.attrs["model_toml"] = model_to_toml(model)
@@ -473,60 +550,102 @@ def _import_csv(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- posteriors
 
 SAMPLE_ARGS: tuple[Arg, ...] = (
-    arg("--free", metavar="NAMES", help="comma-separated free parameters (default: [inference])"),
+    arg("--free", metavar="NAMES",
+        help="comma-separated free parameters (default: [inference] free, else EI,rhoA)"),
     arg("--likelihood", choices=("whitened", "iid", "highpass"), help="default: whitened"),
-    arg("--sigma", metavar="S", help="noise scale: a number, 'marginal' or 'sample'"),
+    arg("--sigma", metavar="S",
+        help="noise scale: a number > 0, 'marginal' (Jeffreys, analytic) or 'sample' "
+             "(default: marginal)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
-        help="prior, e.g. EI=uniform:0.5:1.5 or rhoA=normal:1:0.1 (repeatable)"),
-    arg("--walkers", type=int, help="walkers per ensemble (default 32)"),
+        help="prior of a free parameter, e.g. EI=uniform:0.5:1.5 or rhoA=normal:1:0.1 "
+             "(repeatable; default uniform:0.5:1.5)"),
+    arg("--walkers", type=int, help="walkers per ensemble, >= 4 (default 32)"),
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
     arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 1)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
-    arg("--init", choices=("fit", "prior"), help="walkers around the MAP, or from the prior"),
-    arg("--checkpoint", type=Path, metavar="FILE.h5", help="HDF5 checkpoint (emcee backend)"),
+    arg("--init", choices=("fit", "prior"),
+        help="walkers in a small ball around the MAP, or drawn from the prior (default: fit)"),
+    arg("--checkpoint", type=Path, metavar="FILE.h5",
+        help="HDF5 checkpoint written every step (its folder must exist)"),
     arg("--resume", action="store_true", help="continue from --checkpoint"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
 
+def _free_names(text: str) -> tuple[str, ...]:
+    names = tuple(f.strip() for f in text.split(",") if f.strip())
+    if not names:
+        raise VBIError(f"--free {text!r}: no parameter names given (e.g. --free EI,rhoA)")
+    return names
+
+
 def _inference_settings(args: argparse.Namespace, model):
+    """The model's [inference] settings with the flags applied; a bad flag names itself."""
     from .inference.posterior import InferenceSettings
 
-    st = InferenceSettings.from_model(model)
-    if args.free:
-        st.free = tuple(f.strip() for f in args.free.split(",") if f.strip())
+    st = InferenceSettings.from_model(model)  # the model's own settings, checked on their own
+    if args.free is not None:
+        st.free = _free_names(args.free)
     if args.likelihood:
         st.likelihood = args.likelihood
     if args.highpass is not None:
-        st.highpass = args.highpass
+        st.highpass = _float(str(args.highpass), "--highpass")
     if args.sigma is not None:
-        st.sigma = (
-            args.sigma if args.sigma in ("marginal", "sample") else _float(args.sigma, "--sigma")
-        )
+        if args.sigma in ("marginal", "sample"):
+            st.sigma = args.sigma
+        else:
+            st.sigma = _float(args.sigma, "--sigma")
+            if st.sigma <= 0:
+                raise VBIError(f"--sigma {args.sigma}: must be > 0 (or 'marginal', 'sample')")
     if args.init:
         st.init = args.init
-    st.priors.update(_name_values(args.prior, "--prior"))
-    st.validate(model.source)
+    free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
+    for name, spec in _name_values(args.prior, "--prior").items():
+        if name not in free:
+            raise VBIError(
+                f"--prior {name}={spec}: {name} is not free (free: {', '.join(sorted(free))}; "
+                "add it to --free)"
+            )
+        st.priors[name] = spec
+    st.validate("command line")
     return st
 
 
-def _run_sampling(args: argparse.Namespace, ds, model, output: Path, source: str):
-    from .inference.posterior import build_posterior, sample_posterior, sampler_settings
-    from .inference.result import save_posterior
+@dataclass(frozen=True)
+class _SamplingPlan:
+    """Validated inference and sampler settings: what `_run_sampling` needs besides data."""
+
+    settings: Any
+    sampler: Any
+
+
+def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
+    """Check every sampling flag (and build the priors) before any work is done."""
+    from .inference.posterior import DEFAULT_PRIOR, sampler_settings
+    from .inference.priors import PriorSet
 
     st = _inference_settings(args, model)
-    post = build_posterior(ds, model, st, source=source)
     sampler = sampler_settings(
         st, nwalkers=args.walkers, max_steps=args.steps, min_steps=args.min_steps,
         moves=args.moves, n_ensembles=args.ensembles, seed=args.sample_seed,
         checkpoint=args.checkpoint, resume=args.resume or None,
         progress=False if args.no_progress else None,
     )  # fmt: skip
-    _say(f"sampling {', '.join(post.names)} with the {post.likelihood.describe()} likelihood")
-    tree = sample_posterior(post, sampler, model=model, data_file=source,
-                            observed=ds[["acceleration"]])  # fmt: skip
+    PriorSet({name: st.priors.get(name, DEFAULT_PRIOR) for name in st.free})  # bad specs fail now
+    return _SamplingPlan(st, sampler)
+
+
+def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
+    from .api import run_sampling
+    from .inference.result import save_posterior
+
+    st = plan.settings
+    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood")
+    if st.init == "fit" and not plan.sampler.resume:
+        _say("finding the MAP start point (differential evolution, then Nelder-Mead) ...")
+    tree = run_sampling(ds, model, st, plan.sampler, source)
     save_posterior(tree, output)
     a = tree.attrs
     _say(f"wrote {output}: converged {a['converged']}, steps {a['steps']}, tau {a['tau']}, "
@@ -540,15 +659,18 @@ def _run_sampling(args: argparse.Namespace, ds, model, output: Path, source: str
     *DATA_ARGS,
     *SAMPLE_ARGS,
     arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
-        help="posterior file to write"),
+        help="posterior file to write (its folder must exist)"),
 )  # fmt: skip
 def _sample(args: argparse.Namespace) -> int:
     """Ensemble MCMC of prior x likelihood of the road mismatch; stops once the chain is
     longer than 50 autocorrelation times; checkpoints with --checkpoint."""
+    _check_output(args.output, "posterior file")
+    _check_output(args.checkpoint, "checkpoint")
+    if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
+        raise VBIError(f"--checkpoint {args.checkpoint}: the same file as -o")
     ds, model = _data_and_model(args)
-    if args.window:
-        raise VBIError("sample: --window is not supported (the likelihood uses the full grid)")
-    _run_sampling(args, ds, model, args.output, str(args.data))
+    plan = _sampling_plan(args, model)
+    _run_sampling(plan, ds, model, args.output, str(args.data))
     return 0
 
 
@@ -556,18 +678,29 @@ def _sample(args: argparse.Namespace) -> int:
     "report",
     "corner, trace, rank and marginal plots, summary table and index.html of a posterior",
     arg("posterior", type=Path, metavar="POSTERIOR.nc", help="file written by 'sample'"),
-    arg("-o", "--output", required=True, type=Path, metavar="DIR", help="report folder"),
-)
+    arg("-o", "--output", required=True, type=Path, metavar="DIR",
+        help="report folder: created if missing (its parent must exist); in an existing one "
+             "only the report's own files are replaced"),
+    arg("--format", dest="fmt", choices=("png", "svg", "pdf"), default="png",
+        help="format of the figures (default: png)"),
+    arg("--force", action="store_true",
+        help="write into a folder that holds other files (they are kept)"),
+)  # fmt: skip
 def _report(args: argparse.Namespace) -> int:
-    """Write the posterior report and print its diagnostic warnings."""
-    from .report.posterior_report import write_report
+    """Write the posterior report and print its diagnostic warnings and the physical values
+    (multiplier x nominal value, with units)."""
+    from .api import report
 
-    index = write_report(args.posterior, args.output)
+    index = report(args.posterior, args.output, force=args.force, fmt=args.fmt)
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
         for line in warnings_file.read_text().splitlines():
             if line.strip():
                 _warn(line)
+    summary = (Path(args.output) / "summary.md").read_text(encoding="utf-8").splitlines()
+    for line in summary:
+        if line.startswith("- "):
+            _say(line[2:])
     _say(f"wrote {index}")
     return 0
 

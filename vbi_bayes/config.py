@@ -60,6 +60,7 @@ __all__ = [
     "model_to_dict",
     "model_to_toml",
     "parse_model",
+    "parse_with_overrides",
 ]
 
 #: Directory of the preset model files (``load_model("paper2021")``).
@@ -360,10 +361,21 @@ class _Where:
     source: str
     section: str
 
-    def error(self, problem: str, key: str | None = None) -> ConfigError:
-        """A ConfigError ``<source>: [section] key: problem``."""
+    def error(
+        self, problem: str, key: str | None = None, culprits: Sequence[str] = ()
+    ) -> ConfigError:
+        """A ConfigError ``<source>: [section] key: problem``.
+
+        The error carries ``section`` and ``keys`` (the key, or the ``culprits`` that a
+        message about an unknown key or a rule between keys names), so that a caller can tell
+        which override caused it.
+        """
         where = f"[{self.section}] {key}: " if key is not None else f"[{self.section}] "
-        return ConfigError(f"{self.source}: {where}{problem}")
+        exc = ConfigError(f"{self.source}: {where}{problem}")
+        names = (key,) if key is not None else tuple(culprits)
+        exc.section = self.section  # type: ignore[attr-defined]
+        exc.keys = tuple(re.sub(r"\[\d+\]$", "", k) for k in names)  # type: ignore[attr-defined]
+        return exc
 
 
 def _check_number(value: object, rule: _Rule, where: _Where, key: str) -> float | int:
@@ -438,7 +450,8 @@ def _build(cls: type, table: Mapping[str, Any], where: _Where, vehicle_type: str
             label = vehicle_type or f"[{where.section}]"
             raise where.error(
                 f"unknown key {key!r}{_suggest(str(key), keys)}; "
-                f"valid keys for {label}: {', '.join((*extra, *keys))}"
+                f"valid keys for {label}: {', '.join((*extra, *keys))}",
+                culprits=(str(key),),
             )
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
@@ -456,16 +469,20 @@ def _build(cls: type, table: Mapping[str, Any], where: _Where, vehicle_type: str
 
 
 def _check_duration(values: dict[str, Any], where: _Where) -> None:
-    if values["duration"] < values["dt"]:
+    # Every measurement needs two samples (a time step); one is a dataset nothing can use.
+    if round(values["duration"] / values["dt"]) < 2:
         raise where.error(
-            f"must be >= dt ({values['dt']!r}), got {values['duration']!r}", "duration"
+            f"duration: must be >= 2 dt ({2 * values['dt']!r}, two time steps), "
+            f"got {values['duration']!r}",
+            culprits=("duration", "dt"),
         )
 
 
 def _check_band(values: dict[str, Any], where: _Where) -> None:
     if values["n_max"] <= values["n_min"]:
         raise where.error(
-            f"must be > n_min ({values['n_min']!r}), got {values['n_max']!r}", "n_max"
+            f"n_max: must be > n_min ({values['n_min']!r}), got {values['n_max']!r}",
+            culprits=("n_min", "n_max"),
         )
 
 
@@ -563,7 +580,39 @@ def load_model(path_or_preset: str | PathLike[str], overrides: Sequence[str] = (
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: TOML syntax error: {exc}") from None
-    return parse_model(apply_overrides(raw, overrides), source=str(path))
+    return parse_with_overrides(raw, overrides, source=str(path))
+
+
+def parse_with_overrides(
+    raw: Mapping[str, Any], overrides: Sequence[str], source: str = "<string>"
+) -> Model:
+    """`parse_model` of ``raw`` with ``SECTION.KEY=VALUE`` overrides applied.
+
+    An error caused by an override names the ``--set`` flag (and the file it was applied to),
+    not the file alone.
+    """
+    if isinstance(overrides, str):
+        overrides = (overrides,)
+    try:
+        return parse_model(apply_overrides(raw, overrides), source=source)
+    except ConfigError as exc:
+        culprit = _override_culprit(exc, overrides)
+        if culprit is None:
+            raise
+        message = str(exc)
+        if message.startswith(f"{source}: "):
+            message = message[len(source) + 2 :]
+        raise ConfigError(f"--set {culprit} (applied to {source}): {message}") from None
+
+
+def _override_culprit(exc: ConfigError, overrides: Sequence[str]) -> str | None:
+    """The last override that set a section and key that a ConfigError names, else None."""
+    section, keys = getattr(exc, "section", None), getattr(exc, "keys", ())
+    for item in reversed(list(overrides)):
+        path = [p.strip() for p in str(item).partition("=")[0].split(".")]
+        if path[0] == section and (not keys or len(path) > 1 and path[1] in keys):
+            return str(item)
+    return None
 
 
 def _parse_override_value(text: str) -> Any:

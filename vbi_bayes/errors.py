@@ -16,3 +16,8 @@ class DataError(VBIError, ValueError):
 
 class ConvergenceError(VBIError, RuntimeError):
     """An iteration (coupling, optimiser) did not converge."""
+
+
+class OutputError(VBIError, OSError):
+    """An output path cannot be written: a missing folder, no permission, a folder in the way,
+    or files that writing it would destroy."""

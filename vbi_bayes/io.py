@@ -16,6 +16,7 @@ the target, so a failure never leaves a half-written file behind.
 from __future__ import annotations
 
 import contextlib
+import csv
 import errno
 import os
 import stat
@@ -28,12 +29,14 @@ import numpy as np
 import xarray as xr
 
 from .config import Model, parse_model
-from .errors import ConfigError, DataError
+from .errors import ConfigError, DataError, OutputError
 
 __all__ = [
     "NETCDF_ENGINE",
     "TIME_UNIFORMITY_RTOL",
     "atomic_path",
+    "check_output_file",
+    "check_output_folder",
     "dataset_model",
     "dataset_source",
     "read_dataset",
@@ -99,6 +102,62 @@ def atomic_path(path: str | PathLike[str]) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _probe_folder(folder: Path, target: Path) -> None:
+    """Create and remove a file in ``folder``: the one sure test that a write will work."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        raise OutputError(
+            f"{target}: cannot write in folder '{folder}': {exc.strerror or exc}"
+        ) from None
+    os.close(fd)
+    os.unlink(name)
+
+
+def check_output_file(
+    path: str | PathLike[str], what: str = "output file", suffixes: Sequence[str] = ()
+) -> Path:
+    """Refuse, before any work is done, an output file that cannot be written.
+
+    The folder must exist (nothing creates folders silently) and accept a new file; ``path``
+    must not be a folder nor a read-only file; with ``suffixes``, its suffix must be one of
+    them (a figure format). Raises OutputError naming the path.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutputError(f"{target}: {what} is a folder; give a file name")
+    if suffixes and target.suffix.lower().lstrip(".") not in suffixes:
+        raise OutputError(
+            f"{target}: {what} needs a suffix that names its format "
+            f"({', '.join('.' + s for s in suffixes)})"
+        )
+    folder = target.parent
+    if not folder.exists():
+        raise OutputError(f"{target}: folder '{folder}' does not exist (create it first)")
+    if not folder.is_dir():
+        raise OutputError(f"{target}: '{folder}' is not a folder")
+    if target.exists() and not os.access(target, os.W_OK):
+        raise OutputError(f"{target}: {what} exists and is read-only")
+    _probe_folder(folder, target)
+    return target
+
+
+def check_output_folder(path: str | PathLike[str], what: str = "output folder") -> Path:
+    """Refuse an output folder that cannot be written: a file in the way, a missing parent
+    (only the folder itself may be created) or no permission. Raises OutputError."""
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise OutputError(f"{target}: {what} exists and is not a folder")
+    if target.is_dir():
+        _probe_folder(target, target / "probe")
+        return target
+    parent = target.parent
+    if not parent.is_dir():
+        raise OutputError(f"{target}: folder '{parent}' does not exist (create it first)")
+    _probe_folder(parent, target)
+    return target
 
 
 def write_dataset(ds: xr.Dataset, path: str | PathLike[str]) -> Path:
@@ -231,7 +290,7 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
     bad = ~np.isfinite(a)
     if bad.any():
         k, j = np.unravel_index(int(np.argmax(bad)), a.shape)
-        kind = "NaN" if np.isnan(a[k, j]) else f"{a[k, j]!r}"
+        kind = "NaN" if np.isnan(a[k, j]) else f"{float(a[k, j])!r}"
         raise fail(
             f"variable 'acceleration' holds {int(bad.sum())} non-finite value(s), first "
             f"{kind} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
@@ -255,6 +314,57 @@ def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:
         raise DataError(_one_line(exc)) from None
 
 
+#: Optional constant columns of a CSV measurement.
+CSV_CONSTANT_COLUMNS = ("speed", "x0")
+
+
+def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list[str], np.ndarray]:
+    """The header and the numbers of a CSV measurement; every defect is a DataError that names
+    the file, the line and the column."""
+    src = str(path)
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else _one_line(exc)
+        raise DataError(f"{src}: cannot read CSV ({reason})") from None
+    numbered = [(i, row) for i, row in enumerate(rows, start=1) if any(c.strip() for c in row)]
+    if not numbered:
+        raise DataError(f"{src}: empty CSV (expected a header row: time, {', '.join(channels)})")
+    header_line, header = numbered[0]
+    cols = [c.strip() for c in header]
+    allowed = ["time", *channels, *CSV_CONSTANT_COLUMNS]
+    for c in cols:
+        if cols.count(c) > 1:
+            raise DataError(f"{src}: line {header_line}: column {c!r} appears more than once")
+        if c not in allowed:
+            raise DataError(
+                f"{src}: line {header_line}: unknown column {c!r} (valid: {', '.join(allowed)})"
+            )
+    missing = [c for c in ["time", *channels] if c not in cols]
+    if missing:
+        raise DataError(
+            f"{src}: missing column(s) {', '.join(missing)} (header: {', '.join(cols)})"
+        )
+    data = numbered[1:]
+    if len(data) < 2:
+        raise DataError(f"{src}: {len(data)} data row(s), need at least 2")
+    table = np.empty((len(data), len(cols)))
+    for r, (line, row) in enumerate(data):
+        if len(row) != len(cols):
+            raise DataError(
+                f"{src}: line {line}: {len(row)} values, the header has {len(cols)} columns"
+            )
+        for c, cell in enumerate(row):
+            try:
+                table[r, c] = float(cell)
+            except ValueError:
+                raise DataError(
+                    f"{src}: line {line}, column {cols[c]!r}: not a number: {cell.strip()!r}"
+                ) from None
+    return cols, table
+
+
 def read_csv_measurement(
     path: str | PathLike[str],
     channels: Sequence[str],
@@ -265,25 +375,13 @@ def read_csv_measurement(
 
     Columns: ``time`` (s), one column per acceleration channel (m/s^2, names as the model's
     vehicle DOFs, e.g. z_s1, z_s2, z_u1, z_u2), and optionally ``speed`` (m/s) and ``x0``
-    (m, front axle position at t = 0), constant columns; the options override them. The
-    result passes `validate_measurement` and has the dataset schema's ``acceleration``.
+    (m, front axle position at t = 0), constant columns; the options override them. A
+    duplicate or unknown column, a ragged row or a cell that is not a number is a DataError
+    naming the line. The result passes `validate_measurement` and has the dataset schema's
+    ``acceleration``.
     """
     src = str(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            header = fh.readline().strip()
-        table = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=float, ndmin=2)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise DataError(f"{src}: cannot read CSV ({_one_line(exc)})") from None
-    cols = [c.strip() for c in header.split(",")]
-    needed = ["time", *channels]
-    missing = [c for c in needed if c not in cols]
-    if missing:
-        raise DataError(
-            f"{src}: missing column(s) {', '.join(missing)} (header: {', '.join(cols)})"
-        )
-    if table.size == 0 or table.shape[1] != len(cols):
-        raise DataError(f"{src}: expected {len(cols)} comma-separated values per row")
+    cols, table = _csv_table(path, channels)
 
     def constant(name: str, given: float | None) -> float:
         if given is not None:
@@ -296,7 +394,10 @@ def read_csv_measurement(
         else:
             raise DataError(f"{src}: no '{name}' column: give --{name}")
         if not np.isfinite(value) or (name == "speed" and value <= 0):
-            raise DataError(f"{src}: {name} must be finite{' and > 0' if name == 'speed' else ''}")
+            raise DataError(
+                f"{src}: {name} must be finite{' and > 0' if name == 'speed' else ''}, "
+                f"got {value!r}"
+            )
         return value
 
     ds = xr.Dataset(

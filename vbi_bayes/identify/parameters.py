@@ -22,6 +22,35 @@ from ..errors import ConfigError
 FIXED_VEHICLE_KEYS = ("d1", "d2")
 
 
+#: Unit of a parameter's physical value, by name or by the prefix of a vehicle key.
+_UNITS = {"EI": "N m^2", "rhoA": "kg/m", "damping_ratio": "1", "I_s": "kg m^2", "d3": "m",
+          "P": "N", "m": "kg", "k": "N/m", "c": "N s/m"}  # fmt: skip
+
+
+def parameter_unit(name: str) -> str:
+    """The SI unit of the physical value behind a multiplier name (``EI_3`` -> ``N m^2``)."""
+    base = name.split("_")[0] if name.startswith(("EI_", "rhoA_")) else name
+    return _UNITS.get(base) or _UNITS.get(name.split("_")[0], "")
+
+
+def nominal_value(model: Model, name: str) -> float | None:
+    """The model's value that a multiplier ``name`` scales (None where it is not one number,
+    e.g. ``EI`` of elements with different rigidities, or not a multiplier, e.g. sigma)."""
+    b = model.bridge
+    if name in ("EI", "rhoA"):
+        values = set(getattr(b, name))
+        return float(values.pop()) if len(values) == 1 else None
+    if name.startswith(("EI_", "rhoA_")):
+        group, _, index = name.partition("_")
+        if index.isdigit() and 1 <= int(index) <= b.n_elements:
+            return float(getattr(b, group)[int(index) - 1])
+        return None
+    if name == "damping_ratio":
+        return float(b.damping_ratio)
+    value = getattr(model.vehicle, name, None)
+    return float(value) if isinstance(value, int | float) else None
+
+
 def valid_parameter_names(model: Model) -> tuple[str, ...]:
     """Every name a free parameter of this model may have."""
     n = model.bridge.n_elements

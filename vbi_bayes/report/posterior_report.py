@@ -2,23 +2,31 @@
 
 `write_report(posterior_path, out_dir)` writes into out_dir:
 
-    index.html     run facts, warnings, summary table, correlation matrix and the figures
-    corner.png     corner plot, 5/50/95 % quantiles, truths marked when known
+    index.html     run facts, warnings, summary table, physical values, correlation matrix
+                   and the figures
+    corner.png     corner plot, 5/50/95 % quantiles, truths marked when known (>= 1000 px)
     trace.png      draws of every walker (coloured by ensemble) and the marginal per ensemble
     rank.png       rank histograms per walker as a heat map (uniform when the chains agree)
-    marginals.png  each marginal posterior against its prior density, truth line
+    marginals.png  each marginal posterior against its prior density (own axis), truth line
     summary.csv    the `summarize` table, full precision
-    summary.md     the same table, rounded, as Markdown
+    summary.md     the same table, rounded, as Markdown, and the physical values with units
     warnings.txt   one warning a line (empty when every diagnostic passed)
 
-Everything is written to a temporary folder beside out_dir first and moved into place at the
-end, so a failed run leaves no half-written report.
+The figures can be ``svg`` or ``pdf`` instead of ``png`` (``fmt``). Multipliers are shown
+beside the physical values they scale (EI = 1.56e11 N m^2 x 0.9994 = 1.559e11 N m^2), from the
+model stored in the posterior file.
+
+Only the report's own files are replaced: a folder that also holds other files (the posterior
+itself, say) is refused unless ``force``, which writes beside them and keeps them. Everything is
+written to a temporary folder first and moved into place at the end, so a failed run leaves
+the old report (or nothing) behind.
 """
 
 from __future__ import annotations
 
 import html
 import math
+import os
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
@@ -33,7 +41,7 @@ import xarray as xr
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
 
-from vbi_bayes.errors import DataError
+from vbi_bayes.errors import DataError, OutputError
 from vbi_bayes.inference.diagnostics import (
     RunInfo,
     ci_columns,
@@ -44,16 +52,25 @@ from vbi_bayes.inference.diagnostics import (
 )
 
 CI_PROB = 0.9
+#: Figure name (without suffix) -> caption.
 FIGURES = {
-    "corner.png": "Corner plot (5, 50, 95 % quantiles dashed; truth in blue)",
-    "trace.png": "Trace of every walker and marginal per ensemble",
-    "rank.png": "Rank histograms per walker (uniform, i.e. white, when chains agree)",
-    "marginals.png": "Marginal posteriors against their priors",
+    "corner": "Corner plot (5, 50, 95 % quantiles dashed; truth in blue)",
+    "trace": "Trace of every walker and marginal per ensemble",
+    "rank": "Rank histograms per walker (uniform, i.e. white, when chains agree)",
+    "marginals": "Marginal posteriors (bars, left axis) against their priors (line, right axis)",
 }
+#: Figure formats a report can be written in.
+FORMATS = ("png", "svg", "pdf")
+#: The report's files besides the figures.
+TABLES = ("index.html", "summary.csv", "summary.md", "warnings.txt")
+#: Every file name a report may write: only these are ever replaced in an existing folder.
+OWN_FILES = frozenset(TABLES) | {f"{name}.{fmt}" for name in FIGURES for fmt in FORMATS}
 MAX_CORNER_SAMPLES = 50_000
 MAX_TRACE_POINTS = 1_000
 RANK_BINS = 20
 DPI = 100
+#: Smallest side of the corner plot (inches at DPI): readable, at least 1000 px.
+CORNER_MIN_INCHES = 10.0
 
 
 def load_posterior(path: str | Path) -> xr.DataTree:
@@ -91,59 +108,152 @@ def drop_draws(tree: xr.DataTree, n: int) -> xr.DataTree:
 
 
 def write_report(
-    posterior_path: str | Path, out_dir: str | Path, *, burn_in_extra: int = 0
+    posterior_path: str | Path,
+    out_dir: str | Path,
+    *,
+    burn_in_extra: int = 0,
+    force: bool = False,
+    fmt: str = "png",
 ) -> Path:
     """Write the report of `posterior_path` into `out_dir` and return the index.html path.
 
-    `burn_in_extra` drops that many more draws from the start of every chain. An existing
-    out_dir is replaced. Bad input raises DataError naming the file and creates nothing.
+    `burn_in_extra` drops that many more draws from the start of every chain; `fmt` is the
+    figures' format (png, svg or pdf). In an existing out_dir only the report's own files
+    (OWN_FILES) are replaced; one that holds the posterior or any other file is refused
+    (OutputError) unless `force`, which keeps those files. Only out_dir itself is created,
+    never its parent. Bad input raises DataError naming the file and creates nothing.
     """
+    if fmt not in FORMATS:
+        raise OutputError(f"format {fmt!r}: choose one of {', '.join(FORMATS)}")
+    out_dir = Path(out_dir)
+    check_report_folder(out_dir, posterior_path, force=force)
     tree = load_posterior(posterior_path)
     if burn_in_extra:
         tree = drop_draws(tree, burn_in_extra)
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise DataError(f"{out_dir}: report folder exists and is not a folder")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    existed = out_dir.is_dir()
+    staging = Path(
+        tempfile.mkdtemp(prefix=".report.tmp-", dir=out_dir if existed else out_dir.parent)
+    )
     try:
-        _write_all(tree, Path(posterior_path), staging, burn_in_extra)
-        _move_into_place(staging, out_dir)
+        _write_all(tree, Path(posterior_path), staging, burn_in_extra, fmt)
+        if existed:
+            _replace_own_files(staging, out_dir)
+        else:
+            staging.rename(out_dir)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out_dir / "index.html"
 
 
-def _move_into_place(staging: Path, out_dir: Path) -> None:
-    if not out_dir.exists():
-        staging.rename(out_dir)
+def check_report_folder(out_dir: Path, posterior_path: str | Path, *, force: bool) -> None:
+    """Refuse a report folder that cannot be written, or whose files a report would mix with
+    or destroy: the input posterior, or files that no report writes (unless ``force``)."""
+    from vbi_bayes.io import check_output_folder
+
+    check_output_folder(out_dir, "report folder")
+    if not out_dir.is_dir():
         return
-    old = staging.with_name(staging.name + ".old")
-    out_dir.rename(old)
-    staging.rename(out_dir)
-    shutil.rmtree(old, ignore_errors=True)
+    source = Path(posterior_path)
+    inside = source.exists() and source.resolve().parent == out_dir.resolve()
+    if inside and source.name in OWN_FILES:
+        raise OutputError(f"{out_dir}: the report would overwrite its input {source.name}")
+    foreign = sorted(p.name for p in out_dir.iterdir() if p.name not in OWN_FILES)
+    if foreign and not force:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        what = "its input posterior" if inside else "files a report does not write"
+        raise OutputError(
+            f"{out_dir}: report folder holds {what} ({', '.join(foreign[:3])}{more}); give a "
+            "new or empty folder, or --force to write the report beside them"
+        )
 
 
-def _write_all(tree: xr.DataTree, source: Path, folder: Path, burn_in_extra: int) -> None:
+def _replace_own_files(staging: Path, out_dir: Path) -> None:
+    """Move the new report's files over the old ones; drop old report files it no longer
+    has (figures of another format); leave every other file alone."""
+    new = {p.name for p in staging.iterdir()}
+    for name in sorted(OWN_FILES - new):
+        old = out_dir / name
+        if old.is_file():
+            old.unlink()
+    for name in sorted(new):
+        os.replace(staging / name, out_dir / name)
+
+
+def _write_all(
+    tree: xr.DataTree, source: Path, folder: Path, burn_in_extra: int, fmt: str = "png"
+) -> None:
     info = RunInfo.from_tree(tree)
     summary = summarize(tree, ci_prob=CI_PROB)
     correlation = posterior_correlation(tree)
     warnings = diagnostic_warnings(summary, correlation)
     samples = _samples(tree, info)
+    scales = physical_scales(info)
     plotters: dict[str, Callable[[], Figure]] = {
-        "corner.png": lambda: _corner_figure(samples, info),
-        "trace.png": lambda: _trace_figure(samples, info),
-        "rank.png": lambda: _rank_figure(samples, info),
-        "marginals.png": lambda: _marginals_figure(tree, samples, info),
+        "corner": lambda: _corner_figure(samples, info, scales),
+        "trace": lambda: _trace_figure(samples, info, scales),
+        "rank": lambda: _rank_figure(samples, info),
+        "marginals": lambda: _marginals_figure(tree, samples, info, scales),
     }
     for name, plot in plotters.items():
-        plot().savefig(folder / name, dpi=DPI)
+        plot().savefig(folder / f"{name}.{fmt}", dpi=DPI)
     summary.to_csv(folder / "summary.csv")
     table = _formatted(summary)
-    (folder / "summary.md").write_text(_markdown_table(table), encoding="utf-8")
+    values = physical_values(summary, scales)
+    markdown = _markdown_table(table)
+    if values:
+        markdown += "\nPhysical values (multiplier x nominal; mean, sd, 90 % interval):\n\n"
+        markdown += "".join(f"- {line}\n" for line in values)
+    (folder / "summary.md").write_text(markdown, encoding="utf-8")
     (folder / "warnings.txt").write_text("".join(w + "\n" for w in warnings), encoding="utf-8")
-    page = _html_page(source, info, summary, table, correlation, warnings, burn_in_extra)
+    page = _html_page(
+        source, info, summary, table, correlation, warnings, burn_in_extra, values, fmt
+    )
     (folder / "index.html").write_text(page, encoding="utf-8")
+
+
+def physical_scales(info: RunInfo) -> dict[str, tuple[float, str]]:
+    """Parameter -> (nominal value, unit) for every multiplier whose nominal value the model
+    stored in the posterior gives (empty without a model)."""
+    from vbi_bayes.config import parse_model
+    from vbi_bayes.errors import VBIError
+    from vbi_bayes.identify.parameters import nominal_value, parameter_unit
+
+    if not info.model_toml:
+        return {}
+    try:
+        model = parse_model(info.model_toml, "posterior model_toml")
+    except VBIError:
+        return {}
+    scales = {}
+    for name in info.free_parameters:
+        value = nominal_value(model, name)
+        if value is not None:
+            scales[name] = (value, parameter_unit(name))
+    return scales
+
+
+def physical_values(summary: pd.DataFrame, scales: dict[str, tuple[float, str]]) -> list[str]:
+    """One line per scaled parameter: ``EI = 1.56e+11 N m^2 x 0.9994 = 1.559e+11 N m^2
+    (sd ...; 90 %: ... .. ... N m^2)``."""
+    lb, ub = ci_columns(CI_PROB)
+    lines = []
+    for name, (nominal, unit) in scales.items():
+        row = summary.loc[name]
+        u = f" {unit}" if unit and unit != "1" else ""
+        lines.append(
+            f"{name} = {nominal:.4g}{u} x {row['mean']:.5g} = {nominal * row['mean']:.5g}{u} "
+            f"(sd {nominal * row['sd']:.3g}{u}; {CI_PROB:.0%}: {nominal * row[lb]:.5g} .. "
+            f"{nominal * row[ub]:.5g}{u})"
+        )
+    return lines
+
+
+def _label(name: str, scales: dict[str, tuple[float, str]]) -> str:
+    """Axis label of a multiplier: ``EI (x 1.56e+11 N m^2)``."""
+    if name not in scales:
+        return name
+    nominal, unit = scales[name]
+    return f"{name} (x {nominal:.4g}{' ' + unit if unit and unit != '1' else ''})"
 
 
 def _samples(tree: xr.DataTree, info: RunInfo) -> dict[str, np.ndarray]:
@@ -158,12 +268,14 @@ def _samples(tree: xr.DataTree, info: RunInfo) -> dict[str, np.ndarray]:
 # --- figures --------------------------------------------------------------------------------
 
 
-def _corner_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+def _corner_figure(
+    samples: dict[str, np.ndarray], info: RunInfo, scales: dict[str, tuple[float, str]]
+) -> Figure:
     names = list(info.free_parameters)
     flat = np.column_stack([samples[n].ravel() for n in names])
     if len(flat) > MAX_CORNER_SAMPLES:
         flat = flat[:: math.ceil(len(flat) / MAX_CORNER_SAMPLES)]
-    size = max(4.0, 2.2 * len(names))
+    size = max(CORNER_MIN_INCHES, 3.0 * len(names))
     fig = Figure(figsize=(size, size))
     truths = [info.truths.get(n) for n in names] if info.truths else None
     # corner 2.3 cannot overplot truths on the single Axes of a 1-D posterior: draw it here.
@@ -174,15 +286,15 @@ def _corner_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
     corner.corner(
         flat,
         fig=fig,
-        labels=names,
+        labels=[_label(n, scales) for n in names],
         truths=truths,
         truth_color="tab:blue",
         quantiles=quantiles,
         show_titles=True,
         title_quantiles=quantiles,
         title_fmt=".3g",
-        title_kwargs={"fontsize": 9},
-        label_kwargs={"fontsize": 10},
+        title_kwargs={"fontsize": 12},
+        label_kwargs={"fontsize": 13},
         bins=40,
     )
     if line_1d is not None:
@@ -197,7 +309,9 @@ def _ensemble_colors(n: int) -> list[Any]:
     return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
 
 
-def _trace_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+def _trace_figure(
+    samples: dict[str, np.ndarray], info: RunInfo, scales: dict[str, tuple[float, str]]
+) -> Figure:
     names = list(info.free_parameters)
     fig = Figure(figsize=(12, 1.9 * len(names) + 0.8), layout="constrained")
     axes = fig.subplots(len(names), 2, squeeze=False, width_ratios=[3, 1])
@@ -217,11 +331,11 @@ def _trace_figure(samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
         if truth is not None:
             trace_ax.axhline(truth, color="k", ls="--", lw=1)
             dist_ax.axvline(truth, color="k", ls="--", lw=1)
-        trace_ax.set_ylabel(name)
+        trace_ax.set_ylabel(_label(name, scales))
         dist_ax.set_yticks([])
         trace_ax.margins(x=0)
     axes[-1, 0].set_xlabel("draw (after burn-in)")
-    axes[-1, 1].set_xlabel("value")
+    axes[-1, 1].set_xlabel("multiplier")
     layout = f"{info.n_ensembles} ensembles x " if info.n_ensembles > 1 else ""
     colours = ", one colour per ensemble" if info.n_ensembles > 1 else ""
     fig.suptitle(f"{layout}{info.nwalkers} walkers{colours}")
@@ -269,11 +383,16 @@ def prior_density(
     return scipy.stats.gaussian_kde(finite)(x)
 
 
-def _marginals_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+def _marginals_figure(
+    tree: xr.DataTree,
+    samples: dict[str, np.ndarray],
+    info: RunInfo,
+    scales: dict[str, tuple[float, str]],
+) -> Figure:
     names = list(info.free_parameters)
     ncols = min(3, len(names))
     nrows = math.ceil(len(names) / ncols)
-    fig = Figure(figsize=(4.2 * ncols, 3.2 * nrows), layout="constrained")
+    fig = Figure(figsize=(4.8 * ncols, 3.8 * nrows), layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, name in zip(axes, names, strict=False):
         values = samples[name].ravel()
@@ -283,34 +402,51 @@ def _marginals_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: R
             lo, hi = min(lo, truth), max(hi, truth)
         pad = 0.15 * (hi - lo) or 0.1 * max(abs(lo), 1.0)
         x = np.linspace(lo - pad, hi + pad, 400)
-        ax.hist(
-            values,
-            bins=60,
-            range=(x[0], x[-1]),
-            density=True,
-            color="tab:blue",
-            alpha=0.6,
-            label="posterior",
-        )
+        ax.hist(values, bins=60, range=(x[0], x[-1]), density=True, color="tab:blue",
+                alpha=0.6, label="posterior")  # fmt: skip
         prior = np.asarray(tree["prior"][name].values).ravel() if name in tree["prior"] else []
-        ax.plot(
-            x,
-            prior_density(info.priors.get(name), np.asarray(prior, float), x),
-            color="tab:orange",
-            lw=2,
-            label="prior",
-        )
+        # The prior is far wider than the posterior: on the posterior's axis it would lie flat
+        # on zero, so it gets its own density axis on the right.
+        prior_ax = ax.twinx()
+        density = prior_density(info.priors.get(name), np.asarray(prior, float), x)
+        prior_ax.plot(x, density, color="tab:orange", lw=2, label="prior")
+        top = float(np.nanmax(density)) if np.isfinite(density).any() else 0.0
+        prior_ax.set_ylim(0, 1.15 * top if top > 0 else 1.0)
+        prior_ax.set_ylabel("prior density", color="tab:orange")
+        prior_ax.tick_params(axis="y", colors="tab:orange")
         if truth is not None:
             ax.axvline(truth, color="k", ls="--", lw=1.2, label="truth")
-        ax.set_title(name)
-        ax.set_yticks([])
+        ax.set_xlabel(f"{name} multiplier")
+        ax.set_ylabel("posterior density")
+        if name in scales:
+            nominal, unit = scales[name]
+            top_axis = ax.secondary_xaxis(
+                "top", functions=(lambda m, k=nominal: m * k, lambda v, k=nominal: v / k)
+            )
+            top_axis.set_xlabel(f"{name} ({unit})" if unit and unit != "1" else name)
+        else:
+            ax.set_title(name)
+        if ax is axes[0]:
+            handles = ax.get_legend_handles_labels()[0] + prior_ax.get_legend_handles_labels()[0]
+            ax.legend(handles=handles, fontsize=8)
     for ax in axes[len(names) :]:
         ax.set_visible(False)
-    axes[0].legend(fontsize=8)
     return fig
 
 
 # --- tables and page ------------------------------------------------------------------------
+
+
+def _figure_html(name: str, caption: str) -> str:
+    esc = html.escape
+    if name.endswith(".pdf"):  # browsers show a PDF in an object, not in an img
+        body = (
+            f'<object data="{name}" type="application/pdf" width="100%" height="700">'
+            f'<a href="{name}">{name}</a></object>'
+        )
+    else:
+        body = f'<img src="{name}" alt="{esc(caption)}">'
+    return f"<figure>{body}<figcaption>{esc(caption)}</figcaption></figure>"
 
 
 def _format_value(value: Any) -> str:
@@ -394,6 +530,8 @@ def _html_page(
     correlation: pd.DataFrame,
     warnings: Sequence[str],
     burn_in_extra: int,
+    values: Sequence[str] = (),
+    fmt: str = "png",
 ) -> str:
     esc = html.escape
     facts = _run_facts(source, info, int(summary.attrs["draws"]), burn_in_extra)
@@ -408,10 +546,12 @@ def _html_page(
         verdict = '<div class="passed"><strong>All diagnostics passed.</strong></div>'
     lb, ub = ci_columns(CI_PROB)
     basis = summary.attrs["rhat_basis"]
-    figures = "".join(
-        f'<figure><img src="{name}" alt="{esc(caption)}"><figcaption>{esc(caption)}'
-        "</figcaption></figure>"
-        for name, caption in FIGURES.items()
+    figures = "".join(_figure_html(f"{name}.{fmt}", caption) for name, caption in FIGURES.items())
+    physical = (
+        "<h2>Physical values</h2><p>multiplier x the model's nominal value; mean, sd and "
+        f"{CI_PROB:.0%} interval</p><ul>" + "".join(f"<li>{esc(v)}</li>" for v in values) + "</ul>"
+        if values
+        else ""
     )
     model = (
         f"<details><summary>model TOML</summary><pre>{esc(info.model_toml)}</pre></details>"
@@ -430,6 +570,7 @@ def _html_page(
 ESS and MCSE from arviz-stats; chain_over_tau = min(steps) / tau. Also in
 <a href="summary.csv">summary.csv</a> and <a href="summary.md">summary.md</a>.</p>
 {table.to_html(classes="summary", border=0, index_names=False)}
+{physical}
 <h2>Posterior correlation</h2>
 {correlation.map(lambda v: f"{v:+.3f}").to_html(classes="correlation", border=0, index_names=False)}
 <h2>Figures</h2>{figures}

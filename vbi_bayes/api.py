@@ -1,0 +1,219 @@
+"""The Python API in five calls, as ``import vbi_bayes as vb`` offers them.
+
+    model = vb.load_model("paper2021", ["measurement.noise_percent=0.01"])
+    data = vb.simulate(model, output="data.nc")          # an xarray Dataset
+    data = vb.read_dataset("data.nc")                   # or a measured one
+    tree = vb.sample(data, free=["EI", "rhoA"], nwalkers=16, output="posterior.nc")
+    vb.report("posterior.nc", "report")                 # index.html and the figures
+
+Each is a thin layer over the modules the command line uses (`vbi_bayes.config`,
+`vbi_bayes.simulate`, `vbi_bayes.io`, `vbi_bayes.inference.posterior`,
+`vbi_bayes.report.posterior_report`); every user error is a `vbi_bayes.errors.VBIError`.
+``vb.simulate`` and ``vb.report`` are the modules `vbi_bayes.simulate` and `vbi_bayes.report`
+made callable, so that ``from vbi_bayes.simulate import ...`` keeps working beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import types
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the heavy imports wait until a function is called
+    import xarray as xr
+
+    from .config import Model
+    from .inference.posterior import InferenceSettings
+    from .inference.sampling import SamplerSettings
+
+__all__ = ["load_model", "read_dataset", "report", "sample", "simulate"]
+
+PathLike = str | os.PathLike[str]
+
+
+def load_model(path_or_preset: PathLike, overrides: Sequence[str] = ()) -> Model:
+    """A validated model: a ``.toml`` path or a preset name (``"paper2021"``), with
+    ``SECTION.KEY=VALUE`` overrides."""
+    from .config import load_model as load
+
+    return load(path_or_preset, overrides)
+
+
+def _model(model: Model | PathLike) -> Model:
+    from .config import Model
+
+    return model if isinstance(model, Model) else load_model(model)
+
+
+def simulate(
+    model: Model | PathLike = "paper2021",
+    *,
+    noise_percent: float | None = None,
+    seed: int | None = None,
+    output: PathLike | None = None,
+) -> xr.Dataset:
+    """Simulate a crossing and return its dataset (the schema of ``vbi-bayes simulate``).
+
+    ``noise_percent`` and ``seed`` replace the model's ``[measurement]`` values; ``output``
+    also writes the dataset (NetCDF, atomically; its folder must exist).
+    """
+    from .io import check_output_file, write_dataset
+    from .simulate import simulate as run
+
+    model = _model(model)
+    if output is not None:
+        check_output_file(output, "dataset")
+    changes = {"noise_percent": noise_percent, "seed": seed}
+    measurement = dataclasses.replace(
+        model.measurement, **{k: v for k, v in changes.items() if v is not None}
+    )
+    model = dataclasses.replace(model, measurement=measurement)
+    ds = run(model).to_dataset()
+    if output is not None:
+        write_dataset(ds, output)
+        ds.encoding["source"] = str(output)
+    return ds
+
+
+def read_dataset(path: PathLike) -> xr.Dataset:
+    """Read and validate a dataset file (``vbi-bayes simulate`` or ``import-csv``)."""
+    from .io import read_dataset as read
+
+    return read(path)
+
+
+def inference_settings(
+    model: Model,
+    *,
+    free: Sequence[str] | str | None = None,
+    priors: Mapping[str, Any] | None = None,
+    likelihood: str | None = None,
+    sigma: float | str | None = None,
+    init: str | None = None,
+    highpass: float | None = None,
+) -> InferenceSettings:
+    """The model's ``[inference]`` settings with the given ones replacing them, validated."""
+    from .errors import ConfigError
+    from .inference.posterior import InferenceSettings
+
+    settings = InferenceSettings.from_model(model)
+    if free is not None:
+        names = free.split(",") if isinstance(free, str) else list(free)
+        settings.free = tuple(str(n).strip() for n in names if str(n).strip())
+        if not settings.free:
+            raise ConfigError("free: no parameter names given (e.g. free = ['EI', 'rhoA'])")
+    for key, value in (("likelihood", likelihood), ("sigma", sigma), ("init", init),
+                       ("highpass", highpass)):  # fmt: skip
+        if value is not None:
+            setattr(settings, key, value)
+    if priors:
+        settings.priors.update(priors)
+    settings.validate("arguments")
+    return settings
+
+
+def sample(
+    data: xr.Dataset | PathLike,
+    model: Model | PathLike | None = None,
+    *,
+    free: Sequence[str] | str | None = None,
+    priors: Mapping[str, Any] | None = None,
+    likelihood: str | None = None,
+    sigma: float | str | None = None,
+    init: str | None = None,
+    highpass: float | None = None,
+    engine: str | None = None,
+    output: PathLike | None = None,
+    **sampler_options: Any,
+) -> xr.DataTree:
+    """Sample the posterior of the free parameters of a dataset; return the ArviZ DataTree.
+
+    ``data``: a dataset or its file; ``model``: the nominal parameters (default: the model
+    stored in the dataset). ``free``, ``priors`` (name -> spec such as ``"uniform:0.5:1.5"``),
+    ``likelihood``, ``sigma``, ``init`` and ``highpass`` replace the model's ``[inference]``
+    settings; ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
+    ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
+    ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
+    the posterior file.
+    """
+    from .io import check_output_file, dataset_model, dataset_source
+
+    ds = read_dataset(data) if not _is_dataset(data) else data
+    model = dataset_model(ds) if model is None else _model(model)
+    if output is not None:
+        check_output_file(output, "posterior file")
+    settings = inference_settings(model, free=free, priors=priors, likelihood=likelihood,
+                                  sigma=sigma, init=init, highpass=highpass)  # fmt: skip
+    sampler = sampler_settings(settings, **sampler_options)
+    tree = run_sampling(ds, model, settings, sampler, dataset_source(ds), engine=engine)
+    if output is not None:
+        from .inference.result import save_posterior
+
+        save_posterior(tree, output)
+    return tree
+
+
+def _is_dataset(data: object) -> bool:
+    import xarray as xr
+
+    return isinstance(data, xr.Dataset)
+
+
+def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
+    """The sampler settings of ``[inference.sampler]`` with ``options`` replacing them."""
+    from .inference.posterior import sampler_settings as build
+
+    return build(settings, **options)
+
+
+def run_sampling(
+    ds: xr.Dataset,
+    model: Model,
+    settings: InferenceSettings,
+    sampler: SamplerSettings,
+    source: str,
+    *,
+    engine: str | None = None,
+) -> xr.DataTree:
+    """Build the posterior of ``ds`` and sample it with validated settings (what `sample`
+    and ``vbi-bayes sample`` run once every input is checked)."""
+    from .inference.posterior import build_posterior, sample_posterior
+
+    post = build_posterior(ds, model, settings, source=source)
+    extra = {} if engine is None else {"engine": engine}
+    return sample_posterior(post, sampler, model=model, data_file=source,
+                            observed=ds[["acceleration"]], **extra)  # fmt: skip
+
+
+def report(
+    posterior: PathLike, out_dir: PathLike, *, force: bool = False, fmt: str = "png"
+) -> Path:
+    """Write the report of a posterior file into ``out_dir``; return its index.html.
+
+    Only the report's own files are replaced; a folder that holds the posterior or other
+    files is refused unless ``force`` (which keeps those files). ``fmt``: the figures'
+    format, ``png``, ``svg`` or ``pdf``.
+    """
+    from .report.posterior_report import write_report
+
+    return write_report(posterior, out_dir, force=force, fmt=fmt)
+
+
+class _CallableModule(types.ModuleType):
+    """A module that is also the API function of its name (``vb.simulate(...)``)."""
+
+    _api_function: Callable[..., Any]
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return type(self)._api_function(*args, **kwargs)
+
+
+def make_module_callable(module_name: str, function: Callable[..., Any]) -> None:
+    """Make the module ``module_name`` call ``function`` when it is called."""
+    module = sys.modules[module_name]
+    cls = type(f"{module_name}:callable", (_CallableModule,), {"_api_function": function})
+    module.__class__ = cls
