@@ -623,17 +623,35 @@ class _SamplingPlan:
 
 def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
+    from .errors import ConfigError
     from .inference.posterior import DEFAULT_PRIOR, sampler_settings
     from .inference.priors import PriorSet
 
     st = _inference_settings(args, model)
-    sampler = sampler_settings(
-        st, nwalkers=args.walkers, max_steps=args.steps, min_steps=args.min_steps,
-        moves=args.moves, n_ensembles=args.ensembles, seed=args.sample_seed,
-        checkpoint=args.checkpoint, resume=args.resume or None,
-        progress=False if args.no_progress else None,
-    )  # fmt: skip
-    PriorSet({name: st.priors.get(name, DEFAULT_PRIOR) for name in st.free})  # bad specs fail now
+    flags = {"nwalkers": ("--walkers", args.walkers), "max_steps": ("--steps", args.steps),
+             "min_steps": ("--min-steps", args.min_steps),
+             "n_ensembles": ("--ensembles", args.ensembles),
+             "seed": ("--sample-seed", args.sample_seed)}  # fmt: skip
+    try:
+        sampler = sampler_settings(
+            st, **{key: value for key, (_, value) in flags.items()}, moves=args.moves,
+            checkpoint=args.checkpoint, resume=args.resume or None,
+            progress=False if args.no_progress else None,
+        )  # fmt: skip
+    except ConfigError as exc:  # name the flag the user typed, where one set the key
+        message = str(exc)
+        for key, (flag, value) in flags.items():
+            if value is not None and message.startswith(f"sampler.{key}:"):
+                message = f"{flag} {value} ({message})"
+        raise ConfigError(message) from None
+    given = _name_values(args.prior, "--prior")
+    for name in st.free:  # a bad spec fails now, naming the flag that gave it
+        try:
+            PriorSet({name: st.priors.get(name, DEFAULT_PRIOR)})
+        except ConfigError as exc:
+            if name not in given:
+                raise
+            raise ConfigError(f"--prior {name}={given[name]}: {exc}") from None
     return _SamplingPlan(st, sampler)
 
 

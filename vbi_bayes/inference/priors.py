@@ -18,6 +18,13 @@ from scipy import special
 from vbi_bayes.errors import ConfigError
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+#: Smallest width of a normal prior relative to its location (max(1, |mu|)): a narrower one
+#: cannot be told from a point in double precision, and its density overflows.
+MIN_RELATIVE_SIGMA = 1e-12
+
+
+def _sigma_ok(sigma: float, location: float) -> bool:
+    return sigma >= MIN_RELATIVE_SIGMA * max(1.0, abs(location))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,6 +148,10 @@ class Normal(Prior):
 
     def _validate(self) -> None:
         self._require(self.sigma > 0, f"sigma must be > 0 (got {self.sigma})")
+        self._require(
+            _sigma_ok(self.sigma, self.mu),
+            f"sigma must be >= {MIN_RELATIVE_SIGMA:g} x max(1, |mu|) (got {self.sigma})",
+        )
 
     @property
     def support(self) -> tuple[float, float]:
@@ -165,6 +176,10 @@ class LogNormal(Prior):
     def _validate(self) -> None:
         self._require(self.median > 0, f"median must be > 0 (got {self.median})")
         self._require(self.sigma > 0, f"sigma must be > 0 (got {self.sigma})")
+        self._require(
+            _sigma_ok(self.sigma, 1.0),
+            f"sigma must be >= {MIN_RELATIVE_SIGMA:g} (got {self.sigma})",
+        )
 
     @property
     def support(self) -> tuple[float, float]:
@@ -208,6 +223,10 @@ class TruncatedNormal(Prior):
 
     def _validate(self) -> None:
         self._require(self.sigma > 0, f"sigma must be > 0 (got {self.sigma})")
+        self._require(
+            _sigma_ok(self.sigma, self.mu),
+            f"sigma must be >= {MIN_RELATIVE_SIGMA:g} x max(1, |mu|) (got {self.sigma})",
+        )
         self._require(
             self.lower < self.upper, f"lower must be < upper (got {self.lower}, {self.upper})"
         )
