@@ -139,7 +139,7 @@ def test_report_never_destroys_files_it_did_not_write(tmp_path):
     folder.mkdir()
     posterior = write_posterior(folder / "posterior.nc", draws, nwalkers=4)
     (folder / "notes.txt").write_text("mine")
-    with pytest.raises(OutputError, match=r"input posterior.*notes\.txt.*posterior\.nc.*--force"):
+    with pytest.raises(OutputError, match=r"input posterior\.nc and files .*notes\.txt.*--force"):
         write_report(posterior, folder)
     assert sorted(p.name for p in folder.iterdir()) == ["notes.txt", "posterior.nc"]
     write_report(posterior, folder, force=True)

@@ -686,6 +686,11 @@ def _sample(args: argparse.Namespace) -> int:
     _check_output(args.checkpoint, "checkpoint")
     if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
         raise VBIError(f"--checkpoint {args.checkpoint}: the same file as -o")
+    if args.checkpoint is not None and args.checkpoint.exists() and not args.resume:
+        raise VBIError(
+            f"checkpoint file '{args.checkpoint}' exists: pass --resume to continue it, "
+            "or delete it"
+        )
     ds, model = _data_and_model(args)
     plan = _sampling_plan(args, model)
     _run_sampling(plan, ds, model, args.output, str(args.data))

@@ -90,6 +90,7 @@ def estimate_cost(model: Model) -> SimulationCost:
     n = nv + nb
     per_step = 8.0 * (3 * axles * (nb + 1) + 6 * n + 120) + axles * model.road.n_harmonics * 0.75
     fixed = 8.0 * (16 * (nb + 2) ** 2 + (8 * n * n if sc.coupling == "monolithic" else 0))
+    fixed += model.road.n_harmonics * (2 * 64 * 16 + 64)  # the road's per-harmonic rotations
     solve = (
         _MONOLITHIC_S_PER_N3 * n**3 if sc.coupling == "monolithic" else _ITERATIVE_S_PER_N2 * n**2
     )

@@ -159,11 +159,14 @@ def check_report_folder(out_dir: Path, posterior_path: str | Path, *, force: boo
         raise OutputError(f"{out_dir}: the report would overwrite its input {source.name}")
     foreign = sorted(p.name for p in out_dir.iterdir() if p.name not in OWN_FILES)
     if foreign and not force:
+        if inside:  # name the input first
+            foreign = [source.name] + [n for n in foreign if n != source.name]
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-        what = "its input posterior" if inside else "files a report does not write"
+        what = f"its input {source.name} and " if inside else ""
         raise OutputError(
-            f"{out_dir}: report folder holds {what} ({', '.join(foreign[:3])}{more}); give a "
-            "new or empty folder, or --force to write the report beside them"
+            f"{out_dir}: report folder holds {what}files a report does not write "
+            f"({', '.join(foreign[:3])}{more}); give a new or empty folder, or --force to "
+            "write the report beside them (they are kept)"
         )
 
 
