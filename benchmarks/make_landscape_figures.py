@@ -1,7 +1,7 @@
 """The paper's figures 5-8 on our own simulated data, written to docs/figures/.
 
-Data: the paper2021 scenario, noise-free and with 0.01 % uniform noise (MODEL.md section 10,
-seed 7 unless --seed). Figures (J is the objective of MODEL.md section 9, other parameters at
+Data: the paper2021 scenario, noise-free and with 0.01 % uniform noise (docs/model.md section 10,
+seed 7 unless --seed). Figures (J is the objective of docs/model.md section 9, other parameters at
 their true values):
 
     fig5_EI1_clean.png        J(EI_1) over 0.5..1.5, noise-free          (paper fig. 5)

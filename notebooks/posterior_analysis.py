@@ -1,35 +1,25 @@
 # %% [markdown]
 # # Posterior analysis with vbi_bayes
 #
-# This notebook uses the same Python API as the `vbi-bayes` command line: it simulates the
-# paper scenario with 0.01 % sensor noise (or loads a posterior you already have), samples
-# the posterior of the bridge parameters, and looks at it: corner plot, diagnostics, and the
-# comparison with the truth.
+# This notebook uses the package's top-level Python API, the same calls the `vbi-bayes`
+# command line makes: it simulates the paper scenario with 0.01 % sensor noise (or loads a
+# posterior you already have), samples the posterior of the bridge parameters, writes the
+# report and looks at the result: diagnostics, corner plot, and the comparison with the truth.
 #
-# Set `POSTERIOR` to the path of a file written by `vbi-bayes sample` to analyse your own run.
+# Set `VBI_POSTERIOR` to the path of a file written by `vbi-bayes sample` to analyse your own
+# run.
 
 # %%
-import dataclasses
+import json
 import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
+import xarray as xr
 
-from vbi_bayes.config import load_model
-from vbi_bayes.inference.diagnostics import (
-    diagnostic_warnings,
-    posterior_correlation,
-    summarize,
-)
-from vbi_bayes.inference.posterior import (
-    InferenceSettings,
-    build_posterior,
-    sample_posterior,
-    sampler_settings,
-)
-from vbi_bayes.inference.result import load_posterior, posterior_samples, save_posterior, truths
-from vbi_bayes.simulate import simulate
+import vbi_bayes as vb
 
 POSTERIOR = os.environ.get("VBI_POSTERIOR")  # an existing posterior file, or None
 SMALL = os.environ.get("VBI_NOTEBOOK_SMALL") == "1"  # reduced size for the test suite
@@ -38,40 +28,45 @@ workdir.mkdir(exist_ok=True)
 
 # %% [markdown]
 # ## A posterior to look at
+# `vb.simulate` returns the dataset (an xarray Dataset); `vb.sample` the posterior (an ArviZ
+# DataTree), and with `output=` it also writes the posterior file.
 
 # %%
 if POSTERIOR is None:
-    model = load_model("paper2021")
-    noisy = dataclasses.replace(model.measurement, noise_percent=0.01)
-    data = simulate(model).to_dataset(noisy)
-    settings = InferenceSettings(
-        free=("EI", "rhoA"), priors={"EI": "uniform:0.5:1.5", "rhoA": "uniform:0.5:1.5"}
-    )
-    post = build_posterior(data, model, settings)
-    sampler = sampler_settings(
-        settings,
+    model = vb.load_model("paper2021", ["measurement.noise_percent=0.01"])
+    data = vb.simulate(model)
+    POSTERIOR = workdir / "posterior.nc"
+    vb.sample(
+        data,
+        free=["EI", "rhoA"],
+        priors={"EI": "uniform:0.5:1.5", "rhoA": "uniform:0.5:1.5"},
         nwalkers=12 if SMALL else 32,
         max_steps=600 if SMALL else 4000,
         min_steps=300 if SMALL else 1000,
         progress=False,
+        output=POSTERIOR,
     )
-    tree = sample_posterior(post, sampler, model=model)
-    POSTERIOR = workdir / "posterior.nc"
-    save_posterior(tree, POSTERIOR)
-tree = load_posterior(POSTERIOR, groups=("posterior", "sample_stats", "prior"))
-names, samples = posterior_samples(tree)
+with xr.open_datatree(POSTERIOR, engine="h5netcdf") as tree:
+    tree = tree.load()
+names = json.loads(tree.attrs["free_parameters"])
+truth = json.loads(tree.attrs.get("truths", "{}"))
+samples = np.column_stack([tree["posterior"][n].values.ravel() for n in names])
 print(f"{POSTERIOR}: {samples.shape[0]} draws of {', '.join(names)}")
 
 # %% [markdown]
-# ## Diagnostics
-# R-hat, effective sample sizes, Monte Carlo errors, autocorrelation times, and the warnings
-# that the report would show.
+# ## Report and diagnostics
+# `vb.report` writes the report folder (index.html, figures, summary tables, warnings): R-hat,
+# effective sample sizes, Monte Carlo errors, autocorrelation times, and the physical values
+# behind the multipliers.
 
 # %%
-table = summarize(tree)
+index = vb.report(POSTERIOR, workdir / "report")
+table = pd.read_csv(index.parent / "summary.csv", index_col="parameter")
 print(table.round(5).to_string())
-for line in diagnostic_warnings(table, posterior_correlation(tree)) or ["all diagnostics passed"]:
+warnings = (index.parent / "warnings.txt").read_text().splitlines()
+for line in warnings or ["all diagnostics passed"]:
     print("-", line)
+print((index.parent / "summary.md").read_text().split("\n\n", 1)[-1])
 
 # %% [markdown]
 # ## Corner plot with the truth
@@ -79,7 +74,6 @@ for line in diagnostic_warnings(table, posterior_correlation(tree)) or ["all dia
 # %%
 import corner  # noqa: E402
 
-truth = truths(tree)
 fig = corner.corner(
     samples,
     labels=list(names),
@@ -104,5 +98,5 @@ for i, name in enumerate(names):
         f"{name}: mean {samples[:, i].mean():.5f}, 90 % [{lo[i]:.5f}, {hi[i]:.5f}], "
         f"truth {t}, z = {z:+.2f}"
     )
-print("posterior correlation:\n", posterior_correlation(tree).round(3))
+print("posterior correlation:\n", np.corrcoef(samples.T).round(3))
 plt.close("all")

@@ -3,10 +3,10 @@
 - A constant force crossing an undamped simply supported beam vs Fryba's modal series
   w(x, t) = -sum_n 2P / (rhoA L (w_n^2 - W_n^2)) [sin W_n t - (W_n / w_n) sin w_n t]
   sin(n pi x / L), w_n = (n pi / L)^2 sqrt(EI / rhoA), W_n = n pi v / L (displacement up, P down).
-- Iterated and monolithic coupling agree (MODEL.md section 5).
+- Iterated and monolithic coupling agree (docs/model.md section 5).
 - A vehicle at rest on a smooth road over a rigid bridge: no motion, contact forces = weight,
   split by the lever rule (and by the statics of the vehicle's own stiffness matrix).
-- Loss of contact, the time-step warning and the measurement noise model (MODEL.md section 10).
+- Loss of contact, the time-step warning and the measurement noise model (docs/model.md section 10).
 """
 
 from __future__ import annotations
@@ -293,7 +293,7 @@ def test_simulation_is_deterministic(paper_pair):
 
 
 def test_contact_forces_obey_newtons_law_on_the_vehicle(paper_pair):
-    """MODEL.md section 3: the dynamic tyre force from the unsprung-mass equation, and the
+    """docs/model.md section 3: the dynamic tyre force from the unsprung-mass equation, and the
     vertical force balance of the whole vehicle, sum_i (P_i - W_i) = m_s z_G'' + m_u1 z_u1''
     + m_u2 z_u2'' - f (engine force f upward on the body, P downward on the road)."""
     sim = paper_pair[0]

@@ -1,4 +1,4 @@
-"""The paper's findings (MODEL.md section 11) on our own simulated data, and the scan tools.
+"""The paper's findings (docs/model.md section 11) on our own simulated data, and the scan tools.
 
 Data: the paper2021 scenario, noise-free and with 0.01 % uniform noise (seed 7). The
 measured numbers are quoted next to each assertion.

@@ -1,4 +1,4 @@
-"""The inverse map and its objective J on simulated paper data (MODEL.md section 9).
+"""The inverse map and its objective J on simulated paper data (docs/model.md section 9).
 
 Numbers measured on the paper scenario (paper2021: 8000 samples, 6 elements, road class A,
 seed 2021; noise 0.01 % uniform, seed 7) are quoted next to each assertion.

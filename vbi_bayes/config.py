@@ -2,7 +2,7 @@
 
 A model file is TOML with the sections ``scenario``, ``vehicle``, ``bridge``, ``road``,
 ``engine``, ``measurement`` (required) and ``inference`` (optional, kept raw and validated by
-the inference layer). SI units throughout (see ``shared/MODEL.md``). Every problem in a file is
+the inference layer). SI units throughout (see ``docs/model.md``). Every problem in a file is
 reported as one :class:`~vbi_bayes.errors.ConfigError` line of the form
 ``<source>: [section] key: problem``; validation stops at the first problem.
 """
@@ -100,7 +100,7 @@ class ScenarioConfig:
 
 @dataclass(frozen=True)
 class HalfCarConfig:
-    """Four-DOF half-car (MODEL.md section 2)."""
+    """Four-DOF half-car (docs/model.md section 2)."""
 
     type: ClassVar[str] = "half_car"
     m_s: float  # kg, body mass
@@ -153,7 +153,7 @@ VehicleConfig = HalfCarConfig | QuarterCarConfig | SprungMassConfig | MovingForc
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    """Simply supported Euler-Bernoulli beam, per-element EI and rhoA (MODEL.md section 4)."""
+    """Simply supported Euler-Bernoulli beam, per-element EI and rhoA (docs/model.md section 4)."""
 
     length: float  # m
     n_elements: int
@@ -169,7 +169,7 @@ class BridgeConfig:
 
 @dataclass(frozen=True)
 class RoadConfig:
-    """ISO 8608 road profile as a sum of harmonics (MODEL.md section 7)."""
+    """ISO 8608 road profile as a sum of harmonics (docs/model.md section 7)."""
 
     road_class: str  # "A".."H" or "smooth"; TOML key `class`
     seed: int
@@ -190,7 +190,7 @@ class EngineConfig:
 
 @dataclass(frozen=True)
 class MeasurementConfig:
-    """Noise added to the measured accelerations (MODEL.md section 10)."""
+    """Noise added to the measured accelerations (docs/model.md section 10)."""
 
     noise_percent: float  # % of the max. absolute unsprung-mass acceleration
     noise_kind: str  # "uniform" | "gaussian"

@@ -239,7 +239,7 @@ class Simulation:
         return self.bridge.deflection(self.response.y, np.array([0.5 * self.bridge.length]))[:, 0]
 
     def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
-        """Accelerations with sensor noise per MODEL.md section 10 (seeded, reproducible)."""
+        """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible)."""
         m = measurement or self.model.measurement
         return self.acceleration_clean + measurement_noise(
             self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed

@@ -5,7 +5,7 @@ others are held at `base`, default 1.0) within `bounds` (default 0.5..1.5 for ev
 parameter). Methods:
 
 ``"secant-paper"``
-    The paper's iteration (MODEL.md section 11), 1-D only. It is a secant search for a *root*
+    The paper's iteration (docs/model.md section 11), 1-D only. It is a secant search for a *root*
     of J, started from `x0` and `x1`. Such a root exists only for noise-free data
     (J_min = 0 at the truth; J ~ a (h - h*)^2 there, a double root, so the secant converges
     linearly, by about 0.62 per step). With noise J_min > 0 and there is no root: the

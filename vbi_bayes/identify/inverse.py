@@ -1,4 +1,4 @@
-"""The inverse map of VBI system identification and its objective (MODEL.md section 9).
+"""The inverse map of VBI system identification and its objective (docs/model.md section 9).
 
 From measured vehicle accelerations and a parameter set theta:
 

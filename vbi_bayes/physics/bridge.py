@@ -1,4 +1,4 @@
-"""Euler-Bernoulli bridge with Hermite finite elements (MODEL.md section 4).
+"""Euler-Bernoulli bridge with Hermite finite elements (docs/model.md section 4).
 
 Two DOFs per node, deflection w (positive up) and rotation theta = dw/dx. The bridge is simply
 supported: the deflections at x = 0 and x = L are removed, so every matrix here is on the

@@ -1,4 +1,4 @@
-"""Vehicle-bridge interaction in time (MODEL.md sections 3, 5, 6).
+"""Vehicle-bridge interaction in time (docs/model.md sections 3, 5, 6).
 
 State: vehicle DOFs z (n_v) and bridge free DOFs y (n_b). Axle i at x_i(t) has the shape row
 N_i = N(x_i(t)) (zero off the bridge), its input profile u_i = r_i + N_i^T y and its rate

@@ -1,6 +1,6 @@
 """Newmark-beta time integration, average acceleration (gamma = 1/2, beta = 1/4).
 
-MODEL.md section 6: A s''_k = Q_k - C (s'_{k-1} + dt/2 s''_{k-1}) - K (s_{k-1} + dt s'_{k-1} +
+docs/model.md section 6: A s''_k = Q_k - C (s'_{k-1} + dt/2 s''_{k-1}) - K (s_{k-1} + dt s'_{k-1} +
 dt^2/4 s''_{k-1}), A = M + dt/2 C + dt^2/4 K, then the velocity and displacement updates. The
 same update integrates measured accelerations in the inverse map (`integrate_acceleration`).
 """

@@ -1,4 +1,4 @@
-"""ISO 8608 road profiles (MODEL.md section 7).
+"""ISO 8608 road profiles (docs/model.md section 7).
 
 The displacement PSD is G_d(n) = G_d(n0) (n / n0)^-2 with n0 = 0.1 cycle/m; class A has
 G_d(n0) = 16e-6 m^3 and each next class four times the previous. A profile is a sum of

@@ -1,4 +1,4 @@
-"""Vehicle models (MODEL.md sections 2 and 3).
+"""Vehicle models (docs/model.md sections 2 and 3).
 
 Every vehicle is a linear system M z'' + C z' + K z = e f(t) + sum_i b_i (k_i u_i + c_i u_i')
 about its static equilibrium, with displacements positive up. Axle i rides on the road through
@@ -25,7 +25,7 @@ from ..config import (
     VehicleConfig,
 )
 
-GRAVITY = 9.81  # m/s^2, MODEL.md section 1
+GRAVITY = 9.81  # m/s^2, docs/model.md section 1
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ class VehicleModel:
 
 
 def half_car_matrices(p: HalfCarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """M_v, C_v, K_v of the half-car, rows as in MODEL.md section 2 (row 2: pitch moment)."""
+    """M_v, C_v, K_v of the half-car, rows as in docs/model.md section 2 (row 2: pitch moment)."""
     l = p.d1 + p.d2  # noqa: E741 - the paper's symbol for the wheelbase
     M = np.array(
         [
