@@ -113,6 +113,10 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "1e9 s": ([*sim, "--set", "scenario.duration=1e9"], ["duration", "memory"]),
         "singular vehicle": ([*sim, "--set", "vehicle.k_u1=1e30"], ["[vehicle] k_u1", "singular"]),
         "negative noise": ([*sim, "--noise", "-1"], ["--noise -1.0", "noise_percent"]),
+        "elements without EI list": (
+            ["objective", d, "--set", "bridge.n_elements=100"],
+            ["--set bridge.n_elements=100", "list of 100"],
+        ),  # fmt: skip
         "unknown key on data": (
             ["objective", d, "--set", "bridge.foo=1"],
             ["--set bridge.foo=1", "'foo'"],

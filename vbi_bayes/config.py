@@ -597,12 +597,26 @@ def parse_with_overrides(
         return parse_model(apply_overrides(raw, overrides), source=source)
     except ConfigError as exc:
         culprit = _override_culprit(exc, overrides)
+        if culprit is None and overrides and _parses(raw, source):
+            # A rule between keys (EI per element after n_elements changed): the file alone is
+            # valid, so the overrides of that section, or all of them, are at fault.
+            section = getattr(exc, "section", None)
+            mine = [o for o in overrides if str(o).split(".")[0].strip() == section]
+            culprit = " --set ".join(map(str, mine or overrides))
         if culprit is None:
             raise
         message = str(exc)
         if message.startswith(f"{source}: "):
             message = message[len(source) + 2 :]
         raise ConfigError(f"--set {culprit} (applied to {source}): {message}") from None
+
+
+def _parses(raw: Mapping[str, Any], source: str) -> bool:
+    try:
+        parse_model(raw, source)
+    except ConfigError:
+        return False
+    return True
 
 
 def _override_culprit(exc: ConfigError, overrides: Sequence[str]) -> str | None:
