@@ -349,20 +349,23 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
     data = numbered[1:]
     if len(data) < 2:
         raise DataError(f"{src}: {len(data)} data row(s), need at least 2")
-    table = np.empty((len(data), len(cols)))
-    for r, (line, row) in enumerate(data):
+    for line, row in data:
         if len(row) != len(cols):
             raise DataError(
                 f"{src}: line {line}: {len(row)} values, the header has {len(cols)} columns"
             )
-        for c, cell in enumerate(row):
-            try:
-                table[r, c] = float(cell)
-            except ValueError:
-                raise DataError(
-                    f"{src}: line {line}, column {cols[c]!r}: not a number: {cell.strip()!r}"
-                ) from None
-    return cols, table
+    try:
+        return cols, np.array([row for _, row in data], dtype=float)
+    except ValueError:  # find the first cell that is not a number, to name it
+        for line, row in data:
+            for c, cell in enumerate(row):
+                try:
+                    float(cell)
+                except ValueError:
+                    raise DataError(
+                        f"{src}: line {line}, column {cols[c]!r}: not a number: {cell.strip()!r}"
+                    ) from None
+        raise DataError(f"{src}: cannot read the table as numbers") from None
 
 
 def read_csv_measurement(
