@@ -372,3 +372,29 @@ def test_fuzz_csv_gives_a_dataset_or_a_vbi_error(tmp_path_factory, header, rows,
             continue
         assert np.isfinite(ds["acceleration"].values).all()
         assert ds.sizes["time"] >= 2
+
+
+# --------------------------------------------------------------------------- cost estimate
+
+
+def test_simulation_cost_is_estimated_before_anything_runs():
+    """The estimate bounds the memory numpy allocates (to within a small factor) and grows
+    with the mesh as the dense solve does; a long run warns before it starts."""
+    import tracemalloc
+
+    from vbi_bayes.simulate import check_cost, estimate_cost, simulate
+
+    model = load_model("paper2021", ["scenario.duration=2.0"])
+    simulate(model, warn=False)  # compile or load the kernels outside the measurement
+    tracemalloc.start()
+    simulate(model, warn=False).to_dataset()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    cost = estimate_cost(model)
+    assert peak <= cost.memory_bytes <= 10 * peak, (peak, cost)
+    assert cost.n_steps == 2000 and cost.n_dof == 4 + 12
+    fine = load_model("paper2021", ["bridge.n_elements=1000"])
+    ratio = estimate_cost(fine).seconds / cost.seconds
+    assert ratio > 1e4  # (2004 / 16)^3 per step for the dense monolithic solve
+    with pytest.warns(UserWarning, match=r"long simulation: 8000 steps x 2004 DOFs.*'iterative'"):
+        check_cost(fine)
