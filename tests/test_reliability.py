@@ -256,7 +256,7 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_end(worksp
     kills = 0
     for attempt in range(2):
         cmd = _sample_command(data, output, checkpoint, resume=attempt > 0)
-        status = _kill_when_running(cmd, checkpoint, rng.uniform(0.0, 1.5))
+        status = _kill_when_running(cmd, checkpoint, rng.uniform(0.0, 0.6))
         if status is not None:
             assert status == -signal.SIGKILL
             kills += 1
