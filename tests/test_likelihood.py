@@ -13,6 +13,7 @@ from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.inference.calibration import coverage_study
+from vbi_bayes.inference.kalman_reference import KalmanNoiseModel
 from vbi_bayes.inference.likelihood import WhitenedNoiseModel, make_likelihood
 from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
@@ -73,6 +74,61 @@ def test_conditioning_on_fixed_part_is_exact(short_problem):
     full = model.mahalanobis(e)
     model.condition_on(fixed, int(pts[0]), int(pts[-1]) + 1)
     np.testing.assert_allclose(model.mahalanobis(e), full, rtol=1e-9)
+
+
+def test_banded_filter_equals_kalman_reference(short_problem):
+    """The banded recursion on second differences gives the Kalman filter's Q and logdet to
+    round-off, for whole and partial groups of sets, with and without the conditioning."""
+    _, _, problem = short_problem
+    rng = np.random.default_rng(3)
+    e = problem.residual(1.0 + 0.02 * rng.standard_normal((19, 2)))
+    e += 1e-6 * rng.standard_normal(e.shape)
+    ref, new = (
+        KalmanNoiseModel(problem, problem.vehicle),
+        WhitenedNoiseModel(problem, problem.vehicle),
+    )
+    assert abs(new.logdet / ref.logdet - 1.0) < 1e-12
+    q_ref = ref.mahalanobis(e)
+    rel = np.max(np.abs(new.mahalanobis(e) / q_ref - 1.0))
+    pts = problem.bridge_points
+    g0, g1 = int(pts[0]), int(pts[-1]) + 1
+    fixed = e[0].copy()
+    e[:, :g0], e[:, g1:] = fixed[:g0], fixed[g1:]
+    new.condition_on(fixed, g0, g1)
+    rel_split = np.max(np.abs(new.stretch_mahalanobis(e[:, g0:g1]) / ref.mahalanobis(e) - 1.0))
+    print(f"banded vs Kalman: Q {rel:.1e}, conditioned {rel_split:.1e} (relative)")
+    assert rel < 1e-10 and rel_split < 1e-9
+
+
+def test_whitened_likelihood_equals_kalman_on_the_paper_grid():
+    """End to end on the paper problem (dt = 1 ms, 7700 grid points): the fast path (bridge
+    residual only, conditioned banded filter) against the full residual through the Kalman
+    filter."""
+    d = model_to_dict(load_model("paper2021"))
+    d["measurement"]["noise_percent"] = 0.01
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    problem = InverseProblem(Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names),
+                             m, ["EI", "rhoA"])  # fmt: skip
+    theta = 1.0 + 0.01 * np.random.default_rng(4).standard_normal((20, 2))
+    theta[3] = [-1.0, 1.0]  # non-physical: -inf
+    lik = make_likelihood("whitened", problem, sigma=2e-5)
+    ref = KalmanNoiseModel(problem, problem.vehicle)
+    e = problem.residual(theta)
+    n = problem.x.size
+    q = ref.mahalanobis(np.nan_to_num(e))
+    expected = (
+        -0.5 * q / 2e-5**2 - n * np.log(2e-5) - 0.5 * ref.logdet - 0.5 * n * np.log(2 * np.pi)
+    )
+    got = lik(theta)
+    assert got[3] == -np.inf
+    ok = np.arange(20) != 3
+    diff = np.max(np.abs(got[ok] - expected[ok]))
+    print(
+        f"whitened log-likelihood vs Kalman on the full residual: {diff:.1e} of "
+        f"{np.abs(expected[ok]).max():.3g}"
+    )
+    assert diff < 1e-10 * np.abs(expected[ok]).max()
 
 
 def test_noise_through_the_real_map_is_white_after_filtering(short_problem):

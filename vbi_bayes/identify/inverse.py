@@ -335,6 +335,23 @@ class InverseProblem:
             e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
         return self._finish_residual(e, phys.valid)
 
+    def bridge_residual(self, theta: np.ndarray) -> np.ndarray:
+        """R_1 - R_2 at the bridge-dependent grid points only, (n_sets, bridge_points.size).
+
+        The lean path of `residual` for the whitened likelihood (no high-pass filter): the rest
+        of the grid does not move with the bridge parameters. NaN rows for non-physical sets.
+        """
+        if self.highpass is not None or self.engine != "fast":
+            return self.residual(theta)[:, self.bridge_points]
+        phys, e0, _, P = self._split(theta)
+        e0_bridge = e0[:, self.bridge_points]
+        e = mismatch_residual(
+            self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
+        )  # fmt: skip
+        e[~phys.valid] = np.nan
+        return e
+
     def _profiles(self, phys, P_window: np.ndarray) -> np.ndarray:
         """Bridge profiles y~_i over the on-bridge window with the chosen engine."""
         engine = bridge_profiles if self.engine == "fast" else bridge_profiles_reference

@@ -1,0 +1,214 @@
+"""Kalman filter of the residual's sensor noise on the integrator states (the reference).
+
+White sensor noise (unit variance per sample and channel) enters the inverse map linearly:
+each axle's input profile is u = h . (a, v, z) over the channels of its contact equation, with
+(v, z) the Newmark integrals of the accelerations a, and the rear axle's grid value is the
+interpolation sum_t c_t u_2[r0 + g + t]. The residual noise e_g is therefore the output of a
+linear state-space model driven by white noise, X_{g+1} = F X_g + G w_{g+1}, e_g = H X_g:
+
+    state = [front channels' (a, v, z) at sample k_f + g]
+          + [rear channels' (a, v, z) at sample r0 + g + T - 1 (the newest tap)]
+          + [rear input profile u_2 at samples r0 + g .. r0 + g + T - 2 (the older taps)].
+
+A Kalman filter gives the exact prediction errors nu_g and variances s_g. This is the first,
+plain implementation of the whitened likelihood: the fast one (`noise_model`) takes its
+factor from these gains, and the tests and `benchmarks/bench_likelihood.py` compare against
+`KalmanNoiseModel` directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..errors import DataError
+from .noise_layout import NoiseLayout, axle_coefficients
+
+
+@dataclass(frozen=True)
+class NoiseStateSpace:
+    """Residual noise as X_{g+1} = F X_g + G w_{g+1}, e_g = H X_g, w ~ N(0, I), X_0 ~ N(0, P0)."""
+
+    F: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    P0: np.ndarray
+
+
+def _channel_transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Newmark integration of one channel: state (a_k, v_k, z_k), input the new noise w_k."""
+    F = np.array([[0.0, 0.0, 0.0], [0.5 * dt, 1.0, 0.0], [0.25 * dt * dt, dt, 1.0]])
+    G = np.array([1.0, 0.5 * dt, 0.25 * dt * dt])
+    return F, G
+
+
+def _chain_cov(n_ch: int, steps: int, dt: float):
+    """Covariance of n_ch integration chains `steps` samples after k = 0 (a_0 = w_0)."""
+    Fc, Gc = _channel_transition(dt)
+    P = np.diag(np.tile([1.0, 0.0, 0.0], n_ch))
+    Fb = np.kron(np.eye(n_ch), Fc)
+    Gb = np.kron(np.eye(n_ch), Gc[:, None])
+    for _ in range(steps):
+        P = Fb @ P @ Fb.T + Gb @ Gb.T
+    return P, Fb, Gb
+
+
+def noise_state_space(vehicle, layout: NoiseLayout) -> NoiseStateSpace:
+    """State-space model of the residual noise on the grid (unit noise variance)."""
+    _, hf, _, hr = axle_coefficients(vehicle)
+    h_f, h_r = hf.ravel(), hr.ravel()
+    n_cf, n_cr = hf.shape[0], hr.shape[0]
+    taps = layout.rear_taps
+    n_old = taps.size - 1  # older rear taps held as values
+    nf, nr = 3 * n_cf, 3 * n_cr
+    n = nf + nr + n_old
+    Fc, Gc = _channel_transition(layout.dt)
+    F = np.zeros((n, n))
+    G = np.zeros((n, n_cf + n_cr))
+    for c in range(n_cf + n_cr):
+        sl = slice(3 * c, 3 * c + 3)
+        F[sl, sl] = Fc
+        G[sl, c] = Gc
+    old = nf + nr
+    for t in range(n_old - 1):  # the tap values shift by one sample per grid point
+        F[old + t, old + t + 1] = 1.0
+    if n_old:
+        F[n - 1, nf:old] = h_r  # the newest tap becomes the youngest held value
+    H = np.zeros(n)
+    H[:nf] = h_f
+    H[nf:old] = -taps[-1] * h_r
+    H[old:] = -taps[:-1]
+    P0 = np.zeros((n, n))
+    P0[:nf, :nf] = _chain_cov(n_cf, layout.front_start, layout.dt)[0]
+    # Rear: the chain at the first tap, then n_old steps that append each tap's value.
+    P, Fb, Gb = _chain_cov(n_cr, layout.rear_start, layout.dt)
+    for m in range(n_old):
+        A = np.zeros((nr + m + 1, nr + m))
+        A[:nr, :nr] = Fb
+        A[nr : nr + m, nr : nr + m] = np.eye(m)
+        A[nr + m, :nr] = h_r
+        B = np.zeros((nr + m + 1, n_cr))
+        B[:nr] = Gb
+        P = A @ P @ A.T + B @ B.T
+    P0[nf:, nf:] = P
+    return NoiseStateSpace(F, G, H, P0)
+
+
+@njit(cache=True)
+def _kalman_gains(F, GGt, H, P0, n_grid):
+    """Gains K_g (n_grid, n) and innovation variances s_g of the filter (data-independent)."""
+    n = F.shape[0]
+    K = np.empty((n_grid, n))
+    s = np.empty(n_grid)
+    P = P0.copy()
+    for g in range(n_grid):
+        if g > 0:
+            P = F @ P @ F.T + GGt
+        PH = P @ H
+        sg = H @ PH
+        s[g] = sg
+        Kg = PH / sg
+        K[g] = Kg
+        P = P - np.outer(Kg, PH)
+        P = 0.5 * (P + P.T)
+    return K, s
+
+
+@njit(cache=True)
+def _filter(e, f_ptr, f_col, f_val, H, K, s, x_prior, g0, g1):
+    """Run the filter over grid points g0..g1-1 for a batch of residuals e (n_sets, n_grid).
+
+    F is given in CSR form (f_ptr, f_col, f_val): it is mostly zeros. x_prior: (n_sets, n)
+    posterior state at g0 - 1 (zeros with g0 = 0: the prior mean). Returns sum nu^2 / s over
+    the range and the posterior state at g1 - 1.
+    """
+    n_sets = e.shape[0]
+    n = H.size
+    Q = np.zeros(n_sets)
+    X = x_prior.copy()
+    xp = np.empty(n)
+    for b in range(n_sets):
+        x = X[b]
+        for g in range(g0, g1):
+            if g > 0:
+                for i in range(n):
+                    acc = 0.0
+                    for p in range(f_ptr[i], f_ptr[i + 1]):
+                        acc += f_val[p] * x[f_col[p]]
+                    xp[i] = acc
+            else:
+                xp[:] = x
+            nu = e[b, g]
+            for i in range(n):
+                nu -= H[i] * xp[i]
+            Q[b] += nu * nu / s[g]
+            for i in range(n):
+                x[i] = xp[i] + K[g, i] * nu
+    return Q, X
+
+
+class KalmanNoiseModel:
+    """The whitened likelihood's Q and logdet by a Kalman filter, set by set (the reference).
+
+    With `condition_on`, only the stretch [g0, g1) is filtered per evaluation: the state
+    entering it is fixed and the innovations after it are a quadratic form in the state
+    leaving it.
+    """
+
+    def __init__(self, problem, vehicle):
+        layout = NoiseLayout.from_problem(problem)
+        self.layout = layout
+        self.ss = noise_state_space(vehicle, layout)
+        ss = self.ss
+        self.K, self.s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H, ss.P0, layout.n_grid)
+        if not np.all(self.s > 0):
+            raise DataError("whitened likelihood: singular residual noise covariance")
+        nz = ss.F != 0.0
+        self._csr = (
+            np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64),
+            np.nonzero(nz)[1].astype(np.int64),
+            ss.F[nz],
+        )
+        self.n = layout.n_grid
+        self.logdet = float(np.sum(np.log(self.s)))
+        self._split = None
+
+    def _run(self, e, x_prior, g0, g1):
+        return _filter(e, *self._csr, self.ss.H, self.K, self.s, x_prior, g0, g1)
+
+    def condition_on(self, fixed: np.ndarray, g0: int, g1: int) -> None:
+        """Precompute everything outside the bridge-dependent stretch [g0, g1) of the grid."""
+        n = self.ss.H.size
+        e = np.ascontiguousarray(np.atleast_2d(fixed), dtype=float)
+        q_before, x_before = self._run(e, np.zeros((1, n)), 0, g0)
+        F, H = self.ss.F, self.ss.H
+        m = self.n - g1
+        nu0 = np.empty(m)
+        B = np.empty((m, n))
+        x = np.zeros(n)
+        D = np.eye(n)
+        for r, g in enumerate(range(g1, self.n)):
+            xp = F @ x
+            Dp = F @ D
+            nu0[r] = e[0, g] - H @ xp
+            B[r] = -H @ Dp
+            x = xp + self.K[g] * nu0[r]
+            D = Dp + np.outer(self.K[g], B[r])
+        inv_s = 1.0 / self.s[g1:]
+        self._split = (
+            g0, g1, float(q_before[0]), x_before,
+            float(np.sum(nu0**2 * inv_s)), B.T @ (nu0 * inv_s), (B.T * inv_s) @ B,
+        )  # fmt: skip
+
+    def mahalanobis(self, e: np.ndarray) -> np.ndarray:
+        """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
+        e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
+        n = self.ss.H.size
+        if self._split is None:
+            return self._run(e, np.zeros((e.shape[0], n)), 0, self.n)[0]
+        g0, g1, q_before, x_before, c0, b, Qm = self._split
+        x0 = np.repeat(x_before, e.shape[0], axis=0)
+        q, x = self._run(e, x0, g0, g1)
+        return q_before + q + c0 + 2.0 * x @ b + np.einsum("si,ij,sj->s", x, Qm, x)
