@@ -19,11 +19,12 @@ from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
 
-@pytest.fixture(scope="module")
-def short_problem():
-    """The paper scenario at dt = 10 ms: small enough for a dense covariance."""
+@pytest.fixture(scope="module", params=[10.0, 9.7], ids=["whole-wheelbase", "fractional"])
+def short_problem(request):
+    """The paper scenario at dt = 10 ms: small enough for a dense covariance. At 9.7 m/s the
+    wheelbase is 30.93 samples: the rear axle's road is interpolated (Lagrange taps)."""
     d = model_to_dict(load_model("paper2021"))
-    d["scenario"].update(dt=0.01, duration=6.0)
+    d["scenario"].update(dt=0.01, duration=6.0, speed=request.param)
     m = parse_model(d)
     sim = simulate(m, warn=False)
     meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
@@ -47,7 +48,8 @@ def dense_noise_map(problem: InverseProblem) -> np.ndarray:
              for c in range(4)]
         )  # fmt: skip
         idx, w = problem.sample_index[i], problem.sample_weight[i]
-        L += sign * (w[:, :1] * U[idx] + w[:, 1:] * U[np.minimum(idx + 1, nt - 1)])
+        for t in range(w.shape[1]):
+            L += sign * w[:, t : t + 1] * U[np.minimum(idx + t, nt - 1)]
     return L
 
 
@@ -149,6 +151,25 @@ def test_noise_through_the_real_map_is_white_after_filtering(short_problem):
     # Each q is chi^2_n / n: mean 1, sd sqrt(2/n); the mean of 120 has sd ~0.005.
     assert abs(q.mean() - 1.0) < 0.02
     assert abs(q.std() - np.sqrt(2 / clean.size)) < 0.3 * np.sqrt(2 / clean.size)
+
+
+@pytest.mark.parametrize("speed", [5.3, 9.7, 12.3, 17.1, 23.9, 29.3])
+def test_clean_residual_is_far_below_the_noise_at_any_speed(speed):
+    """Issue 10.1: with the wheelbase a fraction of a sample, the rear road's interpolation
+    error (linear: Q(truth)/n = 29 % of the 0.01 % noise variance at 9.7 m/s, 1150 % at
+    23.9 m/s) stays below 1 % of that variance on clean data."""
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"].update(speed=speed, duration=round(60.0 / speed, 3))
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    ds = sim.to_dataset()
+    problem = InverseProblem(Measurement.from_dataset(ds, sim.vehicle.dof_names), m, ["EI", "rhoA"])
+    assert problem.sample_weight.shape[-1] > 1  # the rear axle is between samples
+    Q, _, n = make_likelihood("whitened", problem).terms(np.ones((1, 2)))
+    A = 1e-4 * np.abs(ds["acceleration_clean"].sel(channel=["z_u1", "z_u2"]).values).max()
+    ratio = Q[0] / n / (A * A / 3.0)  # uniform noise on [-A, A] has variance A^2 / 3
+    print(f"v = {speed} m/s: Q(truth)/n = {Q[0] / n:.2e} = {ratio:.1e} of the noise variance")
+    assert ratio < 0.01
 
 
 def test_sigma_treatments_agree_where_they_must(short_problem):

@@ -183,10 +183,10 @@ class MovingLoadCase:
 class ResidualGrid:
     """Residual of the road mismatch on a grid, from the axles' bridge profiles.
 
-    e_j = e0_j - sum_i sign_i (weight[i, j, 0] y~_i[index[i, j]] + weight[i, j, 1]
-    y~_i[index[i, j] + 1]), J = offset + sum_j e_j^2. e0: (n_grid,) or (n_sets, n_grid); index:
-    (n_axles, n_grid) int; weight: (n_axles, n_grid, 2); sign: (n_axles,). index + 1 may equal
-    n_steps only where weight[..., 1] is 0.
+    e_j = e0_j - sum_i sign_i sum_t weight[i, j, t] y~_i[index[i, j] + t] (an interpolation
+    over n_taps consecutive samples; 2 taps: linear), J = offset + sum_j e_j^2. e0: (n_grid,)
+    or (n_sets, n_grid); index: (n_axles, n_grid) int; weight: (n_axles, n_grid, n_taps);
+    sign: (n_axles,). index + t may reach n_steps only where weight[..., t] is 0.
     """
 
     e0: np.ndarray
@@ -200,7 +200,7 @@ class ResidualGrid:
         index = np.ascontiguousarray(self.index, dtype=np.int64)
         weight = np.ascontiguousarray(self.weight, dtype=np.float64)
         sign = np.ascontiguousarray(self.sign, dtype=np.float64)
-        if index.ndim != 2 or weight.shape != index.shape + (2,):
+        if index.ndim != 2 or weight.ndim != 3 or weight.shape[:2] != index.shape:
             raise DataError(
                 f"index {index.shape} / weight {weight.shape} must be (n_axles, n_grid)"
             )
@@ -224,8 +224,9 @@ class ResidualGrid:
             raise DataError(f"grid has {self.index.shape[0]} axles, the case {case.n_axles}")
         if np.any(self.index < 0) or np.any(self.index >= case.n_steps):
             raise DataError("grid index out of [0, n_steps)")
-        if np.any((self.index == case.n_steps - 1) & (self.weight[..., 1] != 0.0)):
-            raise DataError("grid index + 1 reaches n_steps with a non-zero weight")
+        reach = self.index[..., None] + np.arange(self.weight.shape[-1])
+        if np.any((reach >= case.n_steps) & (self.weight != 0.0)):
+            raise DataError("grid index + tap reaches n_steps with a non-zero weight")
         if self.e0.ndim == 2 and self.e0.shape[0] != n_sets:
             raise DataError(f"e0 has {self.e0.shape[0]} sets, the batch {n_sets}")
 
@@ -744,6 +745,7 @@ def _engine(
     shared_loads = loads.shape[0] == 1
     shared_e0 = e0.shape[0] == 1
     n_grid = g_index.shape[1]
+    n_taps = g_weight.shape[2]
     # Filter state and coefficients of one group, lanes innermost, on the stack (_stack_f64).
     s1 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
     s2 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
@@ -827,13 +829,11 @@ def _engine(
                     res[v] = e0[src[v], j]
             for i in range(n_axles):
                 idx = g_index[i, j]
-                w0 = g_sign[i] * g_weight[i, j, 0]
-                w1 = g_sign[i] * g_weight[i, j, 1]
-                for v in range(LANES):
-                    res[v] -= w0 * prof[i, idx, v]
-                if w1 != 0.0:
-                    for v in range(LANES):
-                        res[v] -= w1 * prof[i, idx + 1, v]
+                for t in range(n_taps):
+                    w = g_sign[i] * g_weight[i, j, t]
+                    if w != 0.0:
+                        for v in range(LANES):
+                            res[v] -= w * prof[i, idx + t, v]
             for v in range(LANES):
                 acc[v] += res[v] * res[v]
             if mode == _RESIDUAL:

@@ -9,8 +9,10 @@ From measured vehicle accelerations and a parameter set theta:
 4. bridge response to F = -sum_i N(x_i) P_i, bridge profile y~_i = N(x_i)^T y;
 5. road under each axle r_i = u_i - y~_i, R_i(x_i(t)) = r_i(t);
 6. both on one spatial grid: the front axle's sample positions over the window both axles
-   covered; the rear axle's road is linearly interpolated in time (exact when the wheelbase
-   is a whole number of samples);
+   covered; when the wheelbase is not a whole number of samples, the rear axle's road is
+   interpolated in time with a fixed quintic Lagrange stencil (`INTERPOLATION_TAPS` samples,
+   the same weights at every grid point, so that the whitened likelihood models the noise
+   through it exactly);
 7. J(theta) = sum_x (R_1(x) - R_2(x))^2, optionally after a spatial high-pass filter.
 
 Everything that does not depend on the bridge parameters is done once in `InverseProblem`;
@@ -43,6 +45,41 @@ from .parameters import ParameterSpace
 
 #: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
 HIGHPASS_ORDER = 2
+#: Samples of the Lagrange interpolation of an axle that is between samples at the grid points
+#: (the rear axle when the wheelbase is not a whole number of samples). Quintic: its error on
+#: the road's highest harmonic (2 cycles/m) at 30 m/s is about 5e-5 of its amplitude, against
+#: 2e-2 for linear interpolation, which left the clean residual at 27 % of the 0.01 % noise.
+INTERPOLATION_TAPS = 6
+
+
+def lagrange_weights(frac: float, n_taps: int) -> np.ndarray:
+    """Weights of samples k - (n_taps/2 - 1) .. k + n_taps/2 for the value at k + frac.
+
+    frac = 0 gives the one tap [1] followed by zeros (the sample itself).
+    """
+    w = np.zeros(n_taps)
+    if frac == 0.0:
+        w[0] = 1.0
+        return w
+    nodes = np.arange(n_taps) - (n_taps // 2 - 1)
+    for i, xi in enumerate(nodes):
+        others = np.delete(nodes, i)
+        w[i] = np.prod((frac - others) / (xi - others))
+    return w
+
+
+def interpolate_taps(signal: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """sum_t weight[i, j, t] signal[..., i, index[i, j] + t]: (..., n_axles, n_grid).
+
+    Taps past the end of signal must have zero weight (they read the last sample).
+    """
+    axes = np.arange(index.shape[0])[:, None]
+    n = signal.shape[-1]
+    out = weight[..., 0] * signal[..., axes, index]
+    for t in range(1, weight.shape[-1]):
+        if np.any(weight[..., t]):
+            out = out + weight[..., t] * signal[..., axes, np.minimum(index + t, n - 1)]
+    return out
 
 
 @dataclass(frozen=True)
@@ -181,36 +218,49 @@ class InverseProblem:
             x_lo, x_hi = lo, hi
         j0 = int(np.ceil((x_lo - m.x0) / dx - 1e-9))
         j1 = int(np.floor((x_hi - m.x0) / dx + 1e-9))
+        # Axle i passes grid point x0 + j dx at sample j + offset_i / dx: a whole sample plus a
+        # fraction that is the same for every grid point.
+        shift = offsets / dx
+        base = np.floor(shift + 1e-9).astype(int)
+        frac = shift - base
+        frac[frac < 1e-9] = 0.0
+        n_taps = INTERPOLATION_TAPS if np.any(frac > 0.0) else 1
+        first_tap = np.where(frac > 0.0, base - (n_taps // 2 - 1), base)
+        taps = np.array([lagrange_weights(f, n_taps) for f in frac])  # (n_axles, n_taps)
+        # Keep the grid points whose taps all lie inside the record.
+        j0 = max(j0, int(np.max(-first_tap)))
+        last_used = first_tap + np.array([np.flatnonzero(t)[-1] for t in taps])
+        j1 = min(j1, int(np.min(m.n_steps - 1 - last_used)))
+        if j1 < j0:
+            raise DataError(f"{m.source}: the axles share no stretch of road")
         grid = np.arange(j0, j1 + 1)
         self.x = m.x0 + dx * grid
-        # Axle i passes grid point x at time index (x - x0 + offset_i) / dx.
-        frac_index = (self.x[None, :] - m.x0 + offsets[:, None]) / dx
-        lo_idx = np.floor(frac_index + 1e-9).astype(int)
-        w1 = np.clip(frac_index - lo_idx, 0.0, 1.0)
-        w1[w1 < 1e-9] = 0.0
-        lo_idx = np.minimum(lo_idx, m.n_steps - 1)
-        self.sample_index = lo_idx  # (n_axles, n_grid)
-        self.sample_weight = np.stack([1.0 - w1, w1], axis=-1)  # (n_axles, n_grid, 2)
+        lo_idx = grid[None, :] + first_tap[:, None]
+        self.sample_index = lo_idx  # (n_axles, n_grid): sample of the first tap
+        self.sample_weight = np.ascontiguousarray(
+            np.broadcast_to(taps[:, None, :], lo_idx.shape + (n_taps,))
+        )  # (n_axles, n_grid, n_taps): weight of sample sample_index + t
         # Only samples taken while that axle is on the bridge carry a bridge profile (y~ = 0
         # elsewhere), and only grid points that use one depend on the bridge parameters.
         n_win = self.k_stop - self.k_start
         L = self.model.bridge.length
-        axes = np.arange(lo_idx.shape[0])[:, None]
-        hi_idx = np.minimum(lo_idx + 1, m.n_steps - 1)
-
-        def loaded(idx: np.ndarray) -> np.ndarray:
-            x = self.positions[axes, idx]
-            return (x >= 0.0) & (x <= L) & (idx >= self.k_start) & (idx < self.k_stop)
-
-        use = np.stack([loaded(lo_idx), loaded(hi_idx) & (w1 > 0)], axis=-1)
+        axes = np.arange(lo_idx.shape[0])[:, None, None]
+        idx = lo_idx[..., None] + np.arange(n_taps)  # (n_axles, n_grid, n_taps)
+        x = self.positions[axes, idx]
+        use = (x >= 0.0) & (x <= L) & (idx >= self.k_start) & (idx < self.k_stop)
+        use &= self.sample_weight != 0.0
         self.bridge_points = np.flatnonzero(use.any(axis=(0, 2)))
-        glob = lo_idx[:, self.bridge_points]
-        local = np.clip(glob - self.k_start, 0, n_win - 1)
-        weight = self.sample_weight[:, self.bridge_points] * use[:, self.bridge_points]
-        # The window's first step is unloaded, so local + 1 never crosses into the window end.
-        weight[..., 1] *= glob + 1 < self.k_stop
-        self._grid_local = local
-        self._grid_weight = weight
+        # Per axle and bridge point, the taps from the first used one on (the others read zero
+        # profiles): the engine reads prof[local + t] with weight[t].
+        use_b = use[:, self.bridge_points]
+        first = np.argmax(use_b, axis=-1)
+        t = first[..., None] + np.arange(n_taps)
+        inside = t < n_taps
+        t = np.minimum(t, n_taps - 1)
+        weight = np.take_along_axis(self.sample_weight[:, self.bridge_points] * use_b, t, -1)
+        self._grid_local = np.clip(lo_idx[:, self.bridge_points] + first - self.k_start, 0,
+                                   n_win - 1)  # fmt: skip
+        self._grid_weight = np.ascontiguousarray(weight * inside)
         if self.highpass is not None:
             fs = 1.0 / dx  # samples per metre
             if self.highpass >= 0.5 * fs:
@@ -221,11 +271,7 @@ class InverseProblem:
 
     def resample(self, signal: np.ndarray) -> np.ndarray:
         """Per-axle time signals (..., n_axles, n_steps) on the grid: (..., n_axles, n_grid)."""
-        idx = self.sample_index
-        hi = np.minimum(idx + 1, signal.shape[-1] - 1)
-        axes = np.arange(idx.shape[0])[:, None]
-        w = self.sample_weight
-        return w[..., 0] * signal[..., axes, idx] + w[..., 1] * signal[..., axes, hi]
+        return interpolate_taps(signal, self.sample_index, self.sample_weight)
 
     # ---------------------------------------------------------------- vehicle-dependent part
 
@@ -366,10 +412,7 @@ class InverseProblem:
 
     def _grid_contribution(self, yt: np.ndarray) -> np.ndarray:
         """sum_i sign_i y~_i interpolated at the bridge-dependent grid points."""
-        loc, w = self._grid_local, self._grid_weight
-        hi = np.minimum(loc + 1, yt.shape[-1] - 1)
-        axes = np.arange(loc.shape[0])[:, None]
-        vals = w[..., 0] * yt[:, axes, loc] + w[..., 1] * yt[:, axes, hi]
+        vals = interpolate_taps(yt, self._grid_local, self._grid_weight)
         return vals[:, 0] - vals[:, 1]
 
     def objective(self, theta: np.ndarray) -> np.ndarray:
