@@ -42,6 +42,7 @@ from .bridge_engine import (
     mismatch_residual,
 )
 from .parameters import ParameterSpace
+from .vehicle_batch import VehicleRows, road_difference
 
 #: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
 HIGHPASS_ORDER = 2
@@ -348,14 +349,85 @@ class InverseProblem:
     def _nominal_bridge_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.bridge_inputs([self.vehicle])
 
+    @cached_property
+    def _vehicle_rows(self) -> VehicleRows:
+        """Contact rows of a batch of vehicles from the free vehicle values (linear)."""
+        names = self.space.vehicle_names
+        return VehicleRows(
+            lambda values: build_vehicle(self.space.vehicle_config(values)),
+            {n: getattr(self.model.vehicle, n) for n in names},
+        )
+
+    @cached_property
+    def _vehicle_signals(self):
+        """Per axle, the signals that a batch of vehicles combines (all linear in the free
+        values): k_i u_i on the grid and P_i - W_i... over the window, nominal and per unit
+        change of each free value (only the non-zero ones)."""
+        rows = self._vehicle_rows
+        mg, mw = self._motion_on_grid, self._motion_window
+        n_dof = self.vehicle.n_dof
+        out = []
+        for i, dof in enumerate(self.vehicle.contact_dof):
+            z_c = mw[2 * n_dof + dof]
+
+            def signals(coef, k, W, i=i, z_c=z_c):
+                return coef[i] @ mg[i], W[i] + coef[i] @ mw - k[i] * z_c
+
+            base = signals(*rows.base)
+            names = [n for n in rows.names if np.any(rows.slopes[n][0][i] != 0.0)
+                     or rows.slopes[n][2][i] != 0.0]  # fmt: skip
+            slopes = [signals(*rows.slopes[n]) for n in names]
+            out.append((names, np.stack([base[0]] + [g for g, _ in slopes]),
+                        np.stack([base[1]] + [w for _, w in slopes])))  # fmt: skip
+        return out
+
+    def batch_inputs(
+        self, values: dict[str, np.ndarray], full: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`bridge_inputs` for free vehicle values (n_sets each), without a VehicleModel per
+        set: e0 on the grid (full) or at the bridge points, J off the bridge, the contact
+        forces over the window. Each axle's k_i u_i and P_i are the nominal signal plus the
+        change of each free value times its unit signal."""
+        n = len(next(iter(values.values())))
+        rows = self._vehicle_rows
+        k = np.broadcast_to(rows.base[1], (n, rows.base[1].size)).copy()
+        for name, v in values.items():
+            k += (np.asarray(v, float) - rows.nominal[name])[:, None] * rows.slopes[name][1]
+        coefs = []
+        P = np.empty((n, k.shape[1], self.k_stop - self.k_start))
+        for i, (names, _, on_window) in enumerate(self._vehicle_signals):
+            c = np.ones((n, 1 + len(names)))
+            for j, name in enumerate(names):
+                c[:, 1 + j] = values[name] - rows.nominal[name]
+            coefs.append(c * ((1.0 if i == 0 else -1.0) / k[:, i, None]))
+            np.matmul(c, on_window, out=P[:, i])
+        e0, off = road_difference(np.hstack(coefs), self._grid_signals, self._bridge_mask, full)
+        return e0, off, P
+
+    @cached_property
+    def _grid_signals(self) -> np.ndarray:
+        return np.ascontiguousarray(np.vstack([s[1] for s in self._vehicle_signals]))
+
+    @cached_property
+    def _bridge_mask(self) -> np.ndarray:
+        mask = np.zeros(self.x.size, dtype=np.bool_)
+        mask[self.bridge_points] = True
+        return mask
+
     # ---------------------------------------------------------------- objective
 
-    def _split(self, theta: np.ndarray):
-        """Physical values of theta and the vehicle part of the map (see bridge_inputs)."""
+    def _split(self, theta: np.ndarray, full: bool = True):
+        """Physical values of theta and the vehicle part of the map (see bridge_inputs); e0 on
+        the whole grid (full) or at the bridge points."""
         phys = self.space.physical(theta)
         if phys.vehicle:
-            return phys, *self.bridge_inputs(self._vehicles(phys.vehicle, phys.EI.shape[0]))
-        return phys, *self._nominal_bridge_inputs
+            return phys, *self.batch_inputs(phys.vehicle, full)
+        e0, off, P = self._nominal_bridge_inputs
+        return phys, (e0 if full else self._nominal_e0_bridge), off, P
+
+    @cached_property
+    def _nominal_e0_bridge(self) -> np.ndarray:
+        return np.ascontiguousarray(self._nominal_bridge_inputs[0][:, self.bridge_points])
 
     def _grid(self, e0_bridge: np.ndarray) -> ResidualGrid:
         return ResidualGrid(
@@ -389,8 +461,7 @@ class InverseProblem:
         """
         if self.highpass is not None or self.engine != "fast":
             return self.residual(theta)[:, self.bridge_points]
-        phys, e0, _, P = self._split(theta)
-        e0_bridge = e0[:, self.bridge_points]
+        phys, e0_bridge, _, P = self._split(theta, full=False)
         e = mismatch_residual(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
             self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
@@ -422,8 +493,7 @@ class InverseProblem:
             J = np.sum(e * e, axis=-1)
             return np.where(np.isfinite(J), J, np.inf)
         # Fused path: J = (part off the bridge, fixed per vehicle) + (bridge-dependent part).
-        phys, e0, off, P = self._split(theta)
-        e0_bridge = e0[:, self.bridge_points]
+        phys, e0_bridge, off, P = self._split(theta, full=False)
         J = off + mismatch_objective(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
             self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
