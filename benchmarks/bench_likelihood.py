@@ -1,12 +1,18 @@
 """The whitened log-likelihood against J, evaluations per second on one core, batches of 64.
 
-The paper2021 scenario with 0.01 % noise; EI and rhoA free (bridge only), 64 random sets
-uniform in 0.98..1.02 per batch. Times, median (and best) of `--repeat` batches after a
-warm-up: the objective J, the whitened log-likelihood (sigma marginalised), and as the
-baseline in the same run the previous implementation of the log-likelihood (the full
-residual, then a Kalman filter set by set over the 13 integrator states,
-`kalman_reference.KalmanNoiseModel`). Prints a table and the largest difference between the
-two log-likelihoods, then as the last line one JSON object.
+The paper2021 scenario with 0.01 % noise, 64 random sets uniform in 0.98..1.02 per batch,
+median (and best) of `--repeat` batches after a warm-up, CPU time of this process (the
+machine may be shared). Two problems side by side:
+
+- bridge only (EI, rhoA free): the objective J, the whitened log-likelihood (sigma
+  marginalised), and as the baseline the previous implementation (the full residual, then a
+  Kalman filter set by set over the 13 integrator states, `kalman_reference`);
+- vehicle parameters free (EI, rhoA, k_s1, m_u2): J, the whitened log-likelihood (banded
+  factor per set, frozen in its steady state), and the exact per-vehicle Kalman filter of
+  the previous implementation (`exact_vehicle_noise=True`) as the baseline.
+
+Prints a table and the largest differences against the baselines, then as the last line one
+JSON object.
 
     python benchmarks/bench_likelihood.py [--batch 64] [--repeat 50]
 """
@@ -30,7 +36,7 @@ import numpy as np  # noqa: E402
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.inference.kalman_reference import KalmanNoiseModel  # noqa: E402
-from vbi_bayes.inference.likelihood import make_likelihood  # noqa: E402
+from vbi_bayes.inference.likelihood import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
 
@@ -38,9 +44,9 @@ def rate(fn, n: int, repeat: int) -> tuple[float, float]:
     """(median, best) evaluations per second of fn over `repeat` calls of n sets."""
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return n / statistics.median(times), n / min(times)
 
 
@@ -76,40 +82,56 @@ def main() -> None:
     sim = simulate(model, warn=False)
     meas = Measurement.from_dataset(sim.to_dataset(), list(sim.vehicle.dof_names))
     problem = InverseProblem(meas, model, ["EI", "rhoA"])
+    vehicle = InverseProblem(meas, model, ["EI", "rhoA", "k_s1", "m_u2"])
     rng = np.random.default_rng(args.seed)
     theta = rng.uniform(0.98, 1.02, size=(args.batch, 2))
+    theta_v = rng.uniform(0.98, 1.02, size=(args.batch, 4))
     loglike = make_likelihood("whitened", problem)
     previous = PreviousWhitened(problem)
-    for fn in (problem.objective, loglike, previous):  # warm-up: compilation or cache load
-        fn(theta)
-    new, old = loglike(theta), previous(theta)
-    diff = float(np.max(np.abs(new - old)))
-    n = args.batch
+    loglike_v = WhitenedLikelihood(vehicle)
+    exact_v = WhitenedLikelihood(vehicle, exact_vehicle_noise=True)
+    for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
+                   (vehicle.objective, theta_v), (loglike_v, theta_v)):  # fmt: skip
+        fn(th)  # warm-up: compilation or cache load
+    diff = float(np.max(np.abs(loglike(theta) - previous(theta))))
+    diff_v = float(np.max(np.abs(loglike_v(theta_v) - exact_v(theta_v))))
+    n, rep = args.batch, args.repeat
+
+    def fresh() -> np.ndarray:
+        return rng.uniform(0.98, 1.02, size=(n, 4))
+
     rows = {
-        "J (objective)": rate(lambda: problem.objective(theta), n, args.repeat),
-        "whitened log-likelihood": rate(lambda: loglike(theta), n, args.repeat),
-        "previous whitened (baseline)": rate(lambda: previous(theta), n, max(args.repeat // 5, 3)),
+        "J, bridge only": rate(lambda: problem.objective(theta), n, rep),
+        "log L, bridge only": rate(lambda: loglike(theta), n, rep),
+        "previous log L (baseline)": rate(lambda: previous(theta), n, max(rep // 5, 3)),
+        # New vehicles in every batch, as a sampler's: no cache helps.
+        "J, vehicle free": rate(lambda: vehicle.objective(fresh()), n, rep),
+        "log L, vehicle free": rate(lambda: loglike_v(fresh()), n, max(rep // 2, 3)),
+        "exact per-vehicle log L (baseline)": rate(lambda: exact_v(fresh()), n, 2),
     }
-    print(f"paper2021, 0.01 % noise, EI and rhoA free, batch {n}; {meas.n_steps} samples, "
-          f"{problem.x.size} grid points, {problem.bridge_points.size} on the bridge")  # fmt: skip
-    print(f"one core; {platform.processor() or '?'}; python {platform.python_version()}")
-    print(f"{'':<32}{'median evals/s':>16}{'best evals/s':>14}")
+    print(f"paper2021, 0.01 % noise, batch {n}; {meas.n_steps} samples, {problem.x.size} grid "
+          f"points, {problem.bridge_points.size} on the bridge")  # fmt: skip
+    print(f"one core, CPU time; {platform.processor() or '?'}; python {platform.python_version()}")
+    print(f"{'':<38}{'median evals/s':>16}{'best evals/s':>14}")
     for label, (med, best) in rows.items():
-        print(f"{label:<32}{med:>16.0f}{best:>14.0f}")
-    print(
-        f"log-likelihood, new vs previous: max |difference| {diff:.2e} (values about "
-        f"{np.median(new):.6g}); relative {diff / np.abs(np.median(new)):.1e}"
-    )
+        print(f"{label:<38}{med:>16.0f}{best:>14.0f}")
+    print(f"bridge only: log L new vs previous, max |difference| {diff:.1e}; vehicle free: "
+          f"banded vs exact Kalman per vehicle {diff_v:.1e} (log L about "
+          f"{np.median(loglike(theta)):.6g})")  # fmt: skip
     med = {k: v[0] for k, v in rows.items()}
     print(json.dumps({
         "batch": n,
-        "objective_evals_per_s": round(med["J (objective)"], 1),
-        "whitened_evals_per_s": round(med["whitened log-likelihood"], 1),
-        "previous_whitened_evals_per_s": round(med["previous whitened (baseline)"], 1),
-        "speedup": round(med["whitened log-likelihood"] / med["previous whitened (baseline)"], 2),
-        "whitened_vs_objective_cost": round(med["J (objective)"]
-                                            / med["whitened log-likelihood"], 3),
+        "objective_evals_per_s": round(med["J, bridge only"], 1),
+        "whitened_evals_per_s": round(med["log L, bridge only"], 1),
+        "previous_whitened_evals_per_s": round(med["previous log L (baseline)"], 1),
+        "speedup": round(med["log L, bridge only"] / med["previous log L (baseline)"], 2),
+        "objective_vehicle_free_evals_per_s": round(med["J, vehicle free"], 1),
+        "whitened_vehicle_free_evals_per_s": round(med["log L, vehicle free"], 1),
+        "exact_vehicle_free_evals_per_s": round(med["exact per-vehicle log L (baseline)"], 1),
+        "vehicle_free_cost_vs_bridge_only": round(med["log L, bridge only"]
+                                                  / med["log L, vehicle free"], 2),
         "max_abs_loglike_difference": diff,
+        "max_abs_loglike_difference_vehicle_free": diff_v,
     }))  # fmt: skip
 
 

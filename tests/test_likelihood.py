@@ -14,7 +14,12 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.inference.calibration import coverage_study
 from vbi_bayes.inference.kalman_reference import KalmanNoiseModel
-from vbi_bayes.inference.likelihood import WhitenedNoiseModel, make_likelihood
+from vbi_bayes.inference.likelihood import (
+    WhitenedLikelihood,
+    WhitenedNoiseModel,
+    make_likelihood,
+)
+from vbi_bayes.inference.noise_model import STEADY_TOLERANCE
 from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
@@ -131,6 +136,35 @@ def test_whitened_likelihood_equals_kalman_on_the_paper_grid():
         f"{np.abs(expected[ok]).max():.3g}"
     )
     assert diff < 1e-10 * np.abs(expected[ok]).max()
+
+
+@pytest.mark.parametrize("speed", [10.0, 9.7])
+def test_vehicle_free_noise_factor_against_a_kalman_filter_per_vehicle(speed):
+    """Vehicle parameters free: the per-set banded factorisation (frozen in its steady state)
+    against an exact Kalman filter built for each vehicle, on the paper grid."""
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"]["speed"] = speed
+    d["measurement"]["noise_percent"] = 0.01
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    problem = InverseProblem(meas, m, ["EI", "rhoA", "k_s1", "c_s2", "m_u2", "k_u1"])
+    theta = np.random.default_rng(6).uniform(0.9, 1.1, size=(10, 6))
+    theta[2, 3] = -1.0  # a negative damping: -inf
+    fast = WhitenedLikelihood(problem)(theta)
+    exact = WhitenedLikelihood(problem, exact_vehicle_noise=True)(theta)
+    assert fast[2] == exact[2] == -np.inf
+    ok = np.isfinite(exact)
+    diff = np.max(np.abs(fast[ok] - exact[ok]))
+    print(
+        f"v = {speed}: vehicle-free log-likelihood, banded (tol {STEADY_TOLERANCE:g}) vs "
+        f"Kalman per vehicle: {diff:.1e} of {np.abs(exact[ok]).max():.3g}"
+    )
+    assert diff < 1e-2
+    # The vehicle matters far more than that.
+    nominal = problem.space.nominal()
+    shifted = WhitenedLikelihood(problem)(np.vstack([nominal, nominal * [1, 1, 1.1, 1, 1, 1]]))
+    assert abs(shifted[1] - shifted[0]) > 1e3 * 1e-2
 
 
 def test_noise_through_the_real_map_is_white_after_filtering(short_problem):

@@ -191,3 +191,27 @@ def test_bridge_part_of_the_noise_is_negligible(noisy, model):
     # And J of the noisy data at the truth is the noise's J (the clean part is zero there).
     J_noisy = problem(noisy, model, ["EI_1"])(truth)[0]
     assert J_noisy == pytest.approx(np.sum(e_full**2), rel=1e-6)
+
+
+def test_vehicle_rows_by_linearity_equal_a_model_per_set(model):
+    """The batch path's contact rows, tyre stiffnesses and static loads (nominal plus one
+    slope per free value) against a VehicleModel built for each set."""
+    from vbi_bayes.identify.parameters import ParameterSpace
+    from vbi_bayes.identify.vehicle_batch import VehicleRows, contact_rows
+    from vbi_bayes.physics.vehicle import build_vehicle
+
+    names = ["m_s", "m_u1", "c_s1", "k_s2", "k_u2"]
+    space = ParameterSpace(model, names)
+    rows = VehicleRows(
+        lambda v: build_vehicle(space.vehicle_config(v)),
+        {n: getattr(model.vehicle, n) for n in names},
+    )
+    theta = np.random.default_rng(8).uniform(0.5, 1.5, size=(7, len(names)))
+    values = space.physical(theta).vehicle
+    batch = rows(values)
+    for s in range(theta.shape[0]):
+        one = contact_rows(
+            build_vehicle(space.vehicle_config({k: v[s] for k, v in values.items()}))
+        )
+        for got, want in zip(batch, one, strict=True):
+            np.testing.assert_allclose(got[s], want, rtol=1e-13, atol=1e-13 * np.abs(want).max())

@@ -32,7 +32,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..identify.inverse import InverseProblem
 from ..physics.vehicle import VehicleModel
-from .noise_model import BandedNoiseModel
+from .noise_layout import axle_coefficients
+from .noise_model import STEADY_TOLERANCE, BandedNoiseModel, NoiseGram, whitened_mahalanobis_batch
 
 #: The whitened likelihood's noise model of one vehicle (exact, banded).
 WhitenedNoiseModel = BandedNoiseModel
@@ -119,7 +120,12 @@ class WhitenedLikelihood(Likelihood):
     kind = "whitened"
     sigma_units = "m/s^2"
 
-    def __init__(self, problem: InverseProblem, sigma: float | str | None = None):
+    def __init__(
+        self,
+        problem: InverseProblem,
+        sigma: float | str | None = None,
+        exact_vehicle_noise: bool = False,
+    ):
         if problem.highpass is not None:
             raise ConfigError(
                 "the whitened likelihood models the noise drift itself: use it without a "
@@ -128,6 +134,16 @@ class WhitenedLikelihood(Likelihood):
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
         self._nominal = WhitenedNoiseModel(problem, problem.vehicle)
+        # Vehicle parameters free: the noise factor of every set from the banded recursion
+        # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
+        # filter per vehicle (slow: for checks).
+        self.exact_vehicle_noise = exact_vehicle_noise
+        self._gram = NoiseGram.build(self._nominal.layout)
+        ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
+        n_dof = problem.vehicle.n_dof
+        self._h_columns = [
+            np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
+        ]
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
@@ -155,6 +171,17 @@ class WhitenedLikelihood(Likelihood):
             return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
         e = problem.residual(theta)
         phys = space.physical(theta)
+        if not self.exact_vehicle_noise:
+            coef, k, _ = problem._vehicle_rows(phys.vehicle)
+            h = [
+                coef[:, i][:, cols] / k[:, i, None, None] for i, cols in enumerate(self._h_columns)
+            ]
+            bad = ~(phys.valid & np.all(np.isfinite(e), axis=1))
+            Q, logdet, _ = whitened_mahalanobis_batch(
+                self._gram, np.where(bad[:, None], 0.0, e), *h, tol=STEADY_TOLERANCE
+            )
+            Q[bad] = np.inf
+            return Q, logdet, self._nominal.n
         Q = np.empty(e.shape[0])
         logdet = np.empty(e.shape[0])
         for b, veh in enumerate(problem._vehicles(phys.vehicle, e.shape[0])):

@@ -29,6 +29,8 @@ The factor depends on the vehicle only (the bridge's share of the noise is negle
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 from numba.np.numpy_support import carray
@@ -36,7 +38,12 @@ from numba.np.numpy_support import carray
 from ..errors import DataError
 from ..identify.bridge_engine import _stack_f64
 from .kalman_reference import KalmanNoiseModel
+from .noise_layout import NoiseLayout
 
+#: Quantities per channel, in the order of the coefficients h: acceleration, velocity, position.
+_QUANTITIES = 3
+#: Rows of the factor change by less than this (relative, per grid point) in the steady state.
+STEADY_TOLERANCE = 1e-11
 #: Sets filtered side by side in the compiled loop.
 _LANES = 8
 #: Largest bandwidth p the compiled filter holds (rear taps + 1).
@@ -44,7 +51,98 @@ _MAX_BAND = 16
 _HIST_SIZE = _MAX_BAND * _LANES
 
 
+# ------------------------------------------------------------------ covariance of t
+
+
+def _second_difference_weights(dt: float) -> np.ndarray:
+    """W (3, 3): the second difference of (a, v, z)_k is sum_j W[x, j] a_{k-j} (Newmark)."""
+    h = 0.25 * dt * dt
+    return np.array([[1.0, -2.0, 1.0], [0.5 * dt, 0.0, -0.5 * dt], [h, 2.0 * h, h]])
+
+
+def _integrator_rows(k: int, n: int, dt: float) -> np.ndarray:
+    """(3, n): coefficients of a_0..a_{n-1} in a_k, v_k, z_k (Newmark from rest, a_0 = w_0)."""
+    rows = np.zeros((_QUANTITIES, n))
+    rows[0, k] = 1.0
+    if k >= 1:
+        m = np.arange(1, k)
+        rows[1, 0] = rows[1, k] = 0.5 * dt
+        rows[1, m] = dt
+        rows[2, 0] = 0.25 * dt * dt * (2 * k - 1)
+        rows[2, m] = dt * dt * (k - m)
+        rows[2, k] = 0.25 * dt * dt
+    return rows
+
+
+def _axle_basis(start: int, taps: np.ndarray, layout: NoiseLayout, n: int) -> np.ndarray:
+    """(head, 3, n): per row of t and quantity, its coefficients on one channel's noise."""
+    W = _second_difference_weights(layout.dt)
+    basis = np.zeros((layout.head, _QUANTITIES, n))
+    for r in range(layout.head):
+        for t, c in enumerate(taps):
+            k = start + r + t
+            if r < 2:
+                basis[r] += c * _integrator_rows(k, n, layout.dt)
+            else:
+                for j in range(3):
+                    basis[r, :, k - j] += c * W[:, j]
+    return basis
+
+
+def _gram(basis: np.ndarray) -> np.ndarray:
+    """(head, head, 3, 3): inner products of the basis rows over the noise samples."""
+    b = basis.reshape(-1, basis.shape[-1])
+    g = b @ b.T
+    h = basis.shape[0]
+    return g.reshape(h, _QUANTITIES, h, _QUANTITIES).transpose(0, 2, 1, 3)
+
+
+@dataclass(frozen=True)
+class NoiseGram:
+    """Vehicle-independent part of the covariance of t: per axle, (head, head, 3, 3)."""
+
+    layout: NoiseLayout
+    front: np.ndarray
+    rear: np.ndarray
+
+    @classmethod
+    def build(cls, layout: NoiseLayout) -> NoiseGram:
+        n = max(layout.front_start, layout.rear_start + layout.rear_taps.size) + layout.head + 1
+        front = _gram(_axle_basis(layout.front_start, np.ones(1), layout, n))
+        rear = _gram(_axle_basis(layout.rear_start, layout.rear_taps, layout, n))
+        return cls(layout, front, rear)
+
+    def covariance(self, h_front: np.ndarray, h_rear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Head block (n_v, head, head) and stationary band gamma (n_v, p + 1) of Cov(t).
+
+        h_front, h_rear: (n_v, n_channels, 3) coefficients of each axle's channels. Front and
+        rear channels are distinct, so their noises are independent and the covariances add.
+        """
+        head = np.einsum("vcx,rsxy,vcy->vrs", h_front, self.front, h_front)
+        head += np.einsum("vcx,rsxy,vcy->vrs", h_rear, self.rear, h_rear)
+        p = self.layout.bandwidth
+        return head, np.ascontiguousarray(head[:, 2, 2 : 3 + p])
+
+
 # ------------------------------------------------------------------ compiled kernels
+
+
+@njit(cache=True)
+def _band_factor(head, gamma, n, Lrow, d):
+    """LDL^T of the banded covariance of t: Lrow[g, j] = L[g, g - 1 - j], d[g] = D[g]."""
+    p = gamma.size - 1
+    G = head.shape[0]
+    for g in range(n):
+        lo = max(0, g - p)
+        for j in range(lo, g):
+            a = head[g, j] if g < G else gamma[g - j]
+            for k in range(lo, j):
+                a -= Lrow[g, g - 1 - k] * d[k] * Lrow[j, j - 1 - k]
+            Lrow[g, g - 1 - j] = a / d[j]
+        a = head[g, g] if g < G else gamma[0]
+        for k in range(lo, g):
+            a -= Lrow[g, g - 1 - k] * Lrow[g, g - 1 - k] * d[k]
+        d[g] = a
 
 
 @njit(cache=True)
@@ -112,6 +210,124 @@ def _whiten(e, Lrow, inv_d, g0, state, nu_out):
             for j in range(p):
                 state[b, 2 + j] = hist[j, v]
     return Q
+
+
+@njit(cache=True)
+def _whiten_batch(e, heads, gammas, tol, Q, logdet):
+    """Factorise and filter per set (vehicle parameters free): e (n_sets, n_grid), heads
+    (n_sets, G, G), gammas (n_sets, p + 1). The factor's rows are computed on the fly for
+    _LANES sets side by side (the last p rows kept in a ring) and frozen, for the whole group,
+    once every set's row changes by less than tol (relative). Returns the grid point where
+    each group froze (n_grid if it never did), per set."""
+    n_sets, n = e.shape
+    p = gammas.shape[1] - 1
+    G = heads.shape[1]
+    R = p + 1
+    frozen_at = np.full(n_sets, n)
+    ring = np.zeros((R, p, _LANES))  # ring[g % R, m] = L[g, g - 1 - m]
+    dring = np.ones((R, _LANES))  # dring[g % R] = d_g
+    gam = np.empty((p + 1, _LANES))
+    hist = np.zeros((p, _LANES))  # the last p innovations, oldest first
+    a = np.empty(_LANES)
+    t = np.empty(_LANES)
+    x = np.empty(_LANES)
+    em1 = np.empty(_LANES)
+    em2 = np.empty(_LANES)
+    q = np.empty(_LANES)
+    ld = np.empty(_LANES)
+    rows = np.empty(_LANES, dtype=np.int64)
+    for b0 in range(0, n_sets, _LANES):
+        for v in range(_LANES):
+            rows[v] = min(b0 + v, n_sets - 1)
+            for m in range(p + 1):
+                gam[m, v] = gammas[rows[v], m]
+            em1[v] = 0.0
+            em2[v] = 0.0
+            q[v] = 0.0
+            ld[v] = 0.0
+            for j in range(p):
+                hist[j, v] = 0.0
+        steady = False
+        for g in range(n):
+            cur = g % R
+            if not steady:
+                lo = max(0, g - p)
+                for m in range(p):
+                    for v in range(_LANES):
+                        ring[cur, m, v] = 0.0
+                for j in range(lo, g):
+                    if g < G:
+                        for v in range(_LANES):
+                            a[v] = heads[rows[v], g, j]
+                    else:
+                        for v in range(_LANES):
+                            a[v] = gam[g - j, v]
+                    rj = j % R
+                    for k in range(lo, j):
+                        rk = k % R
+                        for v in range(_LANES):
+                            a[v] -= ring[cur, g - 1 - k, v] * dring[rk, v] * ring[rj, j - 1 - k, v]
+                    for v in range(_LANES):
+                        ring[cur, g - 1 - j, v] = a[v] / dring[rj, v]
+                if g < G:
+                    for v in range(_LANES):
+                        a[v] = heads[rows[v], g, g]
+                else:
+                    for v in range(_LANES):
+                        a[v] = gam[0, v]
+                for k in range(lo, g):
+                    rk = k % R
+                    for v in range(_LANES):
+                        c = ring[cur, g - 1 - k, v]
+                        a[v] -= c * c * dring[rk, v]
+                for v in range(_LANES):
+                    dring[cur, v] = a[v]
+                if g > G + p:
+                    prev = (g - 1) % R
+                    worst = 0.0
+                    for v in range(_LANES):
+                        ch = abs(dring[cur, v] - dring[prev, v]) / abs(dring[cur, v])
+                        for m in range(p):
+                            scale = max(abs(ring[cur, m, v]), 1e-300)
+                            ch = max(ch, abs(ring[cur, m, v] - ring[prev, m, v]) / scale)
+                        worst = max(worst, ch)
+                    if worst <= tol:
+                        steady = True
+                        for v in range(_LANES):
+                            frozen_at[rows[v]] = g
+                            ld[v] += (n - g) * np.log(dring[cur, v])  # rows g .. n - 1
+                            # Every later row is this one: copy it into all slots.
+                            for r in range(R):
+                                dring[r, v] = dring[cur, v]
+                                for m in range(p):
+                                    ring[r, m, v] = ring[cur, m, v]
+            for v in range(_LANES):
+                x[v] = e[rows[v], g]
+            if g >= 2:
+                for v in range(_LANES):
+                    t[v] = x[v] - 2.0 * em1[v] + em2[v]
+            else:
+                for v in range(_LANES):
+                    t[v] = x[v]
+            for j in range(p):
+                for v in range(_LANES):
+                    t[v] -= ring[cur, p - 1 - j, v] * hist[j, v]
+            for v in range(_LANES):
+                q[v] += t[v] * t[v] / dring[cur, v]
+                em2[v] = em1[v]
+                em1[v] = x[v]
+            if not steady:
+                for v in range(_LANES):
+                    ld[v] += np.log(dring[cur, v])
+            for j in range(p - 1):
+                for v in range(_LANES):
+                    hist[j, v] = hist[j + 1, v]
+            for v in range(_LANES):
+                hist[p - 1, v] = t[v]
+        for v in range(_LANES):
+            Q[rows[v]] = q[v]
+            logdet[rows[v]] = ld[v]
+    return frozen_at
 
 
 # ------------------------------------------------------------------ models
@@ -215,3 +431,26 @@ class BandedNoiseModel:
             return self._run(e, 0)[0]
         g0, g1 = self._split[:2]
         return self.stretch_mahalanobis(e[:, g0:g1])
+
+
+def whitened_mahalanobis_batch(
+    gram: NoiseGram,
+    e: np.ndarray,
+    h_front: np.ndarray,
+    h_rear: np.ndarray,
+    tol: float = STEADY_TOLERANCE,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, logdet, frozen_at) per set, each set with its own vehicle coefficients.
+
+    e (n_sets, n_grid); h_front, h_rear (n_sets, n_channels, 3). A set whose covariance is not
+    positive gives Q = inf.
+    """
+    heads, gammas = gram.covariance(h_front, h_rear)
+    e = np.ascontiguousarray(e, dtype=float)
+    Q = np.empty(e.shape[0])
+    logdet = np.empty(e.shape[0])
+    frozen = _whiten_batch(e, heads, gammas, tol, Q, logdet)
+    bad = ~(np.isfinite(Q) & np.isfinite(logdet))
+    Q[bad] = np.inf
+    logdet[bad] = 0.0
+    return Q, logdet, frozen
