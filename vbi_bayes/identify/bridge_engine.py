@@ -37,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import llvmlite.ir
 import numpy as np
 import scipy.linalg
 from numba import njit, types
@@ -390,7 +391,33 @@ def _stack_f64(typingctx, n):  # numba intrinsic: typing context and literal siz
     return types.CPointer(types.float64)(n), codegen
 
 
-_JIT = dict(cache=True, error_model="numpy", fastmath={"contract"})
+@intrinsic
+def _fma(typingctx, a, b, c):  # numba intrinsic: typing context and three float64
+    """a * b + c with one rounding (llvm.fma), in every compilation context.
+
+    Why explicit: with fastmath "contract" LLVM fused multiply-adds wherever its optimisation
+    context allowed, so a kernel compiled together with freshly compiled callees (inlined)
+    rounded differently from one calling the same callees loaded from numba's cache, and
+    results of cold and warm runs differed in the last bits (issue 8.2). No kernel allows
+    contraction now; the hot loops ask for their FMAs here, which keeps their speed.
+    """
+    if not all(isinstance(x, types.Float) for x in (a, b, c)):
+        return None
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        f64 = context.get_value_type(types.float64)
+        fnty = llvmlite.ir.FunctionType(f64, [f64, f64, f64])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        x, y, z = (context.cast(builder, v, t, types.float64)
+                   for v, t in zip(args, signature.args, strict=True))  # fmt: skip
+        return builder.call(fn, [x, y, z])
+
+    return sig, codegen
+
+
+# No fastmath: results must not depend on how LLVM inlines (see _fma).
+_JIT = dict(cache=True, error_model="numpy")
 
 
 @njit(inline="always")
@@ -795,16 +822,16 @@ def _engine(
             for n in range(n_modes):
                 for v in range(LANES):
                     # phi~_n at each axle: a cubic in a on the axle's element (Horner).
-                    f0 = ((B[ea, 3, n, v] * xa + B[ea, 2, n, v]) * xa + B[ea, 1, n, v]) * xa
-                    f0 += B[ea, 0, n, v]
-                    f1 = ((B[eb, 3, n, v] * xb + B[eb, 2, n, v]) * xb + B[eb, 1, n, v]) * xb
-                    f1 += B[eb, 0, n, v]
-                    g = p0[v] * f0 + p1[v] * f1  # p = -P: the load acts downward
-                    q = alpha * g + s1[n, v]
-                    s1[n, v] = s2[n, v] + beta * g - c1[n, v] * q
-                    s2[n, v] = g - c2[n, v] * q
-                    y0[v] += f0 * q
-                    y1[v] += f1 * q
+                    f0 = _fma(_fma(B[ea, 3, n, v], xa, B[ea, 2, n, v]), xa, B[ea, 1, n, v])
+                    f0 = _fma(f0, xa, B[ea, 0, n, v])
+                    f1 = _fma(_fma(B[eb, 3, n, v], xb, B[eb, 2, n, v]), xb, B[eb, 1, n, v])
+                    f1 = _fma(f1, xb, B[eb, 0, n, v])
+                    g = _fma(p0[v], f0, p1[v] * f1)  # p = -P: the load acts downward
+                    q = _fma(alpha, g, s1[n, v])
+                    s1[n, v] = _fma(-c1[n, v], q, _fma(beta, g, s2[n, v]))
+                    s2[n, v] = _fma(-c2[n, v], q, g)
+                    y0[v] = _fma(f0, q, y0[v])
+                    y1[v] = _fma(f1, q, y1[v])
             for v in range(LANES):
                 prof[0, k, v] = y0[v]
             if two:
@@ -833,9 +860,9 @@ def _engine(
                     w = g_sign[i] * g_weight[i, j, t]
                     if w != 0.0:
                         for v in range(LANES):
-                            res[v] -= w * prof[i, idx + t, v]
+                            res[v] = _fma(-w, prof[i, idx + t, v], res[v])
             for v in range(LANES):
-                acc[v] += res[v] * res[v]
+                acc[v] = _fma(res[v], res[v], acc[v])
             if mode == _RESIDUAL:
                 for v in range(LANES):
                     if lanes[v] >= 0 and ok[v] != 0.0:
