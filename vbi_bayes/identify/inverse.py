@@ -442,13 +442,14 @@ class InverseProblem:
         """
         phys, e0, _, P = self._split(theta)
         n_sets = phys.EI.shape[0]
-        e = np.broadcast_to(e0, (n_sets, e0.shape[-1])).copy()
+        # With free vehicle values e0 is a new (n_sets, n_grid) array: fill it in place.
+        e = e0 if phys.vehicle else np.broadcast_to(e0, (n_sets, e0.shape[-1])).copy()
         pts = self.bridge_points
         if self.engine == "fast":
+            grid = self._grid(e[:, pts] if phys.vehicle else self._nominal_e0_bridge[0])
             e[:, pts] = mismatch_residual(
-                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
-                self._grid(e[:, pts]),
-            )  # fmt: skip
+                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, grid
+            )
         else:
             e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
         return self._finish_residual(e, phys.valid)

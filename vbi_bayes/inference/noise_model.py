@@ -49,6 +49,8 @@ _LANES = 8
 #: Largest bandwidth p the compiled filter holds (rear taps + 1).
 _MAX_BAND = 16
 _HIST_SIZE = _MAX_BAND * _LANES
+_RING_SIZE = (_MAX_BAND + 1) * _MAX_BAND * _LANES
+_DRING_SIZE = (_MAX_BAND + 1) * _LANES
 
 
 # ------------------------------------------------------------------ covariance of t
@@ -216,25 +218,27 @@ def _whiten(e, Lrow, inv_d, g0, state, nu_out):
 def _whiten_batch(e, heads, gammas, tol, Q, logdet):
     """Factorise and filter per set (vehicle parameters free): e (n_sets, n_grid), heads
     (n_sets, G, G), gammas (n_sets, p + 1). The factor's rows are computed on the fly for
-    _LANES sets side by side (the last p rows kept in a ring) and frozen, for the whole group,
-    once every set's row changes by less than tol (relative). Returns the grid point where
-    each group froze (n_grid if it never did), per set."""
+    _LANES sets side by side (the last p + 1 rows kept in a ring) until, for the whole group,
+    every set's row changes by less than tol (relative); the rest of the grid is filtered with
+    that row. Returns the grid point where each group froze (n_grid if it never did)."""
     n_sets, n = e.shape
     p = gammas.shape[1] - 1
     G = heads.shape[1]
     R = p + 1
     frozen_at = np.full(n_sets, n)
-    ring = np.zeros((R, p, _LANES))  # ring[g % R, m] = L[g, g - 1 - m]
-    dring = np.ones((R, _LANES))  # dring[g % R] = d_g
-    gam = np.empty((p + 1, _LANES))
-    hist = np.zeros((p, _LANES))  # the last p innovations, oldest first
-    a = np.empty(_LANES)
-    t = np.empty(_LANES)
-    x = np.empty(_LANES)
-    em1 = np.empty(_LANES)
-    em2 = np.empty(_LANES)
-    q = np.empty(_LANES)
-    ld = np.empty(_LANES)
+    ring = carray(_stack_f64(_RING_SIZE), (_MAX_BAND + 1, _MAX_BAND, _LANES))
+    dring = carray(_stack_f64(_DRING_SIZE), (_MAX_BAND + 1, _LANES))
+    gam = carray(_stack_f64(_DRING_SIZE), (_MAX_BAND + 1, _LANES))
+    hist = carray(_stack_f64(_HIST_SIZE), (_MAX_BAND, _LANES))  # last p innovations, oldest first
+    coef = carray(_stack_f64(_HIST_SIZE), (_MAX_BAND, _LANES))  # frozen row, oldest lag first
+    a = carray(_stack_f64(_LANES), (_LANES,))
+    t = carray(_stack_f64(_LANES), (_LANES,))
+    x = carray(_stack_f64(_LANES), (_LANES,))
+    em1 = carray(_stack_f64(_LANES), (_LANES,))
+    em2 = carray(_stack_f64(_LANES), (_LANES,))
+    q = carray(_stack_f64(_LANES), (_LANES,))
+    ld = carray(_stack_f64(_LANES), (_LANES,))
+    inv = carray(_stack_f64(_LANES), (_LANES,))
     rows = np.empty(_LANES, dtype=np.int64)
     for b0 in range(0, n_sets, _LANES):
         for v in range(_LANES):
@@ -247,60 +251,42 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
             ld[v] = 0.0
             for j in range(p):
                 hist[j, v] = 0.0
-        steady = False
+        g_end = n  # the first grid point filtered with the frozen row
         for g in range(n):
             cur = g % R
-            if not steady:
-                lo = max(0, g - p)
-                for m in range(p):
-                    for v in range(_LANES):
-                        ring[cur, m, v] = 0.0
-                for j in range(lo, g):
-                    if g < G:
-                        for v in range(_LANES):
-                            a[v] = heads[rows[v], g, j]
-                    else:
-                        for v in range(_LANES):
-                            a[v] = gam[g - j, v]
-                    rj = j % R
-                    for k in range(lo, j):
-                        rk = k % R
-                        for v in range(_LANES):
-                            a[v] -= ring[cur, g - 1 - k, v] * dring[rk, v] * ring[rj, j - 1 - k, v]
-                    for v in range(_LANES):
-                        ring[cur, g - 1 - j, v] = a[v] / dring[rj, v]
+            lo = max(0, g - p)
+            for m in range(p):
+                for v in range(_LANES):
+                    ring[cur, m, v] = 0.0
+            for j in range(lo, g):
                 if g < G:
                     for v in range(_LANES):
-                        a[v] = heads[rows[v], g, g]
+                        a[v] = heads[rows[v], g, j]
                 else:
                     for v in range(_LANES):
-                        a[v] = gam[0, v]
-                for k in range(lo, g):
+                        a[v] = gam[g - j, v]
+                rj = j % R
+                for k in range(lo, j):
                     rk = k % R
                     for v in range(_LANES):
-                        c = ring[cur, g - 1 - k, v]
-                        a[v] -= c * c * dring[rk, v]
+                        a[v] -= ring[cur, g - 1 - k, v] * dring[rk, v] * ring[rj, j - 1 - k, v]
                 for v in range(_LANES):
-                    dring[cur, v] = a[v]
-                if g > G + p:
-                    prev = (g - 1) % R
-                    worst = 0.0
-                    for v in range(_LANES):
-                        ch = abs(dring[cur, v] - dring[prev, v]) / abs(dring[cur, v])
-                        for m in range(p):
-                            scale = max(abs(ring[cur, m, v]), 1e-300)
-                            ch = max(ch, abs(ring[cur, m, v] - ring[prev, m, v]) / scale)
-                        worst = max(worst, ch)
-                    if worst <= tol:
-                        steady = True
-                        for v in range(_LANES):
-                            frozen_at[rows[v]] = g
-                            ld[v] += (n - g) * np.log(dring[cur, v])  # rows g .. n - 1
-                            # Every later row is this one: copy it into all slots.
-                            for r in range(R):
-                                dring[r, v] = dring[cur, v]
-                                for m in range(p):
-                                    ring[r, m, v] = ring[cur, m, v]
+                    ring[cur, g - 1 - j, v] = a[v] / dring[rj, v]
+            if g < G:
+                for v in range(_LANES):
+                    a[v] = heads[rows[v], g, g]
+            else:
+                for v in range(_LANES):
+                    a[v] = gam[0, v]
+            for k in range(lo, g):
+                rk = k % R
+                for v in range(_LANES):
+                    c = ring[cur, g - 1 - k, v]
+                    a[v] -= c * c * dring[rk, v]
+            for v in range(_LANES):
+                dring[cur, v] = a[v]
+                ld[v] += np.log(a[v])
+            # Filter grid point g with row g.
             for v in range(_LANES):
                 x[v] = e[rows[v], g]
             if g >= 2:
@@ -316,9 +302,41 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
                 q[v] += t[v] * t[v] / dring[cur, v]
                 em2[v] = em1[v]
                 em1[v] = x[v]
-            if not steady:
+            for j in range(p - 1):
                 for v in range(_LANES):
-                    ld[v] += np.log(dring[cur, v])
+                    hist[j, v] = hist[j + 1, v]
+            for v in range(_LANES):
+                hist[p - 1, v] = t[v]
+            if g > G + p:
+                prev = (g - 1) % R
+                worst = 0.0
+                for v in range(_LANES):
+                    ch = abs(dring[cur, v] - dring[prev, v]) / abs(dring[cur, v])
+                    for m in range(p):
+                        scale = max(abs(ring[cur, m, v]), 1e-300)
+                        ch = max(ch, abs(ring[cur, m, v] - ring[prev, m, v]) / scale)
+                    worst = max(worst, ch)
+                if worst <= tol:
+                    g_end = g + 1
+                    break
+        # The steady state: every later row is row g_end - 1.
+        last = (g_end - 1) % R
+        for v in range(_LANES):
+            inv[v] = 1.0 / dring[last, v]
+            ld[v] += (n - g_end) * np.log(dring[last, v])
+            for j in range(p):
+                coef[j, v] = ring[last, p - 1 - j, v]
+        for g in range(g_end, n):
+            for v in range(_LANES):
+                x[v] = e[rows[v], g]
+                t[v] = x[v] - 2.0 * em1[v] + em2[v]
+            for j in range(p):
+                for v in range(_LANES):
+                    t[v] -= coef[j, v] * hist[j, v]
+            for v in range(_LANES):
+                q[v] += t[v] * t[v] * inv[v]
+                em2[v] = em1[v]
+                em1[v] = x[v]
             for j in range(p - 1):
                 for v in range(_LANES):
                     hist[j, v] = hist[j + 1, v]
@@ -327,6 +345,7 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
         for v in range(_LANES):
             Q[rows[v]] = q[v]
             logdet[rows[v]] = ld[v]
+            frozen_at[rows[v]] = g_end
     return frozen_at
 
 
