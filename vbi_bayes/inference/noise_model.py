@@ -24,7 +24,13 @@ side. The factor itself (data-independent, once per vehicle) is taken from that 
 gains (`factor_from_kalman`), which keeps it accurate to round-off.
 
 The factor depends on the vehicle only (the bridge's share of the noise is neglected, see
-`likelihood`).
+`likelihood`). With vehicle parameters free every set has its own: `NoiseGram` gives the band
+of Cov(t) as a quadratic form in the vehicle's contact coefficients, and
+`whitened_mahalanobis_batch` factorises it directly and filters in one compiled pass per set,
+freezing the factor once its rows settle (`STEADY_TOLERANCE`). That direct factorisation of
+Cov(t) loses digits in double precision (the white acceleration term makes t nearly
+non-invertible, a double zero near z = 1): log L comes out within about 5e-3 of the exact
+value (of 3e4..7e4), the stated tolerance of that path.
 """
 
 from __future__ import annotations
