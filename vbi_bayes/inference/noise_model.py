@@ -42,7 +42,7 @@ from numba import njit
 from numba.np.numpy_support import carray
 
 from ..errors import DataError
-from ..identify.bridge_engine import _stack_f64
+from ..identify.kernel_tools import _stack_f64
 from .kalman_reference import KalmanNoiseModel
 from .noise_layout import NoiseLayout
 
