@@ -406,7 +406,8 @@ class InverseProblem:
 
     @cached_property
     def _grid_signals(self) -> np.ndarray:
-        return np.ascontiguousarray(np.vstack([s[1] for s in self._vehicle_signals]))
+        """The axles' grid signals side by side, (n_grid, n_terms)."""
+        return np.ascontiguousarray(np.vstack([s[1] for s in self._vehicle_signals]).T)
 
     @cached_property
     def _bridge_mask(self) -> np.ndarray:

@@ -70,35 +70,45 @@ class VehicleRows:
 
 @njit(cache=True)
 def _road_difference(c, basis, off_weight, keep, e0_out, off_out):
-    """e0 = c @ basis per set; off_out = sum of off_weight e0^2; e0_out = e0 at `keep`."""
-    n_sets, n_terms = c.shape
-    n_grid = basis.shape[1]
-    acc = np.empty(n_grid)
-    for s in range(n_sets):
-        c0 = c[s, 0]
-        for g in range(n_grid):
-            acc[g] = c0 * basis[0, g]
+    """e0 = c^T basis^T per set; off_out = sum of off_weight e0^2; e0_out = e0 at `keep`.
+
+    c (n_terms, n_sets) and basis (n_grid, n_terms): the sets are the innermost axis, so the
+    loops over them vectorise and every basis value is read once.
+    """
+    n_terms, n_sets = c.shape
+    n_grid = basis.shape[0]
+    acc = np.empty(n_sets)
+    q = np.zeros(n_sets)
+    j = 0
+    for g in range(n_grid):
+        b = basis[g, 0]
+        for s in range(n_sets):
+            acc[s] = c[0, s] * b
         for t in range(1, n_terms):
-            ct = c[s, t]
-            for g in range(n_grid):
-                acc[g] += ct * basis[t, g]
-        q = 0.0
-        for g in range(n_grid):
-            q += off_weight[g] * (acc[g] * acc[g])
-        off_out[s] = q
-        for j in range(keep.size):
-            e0_out[s, j] = acc[keep[j]]
+            b = basis[g, t]
+            for s in range(n_sets):
+                acc[s] += c[t, s] * b
+        w = off_weight[g]
+        for s in range(n_sets):
+            q[s] += w * (acc[s] * acc[s])
+        if j < keep.size and keep[j] == g:
+            for s in range(n_sets):
+                e0_out[s, j] = acc[s]
+            j += 1
+    for s in range(n_sets):
+        off_out[s] = q[s]
 
 
 def road_difference(
     c: np.ndarray, basis: np.ndarray, bridge: np.ndarray, full: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """e0 = c @ basis per set, (n_v, n_grid if full else bridge.sum()), and its sum of squares
-    off the bridge (n_v,). c (n_v, n_terms), basis (n_terms, n_grid), bridge (n_grid,) bool."""
+    """e0 = c @ basis.T per set, (n_v, n_grid if full else bridge.sum()), and its sum of
+    squares off the bridge (n_v,). c (n_v, n_terms), basis (n_grid, n_terms), bridge (n_grid,)
+    bool."""
     keep = np.arange(bridge.size) if full else np.flatnonzero(bridge)
     e0 = np.empty((c.shape[0], keep.size))
     off = np.empty(c.shape[0])
     off_weight = np.where(bridge, 0.0, 1.0)
-    _road_difference(np.ascontiguousarray(c), np.ascontiguousarray(basis), off_weight, keep, e0,
-                     off)  # fmt: skip
+    _road_difference(np.ascontiguousarray(c.T), np.ascontiguousarray(basis), off_weight, keep,
+                     e0, off)  # fmt: skip
     return e0, off
