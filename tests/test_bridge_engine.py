@@ -22,7 +22,7 @@ from vbi_bayes.identify.bridge_engine import (
 )
 from vbi_bayes.physics.bridge import assemble_matrices, evaluate_shapes, modal_analysis
 
-# Paper bridge (MODEL.md section 4) and a two-axle vehicle 3 m long at 10 m/s.
+# Paper bridge (docs/model.md section 4) and a two-axle vehicle 3 m long at 10 m/s.
 L, NE, EI0, RHOA0, ZETA0 = 30.0, 6, 1.56e11, 3000.0, 0.02
 DT, SPEED, SPACING = 1e-3, 10.0, 3.0
 N_STEPS = 3301  # front axle enters at step 0, rear axle leaves at step 3300
@@ -61,7 +61,7 @@ def batch() -> dict[str, np.ndarray]:
 
 
 def newmark_sdof(g: np.ndarray, omega: float, c: float, dt: float) -> np.ndarray:
-    """Average-acceleration Newmark, acceleration form (MODEL.md section 6), from rest."""
+    """Average-acceleration Newmark, acceleration form (docs/model.md section 6), from rest."""
     q = v = 0.0
     a = g[0]  # equation of motion at step 0
     out = np.zeros_like(g)

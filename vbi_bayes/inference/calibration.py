@@ -1,4 +1,4 @@
-"""Calibration of credible intervals by repeated simulation (issue 4, "Correctness").
+"""Calibration of credible intervals by repeated simulation.
 
 For each replicate a new road and a new noise realisation are simulated, the exact posterior
 of the free parameters is computed on an adaptive grid, and we record whether its central

@@ -1,4 +1,4 @@
-"""Likelihoods of the roughness mismatch e = R_1 - R_2 (issue 4; MODEL.md sections 9-10).
+"""Likelihoods of the roughness mismatch e = R_1 - R_2 (docs/model.md sections 9-10).
 
 Each likelihood reduces a batch of parameter sets to a Mahalanobis term Q(theta) and a fixed
 log-determinant over the n residual samples, so that with a noise scale sigma
