@@ -86,6 +86,15 @@ class ScenarioConfig:
     coupling: str  # "iterative" | "monolithic"
     tolerance: float  # relative change of contact forces / static vehicle weight
     max_iterations: int
+    # Speed profile (vbi_bayes.physics.kinematics): a constant acceleration (m/s^2) from
+    # `speed` at t = 0, or a table of (time s, front axle position m) rows that replaces it.
+    acceleration: float = 0.0
+    profile: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def constant_speed(self) -> bool:
+        """True when the front axle is at x0 + speed t (no acceleration, no profile)."""
+        return self.acceleration == 0.0 and not self.profile
 
     @property
     def n_steps(self) -> int:
@@ -218,7 +227,7 @@ class Model:
 class _Rule:
     """How to validate one key: its kind, and bounds (open or closed) or choices."""
 
-    kind: Literal["float", "int", "str", "floats"]
+    kind: Literal["float", "int", "str", "floats", "pairs"]
     lo: float | None = None
     lo_open: bool = True
     hi: float | None = None
@@ -242,6 +251,8 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "coupling": _Rule("str", choices=COUPLINGS),
         "tolerance": _POS,
         "max_iterations": _COUNT,
+        "acceleration": _FINITE,
+        "profile": _Rule("pairs"),
     },
     HalfCarConfig: {
         "m_s": _POS,
@@ -409,6 +420,18 @@ def _check_number(value: object, rule: _Rule, where: _Where, key: str) -> float 
     return number
 
 
+def _check_pairs(value: object, where: _Where, key: str) -> tuple[tuple[float, float], ...]:
+    """A table of [a, b] number rows (e.g. time, position), as a tuple of pairs."""
+    if not isinstance(value, list | tuple) or not all(
+        isinstance(row, list | tuple) and len(row) == 2 for row in value
+    ):
+        raise where.error(f"must be a list of [time, position] pairs, got {value!r}", key)
+    return tuple(
+        tuple(float(_check_number(v, _FINITE, where, f"{key}[{i}]")) for v in row)
+        for i, row in enumerate(value)
+    )
+
+
 def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) -> Any:
     """Validate one key's value; ``n`` is the length a per-element list must have."""
     if rule.kind == "str":
@@ -420,6 +443,8 @@ def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) ->
                 f"must be one of {choices}, got {value!r}{_suggest(value, rule.choices)}", key
             )
         return value
+    if rule.kind == "pairs":
+        return _check_pairs(value, where, key)
     if rule.kind == "floats":
         if not isinstance(value, list | tuple):
             return (float(_check_number(value, rule, where, key)),) * n
@@ -486,8 +511,42 @@ def _check_band(values: dict[str, Any], where: _Where) -> None:
         )
 
 
+def _check_profile(values: dict[str, Any], where: _Where) -> None:
+    # The front axle must move forwards over the whole record; the table must span it.
+    from .physics.kinematics import front_axle_motion
+
+    rows = values["profile"]
+    if rows:
+        if values["acceleration"] != 0.0:
+            raise where.error(
+                "give either acceleration or a profile table, not both",
+                culprits=("acceleration", "profile"),
+            )
+        t = np.array([r[0] for r in rows])
+        if t.size < 2 or np.any(np.diff(t) <= 0):
+            raise where.error("profile: times must increase, at least two rows", "profile")
+        if rows[0] != (0.0, values["x0"]):
+            raise where.error(
+                f"profile: the first row must be [0.0, x0] = [0.0, {values['x0']!r}], "
+                f"got {list(rows[0])!r}",
+                culprits=("profile", "x0"),
+            )
+        if t[-1] < (round(values["duration"] / values["dt"]) - 1) * values["dt"]:
+            raise where.error(
+                f"profile: ends at t = {t[-1]!r} s, before the end of the record", "profile"
+            )
+    x, v = front_axle_motion(ScenarioConfig(**values))
+    if not np.all(v > 0.0):
+        k = int(np.argmax(v <= 0.0))
+        raise where.error(
+            f"the vehicle stops or reverses at t = {k * values['dt']:.6g} s (speed "
+            f"{v[k]:.6g} m/s); the speed must stay > 0 over the record",
+            culprits=("acceleration", "profile") if rows else ("acceleration",),
+        )
+
+
 _CROSS_CHECKS: dict[type, tuple[Callable[[dict[str, Any], _Where], None], ...]] = {
-    ScenarioConfig: (_check_duration,),
+    ScenarioConfig: (_check_duration, _check_profile),
     RoadConfig: (_check_band,),
 }
 

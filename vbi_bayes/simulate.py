@@ -23,6 +23,7 @@ from .config import MeasurementConfig, Model, model_to_toml
 from .errors import ConfigError
 from .physics.bridge import Bridge
 from .physics.coupling import AxleInputs, CoupledResponse, solve_coupled
+from .physics.kinematics import front_axle_motion
 from .physics.newmark import period_elongation
 from .physics.road import RoadProfile
 from .physics.vehicle import VehicleModel, build_vehicle, engine_force
@@ -268,6 +269,9 @@ class Simulation:
             },
             coords={"time": self.time, "channel": channels, "axle": axles},
         )
+        if not sc.constant_speed:  # the inverse map reads the travel from here
+            ds["x_front"] = ("time", self.axle_position[:, 0] + self.vehicle.axle_offsets[0])
+            ds["x_front"].attrs["units"] = "m"
         units = {
             "time": "s",
             "acceleration": "m/s^2",
@@ -356,11 +360,15 @@ def _simulate(model: Model, warn: bool) -> Simulation:
     vehicle = build_vehicle(model.vehicle)
     bridge = Bridge(model.bridge)
     time = sc.time
-    positions = sc.x0 + sc.speed * time[:, None] - vehicle.axle_offsets[None, :]
+    x_front, speed = front_axle_motion(sc)
+    positions = x_front[:, None] - vehicle.axle_offsets[None, :]
     road = build_road(model)
-    r, slope = np.stack(
-        [road.evaluate_grid(x, sc.speed * sc.dt, time.size) for x in positions[0]], axis=-1
-    )
+    if sc.constant_speed:
+        r, slope = np.stack(
+            [road.evaluate_grid(x, sc.speed * sc.dt, time.size) for x in positions[0]], axis=-1
+        )
+    else:
+        r, slope = road.evaluate(positions)
     shapes = bridge.shapes(positions)
     nb = bridge.n_dof
     N = shapes.dense(nb).reshape(time.size, vehicle.n_axles, nb)
@@ -368,10 +376,14 @@ def _simulate(model: Model, warn: bool) -> Simulation:
     e = model.engine
     f = engine_force(time, e.amplitude, e.frequency, e.phase)
     axles = AxleInputs(
-        N=N, Nx=Nx, road=r, road_rate=sc.speed * slope, engine=f[:, None] * vehicle.engine_vector
+        N=N,
+        Nx=Nx,
+        road=r,
+        road_rate=speed[:, None] * slope,
+        engine=f[:, None] * vehicle.engine_vector,
     )
     response = solve_coupled(
-        vehicle, bridge, axles, sc.speed, sc.dt, sc.coupling, sc.tolerance, sc.max_iterations
+        vehicle, bridge, axles, speed, sc.dt, sc.coupling, sc.tolerance, sc.max_iterations
     )
     bridge_profile = np.einsum("tab,tb->ta", N, response.y)
     if warn and np.all(np.isfinite(response.z_ddot)):  # after the solve: a singular system is

@@ -12,7 +12,10 @@ From measured vehicle accelerations and a parameter set theta:
    covered; when the wheelbase is not a whole number of samples, the rear axle's road is
    interpolated in time with a fixed quintic Lagrange stencil (`INTERPOLATION_TAPS` samples,
    the same weights at every grid point, so that the whitened likelihood models the noise
-   through it exactly);
+   through it exactly). At a varying speed (axle positions x_i(t) from `Measurement.x_front`)
+   the grid is still the front axle's samples, now unevenly spaced, and the rear axle's
+   fraction changes from point to point: a nine-degree stencil
+   (`VARYING_INTERPOLATION_TAPS`) with its own weights at every grid point;
 7. J(theta) = sum_x (R_1(x) - R_2(x))^2, optionally after a spatial high-pass filter.
 
 Everything that does not depend on the bridge parameters is done once in `InverseProblem`;
@@ -51,6 +54,10 @@ HIGHPASS_ORDER = 2
 #: the road's highest harmonic (2 cycles/m) at 30 m/s is about 5e-5 of its amplitude, against
 #: 2e-2 for linear interpolation, which left the clean residual at 27 % of the 0.01 % noise.
 INTERPOLATION_TAPS = 6
+#: Taps of the same interpolation at a varying speed, where the fraction changes from one grid
+#: point to the next. Nine-degree: with the speed varying by +-20 % about 10 m/s, J(truth) over
+#: the road past its start ramp is 1e-29 against 5e-21 with the quintic (J(10 % off) ~ 1e-10).
+VARYING_INTERPOLATION_TAPS = 10
 
 
 def lagrange_weights(frac: float, n_taps: int) -> np.ndarray:
@@ -69,6 +76,41 @@ def lagrange_weights(frac: float, n_taps: int) -> np.ndarray:
     return w
 
 
+def lagrange_weights_batch(frac: np.ndarray, n_taps: int) -> np.ndarray:
+    """(n, n_taps) weights of samples k - (n_taps/2 - 1) .. k + n_taps/2 for the values at
+    k + frac (0 <= frac < 1); at frac = 0 the sample itself carries weight 1."""
+    nodes = np.arange(n_taps) - (n_taps // 2 - 1)
+    w = np.ones((np.size(frac), n_taps))
+    for i, xi in enumerate(nodes):
+        for xj in np.delete(nodes, i):
+            w[:, i] *= (np.asarray(frac) - xj) / (xi - xj)
+    return w
+
+
+def _fractional_taps(
+    position: np.ndarray, target: np.ndarray, half: int, iterations: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """First taps (n,) and Lagrange weights (n, 2 half + 2) of the fractional samples s at which
+    the Lagrange interpolant of the increasing samples `position` equals `target` (Newton
+    steps from the linear interpolation). Targets outside the record give taps outside it."""
+    n_taps = 2 * half + 2
+    samples = np.arange(position.size, dtype=float)
+    s = np.interp(target, position, samples, left=-1.0 - half, right=position.size + half)
+    lo = np.full(s.shape, -half - 1)
+    for _ in range(iterations):
+        base = np.floor(s).astype(int)
+        lo = base - half
+        idx = np.clip(lo[:, None] + np.arange(n_taps), 0, position.size - 1)
+        frac = s - base
+        x = np.sum(lagrange_weights_batch(frac, n_taps) * position[idx], axis=-1)
+        h = 1e-6
+        dxds = (np.sum(lagrange_weights_batch(frac + h, n_taps) * position[idx], axis=-1) - x) / h
+        inside = (lo >= 0) & (lo + n_taps <= position.size)
+        s = np.where(inside, s - (x - target) / dxds, s)
+    base = np.floor(s).astype(int)
+    return base - half, lagrange_weights_batch(s - base, n_taps)
+
+
 def interpolate_taps(signal: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """sum_t weight[i, j, t] signal[..., i, index[i, j] + t]: (..., n_axles, n_grid).
 
@@ -85,10 +127,11 @@ def interpolate_taps(signal: np.ndarray, index: np.ndarray, weight: np.ndarray) 
 
 @dataclass(frozen=True)
 class Measurement:
-    """Vehicle accelerations at a constant speed: what the inverse map needs from a data set.
+    """Vehicle accelerations and where the vehicle was: what the inverse map needs.
 
-    acceleration: (n_steps, n_channels) in the vehicle's DOF order; x0: front axle position at
-    t = 0 (m); speed (m/s); dt (s).
+    acceleration: (n_steps, n_channels) in the vehicle's DOF order; dt (s). The front axle is at
+    x0 + speed t (x0: m at t = 0, speed: m/s), unless x_front (n_steps,) gives its position
+    at every sample (a varying speed; then speed and x0 are its mean speed and start).
     """
 
     acceleration: np.ndarray
@@ -96,20 +139,45 @@ class Measurement:
     speed: float
     x0: float
     source: str = "<array>"
+    x_front: np.ndarray | None = None
+
+    @classmethod
+    def from_positions(
+        cls, acceleration: np.ndarray, dt: float, x_front: np.ndarray, source: str = "<array>"
+    ) -> Measurement:
+        """A measurement at a varying speed: the front axle's position at every sample."""
+        x = np.asarray(x_front, dtype=float)
+        if x.shape != (acceleration.shape[0],):
+            raise DataError(f"{source}: x_front has {x.size} values, {acceleration.shape[0]} "
+                            "acceleration samples")  # fmt: skip
+        if not (np.all(np.isfinite(x)) and np.all(np.diff(x) > 0)):
+            raise DataError(f"{source}: x_front must be finite and increase (the vehicle moves "
+                            "forwards)")  # fmt: skip
+        speed = float((x[-1] - x[0]) / (dt * (x.size - 1)))
+        return cls(acceleration, float(dt), speed, float(x[0]), source, x)
 
     @classmethod
     def from_dataset(cls, ds: xr.Dataset, channels: Sequence[str], source: str = "<dataset>"):
-        """Take the accelerations (in `channels` order), dt, speed and x0 from a dataset."""
+        """Take the accelerations (in `channels` order), dt and the travel from a dataset: the
+        ``x_front`` variable where there is one, else the ``speed`` and ``x0`` attributes."""
         missing = [c for c in channels if c not in ds["channel"].values]
         if missing:
             raise DataError(f"{source}: channel(s) {', '.join(missing)} missing from acceleration")
+        time = np.asarray(ds["time"].values, dtype=float)
+        acc = np.asarray(ds["acceleration"].sel(channel=list(channels)).values, dtype=float)
+        dt = float(time[1] - time[0])
+        if "x_front" in ds.data_vars:
+            return cls.from_positions(acc, dt, np.asarray(ds["x_front"].values), source)
         for key in ("speed", "x0"):
             if key not in ds.attrs:
                 raise DataError(f"{source}: attribute '{key}' missing (speed and start position)")
-        time = np.asarray(ds["time"].values, dtype=float)
-        acc = np.asarray(ds["acceleration"].sel(channel=list(channels)).values, dtype=float)
-        return cls(acc, float(time[1] - time[0]), float(ds.attrs["speed"]), float(ds.attrs["x0"]),
-                   source)  # fmt: skip
+        return cls(acc, dt, float(ds.attrs["speed"]), float(ds.attrs["x0"]), source)
+
+    def front_position(self) -> np.ndarray:
+        """The front axle's position at every sample (m), (n_steps,)."""
+        if self.x_front is not None:
+            return np.asarray(self.x_front, dtype=float)
+        return self.x0 + self.speed * (np.arange(self.n_steps) * self.dt)
 
     @property
     def n_steps(self) -> int:
@@ -184,9 +252,8 @@ class InverseProblem:
         self.time = np.arange(m.n_steps) * m.dt
         self.z_ddot = m.acceleration
         self.z_dot, self.z = integrate_acceleration(m.acceleration, m.dt, axis=0)
-        self.positions = (
-            m.x0 + m.speed * self.time[None, :] - self.vehicle.axle_offsets[:, None]
-        )  # (n_axles, n_steps)
+        self.front = m.front_position()  # (n_steps,)
+        self.positions = self.front[None, :] - self.vehicle.axle_offsets[:, None]
         L = self.model.bridge.length
         on = (self.positions >= 0.0) & (self.positions <= L)
         steps = np.flatnonzero(on.any(axis=0))
@@ -203,10 +270,8 @@ class InverseProblem:
 
     def _setup_grid(self, window: tuple[float, float] | None) -> None:
         m = self.measurement
-        dx = m.speed * m.dt
         offsets = self.vehicle.axle_offsets
-        x_lo = m.x0
-        x_hi = m.x0 + m.speed * self.time[-1] - offsets[-1]
+        x_lo, x_hi = self.front[0], self.front[-1] - offsets[-1]
         if window is not None:
             lo, hi = map(float, window)
             if not lo < hi:
@@ -217,6 +282,50 @@ class InverseProblem:
                     f"[{x_lo:.6g}, {x_hi:.6g}] m"
                 )
             x_lo, x_hi = lo, hi
+        if m.x_front is None:
+            grid, lo_idx, weight = self._uniform_taps(x_lo, x_hi)
+        else:
+            if self.highpass is not None:
+                raise DataError("the high-pass filter needs a constant speed (a uniform grid)")
+            grid, lo_idx, weight = self._varying_taps(x_lo, x_hi)
+        n_taps = weight.shape[-1]
+        self.x = self.front[grid]
+        self.sample_index = lo_idx  # (n_axles, n_grid): sample of the first tap
+        self.sample_weight = weight  # (n_axles, n_grid, n_taps): weight of sample_index + t
+        # Only samples taken while that axle is on the bridge carry a bridge profile (y~ = 0
+        # elsewhere), and only grid points that use one depend on the bridge parameters.
+        n_win = self.k_stop - self.k_start
+        L = self.model.bridge.length
+        axes = np.arange(lo_idx.shape[0])[:, None, None]
+        idx = np.minimum(lo_idx[..., None] + np.arange(n_taps), m.n_steps - 1)
+        x = self.positions[axes, idx]
+        use = (x >= 0.0) & (x <= L) & (idx >= self.k_start) & (idx < self.k_stop)
+        use &= self.sample_weight != 0.0
+        self.bridge_points = np.flatnonzero(use.any(axis=(0, 2)))
+        # Per axle and bridge point, the taps from the first used one on (the others read zero
+        # profiles): the engine reads prof[local + t] with weight[t].
+        use_b = use[:, self.bridge_points]
+        first = np.argmax(use_b, axis=-1)
+        t = first[..., None] + np.arange(n_taps)
+        inside = t < n_taps
+        t = np.minimum(t, n_taps - 1)
+        weight = np.take_along_axis(self.sample_weight[:, self.bridge_points] * use_b, t, -1)
+        self._grid_local = np.clip(lo_idx[:, self.bridge_points] + first - self.k_start, 0,
+                                   n_win - 1)  # fmt: skip
+        self._grid_weight = np.ascontiguousarray(weight * inside)
+        if self.highpass is not None:
+            fs = 1.0 / (m.speed * m.dt)  # samples per metre
+            if self.highpass >= 0.5 * fs:
+                raise DataError(f"high-pass cut-off {self.highpass} >= Nyquist {0.5 * fs}")
+            self._sos = scipy.signal.butter(
+                HIGHPASS_ORDER, self.highpass, btype="highpass", fs=fs, output="sos"
+            )
+
+    def _uniform_taps(self, x_lo: float, x_hi: float):
+        """Constant speed: grid samples, first taps and weights (the same at every point)."""
+        m = self.measurement
+        dx = m.speed * m.dt
+        offsets = self.vehicle.axle_offsets
         j0 = int(np.ceil((x_lo - m.x0) / dx - 1e-9))
         j1 = int(np.floor((x_hi - m.x0) / dx + 1e-9))
         # Axle i passes grid point x0 + j dx at sample j + offset_i / dx: a whole sample plus a
@@ -235,40 +344,38 @@ class InverseProblem:
         if j1 < j0:
             raise DataError(f"{m.source}: the axles share no stretch of road")
         grid = np.arange(j0, j1 + 1)
-        self.x = m.x0 + dx * grid
         lo_idx = grid[None, :] + first_tap[:, None]
-        self.sample_index = lo_idx  # (n_axles, n_grid): sample of the first tap
-        self.sample_weight = np.ascontiguousarray(
-            np.broadcast_to(taps[:, None, :], lo_idx.shape + (n_taps,))
-        )  # (n_axles, n_grid, n_taps): weight of sample sample_index + t
-        # Only samples taken while that axle is on the bridge carry a bridge profile (y~ = 0
-        # elsewhere), and only grid points that use one depend on the bridge parameters.
-        n_win = self.k_stop - self.k_start
-        L = self.model.bridge.length
-        axes = np.arange(lo_idx.shape[0])[:, None, None]
-        idx = lo_idx[..., None] + np.arange(n_taps)  # (n_axles, n_grid, n_taps)
-        x = self.positions[axes, idx]
-        use = (x >= 0.0) & (x <= L) & (idx >= self.k_start) & (idx < self.k_stop)
-        use &= self.sample_weight != 0.0
-        self.bridge_points = np.flatnonzero(use.any(axis=(0, 2)))
-        # Per axle and bridge point, the taps from the first used one on (the others read zero
-        # profiles): the engine reads prof[local + t] with weight[t].
-        use_b = use[:, self.bridge_points]
-        first = np.argmax(use_b, axis=-1)
-        t = first[..., None] + np.arange(n_taps)
-        inside = t < n_taps
-        t = np.minimum(t, n_taps - 1)
-        weight = np.take_along_axis(self.sample_weight[:, self.bridge_points] * use_b, t, -1)
-        self._grid_local = np.clip(lo_idx[:, self.bridge_points] + first - self.k_start, 0,
-                                   n_win - 1)  # fmt: skip
-        self._grid_weight = np.ascontiguousarray(weight * inside)
-        if self.highpass is not None:
-            fs = 1.0 / dx  # samples per metre
-            if self.highpass >= 0.5 * fs:
-                raise DataError(f"high-pass cut-off {self.highpass} >= Nyquist {0.5 * fs}")
-            self._sos = scipy.signal.butter(
-                HIGHPASS_ORDER, self.highpass, btype="highpass", fs=fs, output="sos"
-            )
+        weight = np.ascontiguousarray(np.broadcast_to(taps[:, None, :], lo_idx.shape + (n_taps,)))
+        return grid, lo_idx, weight
+
+    def _varying_taps(self, x_lo: float, x_hi: float):
+        """Varying speed: the grid is the front axle's samples; every other axle reaches each
+        grid point between two samples, at a fraction of its own, found on the same quintic
+        Lagrange interpolant of the front positions (exact for a constant acceleration)."""
+        m = self.measurement
+        n_taps = VARYING_INTERPOLATION_TAPS
+        front, n, half = self.front, m.n_steps, n_taps // 2 - 1
+        grid = np.flatnonzero((front >= x_lo - 1e-9) & (front <= x_hi + 1e-9))
+        idx, wts = [], []
+        for offset in self.vehicle.axle_offsets:
+            if offset == 0.0:
+                first = grid.copy()
+                w = np.zeros((grid.size, n_taps))
+                w[:, 0] = 1.0
+            else:
+                first, w = _fractional_taps(front, front[grid] + offset, half)
+            idx.append(first)
+            wts.append(w)
+        lo_idx, weight = np.stack(idx), np.stack(wts)
+        single = np.all(weight[..., 1:] == 0.0, axis=-1)  # the front axle: one tap
+        last = np.where(single, lo_idx, lo_idx + n_taps - 1)
+        keep = np.all((lo_idx >= 0) & (last <= n - 1), axis=0)
+        if not np.any(keep):
+            raise DataError(f"{m.source}: the axles share no stretch of road")
+        sl = slice(int(np.argmax(keep)), int(keep.size - np.argmax(keep[::-1])))
+        if not np.all(keep[sl]):
+            raise DataError(f"{m.source}: the front axle positions do not increase")
+        return grid[sl], np.ascontiguousarray(lo_idx[:, sl]), np.ascontiguousarray(weight[:, sl])
 
     def resample(self, signal: np.ndarray) -> np.ndarray:
         """Per-axle time signals (..., n_axles, n_steps) on the grid: (..., n_axles, n_grid)."""

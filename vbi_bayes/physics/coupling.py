@@ -106,12 +106,12 @@ def _monolithic(Mv, Cv, Kv, Mb, Cb, Kb, cdof, kc, cc, W, N, Nx, road, rrate, eng
                     continue
                 for q in range(nb):
                     C[nv + p, nv + q] += cc[i] * Ni[p] * Ni[q]
-                    K[nv + p, nv + q] += kc[i] * Ni[p] * Ni[q] + cc[i] * speed * Ni[p] * Nxi[q]
+                    K[nv + p, nv + q] += kc[i] * Ni[p] * Ni[q] + cc[i] * speed[k] * Ni[p] * Nxi[q]
                 if j >= 0:
                     C[nv + p, j] -= cc[i] * Ni[p]
                     K[nv + p, j] -= kc[i] * Ni[p]
                     C[j, nv + p] -= cc[i] * Ni[p]
-                    K[j, nv + p] -= kc[i] * Ni[p] + cc[i] * speed * Nxi[p]
+                    K[j, nv + p] -= kc[i] * Ni[p] + cc[i] * speed[k] * Nxi[p]
         if k == 0:
             a[0] = np.linalg.solve(M, Q)
         else:
@@ -125,7 +125,7 @@ def _monolithic(Mv, Cv, Kv, Mb, Cb, Kb, cdof, kc, cc, W, N, Nx, road, rrate, eng
             s[k] = s[k - 1] + dt * v[k - 1] + 0.25 * dt * dt * (a[k - 1] + a[k])
         P[k] = _contact_forces(
             s[k, :nv], v[k, :nv], s[k, nv:], v[k, nv:], N[k], Nx[k], road[k], rrate[k],
-            speed, cdof, kc, cc, W,
+            speed[k], cdof, kc, cc, W,
         )  # fmt: skip
     return s, v, a, P
 
@@ -178,7 +178,7 @@ def _iterative(
                 j = cdof[i]
                 if j >= 0:
                     u = road[k, i] + N[k, i] @ yk
-                    ud = rrate[k, i] + N[k, i] @ ydk + speed * (Nx[k, i] @ yk)
+                    ud = rrate[k, i] + N[k, i] @ ydk + speed[k] * (Nx[k, i] @ yk)
                     Qv[j] += kc[i] * u + cc[i] * ud
             if k == 0:
                 if nv > 0:
@@ -189,7 +189,7 @@ def _iterative(
                     Av_inv, Cv, Kv, Qv, z[k - 1], zd[k - 1], zdd[k - 1], dt
                 )
             Pk = _contact_forces(
-                zk, zdk, yk, ydk, N[k], Nx[k], road[k], rrate[k], speed, cdof, kc, cc, W
+                zk, zdk, yk, ydk, N[k], Nx[k], road[k], rrate[k], speed[k], cdof, kc, cc, W
             )
             Fb[:] = 0.0
             for i in range(n_axles):
@@ -213,7 +213,7 @@ def _iterative(
         y[k], yd[k], ydd[k] = yk, ydk, yddk
         # The contact force of the final bridge state, as the monolithic solver reports it.
         P[k] = _contact_forces(
-            zk, zdk, yk, ydk, N[k], Nx[k], road[k], rrate[k], speed, cdof, kc, cc, W
+            zk, zdk, yk, ydk, N[k], Nx[k], road[k], rrate[k], speed[k], cdof, kc, cc, W
         )
         iters[k] = n_it
     return z, zd, zdd, y, yd, ydd, P, iters, -1
@@ -223,7 +223,7 @@ def solve_coupled(
     vehicle,
     bridge,
     axles: AxleInputs,
-    speed: float,
+    speed: float | np.ndarray,
     dt: float,
     coupling: str = "monolithic",
     tolerance: float = 1e-10,
@@ -249,7 +249,7 @@ def solve_coupled(
         np.ascontiguousarray(axles.road),
         np.ascontiguousarray(axles.road_rate),
         np.ascontiguousarray(axles.engine, dtype=float).reshape(axles.N.shape[0], vehicle.n_dof),
-        float(speed),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(speed, dtype=float), axles.N.shape[:1])),
         float(dt),
     )
     nv = vehicle.n_dof
