@@ -13,7 +13,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.physics.kinematics import front_axle_motion
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulate import noise_amplitude, simulate
 
 SLOWING = ["scenario.speed=12", "scenario.acceleration=-0.5"]
 #: Past the road's start ramp (x0 + taper_length = -15 m), where the road is smooth: the ramp's
@@ -120,3 +120,75 @@ def test_positions_must_increase():
     acc = np.zeros((10, 4))
     with pytest.raises(DataError, match="increase"):
         Measurement.from_positions(acc, 0.01, np.r_[np.arange(5.0), np.arange(5.0)])
+
+
+# --------------------------------------------------------------------------- whitened likelihood
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    """A short, coarse crossing (dt = 4 ms) whose residual covariance can be formed densely."""
+    model = load_model("paper2021", [*SLOWING, "scenario.duration=6.0", "scenario.dt=0.004"])
+    return model, simulate(model, warn=False).to_dataset()
+
+
+def dense_noise_covariance(p):
+    """Cov(e) of unit white noise per sample and channel, from the map written out: each
+    axle's u = h . (a, v, z) with (v, z) the Newmark integrals of impulses, read at the grid
+    samples with the problem's taps (independent of the Kalman filter)."""
+    from vbi_bayes.inference.noise_layout import axle_coefficients
+    from vbi_bayes.physics.newmark import integrate_acceleration
+
+    n = p.measurement.n_steps
+    eye = np.eye(n)
+    v, z = integrate_acceleration(eye, p.measurement.dt, axis=0)
+    _, h_front, _, h_rear = axle_coefficients(p.vehicle)
+    rows = np.arange(p.x.size)
+    cov = np.zeros((p.x.size, p.x.size))
+    for axle, hs in ((0, h_front), (1, h_rear)):
+        S = np.zeros((p.x.size, n))
+        for t in range(p.sample_weight.shape[-1]):
+            k = np.minimum(p.sample_index[axle] + t, n - 1)
+            np.add.at(S, (rows, k), p.sample_weight[axle, :, t])
+        for h in hs:
+            A = S @ (h[0] * eye + h[1] * v + h[2] * z)
+            cov += A @ A.T
+    return cov
+
+
+def test_varying_kalman_equals_the_dense_gaussian(coarse):
+    import scipy.linalg
+
+    from vbi_bayes.inference.varying_noise import VaryingKalmanNoiseModel
+
+    model, ds = coarse
+    p = problem(ds, model, ["EI"])
+    assert np.ptp(np.diff(p.sample_index[1])) >= 1
+    L = np.linalg.cholesky(dense_noise_covariance(p))
+    e = np.random.default_rng(1).standard_normal((3, p.x.size)) @ L.T
+    Q_dense = np.sum(scipy.linalg.solve_triangular(L, e.T, lower=True) ** 2, axis=0)
+    kalman = VaryingKalmanNoiseModel(p, p.vehicle)
+    # measured: agreement to ~1e-13 relative in Q and 1e-15 in logdet
+    np.testing.assert_allclose(kalman.mahalanobis(e), Q_dense, rtol=1e-9)
+    assert abs(kalman.logdet - 2 * np.sum(np.log(np.diag(L)))) < 1e-8 * abs(kalman.logdet)
+
+
+def test_whitened_likelihood_at_a_varying_speed_whitens_the_noise(coarse):
+    """Noise-only residuals from the simulator's own noise: Q(truth) / n near 1 per draw."""
+    import dataclasses
+
+    from vbi_bayes.inference.likelihood import make_likelihood
+
+    model, _ = coarse
+    sim = simulate(model, warn=False)
+    ratios = []
+    for seed in range(4):
+        m = dataclasses.replace(model.measurement, noise_percent=0.01, noise_kind="gaussian",
+                                seed=seed)  # fmt: skip
+        ds = sim.to_dataset(m)
+        sd = noise_amplitude(sim.acceleration_clean, sim.vehicle, 0.01)
+        lik = make_likelihood("whitened", problem(ds, model, ["EI"]), sigma=float(sd))
+        Q, _, n = lik.terms(np.ones((1, 1)))
+        ratios.append(Q[0] / n / float(sd) ** 2)
+    # measured: 1.002, 1.044, 1.004, 0.995 (chi^2_n / n with n ~ 1500 has sd 0.037)
+    assert np.all(np.abs(np.array(ratios) - 1.0) < 0.15), ratios

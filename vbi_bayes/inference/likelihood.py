@@ -20,6 +20,8 @@ Jeffreys' prior p(sigma) ~ 1/sigma, which gives log L = -(n/2) log Q - logdet/2 
   filter's prediction-error decomposition: Q = sum_g nu_g^2 / s_g, logdet = sum_g log s_g.
   `noise_model` evaluates it as a banded recursion on the second difference of e (a few
   multiply-adds per grid point, sets side by side); `kalman_reference` is the plain filter.
+  At a varying speed the rear axle's samples and weights change along the grid, and
+  `varying_noise` runs the same filter with a transition and an observation per grid point.
   The covariance depends on the vehicle only: the bridge's share of the noise (noise in the
   contact force through the bridge response) is neglected; `tests/test_likelihood.py` checks
   that it is below 1e-6 of the total.
@@ -34,6 +36,7 @@ from ..identify.inverse import InverseProblem
 from ..physics.vehicle import VehicleModel
 from .noise_layout import axle_coefficients
 from .noise_model import STEADY_TOLERANCE, BandedNoiseModel, NoiseGram, whitened_mahalanobis_batch
+from .varying_noise import VaryingKalmanNoiseModel
 
 #: The whitened likelihood's noise model of one vehicle (exact, banded).
 WhitenedNoiseModel = BandedNoiseModel
@@ -133,11 +136,17 @@ class WhitenedLikelihood(Likelihood):
             )
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
-        self._nominal = WhitenedNoiseModel(problem, problem.vehicle)
+        # At a varying speed the layout changes along the grid: the time-varying Kalman filter
+        # (exact; vehicle parameters free take the per-vehicle path below).
+        self.varying = problem.measurement.x_front is not None
+        self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
+        self.exact_vehicle_noise = exact_vehicle_noise or self.varying
+        self._nominal = self._model_class(problem, problem.vehicle)
+        if self.varying:
+            return
         # Vehicle parameters free: the noise factor of every set from the banded recursion
         # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
         # filter per vehicle (slow: for checks).
-        self.exact_vehicle_noise = exact_vehicle_noise
         self._gram = NoiseGram.build(self._nominal.layout)
         ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
         n_dof = problem.vehicle.n_dof
@@ -159,12 +168,18 @@ class WhitenedLikelihood(Likelihood):
         if key not in self._models:
             if len(self._models) > 256:
                 self._models.clear()
-            self._models[key] = WhitenedNoiseModel(self.problem, vehicle)
+            self._models[key] = self._model_class(self.problem, vehicle)
         return self._models[key]
 
     def terms(self, theta):
         problem = self.problem
         space = problem.space
+        if not space.vehicle_names and self.varying:
+            e = problem.residual(theta)
+            bad = ~np.all(np.isfinite(e), axis=1)  # non-physical sets give NaN residuals
+            Q = self._nominal.mahalanobis(np.where(bad[:, None], 0.0, e))
+            Q[bad] = np.inf
+            return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
         if not space.vehicle_names:
             Q = self._nominal.stretch_mahalanobis(self._stretch(theta))
             Q[~np.isfinite(Q)] = np.inf  # non-physical sets give NaN residuals

@@ -1,0 +1,140 @@
+"""The whitened likelihood's noise model at a varying speed: a time-varying Kalman filter.
+
+At a constant speed both axles advance one sample per grid point and the rear axle's
+interpolation weights are the same everywhere, which makes the residual noise a stationary
+recursion (`noise_model`, `kalman_reference`). At a varying speed the grid is still the front
+axle's samples, but the rear axle reaches grid point g at a fractional sample of its own: its
+first tap r_g advances by 0, 1, 2, ... samples from one grid point to the next, and its weights
+c_g change. The residual noise is still the output of a linear state-space model driven by the
+white sensor noise, now with a transition and an observation per grid point:
+
+    state X_g = [front channels' (a, v, z) at sample k_f + g]
+              + [rear channels' (a, v, z) at sample r_g + T - 1 (the newest tap)]
+              + [rear input profile u_2 at samples r_g .. r_g + T - 2 (the older taps)],
+    e_g = h_f . front - c_g[T-1] h_r . rear - sum_t c_g[t] u_2[r_g + t],
+
+X_g = F(D_g) X_{g-1} + noise, where D_g = r_g - r_{g-1} rear steps are taken (each one moves
+the chains on by a Newmark step and shifts the held taps), and the front chains one step.
+The Kalman filter gives the exact prediction-error decomposition (Q = sum nu^2 / s,
+logdet = sum log s), as `KalmanNoiseModel` does at a constant speed; the gains are data-
+independent, computed once per vehicle. Unit noise variance per sample and channel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..errors import DataError
+from .kalman_reference import noise_state_space
+from .noise_layout import NoiseLayout, axle_coefficients
+
+
+def varying_layout(problem) -> tuple[NoiseLayout, np.ndarray, np.ndarray]:
+    """The first grid point's layout, the rear steps D_g (n_grid,) and weights (n_grid, T)."""
+    idx, w = problem.sample_index, problem.sample_weight
+    if idx.shape[0] != 2 or not np.all(np.diff(idx[0]) == 1):
+        raise DataError("whitened likelihood needs the front axle on consecutive grid samples")
+    if not (np.all(w[0, :, 0] == 1.0) and np.all(w[0, :, 1:] == 0.0)):
+        raise DataError("whitened likelihood needs the front axle on the grid samples")
+    steps = np.r_[0, np.diff(idx[1])]
+    if np.any(steps < 0):
+        raise DataError("whitened likelihood: the rear axle's samples run backwards")
+    layout = NoiseLayout(
+        float(problem.measurement.dt), int(idx[0, 0]), int(idx[1, 0]),
+        np.array(w[1, 0], dtype=float), int(idx.shape[1]),
+    )  # fmt: skip
+    return layout, steps.astype(np.int64), np.ascontiguousarray(w[1])
+
+
+def _transitions(F: np.ndarray, G: np.ndarray, n_front: int, n_front_ch: int, max_step: int):
+    """Per number of rear steps D = 0..max_step: F(D) and the noise covariance G G^T (D)."""
+    n = F.shape[0]
+    Ff, Gf = F[:n_front, :n_front], G[:n_front, :n_front_ch]
+    Fr, Gr = F[n_front:, n_front:], G[n_front:, n_front_ch:]
+    Fs = np.zeros((max_step + 1, n, n))
+    Ws = np.zeros((max_step + 1, n, n))
+    Fd, Wd = np.eye(n - n_front), np.zeros((n - n_front,) * 2)
+    for d in range(max_step + 1):
+        Fs[d, :n_front, :n_front] = Ff
+        Ws[d, :n_front, :n_front] = Gf @ Gf.T
+        Fs[d, n_front:, n_front:] = Fd
+        Ws[d, n_front:, n_front:] = Wd
+        Fd, Wd = Fr @ Fd, Fr @ Wd @ Fr.T + Gr @ Gr.T
+    return Fs, Ws
+
+
+@njit(cache=True)
+def _gains(Fs, Ws, H, steps, P0):
+    """Gains K (n_grid, n) and innovation variances s (n_grid,) of the time-varying filter."""
+    n_grid, n = H.shape
+    K = np.empty((n_grid, n))
+    s = np.empty(n_grid)
+    P = P0.copy()
+    for g in range(n_grid):
+        if g > 0:
+            F = Fs[steps[g]]
+            P = F @ P @ F.T + Ws[steps[g]]
+        PH = P @ H[g]
+        sg = H[g] @ PH
+        s[g] = sg
+        Kg = PH / sg
+        K[g] = Kg
+        P = P - np.outer(Kg, PH)
+        P = 0.5 * (P + P.T)
+    return K, s
+
+
+@njit(cache=True)
+def _mahalanobis(e, Fs, H, steps, K, s):
+    """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
+    n_sets, n_grid = e.shape
+    n = H.shape[1]
+    Q = np.zeros(n_sets)
+    xp = np.empty(n)
+    for b in range(n_sets):
+        x = np.zeros(n)
+        for g in range(n_grid):
+            if g > 0:
+                F = Fs[steps[g]]
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += F[i, j] * x[j]
+                    xp[i] = acc
+            else:
+                xp[:] = x
+            nu = e[b, g]
+            for i in range(n):
+                nu -= H[g, i] * xp[i]
+            Q[b] += nu * nu / s[g]
+            for i in range(n):
+                x[i] = xp[i] + K[g, i] * nu
+    return Q
+
+
+class VaryingKalmanNoiseModel:
+    """Q and logdet of the residual's sensor noise at a varying speed (exact, per vehicle)."""
+
+    def __init__(self, problem, vehicle):
+        layout, self.steps, weights = varying_layout(problem)
+        self.layout = layout
+        ss = noise_state_space(vehicle, layout)
+        _, h_f, _, h_r = axle_coefficients(vehicle)
+        n_front, n_rear = h_f.size, h_r.size
+        self.Fs, Ws = _transitions(ss.F, ss.G, n_front, h_f.shape[0], int(self.steps.max()))
+        # The observation of grid point g: the fixed front part, the rear part with its weights.
+        self.H = np.zeros((layout.n_grid, ss.H.size))
+        self.H[:, :n_front] = h_f.ravel()
+        self.H[:, n_front : n_front + n_rear] = -weights[:, -1:] * h_r.ravel()
+        self.H[:, n_front + n_rear :] = -weights[:, :-1]
+        self.K, self.s = _gains(self.Fs, Ws, self.H, self.steps, ss.P0)
+        if not np.all(self.s > 0):
+            raise DataError("whitened likelihood: singular residual noise covariance")
+        self.n = layout.n_grid
+        self.logdet = float(np.sum(np.log(self.s)))
+
+    def mahalanobis(self, e: np.ndarray) -> np.ndarray:
+        """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
+        e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
+        return _mahalanobis(e, self.Fs, self.H, self.steps, self.K, self.s)
