@@ -192,3 +192,38 @@ def test_whitened_likelihood_at_a_varying_speed_whitens_the_noise(coarse):
         ratios.append(Q[0] / n / float(sd) ** 2)
     # measured: 1.002, 1.044, 1.004, 0.995 (chi^2_n / n with n ~ 1500 has sd 0.037)
     assert np.all(np.abs(np.array(ratios) - 1.0) < 0.15), ratios
+
+
+# --------------------------------------------------------------------------- CSV with x_front
+
+
+def write_logger_csv(path, ds, extra=""):
+    channels = list(ds["channel"].values)
+    acc = ds["acceleration"].values
+    lines = ["time," + ",".join(channels) + ",x_front" + extra]
+    for k, t in enumerate(ds["time"].values):
+        row = [repr(float(t)), *[repr(float(a)) for a in acc[k]], repr(float(ds["x_front"][k]))]
+        lines.append(",".join(row) + (",10.0" if extra else ""))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_csv_position_column_gives_the_same_problem(tmp_path, clean, slowing):
+    from vbi_bayes.io import read_csv_measurement
+
+    path = tmp_path / "logger.csv"
+    write_logger_csv(path, clean)
+    ds = read_csv_measurement(path, list(clean["channel"].values))
+    np.testing.assert_array_equal(ds["x_front"].values, clean["x_front"].values)
+    theta = np.array([[1.0], [1.1]])
+    J_csv = problem(ds, slowing, ["EI_1"], window=WINDOW)(theta)
+    J_sim = problem(clean, slowing, ["EI_1"], window=WINDOW)(theta)
+    np.testing.assert_allclose(J_csv, J_sim, rtol=1e-12, atol=1e-30)
+
+
+def test_csv_position_column_with_a_speed_is_a_data_error(tmp_path, clean):
+    from vbi_bayes.io import read_csv_measurement
+
+    path = tmp_path / "both.csv"
+    write_logger_csv(path, clean.isel(time=slice(0, 50)), extra=",speed")
+    with pytest.raises(DataError, match="x_front.*drop speed"):
+        read_csv_measurement(path, list(clean["channel"].values))

@@ -525,7 +525,8 @@ def _fit(args: argparse.Namespace) -> int:
     "import-csv",
     "turn a CSV table of measured accelerations into a dataset",
     arg("csv", type=Path, metavar="DATA.csv",
-        help="header row, then columns time, z_s1, z_s2, z_u1, z_u2 (and optional speed, x0)"),
+        help="header row, then columns time, z_s1, z_s2, z_u1, z_u2 (and optional speed, x0, "
+             "or x_front: the front axle position per sample, for a varying speed)"),
     arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
     arg("--model", default="paper2021", metavar="MODEL",
         help="model whose vehicle names the channels (default: paper2021)"),

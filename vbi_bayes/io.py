@@ -316,6 +316,8 @@ def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:
 
 #: Optional constant columns of a CSV measurement.
 CSV_CONSTANT_COLUMNS = ("speed", "x0")
+#: Optional column of the front axle's position (m) at every sample: a varying speed.
+CSV_POSITION_COLUMN = "x_front"
 
 
 def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list[str], np.ndarray]:
@@ -333,7 +335,7 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
         raise DataError(f"{src}: empty CSV (expected a header row: time, {', '.join(channels)})")
     header_line, header = numbered[0]
     cols = [c.strip() for c in header]
-    allowed = ["time", *channels, *CSV_CONSTANT_COLUMNS]
+    allowed = ["time", *channels, *CSV_CONSTANT_COLUMNS, CSV_POSITION_COLUMN]
     for c in cols:
         if cols.count(c) > 1:
             raise DataError(f"{src}: line {header_line}: column {c!r} appears more than once")
@@ -378,13 +380,32 @@ def read_csv_measurement(
 
     Columns: ``time`` (s), one column per acceleration channel (m/s^2, names as the model's
     vehicle DOFs, e.g. z_s1, z_s2, z_u1, z_u2), and optionally ``speed`` (m/s) and ``x0``
-    (m, front axle position at t = 0), constant columns; the options override them. A
-    duplicate or unknown column, a ragged row or a cell that is not a number is a DataError
-    naming the line. The result passes `validate_measurement` and has the dataset schema's
-    ``acceleration``.
+    (m, front axle position at t = 0), constant columns; the options override them. Or, for a
+    varying speed, ``x_front`` (m): the front axle's position at every sample (it must
+    increase; then neither speed nor x0 may be given). A duplicate or unknown column, a
+    ragged row or a cell that is not a number is a DataError naming the line. The result
+    passes `validate_measurement` and has the dataset schema's ``acceleration`` (and
+    ``x_front`` when given).
     """
     src = str(path)
     cols, table = _csv_table(path, channels)
+    x_front = None
+    if CSV_POSITION_COLUMN in cols:
+        clash = [c for c in CSV_CONSTANT_COLUMNS if c in cols] + [
+            f"--{n}" for n, v in (("speed", speed), ("x0", x0)) if v is not None
+        ]
+        if clash:
+            raise DataError(f"{src}: column 'x_front' gives the travel; drop {', '.join(clash)}")
+        x_front = table[:, cols.index(CSV_POSITION_COLUMN)]
+        if not np.all(np.diff(x_front) > 0):
+            k = int(np.argmax(np.diff(x_front) <= 0)) + 1
+            raise DataError(
+                f"{src}: column 'x_front' must increase (the vehicle moves forwards); row "
+                f"{k + 1} of the data: {x_front[k]!r} after {x_front[k - 1]!r}"
+            )
+        duration = table[-1, cols.index("time")] - table[0, cols.index("time")]
+        speed = float((x_front[-1] - x_front[0]) / duration) if duration > 0 else None
+        x0 = float(x_front[0])
 
     def constant(name: str, given: float | None) -> float:
         if given is not None:
@@ -408,6 +429,9 @@ def read_csv_measurement(
         coords={"time": table[:, cols.index("time")], "channel": list(channels)},
     )
     ds["acceleration"].attrs["units"] = "m/s^2"
+    if x_front is not None:  # speed and x0 are then its mean speed and start
+        ds["x_front"] = ("time", x_front)
+        ds["x_front"].attrs["units"] = "m"
     ds.attrs.update(
         {"speed": constant("speed", speed), "x0": constant("x0", x0), "source_csv": src,
          "simulated": 0}

@@ -85,9 +85,24 @@ def _gains(Fs, Ws, H, steps, P0):
     return K, s
 
 
+def _sparse_rows(Fs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each F(D) in CSR form, padded to one shape: ptr (D, n + 1), col and val (D, nnz)."""
+    nz = Fs != 0.0
+    counts = nz.sum(axis=2)
+    ptr = np.zeros((Fs.shape[0], Fs.shape[1] + 1), dtype=np.int64)
+    ptr[:, 1:] = np.cumsum(counts, axis=1)
+    width = int(ptr[:, -1].max())
+    col = np.zeros((Fs.shape[0], width), dtype=np.int64)
+    val = np.zeros((Fs.shape[0], width))
+    for d in range(Fs.shape[0]):
+        r, c = np.nonzero(nz[d])
+        col[d, : r.size], val[d, : r.size] = c, Fs[d][r, c]
+    return ptr, col, val
+
+
 @njit(cache=True)
-def _mahalanobis(e, Fs, H, steps, K, s):
-    """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
+def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
+    """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid); F(D) in CSR form (mostly zeros)."""
     n_sets, n_grid = e.shape
     n = H.shape[1]
     Q = np.zeros(n_sets)
@@ -96,11 +111,11 @@ def _mahalanobis(e, Fs, H, steps, K, s):
         x = np.zeros(n)
         for g in range(n_grid):
             if g > 0:
-                F = Fs[steps[g]]
+                d = steps[g]
                 for i in range(n):
                     acc = 0.0
-                    for j in range(n):
-                        acc += F[i, j] * x[j]
+                    for p in range(f_ptr[d, i], f_ptr[d, i + 1]):
+                        acc += f_val[d, p] * x[f_col[d, p]]
                     xp[i] = acc
             else:
                 xp[:] = x
@@ -133,8 +148,9 @@ class VaryingKalmanNoiseModel:
             raise DataError("whitened likelihood: singular residual noise covariance")
         self.n = layout.n_grid
         self.logdet = float(np.sum(np.log(self.s)))
+        self._csr = _sparse_rows(self.Fs)
 
     def mahalanobis(self, e: np.ndarray) -> np.ndarray:
         """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
         e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
-        return _mahalanobis(e, self.Fs, self.H, self.steps, self.K, self.s)
+        return _mahalanobis(e, *self._csr, self.H, self.steps, self.K, self.s)
