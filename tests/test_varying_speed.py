@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from noise_fixtures import dense_noise_covariance
 
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
@@ -130,30 +131,6 @@ def coarse():
     """A short, coarse crossing (dt = 4 ms) whose residual covariance can be formed densely."""
     model = load_model("paper2021", [*SLOWING, "scenario.duration=6.0", "scenario.dt=0.004"])
     return model, simulate(model, warn=False).to_dataset()
-
-
-def dense_noise_covariance(p):
-    """Cov(e) of unit white noise per sample and channel, from the map written out: each
-    axle's u = h . (a, v, z) with (v, z) the Newmark integrals of impulses, read at the grid
-    samples with the problem's taps (independent of the Kalman filter)."""
-    from vbi_bayes.inference.noise_layout import axle_coefficients
-    from vbi_bayes.physics.newmark import integrate_acceleration
-
-    n = p.measurement.n_steps
-    eye = np.eye(n)
-    v, z = integrate_acceleration(eye, p.measurement.dt, axis=0)
-    _, h_front, _, h_rear = axle_coefficients(p.vehicle)
-    rows = np.arange(p.x.size)
-    cov = np.zeros((p.x.size, p.x.size))
-    for axle, hs in ((0, h_front), (1, h_rear)):
-        S = np.zeros((p.x.size, n))
-        for t in range(p.sample_weight.shape[-1]):
-            k = np.minimum(p.sample_index[axle] + t, n - 1)
-            np.add.at(S, (rows, k), p.sample_weight[axle, :, t])
-        for h in hs:
-            A = S @ (h[0] * eye + h[1] * v + h[2] * z)
-            cov += A @ A.T
-    return cov
 
 
 def test_varying_kalman_equals_the_dense_gaussian(coarse):

@@ -204,6 +204,10 @@ class MeasurementConfig:
     noise_percent: float  # % of the max. absolute unsprung-mass acceleration
     noise_kind: str  # "uniform" | "gaussian"
     seed: int
+    # Noise that a measured record has and the paper's does not: a factor on the amplitude per
+    # channel (one per vehicle DOF, default all 1), and AR(1) memory w_k = phi w_{k-1} + ...
+    channel_scales: tuple[float, ...] = ()
+    ar_phi: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -227,7 +231,7 @@ class Model:
 class _Rule:
     """How to validate one key: its kind, and bounds (open or closed) or choices."""
 
-    kind: Literal["float", "int", "str", "floats", "pairs"]
+    kind: Literal["float", "int", "str", "floats", "pairs", "list"]
     lo: float | None = None
     lo_open: bool = True
     hi: float | None = None
@@ -292,6 +296,8 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "noise_percent": _NONNEG,
         "noise_kind": _Rule("str", choices=NOISE_KINDS),
         "seed": _SEED,
+        "channel_scales": _Rule("list", lo=0.0),
+        "ar_phi": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
     },
 }
 
@@ -445,6 +451,13 @@ def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) ->
         return value
     if rule.kind == "pairs":
         return _check_pairs(value, where, key)
+    if rule.kind == "list":
+        if not isinstance(value, list | tuple):
+            raise where.error(f"must be a list of numbers, got {_type_name(value)} {value!r}", key)
+        bound = dataclasses.replace(rule, kind="float")
+        return tuple(
+            float(_check_number(v, bound, where, f"{key}[{i}]")) for i, v in enumerate(value)
+        )
     if rule.kind == "floats":
         if not isinstance(value, list | tuple):
             return (float(_check_number(value, rule, where, key)),) * n

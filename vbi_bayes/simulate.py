@@ -11,10 +11,12 @@ import dataclasses
 import json
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import scipy.signal
 import xarray as xr
 
 from . import __version__
@@ -243,8 +245,9 @@ class Simulation:
         """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible)."""
         m = measurement or self.model.measurement
         return self.acceleration_clean + measurement_noise(
-            self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed
-        )
+            self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
+            m.channel_scales, m.ar_phi,
+        )  # fmt: skip
 
     def to_dataset(self, measurement: MeasurementConfig | None = None) -> xr.Dataset:
         """The dataset schema of `vbi-bayes simulate` (see the README)."""
@@ -323,19 +326,40 @@ def noise_amplitude(acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent:
 
 
 def measurement_noise(
-    acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent: float, kind: str, seed: int
+    acc_clean: np.ndarray,
+    vehicle: VehicleModel,
+    noise_percent: float,
+    kind: str,
+    seed: int,
+    channel_scales: Sequence[float] = (),
+    ar_phi: float = 0.0,
 ) -> np.ndarray:
-    """Sensor noise, independent per sample and channel, the same amplitude A on all channels.
+    """Sensor noise per sample and channel, amplitude A (times channel_scales[c] on channel c).
 
-    kind "uniform": U[-A, A] (the paper); "gaussian": N(0, A^2).
+    kind "uniform": U[-A, A] (the paper); "gaussian": N(0, A^2). With ar_phi > 0 these are the
+    stationary values' distribution at k = 0 and the innovations' after it, w_k = phi w_{k-1} +
+    sqrt(1 - phi^2) eps_k: AR(1) noise whose sd stays that of eps.
     """
     A = noise_amplitude(acc_clean, vehicle, noise_percent)
+    if channel_scales and len(channel_scales) != acc_clean.shape[1]:
+        raise ConfigError(
+            f"[measurement] channel_scales: {len(channel_scales)} values, the {vehicle.kind} has "
+            f"{acc_clean.shape[1]} channels ({', '.join(vehicle.dof_names)})"
+        )
     rng = np.random.default_rng(seed)
     if kind == "uniform":
-        return rng.uniform(-A, A, size=acc_clean.shape)
-    if kind == "gaussian":
-        return rng.normal(0.0, A, size=acc_clean.shape) if A > 0 else np.zeros(acc_clean.shape)
-    raise ValueError(f"unknown noise kind {kind!r}")
+        eps = rng.uniform(-A, A, size=acc_clean.shape)
+    elif kind == "gaussian":
+        eps = rng.normal(0.0, A, size=acc_clean.shape) if A > 0 else np.zeros(acc_clean.shape)
+    else:
+        raise ValueError(f"unknown noise kind {kind!r}")
+    if ar_phi > 0.0:
+        q = np.sqrt(1.0 - ar_phi * ar_phi)
+        eps[1:] = scipy.signal.lfilter([q], [1.0, -ar_phi], eps[1:], axis=0,
+                                       zi=ar_phi * eps[:1])[0]  # fmt: skip
+    if channel_scales:
+        eps = eps * np.asarray(channel_scales, dtype=float)
+    return eps
 
 
 def simulate(model: Model, *, warn: bool = True) -> Simulation:

@@ -37,40 +37,73 @@ class NoiseStateSpace:
     P0: np.ndarray
 
 
-def _channel_transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Newmark integration of one channel: state (a_k, v_k, z_k), input the new noise w_k."""
-    F = np.array([[0.0, 0.0, 0.0], [0.5 * dt, 1.0, 0.0], [0.25 * dt * dt, dt, 1.0]])
-    G = np.array([1.0, 0.5 * dt, 0.25 * dt * dt])
+def _channel_transition(
+    dt: float, phi: float = 0.0, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Newmark integration of one channel: state (a_k, v_k, z_k), input the new noise w_k.
+
+    The noise a is AR(1), a_k = phi a_{k-1} + scale sqrt(1 - phi^2) w_k (stationary sd
+    `scale`); phi = 0, scale = 1 is white unit noise.
+    """
+    F = np.array(
+        [
+            [phi, 0.0, 0.0],
+            [0.5 * dt * (1.0 + phi), 1.0, 0.0],
+            [0.25 * dt * dt * (1.0 + phi), dt, 1.0],
+        ]
+    )
+    q = scale * np.sqrt(1.0 - phi * phi)
+    G = q * np.array([1.0, 0.5 * dt, 0.25 * dt * dt])
     return F, G
 
 
-def _chain_cov(n_ch: int, steps: int, dt: float):
-    """Covariance of n_ch integration chains `steps` samples after k = 0 (a_0 = w_0)."""
-    Fc, Gc = _channel_transition(dt)
-    P = np.diag(np.tile([1.0, 0.0, 0.0], n_ch))
-    Fb = np.kron(np.eye(n_ch), Fc)
-    Gb = np.kron(np.eye(n_ch), Gc[:, None])
+def _chain_blocks(dt: float, noise: tuple[np.ndarray, np.ndarray]):
+    """Block transition Fb (3 n_ch, 3 n_ch) and input Gb (3 n_ch, n_ch) of n_ch channels with
+    noise = (scales, phis) per channel."""
+    scales, phis = noise
+    n_ch = len(scales)
+    Fb = np.zeros((3 * n_ch, 3 * n_ch))
+    Gb = np.zeros((3 * n_ch, n_ch))
+    for c in range(n_ch):
+        Fc, Gc = _channel_transition(dt, float(phis[c]), float(scales[c]))
+        Fb[3 * c : 3 * c + 3, 3 * c : 3 * c + 3] = Fc
+        Gb[3 * c : 3 * c + 3, c] = Gc
+    return Fb, Gb
+
+
+def _chain_cov(n_ch: int, steps: int, dt: float, noise=None):
+    """Covariance of n_ch integration chains `steps` samples after k = 0 (a_0 stationary)."""
+    noise = noise if noise is not None else (np.ones(n_ch), np.zeros(n_ch))
+    Fb, Gb = _chain_blocks(dt, noise)
+    P = np.diag(np.ravel(np.outer(np.asarray(noise[0], float) ** 2, [1.0, 0.0, 0.0])))
     for _ in range(steps):
         P = Fb @ P @ Fb.T + Gb @ Gb.T
     return P, Fb, Gb
 
 
-def noise_state_space(vehicle, layout: NoiseLayout) -> NoiseStateSpace:
-    """State-space model of the residual noise on the grid (unit noise variance)."""
-    _, hf, _, hr = axle_coefficients(vehicle)
+def noise_state_space(
+    vehicle, layout: NoiseLayout, scales: np.ndarray | None = None, phi: np.ndarray | None = None
+) -> NoiseStateSpace:
+    """State-space model of the residual noise on the grid.
+
+    scales, phi: per vehicle channel (n_dof,), the noise's sd and AR(1) coefficient (default:
+    white unit noise on every channel).
+    """
+    ch_f, hf, ch_r, hr = axle_coefficients(vehicle)
+    n_dof = vehicle.n_dof
+    scales = np.ones(n_dof) if scales is None else np.asarray(scales, dtype=float)
+    phi = np.zeros(n_dof) if phi is None else np.asarray(phi, dtype=float)
     h_f, h_r = hf.ravel(), hr.ravel()
     n_cf, n_cr = hf.shape[0], hr.shape[0]
     taps = layout.rear_taps
     n_old = taps.size - 1  # older rear taps held as values
     nf, nr = 3 * n_cf, 3 * n_cr
     n = nf + nr + n_old
-    Fc, Gc = _channel_transition(layout.dt)
+    front_noise, rear_noise = (scales[ch_f], phi[ch_f]), (scales[ch_r], phi[ch_r])
     F = np.zeros((n, n))
     G = np.zeros((n, n_cf + n_cr))
-    for c in range(n_cf + n_cr):
-        sl = slice(3 * c, 3 * c + 3)
-        F[sl, sl] = Fc
-        G[sl, c] = Gc
+    F[:nf, :nf], G[:nf, :n_cf] = _chain_blocks(layout.dt, front_noise)
+    F[nf : nf + nr, nf : nf + nr], G[nf : nf + nr, n_cf:] = _chain_blocks(layout.dt, rear_noise)
     old = nf + nr
     for t in range(n_old - 1):  # the tap values shift by one sample per grid point
         F[old + t, old + t + 1] = 1.0
@@ -81,9 +114,9 @@ def noise_state_space(vehicle, layout: NoiseLayout) -> NoiseStateSpace:
     H[nf:old] = -taps[-1] * h_r
     H[old:] = -taps[:-1]
     P0 = np.zeros((n, n))
-    P0[:nf, :nf] = _chain_cov(n_cf, layout.front_start, layout.dt)[0]
+    P0[:nf, :nf] = _chain_cov(n_cf, layout.front_start, layout.dt, front_noise)[0]
     # Rear: the chain at the first tap, then n_old steps that append each tap's value.
-    P, Fb, Gb = _chain_cov(n_cr, layout.rear_start, layout.dt)
+    P, Fb, Gb = _chain_cov(n_cr, layout.rear_start, layout.dt, rear_noise)
     for m in range(n_old):
         A = np.zeros((nr + m + 1, nr + m))
         A[:nr, :nr] = Fb

@@ -17,7 +17,9 @@ X_g = F(D_g) X_{g-1} + noise, where D_g = r_g - r_{g-1} rear steps are taken (ea
 the chains on by a Newmark step and shifts the held taps), and the front chains one step.
 The Kalman filter gives the exact prediction-error decomposition (Q = sum nu^2 / s,
 logdet = sum log s), as `KalmanNoiseModel` does at a constant speed; the gains are data-
-independent, computed once per vehicle. Unit noise variance per sample and channel.
+independent, computed once per vehicle and noise model. The noise model: white with unit
+variance per sample and channel, or per channel an sd and an AR(1) coefficient (the chain's
+acceleration state then carries the AR(1) memory: `kalman_reference._channel_transition`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ from numba import njit
 from ..errors import DataError
 from .kalman_reference import noise_state_space
 from .noise_layout import NoiseLayout, axle_coefficients
+
+#: Relative change of the gain below which a time-invariant stretch is in its steady state.
+STEADY_TOLERANCE = 1e-14
 
 
 def varying_layout(problem) -> tuple[NoiseLayout, np.ndarray, np.ndarray]:
@@ -64,14 +69,31 @@ def _transitions(F: np.ndarray, G: np.ndarray, n_front: int, n_front_ch: int, ma
     return Fs, Ws
 
 
+def stationary_from(H: np.ndarray, steps: np.ndarray) -> int:
+    """First grid point from which the transition and the observation no longer change."""
+    same = np.r_[False, np.all(H[1:] == H[:-1], axis=1) & (steps[1:] == steps[:-1])]
+    changes = np.flatnonzero(~same)
+    return int(changes[-1]) if changes.size else 0
+
+
 @njit(cache=True)
-def _gains(Fs, Ws, H, steps, P0):
-    """Gains K (n_grid, n) and innovation variances s (n_grid,) of the time-varying filter."""
+def _gains(Fs, Ws, H, steps, P0, g_stat, tol):
+    """Gains K (n_grid, n) and innovation variances s (n_grid,) of the time-varying filter.
+
+    From g_stat on the model is time-invariant: once the gain and variance change by less
+    than tol (relative) from one point to the next, the rest are copies (the steady state)."""
     n_grid, n = H.shape
     K = np.empty((n_grid, n))
     s = np.empty(n_grid)
     P = P0.copy()
     for g in range(n_grid):
+        if g > g_stat + 1:
+            dk = np.max(np.abs(K[g - 1] - K[g - 2])) <= tol * np.max(np.abs(K[g - 1]))
+            if dk and abs(s[g - 1] - s[g - 2]) <= tol * s[g - 1]:
+                for r in range(g, n_grid):
+                    K[r] = K[g - 1]
+                    s[r] = s[g - 1]
+                break
         if g > 0:
             F = Fs[steps[g]]
             P = F @ P @ F.T + Ws[steps[g]]
@@ -129,12 +151,17 @@ def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
 
 
 class VaryingKalmanNoiseModel:
-    """Q and logdet of the residual's sensor noise at a varying speed (exact, per vehicle)."""
+    """Q and logdet of the residual's sensor noise on any grid of the map (exact, per vehicle).
 
-    def __init__(self, problem, vehicle):
+    scales, phi: per vehicle channel (n_dof,), the sensor noise's sd and AR(1) coefficient
+    (default: white unit noise on every channel, the whitened likelihood's model). Made for a
+    varying speed; at a constant speed it is `KalmanNoiseModel` with these noise options.
+    """
+
+    def __init__(self, problem, vehicle, scales=None, phi=None):
         layout, self.steps, weights = varying_layout(problem)
         self.layout = layout
-        ss = noise_state_space(vehicle, layout)
+        ss = noise_state_space(vehicle, layout, scales, phi)
         _, h_f, _, h_r = axle_coefficients(vehicle)
         n_front, n_rear = h_f.size, h_r.size
         self.Fs, Ws = _transitions(ss.F, ss.G, n_front, h_f.shape[0], int(self.steps.max()))
@@ -143,7 +170,8 @@ class VaryingKalmanNoiseModel:
         self.H[:, :n_front] = h_f.ravel()
         self.H[:, n_front : n_front + n_rear] = -weights[:, -1:] * h_r.ravel()
         self.H[:, n_front + n_rear :] = -weights[:, :-1]
-        self.K, self.s = _gains(self.Fs, Ws, self.H, self.steps, ss.P0)
+        g_stat = stationary_from(self.H, self.steps)
+        self.K, self.s = _gains(self.Fs, Ws, self.H, self.steps, ss.P0, g_stat, STEADY_TOLERANCE)
         if not np.all(self.s > 0):
             raise DataError("whitened likelihood: singular residual noise covariance")
         self.n = layout.n_grid
