@@ -13,6 +13,7 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.inference.noise_hyper import (
     NoiseHyperLikelihood,
+    PluginNoiseLikelihood,
     noise_parameter_names,
 )
 from vbi_bayes.inference.varying_noise import VaryingKalmanNoiseModel
@@ -59,6 +60,9 @@ def test_hyper_likelihood_is_the_dense_log_density(coarse):
     out = lik(np.stack([theta, np.r_[theta[:-1], 1.0]]))
     assert out[0] == pytest.approx(dense, rel=1e-9)
     assert out[1] == -np.inf  # phi = 1 is outside the domain
+    plugin = PluginNoiseLikelihood(lik, theta[2:])
+    assert plugin.names == ("EI", "rhoA")
+    assert plugin(theta[None, :2])[0] == out[0]
 
 
 def test_simulated_noise_has_the_asked_scales_and_memory():

@@ -147,3 +147,49 @@ def estimate_noise(
         neg, u0, method="Powell", bounds=bounds, options={"xtol": 1e-2, "ftol": 1e-9}
     )
     return hyper(res.x)
+
+
+class PluginNoiseLikelihood(Likelihood):
+    """The bridge parameters' log L with the noise hyper-parameters held at given values (for
+    example `estimate_noise`'s): the same names as the problem, so any sampler takes it."""
+
+    kind = "whitened"
+    sigma_units = "m/s^2"
+
+    def __init__(self, hyper_likelihood: NoiseHyperLikelihood, hyper: Sequence[float]):
+        super().__init__(hyper_likelihood.problem, 1.0)
+        self.hyper_likelihood = hyper_likelihood
+        self.hyper = np.asarray(hyper, dtype=float)
+        if self.hyper.shape != (len(hyper_likelihood.noise_names),):
+            raise ConfigError(
+                f"noise hyper-parameters: {self.hyper.size} values for "
+                f"{', '.join(hyper_likelihood.noise_names)}"
+            )
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.problem.space.names
+
+    def terms(self, theta):
+        raise NotImplementedError("see NoiseHyperLikelihood")
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        return self.hyper_likelihood(np.hstack([theta, np.tile(self.hyper, (len(theta), 1))]))
+
+    def describe(self) -> str:
+        values = ", ".join(f"{n} = {v:.4g}" for n, v in zip(self.hyper_likelihood.noise_names,
+                                                             self.hyper, strict=True))  # fmt: skip
+        return f"whitened, noise model {self.hyper_likelihood.noise_model} ({values})"
+
+
+def make_noise_likelihood(
+    problem, noise_model: str, theta: Sequence[float], start_sd: float
+) -> Likelihood:
+    """The plug-in likelihood of `noise_model` ("channels" or "ar1"): its hyper-parameters
+    estimated by maximum likelihood at theta, then held fixed. What `[inference] noise_model`
+    is to build (the wiring into `posterior.build_posterior` is left to its owner)."""
+    hyper_likelihood = NoiseHyperLikelihood(problem, noise_model)
+    return PluginNoiseLikelihood(
+        hyper_likelihood, estimate_noise(hyper_likelihood, theta, start_sd)
+    )
