@@ -122,6 +122,7 @@ def estimate_noise(
     theta: Sequence[float],
     start_sd: float,
     start_phi: float = 0.5,
+    max_evaluations: int = 600,
 ) -> np.ndarray:
     """Maximum-likelihood noise hyper-parameters at theta (without the noise columns).
 
@@ -144,7 +145,11 @@ def estimate_noise(
     u0 = np.r_[np.full(m, lo), np.full(m if ar else 0, start_phi)]
     bounds = [(lo - 7.0, lo + 7.0)] * m + [(0.0, 0.999)] * (m if ar else 0)
     res = scipy.optimize.minimize(
-        neg, u0, method="Powell", bounds=bounds, options={"xtol": 1e-2, "ftol": 1e-9}
+        neg,
+        u0,
+        method="Powell",
+        bounds=bounds,
+        options={"xtol": 1e-2, "ftol": 1e-9, "maxfev": max_evaluations},
     )
     return hyper(res.x)
 
