@@ -11,7 +11,7 @@ has its own level on every sensor and often coloured noise. Noise models (`NOISE
 
 Both enter the noise's state-space model exactly (`kalman_reference.noise_state_space`), and
 `VaryingKalmanNoiseModel` gives the exact Gaussian likelihood of the residual for every set of
-hyper-parameters (a new filter each: about 5 ms on the paper grid at a constant speed, where
+hyper-parameters (a new filter each: about 20 ms on the paper grid at a constant speed, where
 the gains reach their steady state). `NoiseHyperLikelihood` takes the hyper-parameters as
 extra columns of theta (to be sampled with priors); `estimate_noise` maximises the likelihood
 over them at a given theta (a plug-in, empirical-Bayes estimate: with thousands of residual
