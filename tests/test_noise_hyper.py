@@ -84,3 +84,27 @@ def test_bad_noise_options_are_config_errors():
     model = load_model("paper2021", ["measurement.channel_scales=[1.0, 2.0]"])
     with pytest.raises(ConfigError, match="channel_scales: 2 values"):
         simulate(model, warn=False).measure()
+
+
+def test_inference_noise_model_builds_the_plugin_posterior():
+    import dataclasses
+
+    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+
+    model = load_model(
+        "paper2021",
+        ["scenario.duration=5.0", "scenario.dt=0.004", "measurement.noise_percent=0.01",
+         "measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"],
+    )  # fmt: skip
+    ds = simulate(model, warn=False).to_dataset()
+    post = build_posterior(ds, dataclasses.replace(model, inference={"noise_model": "channels"}))
+    assert isinstance(post.likelihood, PluginNoiseLikelihood)
+    assert post.names == ("EI", "rhoA")
+    hyper = post.likelihood.hyper_likelihood
+    at_estimate = post.likelihood(np.ones((1, 2)))[0]
+    at_start = hyper(np.r_[1.0, 1.0, np.full(4, 1e-4)][None])[0]
+    assert np.isfinite(at_estimate) and at_estimate > at_start  # the estimate is an optimum
+    with pytest.raises(ConfigError, match="noise_model"):
+        InferenceSettings(likelihood="iid", noise_model="ar1").validate()
+    with pytest.raises(ConfigError, match="noise_model: unknown"):
+        InferenceSettings(noise_model="pink").validate()

@@ -34,11 +34,14 @@ from ..errors import ConfigError
 from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
 from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
+from .noise_hyper import NOISE_MODELS, make_noise_likelihood
 from .priors import PriorSet, Uniform
 from .sampling import SamplerSettings, run_sampler
 
 DEFAULT_FREE = ("EI", "rhoA")
-INFERENCE_KEYS = ("free", "likelihood", "sigma", "highpass", "init", "priors", "sampler")
+INFERENCE_KEYS = (
+    "free", "likelihood", "sigma", "highpass", "init", "priors", "sampler", "noise_model",
+)  # fmt: skip
 #: Default prior of a free multiplier: uniform over the paper's scan range of EI.
 DEFAULT_PRIOR = Uniform(0.5, 1.5)
 
@@ -54,6 +57,7 @@ class InferenceSettings:
     init: str = "fit"
     priors: dict[str, Any] = field(default_factory=dict)
     sampler: dict[str, Any] = field(default_factory=dict)
+    noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -70,7 +74,7 @@ class InferenceSettings:
             if isinstance(free, str):
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
-        for key in ("likelihood", "sigma", "highpass", "init"):
+        for key in ("likelihood", "sigma", "highpass", "init", "noise_model"):
             if key in raw:
                 setattr(s, key, raw[key])
         s.priors = dict(raw.get("priors", {}))
@@ -82,6 +86,16 @@ class InferenceSettings:
         where = f"{source}: [inference]"
         if not self.free or not all(isinstance(f, str) for f in self.free):
             raise ConfigError(f"{where} free: a non-empty list of parameter names")
+        if self.noise_model not in NOISE_MODELS:
+            raise ConfigError(f"{where} noise_model: unknown {self.noise_model!r} (valid: "
+                              f"{', '.join(NOISE_MODELS)})")  # fmt: skip
+        if self.noise_model != "white" and (
+            self.likelihood != "whitened" or self.sigma != "marginal"
+        ):
+            raise ConfigError(
+                f"{where} noise_model = {self.noise_model!r} needs the whitened likelihood "
+                "with sigma = 'marginal' (the noise model sets the sds)"
+            )
         if self.likelihood not in LIKELIHOODS:
             raise ConfigError(
                 f"{where} likelihood: unknown '{self.likelihood}' (valid: {', '.join(LIKELIHOODS)})"
@@ -179,6 +193,14 @@ def build_posterior(
     problem = InverseProblem(measurement, model, settings.free, highpass=highpass, engine=engine)
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
+    if settings.noise_model != "white":
+        # Hyper-parameters by maximum likelihood at the nominal parameters, then held (a
+        # plug-in); the white model's noise sd, sqrt(Q/n), is where the search starts.
+        nominal = problem.space.nominal()
+        Q, _, n = likelihood.terms(nominal[None, :])
+        likelihood = make_noise_likelihood(
+            problem, settings.noise_model, nominal, float(np.sqrt(Q[0] / n))
+        )
     priors = PriorSet({name: settings.priors.get(name, DEFAULT_PRIOR) for name in likelihood.names})
     truths: dict[str, float] = {}
     if int(ds.attrs.get("simulated", 0)):
