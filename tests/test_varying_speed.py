@@ -56,7 +56,9 @@ def test_profile_table_passes_through_its_rows_and_keeps_moving_forwards():
 @pytest.mark.parametrize(
     "overrides, words",
     [
-        (["scenario.acceleration=-2.0"], ["[scenario]", "stops or reverses", "t = 5"]),
+        (["scenario.acceleration=-2.0"], ["[scenario]", "stops at t = 5 s"]),
+        (["scenario.profile=[[0.0, -20.0], [4.0, 10.0], [5.0, 9.0], [9.0, 70.0]]"],
+         ["positions must increase"]),
         (["scenario.acceleration=0.1", "scenario.profile=[[0.0, -20.0], [9.0, 70.0]]"],
          ["either acceleration or a profile"]),
         (["scenario.profile=[[0.0, -20.0], [5.0, 30.0]]"], ["profile", "before the end"]),

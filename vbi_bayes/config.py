@@ -525,10 +525,10 @@ def _check_band(values: dict[str, Any], where: _Where) -> None:
 
 
 def _check_profile(values: dict[str, Any], where: _Where) -> None:
-    # The front axle must move forwards over the whole record; the table must span it.
-    from .physics.kinematics import front_axle_motion
-
+    # The front axle must move forwards over the whole record; the table must span it. Checked
+    # on the table and the closed form, not on the time grid (which may be huge).
     rows = values["profile"]
+    t_end = (round(values["duration"] / values["dt"]) - 1) * values["dt"]
     if rows:
         if values["acceleration"] != 0.0:
             raise where.error(
@@ -536,6 +536,7 @@ def _check_profile(values: dict[str, Any], where: _Where) -> None:
                 culprits=("acceleration", "profile"),
             )
         t = np.array([r[0] for r in rows])
+        x = np.array([r[1] for r in rows])
         if t.size < 2 or np.any(np.diff(t) <= 0):
             raise where.error("profile: times must increase, at least two rows", "profile")
         if rows[0] != (0.0, values["x0"]):
@@ -544,17 +545,25 @@ def _check_profile(values: dict[str, Any], where: _Where) -> None:
                 f"got {list(rows[0])!r}",
                 culprits=("profile", "x0"),
             )
-        if t[-1] < (round(values["duration"] / values["dt"]) - 1) * values["dt"]:
+        if t[-1] < t_end:
             raise where.error(
                 f"profile: ends at t = {t[-1]!r} s, before the end of the record", "profile"
             )
-    x, v = front_axle_motion(ScenarioConfig(**values))
-    if not np.all(v > 0.0):
-        k = int(np.argmax(v <= 0.0))
+        if np.any(np.diff(x) <= 0):  # then the monotone cubic keeps the speed > 0
+            k = int(np.argmax(np.diff(x) <= 0)) + 1
+            raise where.error(
+                f"profile: positions must increase (the vehicle moves forwards); row {k} "
+                f"{list(rows[k])!r} after {list(rows[k - 1])!r}",
+                "profile",
+            )
+        return
+    v_end = values["speed"] + values["acceleration"] * t_end
+    if v_end <= 0.0:
+        t_stop = -values["speed"] / values["acceleration"]
         raise where.error(
-            f"the vehicle stops or reverses at t = {k * values['dt']:.6g} s (speed "
-            f"{v[k]:.6g} m/s); the speed must stay > 0 over the record",
-            culprits=("acceleration", "profile") if rows else ("acceleration",),
+            f"the vehicle stops at t = {t_stop:.6g} s, before the end of the record at "
+            f"{t_end:.6g} s; the speed must stay > 0 (speed + acceleration t)",
+            culprits=("acceleration",),
         )
 
 
