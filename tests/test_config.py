@@ -248,7 +248,7 @@ def test_model_to_dict_shape(paper: Model) -> None:
     assert data["road"]["class"] == "A" and "road_class" not in data["road"]
     assert data["vehicle"]["type"] == "half_car"
     assert tuple(data["vehicle"])[1:] == VEHICLE_KEYS["half_car"]
-    assert tuple(data["bridge"]) == BRIDGE_KEYS
+    assert tuple(data["bridge"]) == BRIDGE_KEYS[:-1]  # "damage" is written when there is some
     assert data["bridge"]["EI"] == [1.56e11] * 6
     assert parse_model(data) == dataclasses.replace(paper, source="<string>")
 

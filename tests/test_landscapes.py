@@ -197,7 +197,7 @@ def test_scan_errors(data, model, tmp_path):
 def test_truth_is_the_ratio_of_true_to_nominal_values(data, model):
     """With a model file whose nominal EI differs from the simulated one, the truth moves."""
     EI = (1.2e11,) * 3 + (1.56e11,) * 3
-    wrong = dataclasses.replace(model, bridge=dataclasses.replace(model.bridge, EI=EI))
+    wrong = dataclasses.replace(model, bridge=dataclasses.replace(model.bridge, EI_intact=EI))
     truth = true_multipliers(data["clean"], wrong, ["EI", "EI_3", "EI_4", "rhoA", "k_s1"])
     assert "EI" not in truth  # the elements' ratios differ: no single truth
     assert truth["EI_3"] == pytest.approx(1.56 / 1.2)

@@ -44,6 +44,7 @@ __all__ = [
     "VEHICLE_KEYS",
     "VEHICLE_TYPES",
     "BridgeConfig",
+    "DamageZone",
     "EngineConfig",
     "HalfCarConfig",
     "MeasurementConfig",
@@ -152,19 +153,45 @@ VehicleConfig = HalfCarConfig | QuarterCarConfig | SprungMassConfig | MovingForc
 
 
 @dataclass(frozen=True)
+class DamageZone:
+    """A loss of flexural rigidity: EI(x) is multiplied by (1 - reduction) on x_start..x_end."""
+
+    x_start: float  # m
+    x_end: float  # m
+    reduction: float  # fraction of EI lost, 0 <= reduction < 1
+
+
+@dataclass(frozen=True)
 class BridgeConfig:
-    """Simply supported Euler-Bernoulli beam, per-element EI and rhoA (docs/model.md section 4)."""
+    """Simply supported Euler-Bernoulli beam, per-element EI and rhoA (docs/model.md section 4).
+
+    ``EI_intact`` holds the file's key ``EI`` (per element, before damage); ``damage`` the
+    zones of ``[bridge] damage``. Every consumer reads :attr:`EI`, the per-element EI of the
+    beam with the damage applied (`vbi_bayes.physics.bridge.damage_factors`).
+    """
 
     length: float  # m
     n_elements: int
-    EI: tuple[float, ...]  # N m^2, one per element
+    EI_intact: tuple[float, ...]  # N m^2, one per element (TOML key `EI`)
     rhoA: tuple[float, ...]  # kg/m, one per element
     damping_ratio: float  # Rayleigh damping ratio on modes 1 and 2
+    damage: tuple[DamageZone, ...] = ()
 
     @property
     def element_length(self) -> float:
         """Element length h = L / n_elements (m)."""
         return self.length / self.n_elements
+
+    @property
+    def EI(self) -> tuple[float, ...]:
+        """Per-element EI (N m^2) with the damage applied: the one function every part of the
+        package (the beam, the simulator, the inverse map's nominal model) gets EI from."""
+        if not self.damage:
+            return self.EI_intact
+        from .physics.bridge import damage_factors
+
+        factors = damage_factors(self.length, self.n_elements, self.damage)
+        return tuple(float(v) for v in np.asarray(self.EI_intact) * factors)
 
 
 @dataclass(frozen=True)
@@ -218,7 +245,7 @@ class Model:
 class _Rule:
     """How to validate one key: its kind, and bounds (open or closed) or choices."""
 
-    kind: Literal["float", "int", "str", "floats"]
+    kind: Literal["float", "int", "str", "floats", "zones"]
     lo: float | None = None
     lo_open: bool = True
     hi: float | None = None
@@ -264,9 +291,10 @@ _RULES: dict[type, dict[str, _Rule]] = {
     BridgeConfig: {
         "length": _POS,
         "n_elements": _COUNT,
-        "EI": _POS_LIST,
+        "EI_intact": _POS_LIST,
         "rhoA": _POS_LIST,
         "damping_ratio": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
+        "damage": _Rule("zones"),
     },
     RoadConfig: {
         "road_class": _Rule("str", choices=ROAD_CLASSES),
@@ -285,7 +313,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
 }
 
 #: Dataclass field name -> TOML key, where they differ.
-_TOML_NAME = {"road_class": "class"}
+_TOML_NAME = {"road_class": "class", "EI_intact": "EI"}
 _FIELD_NAME = {v: k for k, v in _TOML_NAME.items()}
 
 _SECTION_CLASSES: dict[str, type] = {
@@ -374,7 +402,7 @@ class _Where:
         exc = ConfigError(f"{self.source}: {where}{problem}")
         names = (key,) if key is not None else tuple(culprits)
         exc.section = self.section  # type: ignore[attr-defined]
-        exc.keys = tuple(re.sub(r"\[\d+\]$", "", k) for k in names)  # type: ignore[attr-defined]
+        exc.keys = tuple(re.sub(r"\[\d+\].*$", "", k) for k in names)  # type: ignore[attr-defined]
         return exc
 
 
@@ -420,6 +448,8 @@ def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) ->
                 f"must be one of {choices}, got {value!r}{_suggest(value, rule.choices)}", key
             )
         return value
+    if rule.kind == "zones":
+        return _check_zones(value, where, key)
     if rule.kind == "floats":
         if not isinstance(value, list | tuple):
             return (float(_check_number(value, rule, where, key)),) * n
@@ -433,6 +463,51 @@ def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) ->
             float(_check_number(v, rule, where, f"{key}[{i}]")) for i, v in enumerate(value)
         )
     return _check_number(value, rule, where, key)
+
+
+_ZONE_RULES = {
+    "x_start": _FINITE,
+    "x_end": _FINITE,
+    "reduction": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
+}
+
+
+def _check_zones(value: object, where: _Where, key: str) -> tuple[DamageZone, ...]:
+    """``damage = [{x_start, x_end, reduction}, ...]``: each zone's keys, numbers and order
+    (x_start < x_end); the span is checked with the other keys (`_check_damage_span`)."""
+    if not isinstance(value, list | tuple):
+        raise where.error(
+            f"must be an array of tables {{x_start, x_end, reduction}}, "
+            f"got {_type_name(value)} {value!r}",
+            key,
+        )
+    zones = []
+    for i, item in enumerate(value):
+        name = f"{key}[{i}]"
+        if not isinstance(item, Mapping):
+            raise where.error(
+                f"must be a table {{x_start, x_end, reduction}}, got {_type_name(item)} {item!r}",
+                name,
+            )
+        for k in item:
+            if k not in _ZONE_RULES:
+                raise where.error(
+                    f"unknown key{_suggest(str(k), tuple(_ZONE_RULES))}; "
+                    f"valid keys: {', '.join(_ZONE_RULES)}",
+                    f"{name}.{k}",
+                )
+        numbers_ = {}
+        for k, rule in _ZONE_RULES.items():
+            if k not in item:
+                raise where.error("missing required key", f"{name}.{k}")
+            numbers_[k] = float(_check_number(item[k], rule, where, f"{name}.{k}"))
+        if not numbers_["x_end"] > numbers_["x_start"]:
+            raise where.error(
+                f"must be > x_start ({numbers_['x_start']!r}), got {numbers_['x_end']!r}",
+                f"{name}.x_end",
+            )
+        zones.append(DamageZone(**numbers_))
+    return tuple(zones)
 
 
 def _check_table(raw: object, where: _Where) -> Mapping[str, Any]:
@@ -486,9 +561,22 @@ def _check_band(values: dict[str, Any], where: _Where) -> None:
         )
 
 
+def _check_damage_span(values: dict[str, Any], where: _Where) -> None:
+    # A zone outside the beam would silently change nothing: say so instead.
+    length = values["length"]
+    for i, zone in enumerate(values["damage"]):
+        for key, x in (("x_start", zone.x_start), ("x_end", zone.x_end)):
+            if not 0.0 <= x <= length:
+                raise where.error(
+                    f"must lie on the span 0..length ({length!r} m), got {x!r}",
+                    f"damage[{i}].{key}",
+                )
+
+
 _CROSS_CHECKS: dict[type, tuple[Callable[[dict[str, Any], _Where], None], ...]] = {
     ScenarioConfig: (_check_duration,),
     RoadConfig: (_check_band,),
+    BridgeConfig: (_check_damage_span,),
 }
 
 
@@ -672,6 +760,10 @@ def _section_dict(obj: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
+        if f.name == "damage":
+            if not value:  # an undamaged model writes the TOML it always did
+                continue
+            value = [dataclasses.asdict(zone) for zone in value]
         out[_TOML_NAME.get(f.name, f.name)] = list(value) if isinstance(value, tuple) else value
     return out
 
@@ -710,6 +802,9 @@ def _toml_value(value: Any, where: str) -> str:
         return json.dumps(value, ensure_ascii=False)  # JSON escapes are valid TOML escapes
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v, where) for v in value) + "]"
+    if isinstance(value, Mapping):  # an inline table (a damage zone)
+        items = (f"{_toml_key(k)} = {_toml_value(v, f'{where}.{k}')}" for k, v in value.items())
+        return "{" + ", ".join(items) + "}"
     raise ConfigError(f"cannot write {where} to TOML: unsupported {_type_name(value)} {value!r}")
 
 

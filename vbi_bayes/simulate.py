@@ -21,7 +21,7 @@ from . import __version__
 from .api import make_module_callable
 from .config import MeasurementConfig, Model, model_to_toml
 from .errors import ConfigError
-from .physics.bridge import Bridge
+from .physics.bridge import Bridge, unresolved_damage_edges
 from .physics.coupling import AxleInputs, CoupledResponse, solve_coupled
 from .physics.newmark import period_elongation
 from .physics.road import RoadProfile
@@ -342,6 +342,9 @@ def simulate(model: Model, *, warn: bool = True) -> Simulation:
     many orders above its peers) is a ConfigError that names the keys.
     """
     check_cost(model)
+    if warn:
+        for msg in damage_mesh_warnings(model):
+            warnings.warn(msg, stacklevel=2)
     try:
         sim = _simulate(model, warn)
     except np.linalg.LinAlgError as exc:
@@ -349,6 +352,20 @@ def simulate(model: Model, *, warn: bool = True) -> Simulation:
     if not np.all(np.isfinite(sim.acceleration_clean)):
         raise singular_system_error(model, "the response is not finite")
     return sim
+
+
+def damage_mesh_warnings(model: Model) -> list[str]:
+    """A warning when a damage edge falls inside an element (not on a node)."""
+    b = model.bridge
+    edges = unresolved_damage_edges(b.length, b.n_elements, b.damage)
+    if not edges:
+        return []
+    listed = ", ".join(f"{x:g}" for x in edges)
+    return [
+        f"[bridge] damage: edge(s) at x = {listed} m fall inside elements (h = "
+        f"{b.element_length:g} m); those elements carry the flexibility-weighted equivalent "
+        f"EI, not the exact step (choose n_elements so that every edge is a node)"
+    ]
 
 
 def _simulate(model: Model, warn: bool) -> Simulation:
