@@ -192,18 +192,82 @@ def _simulate_dataset(model):
     "simulate",
     "simulate a vehicle crossing a bridge and write the dataset (NetCDF)",
     *MODEL_ARGS,
-    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc",
+        help="dataset to write; with --passes or --campaign a folder (DIR/pass_01.nc ...) "
+        "or a prefix (PREFIX_01.nc ...)"),
     *MEASUREMENT_ARGS,
-)
+    arg("--passes", type=int, metavar="N",
+        help="a campaign of N passes over the same bridge and road, each with its own noise "
+        "seed (spawned from --seed) and file"),
+    arg("--speeds", metavar="V0:V1|V1,V2,...",
+        help="speeds of the passes (m/s): V0:V1 spread uniformly, or one per pass "
+        "(default: the model's)"),
+    arg("--campaign", type=Path, metavar="CAMPAIGN.toml",
+        help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
+)  # fmt: skip
 def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true
-    responses and the model to DATA.nc (schema in the README)."""
+    responses and the model to DATA.nc (schema in the README). With --passes or --campaign,
+    simulate a campaign of passes over one bridge and road, one dataset per pass."""
     from .io import write_dataset
 
+    if args.passes is not None or args.campaign is not None:
+        return _simulate_campaign(args)
+    if args.speeds is not None:
+        from .errors import ConfigError
+
+        raise ConfigError("--speeds needs --passes N (or a --campaign file)")
     _check_output(args.output, "dataset")
     ds = _simulate_dataset(_load(args))
     write_dataset(ds, args.output)
     _say(f"wrote {args.output}")
+    return 0
+
+
+def _simulate_campaign(args: argparse.Namespace) -> int:
+    """Plan and check every pass and output first, then simulate all, then write all."""
+    from .campaign import (
+        campaign_attrs,
+        output_paths,
+        parse_speeds,
+        plan_campaign,
+        read_campaign,
+        uniform_passes,
+        write_all,
+    )
+    from .errors import ConfigError
+
+    if args.passes is not None and args.passes < 1:
+        raise ConfigError(f"--passes {args.passes}: must be >= 1")
+    seed = None
+    if args.campaign is not None:
+        if args.speeds is not None:
+            raise ConfigError("--speeds and --campaign: give the speeds in one place")
+        seed, specs = read_campaign(args.campaign)
+        if args.passes is not None and args.passes != len(specs):
+            raise ConfigError(f"--passes {args.passes}: {args.campaign} has {len(specs)} passes")
+    else:
+        speeds = None if args.speeds is None else parse_speeds(args.speeds, args.passes)
+        specs = uniform_passes(args.passes, speeds)
+    if seed is not None and args.seed is not None:
+        raise ConfigError(f"--seed {args.seed}: {args.campaign} sets the campaign's seed itself")
+    model = _load(args)
+    paths = output_paths(args.output, len(specs))
+    for path in paths:
+        _check_output(path, "dataset")
+    plan = plan_campaign(model, specs, seed)
+    datasets = []
+    for p in plan:
+        sc = p.model.scenario
+        changes = "".join(f" --set {o}" for o in p.overrides)
+        _say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
+             f" noise seed {p.noise_seed}{changes}")  # fmt: skip
+        ds = _simulate_dataset(p.model)
+        ds.attrs.update(campaign_attrs(p, len(plan)))
+        datasets.append(ds)
+    write_all(datasets, paths)
+    for path in paths:
+        _say(f"wrote {path}")
     return 0
 
 

@@ -1,0 +1,257 @@
+"""Campaigns: several passes of vehicles over one bridge, each written as its own dataset.
+
+A campaign is a list of passes over the bridge and road of one model file. Each pass may
+have its own speed, its own vehicle (and engine, noise level) through ``SECTION.KEY=VALUE``
+overrides, and has its own sensor-noise seed; the bridge, the road (its seed and start, so
+the same profile at the same positions) and the time step are shared. Every pass travels the
+same distance as the model (duration = model duration x model speed / pass speed), so every
+pass covers the same stretch of road. Noise seeds are spawned from one root seed by
+``numpy.random.SeedSequence`` (distinct streams), unless a pass gives its own; each file
+records its seed (``noise_seed``, ``[measurement] seed`` in ``model_toml``), the root seed and
+its place in the campaign.
+
+Campaign files (TOML)::
+
+    [campaign]
+    seed = 11                      # root of the noise seeds (default: [measurement] seed)
+    [[campaign.pass]]
+    speed = 8.0                    # m/s (default: the model's speed)
+    set = ["vehicle.m_s=9500.0"]   # this pass's overrides: vehicle.*, engine.*,
+                                   # measurement.noise_percent, measurement.noise_kind
+    seed = 3                       # this pass's noise seed (default: spawned from the root)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from .config import Model, model_to_dict, parse_with_overrides
+from .errors import ConfigError
+
+__all__ = [
+    "PASS_OVERRIDES",
+    "CampaignPass",
+    "PassSpec",
+    "campaign_attrs",
+    "output_paths",
+    "parse_speeds",
+    "plan_campaign",
+    "read_campaign",
+    "spawn_seeds",
+    "uniform_passes",
+    "write_all",
+]
+
+#: What a pass may change; the bridge, the road and the scenario's grid are the campaign's.
+PASS_OVERRIDES: tuple[str, ...] = (
+    "vehicle.",
+    "engine.",
+    "measurement.noise_percent",
+    "measurement.noise_kind",
+)
+
+
+@dataclass(frozen=True)
+class PassSpec:
+    """One pass as asked for: its speed (None: the model's), overrides and noise seed (None:
+    spawned from the campaign's root seed)."""
+
+    speed: float | None = None
+    overrides: tuple[str, ...] = ()
+    seed: int | None = None
+
+
+@dataclass(frozen=True)
+class CampaignPass:
+    """One pass as planned: its 1-based index, the validated model it is simulated with, its
+    overrides (as given) and the campaign's root seed."""
+
+    index: int
+    model: Model
+    overrides: tuple[str, ...]
+    root_seed: int
+
+    @property
+    def noise_seed(self) -> int:
+        return self.model.measurement.seed
+
+
+def parse_speeds(text: str, n_passes: int, what: str = "--speeds") -> tuple[float, ...]:
+    """``V0:V1`` (n_passes speeds spread uniformly from V0 to V1, ends included) or a list
+    ``V1,V2,...`` of exactly n_passes speeds (m/s)."""
+    try:
+        if ":" in text:
+            lo, hi = (float(v) for v in text.split(":"))
+            speeds = tuple(float(v) for v in np.linspace(lo, hi, n_passes))
+        else:
+            speeds = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(
+            f"{what} {text}: expected V0:V1 or a list V1,V2,... of speeds in m/s"
+        ) from None
+    if len(speeds) != n_passes:
+        raise ConfigError(f"{what} {text}: {len(speeds)} speeds for {n_passes} passes")
+    if not all(np.isfinite(v) and v > 0 for v in speeds):
+        raise ConfigError(f"{what} {text}: every speed must be a finite number > 0 m/s")
+    return speeds
+
+
+def uniform_passes(n_passes: int, speeds: Sequence[float] | None = None) -> list[PassSpec]:
+    """n_passes passes of the model's vehicle, at the given speeds (default: the model's)."""
+    if isinstance(n_passes, bool) or not isinstance(n_passes, int) or n_passes < 1:
+        raise ConfigError(f"--passes {n_passes}: must be an integer >= 1")
+    speeds = [None] * n_passes if speeds is None else list(speeds)
+    return [PassSpec(speed=v) for v in speeds]
+
+
+def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]]:
+    """The root seed (None if not given) and the passes of a campaign file."""
+    source = str(path)
+    try:
+        raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{source}: campaign file not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{source}: cannot read the campaign file: {exc}") from None
+    extra = set(raw) - {"campaign"}
+    if extra or "campaign" not in raw or not isinstance(raw["campaign"], dict):
+        raise ConfigError(f"{source}: expected one table [campaign] with [[campaign.pass]]")
+    table = raw["campaign"]
+    unknown = set(table) - {"seed", "pass"}
+    if unknown:
+        raise ConfigError(
+            f"{source}: [campaign] unknown key {sorted(unknown)[0]!r}; valid keys: seed, pass"
+        )
+    seed = table.get("seed")
+    if seed is not None and not _is_seed(seed):
+        raise ConfigError(f"{source}: [campaign] seed: must be an integer >= 0, got {seed!r}")
+    passes = table.get("pass")
+    if not isinstance(passes, list) or not passes:
+        raise ConfigError(f"{source}: [campaign] needs at least one [[campaign.pass]]")
+    specs = []
+    for i, item in enumerate(passes):
+        where = f"{source}: [campaign] pass[{i}]"
+        if not isinstance(item, dict):
+            raise ConfigError(f"{where}: must be a table")
+        unknown = set(item) - {"speed", "set", "seed"}
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown key {sorted(unknown)[0]!r}; valid keys: speed, set, seed"
+            )
+        speed = item.get("speed")
+        if speed is not None and (
+            isinstance(speed, bool)
+            or not isinstance(speed, int | float)
+            or not (np.isfinite(speed) and speed > 0)
+        ):
+            raise ConfigError(f"{where}.speed: must be a number > 0 (m/s), got {speed!r}")
+        overrides = item.get("set", [])
+        if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
+            raise ConfigError(
+                f'{where}.set: must be a list of "SECTION.KEY=VALUE" strings, got {overrides!r}'
+            )
+        pass_seed = item.get("seed")
+        if pass_seed is not None and not _is_seed(pass_seed):
+            raise ConfigError(f"{where}.seed: must be an integer >= 0, got {pass_seed!r}")
+        specs.append(PassSpec(None if speed is None else float(speed), tuple(overrides), pass_seed))
+    return seed, specs
+
+
+def _is_seed(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def spawn_seeds(root: int, n_passes: int) -> list[int]:
+    """n_passes independent noise seeds from one root (numpy SeedSequence children)."""
+    children = np.random.SeedSequence(root).spawn(n_passes)
+    return [int(c.generate_state(1, dtype=np.uint32)[0]) for c in children]
+
+
+def plan_campaign(
+    model: Model, specs: Sequence[PassSpec], seed: int | None = None
+) -> list[CampaignPass]:
+    """Validate every pass and build its model; nothing is simulated.
+
+    seed: the root of the spawned noise seeds (default: the model's [measurement] seed).
+    A pass that overrides anything but its vehicle, engine or noise level, or two passes with
+    the same noise seed, are ConfigErrors naming the pass.
+    """
+    root = model.measurement.seed if seed is None else seed
+    spawned = spawn_seeds(root, len(specs))
+    raw = model_to_dict(model)
+    sc = model.scenario
+    distance = sc.speed * sc.duration
+    plan, seen = [], {}
+    for i, (spec, spawned_seed) in enumerate(zip(specs, spawned, strict=True)):
+        name = f"pass {i + 1}"
+        for item in spec.overrides:
+            key = item.partition("=")[0].strip()
+            if not any(key.startswith(p) if p.endswith(".") else key == p for p in PASS_OVERRIDES):
+                raise ConfigError(
+                    f"{name}: override {item!r}: a pass may change only "
+                    f"{', '.join(p + '*' if p.endswith('.') else p for p in PASS_OVERRIDES)} "
+                    f"(the bridge, its road and the time grid are shared by every pass)"
+                )
+        speed = sc.speed if spec.speed is None else spec.speed
+        noise_seed = spawned_seed if spec.seed is None else spec.seed
+        if noise_seed in seen:
+            raise ConfigError(
+                f"{name}: noise seed {noise_seed} is also the seed of pass {seen[noise_seed]} "
+                f"(every pass needs its own noise)"
+            )
+        seen[noise_seed] = i + 1
+        fixed = [
+            f"scenario.speed={speed!r}",
+            f"scenario.duration={distance / speed!r}",  # the same stretch of road
+            f"measurement.seed={noise_seed}",
+        ]
+        try:
+            pass_model = parse_with_overrides(raw, [*spec.overrides, *fixed], model.source)
+        except ConfigError as exc:
+            raise ConfigError(f"{name}: {exc}") from None
+        plan.append(CampaignPass(i + 1, pass_model, tuple(spec.overrides), root))
+    return plan
+
+
+def output_paths(target: str | PathLike[str], n_passes: int) -> list[Path]:
+    """The dataset of each pass: ``DIR/pass_01.nc`` .. in an existing folder, else
+    ``PREFIX_01.nc`` .. (a ``.nc`` suffix of the prefix is dropped first)."""
+    target = Path(target)
+    width = max(2, len(str(n_passes)))
+    if target.is_dir():
+        folder, stem = target, "pass"
+    else:
+        folder = target.parent
+        stem = target.name[: -len(".nc")] if target.name.endswith(".nc") else target.name
+    return [folder / f"{stem}_{k:0{width}d}.nc" for k in range(1, n_passes + 1)]
+
+
+def campaign_attrs(p: CampaignPass, n_passes: int) -> dict[str, object]:
+    """The attributes that place a dataset in its campaign."""
+    return {
+        "campaign_pass": p.index,
+        "campaign_passes": n_passes,
+        "campaign_seed": p.root_seed,
+        "campaign_overrides": json.dumps(list(p.overrides)),
+    }
+
+
+def write_all(datasets: Sequence, paths: Sequence[Path]) -> None:
+    """Write every dataset, all or none: each goes to a temporary file first, and they are
+    renamed into place only once all of them are written."""
+    from .io import atomic_path, write_dataset
+
+    with contextlib.ExitStack() as stack:
+        temporaries = [stack.enter_context(atomic_path(path)) for path in paths]
+        for ds, tmp in zip(datasets, temporaries, strict=True):
+            # write_dataset is itself atomic (its own temporary beside tmp), so a failure here
+            # leaves only the ExitStack's temporaries, which it removes.
+            write_dataset(ds, tmp)
