@@ -74,9 +74,10 @@ def main() -> None:
     args = parser.parse_args()
     results = [measure(p) for p in args.noise]
     for r in results:
+        floor = f"C(1) = {r['C_all_truth']:.3g} m^2 (bridge {r['C_bridge_truth']:.3g})"
         print(f"\nnoise {r['noise_percent']} %: common window {r['common_window_m']} m; "
-              f"J_A(1) = {r['J_A_truth']:.3g} m^2, C(1) = {r['C_all_truth']:.3g} m^2 "
-              f"(bridge {r['C_bridge_truth']:.3g}), sum R^2 = {r['road_power']:.3g} m^2")  # fmt: skip
+              f"J_A(1) = {r['J_A_truth']:.3g} m^2, {floor}, "
+              f"sum R^2 = {r['road_power']:.3g} m^2")  # fmt: skip
         print(
             f"{'EI':>7} {'J_A/J_A(1)':>12} {'J_B/J_B(1)':>12} {'C/C(1)':>12} {'C_br/C_br(1)':>13}"
         )
