@@ -1,0 +1,103 @@
+"""The "mostly intact" damage prior and the damage map of posterior draws."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.stats
+
+from vbi_bayes.config import load_model
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.inference.damage import (
+    MostlyIntact,
+    damage_probability,
+    detection_rates,
+    reductions,
+    summarize_damage,
+    true_reductions,
+)
+from vbi_bayes.inference.priors import PriorSet
+
+PRIOR = MostlyIntact(weight=0.1, sigma=0.01, max_reduction=0.5, upper=1.2)
+
+
+def pdf(h):
+    return float(np.exp(PRIOR.logpdf(h)))
+
+
+def test_prior_is_a_normalised_mixture_with_a_closed_form_cdf():
+    total = sum(scipy.integrate.quad(pdf, a, b, points=[1.0], epsabs=1e-13)[0]
+                for a, b in ((0.5, 1.0), (1.0, 1.2)))  # fmt: skip
+    assert total == pytest.approx(1.0, abs=1e-9)
+    for h in (0.6, 0.9, 0.95, 0.99, 1.0, 1.01, 1.1):
+        pieces = [(0.5, min(h, 1.0))] + ([(1.0, h)] if h > 1.0 else [])
+        numeric = sum(scipy.integrate.quad(pdf, a, b, epsabs=1e-13)[0] for a, b in pieces)
+        assert PRIOR.cdf(h) == pytest.approx(numeric, abs=1e-9)
+    # The prior probability of a reduction beyond 5 %: the slab's 0.45 / 0.5 of its weight,
+    # plus the intact normal's 5-sigma tail.
+    expected = 0.1 * 0.9 + 0.9 * scipy.stats.norm.cdf(-5) / (1 - 2 * scipy.stats.norm.cdf(-50))
+    assert PRIOR.damage_probability(0.05) == pytest.approx(expected, rel=1e-9)
+    assert PRIOR.logpdf(0.49) == -np.inf and PRIOR.logpdf(1.21) == -np.inf
+
+
+def test_prior_samples_follow_its_cdf():
+    draws = PRIOR.sample(np.random.default_rng(1), 20000)
+    assert scipy.stats.kstest(draws, PRIOR.cdf).pvalue > 0.01
+    assert np.mean(draws < 0.95) == pytest.approx(PRIOR.damage_probability(), abs=0.006)
+
+
+def test_prior_works_as_a_prior_set_member():
+    priors = PriorSet({"EI_1": PRIOR, "EI_2": PRIOR})
+    theta = np.array([[1.0, 0.8], [0.4, 1.0]])
+    np.testing.assert_allclose(priors.logpdf(theta)[0], PRIOR.logpdf(1.0) + PRIOR.logpdf(0.8))
+    assert priors.logpdf(theta)[1] == -np.inf
+    assert priors.sample(np.random.default_rng(0), 5).shape == (5, 2)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(weight=1.0, sigma=0.01, max_reduction=0.5, upper=1.2), "weight must be in"),
+        (dict(weight=0.1, sigma=0.0, max_reduction=0.5, upper=1.2), "sigma must be > 0"),
+        (dict(weight=0.1, sigma=0.01, max_reduction=1.0, upper=1.2), "max_reduction"),
+        (dict(weight=0.1, sigma=0.01, max_reduction=0.5, upper=1.0), "upper must be > 1"),
+    ],
+)
+def test_prior_rejects_bad_parameters(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        MostlyIntact(**kwargs)
+
+
+def test_damage_probability_and_summary_from_draws():
+    draws = np.array([[0.90, 1.00], [0.96, 1.01], [0.94, 0.99], [1.00, 0.94]])
+    np.testing.assert_array_equal(damage_probability(draws, 0.05), [0.5, 0.25])
+    # Physical EI with the reference in the same units gives the same probabilities.
+    np.testing.assert_array_equal(damage_probability(draws * 2e11, 0.05, 2e11), [0.5, 0.25])
+    rng = np.random.default_rng(0)
+    post = np.column_stack([rng.normal(0.8, 0.01, 4000), rng.normal(1.0, 0.01, 4000)])
+    s = summarize_damage(post, d=0.05, interval=0.9)
+    assert s.probability[0] == 1.0 and s.probability[1] == 0.0
+    np.testing.assert_allclose(s.mean, [0.2, 0.0], atol=1e-3)
+    half = 1.6449 * 0.01
+    np.testing.assert_allclose(s.upper - s.lower, [2 * half, 2 * half], rtol=0.05)
+    np.testing.assert_array_equal(s.covers([0.2, 0.0]), [True, True])
+    np.testing.assert_array_equal(s.covers([0.1, 0.0]), [False, True])
+    np.testing.assert_allclose(reductions(post[:3], 1.0), 1.0 - post[:3])
+
+
+def test_true_reductions_of_the_damage_example():
+    delta = true_reductions(load_model("damage_example").bridge)
+    expected = np.zeros(60)
+    expected[13:17] = 0.2  # 6.5..8.5 m at h = 0.5 m
+    expected[29:31] = 0.1  # 14.5..15.5 m
+    np.testing.assert_allclose(delta, expected, atol=1e-15)
+
+
+def test_detection_and_false_alarm_rates():
+    truth = np.array([0.2, 0.2, 0.0, 0.0, 0.03])
+    assert detection_rates(np.array([0.95, 0.5, 0.1, 0.3, 0.19]), truth) == (0.5, 1 / 3)
+    detected, false = detection_rates(np.array([0.1, 0.3]), np.zeros(2))
+    assert math.isnan(detected) and false == 0.5
