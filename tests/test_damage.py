@@ -19,6 +19,8 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.optimize
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vbi_bayes.config import (
     BridgeConfig,
@@ -237,3 +239,32 @@ def test_replacing_intact_EI_keeps_the_damage():
     b = beam(6).config
     doubled = dataclasses.replace(b, EI_intact=(2 * EI0,) * 6)
     np.testing.assert_allclose(np.asarray(doubled.EI), 2 * np.asarray(b.EI), rtol=1e-15)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    zones=st.lists(
+        st.tuples(st.floats(0, 30), st.floats(0, 30), st.floats(0, 0.99)).filter(
+            lambda z: z[0] != z[1]
+        ),
+        max_size=4,
+    ),
+    n_elements=st.integers(1, 40),
+)
+def test_any_valid_damage_round_trips_and_keeps_EI_positive(zones, n_elements):
+    table = [{"x_start": min(a, b), "x_end": max(a, b), "reduction": r} for a, b, r in zones]
+    text = model_to_toml(load_model("paper2021", [f"bridge.n_elements={n_elements}"]))
+    model = parse_model(text.replace("damping_ratio = 0.02", "damping_ratio = 0.02\ndamage = []"))
+    model = dataclasses.replace(
+        model, bridge=dataclasses.replace(model.bridge, damage=tuple(
+            DamageZone(**z) for z in table)))  # fmt: skip
+    assert parse_model(model_to_toml(model), model.source) == model
+    EI = np.asarray(model.bridge.EI)
+    factor = np.prod([1 - z["reduction"] for z in table]) if table else 1.0
+    # Bounded by the most compounded zone product and by intact; exact where no zone touches.
+    assert np.all(EI > 0) and np.all(EI <= EI0 * (1 + 1e-15))
+    assert np.all(EI >= EI0 * factor * (1 - 1e-12))
+    h = L / n_elements
+    touched = [any(z["x_start"] < (j + 1) * h and z["x_end"] > j * h for z in table)
+               for j in range(n_elements)]  # fmt: skip
+    assert np.all(EI[~np.array(touched, dtype=bool)] == EI0)

@@ -67,8 +67,10 @@ def damage_factors(length: float, n_elements: int, zones: Sequence[DamageZone]) 
     inside = (mid[:, None] > z[None, :, 0]) & (mid[:, None] < z[None, :, 1])
     factor = np.prod(np.where(inside, 1.0 - z[None, :, 2], 1.0), axis=1)
     element = np.clip(np.floor(mid / h).astype(int), 0, n_elements - 1)
-    flexibility = np.bincount(element, weights=(right - left) / factor, minlength=n_elements)
-    return h / flexibility
+    width = right - left
+    flexibility = np.bincount(element, weights=width / factor, minlength=n_elements)
+    # The pieces' own total length (h up to round-off) keeps an untouched element at exactly 1.
+    return np.bincount(element, weights=width, minlength=n_elements) / flexibility
 
 
 def unresolved_damage_edges(
