@@ -10,9 +10,10 @@ import scipy.integrate
 import scipy.stats
 
 from vbi_bayes.config import load_model
-from vbi_bayes.errors import ConfigError
+from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.inference.damage import (
     MostlyIntact,
+    change_between,
     damage_probability,
     detection_rates,
     reductions,
@@ -101,3 +102,19 @@ def test_detection_and_false_alarm_rates():
     assert detection_rates(np.array([0.95, 0.5, 0.1, 0.3, 0.19]), truth) == (0.5, 1 / 3)
     detected, false = detection_rates(np.array([0.1, 0.3]), np.zeros(2))
     assert math.isnan(detected) and false == 0.5
+
+
+def test_change_between_two_campaigns():
+    """Independent Gaussian posteriors: the ratio's P(< 0.95) against its normal approximation
+    (sd of the ratio sqrt(0.01^2 (1 + r^2)) to first order)."""
+    rng = np.random.default_rng(2)
+    baseline = rng.normal(1.0, 0.01, (40000, 2))
+    current = np.column_stack([rng.normal(0.96, 0.01, 40000), rng.normal(1.0, 0.01, 40000)])
+    s = change_between(baseline, current, d=0.05, rng=np.random.default_rng(3))
+    expected = [
+        scipy.stats.norm.cdf((0.95 - r) / (0.01 * math.sqrt(1 + r**2))) for r in (0.96, 1.0)
+    ]
+    np.testing.assert_allclose(s.probability, expected, atol=0.01)
+    np.testing.assert_allclose(s.mean, [0.04, 0.0], atol=1e-3)
+    with pytest.raises(DataError, match="same elements"):
+        change_between(baseline, current[:, :1])

@@ -25,12 +25,14 @@ from typing import ClassVar
 import numpy as np
 from scipy import special
 
+from ..errors import DataError
 from .priors import Prior, TruncatedNormal, Uniform
 
 __all__ = [
     "DEFAULT_THRESHOLD",
     "DamageSummary",
     "MostlyIntact",
+    "change_between",
     "damage_probability",
     "detection_rates",
     "reductions",
@@ -138,6 +140,32 @@ def summarize_damage(
     lo, med, hi = np.quantile(delta, [tail, 0.5, 1.0 - tail], axis=0)
     return DamageSummary(d, interval, damage_probability(draws, d, reference),
                          delta.mean(axis=0), med, lo, hi)  # fmt: skip
+
+
+def change_between(
+    baseline: np.ndarray,
+    current: np.ndarray,
+    d: float = DEFAULT_THRESHOLD,
+    rng: np.random.Generator | None = None,
+    interval: float = 0.9,
+) -> DamageSummary:
+    """The change from a baseline campaign to the current one, per element.
+
+    baseline, current: posterior draws (n_draws, n_elements) of the same EI quantities (same
+    reference) from two independent campaigns. Pairs each current draw with a baseline draw
+    drawn at random (independent posteriors: their product is the joint), so the ratio
+    current / baseline is a draw of the change; its summary gives P(EI_now < (1 - d) EI_then).
+    """
+    baseline = np.asarray(baseline, dtype=float)
+    current = np.asarray(current, dtype=float)
+    if baseline.ndim != 2 or current.ndim != 2 or baseline.shape[1] != current.shape[1]:
+        raise DataError(
+            f"draws must be (n_draws, n_elements) with the same elements; got "
+            f"{baseline.shape} and {current.shape}"
+        )
+    rng = np.random.default_rng(0) if rng is None else rng
+    paired = baseline[rng.integers(0, baseline.shape[0], current.shape[0])]
+    return summarize_damage(current / paired, d, 1.0, interval)
 
 
 def true_reductions(bridge) -> np.ndarray:
