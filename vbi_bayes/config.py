@@ -496,17 +496,17 @@ def _check_zones(value: object, where: _Where, key: str) -> tuple[DamageZone, ..
                     f"valid keys: {', '.join(_ZONE_RULES)}",
                     f"{name}.{k}",
                 )
-        numbers_ = {}
+        zone_values = {}
         for k, rule in _ZONE_RULES.items():
             if k not in item:
                 raise where.error("missing required key", f"{name}.{k}")
-            numbers_[k] = float(_check_number(item[k], rule, where, f"{name}.{k}"))
-        if not numbers_["x_end"] > numbers_["x_start"]:
+            zone_values[k] = float(_check_number(item[k], rule, where, f"{name}.{k}"))
+        if not zone_values["x_end"] > zone_values["x_start"]:
             raise where.error(
-                f"must be > x_start ({numbers_['x_start']!r}), got {numbers_['x_end']!r}",
+                f"must be > x_start ({zone_values['x_start']!r}), got {zone_values['x_end']!r}",
                 f"{name}.x_end",
             )
-        zones.append(DamageZone(**numbers_))
+        zones.append(DamageZone(**zone_values))
     return tuple(zones)
 
 
