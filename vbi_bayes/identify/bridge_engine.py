@@ -1,4 +1,6 @@
-"""Bridge response to a known moving load, for many parameter sets at once (docs/model.md section 9).
+"""Bridge response to a known moving load, for many parameter sets at once.
+
+See docs/model.md section 9.
 
 The inverse map of VBI identification evaluates, for every candidate parameter set theta =
 (EI per element, rhoA per element, zeta), the bridge's response y(t) to the contact forces P_i(t)
@@ -8,8 +10,8 @@ profile") y~_i(t_k) = N(x_i(t_k))^T y_k. Physics:
     M y'' + C y' + K y = F(t),   C = a M + b K,   F(t) = - sum_i N(x_i(t)) P_i(t)
 
 with a, b fitted per set to its own modes 1 and 2 (damping ratio zeta), the bridge at rest at the
-first step, Newmark average acceleration in acceleration form (docs/model.md section 6) and a_0 from the
-equation of motion at the first step.
+first step, Newmark average acceleration in acceleration form (docs/model.md section 6) and a_0
+from the equation of motion at the first step.
 
 Two implementations:
 
