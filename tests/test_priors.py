@@ -64,6 +64,20 @@ def test_samples_follow_distribution(prior, ref):
 
 
 @pytest.mark.parametrize(("prior", "ref"), CASES, ids=IDS)
+def test_ppf_and_cdf_match_scipy(prior, ref):
+    u = np.concatenate([[0.0, 1e-9, 1e-3], np.linspace(0.01, 0.99, 99), [0.999, 1 - 1e-9, 1.0]])
+    x = prior.ppf(u)
+    np.testing.assert_allclose(x, ref.ppf(u), rtol=1e-9, atol=1e-12)
+    inner = (u > 0) & (u < 1)
+    np.testing.assert_allclose(prior.cdf(x[inner]), u[inner], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(prior.cdf(x[inner]), ref.cdf(x[inner]), rtol=1e-8, atol=1e-12)
+    lo, hi = prior.support
+    assert prior.cdf(lo - 1.0) == 0.0 and prior.cdf(hi + 1.0) == 1.0
+    assert np.all(np.isnan(prior.ppf(np.array([-0.1, 1.1, np.nan]))))
+    assert prior.ppf(u.reshape(-1, 1)).shape == (u.size, 1)
+
+
+@pytest.mark.parametrize(("prior", "ref"), CASES, ids=IDS)
 def test_spec_round_trip(prior, ref):
     spec = prior.to_spec()
     assert prior_from_spec("x", json.loads(json.dumps(spec))) == prior
@@ -141,6 +155,20 @@ def test_prior_set():
     assert "PriorSet({'EI_1': Uniform(lower=0.5, upper=2.0)" in repr(priors)
     with pytest.raises(ValueError, match="2 columns"):
         priors.logpdf(np.zeros((3, 3)))
+
+
+def test_prior_set_ppf_is_the_column_wise_inverse_cdf():
+    priors = PriorSet({"EI_1": "uniform:0.5:2", "k": "lognormal:1:0.5", "c": "normal:0:2"})
+    u = np.random.default_rng(3).uniform(size=(50, 3))
+    theta = priors.ppf(u)
+    assert theta.shape == (50, 3)
+    np.testing.assert_allclose(theta[:, 0], stats.uniform(0.5, 1.5).ppf(u[:, 0]), rtol=1e-12)
+    np.testing.assert_allclose(theta[:, 1], stats.lognorm(s=0.5).ppf(u[:, 1]), rtol=1e-12)
+    np.testing.assert_allclose(theta[:, 2], stats.norm(0, 2).ppf(u[:, 2]), rtol=1e-12)
+    np.testing.assert_allclose(priors.cdf(theta), u, rtol=1e-10)
+    assert priors.ppf(u[0]).shape == (3,)
+    with pytest.raises(ValueError, match="3 columns"):
+        priors.ppf(np.zeros((3, 2)))
 
 
 def test_prior_set_errors():

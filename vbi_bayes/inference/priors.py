@@ -72,6 +72,33 @@ class Prior:
         """Independent draws (shape `size`) using the generator `rng`."""
         raise NotImplementedError
 
+    def cdf(self, x: np.ndarray | float) -> np.ndarray:
+        """Cumulative distribution function at x (any shape): 0 below, 1 above the support."""
+        x = np.asarray(x, dtype=float)
+        lo, hi = self.support
+        inside = (x > lo) & (x < hi)
+        safe = np.where(inside, x, self._inside_point())
+        return np.where(inside, self._cdf_inside(safe), np.where(x >= hi, 1.0, 0.0))
+
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def ppf(self, u: np.ndarray | float) -> np.ndarray:
+        """Inverse of `cdf` (the quantile function) at u in [0, 1] (any shape), NaN outside.
+
+        It maps uniform draws to draws of the prior (the prior transform of nested sampling).
+        Results are clipped to the support so that rounding never leaves it.
+        """
+        u = np.asarray(u, dtype=float)
+        valid = (u >= 0.0) & (u <= 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = self._ppf_valid(np.where(valid, u, 0.5))
+        lo, hi = self.support
+        return np.where(valid, np.clip(x, lo, hi), np.nan)
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
     def to_spec(self) -> dict[str, Any]:
         """The TOML form: ``{"dist": ..., <parameter>: value, ...}``."""
         return {"dist": self.dist, **dataclasses.asdict(self)}
@@ -105,6 +132,12 @@ class Uniform(Prior):
     def sample(self, rng: np.random.Generator, size=None):
         return rng.uniform(self.lower, self.upper, size)
 
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.lower) / (self.upper - self.lower)
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        return self.lower + u * (self.upper - self.lower)
+
 
 @dataclasses.dataclass(frozen=True)
 class LogUniform(Prior):
@@ -130,6 +163,12 @@ class LogUniform(Prior):
     def sample(self, rng: np.random.Generator, size=None):
         return np.exp(rng.uniform(math.log(self.lower), math.log(self.upper), size))
 
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        return np.log(x / self.lower) / math.log(self.upper / self.lower)
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        return self.lower * np.exp(u * math.log(self.upper / self.lower))
+
 
 @dataclasses.dataclass(frozen=True)
 class Normal(Prior):
@@ -152,6 +191,12 @@ class Normal(Prior):
 
     def sample(self, rng: np.random.Generator, size=None):
         return rng.normal(self.mu, self.sigma, size)
+
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        return special.ndtr((x - self.mu) / self.sigma)
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        return self.mu + self.sigma * special.ndtri(u)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,15 +230,24 @@ class LogNormal(Prior):
     def sample(self, rng: np.random.Generator, size=None):
         return self.median * np.exp(rng.normal(0.0, self.sigma, size))
 
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        return special.ndtr(np.log(x / self.median) / self.sigma)
 
-def _log_normal_mass(a: float, b: float) -> float:
-    """log(Phi(b) - Phi(a)) for a < b, accurate far out in either tail."""
-    if a > 0:  # both in the upper tail: use the symmetry Phi(b) - Phi(a) = Phi(-a) - Phi(-b)
-        a, b = -b, -a
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        return self.median * np.exp(self.sigma * special.ndtri(u))
+
+
+def _log_normal_mass(a, b):
+    """log(Phi(b) - Phi(a)) for a <= b (arrays or floats), accurate far out in either tail."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    # both in the upper tail: use the symmetry Phi(b) - Phi(a) = Phi(-a) - Phi(-b)
+    upper = a > 0
+    a, b = np.where(upper, -b, a), np.where(upper, -a, b)
     log_b, log_a = special.log_ndtr(b), special.log_ndtr(a)
-    if log_b == -np.inf:  # beyond float range: no mass at all
-        return -math.inf
-    return float(log_b + np.log1p(-np.exp(log_a - log_b)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # log_b == -inf: beyond float range, no mass at all
+        out = np.where(log_b == -np.inf, -np.inf, log_b + np.log1p(-np.exp(log_a - log_b)))
+    return float(out) if out.ndim == 0 else out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,6 +269,7 @@ class TruncatedNormal(Prior):
         self._require(
             math.isfinite(log_mass), "[lower, upper] holds no probability mass of the normal"
         )
+        object.__setattr__(self, "_log_mass", log_mass)
         object.__setattr__(self, "_log_norm", log_mass + math.log(self.sigma) + _LOG_SQRT_2PI)
 
     def _standard_bounds(self) -> tuple[float, float]:
@@ -235,6 +290,21 @@ class TruncatedNormal(Prior):
 
         a, b = self._standard_bounds()
         return truncnorm.rvs(a, b, self.mu, self.sigma, size=size, random_state=rng)
+
+    def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
+        a, _ = self._standard_bounds()
+        return np.exp(_log_normal_mass(a, (x - self.mu) / self.sigma) - self._log_mass)
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        # Phi(z) = Phi(a) + u (Phi(b) - Phi(a)), solved in log space so that bounds far in
+        # the lower tail (Phi underflows) stay exact; bounds in the upper tail are mirrored.
+        a, b = self._standard_bounds()
+        mirrored = a > 0
+        if mirrored:
+            a, b, u = -b, -a, 1.0 - u
+        log_phi = np.logaddexp(special.log_ndtr(a), np.log(u) + self._log_mass)
+        z = special.ndtri_exp(np.minimum(log_phi, 0.0))
+        return self.mu + self.sigma * (-z if mirrored else z)
 
 
 DISTRIBUTIONS: dict[str, type[Prior]] = {
@@ -335,9 +405,7 @@ class PriorSet(Mapping[str, Prior]):
 
     def logpdf(self, theta: np.ndarray) -> np.ndarray:
         """Joint log density of the rows of theta (..., ndim) -> (...)."""
-        theta = np.asarray(theta, dtype=float)
-        if theta.shape[-1:] != (self.ndim,):
-            raise ValueError(f"theta must have {self.ndim} columns, got shape {theta.shape}")
+        theta = self._columns(theta, "theta")
         return sum(
             (prior.logpdf(theta[..., i]) for i, prior in enumerate(self._priors.values())),
             start=np.zeros(theta.shape[:-1]),
@@ -346,6 +414,23 @@ class PriorSet(Mapping[str, Prior]):
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n joint draws, shape (n, ndim)."""
         return np.column_stack([prior.sample(rng, n) for prior in self._priors.values()])
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """Prior transform: unit-cube points u (..., ndim) -> theta (..., ndim), column-wise
+        inverse CDFs (the priors are independent)."""
+        u = self._columns(u, "u")
+        return np.stack([p.ppf(u[..., i]) for i, p in enumerate(self._priors.values())], -1)
+
+    def cdf(self, theta: np.ndarray) -> np.ndarray:
+        """Inverse of `ppf`: theta (..., ndim) -> unit-cube points (..., ndim)."""
+        theta = self._columns(theta, "theta")
+        return np.stack([p.cdf(theta[..., i]) for i, p in enumerate(self._priors.values())], -1)
+
+    def _columns(self, x: np.ndarray, name: str) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1:] != (self.ndim,):
+            raise ValueError(f"{name} must have {self.ndim} columns, got shape {x.shape}")
+        return x
 
     def to_spec(self) -> dict[str, dict[str, Any]]:
         """``{name: prior.to_spec()}``, JSON- and TOML-serialisable."""
