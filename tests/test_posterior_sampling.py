@@ -34,8 +34,8 @@ def test_sampler_matches_grid_posterior(noisy_paper, free):
     grid = grid_intervals(post, np.ones(len(free)), prob=0.9, n=121 if len(free) == 1 else 61)
     tree = sample_posterior(
         post,
-        sampler_settings(settings, nwalkers=16, max_steps=2500, min_steps=2500, progress=False,
-                         burn_in=300),
+        sampler_settings(settings, nwalkers=16, max_steps=1250, min_steps=1250, progress=False,
+                         burn_in=300, n_ensembles=2),
         model=model,
     )  # fmt: skip
     names, draws = posterior_samples(tree)

@@ -26,7 +26,7 @@ def gaussian(theta: np.ndarray) -> np.ndarray:
 
 def settings(**kwargs) -> SamplerSettings:
     """Short fixed-length runs unless a test says otherwise."""
-    base = dict(nwalkers=8, max_steps=200, min_steps=200, burn_in=0, progress=False)
+    base = dict(nwalkers=8, max_steps=200, min_steps=200, burn_in=0, progress=False, n_ensembles=1)
     return SamplerSettings(**{**base, **kwargs})
 
 
@@ -117,10 +117,19 @@ def test_early_stop_on_easy_target():
     tree = run_sampler(
         gaussian,
         WIDE,
-        settings(nwalkers=16, max_steps=5000, min_steps=200, check_interval=100, burn_in=None),
+        settings(
+            nwalkers=16,
+            max_steps=5000,
+            min_steps=200,
+            check_interval=100,
+            burn_in=None,
+            n_ensembles=2,
+        ),
     )
     steps = json.loads(tree.attrs["steps"])[0]
     assert tree.attrs["converged"] == 1
+    assert all(json.loads(tree.attrs["checks"]).values())
+    assert max(json.loads(tree.attrs["rhat_ensembles"]).values()) < 1.01
     assert steps < 5000
     tau = max(json.loads(tree.attrs["tau"]).values())
     assert steps > 50 * tau

@@ -482,11 +482,16 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
-    arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 1)"),
+    arg("--engine", choices=("auto", "emcee", "pt", "dynesty", "grid"),
+        help="posterior engine (default auto: emcee with the modes of a likelihood scan and "
+        "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
+    arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 4)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
-    arg("--init", choices=("fit", "prior"), help="walkers around the MAP, or from the prior"),
-    arg("--checkpoint", type=Path, metavar="FILE.h5", help="HDF5 checkpoint (emcee backend)"),
-    arg("--resume", action="store_true", help="continue from --checkpoint"),
+    arg("--init", choices=("fit", "prior"),
+        help="start at the modes found (auto) or around the MAP (emcee); or from the prior"),
+    arg("--checkpoint", type=Path, metavar="FILE",
+        help="the engine's checkpoint file (emcee: HDF5), plus FILE.prelude.json"),
+    arg("--resume", action="store_true", help="continue from --checkpoint (must exist)"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
@@ -507,6 +512,8 @@ def _inference_settings(args: argparse.Namespace, model):
         )
     if args.init:
         st.init = args.init
+    if args.engine:
+        st.engine = args.engine
     st.priors.update(_name_values(args.prior, "--prior"))
     st.validate(model.source)
     return st
@@ -524,27 +531,49 @@ def _run_sampling(args: argparse.Namespace, ds, model, output: Path, source: str
         checkpoint=args.checkpoint, resume=args.resume or None,
         progress=False if args.no_progress else None,
     )  # fmt: skip
-    _say(f"sampling {', '.join(post.names)} with the {post.likelihood.describe()} likelihood")
-    tree = sample_posterior(post, sampler, model=model, data_file=source,
-                            observed=ds[["acceleration"]])  # fmt: skip
+    _say(f"sampling {', '.join(post.names)} with the {post.likelihood.describe()} likelihood, "
+         f"engine {st.engine}")  # fmt: skip
+    try:
+        tree = sample_posterior(post, sampler, model=model, data_file=source,
+                                observed=ds[["acceleration"]])  # fmt: skip
+    except KeyboardInterrupt:
+        if args.checkpoint is None:
+            raise
+        _warn(f"interrupted; the checkpoint {args.checkpoint} holds the run so far: rerun the "
+              "same command with --resume to continue it")  # fmt: skip
+        raise SystemExit(130) from None
     save_posterior(tree, output)
     a = tree.attrs
-    _say(f"wrote {output}: converged {a['converged']}, steps {a['steps']}, tau {a['tau']}, "
+    facts = ", ".join(f"{k} {a[k]}" for k in ("steps", "tau") if k in a)
+    _say(f"wrote {output}: engine {a['engine']}, converged {a['converged']}, {facts}, "
          f"evaluations {a['evaluations']}, {float(a['wall_s']):.1f} s")  # fmt: skip
+    for line in posterior_warnings(tree):
+        _warn(line)
     return tree
+
+
+def posterior_warnings(tree) -> list[str]:
+    """Every diagnostic warning of a posterior tree: the same list the report shows."""
+    from .inference.diagnostics import diagnostic_warnings, posterior_correlation, summarize
+
+    return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
 
 @command(
     "sample",
-    "sample the posterior of the free parameters with emcee (ArviZ NetCDF output)",
+    "sample the posterior of the free parameters (engines auto, emcee, pt, dynesty, grid; "
+    "ArviZ NetCDF output)",
     *DATA_ARGS,
     *SAMPLE_ARGS,
     arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
         help="posterior file to write"),
 )  # fmt: skip
 def _sample(args: argparse.Namespace) -> int:
-    """Ensemble MCMC of prior x likelihood of the road mismatch; stops once the chain is
-    longer than 50 autocorrelation times; checkpoints with --checkpoint."""
+    """Posterior of prior x likelihood of the road mismatch. The default engine (auto) scans
+    the log-likelihood along each free parameter through the MAP, starts walkers in every mode
+    found and adds exact mode-jump moves to emcee; it stops once every ensemble is longer than
+    50 autocorrelation times, R-hat across the ensembles is below 1.01 and no walker is stuck.
+    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint."""
     ds, model = _data_and_model(args)
     if args.window:
         raise VBIError("sample: --window is not supported (the likelihood uses the full grid)")

@@ -13,11 +13,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 
 from ..config import Model, model_to_dict, parse_model
 from ..errors import ConvergenceError
 from ..simulate import simulate
+from .laplace import laplace_fit, rotated_grid
 from .posterior import (
     InferenceSettings,
     PosteriorProblem,
@@ -44,24 +44,6 @@ class GridSummary:
         return (self.lower <= truth) & (truth <= self.upper)
 
 
-def _hessian(f, x: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Central-difference Hessian of a scalar function."""
-    d = x.size
-    H = np.empty((d, d))
-    E = np.diag(h)
-    f0 = f(x)
-    for i in range(d):
-        for j in range(i, d):
-            if i == j:
-                H[i, i] = (f(x + E[i]) - 2 * f0 + f(x - E[i])) / h[i] ** 2
-            else:
-                H[i, j] = H[j, i] = (
-                    f(x + E[i] + E[j]) - f(x + E[i] - E[j]) - f(x - E[i] + E[j])
-                    + f(x - E[i] - E[j])
-                ) / (4 * h[i] * h[j])  # fmt: skip
-    return H
-
-
 def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, q: Sequence[float]):
     order = np.argsort(values)
     cdf = np.cumsum(weights[order])
@@ -86,26 +68,14 @@ def grid_intervals(
     prior have zero density, so a prior bound may cut the box).
     """
 
-    def neg(x: np.ndarray) -> float:
-        v = -post.log_posterior(x[None, :])[0]
-        return v if np.isfinite(v) else 1e300
-
-    mode = scipy.optimize.minimize(
-        neg, np.asarray(start, float), method="Nelder-Mead",
-        options={"xatol": 1e-8, "fatol": 1e-6, "maxiter": 4000},
-    ).x  # fmt: skip
-    H = _hessian(neg, mode, np.full(mode.size, 1e-5) * np.maximum(1.0, np.abs(mode)))
-    w, V = np.linalg.eigh(0.5 * (H + H.T))
-    if not np.all(w > 0):
+    fit = laplace_fit(post.log_posterior, np.asarray(start, float))
+    if fit is None:
         raise ConvergenceError("grid posterior: the mode is not a maximum (Hessian not positive)")
-    axes = V / np.sqrt(w)  # columns: principal axes scaled to one Laplace sd
+    mode = fit.location
     q = (0.5 - prob / 2, 0.5 + prob / 2)
     k = half_width
     for _ in range(max_rounds):
-        t = np.linspace(-k, k, n)
-        T = np.stack([m.ravel() for m in np.meshgrid(*[t] * mode.size, indexing="ij")], -1)
-        X = mode + T @ axes.T
-        logp = np.concatenate([post.log_posterior(X[i : i + 4096]) for i in range(0, len(X), 4096)])
+        X, _, logp, _ = rotated_grid(post.log_posterior, fit, n, k)
         dens = np.exp(logp - np.max(logp))
         cube = dens.reshape((n,) * mode.size)
         edge = max(float(np.take(cube, side, axis=i).max()) for i in range(mode.size)

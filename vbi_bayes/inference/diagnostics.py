@@ -35,6 +35,8 @@ import xarray as xr
 from vbi_bayes.errors import DataError
 
 REQUIRED_GROUPS = ("posterior", "sample_stats", "prior")
+#: Engines whose draws are Markov chains; the others (grid, dynesty) resample weighted points.
+MCMC_ENGINES = ("emcee", "pt")
 TAIL_PROBS = (0.05, 0.95)
 
 
@@ -65,6 +67,14 @@ class RunInfo:
     data_file: str | None = None
     model_toml: str | None = None
     vbi_bayes_version: str | None = None
+    engine: str = "emcee"
+    checks: dict[str, bool] = field(default_factory=dict)
+    run_warnings: tuple[str, ...] = ()
+
+    @property
+    def is_mcmc(self) -> bool:
+        """Whether draws are Markov chains (tau and R-hat apply), not resampled points."""
+        return self.engine in MCMC_ENGINES
 
     @classmethod
     def from_tree(cls, tree: xr.DataTree) -> RunInfo:
@@ -94,6 +104,9 @@ class RunInfo:
             data_file=_str_attr(attrs, "data_file"),
             model_toml=_str_attr(attrs, "model_toml"),
             vbi_bayes_version=_str_attr(attrs, "vbi_bayes_version"),
+            engine=_str_attr(attrs, "engine") or "emcee",
+            checks={str(k): bool(v) for k, v in (_json_attr(attrs, "checks") or {}).items()},
+            run_warnings=tuple(str(w) for w in _json_attr(attrs, "run_warnings") or []),
         )
 
 
@@ -188,7 +201,8 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
     and truth and truth_in_ci when the run records true values.
 
     Run-level facts go to `attrs`: rhat_basis, converged, acceptance_fraction (per walker),
-    n_ensembles, nwalkers, draws and ci_prob.
+    n_ensembles, nwalkers, draws, ci_prob, engine, checks (the verdict's criteria) and
+    run_warnings (the sampler's own).
     """
     if not 0.0 < ci_prob < 1.0:
         raise DataError(f"ci_prob must lie in (0, 1), got {ci_prob}")
@@ -236,6 +250,10 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
         nwalkers=info.nwalkers,
         draws=int(tree["posterior"].sizes["draw"]),
         ci_prob=ci_prob,
+        engine=info.engine,
+        is_mcmc=info.is_mcmc,
+        checks=info.checks,
+        run_warnings=info.run_warnings,
     )
     return summary
 
@@ -277,19 +295,26 @@ def diagnostic_warnings(
     """
     thresholds = thresholds or Thresholds()
     lines: list[str] = []
+    mcmc = summary.attrs.get("is_mcmc", True)
     for name, row in summary.iterrows():
-        lines.extend(_parameter_warnings(str(name), row, thresholds))
+        lines.extend(_parameter_warnings(str(name), row, thresholds, mcmc))
     lines.extend(_run_warnings(summary.attrs, thresholds))
     if correlation is not None:
-        lines.extend(_ridge_warnings(correlation, thresholds.max_abs_correlation))
+        lines.extend(_ridge_warnings(correlation, thresholds.max_abs_correlation, summary))
     return lines
 
 
-def _parameter_warnings(name: str, row: pd.Series, limits: Thresholds) -> list[str]:
+def _parameter_warnings(name: str, row: pd.Series, limits: Thresholds, mcmc: bool) -> list[str]:
     lines = []
     basis = row.get("rhat_basis", "chains")
     r_hat = row.get("r_hat", math.nan)
-    if math.isnan(r_hat):
+    if not mcmc:
+        pass  # resampled weighted points: no chains to compare, no autocorrelation
+    elif basis == "walkers":
+        # R-hat across the walkers of one ensemble is no verdict (they are not independent);
+        # the run-level warning asks for ensembles instead.
+        pass
+    elif math.isnan(r_hat):
         lines.append(f"{name}: R-hat could not be computed (constant or non-finite draws?)")
     elif r_hat > limits.max_r_hat:
         lines.append(
@@ -297,7 +322,9 @@ def _parameter_warnings(name: str, row: pd.Series, limits: Thresholds) -> list[s
             "disagree (not converged, or stuck in different modes)"
         )
     ratio = row.get("chain_over_tau", math.nan)
-    if math.isnan(ratio):
+    if not mcmc:
+        pass
+    elif math.isnan(ratio):
         lines.append(f"{name}: chain length not checked, no autocorrelation time tau recorded")
     elif ratio < limits.min_chain_over_tau:
         lines.append(
@@ -318,7 +345,10 @@ def _parameter_warnings(name: str, row: pd.Series, limits: Thresholds) -> list[s
 def _run_warnings(attrs: Mapping[str, Any], limits: Thresholds) -> list[str]:
     lines = []
     if attrs.get("converged") is False:
-        lines.append("run: the sampler flagged the run as not converged (converged = 0)")
+        failed = [k for k, ok in (attrs.get("checks") or {}).items() if not ok]
+        why = f": failed {', '.join(failed)}" if failed else ""
+        lines.append(f"run: not converged (converged = 0){why}; do not trust this posterior")
+    lines.extend(attrs.get("run_warnings") or ())
     fractions = np.asarray(attrs.get("acceptance_fraction", ()), dtype=float)
     if fractions.size:
         low, high = limits.acceptance
@@ -339,15 +369,33 @@ def _run_warnings(attrs: Mapping[str, Any], limits: Thresholds) -> list[str]:
     return lines
 
 
-def _ridge_warnings(correlation: pd.DataFrame, limit: float) -> list[str]:
+def _precision(summary: pd.DataFrame | None, name: str) -> str:
+    """'known to 0.2 %' (sd / |mean|) or 'sd 0.003' where the mean is near zero."""
+    if summary is None or name not in summary.index:
+        return ""
+    mean, sd = float(summary.loc[name, "mean"]), float(summary.loc[name, "sd"])
+    if abs(mean) > 10 * sd and mean != 0:
+        return f"{name} to {100 * sd / abs(mean):.2g} %"
+    return f"{name} to sd {sd:.3g}"
+
+
+def _ridge_warnings(
+    correlation: pd.DataFrame, limit: float, summary: pd.DataFrame | None = None
+) -> list[str]:
     names = list(correlation.columns)
     values = correlation.to_numpy()
     lines = []
     for i, j in zip(*np.triu_indices(len(names), k=1), strict=True):
         rho = values[i, j]
         if abs(rho) > limit:
+            kind = "ratio" if rho > 0 else "product"
+            precision = " and ".join(
+                p for p in (_precision(summary, names[i]), _precision(summary, names[j])) if p
+            )
+            marginal = f"; marginally the data fix {precision}" if precision else ""
             lines.append(
-                f"{names[i]} and {names[j]}: posterior correlation {rho:+.3f} (|rho| above "
-                f"{limit:g}), a ridge: the data may not identify them separately"
+                f"{names[i]} and {names[j]}: posterior correlation {rho:+.3f}, a ridge: the data "
+                f"identify mainly a combination of them (roughly their {kind}) better than "
+                f"each alone{marginal}"
             )
     return lines

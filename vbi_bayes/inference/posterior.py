@@ -7,13 +7,24 @@ The `[inference]` section of a model file (all keys optional):
     likelihood = "whitened"        # "whitened" (default), "iid" or "highpass"
     sigma = "marginal"             # a number, "marginal" (Jeffreys, analytic) or "sample"
     highpass = 0.05                # cycles/m, for likelihood = "highpass"
-    init = "fit"                   # "prior", or "fit": walkers in a ball around the MAP
+    init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
+                                   # ball around the MAP (emcee); "prior": from the prior
+    engine = "auto"                # auto (default), emcee, pt, dynesty or grid
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
     [inference.sampler]            # any SamplerSettings field
     nwalkers = 32
     max_steps = 5000
+    [inference.grid]               # GridSettings of the grid engine (likewise pt, dynesty)
+    coarse_1d = 2000
+
+Engines (`engines`): ``auto`` is emcee with the modes of a likelihood scan: the scan
+(`modes.scan_modes`) runs along each free parameter through the MAP, the walkers of every
+ensemble start in the modes found (in proportion to their Laplace masses) and a fifth of the
+moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between modes and the mode
+masses come out right. ``emcee`` is the plain ensemble sampler (no scan-informed moves); the
+scan still runs, for the modes table and the check that no mode was missed.
 """
 
 from __future__ import annotations
@@ -33,12 +44,29 @@ from ..config import Model, model_to_toml
 from ..errors import ConfigError
 from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
+from .checkpoint import load_prelude, require_resumable, save_prelude
+from .engines import ENGINES
+from .engines.base import Target
 from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
+from .modes import Mode, Scan, scan_modes, search_box
+from .moves import mode_mixture
 from .priors import PriorSet, Uniform
-from .sampling import SamplerSettings, run_sampler
+from .sampling import SamplerSettings, check_attrs
+from .tree import build_tree
 
 DEFAULT_FREE = ("EI", "rhoA")
-INFERENCE_KEYS = ("free", "likelihood", "sigma", "highpass", "init", "priors", "sampler")
+#: Seeded start points offered to the engines other than emcee (they take what they need).
+START_POOL = 256
+ENGINE_TABLES = ("grid", "pt", "dynesty")
+INFERENCE_KEYS = (
+    "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
+    *ENGINE_TABLES,
+)  # fmt: skip
+#: Free parameters the likelihood does not depend on at all (exactly constant): refused.
+CONSTANT_LIKELIHOOD = {
+    "I_s": "the pitch inertia does not enter the input profiles the likelihood compares",
+    "d3": "the sensor position does not enter the input profiles the likelihood compares",
+}
 #: Default prior of a free multiplier: uniform over the paper's scan range of EI.
 DEFAULT_PRIOR = Uniform(0.5, 1.5)
 
@@ -52,8 +80,10 @@ class InferenceSettings:
     sigma: float | str = "marginal"
     highpass: float | None = None
     init: str = "fit"
+    engine: str = "auto"
     priors: dict[str, Any] = field(default_factory=dict)
     sampler: dict[str, Any] = field(default_factory=dict)
+    engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -70,11 +100,12 @@ class InferenceSettings:
             if isinstance(free, str):
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
-        for key in ("likelihood", "sigma", "highpass", "init"):
+        for key in ("likelihood", "sigma", "highpass", "init", "engine"):
             if key in raw:
                 setattr(s, key, raw[key])
         s.priors = dict(raw.get("priors", {}))
         s.sampler = dict(raw.get("sampler", {}))
+        s.engine_options = {k: dict(raw[k]) for k in ENGINE_TABLES if k in raw}
         s.validate(model.source)
         return s
 
@@ -93,11 +124,23 @@ class InferenceSettings:
             isinstance(self.sigma, int | float) and self.sigma > 0
         ):
             raise ConfigError(f"{where} sigma: must be > 0, got {self.sigma!r}")
+        for name in self.free:
+            if name in CONSTANT_LIKELIHOOD:
+                raise ConfigError(
+                    f"{where} free: '{name}' cannot be a free parameter: the log-likelihood is "
+                    f"exactly constant in it ({CONSTANT_LIKELIHOOD[name]})"
+                )
+        if self.engine not in engine_names():
+            raise ConfigError(
+                f"{where} engine: unknown '{self.engine}' (valid: {', '.join(engine_names())})"
+            )
         if self.init not in ("prior", "fit"):
             raise ConfigError(f"{where} init: 'prior' or 'fit', got {self.init!r}")
         if self.likelihood == "highpass" and self.highpass is None:
             raise ConfigError(f"{where} highpass: the highpass likelihood needs a cut-off")
-        unknown = set(self.sampler) - {f.name for f in dataclasses.fields(SamplerSettings)}
+        unknown = set(self.sampler) - {
+            f.name for f in dataclasses.fields(SamplerSettings) if f.name != "jump"
+        }
         if unknown:
             raise ConfigError(f"{where}.sampler unknown key(s): {', '.join(sorted(unknown))}")
         names = set(self.free) | ({"sigma"} if self.sigma == "sample" else set())
@@ -133,10 +176,9 @@ class PosteriorProblem:
         return out
 
     def fit(self, seed: int = 0, maxiter: int = 60) -> np.ndarray:
-        """Maximum a posteriori estimate by differential evolution (batched) then polish."""
-        lo, hi = self.priors.support
-        lo = np.maximum(lo, -1e6)
-        hi = np.minimum(hi, 1e6)
+        """Maximum a posteriori estimate by differential evolution (batched) then polish,
+        within the prior's finite box (quantiles 1e-6 .. 1 - 1e-6, `modes.search_box`)."""
+        lo, hi = search_box(self.priors)
 
         def neg(x: np.ndarray) -> np.ndarray:
             v = -self.log_posterior(np.atleast_2d(x.T) if x.ndim > 1 else x[None, :])
@@ -194,6 +236,49 @@ def sampler_settings(settings: InferenceSettings, **overrides: Any) -> SamplerSe
     return SamplerSettings(**values)
 
 
+def engine_names() -> tuple[str, ...]:
+    """The engines `[inference] engine` may name: auto and every registered one."""
+    return ("auto", *ENGINES)
+
+
+def mode_starts(
+    modes: list[Mode], priors: PriorSet, n_ensembles: int, nwalkers: int, seed: int
+) -> np.ndarray:
+    """Walkers seeded in every mode, (n_ensembles * nwalkers, ndim): each ensemble gives the
+    modes walkers in proportion to their Laplace masses (largest remainders, at least one
+    for the best) drawn from each mode's Gaussian fit, inside the prior support."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    log_mass = np.array([m.log_mass for m in modes])
+    share = np.exp(log_mass - log_mass.max())
+    share /= share.sum()
+    quota = share * nwalkers
+    count = np.floor(quota).astype(int)
+    order = np.argsort(-(quota - count))
+    count[order[: nwalkers - count.sum()]] += 1
+    lo, hi = priors.support
+    lo, hi = np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf)
+    out = []
+    for _ in range(n_ensembles):
+        for m, c in zip(modes, count, strict=True):
+            if c:
+                x = rng.multivariate_normal(m.location, m.covariance, size=c)
+                out.append(np.clip(x, lo, hi))
+    return np.concatenate(out)
+
+
+def _prelude(post: PosteriorProblem, seed: int, checkpoint, resume: bool, fingerprint) -> Scan:
+    """MAP fit and likelihood scan; stored beside a checkpoint so that a resume reuses them
+    (a resumed run starts from exactly the same modes without recomputing them)."""
+    saved = load_prelude(checkpoint, fingerprint) if resume else None
+    if saved is not None:
+        return Scan.from_json(saved["scan"])
+    center = post.fit(seed=seed)
+    scan = scan_modes(post.log_posterior, post.priors, center)
+    if checkpoint is not None:
+        save_prelude(checkpoint, fingerprint, {"map": center.tolist(), "scan": scan.to_json()})
+    return scan
+
+
 def sample_posterior(
     post: PosteriorProblem,
     sampler: SamplerSettings,
@@ -201,21 +286,62 @@ def sample_posterior(
     model: Model,
     data_file: str = "",
     observed: xr.Dataset | None = None,
+    engine: str | None = None,
 ) -> xr.DataTree:
-    """Run the ensemble sampler on a posterior problem; return the posterior DataTree."""
-    # Deterministic for a seed, so a resumed run finds the same centre as the first.
-    if post.settings.init == "fit" and sampler.init == "prior":
-        center = post.fit(seed=sampler.seed)
-        sampler = dataclasses.replace(sampler, init="ball", init_center=tuple(center))
-    attrs = {
+    """Sample a posterior problem with an engine (default `post.settings.engine`, auto);
+    return the posterior DataTree (`tree.build_tree`: the same groups for every engine).
+
+    `sampler` holds the emcee settings and, for every engine, the seed, checkpoint, resume
+    and progress; another engine's own options come from `[inference.<engine>]`.
+    """
+    name = engine or post.settings.engine
+    if name not in engine_names():
+        raise ConfigError(f"engine: unknown '{name}' (valid: {', '.join(engine_names())})")
+    attrs = check_attrs({
         "model_toml": model_to_toml(model),
         "truths": json.dumps(post.truths),
         "likelihood": post.likelihood.describe(),
         "data_file": data_file,
         "data_sha256": _sha256(data_file),
         "init_mode": post.settings.init,
-    }
-    return run_sampler(post.likelihood, post.priors, sampler, attrs=attrs, observed=observed)
+    })  # fmt: skip
+    target = Target(
+        post.likelihood,
+        post.priors,
+        {
+            "data_sha256": attrs["data_sha256"],
+            "likelihood": attrs["likelihood"],
+            "free_parameters": list(post.names),
+            "priors": post.priors.to_spec(),
+        },
+    )
+    require_resumable(sampler.checkpoint, sampler.resume)
+    scan = _prelude(post, sampler.seed, sampler.checkpoint, sampler.resume, target.fingerprint)
+    run = dict(seed=sampler.seed, checkpoint=sampler.checkpoint, resume=sampler.resume,
+               progress=sampler.progress)  # fmt: skip
+    start = None
+    if name in ("auto", "emcee"):
+        settings = sampler
+        if name == "auto" and scan.modes:
+            settings = dataclasses.replace(sampler, jump=mode_mixture(scan.modes, post.priors))
+            if post.settings.init == "fit":
+                start = mode_starts(scan.modes, post.priors, sampler.n_ensembles,
+                                    sampler.nwalkers, sampler.seed)  # fmt: skip
+        elif post.settings.init == "fit" and sampler.init == "prior":
+            settings = dataclasses.replace(sampler, init="ball", init_center=tuple(scan.center))
+        result = ENGINES["emcee"].run(target, settings, start=start, **run)
+        if name == "auto":
+            result.engine = "emcee"
+            result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
+    else:
+        eng = ENGINES[name]
+        options = post.settings.engine_options.get(name, {})
+        if scan.modes and post.settings.init == "fit":
+            start = mode_starts(scan.modes, post.priors, 1, START_POOL,
+                                sampler.seed)  # fmt: skip
+        result = eng.run(target, eng.settings(options), start=start, **run)
+    return build_tree(result, post.priors, seed=sampler.seed, attrs=attrs,
+                      observed=observed, scan=scan)  # fmt: skip
 
 
 def _sha256(path: str) -> str:
