@@ -29,8 +29,9 @@ from .modes import Mode, Scan, assign, mode_masses, modes_dataset
 from .priors import PriorSet
 
 N_PRIOR_DRAWS = 4000
-#: A mode whose Laplace share is at least this, but that holds no draw, was missed.
+#: Modes whose Laplace share is at least this are checked for draws in them.
 MISSED_MODE_SHARE = 0.01
+MASS_FACTOR = 3.0
 LIBRARIES = {"emcee": "emcee", "pt": "eryn", "dynesty": "dynesty", "grid": "vbi_bayes"}
 
 
@@ -112,22 +113,28 @@ def _json(value):
 def verdict_warnings(
     result: EngineResult, priors: PriorSet, modes_ds: xr.Dataset | None
 ) -> tuple[dict[str, bool], list[str]]:
-    """Shared checks on any engine's draws: every mode the scan found with a Laplace share
-    of at least MISSED_MODE_SHARE holds draws; nothing piles up against a prior bound."""
+    """Shared checks on any engine's draws: the draws in each mode the scan found agree with
+    its Laplace mass within a factor MASS_FACTOR (modes of share >= MISSED_MODE_SHARE; a mode
+    holding more than MISSED_MODE_SHARE beyond it); nothing piles up against a prior bound."""
     checks: dict[str, bool] = {}
     lines: list[str] = []
     names = priors.names
     if modes_ds is not None and modes_ds.sizes["mode"] > 1:
         share = modes_ds["laplace_share"].values[:-1]
         mass = modes_ds["mass"].values[:-1]
-        missed = np.flatnonzero((share >= MISSED_MODE_SHARE) & (mass == 0))
-        checks["modes_visited"] = missed.size == 0
-        for j in missed:
+        # A factor MASS_FACTOR either way from the scan's Gaussian estimate: far more than
+        # the Laplace approximation errs by on these modes, far less than a mode missed or
+        # a walker stuck in a negligible one.
+        missed = (share >= MISSED_MODE_SHARE) & (mass < share / MASS_FACTOR)
+        inflated = mass > MASS_FACTOR * share + MISSED_MODE_SHARE
+        checks["mode_masses"] = not (missed.any() or inflated.any())
+        for j in np.flatnonzero(missed | inflated):
             where = ", ".join(f"{n} {modes_ds[f'{n}_location'].values[j]:.4g}" for n in names)
             lines.append(
-                f"modes: the likelihood scan found a mode at {where} (Laplace share "
-                f"{share[j]:.1%}) that no draw visited: a multimodal posterior the sampler "
-                "did not explore; use the default engine (auto) or --engine pt"
+                f"modes: the mode at {where} holds {mass[j]:.2%} of the draws, but the "
+                f"likelihood scan's Laplace estimate of its mass is {share[j]:.2%}: the "
+                "walkers do not move between modes (not converged); use the default engine "
+                "(auto) or --engine pt"
             )
         n_held = int(np.sum(mass[: len(share)] > 0.01))
         if n_held > 1:

@@ -1,0 +1,194 @@
+"""Engines and the multimodal machinery: the exact grid posterior against closed forms, the
+mode-jump move's mode masses, the stuck-walker rule, the snooker move at scale 0.01, the case
+built to fail, and the checkpoint rules (prelude reused, missing file refused)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import emcee
+import numpy as np
+import pytest
+import scipy.stats
+
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
+from vbi_bayes.inference.engines import ENGINES, Target
+from vbi_bayes.inference.engines.emcee import SamplerSettings
+from vbi_bayes.inference.modes import modes_from_dataset, scan_modes
+from vbi_bayes.inference.moves import SnookerMove, mode_mixture
+from vbi_bayes.inference.posterior import (
+    InferenceSettings,
+    build_posterior,
+    sample_posterior,
+    sampler_settings,
+)
+from vbi_bayes.inference.priors import PriorSet
+from vbi_bayes.inference.sampling import run_sampler
+from vbi_bayes.inference.tree import build_tree
+
+# 0.3 N(0, 0.02^2) + 0.7 N(1, 0.01^2): two narrow modes 50 sd apart
+WEIGHTS, MEANS, SDS = np.array([0.3, 0.7]), np.array([0.0, 1.0]), np.array([0.02, 0.01])
+PRIOR_1D = PriorSet({"x": "uniform:-1:2"})
+
+
+def mixture(theta: np.ndarray) -> np.ndarray:
+    x = theta[:, :1]
+    return scipy.special.logsumexp(np.log(WEIGHTS) + scipy.stats.norm.logpdf(x, MEANS, SDS), axis=1)
+
+
+def mixture_quantile(q: float) -> float:
+    cdf = lambda x: np.sum(WEIGHTS * scipy.stats.norm.cdf(x, MEANS, SDS)) - q  # noqa: E731
+    return scipy.optimize.brentq(cdf, -1, 2)
+
+
+def test_grid_engine_1d_matches_closed_form():
+    grid = ENGINES["grid"]
+    result = grid.run(Target(mixture, PRIOR_1D), grid.settings({}), seed=0, progress=False)
+    tree = build_tree(result, PRIOR_1D, seed=0, modes=[
+        *__import__("vbi_bayes.inference.engines.grid", fromlist=["grid_modes"]).grid_modes(result)
+    ])  # fmt: skip
+    masses = tree["modes"]["mass"].values
+    locations = tree["modes"]["x_location"].values
+    order = np.argsort(locations[:2])
+    np.testing.assert_allclose(masses[:2][order], WEIGHTS, atol=1e-4)
+    np.testing.assert_allclose(locations[:2][order], MEANS, atol=1e-6)
+    np.testing.assert_allclose(tree["modes"]["x_sd"].values[:2][order], SDS, rtol=1e-3)
+    w = result.weighted
+    x, weight = w["x"].values, w["weight"].values
+    np.testing.assert_allclose(np.sum(weight * x), WEIGHTS @ MEANS, atol=1e-5)
+    draws = result.draws.ravel()
+    for q in (0.05, 0.5, 0.95):
+        ref = mixture_quantile(q)
+        # equally weighted draws: quantile within a few binomial standard errors
+        se = np.sqrt(q * (1 - q) / draws.size) / (np.exp(mixture(np.array([[ref]])))[0])
+        assert abs(np.quantile(draws, q) - ref) < 4 * se + 1e-4
+
+
+def test_grid_engine_2d_ridge_matches_gaussian():
+    mean = np.array([1.0, 1.0])
+    sd = np.array([0.002, 0.002])
+    rho = 0.995
+    cov = np.outer(sd, sd) * np.array([[1, rho], [rho, 1]])
+    precision = np.linalg.inv(cov)
+
+    def gauss(theta):
+        d = theta - mean
+        return -0.5 * np.einsum("ni,ij,nj->n", d, precision, d)
+
+    priors = PriorSet({"a": "uniform:0.5:3", "b": "uniform:0.5:3"})
+    grid = ENGINES["grid"]
+    result = grid.run(Target(gauss, priors), grid.settings({}), seed=1, progress=False)
+    w = result.weighted
+    x = np.column_stack([w["a"].values, w["b"].values])
+    weight = w["weight"].values
+    m = weight @ x
+    c = (x - m).T @ ((x - m) * weight[:, None])
+    np.testing.assert_allclose(m, mean, atol=1e-6)
+    np.testing.assert_allclose(c, cov, rtol=2e-3, atol=1e-12)
+    assert result.checks["refined_mass"]
+
+
+def test_grid_engine_refuses_three_parameters():
+    priors = PriorSet({n: "uniform:0:1" for n in "abc"})
+    grid = ENGINES["grid"]
+    with pytest.raises(ConfigError, match="1 or 2 free parameters"):
+        grid.run(Target(lambda t: np.zeros(len(t)), priors), grid.settings({}), seed=0)
+
+
+def test_mode_jumps_give_the_mode_masses_from_a_one_mode_start():
+    # Every walker starts in the minor mode; DE moves alone cannot carry the last walker out
+    # of a mode 50 sd wide of the other. With the scan's modes as jump proposals, the mass of
+    # each mode comes out right.
+    scan = scan_modes(lambda t: mixture(t) + PRIOR_1D.logpdf(t), PRIOR_1D, np.array([0.0]))
+    assert len(scan.modes) == 2
+    s = SamplerSettings(nwalkers=16, n_ensembles=2, max_steps=2000, min_steps=2000,
+                        burn_in=200, progress=False, init="ball", init_center=[0.0],
+                        init_scale=0.01)  # fmt: skip
+    s = dataclasses.replace(s, jump=mode_mixture(scan.modes, PRIOR_1D))
+    result = ENGINES["emcee"].run(Target(mixture, PRIOR_1D), s, seed=2, progress=False)
+    tree = build_tree(result, PRIOR_1D, seed=2, scan=scan)
+    modes = tree["modes"]
+    major = int(np.argmin(np.abs(modes["x_location"].values[:2] - 1.0)))
+    mass, mcse = float(modes["mass"][major]), float(modes["mass_mcse"][major])
+    assert 0 < mcse < 0.03
+    assert abs(mass - 0.7) < 3 * mcse
+    assert tree.attrs["converged"] == 1, tree.attrs["checks"]
+
+
+def test_stuck_walker_rule():
+    rng = np.random.default_rng(0)
+    ndim = 2
+    lp = -0.5 * rng.chisquare(ndim, size=(32, 2000))
+    assert stuck_walkers(lp, ndim).size == 0  # equilibrium walkers are never flagged
+    lp[[3, 7]] -= 25.0  # two walkers 25 nats down, the whole run
+    np.testing.assert_array_equal(stuck_walkers(lp, ndim), [3, 7])
+    lp[11, :1000] -= 25.0  # a walker that came up in the first half is fine
+    np.testing.assert_array_equal(stuck_walkers(lp, ndim), [3, 7])
+
+
+def test_pile_up_at_a_prior_bound():
+    rng = np.random.default_rng(1)
+    lo, hi = np.array([0.5, 0.5]), np.array([3.0, 3.0])
+    draws = np.column_stack([0.5 + rng.exponential(0.01, 4000), rng.normal(1.0, 0.05, 4000)])
+    assert piled_at_bound(draws[None], lo, hi) == [(0, "lower")]
+    flat = rng.uniform(0.5, 3.0, (1, 4000, 2))
+    assert piled_at_bound(flat, lo, hi) == []
+
+
+def test_snooker_move_is_unbiased_at_scale_001():
+    # the uncorrected move (emcee <= 3.1.6, fixed upstream by emcee PR #531) is worst here:
+    # variance ratio about 0.4
+    scale, nwalkers, ndim, discard = 0.01, 32, 3, 500
+    sampler = emcee.EnsembleSampler(
+        nwalkers, ndim, lambda x: -0.5 * np.sum((x / scale) ** 2, 1), vectorize=True,
+        moves=SnookerMove(),
+    )  # fmt: skip
+    sampler.random_state = np.random.RandomState(4).get_state()
+    sampler.run_mcmc(scale * np.random.default_rng(4).normal(size=(nwalkers, ndim)), 2000)
+    x = sampler.get_chain(discard=discard, flat=True) / scale
+    tau = sampler.get_autocorr_time(discard=discard, tol=0).max()
+    se_var = np.sqrt(2 * tau / len(x))
+    np.testing.assert_array_less(np.abs(x.var(0) - 1.0), 5 * se_var)
+
+
+def test_resume_needs_an_existing_checkpoint(tmp_path):
+    s = SamplerSettings(nwalkers=8, n_ensembles=1, max_steps=10, min_steps=10,
+                        checkpoint=tmp_path / "none.h5", resume=True, progress=False)  # fmt: skip
+    with pytest.raises(ConfigError, match="does not exist"):
+        run_sampler(mixture, PRIOR_1D, s)
+
+
+def test_constant_likelihood_parameters_are_refused():
+    for name in ("I_s", "d3"):
+        with pytest.raises(ConfigError, match=f"'{name}'.*constant"):
+            InferenceSettings(free=("EI", name)).validate()
+
+
+@pytest.fixture(scope="module")
+def noisy_03(model, sim):
+    noisy = dataclasses.replace(model.measurement, noise_percent=0.3)
+    return sim.to_dataset(noisy)
+
+
+def test_case_built_to_fail_is_caught(model, noisy_03, tmp_path, monkeypatch):
+    # stretch move, walkers in a ball at the MAP: the walkers never leave the main mode, and
+    # the scan's modes (about 10 % of the mass below rhoA 0.93) show it
+    st = InferenceSettings(free=("rhoA",), priors={"rhoA": "uniform:0.5:3"}, engine="emcee")
+    post = build_posterior(noisy_03, model, st)
+    run = dict(nwalkers=8, n_ensembles=2, max_steps=300, min_steps=300, moves="stretch",
+               progress=False, checkpoint=tmp_path / "c.h5")  # fmt: skip
+    tree = sample_posterior(post, sampler_settings(st, **run), model=model)
+    assert tree.attrs["converged"] == 0
+    checks = json.loads(tree.attrs["checks"])
+    assert checks["mode_masses"] is False
+    warnings = json.loads(tree.attrs["run_warnings"])
+    assert any("do not move between modes" in w for w in warnings)
+    modes = modes_from_dataset(tree["modes"].to_dataset(), ("rhoA",))
+    below = [m for m in modes if m.location[0] < 0.93]
+    assert below and all(m.location[0] > 0.5 for m in below)
+    # a resume reuses the stored MAP and scan instead of recomputing them
+    monkeypatch.setattr(type(post), "fit", lambda *a, **k: pytest.fail("MAP fit recomputed"))
+    again = sample_posterior(post, sampler_settings(st, **run, resume=True), model=model)
+    np.testing.assert_array_equal(again.posterior.rhoA.values, tree.posterior.rhoA.values)
