@@ -7,7 +7,7 @@ same mode regions) and the 5/50/95 % marginal quantiles. Pass: every mode mass w
 Carlo standard errors or 1.5 percentage points, every quantile within 4 MC standard errors
 (of the sampler; the grid is exact to its resolution). Prints a table per case; last line JSON.
 
-    ./dev run python benchmarks/verify_multimodal.py [--quick]
+    ./dev run python benchmarks/verify_multimodal.py [--case N ...]
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def run_case(label: str, noise: float, free: tuple[str, ...], init: str) -> dict
     return {"case": label, "pass": bool(ok), "converged": int(auto.attrs["converged"]),
             "auto_s": round(t_auto, 1), "grid_s": round(t_grid, 1),
             "auto_evaluations": int(auto.attrs["evaluations"]),
-            "main_mode_mass_grid": float(exact[0]), "main_mode_mass_auto": float(mass[0])}  # fmt: skip
+            "main_mode_mass_grid": float(exact[0]),
+            "main_mode_mass_auto": float(mass[0])}  # fmt: skip
 
 
 def main() -> None:
