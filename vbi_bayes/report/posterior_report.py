@@ -8,7 +8,9 @@
     rank.png       rank histograms per walker as a heat map (uniform when the chains agree)
     marginals.png  each marginal posterior against its prior density, truth line
     summary.csv    the `summarize` table, full precision
-    summary.md     the same table, rounded, as Markdown
+    summary.md     the same table, rounded, as Markdown (and the modes table, when found)
+    modes.csv      the modes: location, local sd, mass and its Monte Carlo error (when found)
+    scan.png       the likelihood scan that located the modes, beside the posterior
     warnings.txt   one warning a line (empty when every diagnostic passed)
 
 Everything is written to a temporary folder beside out_dir first and moved into place at the
@@ -136,14 +138,92 @@ def _write_all(tree: xr.DataTree, source: Path, folder: Path, burn_in_extra: int
         "rank.png": lambda: _rank_figure(samples, info),
         "marginals.png": lambda: _marginals_figure(tree, samples, info),
     }
+    modes = _modes_table(tree, info)
+    if "scan" in tree.children:
+        plotters["scan.png"] = lambda: _scan_figure(tree, samples, info)
     for name, plot in plotters.items():
         plot().savefig(folder / name, dpi=DPI)
     summary.to_csv(folder / "summary.csv")
     table = _formatted(summary)
-    (folder / "summary.md").write_text(_markdown_table(table), encoding="utf-8")
+    markdown = _markdown_table(table)
+    if modes is not None:
+        modes.to_csv(folder / "modes.csv")
+        markdown += "\n## Modes\n\n" + _markdown_table(_formatted_modes(modes))
+    (folder / "summary.md").write_text(markdown, encoding="utf-8")
     (folder / "warnings.txt").write_text("".join(w + "\n" for w in warnings), encoding="utf-8")
     page = _html_page(source, info, summary, table, correlation, warnings, burn_in_extra)
+    if modes is not None:
+        section = (
+            "<h2>Modes</h2><p>Modes found by the likelihood scan (location, local sd of the "
+            "Gaussian fit), their mass in the posterior draws with its Monte Carlo standard "
+            'error, and the scan\'s Laplace estimate. Also in <a href="modes.csv">modes.csv'
+            "</a>.</p>" + _formatted_modes(modes).to_html(classes="modes", border=0)
+        )
+        page = page.replace("<h2>Summary</h2>", section + "\n<h2>Summary</h2>", 1)
+    if "scan.png" in plotters:
+        fig = ('<figure><img src="scan.png" alt="likelihood scan"><figcaption>Likelihood '
+               "scan along each parameter through the MAP (line, right axis) beside the "
+               "posterior (histogram); modes found marked</figcaption></figure>")  # fmt: skip
+        page = page.replace("<h2>Figures</h2>", "<h2>Figures</h2>" + fig, 1)
     (folder / "index.html").write_text(page, encoding="utf-8")
+
+
+#: Modes listed in the report: at least this mass in the draws or in the Laplace estimate.
+MIN_MODE_MASS = 1e-3
+
+
+def _modes_table(tree: xr.DataTree, info: RunInfo) -> pd.DataFrame | None:
+    """The posterior file's modes table (modes with some mass, and `other`), or None."""
+    if "modes" not in tree.children:
+        return None
+    ds = tree["modes"].to_dataset()
+    columns = [c for n in info.free_parameters for c in (f"{n}_location", f"{n}_sd")]
+    df = ds[[*columns, "mass", "mass_mcse", "laplace_share"]].to_dataframe()
+    keep = (df["mass"] >= MIN_MODE_MASS) | (df["laplace_share"].fillna(0) >= MIN_MODE_MASS)
+    return df[keep]
+
+
+def _formatted_modes(modes: pd.DataFrame) -> pd.DataFrame:
+    table = modes.astype(object).map(_format_value)
+    for col in ("mass", "mass_mcse", "laplace_share"):
+        table[col] = [f"{100 * v:.2f} %" if np.isfinite(v) else "" for v in modes[col]]
+    return table
+
+
+def _mode_marks(tree: xr.DataTree, name: str) -> list[tuple[float, float]]:
+    """(location of `name`, mass) of each listed mode."""
+    if "modes" not in tree.children:
+        return []
+    ds = tree["modes"].to_dataset()
+    loc, mass = ds[f"{name}_location"].values, ds["mass"].values
+    return [(float(x), float(m)) for x, m in zip(loc, mass, strict=True)
+            if np.isfinite(x) and m >= 0.01]  # fmt: skip
+
+
+def _scan_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    names = list(info.free_parameters)
+    scan = tree["scan"].to_dataset()
+    fig = Figure(figsize=(5.0 * len(names), 3.4), layout="constrained")
+    axes = fig.subplots(1, len(names), squeeze=False).ravel()
+    for ax, name in zip(axes, names, strict=True):
+        x = scan[f"{name}_value"].values
+        lp = scan[f"{name}_log_posterior"].values
+        rel = np.where(np.isfinite(lp), lp - np.nanmax(np.where(np.isfinite(lp), lp, np.nan)),
+                       np.nan)  # fmt: skip
+        ax.hist(samples[name].ravel(), bins=120, range=(x[0], x[-1]), density=True,
+                color="tab:blue", alpha=0.5, label="posterior")  # fmt: skip
+        ax.set_xlabel(name)
+        ax.set_yticks([])
+        twin = ax.twinx()
+        twin.plot(x, np.maximum(rel, -60), color="k", lw=1, label="scan")
+        twin.set_ylabel("log posterior - max (scan)")
+        twin.set_ylim(-60, 5)
+        for i, (loc, mass) in enumerate(_mode_marks(tree, name)):
+            twin.axvline(loc, color="tab:red", ls=":", lw=1)
+            # staggered so that the labels of close modes do not overlap
+            twin.annotate(f"{100 * mass:.1f} %", (loc, 2 - 7 * (i % 3)), fontsize=7,
+                          color="tab:red", ha="center")  # fmt: skip
+    return fig
 
 
 def _samples(tree: xr.DataTree, info: RunInfo) -> dict[str, np.ndarray]:
@@ -302,6 +382,11 @@ def _marginals_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: R
         )
         if truth is not None:
             ax.axvline(truth, color="k", ls="--", lw=1.2, label="truth")
+        for loc, mass in _mode_marks(tree, name):
+            if x[0] <= loc <= x[-1]:
+                ax.axvline(loc, color="tab:red", ls=":", lw=1)
+                ax.annotate(f"{100 * mass:.1f} %", (loc, 0.97), xycoords=("data", "axes fraction"),
+                            fontsize=7, color="tab:red", ha="center", va="top")  # fmt: skip
         ax.set_title(name)
         ax.set_yticks([])
     for ax in axes[len(names) :]:
@@ -366,7 +451,14 @@ def _run_facts(
         ("moves", fact(info.moves)),
         ("seed", fact(info.seed)),
         ("autocorrelation time tau", fact(tau)),
-        ("converged (sampler flag)", fact(converged)),
+        ("engine", info.engine),
+        ("converged (every check below passed)", fact(converged)),
+        (
+            "checks",
+            fact(
+                ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in info.checks.items()) or None
+            ),
+        ),
         ("log-probability evaluations", fact(info.evaluations)),
         ("wall time", fact(None if info.wall_s is None else f"{info.wall_s:.1f}", " s")),
         ("vbi_bayes version", fact(info.vbi_bayes_version)),
