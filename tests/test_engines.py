@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
 
 import emcee
 import numpy as np
@@ -13,6 +15,7 @@ import pytest
 import scipy.stats
 
 from vbi_bayes.errors import ConfigError
+from vbi_bayes.inference.checkpoint import deferred_interrupt
 from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
 from vbi_bayes.inference.engines import ENGINES, Target
 from vbi_bayes.inference.engines.emcee import SamplerSettings
@@ -192,3 +195,39 @@ def test_case_built_to_fail_is_caught(model, noisy_03, tmp_path, monkeypatch):
     monkeypatch.setattr(type(post), "fit", lambda *a, **k: pytest.fail("MAP fit recomputed"))
     again = sample_posterior(post, sampler_settings(st, **run, resume=True), model=model)
     np.testing.assert_array_equal(again.posterior.rhoA.values, tree.posterior.rhoA.values)
+
+
+def test_ctrl_c_waits_for_a_checkpoint_write():
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("the write went on to its end")
+    assert done
+
+
+def test_grid_checkpoint_resume_evaluates_nothing(tmp_path):
+    grid = ENGINES["grid"]
+    path = tmp_path / "grid.npz"
+    first = grid.run(Target(mixture, PRIOR_1D), grid.settings({}), seed=3, checkpoint=path)
+
+    def must_not_run(theta):
+        raise AssertionError("the grid was evaluated again")
+
+    # only the resampled draws' log-likelihood is evaluated again: give it the real one,
+    # but refuse any grid point
+    calls = []
+
+    def counting(theta):
+        calls.append(len(theta))
+        return mixture(theta)
+
+    again = grid.run(Target(counting, PRIOR_1D), grid.settings({}), seed=3, checkpoint=path,
+                     resume=True)  # fmt: skip
+    assert sum(calls) == first.draws.size  # the draws only, no grid point
+    np.testing.assert_array_equal(again.draws, first.draws)
+    with pytest.raises(ConfigError, match="exists"):
+        grid.run(Target(must_not_run, PRIOR_1D), grid.settings({}), seed=3, checkpoint=path)
+    with pytest.raises(ConfigError, match="coarse_1d"):
+        grid.run(Target(must_not_run, PRIOR_1D), grid.settings({"coarse_1d": 100}), seed=3,
+                 checkpoint=path, resume=True)  # fmt: skip

@@ -258,6 +258,29 @@ def test_sample_report_and_resume(tmp_path):
                   tmp_path / "z.nc"], tmp_path, "unifrom")  # fmt: skip
 
 
+def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
+    data = tmp_path / "d.nc"
+    assert run(["simulate", "paper2021", "-o", data, "--noise", "0.3"])[0] == 0
+    argv = ["sample", data, "--free", "rhoA", "--prior", "rhoA=uniform:0.5:3", "--engine",
+            "grid", "--no-progress", "-o", tmp_path / "g.nc"]  # fmt: skip
+    code, out, err = run(argv)
+    assert code == 0, err
+    assert "engine grid, converged 1" in out
+    # the multimodal posterior is said on stderr, as in the report
+    assert "warning: modes: the posterior is multimodal" in err
+    code, out, err2 = run(["report", tmp_path / "g.nc", "-o", tmp_path / "rep"])
+    assert code == 0, err2
+    assert err2.splitlines()[: len(err.splitlines())] == err.splitlines()
+    modes = (tmp_path / "rep" / "modes.csv").read_text().splitlines()
+    assert len(modes) >= 4  # header and at least three modes above 0.1 %
+    assert (tmp_path / "rep" / "scan.png").stat().st_size > 10_000
+    assert "<h2>Modes</h2>" in (tmp_path / "rep" / "index.html").read_text()
+    missing = ["--checkpoint", tmp_path / "none.npz", "--resume", "-o", tmp_path / "x.nc"]
+    expect_error(argv[:-2] + missing, tmp_path, "none.npz", "does not exist")
+    expect_error(["sample", data, "--free", "EI,I_s", "-o", tmp_path / "y.nc"], tmp_path,
+                 "I_s", "constant")  # fmt: skip
+
+
 # --------------------------------------------------------------------------- errors
 
 

@@ -13,8 +13,11 @@ target's fingerprint (data sha256, likelihood, free parameters, priors).
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Mapping
+import signal
+import threading
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +51,36 @@ def require_resumable(path: Path | None, resume: bool) -> None:
         )
 
 
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) until the block is done, then raise it: a file write inside is
+    never cut in half. Outside the main thread (where no signal arrives) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[Any] = []
+    previous = signal.signal(signal.SIGINT, lambda *args: caught.append(args))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught and callable(previous):
+        previous(*caught[0])
+
+
+class _SafeHDFBackend(emcee.backends.HDFBackend):
+    """emcee's HDF5 backend whose writes (one step, or growing the arrays) cannot be split
+    by Ctrl-C: the checkpoint on disk is always a whole number of steps."""
+
+    def grow(self, ngrow, blobs):  # noqa: ANN001, D102  (emcee's signature)
+        with deferred_interrupt():
+            super().grow(ngrow, blobs)
+
+    def save_step(self, state, accepted):  # noqa: ANN001, D102
+        with deferred_interrupt():
+            super().save_step(state, accepted)
+
+
 class EmceeCheckpoint:
     """The HDF5 checkpoint file of the emcee engine: one group per ensemble plus metadata."""
 
@@ -78,11 +111,11 @@ class EmceeCheckpoint:
         _check_fingerprint(self.path, saved, fingerprint)
 
     def backend(self, k: int) -> emcee.backends.HDFBackend:
-        return emcee.backends.HDFBackend(str(self.path), name=f"ensemble_{k}")
+        return _SafeHDFBackend(str(self.path), name=f"ensemble_{k}")
 
     def record(self, evaluations: int, wall_s: float) -> None:
         """Store the totals so far of this run, earlier sessions included."""
-        with h5py.File(self.path, "a") as f:
+        with deferred_interrupt(), h5py.File(self.path, "a") as f:
             f.attrs[EVALUATIONS_ATTR] = evaluations
             f.attrs[WALL_ATTR] = wall_s
 
