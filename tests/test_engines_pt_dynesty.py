@@ -10,11 +10,11 @@ import pytest
 from scipy.special import logsumexp
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.engines import ENGINES
-from vbi_bayes.inference.engines.base import Target
+from vbi_bayes.inference.engines.base import ENGINES, Target
+from vbi_bayes.inference.engines.dynesty import ENGINE as DYNESTY
+from vbi_bayes.inference.engines.pt import ENGINE as PT
 from vbi_bayes.inference.priors import PriorSet
 
-PT, DYNESTY = ENGINES["pt"], ENGINES["dynesty"]
 WEIGHTS = np.array([0.8, 0.2])
 
 
@@ -264,6 +264,7 @@ def test_dynesty_resume_after_interruption_reaches_the_same_end(tmp_path):
     ],
 )
 def test_dynesty_settings_errors(options, message):
+    assert ENGINES["dynesty"] is DYNESTY and ENGINES["pt"] is PT  # registered
     with pytest.raises(ConfigError) as err:
         DYNESTY.settings(options)
     assert message in str(err.value)

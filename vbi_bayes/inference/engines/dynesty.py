@@ -336,6 +336,13 @@ class DynestyEngine:
 
     name = NAME
 
+    @property
+    def library(self) -> tuple[str, str]:
+        """(name, version) of the library behind the engine."""
+        import dynesty
+
+        return "dynesty", dynesty.__version__
+
     def settings(self, options: Mapping[str, Any]) -> DynestySettings:
         return settings_from_options(DynestySettings, NAME, options)
 

@@ -428,6 +428,13 @@ class PTEngine:
 
     name = NAME
 
+    @property
+    def library(self) -> tuple[str, str]:
+        """(name, version) of the library behind the engine."""
+        import eryn
+
+        return "eryn", eryn.__version__
+
     def settings(self, options: Mapping[str, Any]) -> PTSettings:
         return settings_from_options(PTSettings, NAME, options)
 
