@@ -68,6 +68,8 @@ class RunInfo:
     model_toml: str | None = None
     vbi_bayes_version: str | None = None
     engine: str = "emcee"
+    log_z: float | None = None
+    log_z_err: float | None = None
     checks: dict[str, bool] = field(default_factory=dict)
     run_warnings: tuple[str, ...] = ()
 
@@ -89,7 +91,7 @@ class RunInfo:
             nwalkers=_int_attr(attrs, "nwalkers", required=True),
             n_ensembles=_int_attr(attrs, "n_ensembles", required=True),
             priors=_json_attr(attrs, "priors") or {},
-            steps=tuple(int(s) for s in _json_attr(attrs, "steps") or []),
+            steps=_steps(_json_attr(attrs, "steps"), _int_attr(attrs, "n_ensembles") or 1),
             tau={k: float(v) for k, v in (_json_attr(attrs, "tau") or {}).items()},
             acceptance_fraction=tuple(float(a) for a in acceptance),
             truths={k: float(v) for k, v in (_json_attr(attrs, "truths") or {}).items()},
@@ -105,9 +107,20 @@ class RunInfo:
             model_toml=_str_attr(attrs, "model_toml"),
             vbi_bayes_version=_str_attr(attrs, "vbi_bayes_version"),
             engine=_str_attr(attrs, "engine") or "emcee",
+            log_z=None if "log_z" not in attrs else float(attrs["log_z"]),
+            log_z_err=None if "log_z_err" not in attrs else float(attrs["log_z_err"]),
             checks={str(k): bool(v) for k, v in (_json_attr(attrs, "checks") or {}).items()},
             run_warnings=tuple(str(w) for w in _json_attr(attrs, "run_warnings") or []),
         )
+
+
+def _steps(value: Any, n_ensembles: int) -> tuple[int, ...]:
+    """Steps per ensemble: a list, or one number for all of them (or none recorded)."""
+    if value is None:
+        return ()
+    if isinstance(value, (int, float)):
+        return (int(value),) * n_ensembles
+    return tuple(int(s) for s in value)
 
 
 def _json_attr(attrs: Mapping[str, Any], name: str, *, required: bool = False) -> Any:

@@ -335,7 +335,10 @@ def sample_posterior(
             result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
     else:
         eng = ENGINES[name]
-        options = post.settings.engine_options.get(name, {})
+        options = dict(post.settings.engine_options.get(name, {}))
+        if name == "pt":
+            # the verdict needs R-hat across independent ensembles: K of them, as for emcee
+            options.setdefault("n_ensembles", sampler.n_ensembles)
         if scan.modes and post.settings.init == "fit":
             start = mode_starts(scan.modes, post.priors, 1, START_POOL,
                                 sampler.seed)  # fmt: skip

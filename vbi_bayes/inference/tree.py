@@ -22,8 +22,8 @@ import xarray as xr
 
 import vbi_bayes
 
-from .convergence import piled_at_bound
-from .diagnostics import pooled_chains
+from .convergence import MAX_R_HAT, piled_at_bound, rhat_across_ensembles, stuck_walkers
+from .diagnostics import MCMC_ENGINES, pooled_chains
 from .engines.base import EngineResult
 from .modes import Mode, Scan, assign, mode_masses, modes_dataset
 from .priors import PriorSet
@@ -38,6 +38,11 @@ LIBRARIES = {"emcee": "emcee", "pt": "eryn", "dynesty": "dynesty", "grid": "vbi_
 def _library_version(engine: str) -> tuple[str, str]:
     import importlib.metadata
 
+    from .engines import ENGINES
+
+    library = getattr(ENGINES.get(engine), "library", None)
+    if isinstance(library, tuple):
+        return library
     lib = LIBRARIES.get(engine, engine)
     try:
         return lib, importlib.metadata.version(lib)
@@ -110,6 +115,32 @@ def _json(value):
     )
 
 
+def _chain_checks(result: EngineResult, names: Sequence[str], lines: list[str]) -> dict:
+    """The MCMC criteria an engine did not judge itself: R-hat across its independent
+    ensembles and stuck walkers (`convergence`), so that every MCMC verdict needs them."""
+    checks = {}
+    if "rhat" not in result.checks:
+        rhat = rhat_across_ensembles(result.draws, result.n_ensembles)
+        checks["rhat"] = bool(result.n_ensembles > 1 and np.all(rhat < MAX_R_HAT))
+        if result.n_ensembles == 1:
+            lines.append(
+                f"run: one {result.engine} ensemble, so no R-hat across independent ensembles: "
+                "the verdict needs n_ensembles >= 2 (default 4)"
+            )
+        elif not checks["rhat"]:
+            worst = ", ".join(f"{n} {r:.3f}" for n, r in zip(names, rhat, strict=True))
+            lines.append(f"run: R-hat across the {result.n_ensembles} ensembles {worst}")
+    if "no_stuck_walkers" not in result.checks:
+        stuck = stuck_walkers(result.log_likelihood + result.log_prior, len(names))
+        checks["no_stuck_walkers"] = stuck.size == 0
+        if stuck.size:
+            lines.append(
+                f"run: {stuck.size} walker(s) stuck far below the others in log-probability "
+                "for the whole second half: a mode the sampler cannot leave"
+            )
+    return checks
+
+
 def verdict_warnings(
     result: EngineResult, priors: PriorSet, modes_ds: xr.Dataset | None
 ) -> tuple[dict[str, bool], list[str]]:
@@ -119,6 +150,8 @@ def verdict_warnings(
     checks: dict[str, bool] = {}
     lines: list[str] = []
     names = priors.names
+    if result.engine in MCMC_ENGINES:
+        checks.update(_chain_checks(result, names, lines))
     if modes_ds is not None and modes_ds.sizes["mode"] > 1:
         share = modes_ds["laplace_share"].values[:-1]
         mass = modes_ds["mass"].values[:-1]

@@ -452,6 +452,10 @@ def _run_facts(
         ("seed", fact(info.seed)),
         ("autocorrelation time tau", fact(tau)),
         ("engine", info.engine),
+        (
+            "evidence log Z",
+            fact(None if info.log_z is None else f"{info.log_z:.3f} +- {info.log_z_err or 0:.3f}"),
+        ),  # fmt: skip
         ("converged (every check below passed)", fact(converged)),
         (
             "checks",
