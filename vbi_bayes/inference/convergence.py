@@ -2,7 +2,7 @@
 
 The verdict of an MCMC engine rests on checks a stuck walker cannot hide from:
 
-* ``chain_over_tau``: every ensemble is longer than `tau_factor` (50) integrated
+* ``chain_over_tau``, ``tau_stable``: every ensemble is longer than `tau_factor` (50) integrated
   autocorrelation times and tau has settled (changed by less than `tau_rtol` since the last
   check);
 * ``rhat``: the rank-normalised split R-hat across K >= 2 independent ensembles (each pooled

@@ -296,14 +296,20 @@ class _StopRule:
     def taus(self, steps: int) -> np.ndarray:
         return np.array([self.tau(k, steps) for k in range(len(self.ensembles))])
 
+    def long_enough(self, k: int, steps: int) -> bool:
+        """Ensemble k is longer than tau_factor autocorrelation times."""
+        tau = self.tau(k, steps)
+        return bool(np.all(np.isfinite(tau)) and steps > self.settings.tau_factor * tau.max())
+
     def settled(self, k: int, steps: int) -> bool:
+        """tau of ensemble k changed by less than tau_rtol since the previous check."""
         s = self.settings
         tau = self.tau(k, steps)
         previous_check = (steps - 1) // s.check_interval * s.check_interval
         if previous_check <= 0 or not np.all(np.isfinite(tau)):
             return False
         change = np.abs(tau - self.tau(k, previous_check))
-        return bool(steps > s.tau_factor * tau.max() and np.all(change < s.tau_rtol * tau))
+        return bool(np.all(change < s.tau_rtol * tau))
 
     def burn_in(self, steps: int) -> int:
         if self.settings.burn_in is not None:
@@ -320,7 +326,8 @@ class _StopRule:
         stuck = stuck_walkers(lp, self.ndim)
         checks = {
             "min_steps": steps >= self.settings.min_steps,
-            "chain_over_tau": all(self.settled(k, steps) for k in range(len(self.ensembles))),
+            "chain_over_tau": all(self.long_enough(k, steps) for k in range(len(self.ensembles))),
+            "tau_stable": all(self.settled(k, steps) for k in range(len(self.ensembles))),
             "rhat": bool(np.all(rhat < MAX_R_HAT)),
             "no_stuck_walkers": stuck.size == 0,
         }
