@@ -16,20 +16,14 @@ import argparse
 import json
 import time
 
-import arviz_stats as azs
-import numpy as np
-
 from vbi_bayes.config import load_model
-from vbi_bayes.inference.diagnostics import pooled_chains
-from vbi_bayes.inference.engines.base import EngineResult
-from vbi_bayes.inference.modes import modes_from_dataset
 from vbi_bayes.inference.posterior import (
     InferenceSettings,
     build_posterior,
     sample_posterior,
     sampler_settings,
 )
-from vbi_bayes.inference.tree import mode_table
+from vbi_bayes.inference.reference import compare_with_grid
 from vbi_bayes.simulate import simulate
 
 CASES = [
@@ -38,14 +32,6 @@ CASES = [
     ("1 % 1-D", 1.0, ("rhoA",), "fit"),
     ("0.3 % 2-D", 0.3, ("EI", "rhoA"), "fit"),
 ]
-QUANTILES = (0.05, 0.5, 0.95)
-
-
-def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
-    order = np.argsort(x)
-    cdf = np.cumsum(w[order])
-    cdf = (cdf - 0.5 * w[order]) / cdf[-1]
-    return float(np.interp(q, cdf, x[order]))
 
 
 def run_case(label: str, noise: float, free: tuple[str, ...], init: str) -> dict:
@@ -59,43 +45,21 @@ def run_case(label: str, noise: float, free: tuple[str, ...], init: str) -> dict
     t0 = time.perf_counter()
     auto = sample_posterior(post, sampler_settings(st, progress=False), model=model)
     t_auto = time.perf_counter() - t0
-    modes = modes_from_dataset(grid["modes"].to_dataset(), free)
-    draws = np.stack([auto.posterior[n].values for n in free], -1)
-    k = int(auto.attrs["n_ensembles"])
-    result = EngineResult("emcee", draws, draws[..., 0] * 0, draws[..., 0] * 0, k, True)
-    table = mode_table(result, free, modes)
-    exact = grid["modes"]["mass"].values
-    mass, mcse = table["mass"].values, table["mass_mcse"].values
-    rows, ok = [], True
-    for j in range(len(exact)):
-        if max(exact[j], mass[j]) < 0.001:
-            continue
-        good = abs(mass[j] - exact[j]) <= max(3 * mcse[j], 0.015)
-        ok &= good
-        rows.append(f"  {table['mode'].values[j]:>8}: grid {exact[j]:.4f}  auto {mass[j]:.4f}"
-                    f" +- {mcse[j]:.4f}  {'ok' if good else 'FAIL'}")  # fmt: skip
-    w = grid["weighted"]["weight"].values
-    for i, name in enumerate(free):
-        x_grid = grid["weighted"][name].values
-        along = pooled_chains(draws[..., i], k, draws.shape[0] // k, interleave=False)
-        for q in QUANTILES:
-            ref = _weighted_quantile(x_grid, w, q)
-            got = float(np.quantile(draws[..., i], q))
-            se = float(azs.mcse(along, method="quantile", prob=q))
-            good = abs(got - ref) <= 4 * se
-            ok &= good
-            rows.append(f"  {name} q{q:.2f}: grid {ref:.5f}  auto {got:.5f} +- {se:.5f}"
-                        f"  {'ok' if good else 'FAIL'}")  # fmt: skip
+    rows = compare_with_grid(grid, auto)
+    ok = all(r.ok for r in rows)
+    exact, mass = rows[0].exact, rows[0].sampled  # the main mode comes first
+    lines = [f"  {r.what:>22}: grid {r.exact:.5f}  auto {r.sampled:.5f} +- {r.mcse:.5f}"
+             f"  {'ok' if r.ok else 'FAIL'}" for r in rows]  # fmt: skip
     print(f"{label}: auto converged {auto.attrs['converged']} steps {auto.attrs['steps']} "
           f"evaluations {auto.attrs['evaluations']} ({t_auto:.0f} s); grid "
           f"{grid.attrs['evaluations']} evaluations ({t_grid:.0f} s)")  # fmt: skip
-    print("\n".join(rows))
+    print("\n".join(lines))
     print(f"  -> {'PASS' if ok else 'FAIL'}", flush=True)
     return {"case": label, "pass": bool(ok), "converged": int(auto.attrs["converged"]),
             "auto_s": round(t_auto, 1), "grid_s": round(t_grid, 1),
             "auto_evaluations": int(auto.attrs["evaluations"]),
-            "main_mode_mass_grid": float(exact[0]),
-            "main_mode_mass_auto": float(mass[0])}  # fmt: skip
+            "main_mode_mass_grid": float(exact),
+            "main_mode_mass_auto": float(mass)}  # fmt: skip
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ from vbi_bayes.inference.posterior import (
     sampler_settings,
 )
 from vbi_bayes.inference.priors import PriorSet
+from vbi_bayes.inference.reference import compare_with_grid
 from vbi_bayes.inference.sampling import run_sampler
 from vbi_bayes.inference.tree import build_tree
 
@@ -231,3 +232,22 @@ def test_grid_checkpoint_resume_evaluates_nothing(tmp_path):
     with pytest.raises(ConfigError, match="coarse_1d"):
         grid.run(Target(must_not_run, PRIOR_1D), grid.settings({"coarse_1d": 100}), seed=3,
                  checkpoint=path, resume=True)  # fmt: skip
+
+
+def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
+    # issue 7's 0.3 % case (rhoA uniform:0.5:3: four modes of 1.7 to 90 %), on a reduced
+    # budget; benchmarks/verify_multimodal.py runs it with the default settings
+    st = InferenceSettings(
+        free=("rhoA",),
+        priors={"rhoA": "uniform:0.5:3"},
+        engine_options={"grid": {"coarse_1d": 1000, "fine_1d": 201, "chains": 2, "draws": 1000}},
+    )
+    post = build_posterior(noisy_03, model, st)
+    grid = sample_posterior(post, sampler_settings(st, progress=False), model=model,
+                            engine="grid")  # fmt: skip
+    assert np.sum(grid["modes"]["mass"].values > 0.01) >= 3
+    run = dict(nwalkers=16, n_ensembles=2, max_steps=500, min_steps=500, progress=False)
+    auto = sample_posterior(post, sampler_settings(st, **run), model=model)
+    rows = compare_with_grid(grid, auto)
+    assert all(r.ok for r in rows), [r for r in rows if not r.ok]
+    assert len(rows) >= 7 and rows[0].mcse > 0  # four modes and three quantiles at least
