@@ -191,13 +191,14 @@ def _formatted_modes(modes: pd.DataFrame) -> pd.DataFrame:
 
 
 def _mode_marks(tree: xr.DataTree, name: str) -> list[tuple[float, float]]:
-    """(location of `name`, mass) of each listed mode."""
+    """(location of `name`, mass) of each mode with at least 1 % of the draws, in order of
+    location (so that staggered labels of neighbouring modes differ in height)."""
     if "modes" not in tree.children:
         return []
     ds = tree["modes"].to_dataset()
     loc, mass = ds[f"{name}_location"].values, ds["mass"].values
-    return [(float(x), float(m)) for x, m in zip(loc, mass, strict=True)
-            if np.isfinite(x) and m >= 0.01]  # fmt: skip
+    return sorted((float(x), float(m)) for x, m in zip(loc, mass, strict=True)
+                  if np.isfinite(x) and m >= 0.01)  # fmt: skip
 
 
 def _scan_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
@@ -382,11 +383,13 @@ def _marginals_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: R
         )
         if truth is not None:
             ax.axvline(truth, color="k", ls="--", lw=1.2, label="truth")
-        for loc, mass in _mode_marks(tree, name):
+        for i, (loc, mass) in enumerate(_mode_marks(tree, name)):
             if x[0] <= loc <= x[-1]:
                 ax.axvline(loc, color="tab:red", ls=":", lw=1)
-                ax.annotate(f"{100 * mass:.1f} %", (loc, 0.97), xycoords=("data", "axes fraction"),
-                            fontsize=7, color="tab:red", ha="center", va="top")  # fmt: skip
+                # staggered so that the labels of close modes do not overlap
+                ax.annotate(f"{100 * mass:.1f} %", (loc, 0.97 - 0.07 * (i % 3)),
+                            xycoords=("data", "axes fraction"), fontsize=7, color="tab:red",
+                            ha="center", va="top")  # fmt: skip
         ax.set_title(name)
         ax.set_yticks([])
     for ax in axes[len(names) :]:
