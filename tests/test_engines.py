@@ -19,6 +19,7 @@ from vbi_bayes.inference.checkpoint import deferred_interrupt
 from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
 from vbi_bayes.inference.engines import ENGINES, Target
 from vbi_bayes.inference.engines.emcee import SamplerSettings
+from vbi_bayes.inference.engines.grid import grid_modes
 from vbi_bayes.inference.modes import modes_from_dataset, scan_modes
 from vbi_bayes.inference.moves import SnookerMove, mode_mixture
 from vbi_bayes.inference.posterior import (
@@ -50,9 +51,7 @@ def mixture_quantile(q: float) -> float:
 def test_grid_engine_1d_matches_closed_form():
     grid = ENGINES["grid"]
     result = grid.run(Target(mixture, PRIOR_1D), grid.settings({}), seed=0, progress=False)
-    tree = build_tree(result, PRIOR_1D, seed=0, modes=[
-        *__import__("vbi_bayes.inference.engines.grid", fromlist=["grid_modes"]).grid_modes(result)
-    ])  # fmt: skip
+    tree = build_tree(result, PRIOR_1D, seed=0, modes=grid_modes(result))
     masses = tree["modes"]["mass"].values
     locations = tree["modes"]["x_location"].values
     order = np.argsort(locations[:2])
@@ -199,12 +198,18 @@ def test_case_built_to_fail_is_caught(model, noisy_03, tmp_path, monkeypatch):
 
 
 def test_ctrl_c_waits_for_a_checkpoint_write():
+    # Python's own Ctrl-C handler (another test or a plugin may have replaced it)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with deferred_interrupt():
-            os.kill(os.getpid(), signal.SIGINT)
-            done.append("the write went on to its end")
-    assert done
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with deferred_interrupt():
+                os.kill(os.getpid(), signal.SIGINT)
+                done.append("the write went on to its end")
+        assert done
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_grid_checkpoint_resume_evaluates_nothing(tmp_path):

@@ -64,8 +64,8 @@ def deferred_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-    if caught and callable(previous):
-        previous(*caught[0])
+    if caught:  # deliver it now, to whatever handled Ctrl-C before the block
+        signal.raise_signal(signal.SIGINT)
 
 
 class _SafeHDFBackend(emcee.backends.HDFBackend):

@@ -33,6 +33,7 @@ from ..checkpoint import require_resumable
 from ..laplace import batched, rotated_grid
 from ..modes import BOX, DEPTH, Mode, assign, climb, search_box
 from .base import EngineResult, Target, check_fingerprint, register
+from .options import check_int, check_number, settings_from_options
 
 
 @dataclasses.dataclass
@@ -49,9 +50,11 @@ class GridSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0:
-                raise ConfigError(f"grid.{f.name}: must be a positive number (got {v!r})")
+            if f.name == "refine_depth":
+                self.refine_depth = check_number("grid", f.name, self.refine_depth)
+            else:  # grid sizes: at least 3 points per axis, a resample of at least one draw
+                minimum = 1 if f.name in ("chains", "draws") else 3
+                setattr(self, f.name, check_int("grid", f.name, getattr(self, f.name), minimum))
 
 
 class _Posterior:
@@ -141,10 +144,7 @@ class GridEngine:
     name = "grid"
 
     def settings(self, options: Mapping[str, Any]) -> GridSettings:
-        unknown = set(options) - {f.name for f in dataclasses.fields(GridSettings)}
-        if unknown:
-            raise ConfigError(f"grid: unknown setting(s) {', '.join(sorted(unknown))}")
-        return GridSettings(**options)
+        return settings_from_options(GridSettings, "grid", options)
 
     def run(
         self,
