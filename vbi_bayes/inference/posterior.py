@@ -245,8 +245,8 @@ def mode_starts(
     modes: list[Mode], priors: PriorSet, n_ensembles: int, nwalkers: int, seed: int
 ) -> np.ndarray:
     """Walkers seeded in every mode, (n_ensembles * nwalkers, ndim): each ensemble gives the
-    modes walkers in proportion to their Laplace masses (largest remainders, at least one
-    for the best) drawn from each mode's Gaussian fit, inside the prior support."""
+    modes walkers in proportion to their Laplace masses (largest remainders), drawn from each
+    mode's Gaussian fit and clipped into the prior support."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     log_mass = np.array([m.log_mass for m in modes])
     share = np.exp(log_mass - log_mass.max())
