@@ -1,8 +1,9 @@
 """Time the 7-parameter posterior of the paper problem to convergence (issue 4 benchmark).
 
 EI_1..EI_6 and rhoA free, 0.01 % uniform sensor noise, whitened likelihood (sigma
-marginalised), emcee with the DE / DE-snooker mix, walkers started around the MAP, stopped
-once the chain is longer than 50 autocorrelation times. Last line: one JSON object.
+marginalised), the emcee engine (K = 4 independent ensembles) with the DE / DE-snooker mix,
+walkers started around the MAP, stopped once the verdict's checks pass (chain longer than 50
+autocorrelation times, R-hat across ensembles < 1.01, no stuck walker). Last line: JSON.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def main() -> None:
     post = build_posterior(ds, model, settings)
     sampler = sampler_settings(settings, nwalkers=32, max_steps=20000, min_steps=1000,
                                check_interval=250, progress=False)  # fmt: skip
-    tree = sample_posterior(post, sampler, model=model)
+    # the plain ensemble sampler (K = 4 ensembles by default): this posterior is unimodal
+    tree = sample_posterior(post, sampler, model=model, engine="emcee")
     wall = time.perf_counter() - t0
     tau = json.loads(tree.attrs["tau"])
     steps = json.loads(tree.attrs["steps"])
@@ -45,6 +47,7 @@ def main() -> None:
         "evaluations": int(tree.attrs["evaluations"]),
         "steps": steps[0],
         "walkers": 32,
+        "ensembles": int(tree.attrs["n_ensembles"]),
         "max_tau": round(max(tau.values()), 1),
         "chain_over_max_tau": round(steps[0] / max(tau.values()), 1),
         "converged": bool(int(tree.attrs["converged"])),
