@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.inference.checkpoint import deferred_interrupt
 from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
@@ -256,3 +257,11 @@ def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
     rows = compare_with_grid(grid, auto)
     assert all(r.ok for r in rows), [r for r in rows if not r.ok]
     assert len(rows) >= 7 and rows[0].mcse > 0  # four modes and three quantiles at least
+
+
+def test_engine_from_the_model_file():
+    m = load_model("paper2021", ['inference.engine="grid"', "inference.grid.coarse_1d=500"])
+    st = InferenceSettings.from_model(m)
+    assert st.engine == "grid" and st.engine_options == {"grid": {"coarse_1d": 500}}
+    with pytest.raises(ConfigError, match=r"engine: unknown 'bogus' \(valid: auto, emcee"):
+        InferenceSettings.from_model(load_model("paper2021", ['inference.engine="bogus"']))

@@ -446,7 +446,18 @@ class EmceeEngine:
                     store.record(*totals())
         return self._result(target, settings, rule, steps, checks, rhat, stuck, totals())
 
-    def _result(self, target, settings, rule, steps, checks, rhat, stuck, totals) -> EngineResult:
+    def _result(
+        self,
+        target: Target,
+        settings: SamplerSettings,
+        rule: _StopRule,
+        steps: int,
+        checks: dict[str, bool],
+        rhat: np.ndarray,
+        stuck: np.ndarray,
+        totals: tuple[int, float],
+    ) -> EngineResult:
+        """The EngineResult of the run at `steps`: draws after burn-in, checks and facts."""
         ensembles = rule.ensembles
         names = target.names
         burn_in = rule.burn_in(steps)
