@@ -279,6 +279,9 @@ def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
     expect_error(argv[:-2] + missing, tmp_path, "none.npz", "does not exist")
     expect_error(["sample", data, "--free", "EI,I_s", "-o", tmp_path / "y.nc"], tmp_path,
                  "I_s", "constant")  # fmt: skip
+    expect_error(["sample", data, "--free", "EI,rhoA,damping_ratio", "--engine", "grid",
+                  "--checkpoint", tmp_path / "c3.npz", "-o", tmp_path / "w.nc"], tmp_path,
+                 "1 or 2 free parameters")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- errors

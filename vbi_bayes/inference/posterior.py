@@ -316,6 +316,9 @@ def sample_posterior(
         },
     )
     require_resumable(sampler.checkpoint, sampler.resume)
+    engine_check = getattr(ENGINES.get(name), "check", None)
+    if engine_check is not None:  # refuse before the MAP fit and scan, which take a while
+        engine_check(target)
     scan = _prelude(post, sampler.seed, sampler.checkpoint, sampler.resume, target.fingerprint)
     run = dict(seed=sampler.seed, checkpoint=sampler.checkpoint, resume=sampler.resume,
                progress=sampler.progress)  # fmt: skip

@@ -143,6 +143,14 @@ class GridEngine:
 
     name = "grid"
 
+    def check(self, target: Target) -> None:
+        """Refuse a target the grid cannot cover (more than two free parameters)."""
+        if target.ndim not in (1, 2):
+            raise ConfigError(
+                f"engine grid: needs 1 or 2 free parameters, got {target.ndim} "
+                f"({', '.join(target.names)}); use emcee, pt or dynesty"
+            )
+
     def settings(self, options: Mapping[str, Any]) -> GridSettings:
         return settings_from_options(GridSettings, "grid", options)
 
@@ -158,11 +166,7 @@ class GridEngine:
         start: np.ndarray | None = None,
     ) -> EngineResult:
         t0 = time.perf_counter()
-        if target.ndim not in (1, 2):
-            raise ConfigError(
-                f"engine grid: needs 1 or 2 free parameters, got {target.ndim} "
-                f"({', '.join(target.names)}); use emcee, pt or dynesty"
-            )
+        self.check(target)
         fingerprint = {**target.fingerprint, "engine": "grid",
                        "grid": dataclasses.asdict(settings),
                        "free_parameters": list(target.names),
