@@ -316,9 +316,23 @@ def sample_posterior(
         },
     )
     require_resumable(sampler.checkpoint, sampler.resume)
+    # Bad settings are refused before the MAP fit and the scan, which take a while (and
+    # would leave a prelude file behind the error).
     engine_check = getattr(ENGINES.get(name), "check", None)
-    if engine_check is not None:  # refuse before the MAP fit and scan, which take a while
+    if engine_check is not None:
         engine_check(target)
+    eng_settings = None
+    if name not in ("auto", "emcee"):
+        options = dict(post.settings.engine_options.get(name, {}))
+        if name == "pt":
+            # the verdict needs R-hat across independent ensembles: K of them, as for emcee
+            options.setdefault("n_ensembles", sampler.n_ensembles)
+        eng_settings = ENGINES[name].settings(options)
+    elif sampler.nwalkers < 2 * target.ndim:
+        raise ConfigError(
+            f"sampler.nwalkers: {target.ndim} parameters need at least {2 * target.ndim} "
+            f"walkers (got {sampler.nwalkers})"
+        )
     scan = _prelude(post, sampler.seed, sampler.checkpoint, sampler.resume, target.fingerprint)
     run = dict(seed=sampler.seed, checkpoint=sampler.checkpoint, resume=sampler.resume,
                progress=sampler.progress)  # fmt: skip
@@ -337,15 +351,10 @@ def sample_posterior(
             result.engine = "emcee"
             result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
     else:
-        eng = ENGINES[name]
-        options = dict(post.settings.engine_options.get(name, {}))
-        if name == "pt":
-            # the verdict needs R-hat across independent ensembles: K of them, as for emcee
-            options.setdefault("n_ensembles", sampler.n_ensembles)
         if scan.modes and post.settings.init == "fit":
             start = mode_starts(scan.modes, post.priors, 1, START_POOL,
                                 sampler.seed)  # fmt: skip
-        result = eng.run(target, eng.settings(options), start=start, **run)
+        result = ENGINES[name].run(target, eng_settings, start=start, **run)
     return build_tree(result, post.priors, seed=sampler.seed, attrs=attrs,
                       observed=observed, scan=scan)  # fmt: skip
 
