@@ -13,16 +13,23 @@ from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.inference.calibration import coverage_study
-from vbi_bayes.inference.likelihood import WhitenedNoiseModel, make_likelihood
+from vbi_bayes.inference.kalman_reference import KalmanNoiseModel
+from vbi_bayes.inference.likelihood import (
+    WhitenedLikelihood,
+    WhitenedNoiseModel,
+    make_likelihood,
+)
+from vbi_bayes.inference.noise_model import STEADY_TOLERANCE
 from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
 
-@pytest.fixture(scope="module")
-def short_problem():
-    """The paper scenario at dt = 10 ms: small enough for a dense covariance."""
+@pytest.fixture(scope="module", params=[10.0, 9.7], ids=["whole-wheelbase", "fractional"])
+def short_problem(request):
+    """The paper scenario at dt = 10 ms: small enough for a dense covariance. At 9.7 m/s the
+    wheelbase is 30.93 samples: the rear axle's road is interpolated (Lagrange taps)."""
     d = model_to_dict(load_model("paper2021"))
-    d["scenario"].update(dt=0.01, duration=6.0)
+    d["scenario"].update(dt=0.01, duration=6.0, speed=request.param)
     m = parse_model(d)
     sim = simulate(m, warn=False)
     meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
@@ -46,7 +53,8 @@ def dense_noise_map(problem: InverseProblem) -> np.ndarray:
              for c in range(4)]
         )  # fmt: skip
         idx, w = problem.sample_index[i], problem.sample_weight[i]
-        L += sign * (w[:, :1] * U[idx] + w[:, 1:] * U[np.minimum(idx + 1, nt - 1)])
+        for t in range(w.shape[1]):
+            L += sign * w[:, t : t + 1] * U[np.minimum(idx + t, nt - 1)]
     return L
 
 
@@ -75,6 +83,90 @@ def test_conditioning_on_fixed_part_is_exact(short_problem):
     np.testing.assert_allclose(model.mahalanobis(e), full, rtol=1e-9)
 
 
+def test_banded_filter_equals_kalman_reference(short_problem):
+    """The banded recursion on second differences gives the Kalman filter's Q and logdet to
+    round-off, for whole and partial groups of sets, with and without the conditioning."""
+    _, _, problem = short_problem
+    rng = np.random.default_rng(3)
+    e = problem.residual(1.0 + 0.02 * rng.standard_normal((19, 2)))
+    e += 1e-6 * rng.standard_normal(e.shape)
+    ref, new = (
+        KalmanNoiseModel(problem, problem.vehicle),
+        WhitenedNoiseModel(problem, problem.vehicle),
+    )
+    assert abs(new.logdet / ref.logdet - 1.0) < 1e-12
+    q_ref = ref.mahalanobis(e)
+    rel = np.max(np.abs(new.mahalanobis(e) / q_ref - 1.0))
+    pts = problem.bridge_points
+    g0, g1 = int(pts[0]), int(pts[-1]) + 1
+    fixed = e[0].copy()
+    e[:, :g0], e[:, g1:] = fixed[:g0], fixed[g1:]
+    new.condition_on(fixed, g0, g1)
+    rel_split = np.max(np.abs(new.stretch_mahalanobis(e[:, g0:g1]) / ref.mahalanobis(e) - 1.0))
+    print(f"banded vs Kalman: Q {rel:.1e}, conditioned {rel_split:.1e} (relative)")
+    assert rel < 1e-10 and rel_split < 1e-9
+
+
+def test_whitened_likelihood_equals_kalman_on_the_paper_grid():
+    """End to end on the paper problem (dt = 1 ms, 7700 grid points): the fast path (bridge
+    residual only, conditioned banded filter) against the full residual through the Kalman
+    filter."""
+    d = model_to_dict(load_model("paper2021"))
+    d["measurement"]["noise_percent"] = 0.01
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    problem = InverseProblem(Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names),
+                             m, ["EI", "rhoA"])  # fmt: skip
+    theta = 1.0 + 0.01 * np.random.default_rng(4).standard_normal((20, 2))
+    theta[3] = [-1.0, 1.0]  # non-physical: -inf
+    lik = make_likelihood("whitened", problem, sigma=2e-5)
+    ref = KalmanNoiseModel(problem, problem.vehicle)
+    e = problem.residual(theta)
+    n = problem.x.size
+    q = ref.mahalanobis(np.nan_to_num(e))
+    expected = (
+        -0.5 * q / 2e-5**2 - n * np.log(2e-5) - 0.5 * ref.logdet - 0.5 * n * np.log(2 * np.pi)
+    )
+    got = lik(theta)
+    assert got[3] == -np.inf
+    ok = np.arange(20) != 3
+    diff = np.max(np.abs(got[ok] - expected[ok]))
+    print(
+        f"whitened log-likelihood vs Kalman on the full residual: {diff:.1e} of "
+        f"{np.abs(expected[ok]).max():.3g}"
+    )
+    assert diff < 1e-10 * np.abs(expected[ok]).max()
+
+
+@pytest.mark.parametrize("speed", [10.0, 9.7])
+def test_vehicle_free_noise_factor_against_a_kalman_filter_per_vehicle(speed):
+    """Vehicle parameters free: the per-set banded factorisation (frozen in its steady state)
+    against an exact Kalman filter built for each vehicle, on the paper grid."""
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"]["speed"] = speed
+    d["measurement"]["noise_percent"] = 0.01
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    problem = InverseProblem(meas, m, ["EI", "rhoA", "k_s1", "c_s2", "m_u2", "k_u1"])
+    theta = np.random.default_rng(6).uniform(0.9, 1.1, size=(10, 6))
+    theta[2, 3] = -1.0  # a negative damping: -inf
+    fast = WhitenedLikelihood(problem)(theta)
+    exact = WhitenedLikelihood(problem, exact_vehicle_noise=True)(theta)
+    assert fast[2] == exact[2] == -np.inf
+    ok = np.isfinite(exact)
+    diff = np.max(np.abs(fast[ok] - exact[ok]))
+    print(
+        f"v = {speed}: vehicle-free log-likelihood, banded (tol {STEADY_TOLERANCE:g}) vs "
+        f"Kalman per vehicle: {diff:.1e} of {np.abs(exact[ok]).max():.3g}"
+    )
+    assert diff < 1e-2
+    # The vehicle matters far more than that.
+    nominal = problem.space.nominal()
+    shifted = WhitenedLikelihood(problem)(np.vstack([nominal, nominal * [1, 1, 1.1, 1, 1, 1]]))
+    assert abs(shifted[1] - shifted[0]) > 1e3 * 1e-2
+
+
 def test_noise_through_the_real_map_is_white_after_filtering(short_problem):
     """Monte Carlo: sensor noise through InverseProblem (bridge term included) whitens to unit
     variance, so the neglected bridge share of the noise is invisible."""
@@ -93,6 +185,25 @@ def test_noise_through_the_real_map_is_white_after_filtering(short_problem):
     # Each q is chi^2_n / n: mean 1, sd sqrt(2/n); the mean of 120 has sd ~0.005.
     assert abs(q.mean() - 1.0) < 0.02
     assert abs(q.std() - np.sqrt(2 / clean.size)) < 0.3 * np.sqrt(2 / clean.size)
+
+
+@pytest.mark.parametrize("speed", [5.3, 9.7, 12.3, 17.1, 23.9, 29.3])
+def test_clean_residual_is_far_below_the_noise_at_any_speed(speed):
+    """Issue 10.1: with the wheelbase a fraction of a sample, the rear road's interpolation
+    error (linear: Q(truth)/n = 29 % of the 0.01 % noise variance at 9.7 m/s, 1150 % at
+    23.9 m/s) stays below 1 % of that variance on clean data."""
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"].update(speed=speed, duration=round(60.0 / speed, 3))
+    m = parse_model(d)
+    sim = simulate(m, warn=False)
+    ds = sim.to_dataset()
+    problem = InverseProblem(Measurement.from_dataset(ds, sim.vehicle.dof_names), m, ["EI", "rhoA"])
+    assert problem.sample_weight.shape[-1] > 1  # the rear axle is between samples
+    Q, _, n = make_likelihood("whitened", problem).terms(np.ones((1, 2)))
+    A = 1e-4 * np.abs(ds["acceleration_clean"].sel(channel=["z_u1", "z_u2"]).values).max()
+    ratio = Q[0] / n / (A * A / 3.0)  # uniform noise on [-A, A] has variance A^2 / 3
+    print(f"v = {speed} m/s: Q(truth)/n = {Q[0] / n:.2e} = {ratio:.1e} of the noise variance")
+    assert ratio < 0.01
 
 
 def test_sigma_treatments_agree_where_they_must(short_problem):
