@@ -89,7 +89,7 @@ def test_pt_recovers_mixture_weights_from_one_mode(target):
     assert facts["swap_acceptance_min"] >= 0.1 and len(facts["swap_acceptance"][0]) == 5
     assert facts["betas"][0][0] == 1.0 and facts["betas"][0][-1] == 0.0
     # one proposal per walker and step at each temperature, less those outside the prior
-    proposals = facts["steps"] * 16 * 6
+    proposals = facts["steps"][0] * 16 * 6
     assert 0.5 * proposals < result.evaluations <= proposals + 16 * 6
     # the light mode's mean is at its centre: walkers moved there, not just weight
     along = result.draws.sum(axis=-1) / math.sqrt(target.ndim)

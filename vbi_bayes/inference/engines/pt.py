@@ -581,7 +581,7 @@ def _result(
     n = settings.nwalkers
     accepted = np.concatenate([e.sampler.moves[0].accepted[0] for e in ensembles])
     facts = {
-        "steps": steps,
+        "steps": [steps] * len(ensembles),  # per ensemble, as every MCMC engine reports it
         "burn_in": burn,
         "thin": thin,
         "nwalkers": n,
