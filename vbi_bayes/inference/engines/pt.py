@@ -158,21 +158,38 @@ class _ErynPrior:
 
 class _CountingLikelihood:
     """The target's log-likelihood, counting rows; -inf becomes -1e300, eryn's own "no
-    likelihood" value (it refuses an infinite log-likelihood in a starting state)."""
+    likelihood" value (it refuses an infinite log-likelihood in a starting state).
+
+    An exception (Ctrl-C included) is held back, not raised through eryn (whose wrapper
+    prints every walker's position first): the rest of the step sees -1e300 and `raise_held`
+    raises it once the step returns, before the step is recorded.
+    """
 
     def __init__(self, log_likelihood) -> None:
         self.log_likelihood = log_likelihood
         self.evaluations = 0
+        self.held: BaseException | None = None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
-        values = np.asarray(self.log_likelihood(x), dtype=float)
-        if values.shape != (len(x),):
-            raise ValueError(f"log_likelihood returned shape {values.shape} for {len(x)} rows")
-        if np.isnan(values).any():
-            raise ValueError(f"log_likelihood returned NaN at theta = {x[np.isnan(values)][0]}")
+        if self.held is not None:
+            return np.full(len(x), -1e300)
+        try:
+            values = np.asarray(self.log_likelihood(x), dtype=float)
+            if values.shape != (len(x),):
+                raise ValueError(f"log_likelihood returned shape {values.shape} for {len(x)} rows")
+            if np.isnan(values).any():
+                raise ValueError(f"log_likelihood returned NaN at theta = {x[np.isnan(values)][0]}")
+        except BaseException as err:  # re-raised by raise_held once the step returns
+            self.held = err
+            return np.full(len(x), -1e300)
         self.evaluations += len(x)
         return np.maximum(values, -1e300)
+
+    def raise_held(self) -> None:
+        if self.held is not None:
+            err, self.held = self.held, None
+            raise err
 
 
 @dataclasses.dataclass(eq=False)
@@ -504,7 +521,7 @@ class PTEngine:
                 c = settings.check_interval
                 steps = min(settings.max_steps, max(1, math.ceil(steps / c)) * c)
                 while True:
-                    _advance(ensembles, runs, steps, bar)
+                    _advance(ensembles, runs, likelihood, steps, bar)
                     checks = rule.checks(steps)
                     if store is not None:
                         store.save(ensembles, *totals())
@@ -518,7 +535,13 @@ class PTEngine:
         return _result(ensembles, rule, settings, steps, checks, totals(), target)
 
 
-def _advance(ensembles: list[_Ensemble], runs: list, target_steps: int, bar: tqdm) -> None:
+def _advance(
+    ensembles: list[_Ensemble],
+    runs: list,
+    likelihood: _CountingLikelihood,
+    target_steps: int,
+    bar: tqdm,
+) -> None:
     """Step every ensemble to `target_steps`, one step each in turn."""
     while min(ens.steps for ens in ensembles) < target_steps:
         for ens, run in zip(ensembles, runs, strict=True):
@@ -526,6 +549,7 @@ def _advance(ensembles: list[_Ensemble], runs: list, target_steps: int, bar: tqd
                 continue
             with _global_random(ens):
                 state = next(run)
+                likelihood.raise_held()  # inside: the failed step leaves no random state
             _record(ens, state)
         bar.update(min(ens.steps for ens in ensembles) - bar.n)
 
