@@ -227,7 +227,7 @@ def _new_sampler(target: Target, settings: DynestySettings, pool: BatchingPool, 
     u = rng.random((settings.nlive, target.ndim))
     v = target.priors.ppf(u)
     logl = pool.evaluate(v)
-    return dynesty.NestedSampler(
+    sampler = dynesty.NestedSampler(
         pool,
         target.priors.ppf,
         target.ndim,
@@ -241,6 +241,10 @@ def _new_sampler(target: Target, settings: DynestySettings, pool: BatchingPool, 
         use_pool={"propose_point": True, "prior_transform": False,
                   "loglikelihood": False, "update_bound": False},
     )  # fmt: skip
+    # Called directly, not through dynesty's wrapper, which prints the point and a traceback
+    # for every failing call (each waiting proposal's, on Ctrl-C).
+    sampler.loglikelihood.loglikelihood = pool
+    return sampler
 
 
 def _restore(path: Path, target: Target, pool: BatchingPool):
@@ -248,7 +252,7 @@ def _restore(path: Path, target: Target, pool: BatchingPool):
 
     try:
         sampler = dynesty.NestedSampler.restore(str(path), pool=pool)
-        saved = sampler.loglikelihood.loglikelihood.func
+        saved = sampler.loglikelihood.loglikelihood
     except Exception as err:  # a foreign or damaged file
         raise DataError(f"checkpoint file '{path}' is not a dynesty checkpoint ({err})") from None
     if not isinstance(saved, BatchingPool):
@@ -256,7 +260,7 @@ def _restore(path: Path, target: Target, pool: BatchingPool):
     check_fingerprint(path, saved.fingerprint, pool.fingerprint)
     pool.evaluations, pool.wall_s = saved.evaluations, saved.wall_s
     pool.start_clock()
-    sampler.loglikelihood.loglikelihood.func = pool
+    sampler.loglikelihood.loglikelihood = pool
     return sampler
 
 
@@ -280,7 +284,7 @@ def _one_run(
     checkpoint: Path | None,
     resume: bool,
     progress: bool,
-) -> tuple[Any, BatchingPool]:
+) -> tuple[Any, BatchingPool, list[str]]:
     pool = BatchingPool(target.log_likelihood, settings.queue_size, fingerprint)
     path = None if checkpoint is None else _run_path(checkpoint, k)
     if path is not None and path.exists() and not resume:
@@ -296,7 +300,8 @@ def _one_run(
             if path is not None:
                 path.parent.mkdir(parents=True, exist_ok=True)
             sampler = _new_sampler(target, settings, pool, np.random.default_rng(rng_seed))
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             # a finished run resumed: dynesty says it will do nothing, which is what we want
             warnings.filterwarnings("ignore", "You are resuming a finished static run")
             sampler.run_nested(
@@ -309,7 +314,9 @@ def _one_run(
             )
         pool.wall_s = pool.total_wall_s()
         pool._clock = None
-        return sampler.results, pool
+        # dynesty's own warnings (e.g. inefficient ellipsoid sampling), each once, as ours
+        notes = list(dict.fromkeys(str(w.message).split(". ")[0] for w in caught))
+        return sampler.results, pool, notes
     finally:
         pool.close()
 
@@ -370,7 +377,7 @@ class DynestyEngine:
             for k in range(settings.n_runs)
         ]
         draw_rng = np.random.default_rng(seeds[-1])
-        weighted_runs = [_weighted(results, target.names) for results, _ in runs]
+        weighted_runs = [_weighted(results, target.names) for results, _, _ in runs]
         chains = []
         for w in weighted_runs:
             pick = _equal_draws(w, draw_rng)
@@ -379,9 +386,9 @@ class DynestyEngine:
         n_draw = min(len(theta) for theta, _ in chains)  # equal chain lengths
         draws = np.stack([theta[:n_draw] for theta, _ in chains])
         log_like = np.stack([logl[:n_draw] for _, logl in chains])
-        log_z = [float(results.logz[-1]) for results, _ in runs]
-        log_z_err = [float(results.logzerr[-1]) for results, _ in runs]
-        dlogz_final = [_final_dlogz(results) for results, _ in runs]
+        log_z = [float(results.logz[-1]) for results, _, _ in runs]
+        log_z_err = [float(results.logzerr[-1]) for results, _, _ in runs]
+        dlogz_final = [_final_dlogz(results) for results, _, _ in runs]
         ess = [float(1.0 / np.sum(w["weight"].values ** 2)) for w in weighted_runs]
         # Runs combined by inverse-variance weights of their log Z.
         inv_var = 1.0 / np.maximum(np.square(log_z_err), 1e-300)
@@ -390,11 +397,11 @@ class DynestyEngine:
             "log_z_err": float(1.0 / math.sqrt(inv_var.sum())),
             "log_z_per_run": log_z,
             "log_z_err_per_run": log_z_err,
-            "information": [float(results.information[-1]) for results, _ in runs],
+            "information": [float(results.information[-1]) for results, _, _ in runs],
             "dlogz": settings.dlogz,
             "dlogz_final": dlogz_final,
             "nlive": settings.nlive,
-            "iterations": [int(results.niter) for results, _ in runs],
+            "iterations": [int(results.niter) for results, _, _ in runs],
             "ess_kish": ess,
         }
         stopped = [d < settings.dlogz for d in dlogz_final]
@@ -403,6 +410,9 @@ class DynestyEngine:
             "reached?): the evidence and the posterior tails are incomplete"
             for k, d in enumerate(dlogz_final)
             if not stopped[k]
+        ]
+        warnings_out += [
+            f"{NAME}: run {k}: {note}" for k, (_, _, notes) in enumerate(runs) for note in notes
         ]
         weighted = weighted_runs[0]
         if len(weighted_runs) > 1:
@@ -418,8 +428,8 @@ class DynestyEngine:
             checks={"dlogz": all(stopped)},
             warnings=warnings_out,
             facts=facts,
-            evaluations=sum(pool.evaluations for _, pool in runs),
-            wall_s=sum(pool.wall_s for _, pool in runs),
+            evaluations=sum(pool.evaluations for _, pool, _ in runs),
+            wall_s=sum(pool.wall_s for _, pool, _ in runs),
             weighted=weighted,
         )
 
