@@ -116,6 +116,18 @@ def test_plain_emcee_from_one_mode_misses_the_light_mode():
     assert np.std(masses) > 0.05
 
 
+def test_pt_starts_where_it_is_told():
+    """With a ladder too cool to cross the valley, the walkers stay in the mode they were
+    seeded in: the light one here (and each ensemble draws its own order of the seeds)."""
+    far = Target(Mixture([[0.0], [40.0]]), PriorSet({"x": "uniform:-20:60"}))
+    start = np.array([[39.5], [40.0], [40.5]])
+    settings = pt_settings(ladder=[1.0, 1.5], min_steps=200, max_steps=200, n_ensembles=2)
+    result = PT.run(far, settings, seed=0, progress=False, start=start)
+    assert np.all(np.abs(result.draws - 40.0) < 8.0)
+    assert abs(result.draws.mean() - 40.0) < 0.3
+    assert result.draws.shape == (32, 100, 1)
+
+
 def test_pt_flags_a_ladder_too_sparse_to_swap():
     # the hot chain roams a prior 1000 sd wide: its points almost never suit the cold one
     wide = Target(Mixture([[0.0], [10.0]]), PriorSet({"x": "uniform:-500:500"}))

@@ -271,8 +271,9 @@ def _make_sampler(target: Target, settings: PTSettings, likelihood: _CountingLik
 def _start_positions(
     target: Target, settings: PTSettings, ntemps: int, start: np.ndarray | None, rng
 ) -> np.ndarray:
-    """(ntemps, nwalkers, ndim) starting positions: prior draws, or the rows of `start`
-    cycled over the walkers (repeats get a small jitter so that no two walkers coincide)."""
+    """(ntemps, nwalkers, ndim) starting positions: prior draws, or the rows of `start` in
+    a random order of the ensemble's own (so ensembles start differently), cycled over every
+    temperature's walkers; repeats get a small jitter so that no two walkers coincide."""
     shape = (ntemps, settings.nwalkers)
     if start is None:
         return target.priors.sample(rng, ntemps * settings.nwalkers).reshape(*shape, -1)
@@ -281,7 +282,8 @@ def _start_positions(
         raise ConfigError(f"{NAME}: start must be (n, {target.ndim}) positions, got {start.shape}")
     if not np.all(np.isfinite(target.priors.logpdf(start))):
         raise ConfigError(f"{NAME}: a start position lies outside the prior support")
-    rows = start[np.arange(ntemps * settings.nwalkers) % len(start)].reshape(*shape, -1)
+    order = rng.permutation(len(start))
+    rows = start[order[np.arange(ntemps * settings.nwalkers) % len(start)]].reshape(*shape, -1)
     spread = np.ptp(start, axis=0)
     scale = 1e-4 * np.where(spread > 0, spread, np.maximum(np.abs(start).max(axis=0), 1e-3))
     repeat = (np.arange(ntemps * settings.nwalkers) >= len(start)).reshape(shape)
