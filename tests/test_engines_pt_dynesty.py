@@ -89,7 +89,7 @@ def test_pt_recovers_mixture_weights_from_one_mode(target):
     assert facts["swap_acceptance_min"] >= 0.1 and len(facts["swap_acceptance"][0]) == 5
     assert facts["betas"][0][0] == 1.0 and facts["betas"][0][-1] == 0.0
     # one proposal per walker and step at each temperature, less those outside the prior
-    proposals = facts["steps"] * 16 * 6
+    proposals = facts["steps"][0] * 16 * 6
     assert 0.5 * proposals < result.evaluations <= proposals + 16 * 6
     # the light mode's mean is at its centre: walkers moved there, not just weight
     along = result.draws.sum(axis=-1) / math.sqrt(target.ndim)
@@ -114,6 +114,18 @@ def test_plain_emcee_from_one_mode_misses_the_light_mode():
     # pt's estimate above is within 4 x 0.02 of the weight; these scatter far more widely
     assert max(abs(m - WEIGHTS[1]) for m in masses) > 0.15
     assert np.std(masses) > 0.05
+
+
+def test_pt_starts_where_it_is_told():
+    """With a ladder too cool to cross the valley, the walkers stay in the mode they were
+    seeded in: the light one here (and each ensemble draws its own order of the seeds)."""
+    far = Target(Mixture([[0.0], [40.0]]), PriorSet({"x": "uniform:-20:60"}))
+    start = np.array([[39.5], [40.0], [40.5]])
+    settings = pt_settings(ladder=[1.0, 1.5], min_steps=200, max_steps=200, n_ensembles=2)
+    result = PT.run(far, settings, seed=0, progress=False, start=start)
+    assert np.all(np.abs(result.draws - 40.0) < 8.0)
+    assert abs(result.draws.mean() - 40.0) < 0.3
+    assert result.draws.shape == (32, 100, 1)
 
 
 def test_pt_flags_a_ladder_too_sparse_to_swap():

@@ -158,21 +158,38 @@ class _ErynPrior:
 
 class _CountingLikelihood:
     """The target's log-likelihood, counting rows; -inf becomes -1e300, eryn's own "no
-    likelihood" value (it refuses an infinite log-likelihood in a starting state)."""
+    likelihood" value (it refuses an infinite log-likelihood in a starting state).
+
+    An exception (Ctrl-C included) is held back, not raised through eryn (whose wrapper
+    prints every walker's position first): the rest of the step sees -1e300 and `raise_held`
+    raises it once the step returns, before the step is recorded.
+    """
 
     def __init__(self, log_likelihood) -> None:
         self.log_likelihood = log_likelihood
         self.evaluations = 0
+        self.held: BaseException | None = None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
-        values = np.asarray(self.log_likelihood(x), dtype=float)
-        if values.shape != (len(x),):
-            raise ValueError(f"log_likelihood returned shape {values.shape} for {len(x)} rows")
-        if np.isnan(values).any():
-            raise ValueError(f"log_likelihood returned NaN at theta = {x[np.isnan(values)][0]}")
+        if self.held is not None:
+            return np.full(len(x), -1e300)
+        try:
+            values = np.asarray(self.log_likelihood(x), dtype=float)
+            if values.shape != (len(x),):
+                raise ValueError(f"log_likelihood returned shape {values.shape} for {len(x)} rows")
+            if np.isnan(values).any():
+                raise ValueError(f"log_likelihood returned NaN at theta = {x[np.isnan(values)][0]}")
+        except BaseException as err:  # re-raised by raise_held once the step returns
+            self.held = err
+            return np.full(len(x), -1e300)
         self.evaluations += len(x)
         return np.maximum(values, -1e300)
+
+    def raise_held(self) -> None:
+        if self.held is not None:
+            err, self.held = self.held, None
+            raise err
 
 
 @dataclasses.dataclass(eq=False)
@@ -254,8 +271,9 @@ def _make_sampler(target: Target, settings: PTSettings, likelihood: _CountingLik
 def _start_positions(
     target: Target, settings: PTSettings, ntemps: int, start: np.ndarray | None, rng
 ) -> np.ndarray:
-    """(ntemps, nwalkers, ndim) starting positions: prior draws, or the rows of `start`
-    cycled over the walkers (repeats get a small jitter so that no two walkers coincide)."""
+    """(ntemps, nwalkers, ndim) starting positions: prior draws, or the rows of `start` in
+    a random order of the ensemble's own (so ensembles start differently), cycled over every
+    temperature's walkers; repeats get a small jitter so that no two walkers coincide."""
     shape = (ntemps, settings.nwalkers)
     if start is None:
         return target.priors.sample(rng, ntemps * settings.nwalkers).reshape(*shape, -1)
@@ -264,7 +282,8 @@ def _start_positions(
         raise ConfigError(f"{NAME}: start must be (n, {target.ndim}) positions, got {start.shape}")
     if not np.all(np.isfinite(target.priors.logpdf(start))):
         raise ConfigError(f"{NAME}: a start position lies outside the prior support")
-    rows = start[np.arange(ntemps * settings.nwalkers) % len(start)].reshape(*shape, -1)
+    order = rng.permutation(len(start))
+    rows = start[order[np.arange(ntemps * settings.nwalkers) % len(start)]].reshape(*shape, -1)
     spread = np.ptp(start, axis=0)
     scale = 1e-4 * np.where(spread > 0, spread, np.maximum(np.abs(start).max(axis=0), 1e-3))
     repeat = (np.arange(ntemps * settings.nwalkers) >= len(start)).reshape(shape)
@@ -504,7 +523,7 @@ class PTEngine:
                 c = settings.check_interval
                 steps = min(settings.max_steps, max(1, math.ceil(steps / c)) * c)
                 while True:
-                    _advance(ensembles, runs, steps, bar)
+                    _advance(ensembles, runs, likelihood, steps, bar)
                     checks = rule.checks(steps)
                     if store is not None:
                         store.save(ensembles, *totals())
@@ -518,7 +537,13 @@ class PTEngine:
         return _result(ensembles, rule, settings, steps, checks, totals(), target)
 
 
-def _advance(ensembles: list[_Ensemble], runs: list, target_steps: int, bar: tqdm) -> None:
+def _advance(
+    ensembles: list[_Ensemble],
+    runs: list,
+    likelihood: _CountingLikelihood,
+    target_steps: int,
+    bar: tqdm,
+) -> None:
     """Step every ensemble to `target_steps`, one step each in turn."""
     while min(ens.steps for ens in ensembles) < target_steps:
         for ens, run in zip(ensembles, runs, strict=True):
@@ -526,6 +551,7 @@ def _advance(ensembles: list[_Ensemble], runs: list, target_steps: int, bar: tqd
                 continue
             with _global_random(ens):
                 state = next(run)
+                likelihood.raise_held()  # inside: the failed step leaves no random state
             _record(ens, state)
         bar.update(min(ens.steps for ens in ensembles) - bar.n)
 
@@ -581,7 +607,7 @@ def _result(
     n = settings.nwalkers
     accepted = np.concatenate([e.sampler.moves[0].accepted[0] for e in ensembles])
     facts = {
-        "steps": steps,
+        "steps": [steps] * len(ensembles),  # per ensemble, as every MCMC engine reports it
         "burn_in": burn,
         "thin": thin,
         "nwalkers": n,
