@@ -561,7 +561,13 @@ def _sample(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     """Write the posterior report and print its diagnostic warnings."""
     from .report.posterior_report import write_report
+    from .study.store import is_study_file
 
+    if is_study_file(args.posterior):  # a noise study has its own report
+        from .study.report import write_study_report
+
+        _say(f"wrote {write_study_report(args.posterior, args.output)}")
+        return 0
     index = write_report(args.posterior, args.output)
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
@@ -571,6 +577,8 @@ def _report(args: argparse.Namespace) -> int:
     _say(f"wrote {index}")
     return 0
 
+
+from .study import cli as _study_cli  # noqa: E402, F401  (registers 'study')
 
 # --------------------------------------------------------------------------- parser, main
 

@@ -1,0 +1,73 @@
+"""``vbi-bayes study``: the noise study on the command line (registered by vbi_bayes.cli)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..cli import MODEL_ARGS, _load, _name_values, _say, arg, command
+from ..errors import VBIError
+from .design import DEFAULT_LEVELS, ENGINES, NOISE_KINDS
+
+DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+@command(
+    "study",
+    "noise study: point estimate and posteriors over noise levels and replicates (NetCDF)",
+    *MODEL_ARGS,
+    arg("-o", "--output", required=True, type=Path, metavar="STUDY.nc",
+        help="study file to write (its replicates are kept in STUDY.nc.parts/)"),
+    arg("--levels", default=DEFAULT_LEVELS_TEXT, metavar="P1,P2,...",
+        help=f"noise levels in percent (default {DEFAULT_LEVELS_TEXT})"),
+    arg("--replicates", type=int, default=20, metavar="N", help="replicates per level (20)"),
+    arg("--free", default="EI,rhoA", metavar="NAMES", help="free parameters (default EI,rhoA)"),
+    arg("--likelihood", default="whitened,iid", metavar="NAMES",
+        help="likelihoods, comma-separated (default whitened,iid)"),
+    arg("--engine", default="grid", choices=ENGINES,
+        help="posterior engine: grid (exact, <= 2 parameters; default) or emcee"),
+    arg("--noise-kind", default="uniform", choices=NOISE_KINDS, help="default uniform"),
+    arg("--prior", action="append", default=[], metavar="NAME=SPEC",
+        help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
+    arg("--seed", type=int, default=0, metavar="S", help="study seed (default 0)"),
+    arg("--workers", type=int, metavar="N", help="local processes (default: all cores)"),
+    arg("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler"),
+    arg("--scheduler-file", metavar="FILE", help="run on the Dask scheduler of this JSON file"),
+    arg("--keep-posteriors", type=Path, metavar="DIR",
+        help="also keep every posterior's draws (grid: points and weights) in DIR"),
+    arg("--walkers", type=int, metavar="N", help="emcee walkers (default [inference.sampler])"),
+    arg("--steps", type=int, metavar="N", help="emcee most steps (default [inference.sampler])"),
+    arg("--grid-points", type=int, default=41, metavar="N", help="grid engine points per axis"),
+    arg("--no-progress", action="store_true", help="no progress bar"),
+)  # fmt: skip
+def _study(args: argparse.Namespace) -> int:
+    """For each noise level and replicate: simulate with a new road and noise (seeds from
+    --seed), estimate the parameters by the minimum of J (the paper) and summarise the
+    posterior of each likelihood. Rerunning the same command resumes an interrupted study;
+    more --replicates or --levels make it grow. Report: vbi-bayes report STUDY.nc -o DIR."""
+    from ..inference.posterior import InferenceSettings
+    from .design import StudyDesign, parse_levels
+    from .execution import run_study
+
+    model = _load(args)
+    settings = InferenceSettings.from_model(model)
+    settings.priors.update(_name_values(args.prior, "--prior"))
+    design = StudyDesign(
+        model, levels=parse_levels(args.levels), replicates=args.replicates,
+        free=_names(args.free), likelihoods=_names(args.likelihood), engine=args.engine,
+        noise_kind=args.noise_kind, seed=args.seed, settings=settings, walkers=args.walkers,
+        steps=args.steps, grid_points=args.grid_points,
+    )  # fmt: skip
+    if args.scheduler and args.scheduler_file:
+        raise VBIError("study: give --scheduler or --scheduler-file, not both")
+    ds = run_study(
+        design, args.output, workers=args.workers, scheduler=args.scheduler,
+        scheduler_file=args.scheduler_file, keep_posteriors=args.keep_posteriors,
+        progress=not args.no_progress,
+    )  # fmt: skip
+    _say(f"wrote {args.output}: {int(ds['done'].sum())} of {ds['done'].size} replicates done")
+    return 0

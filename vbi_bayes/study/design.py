@@ -1,0 +1,197 @@
+"""What a noise study computes: levels, replicates, likelihoods, engine and seeds.
+
+Every replicate's seeds come from the study seed alone, keyed by the noise level's value and
+the replicate number (`numpy.random.SeedSequence` with ``spawn_key = (level key, replicate)``):
+results do not depend on which worker ran what, on the order of the levels, or on how many
+replicates or levels a run asks for, so a study can grow by rerunning it with more.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..config import Model, model_to_dict, model_to_toml, parse_model
+from ..errors import ConfigError
+from ..inference.likelihood import LIKELIHOODS
+from ..inference.posterior import InferenceSettings
+
+__all__ = [
+    "DEFAULT_LEVELS",
+    "ENGINES",
+    "QUANTILES",
+    "ReplicateSeeds",
+    "StudyDesign",
+    "level_key",
+    "replicate_seeds",
+]
+
+#: Noise levels of the paper's question (percent of the largest unsprung acceleration).
+DEFAULT_LEVELS = (0.0, 0.001, 0.01, 0.03, 0.1, 0.3, 1.0)
+#: Posterior engines a study can use today (the engine registry replaces this list).
+ENGINES = ("grid", "emcee")
+NOISE_KINDS = ("uniform", "gaussian")
+#: Posterior quantiles kept per replicate; 25-75 % is the 50 % interval, 5-95 % the 90 % one.
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+#: Resolution of a level in the seed key: levels closer than 1e-6 % share their seeds.
+LEVEL_RESOLUTION = 1e-6
+
+
+def level_key(level: float) -> int:
+    """The integer that identifies a noise level (percent) in seeds and file names."""
+    return int(round(level / LEVEL_RESOLUTION))
+
+
+@dataclass(frozen=True)
+class ReplicateSeeds:
+    """The seeds of one replicate: road phases, sensor noise, posterior engine and fit."""
+
+    road: int
+    noise: int
+    sampler: int
+
+    def to_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+def replicate_seeds(seed: int, level: float, replicate: int) -> ReplicateSeeds:
+    """Seeds of replicate `replicate` at noise level `level` of a study with seed `seed`."""
+    ss = np.random.SeedSequence(seed, spawn_key=(level_key(level), replicate))
+    # 31 bits: every consumer (model seeds, emcee, scipy) takes them.
+    road, noise, sampler = (int(v) for v in ss.generate_state(3) >> np.uint32(1))
+    return ReplicateSeeds(road, noise, sampler)
+
+
+@dataclass(frozen=True)
+class StudyDesign:
+    """A noise study: the base model, what varies, and how each replicate is analysed.
+
+    model: the base model (its own road and noise seeds are replaced per replicate);
+    levels: noise levels in percent; replicates: replicates per level; free: free parameters;
+    likelihoods: posteriors computed per replicate; engine: "grid" (exact grid posterior, up to
+    two free parameters) or "emcee"; noise_kind: "uniform" (the paper) or "gaussian"; seed:
+    the study seed; settings: priors, sigma and sampler settings ([inference] of the model);
+    walkers, steps: emcee overrides; grid_points: grid points per axis of the grid engine;
+    fit_method: the `identify.fit` method of the point estimate.
+    """
+
+    model: Model
+    levels: tuple[float, ...] = DEFAULT_LEVELS
+    replicates: int = 20
+    free: tuple[str, ...] = ("EI", "rhoA")
+    likelihoods: tuple[str, ...] = ("whitened", "iid")
+    engine: str = "grid"
+    noise_kind: str = "uniform"
+    seed: int = 0
+    settings: InferenceSettings = dataclasses.field(default_factory=InferenceSettings)
+    walkers: int | None = None
+    steps: int | None = None
+    grid_points: int = 41
+    fit_method: str = "global"
+
+    def __post_init__(self) -> None:
+        levels = tuple(float(v) for v in self.levels)
+        if not levels:
+            raise ConfigError("study --levels: at least one noise level")
+        for v in levels:
+            if not math.isfinite(v) or v < 0:
+                raise ConfigError(f"study --levels: a level must be a number >= 0, got {v}")
+        if len({level_key(v) for v in levels}) != len(levels):
+            raise ConfigError(f"study --levels: a level is listed twice ({levels})")
+        object.__setattr__(self, "levels", levels)
+        if isinstance(self.replicates, bool) or int(self.replicates) != self.replicates:
+            raise ConfigError(f"study --replicates: an integer, got {self.replicates!r}")
+        if self.replicates < 1:
+            raise ConfigError(f"study --replicates: must be >= 1, got {self.replicates}")
+        if not self.likelihoods or len(set(self.likelihoods)) != len(self.likelihoods):
+            raise ConfigError(f"study --likelihood: distinct names, got {self.likelihoods}")
+        for lik in self.likelihoods:
+            if lik not in LIKELIHOODS:
+                raise ConfigError(
+                    f"study --likelihood: unknown '{lik}' (valid: {', '.join(LIKELIHOODS)})"
+                )
+        if self.engine not in ENGINES:
+            valid = ", ".join(ENGINES)
+            raise ConfigError(f"study --engine: unknown '{self.engine}' (valid: {valid})")
+        if self.engine == "grid" and len(self.free) > 2:
+            raise ConfigError(
+                f"study --engine grid: at most two free parameters, got {len(self.free)} "
+                f"({', '.join(self.free)}); use --engine emcee"
+            )
+        if self.noise_kind not in NOISE_KINDS:
+            raise ConfigError(
+                f"study --noise-kind: '{self.noise_kind}' (valid: {', '.join(NOISE_KINDS)})"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"study --seed: an integer >= 0, got {self.seed!r}")
+        if self.grid_points < 5:
+            raise ConfigError(f"study grid_points: at least 5, got {self.grid_points}")
+        if self.settings.sigma == "sample":
+            raise ConfigError("study: sigma = 'sample' is not supported (use 'marginal')")
+        for lik in self.likelihoods:
+            self.settings_for(lik).validate(self.model.source)
+
+    def settings_for(self, likelihood: str) -> InferenceSettings:
+        """The inference settings of one likelihood's posterior."""
+        return dataclasses.replace(
+            self.settings, free=tuple(self.free), likelihood=likelihood,
+            priors=dict(self.settings.priors), sampler=dict(self.settings.sampler),
+        )  # fmt: skip
+
+    def keys(self) -> list[tuple[float, int]]:
+        """Every (level, replicate) of the study, level-major."""
+        return [(lv, r) for lv in self.levels for r in range(self.replicates)]
+
+    def replicate_model(self, level: float, replicate: int) -> Model:
+        """The base model with this replicate's road and noise seeds at noise level `level`."""
+        seeds = replicate_seeds(self.seed, level, replicate)
+        d = model_to_dict(self.model)
+        d["road"]["seed"] = seeds.road
+        d["measurement"]["seed"] = seeds.noise
+        d["measurement"]["noise_percent"] = float(level)
+        d["measurement"]["noise_kind"] = self.noise_kind
+        return parse_model(d, self.model.source)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything that determines one replicate's result (levels and replicates do not:
+        a study may grow)."""
+        s = self.settings
+        return {
+            "model_toml": model_to_toml(self.model).split("\n", 1)[1],  # not the source line
+            "free": list(self.free),
+            "likelihoods": list(self.likelihoods),
+            "engine": self.engine,
+            "noise_kind": self.noise_kind,
+            "seed": self.seed,
+            "sigma": s.sigma,
+            "highpass": s.highpass,
+            "init": s.init,
+            "priors": json.loads(json.dumps(s.priors, default=str)),
+            "sampler": json.loads(json.dumps(s.sampler, default=str)),
+            "walkers": self.walkers,
+            "steps": self.steps,
+            "grid_points": self.grid_points,
+            "fit_method": self.fit_method,
+        }
+
+
+def parse_levels(text: str | Sequence[float]) -> tuple[float, ...]:
+    """Levels from "0,0.001,0.01" (percent) or a sequence."""
+    if not isinstance(text, str):
+        return tuple(float(v) for v in text)
+    out = []
+    for item in text.split(","):
+        item = item.strip().rstrip("%")
+        if not item:
+            continue
+        try:
+            out.append(float(item))
+        except ValueError:
+            raise ConfigError(f"study --levels: not a number: {item!r}") from None
+    return tuple(out)

@@ -1,0 +1,187 @@
+"""Running the replicates of a study: in this process, on a local process pool, or on Dask.
+
+The design (model included) goes to each worker once: as the pool's initializer argument, or
+in a Dask worker plugin; the tasks carry only (level, replicate). Each worker warms the numba
+kernels once (a simulation and one evaluation of every likelihood and of J on the base
+model) before its first replicate. The driver writes every result as it arrives, atomically,
+into the part folder (`store.PartStore`), so a killed run (driver or worker) loses at most the
+replicates in flight, and rerunning the same command resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from tqdm.auto import tqdm
+
+from ..errors import ConfigError
+from .design import StudyDesign
+from .replicate import run_replicate
+from .store import PartStore, merge_parts, write_study
+
+__all__ = ["run_study", "warm_up"]
+
+# The worker's copy of the design, set once per worker process (pool initializer or plugin).
+_WORKER: dict[str, Any] = {}
+
+
+def warm_up(design: StudyDesign) -> float:
+    """Compile or load every numba kernel a replicate uses; returns the seconds it took."""
+    from ..identify.inverse import InverseProblem, Measurement
+    from ..inference.posterior import build_posterior
+    from ..physics.vehicle import build_vehicle
+    from ..simulate import simulate
+
+    start = time.perf_counter()
+    model = design.replicate_model(max(design.levels), 0)
+    ds = simulate(model, warn=False).to_dataset()
+    theta = np.ones((2, len(design.free)))
+    for lik in design.likelihoods:
+        build_posterior(ds, model, design.settings_for(lik)).log_posterior(theta)
+    meas = Measurement.from_dataset(ds, build_vehicle(model.vehicle).dof_names)
+    InverseProblem(meas, model, design.free).objective(theta)
+    return time.perf_counter() - start
+
+
+def _install(design: StudyDesign, keep_posteriors: Path | None) -> None:
+    _WORKER.update(design=design, keep=keep_posteriors, warm_s=warm_up(design))
+
+
+def _run_key(key: tuple[float, int]) -> dict[str, Any]:
+    """A task: one replicate, by key, with the design installed in this worker."""
+    if "design" not in _WORKER:
+        raise RuntimeError("study worker not initialised (the design plugin is missing)")
+    return run_replicate(_WORKER["design"], key[0], key[1], _WORKER["keep"])
+
+
+try:  # Dask is optional at run time: only --scheduler needs it
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
+except ImportError:  # pragma: no cover
+    _WorkerPlugin = object
+
+
+class StudyWorkerPlugin(_WorkerPlugin):
+    """Installs the design in every Dask worker (present and future) and warms it up."""
+
+    name = "vbi-bayes-study"
+
+    def __init__(self, design: StudyDesign, keep_posteriors: Path | None) -> None:
+        self.design = design
+        self.keep_posteriors = keep_posteriors
+
+    def setup(self, worker) -> None:
+        _install(self.design, self.keep_posteriors)
+
+
+def _inline(design, keys, keep, on_result) -> None:
+    _install(design, keep)
+    for key in keys:
+        on_result(_run_key(key))
+
+
+def _pool(design, keys, keep, on_result, workers: int) -> None:
+    # "spawn": a clean interpreter per worker (no inherited threads or locks); the design is
+    # pickled once per worker as the initializer's argument.
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_install, initargs=(design, keep)
+    ) as pool:
+        futures = [pool.submit(_run_key, key) for key in keys]
+        try:
+            for fut in concurrent.futures.as_completed(futures):
+                on_result(fut.result())
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+
+
+def _dask(design, keys, keep, on_result, scheduler: str | None, scheduler_file: str | None):
+    try:
+        from distributed import Client, as_completed
+    except ImportError:  # pragma: no cover
+        raise ConfigError("study --scheduler: needs the 'distributed' package") from None
+    try:
+        client = Client(scheduler, scheduler_file=scheduler_file, timeout="30s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        where = scheduler or scheduler_file
+        raise ConfigError(f"study --scheduler: cannot connect to {where} ({exc})") from None
+    with client:
+        client.register_plugin(StudyWorkerPlugin(design, keep))
+        # pure=False: a task is a key, not a value; retries: a lost worker's task runs again.
+        futures = client.map(_run_key, list(keys), pure=False, retries=2)
+        try:
+            for fut in as_completed(futures):
+                on_result(fut.result())
+        finally:
+            client.cancel(futures)
+
+
+def run_study(
+    design: StudyDesign,
+    output: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    scheduler_file: str | None = None,
+    keep_posteriors: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+) -> xr.Dataset:
+    """Run every replicate of `design` that is not done yet; write and return STUDY.nc.
+
+    workers: local processes (default: all cores; 1 runs in this process); scheduler: a Dask
+    scheduler address (tcp://HOST:PORT) or scheduler_file: its JSON file (then `workers` is
+    ignored). keep_posteriors: a folder for each posterior's draws (or grid points).
+    """
+    output = Path(output)
+    if scheduler and scheduler_file:
+        raise ConfigError("study: give --scheduler or --scheduler-file, not both")
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ConfigError(f"study --workers: must be >= 1, got {workers}")
+    keep = None
+    if keep_posteriors is not None:
+        keep = Path(keep_posteriors).resolve()
+        keep.mkdir(parents=True, exist_ok=True)
+    store = PartStore(output, design)
+    keys = [key for key in design.keys() if not store.is_done(*key)]
+    total = len(design.keys())
+
+    with tqdm(total=total, initial=total - len(keys), unit="replicate", desc="study",
+              disable=not progress, smoothing=0.1) as bar:  # fmt: skip
+
+        def finished(result: dict[str, Any]) -> None:
+            store.write(result)
+            bar.update(1)
+            if on_result is not None:
+                on_result(result)
+
+        try:
+            if not keys:
+                pass
+            elif scheduler or scheduler_file:
+                _dask(design, keys, keep, finished, scheduler, scheduler_file)
+            elif workers == 1 or len(keys) == 1:
+                _inline(design, keys, keep, finished)
+            else:
+                _pool(design, keys, keep, finished, min(workers, len(keys)))
+        finally:
+            # Also after Ctrl-C or a failure: STUDY.nc shows what is done so far.
+            ds = merge_parts(store)
+            write_study(ds, output)
+    return ds
+
+
+def pending(design: StudyDesign, output: str | os.PathLike[str]) -> Iterable[tuple[float, int]]:
+    """The (level, replicate) keys a run of `design` into `output` would still compute."""
+    store = PartStore(output, design)
+    return [key for key in design.keys() if not store.is_done(*key)]

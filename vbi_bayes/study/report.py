@@ -1,0 +1,388 @@
+"""The report of a noise study: how bias, spread, coverage and modes change with the noise.
+
+`write_study_report(study_path, out_dir)` writes into out_dir (each file atomically):
+
+    bias.png       median error of the point estimate and of each posterior median vs noise,
+                   with the replicates' 25-75 % band; below, the median absolute error (log)
+    width.png      posterior sd (median over replicates) against the actual RMSE of the
+                   posterior median: an honest width lies on its RMSE
+    coverage.png   fraction of replicates whose 50 % and 90 % intervals cover the truth, with
+                   the binomial 95 % band of a calibrated posterior
+    pp.png         P-P plot: the posterior mass below the truth, sorted over the replicates
+                   of each level, with the binomial 95 % band (as bilby's make_pp_plot)
+    modes.png      mean number of modes and mean mass outside the main mode vs noise
+    summary.csv    one row per level, likelihood (or "point") and parameter, full precision
+    summary.md     the same, rounded
+    index.html     settings, the table and the figures
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import scipy.stats
+import xarray as xr
+from matplotlib.figure import Figure
+
+from ..errors import DataError
+from ..io import atomic_path
+from .store import read_study
+
+__all__ = ["study_table", "write_study_report"]
+
+DPI = 110
+BAND = 0.95  # binomial band of a calibrated interval / P-P curve
+FIGURES = {
+    "bias.png": "Bias against the noise level: median error over replicates (band: 25-75 % "
+    "of the replicates); below, the median absolute error",
+    "width.png": "Is the width honest? Posterior sd (median over replicates, solid) against "
+    "the actual RMSE of the posterior median (dashed)",
+    "coverage.png": "Coverage of the 50 % and 90 % intervals against the noise level; grey: "
+    f"the binomial {BAND:.0%} band of a calibrated posterior",
+    "pp.png": "P-P plot per level: the posterior mass below the truth over the replicates; "
+    f"grey: the {BAND:.0%} band of a calibrated posterior",
+    "modes.png": "Multimodality: mean number of marginal modes and mean mass outside the main mode",
+}
+POINT = "point (min J)"
+
+
+def _levels(ds: xr.Dataset) -> tuple[np.ndarray, list[str]]:
+    """Evenly spaced x positions for the levels (0 has no log) and their labels."""
+    levels = ds["level"].values
+    return np.arange(levels.size), [f"{v:g} %" for v in levels]
+
+
+def _done(ds: xr.Dataset) -> xr.DataArray:
+    return ds["done"] == 1
+
+
+def _colors(n: int) -> list:
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10"]
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _errors(ds: xr.Dataset) -> dict[str, xr.DataArray]:
+    """Error of each estimate (point and posterior medians) as (level, replicate, parameter),
+    NaN where not done."""
+    done = _done(ds)
+    out = {POINT: (ds["point_estimate"] - ds["truth"]).where(done)}
+    for lik in ds["likelihood"].values:
+        med = ds["posterior_median"].sel(likelihood=lik)
+        out[str(lik)] = (med - ds["truth"]).where(done)
+    return out
+
+
+def _axes_grid(nrows: int, ncols: int, width: float = 5.2, height: float = 3.6):
+    fig = Figure(figsize=(width * ncols, height * nrows), dpi=DPI, layout="constrained")
+    axes = np.asarray(fig.subplots(nrows, ncols, squeeze=False))
+    return fig, axes
+
+
+def _level_axis(ax, ds: xr.Dataset) -> None:
+    x, labels = _levels(ds)
+    ax.set_xticks(x, labels, rotation=30)
+    ax.set_xlabel("noise level")
+    ax.grid(alpha=0.3)
+
+
+def _bias_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    errors = _errors(ds)
+    fig, axes = _axes_grid(2, len(params))
+    x, _ = _levels(ds)
+    offsets = np.linspace(-0.12, 0.12, len(errors))
+    for j, p in enumerate(params):
+        for (name, err), color, dx in zip(
+            errors.items(), _colors(len(errors)), offsets, strict=True
+        ):
+            e = err.sel(parameter=p).values  # (level, replicate)
+            with np.errstate(all="ignore"), _quiet():
+                med = np.nanmedian(e, axis=1)
+                q25, q75 = np.nanpercentile(e, [25, 75], axis=1)
+                mae = np.nanmedian(np.abs(e), axis=1)
+            ls = "--" if name == POINT else "-"
+            axes[0, j].fill_between(x + dx, q25, q75, color=color, alpha=0.15, lw=0)
+            axes[0, j].plot(x + dx, med, ls, marker="o", color=color, label=name)
+            axes[1, j].plot(x + dx, mae, ls, marker="o", color=color, label=name)
+        axes[0, j].axhline(0.0, color="k", lw=0.8)
+        axes[0, j].set_ylabel(f"{p}: estimate - truth")
+        axes[0, j].set_title(f"{p}: median error (bias)")
+        axes[1, j].set_yscale("log")
+        axes[1, j].set_ylabel(f"{p}: median |estimate - truth|")
+        axes[1, j].set_title(f"{p}: median absolute error")
+        for ax in axes[:, j]:
+            _level_axis(ax, ds)
+    axes[0, 0].legend(fontsize="small")
+    return fig
+
+
+def _width_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    errors = _errors(ds)
+    fig, axes = _axes_grid(1, len(params))
+    x, _ = _levels(ds)
+    done = _done(ds)
+    for j, p in enumerate(params):
+        ax = axes[0, j]
+        for lik, color in zip(liks, _colors(len(liks) + 1)[1:], strict=True):
+            sd = ds["posterior_sd"].sel(likelihood=lik, parameter=p).where(done).values
+            e = errors[lik].sel(parameter=p).values
+            with np.errstate(all="ignore"), _quiet():
+                ax.plot(x, np.nanmedian(sd, axis=1), "-", marker="o", color=color,
+                        label=f"{lik}: posterior sd")  # fmt: skip
+                ax.plot(x, np.sqrt(np.nanmean(e**2, axis=1)), "--", marker="s", color=color,
+                        label=f"{lik}: RMSE of the median")  # fmt: skip
+        e = errors[POINT].sel(parameter=p).values
+        with np.errstate(all="ignore"), _quiet():
+            ax.plot(x, np.sqrt(np.nanmean(e**2, axis=1)), ":", marker="^", color="0.3",
+                    label="RMSE of the point estimate")  # fmt: skip
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{p} (multiplier)")
+        ax.set_title(f"{p}: posterior width vs actual error")
+        _level_axis(ax, ds)
+    axes[0, 0].legend(fontsize="small")
+    return fig
+
+
+def binomial_band(n: int, p: float | np.ndarray, level: float = BAND) -> tuple:
+    """Central `level` range of a Binomial(n, p) fraction (the spread of a calibrated
+    coverage or P-P curve over n replicates)."""
+    a = (1 - level) / 2
+    return scipy.stats.binom.ppf(a, n, p) / n, scipy.stats.binom.ppf(1 - a, n, p) / n
+
+
+def _coverage_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    fig, axes = _axes_grid(2, len(params))
+    x, _ = _levels(ds)
+    n = ds["done"].sum("replicate").values
+    done = _done(ds)
+    for i, (prob, var) in enumerate(((0.5, "posterior_covers_50"), (0.9, "posterior_covers_90"))):
+        for j, p in enumerate(params):
+            ax = axes[i, j]
+            lo, hi = binomial_band(np.maximum(n, 1), prob)
+            ax.fill_between(x, lo, hi, color="0.85", step="mid", label=f"{BAND:.0%} band")
+            ax.axhline(prob, color="k", lw=0.8)
+            for lik, color in zip(liks, _colors(len(liks) + 1)[1:], strict=True):
+                cov = ds[var].sel(likelihood=lik, parameter=p).where(done)
+                ax.plot(x, cov.mean("replicate").values, marker="o", color=color, label=lik)
+            ax.set_ylim(-0.03, 1.03)
+            ax.set_ylabel("fraction covering the truth")
+            ax.set_title(f"{p}: {prob:.0%} intervals")
+            _level_axis(ax, ds)
+    axes[0, 0].legend(fontsize="small")
+    return fig
+
+
+def _pp_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    fig, axes = _axes_grid(len(params), len(liks), width=4.2, height=4.0)
+    grid = np.linspace(0, 1, 201)
+    _, labels = _levels(ds)
+    colors = _colors(ds.sizes["level"])
+    for i, p in enumerate(params):
+        for j, lik in enumerate(liks):
+            ax = axes[i, j]
+            n_max = 1
+            for k, label in enumerate(labels):
+                u = ds["posterior_truth_cdf"].sel(likelihood=lik, parameter=p).isel(level=k)
+                u = np.sort(u.where(ds["done"].isel(level=k) == 1).values)
+                u = u[np.isfinite(u)]
+                if u.size == 0:
+                    continue
+                n_max = max(n_max, u.size)
+                ecdf = np.searchsorted(u, grid, side="right") / u.size
+                ax.plot(grid, ecdf, color=colors[k], lw=1.3, label=label)
+            lo, hi = binomial_band(n_max, grid)
+            ax.fill_between(grid, lo, hi, color="0.85", zorder=0)
+            ax.plot([0, 1], [0, 1], "k", lw=0.8)
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1)
+            ax.set_aspect("equal")
+            ax.set_xlabel("posterior mass below the truth")
+            ax.set_ylabel("fraction of replicates")
+            ax.set_title(f"{p}, {lik}")
+    axes[0, -1].legend(fontsize="x-small", title="noise", loc="lower right")
+    return fig
+
+
+def _modes_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    fig, axes = _axes_grid(2, len(params))
+    x, _ = _levels(ds)
+    done = _done(ds)
+    for j, p in enumerate(params):
+        for lik, color in zip(liks, _colors(len(liks) + 1)[1:], strict=True):
+            modes = ds["posterior_n_modes"].sel(likelihood=lik, parameter=p).where(done)
+            mass = ds["posterior_mass_outside_main"].sel(likelihood=lik, parameter=p).where(done)
+            axes[0, j].plot(x, modes.mean("replicate").values, marker="o", color=color, label=lik)
+            axes[1, j].plot(x, mass.mean("replicate").values, marker="o", color=color, label=lik)
+        axes[0, j].set_ylabel("mean number of modes")
+        axes[0, j].set_title(f"{p}: marginal modes")
+        axes[0, j].set_ylim(bottom=0.9)
+        axes[1, j].set_ylabel("mean mass outside the main mode")
+        axes[1, j].set_title(f"{p}: mass outside the main mode")
+        axes[1, j].set_ylim(-0.02, 1.0)
+        for ax in axes[:, j]:
+            _level_axis(ax, ds)
+    axes[0, 0].legend(fontsize="small")
+    return fig
+
+
+class _quiet:
+    """Silence numpy's all-NaN warnings (levels with no finished replicate yet)."""
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+def study_table(ds: xr.Dataset) -> pd.DataFrame:
+    """One row per (level, estimate, parameter); estimate is "point (min J)" or a likelihood.
+
+    Columns: n (replicates done), median_error, mae (median absolute error), rmse; for the
+    posteriors also median_sd, coverage_50, coverage_90, mean_modes, mean_mass_outside,
+    failed and not_converged (replicates), median_wall_s and median_evaluations.
+    """
+    done = _done(ds)
+    errors = _errors(ds)
+    rows = []
+    with np.errstate(all="ignore"), _quiet():
+        for level in ds["level"].values:
+            n = int(done.sel(level=level).sum())
+            for name, err in errors.items():
+                for p in ds["parameter"].values:
+                    e = err.sel(level=level, parameter=p).values
+                    row = {"level": float(level), "estimate": name, "parameter": str(p), "n": n,
+                           "median_error": np.nanmedian(e), "mae": np.nanmedian(np.abs(e)),
+                           "rmse": np.sqrt(np.nanmean(e**2))}  # fmt: skip
+                    if name == POINT:
+                        w = ds["point_wall_s"].sel(level=level).where(done.sel(level=level))
+                        ev = ds["point_evaluations"].sel(level=level)
+                    else:
+                        sel = {"level": level, "likelihood": name}
+                        pick = {**sel, "parameter": p}
+                        d = done.sel(level=level)
+                        verdict = ds["verdict"].sel(sel).values[d.values]
+
+                        def mean(var: str, pick=pick, d=d) -> float:
+                            return float(ds[var].sel(pick).where(d).mean())
+
+                        row |= {
+                            "median_sd": float(ds["posterior_sd"].sel(pick).where(d).median()),
+                            "coverage_50": mean("posterior_covers_50"),
+                            "coverage_90": mean("posterior_covers_90"),
+                            "mean_modes": mean("posterior_n_modes"),
+                            "mean_mass_outside": mean("posterior_mass_outside_main"),
+                            "failed": int(sum(str(v).startswith("failed") for v in verdict)),
+                            "not_converged": int(sum(str(v) == "not converged" for v in verdict)),
+                        }  # fmt: skip
+                        w = ds["posterior_wall_s"].sel(sel).where(d)
+                        ev = ds["posterior_evaluations"].sel(sel)
+                    row["median_wall_s"] = float(w.median())
+                    row["median_evaluations"] = float(ev.where(done.sel(level=level)).median())
+                    rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return ""
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _markdown(table: pd.DataFrame) -> str:
+    lines = ["| " + " | ".join(table.columns) + " |", "|" + "---|" * len(table.columns)]
+    for row in table.itertuples(index=False):
+        lines.append("| " + " | ".join(_fmt(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
+    from ..report.posterior_report import CSS
+
+    esc = html.escape
+    design = json.loads(ds.attrs.get("design", "{}"))
+    facts = {
+        "study file": source.name,
+        "replicates done": f"{int(ds['done'].sum())} of {ds['done'].size}",
+        "levels (%)": ", ".join(f"{v:g}" for v in ds["level"].values),
+        "replicates per level": ds.sizes["replicate"],
+        "free parameters": ", ".join(str(p) for p in ds["parameter"].values),
+        "likelihoods": ", ".join(str(v) for v in ds["likelihood"].values),
+        "engine": ds.attrs.get("engine", ""),
+        "noise kind": ds.attrs.get("noise_kind", ""),
+        "study seed": ds.attrs.get("seed", ""),
+        "point estimate": f"identify.fit, method {design.get('fit_method', '')}",
+        "version": ds.attrs.get("vbi_bayes_version", ""),
+    }
+    rows = "".join(f"<tr><th>{esc(k)}</th><td>{esc(str(v))}</td></tr>" for k, v in facts.items())
+    figures = "".join(
+        f'<figure><img src="{name}" alt="{esc(name)}"><figcaption>{esc(caption)}</figcaption>'
+        "</figure>"
+        for name, caption in FIGURES.items()
+    )
+    shown = table.astype(object).map(_fmt)
+    title = f"Noise study: {source.name}"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<style>{CSS}</style></head><body>
+<h1>{esc(title)}</h1>
+<h2>Study</h2><table class="facts">{rows}</table>
+<details><summary>model TOML</summary><pre>{esc(ds.attrs.get("model_toml", ""))}</pre></details>
+<details><summary>design</summary><pre>{esc(json.dumps(design, indent=1))}</pre></details>
+<h2>Summary</h2>
+<p>Per level, estimate and parameter over the finished replicates: median error (bias), median
+absolute error, RMSE; for each posterior the median sd, the coverage of the 50 % and 90 %
+central intervals, the mean number of marginal modes and mass outside the main one, failed and
+not converged runs. Also in <a href="summary.csv">summary.csv</a> and
+<a href="summary.md">summary.md</a>.</p>
+{shown.to_html(classes="summary", border=0, index=False)}
+<h2>Figures</h2>{figures}
+</body></html>
+"""
+
+
+def write_study_report(study_path: str | Path, out_dir: str | Path) -> Path:
+    """Write the report of a study file into `out_dir`; return the index.html path."""
+    ds = read_study(study_path)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise DataError(f"{out_dir}: report folder exists and is not a folder")
+    if int(ds["done"].sum()) == 0:
+        raise DataError(f"{study_path}: no replicate is done yet")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    makers = {
+        "bias.png": _bias_figure, "width.png": _width_figure, "coverage.png": _coverage_figure,
+        "pp.png": _pp_figure, "modes.png": _modes_figure,
+    }  # fmt: skip
+    for name, make in makers.items():
+        with atomic_path(out_dir / name) as tmp:
+            make(ds).savefig(tmp)
+    table = study_table(ds)
+    with atomic_path(out_dir / "summary.csv") as tmp:
+        table.to_csv(tmp, index=False)
+    with atomic_path(out_dir / "summary.md") as tmp:
+        tmp.write_text(_markdown(table))
+    with atomic_path(out_dir / "index.html") as tmp:
+        tmp.write_text(_html(Path(study_path), ds, table), encoding="utf-8")
+    return out_dir / "index.html"
