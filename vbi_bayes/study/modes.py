@@ -4,9 +4,10 @@ PLACEHOLDER: the engines' modes machinery (issue 7) will replace `marginal_modes
 calls nothing else from here, so swapping it is one line in `replicate.py`.
 
 The marginal of each parameter is a weighted histogram over its central 99.8 %, smoothed by a
-Gaussian kernel of SMOOTH_BINS bins; a mode is a local maximum above MIN_HEIGHT of the highest
-one whose valley towards every taller neighbour is below MAX_VALLEY of its own height (so that
-histogram noise on a flat top does not count). The main mode is the highest; its basin runs to
+Gaussian kernel of SMOOTH_BINS bins (or one grid cell, if wider: a grid's points form a comb in
+projection); a mode is a local maximum above MIN_HEIGHT of the highest one whose valley
+towards every taller neighbour is below MAX_VALLEY of its own height (so that histogram noise
+on a flat top does not count). The main mode is the highest; its basin runs to
 the valleys on either side, and the mass outside it is what the other basins hold.
 """
 
@@ -21,7 +22,9 @@ MAX_VALLEY = 0.5
 TAIL = 1e-3
 
 
-def _smoothed_histogram(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _smoothed_histogram(
+    x: np.ndarray, w: np.ndarray, resolution: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(x)
     cdf = np.cumsum(w[order]) / w.sum()
     lo, hi = np.interp([TAIL, 1 - TAIL], cdf, x[order])
@@ -29,8 +32,10 @@ def _smoothed_histogram(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.nd
         return np.array([lo, lo]), np.array([1.0])
     edges = np.linspace(lo, hi, BINS + 1)
     h, _ = np.histogram(x, bins=edges, weights=w)
-    k = np.arange(-4 * int(np.ceil(SMOOTH_BINS)), 4 * int(np.ceil(SMOOTH_BINS)) + 1)
-    kernel = np.exp(-0.5 * (k / SMOOTH_BINS) ** 2)
+    # A grid's points are a comb in projection: smooth over at least one projected cell.
+    width = max(SMOOTH_BINS, resolution / (edges[1] - edges[0]))
+    k = np.arange(-int(np.ceil(4 * width)), int(np.ceil(4 * width)) + 1)
+    kernel = np.exp(-0.5 * (k / width) ** 2)
     return edges, np.convolve(h, kernel / kernel.sum(), mode="same")
 
 
@@ -49,18 +54,21 @@ def _peaks(h: np.ndarray) -> list[int]:
 
 
 def marginal_modes(
-    values: np.ndarray, weights: np.ndarray | None = None
+    values: np.ndarray, weights: np.ndarray | None = None, resolution: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(number of modes, mass outside the main mode) per column of `values` (n, d) or (n,),
-    each row weighted by `weights` (n,) (default: equal weights, i.e. draws)."""
+    each row weighted by `weights` (n,) (default: equal weights, i.e. draws). resolution (d,):
+    for grid points, the extent of one grid cell along each parameter (the smoothing is at
+    least that wide)."""
     values = np.asarray(values, dtype=float)
     if values.ndim == 1:
         values = values[:, None]
     w = np.ones(values.shape[0]) if weights is None else np.asarray(weights, dtype=float)
     n_modes = np.zeros(values.shape[1])
     outside = np.zeros(values.shape[1])
+    res = np.zeros(values.shape[1]) if resolution is None else np.asarray(resolution, float)
     for i in range(values.shape[1]):
-        edges, h = _smoothed_histogram(values[:, i], w)
+        edges, h = _smoothed_histogram(values[:, i], w, float(res[i]))
         peaks = _peaks(h)
         n_modes[i] = max(len(peaks), 1)
         if len(peaks) < 2:

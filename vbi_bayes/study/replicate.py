@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,7 @@ import numpy as np
 import xarray as xr
 
 from ..config import Model
-from ..errors import VBIError
+from ..errors import ConvergenceError, VBIError
 from ..identify.fit import fit
 from ..identify.inverse import InverseProblem, Measurement
 from ..inference.calibration import _weighted_quantiles, grid_intervals
@@ -39,9 +40,15 @@ SUMMARY_KEYS = ("mean", "median", "sd", "covers_50", "covers_90", "truth_cdf", "
 __all__ = ["point_estimate", "posterior_summary", "run_replicate", "weighted_summary"]
 
 
-def weighted_summary(values: np.ndarray, weights: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+def weighted_summary(
+    values: np.ndarray,
+    weights: np.ndarray,
+    truth: np.ndarray,
+    resolution: np.ndarray | None = None,
+) -> dict[str, Any]:
     """Mean, median, sd, QUANTILES, 50 / 90 % coverage, the posterior CDF at the truth and the
-    modes of a weighted sample `values` (n, d) (equal weights for draws); lists per parameter."""
+    modes of a weighted sample `values` (n, d) (equal weights for draws); lists per parameter.
+    resolution: a grid's cell extent per parameter (for the mode count)."""
     w = np.asarray(weights, dtype=float)
     w = w / w.sum()
     mean = w @ values
@@ -50,7 +57,7 @@ def weighted_summary(values: np.ndarray, weights: np.ndarray, truth: np.ndarray)
     q05, q25, q50, q75, q95 = (q[:, QUANTILES.index(p)] for p in QUANTILES)
     # Posterior mass below the truth (ties count half): uniform over replicates when calibrated.
     below = w @ (values < truth) + 0.5 * (w @ (values == truth))
-    n_modes, outside = marginal_modes(values, w)
+    n_modes, outside = marginal_modes(values, w, resolution)
     return {
         "mean": mean.tolist(),
         "median": q50.tolist(),
@@ -79,13 +86,39 @@ class _Counted:
         return getattr(self._likelihood, name)
 
 
+def _cell_extent(grids: list[np.ndarray]) -> np.ndarray:
+    """The extent of one grid cell along each parameter (the projection of its edges)."""
+    d = len(grids)
+    first = (0,) * d
+    steps = [tuple(1 if j == k else 0 for j in range(d)) for k in range(d)]
+    return np.array([sum(abs(g[s] - g[first]) for s in steps) for g in grids])
+
+
+def _box_grid(post, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The posterior on an axis-aligned grid over the (bounded) prior box: the fallback when
+    the mode lies on a prior bound, where the rotated grid's Hessian has no meaning."""
+    lo, hi = post.priors.support
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ConvergenceError("grid posterior: the mode is on an unbounded prior's edge")
+    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)]
+    X = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=-1)
+    logp = np.concatenate([post.log_posterior(X[i : i + 4096]) for i in range(0, len(X), 4096)])
+    return X, np.exp(logp - np.max(logp)), (hi - lo) / (n - 1)
+
+
 def _grid_posterior(post, seed: int, grid_points: int, keep: Path | None):
     counted = _Counted(post.likelihood)
     post = dataclasses.replace(post, likelihood=counted)
     # A global search first: the iid posterior peaks far from the truth.
-    grid = grid_intervals(post, post.fit(seed=seed, maxiter=30), prob=0.9, n=grid_points)
-    values = np.stack([g.ravel() for g in grid.grids], axis=-1)
-    weights = grid.density.ravel()
+    start = post.fit(seed=seed, maxiter=30)
+    try:
+        grid = grid_intervals(post, start, prob=0.9, n=grid_points)
+        values = np.stack([g.ravel() for g in grid.grids], axis=-1)
+        weights, resolution = grid.density.ravel(), _cell_extent(grid.grids)
+        verdict = "exact grid (mass captured)"
+    except ConvergenceError:
+        values, weights, resolution = _box_grid(post, 2 * grid_points + 1)
+        verdict = "prior-box grid (mode on a prior bound)"
     if keep is not None:
         points = xr.Dataset(
             {name: ("point", values[:, i]) for i, name in enumerate(post.names)}
@@ -94,7 +127,7 @@ def _grid_posterior(post, seed: int, grid_points: int, keep: Path | None):
         )
         with atomic_path(keep) as tmp:
             points.to_netcdf(tmp, engine="h5netcdf")
-    return values, weights, "exact grid (mass captured)", counted.evaluations
+    return values, weights, resolution, verdict, counted.evaluations
 
 
 def _emcee_posterior(post, model: Model, seed: int, sampler: Mapping[str, Any], keep: Path | None):
@@ -106,7 +139,7 @@ def _emcee_posterior(post, model: Model, seed: int, sampler: Mapping[str, Any], 
     verdict = "converged" if int(tree.attrs["converged"]) else "not converged"
     if keep is not None:
         save_posterior(tree, keep)
-    return draws, np.ones(draws.shape[0]), verdict, int(tree.attrs["evaluations"])
+    return draws, np.ones(draws.shape[0]), None, verdict, int(tree.attrs["evaluations"])
 
 
 def posterior_summary(
@@ -129,14 +162,17 @@ def posterior_summary(
     """
     start = time.perf_counter()
     post = build_posterior(ds, model, settings)
-    if engine == "grid":
-        values, weights, verdict, evaluations = _grid_posterior(post, seed, grid_points, keep)
-    else:
-        values, weights, verdict, evaluations = _emcee_posterior(
-            post, model, seed, sampler or {}, keep
-        )
+    # Overflow in the grid's finite differences far from the mode is expected at high noise;
+    # what matters (a failed grid) is in the verdict.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if engine == "grid":
+            result = _grid_posterior(post, seed, grid_points, keep)
+        else:
+            result = _emcee_posterior(post, model, seed, sampler or {}, keep)
+    values, weights, resolution, verdict, evaluations = result
     truth = np.array([post.truths.get(n, 1.0) for n in post.names])
-    out = weighted_summary(values, weights, truth)
+    out = weighted_summary(values, weights, truth, resolution)
     out.update(verdict=verdict, evaluations=int(evaluations),
                wall_s=time.perf_counter() - start)  # fmt: skip
     return out
