@@ -33,7 +33,8 @@ def _names(text: str) -> tuple[str, ...]:
     arg("--noise-kind", default="uniform", choices=NOISE_KINDS, help="default uniform"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
-    arg("--seed", type=int, default=0, metavar="S", help="study seed (default 0)"),
+    arg("--seed", dest="study_seed", type=int, default=0, metavar="S",
+        help="study seed: every replicate's road, noise and engine seeds derive from it"),
     arg("--workers", type=int, metavar="N", help="local processes (default: all cores)"),
     arg("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler"),
     arg("--scheduler-file", metavar="FILE", help="run on the Dask scheduler of this JSON file"),
@@ -59,7 +60,7 @@ def _study(args: argparse.Namespace) -> int:
     design = StudyDesign(
         model, levels=parse_levels(args.levels), replicates=args.replicates,
         free=_names(args.free), likelihoods=_names(args.likelihood), engine=args.engine,
-        noise_kind=args.noise_kind, seed=args.seed, settings=settings, walkers=args.walkers,
+        noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
     )  # fmt: skip
     if args.scheduler and args.scheduler_file:

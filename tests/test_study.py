@@ -1,0 +1,222 @@
+"""Noise studies (vbi_bayes.study): summaries against closed forms, seeds, resume after a kill,
+the local pool against a real Dask LocalCluster, and the paper estimate's error vs noise.
+
+Tiny studies on a short, coarse record (dt = 4 ms, 6 s: the crossing still fits), iid
+likelihood and 21-point grids, so that the whole module costs well under a minute.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.stats
+import xarray as xr
+
+from vbi_bayes.cli import main
+from vbi_bayes.config import load_model
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.inference.posterior import InferenceSettings
+from vbi_bayes.study.design import StudyDesign, replicate_seeds
+from vbi_bayes.study.execution import run_study
+from vbi_bayes.study.modes import marginal_modes
+from vbi_bayes.study.replicate import posterior_summary, weighted_summary
+from vbi_bayes.study.store import PartStore, read_study
+
+SHORT = ["scenario.dt=0.004", "scenario.duration=6.0"]
+TINY = ["--levels", "0.001,0.01", "--replicates", "4", "--likelihood", "iid",
+        "--grid-points", "21"]  # fmt: skip
+TIMINGS = ["replicate_wall_s", "point_wall_s", "posterior_wall_s"]
+
+
+def _model():
+    return load_model("paper2021", SHORT)
+
+
+def _tiny_design() -> StudyDesign:
+    """The design the CLI makes of `paper2021 --set SHORT ... TINY`."""
+    m = _model()
+    return StudyDesign(m, levels=(0.001, 0.01), replicates=4, likelihoods=("iid",),
+                       grid_points=21, settings=InferenceSettings.from_model(m))  # fmt: skip
+
+
+def _comparable(ds: xr.Dataset) -> xr.Dataset:
+    """Everything but the wall times, which no two runs share."""
+    return ds.drop_vars(TIMINGS)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> xr.Dataset:
+    """The tiny study, run in this process without interruption."""
+    out = tmp_path_factory.mktemp("reference") / "study.nc"
+    run_study(_tiny_design(), out, workers=1, progress=False)
+    return read_study(out)
+
+
+# ------------------------------------------------------------------ summaries and seeds
+
+
+def test_weighted_summary_of_a_gaussian_grid_matches_the_closed_form():
+    mu, sd = np.array([1.02, 0.97]), np.array([0.01, 0.03])
+    t = np.linspace(-8, 8, 4001)
+    values = mu + sd * t[:, None]  # one fine grid per parameter (independent columns)
+    weights = scipy.stats.norm.pdf(t)
+    truth = np.array([1.0, 1.0])
+    s = weighted_summary(values, weights, truth)
+    np.testing.assert_allclose(s["mean"], mu, atol=1e-9)
+    np.testing.assert_allclose(s["sd"], sd, rtol=1e-6)
+    z = scipy.stats.norm.ppf([0.05, 0.25, 0.5, 0.75, 0.95])
+    np.testing.assert_allclose(s["quantiles"], mu[:, None] + sd[:, None] * z, atol=2e-5 * sd.max())
+    # truth 2 sd below the first mean: outside both intervals; 1 sd above the second: only 90 %
+    assert s["covers_50"] == [0.0, 0.0] and s["covers_90"] == [0.0, 1.0]
+    np.testing.assert_allclose(s["truth_cdf"], scipy.stats.norm.cdf((truth - mu) / sd), atol=1e-3)
+    assert s["n_modes"] == [1.0, 1.0] and s["mass_outside_main"] == [0.0, 0.0]
+
+
+def test_mode_count_of_a_two_component_mixture():
+    rng = np.random.default_rng(1)
+    n = 40_000
+    second = rng.random(n) < 0.3
+    x = np.where(second, rng.normal(6.0, 1.0, n), rng.normal(0.0, 1.0, n))
+    modes, outside = marginal_modes(np.c_[x, rng.normal(size=n)])
+    assert modes.tolist() == [2.0, 1.0]
+    # The basins split at the valley (x about 4): the second holds 0.3 of the mass, less what
+    # of the first lies beyond the valley (about 3e-5).
+    assert abs(outside[0] - 0.3) < 0.01 and outside[1] == 0.0
+
+
+def test_seeds_depend_only_on_study_seed_level_and_replicate():
+    a, b = replicate_seeds(0, 0.01, 3), replicate_seeds(0, 0.01, 3)
+    assert a == b
+    others = {replicate_seeds(0, 0.01, r) for r in range(50)}
+    others |= {replicate_seeds(0, lv, 3) for lv in (0.0, 0.001, 0.03, 1.0)}
+    others |= {replicate_seeds(1, 0.01, 3)}
+    assert len(others) == 50 + 4 + 1
+    m = _model()
+    wide = StudyDesign(m, levels=(1.0, 0.01, 0.1), replicates=9)
+    narrow = StudyDesign(m, levels=(0.01,), replicates=4)
+    for d in (wide, narrow):
+        r = d.replicate_model(0.01, 3)
+        assert (r.road.seed, r.measurement.seed) == (a.road, a.noise)
+        assert r.measurement.noise_percent == 0.01 and r.measurement.noise_kind == "uniform"
+
+
+def test_changed_settings_are_refused_for_the_same_output(tmp_path):
+    m = _model()
+    PartStore(tmp_path / "s.nc", StudyDesign(m, seed=1))
+    PartStore(tmp_path / "s.nc", StudyDesign(m, seed=1, replicates=40, levels=(0.3,)))  # grows
+    with pytest.raises(ConfigError, match="seed"):
+        PartStore(tmp_path / "s.nc", StudyDesign(m, seed=2))
+
+
+def test_cli_rejects_bad_study_input(tmp_path, capsys):
+    out = tmp_path / "s.nc"
+    base = ["study", "paper2021", "-o", str(out), "--no-progress"]
+    for extra, culprit in [
+        (["--levels", "0.01,abc"], "--levels"),
+        (["--levels", "0.01,-1"], "--levels"),
+        (["--free", "EI_1,EI_2,rhoA"], "--engine grid"),
+        (["--likelihood", "whitened,gauss"], "--likelihood"),
+        (["--replicates", "0"], "--replicates"),
+    ]:
+        assert main(base + extra) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:") and culprit in err[0], err
+    assert not out.exists()
+
+
+def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
+    """rhoA alone, prior uniform 0.5..0.99 (the truth, 1.0, outside): the posterior piles up
+    at 0.99, where the rotated grid has no Hessian; the box grid's summary agrees with a
+    dense 1-D quadrature of the same posterior."""
+    from vbi_bayes.inference.posterior import build_posterior
+    from vbi_bayes.simulate import simulate
+
+    m = StudyDesign(_model()).replicate_model(0.01, 0)
+    ds = simulate(m, warn=False).to_dataset()
+    st = InferenceSettings(free=("rhoA",), likelihood="whitened",
+                           priors={"rhoA": "uniform:0.5:0.99"})  # fmt: skip
+    s = posterior_summary(ds, m, st, "grid", grid_points=201)
+    assert s["verdict"].startswith("prior-box grid")
+    x = np.linspace(0.5, 0.99, 20001)
+    lp = build_posterior(ds, m, st).log_posterior(x[:, None])
+    w = np.exp(lp - lp.max())
+    mean = np.sum(w * x) / np.sum(w)
+    sd = np.sqrt(np.sum(w * (x - mean) ** 2) / np.sum(w))
+    assert 0.95 < mean < 0.99 and sd < 0.01
+    np.testing.assert_allclose(s["mean"], [mean], atol=0.5 * 0.49 / 402)
+    assert s["covers_90"] == [0.0] and s["truth_cdf"] == [1.0]
+
+
+# ------------------------------------------------------------------ execution
+
+
+def test_local_pool_and_dask_local_cluster_give_the_same_file(reference, tmp_path):
+    from distributed import LocalCluster
+
+    assert int(reference["done"].sum()) == 8
+    assert np.all(np.isfinite(reference["posterior_median"])), "a tiny replicate failed"
+    design = _tiny_design()
+    run_study(design, tmp_path / "pool.nc", workers=2, progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:  # fmt: skip
+        run_study(design, tmp_path / "dask.nc", scheduler=cluster.scheduler_address,
+                  progress=False)  # fmt: skip
+    for name in ("pool.nc", "dask.nc"):
+        xr.testing.assert_identical(
+            _comparable(read_study(tmp_path / name)), _comparable(reference)
+        )
+
+
+def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
+    out = tmp_path / "study.nc"
+    cmd = [sys.executable, "-c", "import sys; from vbi_bayes.cli import main; sys.exit(main())",
+           "study", "paper2021", *[a for s in SHORT for a in ("--set", s)], "-o", str(out), *TINY,
+           "--workers", "1", "--no-progress"]  # fmt: skip
+    parts = tmp_path / "study.nc.parts"
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 180
+    while len(list(parts.glob("L*.json"))) < 2 and time.monotonic() < deadline:
+        assert proc.poll() is None, "the study ended before it could be killed"
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = len(list(parts.glob("L*.json")))
+    assert 2 <= done < 8 and not out.exists()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    xr.testing.assert_identical(_comparable(read_study(out)), _comparable(reference))
+
+
+# ------------------------------------------------------------------ science and report
+
+
+def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
+    """Median absolute error of the J minimum over 5 replicates per level, 0.001 .. 0.1 %;
+    the study report's table agrees with the numbers computed here from the file."""
+    design = StudyDesign(_model(), levels=(0.001, 0.01, 0.1), replicates=5,
+                         likelihoods=("iid",), grid_points=21)  # fmt: skip
+    out = tmp_path / "study.nc"
+    run_study(design, out, workers=1, progress=False)
+    ds = read_study(out)
+    mae = np.abs(ds["point_estimate"] - 1.0).median("replicate")  # (level, parameter)
+    print("median |error| of the J minimum (EI, rhoA) at 0.001, 0.01, 0.1 %:", mae.values.tolist())
+    assert np.all(np.diff(mae.values, axis=0) > 0)
+    assert main(["report", str(out), "-o", str(tmp_path / "report")]) == 0
+    assert "index.html" in capsys.readouterr().out
+    for name in ("bias.png", "width.png", "coverage.png", "pp.png", "modes.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 20_000
+    table = pd.read_csv(tmp_path / "report" / "summary.csv")
+    point = table[table.estimate == "point (min J)"].set_index(["level", "parameter"])
+    for lv in design.levels:
+        for j, p in enumerate(design.free):
+            assert point.loc[(lv, p), "mae"] == pytest.approx(float(mae.sel(level=lv)[j]))
+    iid = table[table.estimate == "iid"].set_index(["level", "parameter"])
+    cov = ds["posterior_covers_90"].sel(likelihood="iid").mean("replicate")
+    np.testing.assert_allclose(iid["coverage_90"].to_numpy(), cov.values.ravel())
+    assert "| level | estimate |" in (tmp_path / "report" / "summary.md").read_text()
