@@ -57,6 +57,16 @@ def _levels(ds: xr.Dataset) -> tuple[np.ndarray, list[str]]:
     return np.arange(levels.size), [f"{v:g} %" for v in levels]
 
 
+def _offsets(n: int) -> np.ndarray:
+    """Small x shifts so that the curves of n estimates do not hide each other."""
+    return np.linspace(-0.1, 0.1, n) if n > 1 else np.zeros(1)
+
+
+def _positive(v: np.ndarray) -> np.ndarray:
+    """NaN where a log axis cannot show the value (an exact zero at zero noise)."""
+    return np.where(v > 0, v, np.nan)
+
+
 def _done(ds: xr.Dataset) -> xr.DataArray:
     return ds["done"] == 1
 
@@ -97,7 +107,7 @@ def _bias_figure(ds: xr.Dataset) -> Figure:
     errors = _errors(ds)
     fig, axes = _axes_grid(2, len(params))
     x, _ = _levels(ds)
-    offsets = np.linspace(-0.12, 0.12, len(errors))
+    offsets = _offsets(len(errors))
     for j, p in enumerate(params):
         for (name, err), color, dx in zip(
             errors.items(), _colors(len(errors)), offsets, strict=True
@@ -110,7 +120,7 @@ def _bias_figure(ds: xr.Dataset) -> Figure:
             ls = "--" if name == POINT else "-"
             axes[0, j].fill_between(x + dx, q25, q75, color=color, alpha=0.15, lw=0)
             axes[0, j].plot(x + dx, med, ls, marker="o", color=color, label=name)
-            axes[1, j].plot(x + dx, mae, ls, marker="o", color=color, label=name)
+            axes[1, j].plot(x + dx, _positive(mae), ls, marker="o", color=color, label=name)
         axes[0, j].axhline(0.0, color="k", lw=0.8)
         axes[0, j].set_ylabel(f"{p}: estimate - truth")
         axes[0, j].set_title(f"{p}: median error (bias)")
@@ -130,20 +140,21 @@ def _width_figure(ds: xr.Dataset) -> Figure:
     fig, axes = _axes_grid(1, len(params))
     x, _ = _levels(ds)
     done = _done(ds)
+    offsets = _offsets(len(liks) + 1)
     for j, p in enumerate(params):
         ax = axes[0, j]
-        for lik, color in zip(liks, _colors(len(liks) + 1)[1:], strict=True):
+        for lik, color, dx in zip(liks, _colors(len(liks) + 1)[1:], offsets[1:], strict=True):
             sd = ds["posterior_sd"].sel(likelihood=lik, parameter=p).where(done).values
             e = errors[lik].sel(parameter=p).values
             with np.errstate(all="ignore"), _quiet():
-                ax.plot(x, np.nanmedian(sd, axis=1), "-", marker="o", color=color,
-                        label=f"{lik}: posterior sd")  # fmt: skip
-                ax.plot(x, np.sqrt(np.nanmean(e**2, axis=1)), "--", marker="s", color=color,
-                        label=f"{lik}: RMSE of the median")  # fmt: skip
+                ax.plot(x + dx, _positive(np.nanmedian(sd, axis=1)), "-", marker="o",
+                        color=color, label=f"{lik}: posterior sd")  # fmt: skip
+                ax.plot(x + dx, _positive(np.sqrt(np.nanmean(e**2, axis=1))), "--", marker="s",
+                        color=color, label=f"{lik}: RMSE of the median")  # fmt: skip
         e = errors[POINT].sel(parameter=p).values
         with np.errstate(all="ignore"), _quiet():
-            ax.plot(x, np.sqrt(np.nanmean(e**2, axis=1)), ":", marker="^", color="0.3",
-                    label="RMSE of the point estimate")  # fmt: skip
+            ax.plot(x + offsets[0], _positive(np.sqrt(np.nanmean(e**2, axis=1))), ":",
+                    marker="^", color="0.3", label="RMSE of the point estimate")  # fmt: skip
         ax.set_yscale("log")
         ax.set_ylabel(f"{p} (multiplier)")
         ax.set_title(f"{p}: posterior width vs actual error")
@@ -222,18 +233,24 @@ def _modes_figure(ds: xr.Dataset) -> Figure:
     fig, axes = _axes_grid(2, len(params))
     x, _ = _levels(ds)
     done = _done(ds)
+    top = max(2.0, float(ds["posterior_n_modes"].where(done).max()) + 0.5)
+    mass_top = max(0.2, float(ds["posterior_mass_outside_main"].where(done).max()) + 0.05)
+    markers = "osD^v<>"
     for j, p in enumerate(params):
-        for lik, color in zip(liks, _colors(len(liks) + 1)[1:], strict=True):
+        for k, (lik, color, dx) in enumerate(
+            zip(liks, _colors(len(liks) + 1)[1:], _offsets(len(liks)), strict=True)
+        ):
             modes = ds["posterior_n_modes"].sel(likelihood=lik, parameter=p).where(done)
             mass = ds["posterior_mass_outside_main"].sel(likelihood=lik, parameter=p).where(done)
-            axes[0, j].plot(x, modes.mean("replicate").values, marker="o", color=color, label=lik)
-            axes[1, j].plot(x, mass.mean("replicate").values, marker="o", color=color, label=lik)
+            style = {"marker": markers[k % len(markers)], "color": color, "label": lik}
+            axes[0, j].plot(x + dx, modes.mean("replicate").values, **style)
+            axes[1, j].plot(x + dx, mass.mean("replicate").values, **style)
         axes[0, j].set_ylabel("mean number of modes")
-        axes[0, j].set_title(f"{p}: marginal modes")
-        axes[0, j].set_ylim(bottom=0.9)
+        axes[0, j].set_title(f"{p}: marginal modes (simple count)")
+        axes[0, j].set_ylim(0.8, top)
         axes[1, j].set_ylabel("mean mass outside the main mode")
         axes[1, j].set_title(f"{p}: mass outside the main mode")
-        axes[1, j].set_ylim(-0.02, 1.0)
+        axes[1, j].set_ylim(-0.02, min(1.0, mass_top))
         for ax in axes[:, j]:
             _level_axis(ax, ds)
     axes[0, 0].legend(fontsize="small")
