@@ -154,6 +154,27 @@ def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
     assert s["covers_90"] == [0.0] and s["truth_cdf"] == [1.0]
 
 
+def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
+    """One replicate, rhoA alone, whitened: emcee's 5/50/95 % quantiles match the exact grid
+    posterior's within a fifth of its sd; the kept draws are a posterior file."""
+    from vbi_bayes.inference.result import load_posterior
+    from vbi_bayes.simulate import simulate
+
+    m = StudyDesign(_model()).replicate_model(0.01, 1)
+    ds = simulate(m, warn=False).to_dataset()
+    st = InferenceSettings(free=("rhoA",), likelihood="whitened")
+    grid = posterior_summary(ds, m, st, "grid", grid_points=101)
+    keep = tmp_path / "draws.nc"
+    sampler = {"nwalkers": 16, "max_steps": 1000, "min_steps": 1000}
+    mc = posterior_summary(ds, m, st, "emcee", seed=3, sampler=sampler, keep=keep)
+    sd = grid["sd"][0]
+    q_grid, q_mc = np.array(grid["quantiles"][0]), np.array(mc["quantiles"][0])
+    print(f"quantiles grid {q_grid.round(5)}, emcee {q_mc.round(5)}, sd {sd:.2e}")
+    np.testing.assert_allclose(q_mc[[0, 2, 4]], q_grid[[0, 2, 4]], atol=0.2 * sd)
+    assert mc["verdict"] in ("converged", "not converged") and mc["evaluations"] >= 16 * 1000
+    assert load_posterior(keep)["posterior"]["rhoA"].size > 8_000
+
+
 # ------------------------------------------------------------------ execution
 
 

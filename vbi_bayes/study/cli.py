@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from ..cli import MODEL_ARGS, _load, _name_values, _say, arg, command
-from ..errors import VBIError
 from .design import DEFAULT_LEVELS, ENGINES, NOISE_KINDS
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
@@ -63,8 +62,6 @@ def _study(args: argparse.Namespace) -> int:
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
     )  # fmt: skip
-    if args.scheduler and args.scheduler_file:
-        raise VBIError("study: give --scheduler or --scheduler-file, not both")
     ds = run_study(
         design, args.output, workers=args.workers, scheduler=args.scheduler,
         scheduler_file=args.scheduler_file, keep_posteriors=args.keep_posteriors,

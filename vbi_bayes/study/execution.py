@@ -14,7 +14,7 @@ import concurrent.futures
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -179,9 +179,3 @@ def run_study(
             ds = merge_parts(store)
             write_study(ds, output)
     return ds
-
-
-def pending(design: StudyDesign, output: str | os.PathLike[str]) -> Iterable[tuple[float, int]]:
-    """The (level, replicate) keys a run of `design` into `output` would still compute."""
-    store = PartStore(output, design)
-    return [key for key in design.keys() if not store.is_done(*key)]

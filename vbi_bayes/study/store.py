@@ -27,7 +27,7 @@ import vbi_bayes
 
 from ..errors import ConfigError, DataError
 from ..io import atomic_path
-from .design import QUANTILES, StudyDesign, level_key, replicate_seeds
+from .design import QUANTILES, StudyDesign, replicate_seeds
 from .replicate import SUMMARY_KEYS, replicate_name
 
 __all__ = ["STUDY_KIND", "PartStore", "is_study_file", "merge_parts", "read_study", "write_study"]
@@ -206,8 +206,3 @@ def read_study(path: str | os.PathLike[str]) -> xr.Dataset:
         raise DataError(f"{path}: not a study file (written by 'vbi-bayes study')")
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         return ds.load()
-
-
-def level_keys(ds: xr.Dataset) -> list[int]:
-    """The integer keys of the study's levels (as in the part file names)."""
-    return [level_key(float(v)) for v in ds["level"].values]
