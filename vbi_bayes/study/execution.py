@@ -11,10 +11,11 @@ replicates in flight, and rerunning the same command resumes where it stopped.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,9 @@ from .replicate import run_replicate
 from .store import PartStore, merge_parts, write_study
 
 __all__ = ["run_study", "warm_up"]
+
+#: Seconds between rewrites of STUDY.nc from the parts while a study runs.
+MERGE_INTERVAL_S = 300.0
 
 # The worker's copy of the design, set once per worker process (pool initializer or plugin).
 _WORKER: dict[str, Any] = {}
@@ -87,13 +91,34 @@ def _inline(design, keys, keep, on_result) -> None:
         on_result(_run_key(key))
 
 
+#: Thread pools of the numerical libraries, one thread per worker process: each worker runs one
+#: replicate at a time, and BLAS threads of several processes would oversubscribe the cores
+#: (Dask's nanny sets the same for its workers).
+SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Processes started inside the block inherit one-thread settings (unless set already)."""
+    added = [k for k in SINGLE_THREAD_ENV if k not in os.environ]
+    os.environ.update({k: "1" for k in added})
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 def _pool(design, keys, keep, on_result, workers: int) -> None:
     # "spawn": a clean interpreter per worker (no inherited threads or locks); the design is
     # pickled once per worker as the initializer's argument.
     ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_install, initargs=(design, keep)
-    ) as pool:
+    with (
+        _single_threaded_children(),
+        concurrent.futures.ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_install, initargs=(design, keep)
+        ) as pool,
+    ):
         futures = [pool.submit(_run_key, key) for key in keys]
         try:
             for fut in concurrent.futures.as_completed(futures):
@@ -158,12 +183,17 @@ def run_study(
 
     with tqdm(total=total, initial=total - len(keys), unit="replicate", desc="study",
               disable=not progress, smoothing=0.1) as bar:  # fmt: skip
+        last_merge = [time.monotonic()]
 
         def finished(result: dict[str, Any]) -> None:
             store.write(result)
             bar.update(1)
             if on_result is not None:
                 on_result(result)
+            # A long study's STUDY.nc grows while it runs, not only at the end.
+            if time.monotonic() - last_merge[0] > MERGE_INTERVAL_S:
+                write_study(merge_parts(store), output)
+                last_merge[0] = time.monotonic()
 
         try:
             if not keys:
