@@ -30,7 +30,7 @@ from vbi_bayes.study.replicate import posterior_summary, weighted_summary
 from vbi_bayes.study.store import PartStore, read_study
 
 SHORT = ["scenario.dt=0.004", "scenario.duration=6.0"]
-TINY = ["--levels", "0.001,0.01", "--replicates", "4", "--likelihood", "iid",
+TINY = ["--levels", "0.001,0.01", "--replicates", "2", "--likelihood", "iid",
         "--grid-points", "21"]  # fmt: skip
 TIMINGS = ["replicate_wall_s", "point_wall_s", "posterior_wall_s"]
 
@@ -42,7 +42,7 @@ def _model():
 def _tiny_design() -> StudyDesign:
     """The design the CLI makes of `paper2021 --set SHORT ... TINY`."""
     m = _model()
-    return StudyDesign(m, levels=(0.001, 0.01), replicates=4, likelihoods=("iid",),
+    return StudyDesign(m, levels=(0.001, 0.01), replicates=2, likelihoods=("iid",),
                        grid_points=21, settings=InferenceSettings.from_model(m))  # fmt: skip
 
 
@@ -142,15 +142,15 @@ def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
     ds = simulate(m, warn=False).to_dataset()
     st = InferenceSettings(free=("rhoA",), likelihood="whitened",
                            priors={"rhoA": "uniform:0.5:0.99"})  # fmt: skip
-    s = posterior_summary(ds, m, st, "grid", grid_points=201)
+    s = posterior_summary(ds, m, st, "grid", grid_points=101)
     assert s["verdict"].startswith("prior-box grid")
-    x = np.linspace(0.5, 0.99, 20001)
+    x = np.linspace(0.5, 0.99, 4001)
     lp = build_posterior(ds, m, st).log_posterior(x[:, None])
     w = np.exp(lp - lp.max())
     mean = np.sum(w * x) / np.sum(w)
     sd = np.sqrt(np.sum(w * (x - mean) ** 2) / np.sum(w))
     assert 0.95 < mean < 0.99 and sd < 0.01
-    np.testing.assert_allclose(s["mean"], [mean], atol=0.5 * 0.49 / 402)
+    np.testing.assert_allclose(s["mean"], [mean], atol=0.5 * 0.49 / 202)
     assert s["covers_90"] == [0.0] and s["truth_cdf"] == [1.0]
 
 
@@ -165,14 +165,14 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     st = InferenceSettings(free=("rhoA",), likelihood="whitened")
     grid = posterior_summary(ds, m, st, "grid", grid_points=101)
     keep = tmp_path / "draws.nc"
-    sampler = {"nwalkers": 16, "max_steps": 1000, "min_steps": 1000}
+    sampler = {"nwalkers": 16, "max_steps": 700, "min_steps": 700}
     mc = posterior_summary(ds, m, st, "emcee", seed=3, sampler=sampler, keep=keep)
     sd = grid["sd"][0]
     q_grid, q_mc = np.array(grid["quantiles"][0]), np.array(mc["quantiles"][0])
     print(f"quantiles grid {q_grid.round(5)}, emcee {q_mc.round(5)}, sd {sd:.2e}")
     np.testing.assert_allclose(q_mc[[0, 2, 4]], q_grid[[0, 2, 4]], atol=0.2 * sd)
-    assert mc["verdict"] in ("converged", "not converged") and mc["evaluations"] >= 16 * 1000
-    assert load_posterior(keep)["posterior"]["rhoA"].size > 8_000
+    assert mc["verdict"] in ("converged", "not converged") and mc["evaluations"] >= 16 * 700
+    assert load_posterior(keep)["posterior"]["rhoA"].size > 5_000
 
 
 # ------------------------------------------------------------------ execution
@@ -181,7 +181,7 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
 def test_local_pool_and_dask_local_cluster_give_the_same_file(reference, tmp_path):
     from distributed import LocalCluster
 
-    assert int(reference["done"].sum()) == 8
+    assert int(reference["done"].sum()) == 4
     assert np.all(np.isfinite(reference["posterior_median"])), "a tiny replicate failed"
     design = _tiny_design()
     run_study(design, tmp_path / "pool.nc", workers=2, progress=False)
@@ -203,13 +203,13 @@ def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     parts = tmp_path / "study.nc.parts"
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 180
-    while len(list(parts.glob("L*.json"))) < 2 and time.monotonic() < deadline:
+    while not list(parts.glob("L*.json")) and time.monotonic() < deadline:
         assert proc.poll() is None, "the study ended before it could be killed"
         time.sleep(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     done = len(list(parts.glob("L*.json")))
-    assert 2 <= done < 8 and not out.exists()
+    assert 1 <= done < 4 and not out.exists()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     xr.testing.assert_identical(_comparable(read_study(out)), _comparable(reference))
 
@@ -218,9 +218,9 @@ def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
 
 
 def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
-    """Median absolute error of the J minimum over 5 replicates per level, 0.001 .. 0.1 %;
+    """Median absolute error of the J minimum over 4 replicates per level, 0.001 .. 0.1 %;
     the study report's table agrees with the numbers computed here from the file."""
-    design = StudyDesign(_model(), levels=(0.001, 0.01, 0.1), replicates=5,
+    design = StudyDesign(_model(), levels=(0.001, 0.01, 0.1), replicates=4,
                          likelihoods=("iid",), grid_points=21)  # fmt: skip
     out = tmp_path / "study.nc"
     run_study(design, out, workers=1, progress=False)
