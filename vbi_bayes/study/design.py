@@ -21,6 +21,7 @@ from ..config import Model, model_to_dict, model_to_toml, parse_model
 from ..errors import ConfigError
 from ..inference.likelihood import LIKELIHOODS
 from ..inference.posterior import InferenceSettings
+from ..inference.sampling import SamplerSettings
 
 __all__ = [
     "DEFAULT_LEVELS",
@@ -143,6 +144,17 @@ class StudyDesign:
             self.settings, free=tuple(self.free), likelihood=likelihood,
             priors=dict(self.settings.priors), sampler=dict(self.settings.sampler),
         )  # fmt: skip
+
+    def sampler_overrides(self) -> dict[str, int]:
+        """emcee settings from `walkers` and `steps` (min_steps capped at steps)."""
+        out = {}
+        if self.walkers is not None:
+            out["nwalkers"] = int(self.walkers)
+        if self.steps is not None:
+            out["max_steps"] = int(self.steps)
+            minimum = self.settings.sampler.get("min_steps", SamplerSettings.min_steps)
+            out["min_steps"] = min(int(self.steps), int(minimum))
+        return out
 
     def keys(self) -> list[tuple[float, int]]:
         """Every (level, replicate) of the study, level-major."""

@@ -215,11 +215,7 @@ def run_replicate(
     seeds = replicate_seeds(design.seed, level, replicate)
     model = design.replicate_model(level, replicate)
     ds = simulate(model, warn=False).to_dataset()
-    sampler = {k: v for k, v in (("nwalkers", design.walkers), ("max_steps", design.steps))
-               if v is not None}  # fmt: skip
-    if "max_steps" in sampler:
-        sampler["min_steps"] = min(sampler["max_steps"], int(design.settings.sampler.get(
-            "min_steps", 500)))  # fmt: skip
+    sampler = design.sampler_overrides()
     posteriors = {}
     for lik in design.likelihoods:
         keep = None
