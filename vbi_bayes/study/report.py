@@ -271,50 +271,58 @@ class _quiet:
         return self._ctx.__exit__(*exc)
 
 
+def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dict:
+    """The posterior-only columns of one row of `study_table`."""
+    done = _done(ds).sel(level=level)
+    at = {"level": level, "likelihood": likelihood}
+    one = {**at, "parameter": parameter}
+
+    def mean(var: str) -> float:
+        return float(ds[var].sel(one).where(done).mean())
+
+    verdicts = [str(v) for v in ds["verdict"].sel(at).values[done.values]]
+    return {
+        "median_sd": float(ds["posterior_sd"].sel(one).where(done).median()),
+        "coverage_50": mean("posterior_covers_50"),
+        "coverage_90": mean("posterior_covers_90"),
+        "mean_modes": mean("posterior_n_modes"),
+        "mean_mass_outside": mean("posterior_mass_outside_main"),
+        "failed": sum(v.startswith("failed") for v in verdicts),
+        "not_converged": sum(v == "not converged" for v in verdicts),
+        "median_wall_s": float(ds["posterior_wall_s"].sel(at).where(done).median()),
+        "median_evaluations": float(ds["posterior_evaluations"].sel(at).where(done).median()),
+    }
+
+
 def study_table(ds: xr.Dataset) -> pd.DataFrame:
     """One row per (level, estimate, parameter); estimate is "point (min J)" or a likelihood.
 
     Columns: n (replicates done), median_error, mae (median absolute error), rmse; for the
     posteriors also median_sd, coverage_50, coverage_90, mean_modes, mean_mass_outside,
-    failed and not_converged (replicates), median_wall_s and median_evaluations.
+    failed and not_converged (replicates); median_wall_s and median_evaluations.
     """
     done = _done(ds)
-    errors = _errors(ds)
     rows = []
     with np.errstate(all="ignore"), _quiet():
         for level in ds["level"].values:
-            n = int(done.sel(level=level).sum())
-            for name, err in errors.items():
+            d = done.sel(level=level)
+            for name, err in _errors(ds).items():
                 for p in ds["parameter"].values:
                     e = err.sel(level=level, parameter=p).values
-                    row = {"level": float(level), "estimate": name, "parameter": str(p), "n": n,
-                           "median_error": np.nanmedian(e), "mae": np.nanmedian(np.abs(e)),
-                           "rmse": np.sqrt(np.nanmean(e**2))}  # fmt: skip
+                    row = {
+                        "level": float(level), "estimate": name, "parameter": str(p),
+                        "n": int(d.sum()), "median_error": np.nanmedian(e),
+                        "mae": np.nanmedian(np.abs(e)), "rmse": np.sqrt(np.nanmean(e**2)),
+                    }  # fmt: skip
                     if name == POINT:
-                        w = ds["point_wall_s"].sel(level=level).where(done.sel(level=level))
-                        ev = ds["point_evaluations"].sel(level=level)
+                        row["median_wall_s"] = float(
+                            ds["point_wall_s"].sel(level=level).where(d).median()
+                        )
+                        row["median_evaluations"] = float(
+                            ds["point_evaluations"].sel(level=level).where(d).median()
+                        )
                     else:
-                        sel = {"level": level, "likelihood": name}
-                        pick = {**sel, "parameter": p}
-                        d = done.sel(level=level)
-                        verdict = ds["verdict"].sel(sel).values[d.values]
-
-                        def mean(var: str, pick=pick, d=d) -> float:
-                            return float(ds[var].sel(pick).where(d).mean())
-
-                        row |= {
-                            "median_sd": float(ds["posterior_sd"].sel(pick).where(d).median()),
-                            "coverage_50": mean("posterior_covers_50"),
-                            "coverage_90": mean("posterior_covers_90"),
-                            "mean_modes": mean("posterior_n_modes"),
-                            "mean_mass_outside": mean("posterior_mass_outside_main"),
-                            "failed": int(sum(str(v).startswith("failed") for v in verdict)),
-                            "not_converged": int(sum(str(v) == "not converged" for v in verdict)),
-                        }  # fmt: skip
-                        w = ds["posterior_wall_s"].sel(sel).where(d)
-                        ev = ds["posterior_evaluations"].sel(sel)
-                    row["median_wall_s"] = float(w.median())
-                    row["median_evaluations"] = float(ev.where(done.sel(level=level)).median())
+                        row |= _posterior_columns(ds, level, name, p)
                     rows.append(row)
     return pd.DataFrame(rows)
 
