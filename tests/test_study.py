@@ -226,7 +226,9 @@ def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
     run_study(design, out, workers=1, progress=False)
     ds = read_study(out)
     mae = np.abs(ds["point_estimate"] - 1.0).median("replicate")  # (level, parameter)
-    print("median |error| of the J minimum (EI, rhoA) at 0.001, 0.01, 0.1 %:", mae.values.tolist())
+    with capsys.disabled():
+        print("\nmedian |error| of the J minimum (EI, rhoA) at 0.001, 0.01, 0.1 %:",
+              mae.values.round(4).tolist())  # fmt: skip
     assert np.all(np.diff(mae.values, axis=0) > 0)
     assert main(["report", str(out), "-o", str(tmp_path / "report")]) == 0
     assert "index.html" in capsys.readouterr().out
