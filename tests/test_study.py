@@ -154,6 +154,35 @@ def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
     assert s["covers_90"] == [0.0] and s["truth_cdf"] == [1.0]
 
 
+class _TwoBumps:
+    """A 2-D mixture likelihood: 0.6 N((0.3, 0.3), 0.03^2 I) + 0.4 N((0.7, 0.7), 0.05^2 I)."""
+
+    def __call__(self, theta):
+        def bump(mu, sd):
+            r2 = np.sum((theta - mu) ** 2, axis=1) / sd**2
+            return np.exp(-0.5 * r2) / (2 * np.pi * sd**2)
+
+        return np.log(0.6 * bump(0.3, 0.03) + 0.4 * bump(0.7, 0.05))
+
+
+def test_grid_engine_finds_the_mass_away_from_the_main_mode():
+    """The rotated grid covers one bump (the mode the global search finds); the prior-box grid
+    (cell 0.025, finer than either bump) adds the other: mean, modes and mass outside the
+    main mode as the mixture's closed form."""
+    from vbi_bayes.inference.posterior import PosteriorProblem
+    from vbi_bayes.inference.priors import PriorSet, Uniform
+    from vbi_bayes.study.replicate import _grid_posterior
+
+    priors = PriorSet({"a": Uniform(0.0, 1.0), "b": Uniform(0.0, 1.0)})
+    post = PosteriorProblem(_TwoBumps(), priors, InferenceSettings(free=("a", "b")), {})
+    values, weights, resolution, verdict, evaluations = _grid_posterior(post, 0, 41, None)
+    assert verdict.startswith("grid + prior box") and evaluations > 41**2
+    s = weighted_summary(values, weights, np.array([0.5, 0.5]), resolution)
+    np.testing.assert_allclose(s["mean"], [0.46, 0.46], atol=0.002)
+    assert s["n_modes"] == [2.0, 2.0]
+    np.testing.assert_allclose(s["mass_outside_main"], [0.4, 0.4], atol=0.01)
+
+
 def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     """One replicate, rhoA alone, whitened: emcee's 5/50/95 % quantiles match the exact grid
     posterior's within a fifth of its sd; the kept draws are a posterior file."""

@@ -189,6 +189,8 @@ class StudyDesign:
             "walkers": self.walkers,
             "steps": self.steps,
             "grid_points": self.grid_points,
+            # what the grid engine computes (rotated grid of the main mode + prior-box grid)
+            "grid_method": "rotated+box" if self.engine == "grid" else None,
             "fit_method": self.fit_method,
         }
 

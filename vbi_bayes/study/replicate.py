@@ -86,39 +86,69 @@ class _Counted:
         return getattr(self._likelihood, name)
 
 
-def _cell_extent(grids: list[np.ndarray]) -> np.ndarray:
-    """The extent of one grid cell along each parameter (the projection of its edges)."""
+#: Share of the posterior mass that the prior-box grid finds away from the rotated grid of
+#: the main mode, above which the verdict says so (the mode count sees it either way).
+OUTSIDE_TOLERANCE = 1e-3
+
+
+def _cell_edges(grids: list[np.ndarray]) -> np.ndarray:
+    """(d, d): column k is the step between neighbouring grid points along grid axis k."""
     d = len(grids)
     first = (0,) * d
     steps = [tuple(1 if j == k else 0 for j in range(d)) for k in range(d)]
-    return np.array([sum(abs(g[s] - g[first]) for s in steps) for g in grids])
+    return np.array([[g[s] - g[first] for s in steps] for g in grids])
 
 
 def _box_grid(post, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The posterior on an axis-aligned grid over the (bounded) prior box: the fallback when
-    the mode lies on a prior bound, where the rotated grid's Hessian has no meaning."""
+    """log posterior on an axis-aligned grid of n points per axis over the (bounded) prior
+    box: points, log densities, cell size per parameter."""
     lo, hi = post.priors.support
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise ConvergenceError("grid posterior: the mode is on an unbounded prior's edge")
+        raise ConvergenceError("grid posterior: needs bounded priors (the prior-box grid)")
     axes = [np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)]
     X = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=-1)
     logp = np.concatenate([post.log_posterior(X[i : i + 4096]) for i in range(0, len(X), 4096)])
-    return X, np.exp(logp - np.max(logp)), (hi - lo) / (n - 1)
+    return X, logp, (hi - lo) / (n - 1)
 
 
 def _grid_posterior(post, seed: int, grid_points: int, keep: Path | None):
+    """The exact posterior on two grids: the rotated grid of `inference.calibration` around
+    the main mode (fine, follows the ridge), and a coarse axis-aligned grid over the prior box
+    (as many points per axis) for what lies away from it (other modes; one narrower than a
+    box cell is weighted only roughly). Where the rotated grid is undefined (the mode on a
+    prior bound) a finer box grid alone is used."""
     counted = _Counted(post.likelihood)
     post = dataclasses.replace(post, likelihood=counted)
     # A global search first: the iid posterior peaks far from the truth.
     start = post.fit(seed=seed, maxiter=30)
     try:
         grid = grid_intervals(post, start, prob=0.9, n=grid_points)
-        values = np.stack([g.ravel() for g in grid.grids], axis=-1)
-        weights, resolution = grid.density.ravel(), _cell_extent(grid.grids)
-        verdict = "exact grid (mass captured)"
     except ConvergenceError:
-        values, weights, resolution = _box_grid(post, 2 * grid_points + 1)
+        grid = None
+    if grid is None:
+        values, log_w, resolution = _box_grid(post, 2 * grid_points + 1)
         verdict = "prior-box grid (mode on a prior bound)"
+    else:
+        # A check, as coarse as the rotated grid: does mass lie away from the main mode?
+        box, box_logp, box_cell = _box_grid(post, grid_points)
+        rotated = np.stack([g.ravel() for g in grid.grids], axis=-1)
+        edges = _cell_edges(grid.grids)
+        with np.errstate(divide="ignore"):  # zero density outside the prior
+            log_rot = np.log(grid.density.ravel()) + post.log_posterior(grid.mode[None, :])[0]
+        # Box points inside the rotated lattice are represented by its finer cells.
+        t = np.linalg.solve(edges, (box - rotated[0]).T).T
+        away = ~np.all((t >= -0.5) & (t <= grid_points - 0.5), axis=1)
+        values = np.concatenate([rotated, box[away]])
+        log_w = np.concatenate([log_rot + np.log(abs(np.linalg.det(edges))),
+                                box_logp[away] + np.log(np.prod(box_cell))])  # fmt: skip
+        w = np.exp(log_w - np.max(log_w))
+        outside = float(w[rotated.shape[0] :].sum() / w.sum())
+        resolution = np.abs(edges).sum(axis=1)
+        verdict = "exact grid (mass captured)"
+        if outside > OUTSIDE_TOLERANCE:
+            resolution = np.maximum(resolution, box_cell)
+            verdict = f"grid + prior box ({outside:.1%} of the mass away from the main mode)"
+    weights = np.exp(log_w - np.max(log_w))
     if keep is not None:
         points = xr.Dataset(
             {name: ("point", values[:, i]) for i, name in enumerate(post.names)}
