@@ -115,7 +115,7 @@ def test_changed_settings_are_refused_for_the_same_output(tmp_path):
         PartStore(tmp_path / "s.nc", StudyDesign(m, seed=2))
 
 
-def test_cli_rejects_bad_study_input(tmp_path, capsys):
+def test_cli_rejects_bad_study_input(tmp_path, capsys, monkeypatch):
     out = tmp_path / "s.nc"
     base = ["study", "paper2021", "-o", str(out), "--no-progress"]
     for extra, culprit in [
@@ -129,6 +129,12 @@ def test_cli_rejects_bad_study_input(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error:") and culprit in err[0], err
     assert not out.exists()
+    # A Dask scheduler that does not answer: one line, and no output, no parts folder.
+    monkeypatch.setattr("vbi_bayes.study.execution.CONNECT_TIMEOUT", "1s")
+    assert main([*base, "--scheduler", "tcp://127.0.0.1:1", "--replicates", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--scheduler" in err[0], err
+    assert not out.exists() and not (tmp_path / "s.nc.parts").exists()
 
 
 def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():

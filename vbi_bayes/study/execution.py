@@ -30,6 +30,8 @@ from .store import PartStore, merge_parts, write_study
 
 __all__ = ["run_study", "warm_up"]
 
+#: How long to try to reach a Dask scheduler.
+CONNECT_TIMEOUT = "30s"
 #: Seconds between rewrites of STUDY.nc from the parts while a study runs.
 MERGE_INTERVAL_S = 300.0
 
@@ -135,7 +137,7 @@ def _dask(design, keys, keep, on_result, scheduler: str | None, scheduler_file: 
     except ImportError:  # pragma: no cover
         raise ConfigError("study --scheduler: needs the 'distributed' package") from None
     try:
-        client = Client(scheduler, scheduler_file=scheduler_file, timeout="30s")
+        client = Client(scheduler, scheduler_file=scheduler_file, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as exc:
         where = scheduler or scheduler_file
         raise ConfigError(f"study --scheduler: cannot connect to {where} ({exc})") from None
@@ -205,7 +207,9 @@ def run_study(
             else:
                 _pool(design, keys, keep, finished, min(workers, len(keys)))
         finally:
-            # Also after Ctrl-C or a failure: STUDY.nc shows what is done so far.
-            ds = merge_parts(store)
-            write_study(ds, output)
+            # Also after Ctrl-C or a failure: STUDY.nc shows what is done so far (and a run
+            # that failed before its first replicate writes nothing).
+            if not store.discard_if_unused():
+                ds = merge_parts(store)
+                write_study(ds, output)
     return ds

@@ -45,6 +45,7 @@ class PartStore:
         self.design = design
         if not output.parent.is_dir():
             raise ConfigError(f"study -o: output folder '{output.parent}' does not exist")
+        self.created = not self.folder.exists()
         self.folder.mkdir(exist_ok=True)
         fingerprint = design.fingerprint()
         design_file = self.folder / DESIGN_FILE
@@ -62,6 +63,18 @@ class PartStore:
                     )
         else:
             self._write_json(design_file, fingerprint)
+
+    def discard_if_unused(self) -> bool:
+        """Remove the folder again if this run created it and stored nothing in it (a study
+        that failed before its first replicate leaves nothing behind). True if removed."""
+        if not self.created or any(self.folder.glob("L*.json")):
+            return False
+        (self.folder / DESIGN_FILE).unlink(missing_ok=True)
+        try:
+            self.folder.rmdir()
+        except OSError:  # something else is in it: leave it
+            return False
+        return True
 
     def path(self, level: float, replicate: int) -> Path:
         return self.folder / f"{replicate_name(level, replicate)}.json"
