@@ -210,6 +210,5 @@ def run_study(
             # Also after Ctrl-C or a failure: STUDY.nc shows what is done so far (and a run
             # that failed before its first replicate writes nothing).
             if not store.discard_if_unused():
-                ds = merge_parts(store)
-                write_study(ds, output)
-    return ds
+                write_study(merge_parts(store), output)
+    return merge_parts(store)
