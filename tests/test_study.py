@@ -86,6 +86,9 @@ def test_mode_count_of_a_two_component_mixture():
     x = np.where(second, rng.normal(6.0, 1.0, n), rng.normal(0.0, 1.0, n))
     modes, outside = marginal_modes(np.c_[x, rng.normal(size=n)])
     assert modes.tolist() == [2.0, 1.0]
+    # A spike narrower than float resolution allows bins for (noise-free data): one mode.
+    spike = 1.0 + 1e-15 * rng.standard_normal(1000)
+    assert marginal_modes(spike, rng.random(1000))[0].tolist() == [1.0]
     # The basins split at the valley (x about 4): the second holds 0.3 of the mass, less what
     # of the first lies beyond the valley (about 3e-5).
     assert abs(outside[0] - 0.3) < 0.01 and outside[1] == 0.0

@@ -28,8 +28,8 @@ def _smoothed_histogram(
     order = np.argsort(x)
     cdf = np.cumsum(w[order]) / w.sum()
     lo, hi = np.interp([TAIL, 1 - TAIL], cdf, x[order])
-    if not hi > lo:
-        return np.array([lo, lo]), np.array([1.0])
+    if not hi - lo > 1e-12 * max(1.0, abs(hi)):  # a spike (noise-free data): one mode
+        return np.array([lo, hi]), np.array([1.0])
     edges = np.linspace(lo, hi, BINS + 1)
     h, _ = np.histogram(x, bins=edges, weights=w)
     # A grid's points are a comb in projection: smooth over at least one projected cell.
