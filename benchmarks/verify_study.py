@@ -1,11 +1,11 @@
 """Verification of the noise study at reduced scale (issue 9, point 4), too slow for the suite.
 
 The study of docs/study (paper scenario, full record; EI and rhoA free, uniform priors
-0.5..1.5; levels 0.001, 0.01, 0.1 %; 20 replicates each; exact grid posteriors of the
+0.5..1.5; levels 0 to 1 %; 20 replicates each; exact grid posteriors of the
 whitened and iid likelihoods; the J minimum by differential evolution), run or resumed with
 
-    vbi-bayes study paper2021 -o docs/study/STUDY.nc --levels 0.001,0.01,0.1 \\
-        --replicates 20 --free EI,rhoA --likelihood whitened,iid --engine grid
+    vbi-bayes study paper2021 -o docs/study/STUDY.nc --levels 0,0.001,0.01,0.03,0.1,0.3,1 \\
+        --replicates 20 --free EI,rhoA --likelihood whitened,iid --engine grid --workers 1
 
 (`python benchmarks/verify_study.py [STUDY.nc]` runs it when the file is missing or short).
 Checks: at 0.01 % the whitened 90 % intervals cover the truth in a number of replicates inside
@@ -26,7 +26,7 @@ import scipy.stats
 from vbi_bayes.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMAND = ["study", "paper2021", "--levels", "0.001,0.01,0.1", "--replicates", "20",
+COMMAND = ["study", "paper2021", "--levels", "0,0.001,0.01,0.03,0.1,0.3,1", "--replicates", "20",
            "--free", "EI,rhoA", "--likelihood", "whitened,iid", "--engine", "grid"]  # fmt: skip
 
 
@@ -34,7 +34,7 @@ def main() -> int:
     from vbi_bayes.study.store import read_study
 
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "study" / "STUDY.nc"
-    if not path.exists() or int(read_study(path)["done"].sum()) < 60:
+    if not path.exists() or int(read_study(path)["done"].sum()) < 140:
         if cli([*COMMAND, "-o", str(path)]) != 0:
             return 1
     ds = read_study(path)
@@ -51,12 +51,13 @@ def main() -> int:
               f"calibrated band {lo}..{hi}")  # fmt: skip
     whitened_ok = all(lo <= v <= hi for v in result["whitened_covers_90"].values())
     iid_ok = any(v < lo for v in result["iid_covers_90"].values())
-    mae = np.abs(ds["point_estimate"] - 1.0).where(ds["done"] == 1).median("replicate")
+    span = ds.sel(level=[0.001, 0.01, 0.1])  # the range the issue asks about
+    mae = np.abs(span["point_estimate"] - 1.0).where(span["done"] == 1).median("replicate")
     growth_ok = bool(np.all(np.diff(mae.values, axis=0) > 0))
-    for lv, row in zip(ds["level"].values, mae.values, strict=True):
+    for lv, row in zip(span["level"].values, mae.values, strict=True):
         print(f"J minimum, {lv:g} %: median |error| {row.round(5).tolist()} ({', '.join(params)})")
     result |= {
-        "point_mae": {f"{lv:g}": r.tolist() for lv, r in zip(ds["level"].values, mae.values,
+        "point_mae": {f"{lv:g}": r.tolist() for lv, r in zip(span["level"].values, mae.values,
                                                             strict=True)},
         "whitened_within_band": whitened_ok, "iid_below_band": iid_ok,
         "point_mae_grows": growth_ok,
