@@ -51,11 +51,20 @@ def _comparable(ds: xr.Dataset) -> xr.Dataset:
     return ds.drop_vars(TIMINGS)
 
 
+def _cli(out) -> list[str]:
+    """`vbi-bayes study` of the tiny design in a fresh process (one worker, in-process)."""
+    return [sys.executable, "-c", "import sys; from vbi_bayes.cli import main; sys.exit(main())",
+            "study", "paper2021", *[a for s in SHORT for a in ("--set", s)], "-o", str(out),
+            *TINY, "--workers", "1", "--no-progress"]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> xr.Dataset:
-    """The tiny study, run in this process without interruption."""
+    """The tiny study, run without interruption in a fresh process (as every worker is: a
+    long test session's process may carry cached engine state whose round-off differs in the
+    last bits, which the optimisers then amplify)."""
     out = tmp_path_factory.mktemp("reference") / "study.nc"
-    run_study(_tiny_design(), out, workers=1, progress=False)
+    subprocess.run(_cli(out), check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return read_study(out)
 
 
@@ -235,9 +244,7 @@ def test_local_pool_and_dask_local_cluster_give_the_same_file(reference, tmp_pat
 
 def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     out = tmp_path / "study.nc"
-    cmd = [sys.executable, "-c", "import sys; from vbi_bayes.cli import main; sys.exit(main())",
-           "study", "paper2021", *[a for s in SHORT for a in ("--set", s)], "-o", str(out), *TINY,
-           "--workers", "1", "--no-progress"]  # fmt: skip
+    cmd = _cli(out)
     parts = tmp_path / "study.nc.parts"
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 180
