@@ -2,7 +2,7 @@
 the local pool against a real Dask LocalCluster, and the paper estimate's error vs noise.
 
 Tiny studies on a short, coarse record (dt = 4 ms, 6 s: the crossing still fits), iid
-likelihood and 21-point grids, so that the whole module costs well under a minute.
+likelihood and 21-point grids: the whole module costs about a minute on 2 shared cores.
 """
 
 from __future__ import annotations
