@@ -794,7 +794,8 @@ def _sample(args: argparse.Namespace) -> int:
 @command(
     "report",
     "corner, trace, rank and marginal plots, summary table and index.html of a posterior",
-    arg("posterior", type=Path, metavar="POSTERIOR.nc", help="file written by 'sample'"),
+    arg("posterior", type=Path, metavar="POSTERIOR.nc",
+        help="file written by 'sample' (or a STUDY.nc of 'study')"),
     arg("-o", "--output", required=True, type=Path, metavar="DIR",
         help="report folder: created if missing (its parent must exist); in an existing one "
              "only the report's own files are replaced"),
@@ -804,10 +805,16 @@ def _sample(args: argparse.Namespace) -> int:
         help="write into a folder that holds other files (they are kept)"),
 )  # fmt: skip
 def _report(args: argparse.Namespace) -> int:
-    """Write the posterior report and print its diagnostic warnings and the physical values
-    (multiplier x nominal value, with units)."""
+    """Write the posterior report (or a noise study's report) and print its diagnostic
+    warnings and the physical values (multiplier x nominal value, with units)."""
     from .api import report
+    from .study.store import is_study_file
 
+    if is_study_file(args.posterior):  # a noise study has its own report
+        from .study.report import write_study_report
+
+        _say(f"wrote {write_study_report(args.posterior, args.output)}")
+        return 0
     index = report(args.posterior, args.output, force=args.force, fmt=args.fmt)
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
@@ -821,6 +828,8 @@ def _report(args: argparse.Namespace) -> int:
     _say(f"wrote {index}")
     return 0
 
+
+from .study import cli as _study_cli  # noqa: E402, F401  (registers 'study')
 
 # --------------------------------------------------------------------------- parser, main
 
