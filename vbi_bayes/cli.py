@@ -192,18 +192,82 @@ def _simulate_dataset(model):
     "simulate",
     "simulate a vehicle crossing a bridge and write the dataset (NetCDF)",
     *MODEL_ARGS,
-    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc",
+        help="dataset to write; with --passes or --campaign a folder (DIR/pass_01.nc ...) "
+        "or a prefix (PREFIX_01.nc ...)"),
     *MEASUREMENT_ARGS,
-)
+    arg("--passes", type=int, metavar="N",
+        help="a campaign of N passes over the same bridge and road, each with its own noise "
+        "seed (spawned from --seed) and file"),
+    arg("--speeds", metavar="V0:V1|V1,V2,...",
+        help="speeds of the passes (m/s): V0:V1 spread uniformly, or one per pass "
+        "(default: the model's)"),
+    arg("--campaign", type=Path, metavar="CAMPAIGN.toml",
+        help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
+)  # fmt: skip
 def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true
-    responses and the model to DATA.nc (schema in the README)."""
+    responses and the model to DATA.nc (schema in the README). With --passes or --campaign,
+    simulate a campaign of passes over one bridge and road, one dataset per pass."""
     from .io import write_dataset
 
+    if args.passes is not None or args.campaign is not None:
+        return _simulate_campaign(args)
+    if args.speeds is not None:
+        from .errors import ConfigError
+
+        raise ConfigError("--speeds needs --passes N (or a --campaign file)")
     _check_output(args.output, "dataset")
     ds = _simulate_dataset(_load(args))
     write_dataset(ds, args.output)
     _say(f"wrote {args.output}")
+    return 0
+
+
+def _simulate_campaign(args: argparse.Namespace) -> int:
+    """Plan and check every pass and output first, then simulate all, then write all."""
+    from .campaign import (
+        campaign_attrs,
+        output_paths,
+        parse_speeds,
+        plan_campaign,
+        read_campaign,
+        uniform_passes,
+        write_all,
+    )
+    from .errors import ConfigError
+
+    if args.passes is not None and args.passes < 1:
+        raise ConfigError(f"--passes {args.passes}: must be >= 1")
+    seed = None
+    if args.campaign is not None:
+        if args.speeds is not None:
+            raise ConfigError("--speeds and --campaign: give the speeds in one place")
+        seed, specs = read_campaign(args.campaign)
+        if args.passes is not None and args.passes != len(specs):
+            raise ConfigError(f"--passes {args.passes}: {args.campaign} has {len(specs)} passes")
+    else:
+        speeds = None if args.speeds is None else parse_speeds(args.speeds, args.passes)
+        specs = uniform_passes(args.passes, speeds)
+    if seed is not None and args.seed is not None:
+        raise ConfigError(f"--seed {args.seed}: {args.campaign} sets the campaign's seed itself")
+    model = _load(args)
+    paths = output_paths(args.output, len(specs))
+    for path in paths:
+        _check_output(path, "dataset")
+    plan = plan_campaign(model, specs, seed)
+    datasets = []
+    for p in plan:
+        sc = p.model.scenario
+        changes = "".join(f" --set {o}" for o in p.overrides)
+        _say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
+             f" noise seed {p.noise_seed}{changes}")  # fmt: skip
+        ds = _simulate_dataset(p.model)
+        ds.attrs.update(campaign_attrs(p, len(plan)))
+        datasets.append(ds)
+    write_all(datasets, paths)
+    for path in paths:
+        _say(f"wrote {path}")
     return 0
 
 
@@ -564,13 +628,18 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
-    arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 1)"),
+    arg("--engine", choices=("auto", "emcee", "pt", "dynesty", "grid"),
+        help="posterior engine (default auto: emcee with the modes of a likelihood scan and "
+        "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
+    arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 4)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
     arg("--init", choices=("fit", "prior"),
-        help="walkers in a small ball around the MAP, or drawn from the prior (default: fit)"),
-    arg("--checkpoint", type=Path, metavar="FILE.h5",
-        help="HDF5 checkpoint written every step (its folder must exist)"),
-    arg("--resume", action="store_true", help="continue from --checkpoint"),
+        help="start at the modes found (auto) or around the MAP (emcee); or from the prior "
+        "(default: fit)"),
+    arg("--checkpoint", type=Path, metavar="FILE",
+        help="the engine's checkpoint file (emcee: HDF5 written every step; its folder must "
+        "exist), plus FILE.prelude.json"),
+    arg("--resume", action="store_true", help="continue from --checkpoint (must exist)"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
@@ -602,6 +671,8 @@ def _inference_settings(args: argparse.Namespace, model):
                 raise VBIError(f"--sigma {args.sigma}: must be > 0 (or 'marginal', 'sample')")
     if args.init:
         st.init = args.init
+    if args.engine:
+        st.engine = args.engine
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in _name_values(args.prior, "--prior").items():
         if name not in free:
@@ -661,28 +732,49 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
     from .inference.result import save_posterior
 
     st = plan.settings
-    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood")
+    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, engine {st.engine}")
     if st.init == "fit" and not plan.sampler.resume:
         _say("finding the MAP start point (differential evolution, then Nelder-Mead) ...")
-    tree = run_sampling(ds, model, st, plan.sampler, source)
+    try:
+        tree = run_sampling(ds, model, st, plan.sampler, source)
+    except KeyboardInterrupt:
+        if plan.sampler.checkpoint is None:
+            raise
+        _warn(f"interrupted; the checkpoint {plan.sampler.checkpoint} holds the run so far: "
+              "rerun the same command with --resume to continue it")  # fmt: skip
+        raise SystemExit(130) from None
     save_posterior(tree, output)
     a = tree.attrs
-    _say(f"wrote {output}: converged {a['converged']}, steps {a['steps']}, tau {a['tau']}, "
+    facts = ", ".join(f"{k} {a[k]}" for k in ("steps", "tau") if k in a)
+    _say(f"wrote {output}: engine {a['engine']}, converged {a['converged']}, {facts}, "
          f"evaluations {a['evaluations']}, {float(a['wall_s']):.1f} s")  # fmt: skip
+    for line in posterior_warnings(tree):
+        _warn(line)
     return tree
+
+
+def posterior_warnings(tree) -> list[str]:
+    """Every diagnostic warning of a posterior tree: the same list the report shows."""
+    from .inference.diagnostics import diagnostic_warnings, posterior_correlation, summarize
+
+    return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
 
 @command(
     "sample",
-    "sample the posterior of the free parameters with emcee (ArviZ NetCDF output)",
+    "sample the posterior of the free parameters (engines auto, emcee, pt, dynesty, grid; "
+    "ArviZ NetCDF output)",
     *DATA_ARGS,
     *SAMPLE_ARGS,
     arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
         help="posterior file to write (its folder must exist)"),
 )  # fmt: skip
 def _sample(args: argparse.Namespace) -> int:
-    """Ensemble MCMC of prior x likelihood of the road mismatch; stops once the chain is
-    longer than 50 autocorrelation times; checkpoints with --checkpoint."""
+    """Posterior of prior x likelihood of the road mismatch. The default engine (auto) scans
+    the log-likelihood along each free parameter through the MAP, starts walkers in every mode
+    found and adds exact mode-jump moves to emcee; it stops once every ensemble is longer than
+    50 autocorrelation times, R-hat across the ensembles is below 1.01 and no walker is stuck.
+    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint."""
     _check_output(args.output, "posterior file")
     _check_output(args.checkpoint, "checkpoint")
     if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
@@ -692,6 +784,8 @@ def _sample(args: argparse.Namespace) -> int:
             f"checkpoint file '{args.checkpoint}' exists: pass --resume to continue it, "
             "or delete it"
         )
+    if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
+        raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
     ds, model = _data_and_model(args)
     plan = _sampling_plan(args, model)
     _run_sampling(plan, ds, model, args.output, str(args.data))
@@ -701,7 +795,8 @@ def _sample(args: argparse.Namespace) -> int:
 @command(
     "report",
     "corner, trace, rank and marginal plots, summary table and index.html of a posterior",
-    arg("posterior", type=Path, metavar="POSTERIOR.nc", help="file written by 'sample'"),
+    arg("posterior", type=Path, metavar="POSTERIOR.nc",
+        help="file written by 'sample' (or a STUDY.nc of 'study')"),
     arg("-o", "--output", required=True, type=Path, metavar="DIR",
         help="report folder: created if missing (its parent must exist); in an existing one "
              "only the report's own files are replaced"),
@@ -711,10 +806,16 @@ def _sample(args: argparse.Namespace) -> int:
         help="write into a folder that holds other files (they are kept)"),
 )  # fmt: skip
 def _report(args: argparse.Namespace) -> int:
-    """Write the posterior report and print its diagnostic warnings and the physical values
-    (multiplier x nominal value, with units)."""
+    """Write the posterior report (or a noise study's report) and print its diagnostic
+    warnings and the physical values (multiplier x nominal value, with units)."""
     from .api import report
+    from .study.store import is_study_file
 
+    if is_study_file(args.posterior):  # a noise study has its own report
+        from .study.report import write_study_report
+
+        _say(f"wrote {write_study_report(args.posterior, args.output)}")
+        return 0
     index = report(args.posterior, args.output, force=args.force, fmt=args.fmt)
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
@@ -728,6 +829,8 @@ def _report(args: argparse.Namespace) -> int:
     _say(f"wrote {index}")
     return 0
 
+
+from .study import cli as _study_cli  # noqa: E402, F401  (registers 'study')
 
 # --------------------------------------------------------------------------- parser, main
 

@@ -1,5 +1,6 @@
-"""Bridge response to a known moving load, for many parameter sets at once (docs/model.md
-section 9).
+"""Bridge response to a known moving load, for many parameter sets at once.
+
+See docs/model.md section 9.
 
 The inverse map of VBI identification evaluates, for every candidate parameter set theta =
 (EI per element, rhoA per element, zeta), the bridge's response y(t) to the contact forces P_i(t)
