@@ -133,7 +133,10 @@ def _run(
     if case.n_axles > 2:
         raise DataError(f"the fast engine handles 1 or 2 axles, the case has {case.n_axles}")
     if case.n_free > MAX_MODES:
-        raise DataError(f"the fast engine handles up to {MAX_MODES // 2} elements")
+        raise DataError(
+            f"[bridge] n_elements: the fast engine handles up to {MAX_MODES // 2} elements, "
+            f"the model has {case.n_free // 2}"
+        )
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
     if grid is None:

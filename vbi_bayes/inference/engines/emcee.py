@@ -344,6 +344,19 @@ class _StopRule:
         return float(np.nanmax(taus)) if np.any(np.isfinite(taus)) else math.nan
 
 
+def _progress_postfix(
+    rule: _StopRule, steps: int, checks: dict[str, bool], rhat: np.ndarray
+) -> dict[str, str]:
+    """Progress toward the stop rule: chain length in tau (of tau_factor), the worst R-hat
+    across ensembles, and how many of the checks pass."""
+    tau = rule.max_tau(steps)
+    postfix = {"chain/tau": f"{steps / tau:.0f}/{rule.settings.tau_factor:g}" if tau > 0 else "-"}
+    if rhat.size and np.all(np.isfinite(rhat)):
+        postfix["R-hat"] = f"{float(np.max(rhat)):.3f}"
+    postfix["checks"] = f"{sum(checks.values())}/{len(checks)}"
+    return postfix
+
+
 def chains(
     ensembles: list[_Ensemble], steps: int, start: int, thin: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -436,8 +449,11 @@ class EmceeEngine:
                 while True:
                     _advance(ensembles, steps, bar)
                     checks, rhat, stuck = rule.checks(steps)
-                    bar.set_postfix({"max tau": f"{rule.max_tau(steps):.1f}"})
+                    bar.set_postfix(_progress_postfix(rule, steps, checks, rhat))
                     if rule.stop(checks) or steps >= settings.max_steps:
+                        # An early stop ends the bar at 100 %, not at steps / max_steps.
+                        bar.total = bar.n
+                        bar.refresh()
                         break
                     steps = rule.next_check(steps)
             finally:
