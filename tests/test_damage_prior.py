@@ -118,3 +118,22 @@ def test_change_between_two_campaigns():
     np.testing.assert_allclose(s.mean, [0.04, 0.0], atol=1e-3)
     with pytest.raises(DataError, match="same elements"):
         change_between(baseline, current[:, :1])
+
+
+def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
+    from vbi_bayes.inference.priors import prior_from_spec
+
+    assert prior_from_spec("EI_3", "damage:0.1:0.01:0.5:1.2") == PRIOR
+    table = {"dist": "damage", "weight": 0.1, "sigma": 0.01, "max_reduction": 0.5, "upper": 1.2}
+    assert prior_from_spec("EI_3", table) == PRIOR
+    assert PriorSet({"EI_3": PRIOR}).to_spec() == {"EI_3": table}
+    with pytest.raises(ConfigError, match="'EI_3'.*damage: weight must be in"):
+        prior_from_spec("EI_3", "damage:1.5:0.01:0.5:1.2")
+    u = np.linspace(0.0, 1.0, 2001)
+    h = PRIOR.ppf(u)
+    # u = 1 lands where the cdf reaches 1.0 in floating point (20 sigma short of `upper`).
+    assert np.all(np.diff(h) >= 0) and h[0] == 0.5 and 1.0 < h[-1] <= 1.2
+    np.testing.assert_allclose(PRIOR.cdf(h), u, atol=1e-12)
+    # The quantile of the prior's damage probability is the threshold itself.
+    assert PRIOR.ppf(PRIOR.damage_probability(0.05)) == pytest.approx(0.95, abs=1e-12)
+    assert np.isnan(PRIOR.ppf(1.5))

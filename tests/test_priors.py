@@ -95,7 +95,9 @@ def test_spec_forms():
         1.0, 0.1, 0.5, 1.5
     )
     assert prior_from_spec("EI_1", " lognormal : 2 : 0.3 ") == LogNormal(2.0, 0.3)
-    assert set(DISTRIBUTIONS) == {"uniform", "loguniform", "normal", "lognormal", "truncnormal"}
+    assert set(DISTRIBUTIONS) == {
+        "uniform", "loguniform", "normal", "lognormal", "truncnormal", "damage",
+    }  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -26,7 +26,7 @@ import numpy as np
 from scipy import special
 
 from ..errors import DataError
-from .priors import Prior, TruncatedNormal, Uniform
+from .priors import Prior, TruncatedNormal, Uniform, register
 
 __all__ = [
     "DEFAULT_THRESHOLD",
@@ -44,6 +44,7 @@ __all__ = [
 DEFAULT_THRESHOLD = 0.05
 
 
+@register
 @dataclasses.dataclass(frozen=True)
 class MostlyIntact(Prior):
     """Spike-and-slab prior of an EI multiplier h: with probability 1 - weight
@@ -90,6 +91,19 @@ class MostlyIntact(Prior):
         intact = (special.ndtr(z) - special.ndtr(a)) / (special.ndtr(b) - special.ndtr(a))
         damaged = np.clip((h - lower) / self.max_reduction, 0.0, 1.0)
         return (1.0 - self.weight) * intact + self.weight * damaged
+
+    def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
+        # No closed form for the mixture's quantile: bisection on the closed-form cdf, which
+        # is continuous and strictly increasing on the support; 60 halvings of the support
+        # reach float resolution, and the result is monotone in u.
+        lo = np.full(np.shape(u), self.support[0])
+        hi = np.full(np.shape(u), self.support[1])
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            below = self.cdf(mid) < u
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        return 0.5 * (lo + hi)
 
     def damage_probability(self, d: float = DEFAULT_THRESHOLD) -> float:
         """The prior P(h < 1 - d), to read a posterior probability against."""

@@ -331,6 +331,12 @@ DISTRIBUTIONS: dict[str, type[Prior]] = {
 }
 
 
+def register(cls: type[Prior]) -> type[Prior]:
+    """Add a prior class to the spec registry under its ``dist`` (a class decorator)."""
+    DISTRIBUTIONS[cls.dist] = cls
+    return cls
+
+
 def _parse_spec(spec: Mapping[str, Any] | str) -> Prior:
     if isinstance(spec, str):
         dist, *fields = (part.strip() for part in spec.split(":"))
@@ -454,3 +460,8 @@ class PriorSet(Mapping[str, Prior]):
     def to_spec(self) -> dict[str, dict[str, Any]]:
         """``{name: prior.to_spec()}``, JSON- and TOML-serialisable."""
         return {name: prior.to_spec() for name, prior in self._priors.items()}
+
+
+# The damage prior lives in damage.py (which imports this module); importing it here, once
+# every name above exists, registers its spec "damage:..." for every user of the registry.
+from . import damage as _damage  # noqa: E402, F401
