@@ -117,7 +117,7 @@ def inference_settings(
 
 
 def sample(
-    data: xr.Dataset | PathLike,
+    data: xr.Dataset | PathLike | Sequence[xr.Dataset | PathLike],
     model: Model | PathLike | None = None,
     *,
     free: Sequence[str] | str | None = None,
@@ -132,24 +132,33 @@ def sample(
 ) -> xr.DataTree:
     """Sample the posterior of the free parameters of a dataset; return the ArviZ DataTree.
 
-    ``data``: a dataset or its file; ``model``: the nominal parameters (default: the model
-    stored in the dataset). ``free``, ``priors`` (name -> spec such as ``"uniform:0.5:1.5"``),
-    ``likelihood``, ``sigma``, ``init`` and ``highpass`` replace the model's ``[inference]``
-    settings; ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
+    ``data``: a dataset or its file, or a list of them (passes over one bridge: one
+    posterior, the log-likelihood summed over the passes, the bridge parameters shared, each
+    pass's own parameters named ``NAME@k``); ``model``: the nominal parameters (default: the
+    model stored in each dataset). ``free``, ``priors`` (name -> spec such as
+    ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init`` and ``highpass`` replace the
+    model's ``[inference]`` settings (pass 1's model where each dataset brings its own);
+    ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
     ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
     the posterior file.
     """
     from .io import check_output_file, dataset_model, dataset_source
 
-    ds = read_dataset(data) if not _is_dataset(data) else data
-    model = dataset_model(ds) if model is None else _model(model)
+    several = isinstance(data, list | tuple)
+    datasets = [d if _is_dataset(d) else read_dataset(d) for d in (data if several else [data])]
+    models = (
+        [dataset_model(d) for d in datasets] if model is None else [_model(model)] * len(datasets)
+    )
     if output is not None:
         check_output_file(output, "posterior file")
-    settings = inference_settings(model, free=free, priors=priors, likelihood=likelihood,
+    settings = inference_settings(models[0], free=free, priors=priors, likelihood=likelihood,
                                   sigma=sigma, init=init, highpass=highpass)  # fmt: skip
     sampler = sampler_settings(settings, **sampler_options)
-    tree = run_sampling(ds, model, settings, sampler, dataset_source(ds), engine=engine)
+    sources = [dataset_source(d) for d in datasets]
+    if len(datasets) == 1:  # one pass: exactly the single-dataset call
+        datasets, models, sources = datasets[0], models[0], sources[0]
+    tree = run_sampling(datasets, models, settings, sampler, sources, engine=engine)
     if output is not None:
         from .inference.result import save_posterior
 
@@ -171,20 +180,28 @@ def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSett
 
 
 def run_sampling(
-    ds: xr.Dataset,
-    model: Model,
+    ds: xr.Dataset | Sequence[xr.Dataset],
+    model: Model | Sequence[Model],
     settings: InferenceSettings,
     sampler: SamplerSettings,
-    source: str,
+    source: str | Sequence[str],
     *,
     engine: str | None = None,
 ) -> xr.DataTree:
-    """Build the posterior of ``ds`` and sample it with validated settings (what `sample`
-    and ``vbi-bayes sample`` run once every input is checked)."""
-    from .inference.posterior import build_posterior, sample_posterior
+    """Build the posterior of ``ds`` (or of several passes: lists of datasets, models and
+    sources) and sample it with validated settings (what `sample` and ``vbi-bayes sample``
+    run once every input is checked)."""
+    import xarray as xr
+
+    from .inference.posterior import as_passes, build_posterior, observed_passes, sample_posterior
 
     post = build_posterior(ds, model, settings, source=source)
     extra = {} if engine is None else {"engine": engine}
+    if post.sources:  # several passes: pass 1's model holds the shared bridge
+        return sample_posterior(post, sampler, model=post.models[0],
+                                observed=observed_passes(ds), **extra)  # fmt: skip
+    if not isinstance(ds, xr.Dataset):  # a list of one pass
+        (ds,), (model,), (source,) = as_passes(ds, model, source)
     return sample_posterior(post, sampler, model=model, data_file=source,
                             observed=ds[["acceleration"]], **extra)  # fmt: skip
 

@@ -373,17 +373,24 @@ WINDOW_ARG = arg("--window", metavar="X0:X1", help="spatial window of J in m (de
 
 
 def _data_and_model(args: argparse.Namespace):
-    from .config import load_model, model_to_dict, parse_with_overrides
-    from .io import dataset_model, read_dataset
+    from .config import load_model
+    from .io import read_dataset
 
     ds = read_dataset(args.data)
     if args.model:
-        model = load_model(args.model, args.overrides)
-    else:
-        model = dataset_model(ds)
-        if args.overrides:
-            model = parse_with_overrides(model_to_dict(model), args.overrides, model.source)
-    return ds, model
+        return ds, load_model(args.model, args.overrides)
+    return ds, _own_model(ds, args.overrides)
+
+
+def _own_model(ds, overrides: Sequence[str]):
+    """The model stored in a dataset, with ``--set`` overrides."""
+    from .config import model_to_dict, parse_with_overrides
+    from .io import dataset_model
+
+    model = dataset_model(ds)
+    if overrides:
+        model = parse_with_overrides(model_to_dict(model), overrides, model.source)
+    return model
 
 
 def _window(text: str | None) -> tuple[float, float] | None:
@@ -621,8 +628,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="noise scale: a number > 0, 'marginal' (Jeffreys, analytic) or 'sample' "
              "(default: marginal)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
-        help="prior of a free parameter, e.g. EI=uniform:0.5:1.5 or rhoA=normal:1:0.1 "
-             "(repeatable; default uniform:0.5:1.5)"),
+        help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
+             "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
+             "default uniform:0.5:1.5)"),
     arg("--walkers", type=int, help="walkers per ensemble, >= 4 (default 32)"),
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
@@ -759,11 +767,40 @@ def posterior_warnings(tree) -> list[str]:
     return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
 
+#: `sample` takes one or more datasets (passes over one bridge) where the others take one.
+PASSES_ARG = arg(
+    "data",
+    type=Path,
+    nargs="+",
+    metavar="DATA.nc",
+    help="dataset(s) (vbi-bayes simulate or import-csv); several: passes over one bridge in "
+    "one posterior (log-likelihood summed, bridge parameters shared)",
+)
+
+
+def _passes_and_models(args: argparse.Namespace):
+    """The datasets of `sample` and one nominal model per pass (``--model`` for all, else
+    each dataset's own, with the ``--set`` overrides)."""
+    from .config import load_model
+    from .io import read_dataset
+
+    seen = set()
+    for path in args.data:
+        if path.resolve() in seen:
+            raise VBIError(f"{path}: given twice (each pass once)")
+        seen.add(path.resolve())
+    datasets = [read_dataset(path) for path in args.data]
+    if args.model:
+        return datasets, [load_model(args.model, args.overrides)] * len(datasets)
+    return datasets, [_own_model(ds, args.overrides) for ds in datasets]
+
+
 @command(
     "sample",
-    "sample the posterior of the free parameters (engines auto, emcee, pt, dynesty, grid; "
-    "ArviZ NetCDF output)",
-    *DATA_ARGS,
+    "sample the posterior of the free parameters of one or more passes (engines auto, emcee, "
+    "pt, dynesty, grid; ArviZ NetCDF output)",
+    PASSES_ARG,
+    *DATA_ARGS[1:],
     *SAMPLE_ARGS,
     arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
         help="posterior file to write (its folder must exist)"),
@@ -773,7 +810,9 @@ def _sample(args: argparse.Namespace) -> int:
     the log-likelihood along each free parameter through the MAP, starts walkers in every mode
     found and adds exact mode-jump moves to emcee; it stops once every ensemble is longer than
     50 autocorrelation times, R-hat across the ensembles is below 1.01 and no walker is stuck.
-    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint."""
+    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint. Several
+    datasets: one posterior of all passes (bridge parameters shared, each pass's sigma
+    marginalised, its free vehicle parameters NAME@k its own)."""
     _check_output(args.output, "posterior file")
     _check_output(args.checkpoint, "checkpoint")
     if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
@@ -785,9 +824,12 @@ def _sample(args: argparse.Namespace) -> int:
         )
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
-    ds, model = _data_and_model(args)
-    plan = _sampling_plan(args, model)
-    _run_sampling(plan, ds, model, args.output, str(args.data))
+    datasets, models = _passes_and_models(args)
+    plan = _sampling_plan(args, models[0])
+    if len(datasets) == 1:  # one pass: the single-dataset path, unchanged
+        _run_sampling(plan, datasets[0], models[0], args.output, str(args.data[0]))
+    else:
+        _run_sampling(plan, datasets, models, args.output, [str(p) for p in args.data])
     return 0
 
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ from .engines.base import Target
 from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
+from .multipass import MultiPassLikelihood
 from .priors import PriorSet, Uniform
 from .sampling import SamplerSettings, check_attrs
 from .tree import build_tree
@@ -157,10 +159,13 @@ class InferenceSettings:
 class PosteriorProblem:
     """Likelihood and priors of one data set: what a sampler needs."""
 
-    likelihood: Likelihood
+    likelihood: Likelihood | MultiPassLikelihood
     priors: PriorSet
     settings: InferenceSettings
     truths: dict[str, float]
+    #: Multi-pass only: each pass's data source and nominal model (empty for one dataset).
+    sources: tuple[str, ...] = ()
+    models: tuple[Model, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -205,20 +210,28 @@ def _noise_std(ds: xr.Dataset) -> float | None:
 
 
 def build_posterior(
-    ds: xr.Dataset,
-    model: Model,
+    ds: xr.Dataset | Sequence[xr.Dataset],
+    model: Model | Sequence[Model],
     settings: InferenceSettings | None = None,
     *,
-    source: str = "<dataset>",
+    source: str | Sequence[str] = "<dataset>",
     engine: str = "fast",
 ) -> PosteriorProblem:
-    """Inverse problem, likelihood and priors for a dataset under a model file."""
+    """Inverse problem, likelihood and priors for a dataset under a model file.
+
+    Several datasets (passes over one bridge; ``model`` one for all or one per pass,
+    ``source`` one per pass) give the summed likelihood of `MultiPassLikelihood`: the bridge
+    parameters shared, each pass's sigma and free vehicle parameters its own (``NAME@k``).
+    A list of one dataset is the single-dataset posterior (the same code path).
+    """
+    if not isinstance(ds, xr.Dataset):
+        datasets, models, sources = as_passes(ds, model, source)
+        if len(datasets) > 1:
+            return _build_multipass(datasets, models, settings, sources, engine)
+        ds, model, source = datasets[0], models[0], sources[0]
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
-    channels = build_vehicle(model.vehicle).dof_names
-    measurement = Measurement.from_dataset(ds, channels, source)
-    highpass = settings.highpass if settings.likelihood == "highpass" else None
-    problem = InverseProblem(measurement, model, settings.free, highpass=highpass, engine=engine)
+    problem = _inverse_problem(ds, model, settings, source, engine)
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
     priors = PriorSet({name: settings.priors.get(name, DEFAULT_PRIOR) for name in likelihood.names})
@@ -229,6 +242,85 @@ def build_posterior(
         if settings.sigma == "sample" and std is not None and settings.likelihood == "whitened":
             truths["sigma"] = std
     return PosteriorProblem(likelihood, priors, settings, truths)
+
+
+def _inverse_problem(
+    ds: xr.Dataset, model: Model, settings: InferenceSettings, source: str, engine: str
+) -> InverseProblem:
+    channels = build_vehicle(model.vehicle).dof_names
+    measurement = Measurement.from_dataset(ds, channels, source)
+    highpass = settings.highpass if settings.likelihood == "highpass" else None
+    return InverseProblem(measurement, model, settings.free, highpass=highpass, engine=engine)
+
+
+def as_passes(
+    datasets: Sequence[xr.Dataset], model: Model | Sequence[Model], source: str | Sequence[str]
+) -> tuple[list[xr.Dataset], list[Model], list[str]]:
+    """The passes as three lists of the same length (one model or source for all is
+    repeated)."""
+    datasets = list(datasets)
+    if not datasets:
+        raise ConfigError("no datasets given: a posterior needs at least one pass")
+    models = [model] * len(datasets) if isinstance(model, Model) else list(model)
+    if isinstance(source, str):
+        sources = [source if len(datasets) == 1 else f"{source} (pass {k})"
+                   for k in range(1, len(datasets) + 1)]  # fmt: skip
+    else:
+        sources = [str(s) for s in source]
+    if len(models) != len(datasets) or len(sources) != len(datasets):
+        raise ConfigError(
+            f"{len(datasets)} datasets need as many models and sources "
+            f"(got {len(models)} and {len(sources)})"
+        )
+    return datasets, models, sources
+
+
+def _build_multipass(
+    datasets: list[xr.Dataset],
+    models: list[Model],
+    settings: InferenceSettings | None,
+    sources: list[str],
+    engine: str,
+) -> PosteriorProblem:
+    """The posterior of several passes: one likelihood per pass, summed."""
+    settings = settings or InferenceSettings.from_model(models[0])
+    settings.validate(models[0].source)
+    sigma = None if settings.sigma == "marginal" else settings.sigma
+    likelihood = MultiPassLikelihood([
+        make_likelihood(settings.likelihood, _inverse_problem(d, m, settings, s, engine), sigma)
+        for d, m, s in zip(datasets, models, sources, strict=True)
+    ])  # fmt: skip
+    # A pass's own parameter NAME@k takes the prior given for NAME.
+    priors = PriorSet({
+        name: settings.priors.get(name.partition("@")[0], DEFAULT_PRIOR)
+        for name in likelihood.names
+    })  # fmt: skip
+    simulated = [bool(int(d.attrs.get("simulated", 0))) for d in datasets]
+    truths: dict[str, float] = {}
+    for name in likelihood.names:
+        base, _, k = name.partition("@")
+        known = simulated[int(k) - 1] if k else all(simulated)
+        if base == "sigma":
+            std = _noise_std(datasets[int(k) - 1])
+            if known and std is not None and settings.likelihood == "whitened":
+                truths[name] = std
+        elif known:
+            truths[name] = 1.0
+    return PosteriorProblem(likelihood, priors, settings, truths, sources=tuple(sources),
+                            models=tuple(models))  # fmt: skip
+
+
+def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
+    """Every pass's measured accelerations in one dataset (the ``observed_data`` group):
+    ``acceleration_pass{k}`` over its own axes ``time_pass{k}``, ``channel_pass{k}``."""
+    out = {}
+    for k, ds in enumerate(datasets, 1):
+        # own dims per pass: the passes' time axes (and vehicles' channels) differ
+        acc = ds["acceleration"].rename({"time": f"time_pass{k}", "channel": f"channel_pass{k}"})
+        out[f"acceleration_pass{k}"] = acc
+    observed = xr.Dataset(out)
+    observed.attrs["passes"] = len(datasets)
+    return observed
 
 
 def sampler_settings(settings: InferenceSettings, **overrides: Any) -> SamplerSettings:
@@ -304,6 +396,7 @@ def sample_posterior(
         "data_file": data_file,
         "data_sha256": _sha256(data_file),
         "init_mode": post.settings.init,
+        **_pass_attrs(post),
     })  # fmt: skip
     target = Target(
         post.likelihood,
@@ -357,6 +450,20 @@ def sample_posterior(
         result = ENGINES[name].run(target, eng_settings, start=start, **run)
     return build_tree(result, post.priors, seed=sampler.seed, attrs=attrs,
                       observed=observed, scan=scan)  # fmt: skip
+
+
+def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:
+    """Multi-pass: every pass's file and sha256 (JSON lists, in pass order; they replace the
+    single ``data_file`` / ``data_sha256``, so they enter the checkpoint fingerprint) and each
+    pass's model TOML. Nothing for one dataset, whose attributes stay as they were."""
+    if not post.sources:
+        return {}
+    return {
+        "passes": len(post.sources),
+        "data_file": json.dumps(list(post.sources)),
+        "data_sha256": json.dumps([_sha256(s) for s in post.sources]),
+        "pass_models_toml": json.dumps([model_to_toml(m) for m in post.models]),
+    }
 
 
 def _sha256(path: str) -> str:
