@@ -207,17 +207,24 @@ def run_sampling(
 
 
 def report(
-    posterior: PathLike, out_dir: PathLike, *, force: bool = False, fmt: str = "png"
+    posterior: PathLike,
+    out_dir: PathLike,
+    *,
+    force: bool = False,
+    fmt: str = "png",
+    damage_threshold: float = 0.05,
 ) -> Path:
     """Write the report of a posterior file into ``out_dir``; return its index.html.
 
     Only the report's own files are replaced; a folder that holds the posterior or other
     files is refused unless ``force`` (which keeps those files). ``fmt``: the figures'
-    format, ``png``, ``svg`` or ``pdf``.
+    format, ``png``, ``svg`` or ``pdf``. ``damage_threshold``: the d of the damage section
+    (per-element EI free), P(EI_j < (1 - d) EI_j,ref).
     """
     from .report.posterior_report import write_report
 
-    return write_report(posterior, out_dir, force=force, fmt=fmt)
+    return write_report(posterior, out_dir, force=force, fmt=fmt,
+                        damage_threshold=damage_threshold)  # fmt: skip
 
 
 class _CallableModule(types.ModuleType):

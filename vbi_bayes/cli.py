@@ -444,6 +444,13 @@ def _multiplier(text: str, what: str) -> float:
     return value
 
 
+def _fraction(value: float, what: str) -> float:
+    """A damage threshold: a fraction of EI in (0, 1)."""
+    if not (math.isfinite(value) and 0 < value < 1):
+        raise VBIError(f"{what} {value!r}: a fraction of EI in (0, 1), e.g. 0.05")
+    return value
+
+
 def _print_json(obj: Any) -> None:
     import json
 
@@ -844,13 +851,18 @@ def _sample(args: argparse.Namespace) -> int:
         help="format of the figures (default: png)"),
     arg("--force", action="store_true",
         help="write into a folder that holds other files (they are kept)"),
+    arg("--damage-threshold", type=float, default=0.05, metavar="D",
+        help="per-element EI free: the damage section's P(EI_j < (1 - D) EI_j,ref) "
+        "(default 0.05)"),
 )  # fmt: skip
 def _report(args: argparse.Namespace) -> int:
     """Write the posterior report and print its diagnostic warnings and the physical values
     (multiplier x nominal value, with units)."""
     from .api import report
 
-    index = report(args.posterior, args.output, force=args.force, fmt=args.fmt)
+    d = _fraction(args.damage_threshold, "--damage-threshold")
+    index = report(args.posterior, args.output, force=args.force, fmt=args.fmt,
+                   damage_threshold=d)  # fmt: skip
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
         for line in warnings_file.read_text().splitlines():

@@ -13,6 +13,8 @@
                    (and the modes table, when found)
     modes.csv      the modes: location, local sd, mass and its Monte Carlo error (when found)
     scan.png       the likelihood scan that located the modes, beside the posterior
+    damage.png     per-element EI free: the damage map along the span (`damage_report`)
+    damage.csv     the same per element: P(EI_j < (1 - d) EI_j,ref), the reduction's interval
     warnings.txt   one warning a line (empty when every diagnostic passed)
 
 The figures can be ``svg`` or ``pdf`` instead of ``png`` (``fmt``). Multipliers are shown
@@ -45,6 +47,7 @@ from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
 
 from vbi_bayes.errors import DataError, OutputError
+from vbi_bayes.inference.damage import DEFAULT_THRESHOLD
 from vbi_bayes.inference.diagnostics import (
     RunInfo,
     ci_columns,
@@ -53,6 +56,7 @@ from vbi_bayes.inference.diagnostics import (
     summarize,
     validate_tree,
 )
+from vbi_bayes.report import damage_report
 
 CI_PROB = 0.9
 #: Figure name (without suffix) -> caption.
@@ -65,10 +69,10 @@ FIGURES = {
 #: Figure formats a report can be written in.
 FORMATS = ("png", "svg", "pdf")
 #: The report's files besides the figures.
-TABLES = ("index.html", "summary.csv", "summary.md", "warnings.txt", "modes.csv")
+TABLES = ("index.html", "summary.csv", "summary.md", "warnings.txt", "modes.csv", "damage.csv")
 #: Figures only a posterior with modes and a likelihood scan gets (beside the page, not in
 #: the figure list).
-MODE_FIGURES = ("scan",)
+MODE_FIGURES = ("scan", "damage")
 #: Every file name a report may write: only these are ever replaced in an existing folder.
 OWN_FILES = frozenset(TABLES) | {
     f"{name}.{fmt}" for name in (*FIGURES, *MODE_FIGURES) for fmt in FORMATS
@@ -122,17 +126,21 @@ def write_report(
     burn_in_extra: int = 0,
     force: bool = False,
     fmt: str = "png",
+    damage_threshold: float = DEFAULT_THRESHOLD,
 ) -> Path:
     """Write the report of `posterior_path` into `out_dir` and return the index.html path.
 
     `burn_in_extra` drops that many more draws from the start of every chain; `fmt` is the
-    figures' format (png, svg or pdf). In an existing out_dir only the report's own files
+    figures' format (png, svg or pdf); `damage_threshold` the d of the damage section's
+    P(EI_j < (1 - d) EI_j,ref). In an existing out_dir only the report's own files
     (OWN_FILES) are replaced; one that holds the posterior or any other file is refused
     (OutputError) unless `force`, which keeps those files. Only out_dir itself is created,
     never its parent. Bad input raises DataError naming the file and creates nothing.
     """
     if fmt not in FORMATS:
         raise OutputError(f"format {fmt!r}: choose one of {', '.join(FORMATS)}")
+    if not 0 < damage_threshold < 1:
+        raise OutputError(f"damage threshold: a fraction in (0, 1), got {damage_threshold!r}")
     out_dir = Path(out_dir)
     check_report_folder(out_dir, posterior_path, force=force)
     tree = load_posterior(posterior_path)
@@ -143,7 +151,7 @@ def write_report(
         tempfile.mkdtemp(prefix=".report.tmp-", dir=out_dir if existed else out_dir.parent)
     )
     try:
-        _write_all(tree, Path(posterior_path), staging, burn_in_extra, fmt)
+        _write_all(tree, Path(posterior_path), staging, burn_in_extra, fmt, damage_threshold)
         if existed:
             _replace_own_files(staging, out_dir)
         else:
@@ -191,7 +199,12 @@ def _replace_own_files(staging: Path, out_dir: Path) -> None:
 
 
 def _write_all(
-    tree: xr.DataTree, source: Path, folder: Path, burn_in_extra: int, fmt: str = "png"
+    tree: xr.DataTree,
+    source: Path,
+    folder: Path,
+    burn_in_extra: int,
+    fmt: str = "png",
+    damage_threshold: float = DEFAULT_THRESHOLD,
 ) -> None:
     info = RunInfo.from_tree(tree)
     summary = summarize(tree, ci_prob=CI_PROB)
@@ -238,7 +251,33 @@ def _write_all(
                "scan along each parameter through the MAP (line, right axis) beside the "
                "posterior (histogram); modes found marked</figcaption></figure>")  # fmt: skip
         page = page.replace("<h2>Figures</h2>", "<h2>Figures</h2>" + fig, 1)
+    section = _damage_section(samples, info, damage_threshold, folder, fmt)
+    if section:
+        page = page.replace("<h2>Summary</h2>", section + "\n<h2>Summary</h2>", 1)
     (folder / "index.html").write_text(page, encoding="utf-8")
+
+
+def _damage_section(
+    samples: dict[str, np.ndarray], info: RunInfo, d: float, folder: Path, fmt: str
+) -> str:
+    """damage.csv, the damage figure and the HTML section, when per-element EI are free
+    and the posterior holds its model (the reference); else nothing."""
+    from vbi_bayes.config import parse_model
+    from vbi_bayes.errors import VBIError
+
+    names = damage_report.element_names(info.free_parameters)
+    if not names or not info.model_toml:
+        return ""
+    try:
+        bridge = parse_model(info.model_toml, "posterior model_toml").bridge
+    except VBIError:
+        return ""
+    m = damage_report.damage_map({n: samples[n] for n in names}, bridge, d, info.truths)
+    table = damage_report.damage_table(m)
+    table.to_csv(folder / "damage.csv")
+    fig = damage_report.damage_figure(m, f"Damage map: P(EI_j < (1 - {d:g}) EI_j,ref)")
+    fig.savefig(folder / f"damage.{fmt}", dpi=DPI)
+    return damage_report.damage_html(m, f"damage.{fmt}", table)
 
 
 def physical_scales(info: RunInfo) -> dict[str, tuple[float, str]]:
