@@ -131,3 +131,20 @@ def test_build_posterior_refuses_mismatched_lists(pass_files):
         build_posterior(datasets, [model], settings())
     with pytest.raises(ConfigError, match="at least one pass"):
         build_posterior([], model, settings())
+
+
+def test_truths_are_the_data_model_against_the_nominal_one(pass_files):
+    """Data simulated with EI x 1 sampled against a nominal EI x 1.25: the truth is 0.8."""
+    ds = read_dataset(pass_files[0])
+    model = dataset_model(ds)
+    stiffer = dataclasses.replace(
+        model,
+        bridge=dataclasses.replace(
+            model.bridge, EI_intact=tuple(1.25 * v for v in model.bridge.EI)
+        ),
+    )
+    assert build_posterior(ds, model, settings(("EI", "k_s1"))).truths == {"EI": 1.0, "k_s1": 1.0}
+    truths = build_posterior(ds, stiffer, settings(("EI", "k_s1"))).truths
+    assert truths == pytest.approx({"EI": 0.8, "k_s1": 1.0}, rel=1e-14)
+    two = build_posterior([ds, ds], [stiffer, stiffer], settings(("EI_2", "k_s1")))
+    assert two.truths == pytest.approx({"EI_2": 0.8, "k_s1@1": 1.0, "k_s1@2": 1.0}, rel=1e-14)

@@ -237,11 +237,26 @@ def build_posterior(
     priors = PriorSet({name: settings.priors.get(name, DEFAULT_PRIOR) for name in likelihood.names})
     truths: dict[str, float] = {}
     if int(ds.attrs.get("simulated", 0)):
-        truths = {name: 1.0 for name in settings.free}
+        truths = {name: _true_multiplier(ds, model, name) for name in settings.free}
         std = _noise_std(ds)
         if settings.sigma == "sample" and std is not None and settings.likelihood == "whitened":
             truths["sigma"] = std
     return PosteriorProblem(likelihood, priors, settings, truths)
+
+
+def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
+    """The multiplier of ``model``'s value that a simulated dataset's own model has: 1.0
+    when the data were simulated with the nominal model; e.g. 0.8 for EI_j of a damaged
+    bridge sampled against the intact one (1.0 where either value is not one number)."""
+    from ..errors import VBIError
+    from ..identify.parameters import nominal_value
+    from ..io import dataset_model
+
+    try:
+        true, nominal = nominal_value(dataset_model(ds), name), nominal_value(model, name)
+    except VBIError:
+        return 1.0
+    return 1.0 if true is None or not nominal else float(true / nominal)
 
 
 def _inverse_problem(
@@ -305,7 +320,8 @@ def _build_multipass(
             if known and std is not None and settings.likelihood == "whitened":
                 truths[name] = std
         elif known:
-            truths[name] = 1.0
+            truths[name] = _true_multiplier(datasets[int(k or 1) - 1], models[int(k or 1) - 1],
+                                            base)  # fmt: skip
     return PosteriorProblem(likelihood, priors, settings, truths, sources=tuple(sources),
                             models=tuple(models))  # fmt: skip
 
