@@ -77,3 +77,44 @@ def test_report_refuses_a_bad_threshold(tmp_path, bad):
     code, _, err = run(["report", post, "-o", tmp_path / "rep", "--damage-threshold", bad])
     assert code == 2 and err.startswith("error: --damage-threshold") and err.count("\n") == 1
     assert not (tmp_path / "rep").exists()
+
+
+def test_compare_gives_the_change_between_two_campaigns(tmp_path):
+    healthy = {f"EI_{j}": 1.0 for j in range(1, 7)}
+    damaged = {f"EI_{j}": float(h) for j, h in enumerate(TRUE_H, 1)}
+    model = load_model("paper2021")
+    base = write_tree(tmp_path / "base.nc", element_draws(3, np.ones(6)), model, healthy)
+    now_draws = element_draws(4, TRUE_H)
+    now = write_tree(tmp_path / "now.nc", now_draws, model, damaged)
+    code, out, err = run(["compare", base, now, "-o", tmp_path / "cmp"])
+    assert code == 0, err
+    assert "EI_2: P(reduction > 0.05) = 1.000" in out
+    table = pd.read_csv(tmp_path / "cmp" / "change.csv", index_col=0)
+    np.testing.assert_allclose(table["true_change"], 1 - TRUE_H, atol=1e-15)
+    # Independent check: the change of element 1 is 1 - N(1, .02) / N(1, .02), whose
+    # P(> 0.05) is that of a ratio of independent normals (Monte Carlo, large sample).
+    rng = np.random.default_rng(9)
+    ratio = rng.normal(1, 0.02, 10**6) / rng.normal(1, 0.02, 10**6)
+    assert table["P(change > 0.05)"].iloc[0] == pytest.approx(np.mean(ratio < 0.95), abs=0.01)
+    assert table["P(change > 0.05)"].iloc[1] == 1.0
+    assert table["change_median"].iloc[1] == pytest.approx(0.2, abs=0.01)
+    assert {p.name for p in (tmp_path / "cmp").iterdir()} == {
+        "change.csv",
+        "change.md",
+        "change.png",
+    }
+
+
+def test_compare_refuses_posteriors_without_the_same_elements(tmp_path):
+    model = load_model("paper2021")
+    base = write_tree(tmp_path / "base.nc", element_draws(3, np.ones(6)), model)
+    fewer = dict(list(element_draws(4, np.ones(6)).items())[:4])
+    other = write_tree(tmp_path / "other.nc", fewer, model)
+    for argv, culprit in (
+        ([base, other], "other.nc: free elements (EI_1, EI_2, EI_3, EI_4) differ"),
+        ([base, tmp_path / "missing.nc"], "missing.nc: posterior file not found"),
+        ([base, base, "--damage-threshold", "2"], "--damage-threshold 2.0"),
+    ):
+        code, _, err = run(["compare", *argv, "-o", tmp_path / "cmp"])
+        assert code == 2 and culprit in err and err.count("\n") == 1, err
+    assert not (tmp_path / "cmp").exists()

@@ -876,6 +876,36 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+@command(
+    "compare",
+    "the change of per-element EI between two campaigns' posteriors (table and figure)",
+    arg("baseline", type=Path, metavar="BASELINE.nc", help="the earlier campaign's posterior"),
+    arg("current", type=Path, metavar="CURRENT.nc", help="the later campaign's posterior"),
+    arg("-o", "--output", required=True, type=Path, metavar="DIR",
+        help="folder for change.csv, change.md and the figure (created if missing; its parent "
+        "must exist)"),
+    arg("--damage-threshold", type=float, default=0.05, metavar="D",
+        help="P(EI_now < (1 - D) EI_then) per element (default 0.05)"),
+    arg("--format", dest="fmt", choices=("png", "svg", "pdf"), default="png",
+        help="format of the figure (default: png)"),
+)  # fmt: skip
+def _compare(args: argparse.Namespace) -> int:
+    """Both posteriors need the same per-element EI free (EI_1..EI_n) on the same mesh; each
+    current draw is divided by a randomly paired baseline draw (independent campaigns), in
+    physical EI. Prints P(reduction > D), the median and 90 % interval per element."""
+    from .report.compare import compare_campaigns
+
+    d = _fraction(args.damage_threshold, "--damage-threshold")
+    m = compare_campaigns(args.baseline, args.current, args.output, d=d, fmt=args.fmt)
+    s = m.summary
+    for j, p, med, lo, hi in zip(m.elements, s.probability, s.median, s.lower, s.upper,
+                                 strict=True):  # fmt: skip
+        _say(f"EI_{j}: P(reduction > {d:g}) = {p:.3f}, median {med:+.4f} "
+             f"({s.interval:.0%}: {lo:+.4f} .. {hi:+.4f})")  # fmt: skip
+    _say(f"wrote {args.output / 'change.csv'}, change.md, change.{args.fmt}")
+    return 0
+
+
 # --------------------------------------------------------------------------- parser, main
 
 

@@ -68,10 +68,10 @@ def damage_map(
     truth = None
     if truths and all(n in truths for n in names):
         truth = 1.0 - np.array([truths[n] for n in names]) * factor
-    return _map(names, bridge, summarize_damage(h, d), truth)
+    return make_map(names, bridge, summarize_damage(h, d), truth)
 
 
-def _map(names: Sequence[str], bridge, summary: DamageSummary, truth) -> DamageMap:
+def make_map(names: Sequence[str], bridge, summary: DamageSummary, truth) -> DamageMap:
     elements = np.array([int(_ELEMENT.match(n).group(1)) for n in names])
     h = bridge.length / bridge.n_elements
     return DamageMap(elements, (elements - 1) * h, elements * h, float(bridge.length), summary,
