@@ -112,9 +112,12 @@ def damage_figure(m: DamageMap, title: str, what: str = "reduction") -> Figure:
                        np.where(s.probability >= CLEAR, "tab:orange", "tab:green"))  # fmt: skip
     top.bar(m.x_start, s.probability, width=width, align="edge", color=colours,
             edgecolor="black", linewidth=0.5)  # fmt: skip
+    if len(centre) <= 16:  # the value on each bar (a P of 0 draws no bar at all)
+        for x, p in zip(centre, s.probability, strict=True):
+            top.text(x, min(p, 0.9) + 0.03, f"{p:.2f}", ha="center", fontsize=8)
     for level, style in ((DETECT, "--"), (CLEAR, ":")):
         top.axhline(level, color="grey", linestyle=style, linewidth=1)
-    top.set_ylim(0, 1.02)
+    top.set_ylim(0, 1.08)
     top.set_ylabel(f"P({what} > {s.threshold:.0%})")
     top.set_title(title)
     top.text(0.995, 0.97, f"red: > {DETECT:g}; orange: >= {CLEAR:g}; green: < {CLEAR:g}",
