@@ -148,3 +148,20 @@ def test_truths_are_the_data_model_against_the_nominal_one(pass_files):
     assert truths == pytest.approx({"EI": 0.8, "k_s1": 1.0}, rel=1e-14)
     two = build_posterior([ds, ds], [stiffer, stiffer], settings(("EI_2", "k_s1")))
     assert two.truths == pytest.approx({"EI_2": 0.8, "k_s1@1": 1.0, "k_s1@2": 1.0}, rel=1e-14)
+
+
+def test_checkpoint_fingerprint_holds_every_pass_file(pass_files, tmp_path):
+    model = tmp_path / "model.toml"
+    model.write_text(model_to_toml(load_model("paper2021", OVERRIDES)) + "\n" + GRID)
+    ck = tmp_path / "ck.npz"
+    common = ["--model", model, "--free", "EI", "--engine", "grid", "--no-progress",
+              "--checkpoint", ck]  # fmt: skip
+    assert run(["sample", *pass_files, *common, "-o", tmp_path / "a.nc"])[0] == 0
+    # The same passes in another order are other data: the resume is refused.
+    swapped = run(["sample", *pass_files[::-1], *common, "--resume", "-o", tmp_path / "b.nc"])
+    assert swapped[0] == 2 and "data_sha256" in swapped[2] and swapped[2].count("\n") == 1
+    assert not (tmp_path / "b.nc").exists()
+    again = run(["sample", *pass_files, *common, "--resume", "-o", tmp_path / "c.nc"])
+    assert again[0] == 0, again[2]
+    a, c = (xr.open_datatree(tmp_path / f"{n}.nc") for n in "ac")
+    np.testing.assert_array_equal(a.posterior["EI"].values, c.posterior["EI"].values)
