@@ -137,3 +137,34 @@ def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
     # The quantile of the prior's damage probability is the threshold itself.
     assert PRIOR.ppf(PRIOR.damage_probability(0.05)) == pytest.approx(0.95, abs=1e-12)
     assert np.isnan(PRIOR.ppf(1.5))
+
+
+def test_dynesty_samples_the_damage_prior_through_its_ppf():
+    """Nested sampling maps unit-cube points through the ppf: prior x a Gaussian likelihood
+    at h = 0.93 (sd 0.02), where the spike at 1 and the slab compete, must give the evidence
+    and P(reduced) of quadrature."""
+    from vbi_bayes.inference.engines import ENGINES
+    from vbi_bayes.inference.engines.base import Target
+
+    mu, sd = 0.93, 0.02
+
+    def log_likelihood(x):
+        return -0.5 * ((x[:, 0] - mu) / sd) ** 2 - math.log(math.sqrt(2 * math.pi) * sd)
+
+    def weighted(h, power=0):
+        return pdf(h) * math.exp(log_likelihood(np.array([[h]]))[0]) * h**power
+
+    z = scipy.integrate.quad(weighted, 0.5, 1.2, points=[0.93, 1.0], limit=200)[0]
+    p_reduced = scipy.integrate.quad(weighted, 0.5, 0.95, limit=200)[0] / z
+    assert 0.2 < p_reduced < 0.8  # a test that can fail either way
+    dyn = ENGINES["dynesty"]
+    result = dyn.run(Target(log_likelihood, PriorSet({"EI_2": PRIOR}), {"data": "damage"}),
+                     dyn.settings({"nlive": 300}), seed=3, progress=False)  # fmt: skip
+    facts = result.facts
+    assert abs(facts["log_z"] - math.log(z)) < 3 * facts["log_z_err"]
+    draws = result.draws[0][:, 0]
+    assert np.mean(draws < 0.95) == pytest.approx(p_reduced, abs=0.03)
+    assert draws.mean() == pytest.approx(
+        scipy.integrate.quad(lambda h: weighted(h, 1), 0.5, 1.2, points=[0.93, 1.0])[0] / z,
+        abs=4 * sd / math.sqrt(facts["ess_kish"][0]),
+    )
