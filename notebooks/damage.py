@@ -9,8 +9,8 @@
 # reduction. A healthy campaign is the baseline, and the change between the two campaigns is
 # the comparison a bridge owner would ask for.
 #
-# The sampler runs are kept short so that the notebook finishes in about a minute; for real
-# use, run longer chains (the report's diagnostics say when a run is too short).
+# The sampler runs are kept short so that the notebook finishes in minutes; for real use, run
+# longer chains (the report's diagnostics say when a run is too short).
 
 # %%
 import dataclasses
