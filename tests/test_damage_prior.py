@@ -118,3 +118,53 @@ def test_change_between_two_campaigns():
     np.testing.assert_allclose(s.mean, [0.04, 0.0], atol=1e-3)
     with pytest.raises(DataError, match="same elements"):
         change_between(baseline, current[:, :1])
+
+
+def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
+    from vbi_bayes.inference.priors import prior_from_spec
+
+    assert prior_from_spec("EI_3", "damage:0.1:0.01:0.5:1.2") == PRIOR
+    table = {"dist": "damage", "weight": 0.1, "sigma": 0.01, "max_reduction": 0.5, "upper": 1.2}
+    assert prior_from_spec("EI_3", table) == PRIOR
+    assert PriorSet({"EI_3": PRIOR}).to_spec() == {"EI_3": table}
+    with pytest.raises(ConfigError, match="'EI_3'.*damage: weight must be in"):
+        prior_from_spec("EI_3", "damage:1.5:0.01:0.5:1.2")
+    u = np.linspace(0.0, 1.0, 2001)
+    h = PRIOR.ppf(u)
+    # u = 1 lands where the cdf reaches 1.0 in floating point (20 sigma short of `upper`).
+    assert np.all(np.diff(h) >= 0) and h[0] == 0.5 and 1.0 < h[-1] <= 1.2
+    np.testing.assert_allclose(PRIOR.cdf(h), u, atol=1e-12)
+    # The quantile of the prior's damage probability is the threshold itself.
+    assert PRIOR.ppf(PRIOR.damage_probability(0.05)) == pytest.approx(0.95, abs=1e-12)
+    assert np.isnan(PRIOR.ppf(1.5))
+
+
+def test_dynesty_samples_the_damage_prior_through_its_ppf():
+    """Nested sampling maps unit-cube points through the ppf: prior x a Gaussian likelihood
+    at h = 0.93 (sd 0.02), where the spike at 1 and the slab compete, must give the evidence
+    and P(reduced) of quadrature."""
+    from vbi_bayes.inference.engines import ENGINES
+    from vbi_bayes.inference.engines.base import Target
+
+    mu, sd = 0.93, 0.02
+
+    def log_likelihood(x):
+        return -0.5 * ((x[:, 0] - mu) / sd) ** 2 - math.log(math.sqrt(2 * math.pi) * sd)
+
+    def weighted(h, power=0):
+        return pdf(h) * math.exp(log_likelihood(np.array([[h]]))[0]) * h**power
+
+    z = scipy.integrate.quad(weighted, 0.5, 1.2, points=[0.93, 1.0], limit=200)[0]
+    p_reduced = scipy.integrate.quad(weighted, 0.5, 0.95, limit=200)[0] / z
+    assert 0.2 < p_reduced < 0.8  # a test that can fail either way
+    dyn = ENGINES["dynesty"]
+    result = dyn.run(Target(log_likelihood, PriorSet({"EI_2": PRIOR}), {"data": "damage"}),
+                     dyn.settings({"nlive": 300}), seed=3, progress=False)  # fmt: skip
+    facts = result.facts
+    assert abs(facts["log_z"] - math.log(z)) < 3 * facts["log_z_err"]
+    draws = result.draws[0][:, 0]
+    assert np.mean(draws < 0.95) == pytest.approx(p_reduced, abs=0.03)
+    assert draws.mean() == pytest.approx(
+        scipy.integrate.quad(lambda h: weighted(h, 1), 0.5, 1.2, points=[0.93, 1.0])[0] / z,
+        abs=4 * sd / math.sqrt(facts["ess_kish"][0]),
+    )

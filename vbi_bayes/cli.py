@@ -373,17 +373,24 @@ WINDOW_ARG = arg("--window", metavar="X0:X1", help="spatial window of J in m (de
 
 
 def _data_and_model(args: argparse.Namespace):
-    from .config import load_model, model_to_dict, parse_with_overrides
-    from .io import dataset_model, read_dataset
+    from .config import load_model
+    from .io import read_dataset
 
     ds = read_dataset(args.data)
     if args.model:
-        model = load_model(args.model, args.overrides)
-    else:
-        model = dataset_model(ds)
-        if args.overrides:
-            model = parse_with_overrides(model_to_dict(model), args.overrides, model.source)
-    return ds, model
+        return ds, load_model(args.model, args.overrides)
+    return ds, _own_model(ds, args.overrides)
+
+
+def _own_model(ds, overrides: Sequence[str]):
+    """The model stored in a dataset, with ``--set`` overrides."""
+    from .config import model_to_dict, parse_with_overrides
+    from .io import dataset_model
+
+    model = dataset_model(ds)
+    if overrides:
+        model = parse_with_overrides(model_to_dict(model), overrides, model.source)
+    return model
 
 
 def _window(text: str | None) -> tuple[float, float] | None:
@@ -434,6 +441,13 @@ def _multiplier(text: str, what: str) -> float:
     value = _float(text, what)
     if value <= 0:
         raise VBIError(f"{what}: a multiplier of the model's value must be > 0, got {text!r}")
+    return value
+
+
+def _fraction(value: float, what: str) -> float:
+    """A damage threshold: a fraction of EI in (0, 1)."""
+    if not (math.isfinite(value) and 0 < value < 1):
+        raise VBIError(f"{what} {value!r}: a fraction of EI in (0, 1), e.g. 0.05")
     return value
 
 
@@ -622,8 +636,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="noise scale: a number > 0, 'marginal' (Jeffreys, analytic) or 'sample' "
              "(default: marginal)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
-        help="prior of a free parameter, e.g. EI=uniform:0.5:1.5 or rhoA=normal:1:0.1 "
-             "(repeatable; default uniform:0.5:1.5)"),
+        help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
+             "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
+             "default uniform:0.5:1.5)"),
     arg("--walkers", type=int, help="walkers per ensemble, >= 4 (default 32)"),
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
@@ -760,11 +775,40 @@ def posterior_warnings(tree) -> list[str]:
     return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
 
+#: `sample` takes one or more datasets (passes over one bridge) where the others take one.
+PASSES_ARG = arg(
+    "data",
+    type=Path,
+    nargs="+",
+    metavar="DATA.nc",
+    help="dataset(s) (vbi-bayes simulate or import-csv); several: passes over one bridge in "
+    "one posterior (log-likelihood summed, bridge parameters shared)",
+)
+
+
+def _passes_and_models(args: argparse.Namespace):
+    """The datasets of `sample` and one nominal model per pass (``--model`` for all, else
+    each dataset's own, with the ``--set`` overrides)."""
+    from .config import load_model
+    from .io import read_dataset
+
+    seen = set()
+    for path in args.data:
+        if path.resolve() in seen:
+            raise VBIError(f"{path}: given twice (each pass once)")
+        seen.add(path.resolve())
+    datasets = [read_dataset(path) for path in args.data]
+    if args.model:
+        return datasets, [load_model(args.model, args.overrides)] * len(datasets)
+    return datasets, [_own_model(ds, args.overrides) for ds in datasets]
+
+
 @command(
     "sample",
-    "sample the posterior of the free parameters (engines auto, emcee, pt, dynesty, grid; "
-    "ArviZ NetCDF output)",
-    *DATA_ARGS,
+    "sample the posterior of the free parameters of one or more passes (engines auto, emcee, "
+    "pt, dynesty, grid; ArviZ NetCDF output)",
+    PASSES_ARG,
+    *DATA_ARGS[1:],
     *SAMPLE_ARGS,
     arg("-o", "--output", required=True, type=Path, metavar="POSTERIOR.nc",
         help="posterior file to write (its folder must exist)"),
@@ -774,7 +818,9 @@ def _sample(args: argparse.Namespace) -> int:
     the log-likelihood along each free parameter through the MAP, starts walkers in every mode
     found and adds exact mode-jump moves to emcee; it stops once every ensemble is longer than
     50 autocorrelation times, R-hat across the ensembles is below 1.01 and no walker is stuck.
-    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint."""
+    Every diagnostic warning is printed on stderr; checkpoints with --checkpoint. Several
+    datasets: one posterior of all passes (bridge parameters shared, each pass's sigma
+    marginalised, its free vehicle parameters NAME@k its own)."""
     _check_output(args.output, "posterior file")
     _check_output(args.checkpoint, "checkpoint")
     if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
@@ -786,9 +832,12 @@ def _sample(args: argparse.Namespace) -> int:
         )
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
-    ds, model = _data_and_model(args)
-    plan = _sampling_plan(args, model)
-    _run_sampling(plan, ds, model, args.output, str(args.data))
+    datasets, models = _passes_and_models(args)
+    plan = _sampling_plan(args, models[0])
+    if len(datasets) == 1:  # one pass: the single-dataset path, unchanged
+        _run_sampling(plan, datasets[0], models[0], args.output, str(args.data[0]))
+    else:
+        _run_sampling(plan, datasets, models, args.output, [str(p) for p in args.data])
     return 0
 
 
@@ -804,6 +853,9 @@ def _sample(args: argparse.Namespace) -> int:
         help="format of the figures (default: png)"),
     arg("--force", action="store_true",
         help="write into a folder that holds other files (they are kept)"),
+    arg("--damage-threshold", type=float, default=0.05, metavar="D",
+        help="per-element EI free: the damage section's P(EI_j < (1 - D) EI_j,ref) "
+        "(default 0.05)"),
 )  # fmt: skip
 def _report(args: argparse.Namespace) -> int:
     """Write the posterior report (or a noise study's report) and print its diagnostic
@@ -816,7 +868,9 @@ def _report(args: argparse.Namespace) -> int:
 
         _say(f"wrote {write_study_report(args.posterior, args.output)}")
         return 0
-    index = report(args.posterior, args.output, force=args.force, fmt=args.fmt)
+    d = _fraction(args.damage_threshold, "--damage-threshold")
+    index = report(args.posterior, args.output, force=args.force, fmt=args.fmt,
+                   damage_threshold=d)  # fmt: skip
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
         for line in warnings_file.read_text().splitlines():
@@ -827,6 +881,36 @@ def _report(args: argparse.Namespace) -> int:
         if line.startswith("- "):
             _say(line[2:])
     _say(f"wrote {index}")
+    return 0
+
+
+@command(
+    "compare",
+    "the change of per-element EI between two campaigns' posteriors (table and figure)",
+    arg("baseline", type=Path, metavar="BASELINE.nc", help="the earlier campaign's posterior"),
+    arg("current", type=Path, metavar="CURRENT.nc", help="the later campaign's posterior"),
+    arg("-o", "--output", required=True, type=Path, metavar="DIR",
+        help="folder for change.csv, change.md and the figure (created if missing; its parent "
+        "must exist)"),
+    arg("--damage-threshold", type=float, default=0.05, metavar="D",
+        help="P(EI_now < (1 - D) EI_then) per element (default 0.05)"),
+    arg("--format", dest="fmt", choices=("png", "svg", "pdf"), default="png",
+        help="format of the figure (default: png)"),
+)  # fmt: skip
+def _compare(args: argparse.Namespace) -> int:
+    """Both posteriors need the same per-element EI free (EI_1..EI_n) on the same mesh; each
+    current draw is divided by a randomly paired baseline draw (independent campaigns), in
+    physical EI. Prints P(reduction > D), the median and 90 % interval per element."""
+    from .report.compare import compare_campaigns
+
+    d = _fraction(args.damage_threshold, "--damage-threshold")
+    m = compare_campaigns(args.baseline, args.current, args.output, d=d, fmt=args.fmt)
+    s = m.summary
+    for j, p, med, lo, hi in zip(m.elements, s.probability, s.median, s.lower, s.upper,
+                                 strict=True):  # fmt: skip
+        _say(f"EI_{j}: P(reduction > {d:g}) = {p:.3f}, median {med:+.4f} "
+             f"({s.interval:.0%}: {lo:+.4f} .. {hi:+.4f})")  # fmt: skip
+    _say(f"wrote {args.output / 'change.csv'}, change.md, change.{args.fmt}")
     return 0
 
 
