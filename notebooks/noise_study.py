@@ -50,7 +50,7 @@ design = StudyDesign(
     replicates=2 if SMALL else 10,
     likelihoods=("whitened", "iid"),
     engine="grid",
-    grid_points=21 if SMALL else 41,
+    grid_points=21 if SMALL else None,  # None: the grid engine default
     seed=0,
 )
 study = run_study(design, workdir / "study.nc", workers=1, progress=not SMALL)

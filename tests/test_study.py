@@ -25,7 +25,6 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.inference.posterior import InferenceSettings
 from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
-from vbi_bayes.study.modes import marginal_modes
 from vbi_bayes.study.replicate import posterior_summary, weighted_summary
 from vbi_bayes.study.store import PartStore, read_study
 
@@ -85,22 +84,6 @@ def test_weighted_summary_of_a_gaussian_grid_matches_the_closed_form():
     # truth 2 sd below the first mean: outside both intervals; 1 sd above the second: only 90 %
     assert s["covers_50"] == [0.0, 0.0] and s["covers_90"] == [0.0, 1.0]
     np.testing.assert_allclose(s["truth_cdf"], scipy.stats.norm.cdf((truth - mu) / sd), atol=1e-3)
-    assert s["n_modes"] == [1.0, 1.0] and s["mass_outside_main"] == [0.0, 0.0]
-
-
-def test_mode_count_of_a_two_component_mixture():
-    rng = np.random.default_rng(1)
-    n = 40_000
-    second = rng.random(n) < 0.3
-    x = np.where(second, rng.normal(6.0, 1.0, n), rng.normal(0.0, 1.0, n))
-    modes, outside = marginal_modes(np.c_[x, rng.normal(size=n)])
-    assert modes.tolist() == [2.0, 1.0]
-    # A spike narrower than float resolution allows bins for (noise-free data): one mode.
-    spike = 1.0 + 1e-15 * rng.standard_normal(1000)
-    assert marginal_modes(spike, rng.random(1000))[0].tolist() == [1.0]
-    # The basins split at the valley (x about 4): the second holds 0.3 of the mass, less what
-    # of the first lies beyond the valley (about 3e-5).
-    assert abs(outside[0] - 0.3) < 0.01 and outside[1] == 0.0
 
 
 def test_seeds_depend_only_on_study_seed_level_and_replicate():
@@ -133,7 +116,7 @@ def test_cli_rejects_bad_study_input(tmp_path, capsys, monkeypatch):
     for extra, culprit in [
         (["--levels", "0.01,abc"], "--levels"),
         (["--levels", "0.01,-1"], "--levels"),
-        (["--free", "EI_1,EI_2,rhoA"], "--engine grid"),
+        (["--free", "EI_1,EI_2,rhoA", "--engine", "grid"], "--engine grid"),
         (["--likelihood", "whitened,gauss"], "--likelihood"),
         (["--replicates", "0"], "--replicates"),
     ]:
@@ -149,10 +132,10 @@ def test_cli_rejects_bad_study_input(tmp_path, capsys, monkeypatch):
     assert not out.exists() and not (tmp_path / "s.nc.parts").exists()
 
 
-def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
+def test_grid_engine_with_the_mode_on_a_prior_bound():
     """rhoA alone, prior uniform 0.5..0.99 (the truth, 1.0, outside): the posterior piles up
-    at 0.99, where the rotated grid has no Hessian; the box grid's summary agrees with a
-    dense 1-D quadrature of the same posterior."""
+    at 0.99; the study's summary (the grid engine's draws) agrees with a dense 1-D quadrature
+    of the same posterior."""
     from vbi_bayes.inference.posterior import build_posterior
     from vbi_bayes.simulate import simulate
 
@@ -160,15 +143,18 @@ def test_grid_engine_falls_back_to_the_prior_box_when_the_mode_is_on_a_bound():
     ds = simulate(m, warn=False).to_dataset()
     st = InferenceSettings(free=("rhoA",), likelihood="whitened",
                            priors={"rhoA": "uniform:0.5:0.99"})  # fmt: skip
-    s = posterior_summary(ds, m, st, "grid", grid_points=101)
-    assert s["verdict"].startswith("prior-box grid")
+    s = posterior_summary(ds, m, st, "grid")  # the default coarse grid: 2000 points
+    # all the mass on the coarse grid (no mode to refine on the bound): the verdict says so
+    assert s["verdict"] == "not converged (refined_mass)"
     x = np.linspace(0.5, 0.99, 4001)
     lp = build_posterior(ds, m, st).log_posterior(x[:, None])
     w = np.exp(lp - lp.max())
     mean = np.sum(w * x) / np.sum(w)
     sd = np.sqrt(np.sum(w * (x - mean) ** 2) / np.sum(w))
     assert 0.95 < mean < 0.99 and sd < 0.01
-    np.testing.assert_allclose(s["mean"], [mean], atol=0.5 * 0.49 / 202)
+    np.testing.assert_allclose(
+        s["mean"], [mean], atol=0.5 * 0.49 / 202
+    )  # half a cell of the former box grid
     assert s["covers_90"] == [0.0] and s["truth_cdf"] == [1.0]
 
 
@@ -182,23 +168,30 @@ class _TwoBumps:
 
         return np.log(0.6 * bump(0.3, 0.03) + 0.4 * bump(0.7, 0.05))
 
+    def describe(self) -> str:
+        return "two bumps"
+
 
 def test_grid_engine_finds_the_mass_away_from_the_main_mode():
-    """The rotated grid covers one bump (the mode the global search finds); the prior-box grid
-    (cell 0.025, finer than either bump) adds the other: mean, modes and mass outside the
-    main mode as the mixture's closed form."""
-    from vbi_bayes.inference.posterior import PosteriorProblem
+    """The study's mode summary of the grid engine's tree: mean, number of modes and mass
+    outside the main mode as the mixture's closed form (the second bump lies off the axes
+    through the MAP, where the likelihood scan looks: the grid's own modes find it)."""
+    from vbi_bayes.inference.posterior import PosteriorProblem, sample_posterior
     from vbi_bayes.inference.priors import PriorSet, Uniform
-    from vbi_bayes.study.replicate import _grid_posterior
+    from vbi_bayes.inference.sampling import SamplerSettings
+    from vbi_bayes.study.replicate import _mode_summary, _modes_table
 
     priors = PriorSet({"a": Uniform(0.0, 1.0), "b": Uniform(0.0, 1.0)})
     post = PosteriorProblem(_TwoBumps(), priors, InferenceSettings(free=("a", "b")), {})
-    values, weights, resolution, verdict, evaluations = _grid_posterior(post, 0, 41, None)
-    assert verdict.startswith("grid + prior box") and evaluations > 41**2
-    s = weighted_summary(values, weights, np.array([0.5, 0.5]), resolution)
+    tree = sample_posterior(post, SamplerSettings(seed=0, progress=False), model=_model(),
+                            engine="grid")  # fmt: skip
+    w = tree["weighted"]
+    s = weighted_summary(np.c_[w["a"].values, w["b"].values], w["weight"].values,
+                         np.array([0.5, 0.5]))  # fmt: skip
     np.testing.assert_allclose(s["mean"], [0.46, 0.46], atol=0.002)
-    assert s["n_modes"] == [2.0, 2.0]
-    np.testing.assert_allclose(s["mass_outside_main"], [0.4, 0.4], atol=0.01)
+    n_modes, outside = _mode_summary(_modes_table(tree, ("a", "b")), 2)
+    assert n_modes.tolist() == [2.0, 2.0]
+    np.testing.assert_allclose(outside, [0.4, 0.4], atol=0.01)
 
 
 def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
@@ -218,7 +211,9 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     q_grid, q_mc = np.array(grid["quantiles"][0]), np.array(mc["quantiles"][0])
     print(f"quantiles grid {q_grid.round(5)}, emcee {q_mc.round(5)}, sd {sd:.2e}")
     np.testing.assert_allclose(q_mc[[0, 2, 4]], q_grid[[0, 2, 4]], atol=0.2 * sd)
-    assert mc["verdict"] in ("converged", "not converged") and mc["evaluations"] >= 16 * 700
+    assert (
+        mc["verdict"].startswith(("converged", "not converged")) and mc["evaluations"] >= 16 * 700
+    )
     assert load_posterior(keep)["posterior"]["rhoA"].size > 5_000
 
 

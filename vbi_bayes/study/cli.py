@@ -27,8 +27,9 @@ def _names(text: str) -> tuple[str, ...]:
     arg("--free", default="EI,rhoA", metavar="NAMES", help="free parameters (default EI,rhoA)"),
     arg("--likelihood", default="whitened,iid", metavar="NAMES",
         help="likelihoods, comma-separated (default whitened,iid)"),
-    arg("--engine", default="grid", choices=ENGINES,
-        help="posterior engine: grid (exact, <= 2 parameters; default) or emcee"),
+    arg("--engine", choices=ENGINES,
+        help="posterior engine, as in sample (default: grid for <= 2 free parameters, exact "
+             "and cheap; else auto)"),
     arg("--noise-kind", default="uniform", choices=NOISE_KINDS, help="default uniform"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
@@ -38,10 +39,11 @@ def _names(text: str) -> tuple[str, ...]:
     arg("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler"),
     arg("--scheduler-file", metavar="FILE", help="run on the Dask scheduler of this JSON file"),
     arg("--keep-posteriors", type=Path, metavar="DIR",
-        help="also keep every posterior's draws (grid: points and weights) in DIR"),
+        help="also keep every posterior (the DataTree of sample) in DIR"),
     arg("--walkers", type=int, metavar="N", help="emcee walkers (default [inference.sampler])"),
     arg("--steps", type=int, metavar="N", help="emcee most steps (default [inference.sampler])"),
-    arg("--grid-points", type=int, default=41, metavar="N", help="grid engine points per axis"),
+    arg("--grid-points", type=int, metavar="N",
+        help="grid engine coarse points per axis (default [inference.grid])"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 def _study(args: argparse.Namespace) -> int:

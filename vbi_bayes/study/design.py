@@ -20,7 +20,7 @@ import numpy as np
 from ..config import Model, model_to_dict, model_to_toml, parse_model
 from ..errors import ConfigError
 from ..inference.likelihood import LIKELIHOODS
-from ..inference.posterior import InferenceSettings
+from ..inference.posterior import InferenceSettings, engine_names
 from ..inference.sampling import SamplerSettings
 
 __all__ = [
@@ -35,8 +35,8 @@ __all__ = [
 
 #: Noise levels of the paper's question (percent of the largest unsprung acceleration).
 DEFAULT_LEVELS = (0.0, 0.001, 0.01, 0.03, 0.1, 0.3, 1.0)
-#: Posterior engines a study can use today (the engine registry replaces this list).
-ENGINES = ("grid", "emcee")
+#: Posterior engines a study can use: those of `vbi-bayes sample`.
+ENGINES = engine_names()
 NOISE_KINDS = ("uniform", "gaussian")
 #: Posterior quantiles kept per replicate; 25-75 % is the 50 % interval, 5-95 % the 90 % one.
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -75,10 +75,11 @@ class StudyDesign:
 
     model: the base model (its own road and noise seeds are replaced per replicate);
     levels: noise levels in percent; replicates: replicates per level; free: free parameters;
-    likelihoods: posteriors computed per replicate; engine: "grid" (exact grid posterior, up to
-    two free parameters) or "emcee"; noise_kind: "uniform" (the paper) or "gaussian"; seed:
-    the study seed; settings: priors, sigma and sampler settings ([inference] of the model);
-    walkers, steps: emcee overrides; grid_points: grid points per axis of the grid engine;
+    likelihoods: posteriors computed per replicate; engine: any engine of `vbi-bayes sample`
+    (default: "grid", exact, for up to two free parameters, else "auto"); noise_kind:
+    "uniform" (the paper) or "gaussian"; seed: the study seed; settings: priors, sigma and
+    sampler settings ([inference] of the model); walkers, steps: emcee overrides;
+    grid_points: the grid engine's coarse points per axis (default: [inference.grid]);
     fit_method: the `identify.fit` method of the point estimate.
     """
 
@@ -87,13 +88,13 @@ class StudyDesign:
     replicates: int = 20
     free: tuple[str, ...] = ("EI", "rhoA")
     likelihoods: tuple[str, ...] = ("whitened", "iid")
-    engine: str = "grid"
+    engine: str | None = None
     noise_kind: str = "uniform"
     seed: int = 0
     settings: InferenceSettings = dataclasses.field(default_factory=InferenceSettings)
     walkers: int | None = None
     steps: int | None = None
-    grid_points: int = 41
+    grid_points: int | None = None
     fit_method: str = "global"
 
     def __post_init__(self) -> None:
@@ -117,13 +118,15 @@ class StudyDesign:
                 raise ConfigError(
                     f"study --likelihood: unknown '{lik}' (valid: {', '.join(LIKELIHOODS)})"
                 )
+        if self.engine is None:  # cheap and exact where it can: the grid for <= 2 parameters
+            object.__setattr__(self, "engine", "grid" if len(self.free) <= 2 else "auto")
         if self.engine not in ENGINES:
             valid = ", ".join(ENGINES)
             raise ConfigError(f"study --engine: unknown '{self.engine}' (valid: {valid})")
         if self.engine == "grid" and len(self.free) > 2:
             raise ConfigError(
                 f"study --engine grid: at most two free parameters, got {len(self.free)} "
-                f"({', '.join(self.free)}); use --engine emcee"
+                f"({', '.join(self.free)}); use --engine auto"
             )
         if self.noise_kind not in NOISE_KINDS:
             raise ConfigError(
@@ -131,7 +134,7 @@ class StudyDesign:
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"study --seed: an integer >= 0, got {self.seed!r}")
-        if self.grid_points < 5:
+        if self.grid_points is not None and self.grid_points < 5:
             raise ConfigError(f"study grid_points: at least 5, got {self.grid_points}")
         if self.settings.sigma == "sample":
             raise ConfigError("study: sigma = 'sample' is not supported (use 'marginal')")
@@ -189,8 +192,9 @@ class StudyDesign:
             "walkers": self.walkers,
             "steps": self.steps,
             "grid_points": self.grid_points,
-            # what the grid engine computes (rotated grid of the main mode + prior-box grid)
-            "grid_method": "rotated+box" if self.engine == "grid" else None,
+            # the posterior engines: those of `sample` (not the study's former private grid)
+            "engine_layer": "inference.engines",
+            "engine_options": json.loads(json.dumps(s.engine_options, default=str)),
             "fit_method": self.fit_method,
         }
 

@@ -1,12 +1,13 @@
 """One replicate of a noise study: simulate, point estimate, posterior summary per likelihood.
 
-`posterior_summary` is the one place that calls a posterior engine; when the engine registry
-(`vbi_bayes.inference.engines.ENGINES`) has its engines, it is the only function to switch.
+`posterior_summary` is the one place that calls a posterior engine: `sample_posterior`, the
+engine layer behind `vbi-bayes sample`, so a study's posterior is what `sample` computes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 import warnings
 from collections.abc import Mapping
@@ -17,21 +18,21 @@ import numpy as np
 import xarray as xr
 
 from ..config import Model
-from ..errors import ConvergenceError, VBIError
+from ..errors import VBIError
 from ..identify.fit import fit
 from ..identify.inverse import InverseProblem, Measurement
-from ..inference.calibration import _weighted_quantiles, grid_intervals
+from ..inference.calibration import _weighted_quantiles
+from ..inference.modes import Mode, assign, mode_masses, modes_dataset
 from ..inference.posterior import (
     InferenceSettings,
     build_posterior,
     sample_posterior,
     sampler_settings,
 )
-from ..io import atomic_path
+from ..inference.tree import MISSED_MODE_SHARE
 from ..physics.vehicle import build_vehicle
 from ..simulate import simulate
 from .design import QUANTILES, StudyDesign, level_key, replicate_seeds
-from .modes import marginal_modes
 
 #: Per-parameter entries of a posterior summary, besides "quantiles".
 SUMMARY_KEYS = ("mean", "median", "sd", "covers_50", "covers_90", "truth_cdf", "n_modes",
@@ -40,15 +41,9 @@ SUMMARY_KEYS = ("mean", "median", "sd", "covers_50", "covers_90", "truth_cdf", "
 __all__ = ["point_estimate", "posterior_summary", "run_replicate", "weighted_summary"]
 
 
-def weighted_summary(
-    values: np.ndarray,
-    weights: np.ndarray,
-    truth: np.ndarray,
-    resolution: np.ndarray | None = None,
-) -> dict[str, Any]:
-    """Mean, median, sd, QUANTILES, 50 / 90 % coverage, the posterior CDF at the truth and the
-    modes of a weighted sample `values` (n, d) (equal weights for draws); lists per parameter.
-    resolution: a grid's cell extent per parameter (for the mode count)."""
+def weighted_summary(values: np.ndarray, weights: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+    """Mean, median, sd, QUANTILES, 50 / 90 % coverage and the posterior CDF at the truth of a
+    weighted sample `values` (n, d) (equal weights for draws); lists per parameter."""
     w = np.asarray(weights, dtype=float)
     w = w / w.sum()
     mean = w @ values
@@ -56,8 +51,7 @@ def weighted_summary(
     q = np.array([_weighted_quantiles(values[:, i], w, QUANTILES) for i in range(values.shape[1])])
     q05, q25, q50, q75, q95 = (q[:, QUANTILES.index(p)] for p in QUANTILES)
     # Posterior mass below the truth (ties count half): uniform over replicates when calibrated.
-    below = w @ (values < truth) + 0.5 * (w @ (values == truth))
-    n_modes, outside = marginal_modes(values, w, resolution)
+    below = np.clip(w @ (values < truth) + 0.5 * (w @ (values == truth)), 0.0, 1.0)  # round-off
     return {
         "mean": mean.tolist(),
         "median": q50.tolist(),
@@ -66,110 +60,40 @@ def weighted_summary(
         "covers_50": ((q25 <= truth) & (truth <= q75)).astype(float).tolist(),
         "covers_90": ((q05 <= truth) & (truth <= q95)).astype(float).tolist(),
         "truth_cdf": below.tolist(),
-        "n_modes": n_modes.tolist(),
-        "mass_outside_main": outside.tolist(),
     }
 
 
-class _Counted:
-    """A likelihood that counts the parameter sets it evaluates."""
-
-    def __init__(self, likelihood) -> None:
-        self._likelihood = likelihood
-        self.evaluations = 0
-
-    def __call__(self, theta: np.ndarray) -> np.ndarray:
-        self.evaluations += len(theta)
-        return self._likelihood(theta)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._likelihood, name)
+def _mode_summary(modes: xr.Dataset | None, n_free: int) -> tuple[np.ndarray, np.ndarray]:
+    """(number of modes, mass outside the main one) from the tree's `modes` table: the modes
+    holding at least MISSED_MODE_SHARE of the draws, and one minus the largest row's mass
+    (`other` included). The modes are joint, so every parameter gets the same numbers."""
+    if modes is None or modes.sizes["mode"] < 2:
+        return np.ones(n_free), np.zeros(n_free)
+    mass = modes["mass"].values
+    held = max(int(np.sum(mass[:-1] >= MISSED_MODE_SHARE)), 1)
+    outside = float(max(0.0, 1.0 - mass.max()))
+    return np.full(n_free, float(held)), np.full(n_free, outside)
 
 
-#: Share of the posterior mass that the prior-box grid finds away from the rotated grid of
-#: the main mode, above which the verdict says so (the mode count sees it either way).
-OUTSIDE_TOLERANCE = 1e-3
+def _modes_table(tree: xr.DataTree, names) -> xr.Dataset | None:
+    """The tree's `modes` table; for the grid engine, that of the modes the grid itself found
+    (its `modes_found`; the tree tabulates the likelihood scan's, along the axes through the
+    MAP, which can miss a mode off them), their masses from the weighted grid points."""
+    if "modes_found" in tree.attrs and "weighted" in tree.children:
+        found = [Mode.from_json(m) for m in json.loads(tree.attrs["modes_found"])]
+        w = tree["weighted"]
+        x = np.stack([w[name].values for name in names], -1)
+        mass = mode_masses(assign(x, found), len(found), w["weight"].values)
+        return modes_dataset(names, found, mass, np.zeros_like(mass))
+    return tree["modes"].to_dataset() if "modes" in tree.children else None
 
 
-def _cell_edges(grids: list[np.ndarray]) -> np.ndarray:
-    """(d, d): column k is the step between neighbouring grid points along grid axis k."""
-    d = len(grids)
-    first = (0,) * d
-    steps = [tuple(1 if j == k else 0 for j in range(d)) for k in range(d)]
-    return np.array([[g[s] - g[first] for s in steps] for g in grids])
-
-
-def _box_grid(post, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """log posterior on an axis-aligned grid of n points per axis over the (bounded) prior
-    box: points, log densities, cell size per parameter."""
-    lo, hi = post.priors.support
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise ConvergenceError("grid posterior: needs bounded priors (the prior-box grid)")
-    axes = [np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)]
-    X = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=-1)
-    logp = np.concatenate([post.log_posterior(X[i : i + 4096]) for i in range(0, len(X), 4096)])
-    return X, logp, (hi - lo) / (n - 1)
-
-
-def _grid_posterior(post, seed: int, grid_points: int, keep: Path | None):
-    """The exact posterior on two grids: the rotated grid of `inference.calibration` around
-    the main mode (fine, follows the ridge), and a coarse axis-aligned grid over the prior box
-    (as many points per axis) for what lies away from it (other modes; one narrower than a
-    box cell is weighted only roughly). Where the rotated grid is undefined (the mode on a
-    prior bound) a finer box grid alone is used."""
-    counted = _Counted(post.likelihood)
-    post = dataclasses.replace(post, likelihood=counted)
-    # A global search first: the iid posterior peaks far from the truth.
-    start = post.fit(seed=seed, maxiter=30)
-    try:
-        grid = grid_intervals(post, start, prob=0.9, n=grid_points)
-    except ConvergenceError:
-        grid = None
-    if grid is None:
-        values, log_w, resolution = _box_grid(post, 2 * grid_points + 1)
-        verdict = "prior-box grid (mode on a prior bound)"
-    else:
-        # A check, as coarse as the rotated grid: does mass lie away from the main mode?
-        box, box_logp, box_cell = _box_grid(post, grid_points)
-        rotated = np.stack([g.ravel() for g in grid.grids], axis=-1)
-        edges = _cell_edges(grid.grids)
-        with np.errstate(divide="ignore"):  # zero density outside the prior
-            log_rot = np.log(grid.density.ravel()) + post.log_posterior(grid.mode[None, :])[0]
-        # Box points inside the rotated lattice are represented by its finer cells.
-        t = np.linalg.solve(edges, (box - rotated[0]).T).T
-        away = ~np.all((t >= -0.5) & (t <= grid_points - 0.5), axis=1)
-        values = np.concatenate([rotated, box[away]])
-        log_w = np.concatenate([log_rot + np.log(abs(np.linalg.det(edges))),
-                                box_logp[away] + np.log(np.prod(box_cell))])  # fmt: skip
-        w = np.exp(log_w - np.max(log_w))
-        outside = float(w[rotated.shape[0] :].sum() / w.sum())
-        resolution = np.abs(edges).sum(axis=1)
-        verdict = "exact grid (mass captured)"
-        if outside > OUTSIDE_TOLERANCE:
-            resolution = np.maximum(resolution, box_cell)
-            verdict = f"grid + prior box ({outside:.1%} of the mass away from the main mode)"
-    weights = np.exp(log_w - np.max(log_w))
-    if keep is not None:
-        points = xr.Dataset(
-            {name: ("point", values[:, i]) for i, name in enumerate(post.names)}
-            | {"weight": ("point", weights / weights.sum())},
-            attrs={"engine": "grid", "likelihood": post.likelihood.describe()},
-        )
-        with atomic_path(keep) as tmp:
-            points.to_netcdf(tmp, engine="h5netcdf")
-    return values, weights, resolution, verdict, counted.evaluations
-
-
-def _emcee_posterior(post, model: Model, seed: int, sampler: Mapping[str, Any], keep: Path | None):
-    from ..inference.result import save_posterior
-
-    settings = sampler_settings(post.settings, seed=seed, progress=False, **dict(sampler))
-    tree = sample_posterior(post, settings, model=model)
-    draws = np.stack([tree["posterior"][name].values.reshape(-1) for name in post.names], axis=-1)
-    verdict = "converged" if int(tree.attrs["converged"]) else "not converged"
-    if keep is not None:
-        save_posterior(tree, keep)
-    return draws, np.ones(draws.shape[0]), None, verdict, int(tree.attrs["evaluations"])
+def _verdict(tree: xr.DataTree) -> str:
+    """ "converged", or "not converged" with the failed checks of the tree."""
+    if int(tree.attrs["converged"]):
+        return "converged"
+    failed = [k for k, ok in json.loads(tree.attrs.get("checks", "{}")).items() if not ok]
+    return "not converged" + (f" ({', '.join(failed)})" if failed else "")
 
 
 def posterior_summary(
@@ -180,30 +104,43 @@ def posterior_summary(
     *,
     seed: int = 0,
     sampler: Mapping[str, Any] | None = None,
-    grid_points: int = 41,
+    grid_points: int | None = None,
     keep: Path | None = None,
 ) -> dict[str, Any]:
     """The posterior of `settings` on one dataset, summarised (see `weighted_summary`), with
     its verdict, wall time and likelihood evaluations.
 
-    engine: "grid" (the exact posterior on a rotated grid, `inference.calibration`) or "emcee"
-    (`inference.posterior.sample_posterior`; `sampler`: SamplerSettings overrides). keep: a
-    file for the draws (emcee: the posterior DataTree) or grid points and weights (grid).
+    engine: any engine `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
+    `inference.posterior.sample_posterior` with the settings `sample` uses (`sampler`:
+    SamplerSettings overrides; grid_points: the grid engine's coarse points per axis, else
+    `[inference.grid]`). The summary is of the tree's equally weighted draws, the modes of
+    its `modes` table, the verdict of its checks. keep: a file for the posterior DataTree.
     """
+    from ..inference.result import save_posterior
+
     start = time.perf_counter()
+    if grid_points is not None:
+        grid = {**settings.engine_options.get("grid", {}),
+                "coarse_1d": int(grid_points), "coarse_2d": int(grid_points)}  # fmt: skip
+        settings = dataclasses.replace(
+            settings, engine_options={**settings.engine_options, "grid": grid}
+        )
     post = build_posterior(ds, model, settings)
-    # Overflow in the grid's finite differences far from the mode is expected at high noise;
-    # what matters (a failed grid) is in the verdict.
+    run = sampler_settings(post.settings, seed=seed, progress=False, **dict(sampler or {}))
+    # Overflow in finite differences far from the mode is expected at high noise; what
+    # matters (a failed posterior) is in the verdict.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        if engine == "grid":
-            result = _grid_posterior(post, seed, grid_points, keep)
-        else:
-            result = _emcee_posterior(post, model, seed, sampler or {}, keep)
-    values, weights, resolution, verdict, evaluations = result
+        tree = sample_posterior(post, run, model=model, engine=engine)
+    if keep is not None:
+        save_posterior(tree, keep)
+    draws = np.stack([tree["posterior"][name].values.reshape(-1) for name in post.names], -1)
     truth = np.array([post.truths.get(n, 1.0) for n in post.names])
-    out = weighted_summary(values, weights, truth, resolution)
-    out.update(verdict=verdict, evaluations=int(evaluations),
+    out = weighted_summary(draws, np.ones(len(draws)), truth)
+    modes = _modes_table(tree, post.names)
+    n_modes, outside = _mode_summary(modes, len(post.names))
+    out.update(n_modes=n_modes.tolist(), mass_outside_main=outside.tolist(),
+               verdict=_verdict(tree), evaluations=int(tree.attrs["evaluations"]),
                wall_s=time.perf_counter() - start)  # fmt: skip
     return out
 
