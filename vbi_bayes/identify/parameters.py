@@ -78,6 +78,18 @@ class PhysicalBatch:
     valid: np.ndarray
 
 
+def parameter_batch(theta: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """theta as a float (n_sets, len(names)) array; a single set is accepted. ConfigError
+    naming the parameters when the shape does not fit."""
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))
+    if theta.ndim != 2 or theta.shape[1] != len(names):
+        raise ConfigError(
+            f"parameter sets must have shape (n_sets, {len(names)}) for "
+            f"{', '.join(names)}; got {np.shape(theta)}"
+        )
+    return theta
+
+
 class ParameterSpace:
     """Maps named multipliers to physical bridge and vehicle parameters."""
 
@@ -114,13 +126,7 @@ class ParameterSpace:
 
     def as_batch(self, theta: np.ndarray) -> np.ndarray:
         """theta as a float (n_sets, n_free) array; a single set (n_free,) is accepted."""
-        theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        if theta.ndim != 2 or theta.shape[1] != self.ndim:
-            raise ConfigError(
-                f"parameter sets must have shape (n_sets, {self.ndim}) for "
-                f"{', '.join(self.names)}; got {np.shape(theta)}"
-            )
-        return theta
+        return parameter_batch(theta, self.names)
 
     def physical(self, theta: np.ndarray) -> PhysicalBatch:
         """Physical values of a batch of multipliers (n_sets, n_free)."""

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..errors import ConfigError
+from ..identify.parameters import parameter_batch
 from .likelihood import Likelihood, make_likelihood
 
 __all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
@@ -116,13 +117,7 @@ class MultiPassLikelihood:
         return np.sum(self.per_pass(theta), axis=0)
 
     def _as_batch(self, theta: np.ndarray) -> np.ndarray:
-        theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        if theta.ndim != 2 or theta.shape[1] != self.ndim:
-            raise ConfigError(
-                f"parameter sets must have shape (n_sets, {self.ndim}) for "
-                f"{', '.join(self.names)}; got {np.shape(theta)}"
-            )
-        return theta
+        return parameter_batch(theta, self.names)
 
     def describe(self) -> str:
         return f"{self.n_passes} passes, each {self.passes[0].describe()}"
