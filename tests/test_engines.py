@@ -21,6 +21,7 @@ from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
 from vbi_bayes.inference.engines import ENGINES, Target
 from vbi_bayes.inference.engines.emcee import SamplerSettings
 from vbi_bayes.inference.engines.grid import grid_modes
+from vbi_bayes.inference.laplace import laplace_fit
 from vbi_bayes.inference.modes import modes_from_dataset, scan_modes
 from vbi_bayes.inference.moves import SnookerMove, mode_mixture
 from vbi_bayes.inference.posterior import (
@@ -265,3 +266,41 @@ def test_engine_from_the_model_file():
     assert st.engine == "grid" and st.engine_options == {"grid": {"coarse_1d": 500}}
     with pytest.raises(ConfigError, match=r"engine: unknown 'bogus' \(valid: auto, emcee"):
         InferenceSettings.from_model(load_model("paper2021", ['inference.engine="bogus"']))
+
+
+@pytest.mark.parametrize("d", [2, 7])
+def test_laplace_fit_newton_on_a_correlated_gaussian(d):
+    """Newton on batched central differences: a quadratic log density is climbed in one step
+    (a handful of batched calls instead of Nelder-Mead's hundreds), location and covariance
+    exact to the differences' roundoff."""
+    rng = np.random.default_rng(d)
+    A = rng.standard_normal((d, d))
+    cov = A @ A.T * 1e-4 + np.eye(d) * 1e-6
+    precision, m = np.linalg.inv(cov), 1 + 0.01 * rng.standard_normal(d)
+    calls = []
+
+    def log_density(X):
+        calls.append(len(X))
+        r = np.atleast_2d(X) - m
+        return 5e4 - 0.5 * np.einsum("ni,ij,nj->n", r, precision, r)
+
+    fit = laplace_fit(log_density, m + 0.003, (np.full(d, 0.5), np.full(d, 1.5)))
+    assert len(calls) <= 6
+    assert np.all(np.abs(fit.location - m) < 1e-5 * np.sqrt(np.diag(cov)).max())
+    assert np.abs(fit.covariance - cov).max() < 1e-3 * np.abs(cov).max()
+    assert abs(fit.log_density - 5e4) < 1e-8
+
+
+def test_laplace_fit_falls_back_where_newton_cannot_work():
+    """Where Newton cannot go on, Nelder-Mead does, as before: from the convex flank of a bump
+    (log p = exp(-(x - 1)^2 / 0.02), at x = 1.3 the Hessian of -log p is negative) the fit
+    still reaches the maximum at 1; a maximum only on the box's edge is refused (None)."""
+
+    def bump(X):
+        return np.exp(-((np.atleast_2d(X)[:, 0] - 1.0) ** 2) / 0.02)
+
+    fit = laplace_fit(bump, np.array([1.3]))
+    assert fit is not None and abs(fit.location[0] - 1.0) < 1e-4
+    assert abs(fit.covariance[0, 0] - 0.01) < 1e-6  # -d2/dx2 log p = 2 / 0.02 at the top
+    box = (np.array([0.5]), np.array([1.5]))
+    assert laplace_fit(lambda X: -np.atleast_2d(X)[:, 0], np.array([0.7]), box) is None

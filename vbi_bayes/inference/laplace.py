@@ -16,22 +16,38 @@ LogDensity = Callable[[np.ndarray], np.ndarray]
 BATCH = 4096
 
 
-def hessian(f: Callable[[np.ndarray], float], x: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """Central-difference Hessian of a scalar function."""
+def _stencil(x: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The points of central differences at x: x, x +- h_i e_i, x +- h_i e_i +- h_j e_j (i < j)."""
     d = x.size
-    H = np.empty((d, d))
     E = np.diag(h)
-    f0 = f(x)
+    rows = [x]
     for i in range(d):
-        for j in range(i, d):
-            if i == j:
-                H[i, i] = (f(x + E[i]) - 2 * f0 + f(x - E[i])) / h[i] ** 2
-            else:
-                H[i, j] = H[j, i] = (
-                    f(x + E[i] + E[j]) - f(x + E[i] - E[j]) - f(x - E[i] + E[j])
-                    + f(x - E[i] - E[j])
-                ) / (4 * h[i] * h[j])  # fmt: skip
-    return H
+        rows += [x + E[i], x - E[i]]
+    for i in range(d):
+        for j in range(i + 1, d):
+            rows += [x + E[i] + E[j], x + E[i] - E[j], x - E[i] + E[j], x - E[i] - E[j]]
+    return np.array(rows)
+
+
+def derivatives(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Value, central-difference gradient and Hessian of a batched function f ((n, d) -> (n,))
+    at x, from one batch of 2 d^2 + 1 points (so that the lanes of a batched likelihood are
+    shared instead of 2 d^2 + 1 single calls)."""
+    d = x.size
+    v = np.asarray(f(_stencil(x, h)), float)
+    f0 = float(v[0])
+    plus, minus = v[1 : 2 * d + 1 : 2], v[2 : 2 * d + 1 : 2]
+    g = (plus - minus) / (2 * h)
+    H = np.diag((plus - 2 * f0 + minus) / h**2)
+    k = 2 * d + 1
+    for i in range(d):
+        for j in range(i + 1, d):
+            pp, pm, mp, mm = v[k : k + 4]
+            H[i, j] = H[j, i] = (pp - pm - mp + mm) / (4 * h[i] * h[j])
+            k += 4
+    return f0, g, H
 
 
 def batched(log_density: LogDensity, X: np.ndarray) -> np.ndarray:
@@ -56,34 +72,89 @@ class Laplace:
         return float(self.log_density + 0.5 * logdet)
 
 
+#: Newton's stopping rule: the predicted maximum is within this many local sd (the square root
+#: of the Newton decrement); the roundoff regime, where no step gains, is accepted below ROUNDOFF.
+NEWTON_SD = 1e-5
+ROUNDOFF_SD = 1e-3
+NEWTON_ITERATIONS = 40
+
+
+def _steps(x: np.ndarray) -> np.ndarray:
+    """Finite-difference steps: 1e-5, relative beyond |x| = 1 (parameters are multipliers)."""
+    return np.full(x.size, 1e-5) * np.maximum(1.0, np.abs(x))
+
+
+def _newton(
+    neg: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray] | None,
+) -> tuple[np.ndarray, bool]:
+    """Minimise `neg` (batched) by Newton steps with a backtracking line search, each
+    iteration one batch of derivative points and one of line-search points. Returns (the
+    point reached, whether it converged); it stops unconverged where the Hessian is not
+    positive definite, a value is not finite, or every trial step leaves the box."""
+    lo, hi = (np.full(x.size, -np.inf), np.full(x.size, np.inf)) if bounds is None else bounds
+    alphas = 0.5 ** np.arange(12)
+    for _ in range(NEWTON_ITERATIONS):
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
+            f0, g, H = derivatives(neg, x, _steps(x))
+        if f0 >= 1e300 or not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+            return x, False
+        w, V = np.linalg.eigh(0.5 * (H + H.T))
+        if not np.all(w > 0):
+            return x, False
+        step = -(V @ ((V.T @ g) / w))
+        decrement = float(-g @ step)  # g' H^-1 g: squared length of the step in local sd
+        if np.sqrt(max(decrement, 0.0)) < NEWTON_SD:
+            return x, True
+        trial = x + alphas[:, None] * step
+        inside = np.all((trial >= lo) & (trial <= hi), axis=1)
+        if not inside.any():
+            return x, False
+        values = np.full(alphas.size, np.inf)
+        values[inside] = neg(trial[inside])
+        gains = values <= f0 - 1e-4 * alphas * decrement  # Armijo
+        if not gains.any():
+            return x, bool(np.sqrt(decrement) < ROUNDOFF_SD)
+        x = trial[int(np.argmax(gains))]
+    return x, False
+
+
 def laplace_fit(
     log_density: LogDensity,
     start: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     polish: bool = True,
 ) -> Laplace | None:
-    """The local maximum near `start` (Nelder-Mead) and its Gaussian fit; None where the
-    maximum is not a regular interior one (a non-positive Hessian: a bound or a plateau)."""
+    """The local maximum near `start` and its Gaussian fit; None where the maximum is not a
+    regular interior one (a non-positive Hessian: a bound or a plateau).
 
-    def neg(x: np.ndarray) -> float:
-        v = -float(log_density(x[None, :])[0])
-        return v if np.isfinite(v) else 1e300
+    The maximum is found by Newton steps on batched central differences (`_newton`: a few
+    batches instead of hundreds of single evaluations); where they stop unconverged (far from
+    a quadratic region, at a bound, a spike narrower than the difference steps), Nelder-Mead
+    goes on from the point reached."""
+
+    def neg(X: np.ndarray) -> np.ndarray:
+        v = -np.asarray(log_density(np.atleast_2d(X)), float)
+        return np.where(np.isfinite(v), v, 1e300)
 
     x = np.asarray(start, float)
     if polish:
-        x = scipy.optimize.minimize(
-            neg, x, method="Nelder-Mead",
-            bounds=None if bounds is None else list(zip(*bounds, strict=True)),
-            options={"xatol": 1e-9, "fatol": 1e-7, "maxiter": 4000},
-        ).x  # fmt: skip
+        x, converged = _newton(neg, x, bounds)
+        if not converged:
+            x = scipy.optimize.minimize(
+                lambda y: float(neg(y)[0]), x, method="Nelder-Mead",
+                bounds=None if bounds is None else list(zip(*bounds, strict=True)),
+                options={"xatol": 1e-9, "fatol": 1e-7, "maxiter": 4000},
+            ).x  # fmt: skip
     with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-        H = hessian(neg, x, np.full(x.size, 1e-5) * np.maximum(1.0, np.abs(x)))
+        f0, _, H = derivatives(neg, x, _steps(x))
     if not np.all(np.isfinite(H)):
         return None
     w, V = np.linalg.eigh(0.5 * (H + H.T))
-    if not np.all(w > 0) or neg(x) >= 1e300:
+    if not np.all(w > 0) or f0 >= 1e300:
         return None
-    return Laplace(x, -neg(x), (V / w) @ V.T, V / np.sqrt(w))
+    return Laplace(x, -f0, (V / w) @ V.T, V / np.sqrt(w))
 
 
 def rotated_grid(
