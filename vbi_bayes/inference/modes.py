@@ -3,8 +3,9 @@
 `scan_modes` evaluates the log posterior along each free parameter through a centre (the MAP)
 over the prior's finite box (quantiles 1e-6 .. 1 - 1e-6), takes every local maximum of those
 slices within `DEPTH` nats of the best as a candidate, climbs to the maximum of the full
-posterior from each (Nelder-Mead) and keeps the distinct regular maxima with their Laplace
-(Gaussian) fits. In one dimension the slice is the posterior itself, so no mode is missed.
+posterior from each (`laplace_fit`: Newton steps, Nelder-Mead where they stop) and keeps the
+distinct regular maxima with their Laplace (Gaussian) fits. In one dimension the slice is the
+posterior itself, so no mode is missed.
 
 Mode membership (`assign`): a point belongs to mode k when it lies within BOX sd of it along
 every principal axis of k's Gaussian fit and, among the modes that qualify, k's quadratic
