@@ -445,7 +445,9 @@ class InverseProblem:
         mg = self._motion_on_grid
         u_grid = [coef[:, i] @ mg[i] / k[:, i, None] for i in range(rows.size)]
         e0 = u_grid[0] - u_grid[1]
-        off = np.sum(e0**2, axis=-1) - np.sum(e0[:, self.bridge_points] ** 2, axis=-1)
+        # Summed over the off-bridge points themselves: the difference of the whole sum and the
+        # bridge part cancels to the rounding of the whole sum (2^-70 where J(truth) is 1e-29).
+        off = np.sum(e0[:, ~self._bridge_mask] ** 2, axis=-1)
         mw = self._motion_window
         lhs = (coef.reshape(-1, coef.shape[-1]) @ mw).reshape(coef.shape[:2] + (-1,))
         # The tyre term k z_c, where z_c is row 2 n_dof + c of the stacked motion.
