@@ -495,6 +495,13 @@ class InverseProblem:
         set: e0 on the grid (full) or at the bridge points, J off the bridge, the contact
         forces over the window. Each axle's k_i u_i and P_i are the nominal signal plus the
         change of each free value times its unit signal."""
+        coef, P = self._road_terms(values)
+        e0, off = road_difference(coef, self._grid_signals, self._bridge_mask, full)
+        return e0, off, P
+
+    def _road_terms(self, values: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(coef (n_sets, n_terms), P (n_sets, n_axles, n_window)) of `batch_inputs`: e0 on
+        the grid is coef @ _grid_signals.T."""
         n = len(next(iter(values.values())))
         rows = self._vehicle_rows
         k = np.broadcast_to(rows.base[1], (n, rows.base[1].size)).copy()
@@ -508,8 +515,36 @@ class InverseProblem:
                 c[:, 1 + j] = values[name] - rows.nominal[name]
             coefs.append(c * ((1.0 if i == 0 else -1.0) / k[:, i, None]))
             np.matmul(c, on_window, out=P[:, i])
-        e0, off = road_difference(np.hstack(coefs), self._grid_signals, self._bridge_mask, full)
-        return e0, off, P
+        return np.hstack(coefs), P
+
+    def vehicle_free_residual(self, theta: np.ndarray):
+        """Vehicle parameters free, for the whitened likelihood: (phys, e at the bridge points
+        (n_sets, bridge_points.size), NaN rows for non-physical sets; coef (n_sets, n_terms))
+        with the residual elsewhere on the grid coef @ _grid_signals.T (it does not depend on
+        the bridge), so that the whole residual is never stored."""
+        phys = self.space.physical(theta)
+        coef, P = self._road_terms(phys.vehicle)
+        e0, _ = road_difference(coef, self._bridge_signals, self._all_bridge, False)
+        e = mismatch_residual(
+            self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, self._grid(e0)
+        )
+        e[~phys.valid] = np.nan
+        return phys, e, coef
+
+    @cached_property
+    def _bridge_signals(self) -> np.ndarray:
+        return np.ascontiguousarray(self._grid_signals[self.bridge_points])
+
+    @cached_property
+    def _all_bridge(self) -> np.ndarray:
+        return np.ones(self.bridge_points.size, dtype=np.bool_)
+
+    @cached_property
+    def bridge_column(self) -> np.ndarray:
+        """(n_grid,) int: each grid point's column among the bridge points, -1 off them."""
+        column = np.full(self.x.size, -1, dtype=np.int64)
+        column[self.bridge_points] = np.arange(self.bridge_points.size)
+        return column
 
     @cached_property
     def _grid_signals(self) -> np.ndarray:

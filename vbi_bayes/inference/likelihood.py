@@ -184,19 +184,25 @@ class WhitenedLikelihood(Likelihood):
             Q = self._nominal.stretch_mahalanobis(self._stretch(theta))
             Q[~np.isfinite(Q)] = np.inf  # non-physical sets give NaN residuals
             return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
-        e = problem.residual(theta)
-        phys = space.physical(theta)
         if not self.exact_vehicle_noise:
+            if problem.engine == "fast":
+                # The residual at the bridge points from the engine, elsewhere formed in the
+                # filter's kernel from the vehicle terms (no (n_sets, n_grid) array).
+                phys, e, road = problem.vehicle_free_residual(theta)
+                off_bridge = (problem.bridge_column, road, problem._grid_signals)
+            else:
+                e, phys, off_bridge = problem.residual(theta), space.physical(theta), None
             coef, k, _ = problem._vehicle_rows(phys.vehicle)
             h = [
                 coef[:, i][:, cols] / k[:, i, None, None] for i, cols in enumerate(self._h_columns)
             ]
-            bad = ~(phys.valid & np.all(np.isfinite(e), axis=1))
             Q, logdet, _ = whitened_mahalanobis_batch(
-                self._gram, np.where(bad[:, None], 0.0, e), *h, tol=STEADY_TOLERANCE
+                self._gram, e, *h, tol=STEADY_TOLERANCE, off_bridge=off_bridge
             )
-            Q[bad] = np.inf
+            Q[~phys.valid] = np.inf  # NaN residuals give Q = inf already
             return Q, logdet, self._nominal.n
+        e = problem.residual(theta)
+        phys = space.physical(theta)
         Q = np.empty(e.shape[0])
         logdet = np.empty(e.shape[0])
         for b, veh in enumerate(problem._vehicles(phys.vehicle, e.shape[0])):

@@ -55,8 +55,18 @@ _LANES = 8
 #: Largest bandwidth p the compiled filter holds (rear taps + 1).
 _MAX_BAND = 16
 _HIST_SIZE = _MAX_BAND * _LANES
-_RING_SIZE = (_MAX_BAND + 1) * _MAX_BAND * _LANES
-_DRING_SIZE = (_MAX_BAND + 1) * _LANES
+# The vehicle-free kernel keeps the last rows of the factor in a ring of _RING rows (a power of
+# two above _MAX_BAND, so that a row's slot is g & _RING_MASK).
+_RING = 32
+_RING_MASK = _RING - 1
+_RING_SIZE = _RING * _MAX_BAND * _LANES
+_DRING_SIZE = _RING * _LANES
+_GAMMA_SIZE = (_MAX_BAND + 1) * _LANES
+#: The vehicle-free kernel sums log D and checks for the steady state every this many points.
+_CHECK_EVERY = 8
+#: Most terms of the vehicle-only residual the kernel forms off the bridge (2 axles x (1 + 8)).
+_MAX_TERMS = 32
+_TERMS_SIZE = _MAX_TERMS * _LANES
 
 
 # ------------------------------------------------------------------ covariance of t
@@ -221,20 +231,46 @@ def _whiten(e, Lrow, inv_d, g0, state, nu_out):
 
 
 @njit(cache=True)
-def _whiten_batch(e, heads, gammas, tol, Q, logdet):
-    """Factorise and filter per set (vehicle parameters free): e (n_sets, n_grid), heads
-    (n_sets, G, G), gammas (n_sets, p + 1). The factor's rows are computed on the fly for
-    _LANES sets side by side (the last p + 1 rows kept in a ring) until, for the whole group,
-    every set's row changes by less than tol (relative); the rest of the grid is filtered with
-    that row. Returns the grid point where each group froze (n_grid if it never did)."""
-    n_sets, n = e.shape
+def _lane_residuals(e, column, cl, basis, n_terms, rows, buf):
+    """buf[g, v] = the residual of lane v at grid point g (see `_whiten_batch`)."""
+    for g in range(column.size):
+        col = column[g]
+        if col >= 0:
+            for v in range(_LANES):
+                buf[g, v] = e[rows[v], col]
+        else:
+            b = basis[g, 0]
+            for v in range(_LANES):
+                buf[g, v] = cl[0, v] * b
+            for m in range(1, n_terms):
+                b = basis[g, m]
+                for v in range(_LANES):
+                    buf[g, v] += cl[m, v] * b
+
+
+@njit(cache=True)
+def _whiten_batch(e, column, terms, basis, heads, gammas, tol, Q, logdet):
+    """Factorise and filter per set (vehicle parameters free). The residual at grid point g is
+    e[:, column[g]] where column[g] >= 0, else sum_t terms[t, :] basis[g, t] (the vehicle-only
+    residual off the bridge, formed as `vehicle_batch.road_difference` forms it); e (n_sets,
+    n_cols), terms (n_terms, n_sets), basis (n_grid, n_terms). heads (n_sets, G, G), gammas
+    (n_sets, p + 1). The factor's rows are computed on the fly for
+    _LANES sets side by side (the last p + 1 rows and their inverse pivots kept in a ring)
+    until, for the whole group, every set's row changes by less than tol (relative) from one
+    grid point to the next (checked every _CHECK_EVERY points); the rest of the grid is
+    filtered with that row. log D is summed as the log of products of _CHECK_EVERY pivots
+    over gamma_0 (each ratio is at most about 1). Returns the grid point where each group
+    froze (n_grid if it never did)."""
+    n_sets = e.shape[0]
+    n = column.size
+    n_terms = terms.shape[0]
     p = gammas.shape[1] - 1
     G = heads.shape[1]
-    R = p + 1
     frozen_at = np.full(n_sets, n)
-    ring = carray(_stack_f64(_RING_SIZE), (_MAX_BAND + 1, _MAX_BAND, _LANES))
-    dring = carray(_stack_f64(_DRING_SIZE), (_MAX_BAND + 1, _LANES))
-    gam = carray(_stack_f64(_DRING_SIZE), (_MAX_BAND + 1, _LANES))
+    ring = carray(_stack_f64(_RING_SIZE), (_RING, _MAX_BAND, _LANES))
+    dring = carray(_stack_f64(_DRING_SIZE), (_RING, _LANES))
+    iring = carray(_stack_f64(_DRING_SIZE), (_RING, _LANES))  # 1 / dring
+    gam = carray(_stack_f64(_GAMMA_SIZE), (_MAX_BAND + 1, _LANES))
     hist = carray(_stack_f64(_HIST_SIZE), (_MAX_BAND, _LANES))  # last p innovations, oldest first
     coef = carray(_stack_f64(_HIST_SIZE), (_MAX_BAND, _LANES))  # frozen row, oldest lag first
     a = carray(_stack_f64(_LANES), (_LANES,))
@@ -244,22 +280,31 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
     em2 = carray(_stack_f64(_LANES), (_LANES,))
     q = carray(_stack_f64(_LANES), (_LANES,))
     ld = carray(_stack_f64(_LANES), (_LANES,))
+    prod = carray(_stack_f64(_LANES), (_LANES,))
+    inv_g0 = carray(_stack_f64(_LANES), (_LANES,))
     inv = carray(_stack_f64(_LANES), (_LANES,))
+    cl = carray(_stack_f64(_TERMS_SIZE), (_MAX_TERMS, _LANES))
     rows = np.empty(_LANES, dtype=np.int64)
+    buf = np.empty((n, _LANES))
     for b0 in range(0, n_sets, _LANES):
         for v in range(_LANES):
             rows[v] = min(b0 + v, n_sets - 1)
+            for m in range(n_terms):
+                cl[m, v] = terms[m, rows[v]]
             for m in range(p + 1):
                 gam[m, v] = gammas[rows[v], m]
+            inv_g0[v] = 1.0 / gam[0, v]
             em1[v] = 0.0
             em2[v] = 0.0
             q[v] = 0.0
             ld[v] = 0.0
+            prod[v] = 1.0
             for j in range(p):
                 hist[j, v] = 0.0
+        _lane_residuals(e, column, cl, basis, n_terms, rows, buf)
         g_end = n  # the first grid point filtered with the frozen row
         for g in range(n):
-            cur = g % R
+            cur = g & _RING_MASK
             lo = max(0, g - p)
             for m in range(p):
                 for v in range(_LANES):
@@ -271,13 +316,13 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
                 else:
                     for v in range(_LANES):
                         a[v] = gam[g - j, v]
-                rj = j % R
+                rj = j & _RING_MASK
                 for k in range(lo, j):
-                    rk = k % R
+                    rk = k & _RING_MASK
                     for v in range(_LANES):
                         a[v] -= ring[cur, g - 1 - k, v] * dring[rk, v] * ring[rj, j - 1 - k, v]
                 for v in range(_LANES):
-                    ring[cur, g - 1 - j, v] = a[v] / dring[rj, v]
+                    ring[cur, g - 1 - j, v] = a[v] * iring[rj, v]
             if g < G:
                 for v in range(_LANES):
                     a[v] = heads[rows[v], g, g]
@@ -285,16 +330,17 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
                 for v in range(_LANES):
                     a[v] = gam[0, v]
             for k in range(lo, g):
-                rk = k % R
+                rk = k & _RING_MASK
                 for v in range(_LANES):
                     c = ring[cur, g - 1 - k, v]
                     a[v] -= c * c * dring[rk, v]
             for v in range(_LANES):
                 dring[cur, v] = a[v]
-                ld[v] += np.log(a[v])
+                iring[cur, v] = 1.0 / a[v]
+                prod[v] *= a[v] * inv_g0[v]
             # Filter grid point g with row g.
             for v in range(_LANES):
-                x[v] = e[rows[v], g]
+                x[v] = buf[g, v]
             if g >= 2:
                 for v in range(_LANES):
                     t[v] = x[v] - 2.0 * em1[v] + em2[v]
@@ -305,7 +351,7 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
                 for v in range(_LANES):
                     t[v] -= ring[cur, p - 1 - j, v] * hist[j, v]
             for v in range(_LANES):
-                q[v] += t[v] * t[v] / dring[cur, v]
+                q[v] += t[v] * t[v] * iring[cur, v]
                 em2[v] = em1[v]
                 em1[v] = x[v]
             for j in range(p - 1):
@@ -313,28 +359,34 @@ def _whiten_batch(e, heads, gammas, tol, Q, logdet):
                     hist[j, v] = hist[j + 1, v]
             for v in range(_LANES):
                 hist[p - 1, v] = t[v]
-            if g > G + p:
-                prev = (g - 1) % R
-                worst = 0.0
+            if (g + 1) % _CHECK_EVERY == 0:
                 for v in range(_LANES):
-                    ch = abs(dring[cur, v] - dring[prev, v]) / abs(dring[cur, v])
-                    for m in range(p):
-                        scale = max(abs(ring[cur, m, v]), 1e-300)
-                        ch = max(ch, abs(ring[cur, m, v] - ring[prev, m, v]) / scale)
-                    worst = max(worst, ch)
-                if worst <= tol:
-                    g_end = g + 1
-                    break
+                    ld[v] += np.log(prod[v])
+                    prod[v] = 1.0
+                if g > G + p:
+                    prev = (g - 1) & _RING_MASK
+                    moved = 0
+                    for v in range(_LANES):
+                        if abs(dring[cur, v] - dring[prev, v]) > tol * abs(dring[cur, v]):
+                            moved += 1
+                        for m in range(p):
+                            c = ring[cur, m, v]
+                            if abs(c - ring[prev, m, v]) > tol * max(abs(c), 1e-300):
+                                moved += 1
+                    if moved == 0:
+                        g_end = g + 1
+                        break
         # The steady state: every later row is row g_end - 1.
-        last = (g_end - 1) % R
+        last = (g_end - 1) & _RING_MASK
         for v in range(_LANES):
-            inv[v] = 1.0 / dring[last, v]
+            ld[v] += np.log(prod[v]) + g_end * np.log(gam[0, v])
+            inv[v] = iring[last, v]
             ld[v] += (n - g_end) * np.log(dring[last, v])
             for j in range(p):
                 coef[j, v] = ring[last, p - 1 - j, v]
         for g in range(g_end, n):
             for v in range(_LANES):
-                x[v] = e[rows[v], g]
+                x[v] = buf[g, v]
                 t[v] = x[v] - 2.0 * em1[v] + em2[v]
             for j in range(p):
                 for v in range(_LANES):
@@ -464,17 +516,30 @@ def whitened_mahalanobis_batch(
     h_front: np.ndarray,
     h_rear: np.ndarray,
     tol: float = STEADY_TOLERANCE,
+    off_bridge: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(Q, logdet, frozen_at) per set, each set with its own vehicle coefficients.
 
-    e (n_sets, n_grid); h_front, h_rear (n_sets, n_channels, 3). A set whose covariance is not
-    positive gives Q = inf.
+    e (n_sets, n_grid); h_front, h_rear (n_sets, n_channels, 3). With off_bridge = (column,
+    c, basis), e holds only some grid points: grid point g is e[:, column[g]] where
+    column[g] >= 0 and c @ basis[g] elsewhere (c (n_sets, n_terms), basis (n_grid,
+    n_terms)), so that the residual off the bridge is never stored. A set whose residual or
+    covariance is not finite and positive gives Q = inf.
     """
     heads, gammas = gram.covariance(h_front, h_rear)
     e = np.ascontiguousarray(e, dtype=float)
+    if off_bridge is None:
+        column, c, basis = np.arange(e.shape[1]), np.zeros((e.shape[0], 0)), np.zeros((0, 0))
+    else:
+        column, c, basis = off_bridge
+        if c.shape[1] > _MAX_TERMS:
+            raise DataError(f"whitened likelihood: at most {_MAX_TERMS} vehicle terms")
     Q = np.empty(e.shape[0])
     logdet = np.empty(e.shape[0])
-    frozen = _whiten_batch(e, heads, gammas, tol, Q, logdet)
+    frozen = _whiten_batch(
+        e, np.ascontiguousarray(column, dtype=np.int64), np.ascontiguousarray(c.T),
+        np.ascontiguousarray(basis, dtype=float), heads, gammas, tol, Q, logdet,
+    )  # fmt: skip
     bad = ~(np.isfinite(Q) & np.isfinite(logdet))
     Q[bad] = np.inf
     logdet[bad] = 0.0
