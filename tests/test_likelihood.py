@@ -19,7 +19,7 @@ from vbi_bayes.inference.likelihood import (
     WhitenedNoiseModel,
     make_likelihood,
 )
-from vbi_bayes.inference.noise_model import STEADY_TOLERANCE
+from vbi_bayes.inference.noise_model import STEADY_TOLERANCE, whitened_mahalanobis_batch
 from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
@@ -165,6 +165,41 @@ def test_vehicle_free_noise_factor_against_a_kalman_filter_per_vehicle(speed):
     nominal = problem.space.nominal()
     shifted = WhitenedLikelihood(problem)(np.vstack([nominal, nominal * [1, 1, 1.1, 1, 1, 1]]))
     assert abs(shifted[1] - shifted[0]) > 1e3 * 1e-2
+
+
+def test_vehicle_free_residual_off_the_bridge_is_formed_in_the_kernel():
+    """The vehicle-free filter forms the residual off the bridge from the vehicle terms
+    (`InverseProblem.vehicle_free_residual`): Q and logdet bit for bit those of the same
+    kernel on the whole residual of `InverseProblem.residual`, and the likelihood's log L;
+    a non-physical vehicle gives -inf."""
+    d = model_to_dict(load_model("paper2021"))
+    d["measurement"]["noise_percent"] = 0.01
+    m = parse_model(d)
+    meas = Measurement.from_dataset(simulate(m, warn=False).to_dataset(), ["z_s1", "z_s2",
+                                    "z_u1", "z_u2"])  # fmt: skip
+    problem = InverseProblem(meas, m, ["EI", "rhoA", "c_s1", "k_u2"])
+    theta = np.random.default_rng(3).uniform(0.95, 1.05, size=(5, 4))
+    theta[4, 2] = -0.5  # a negative damping
+    lik = WhitenedLikelihood(problem)
+    phys, e_bridge, road = problem.vehicle_free_residual(theta)
+    full = problem.residual(theta)
+    assert np.array_equal(e_bridge[:4], full[:4, problem.bridge_points])
+    coef, k, _ = problem._vehicle_rows(phys.vehicle)
+    h = [coef[:4, i][:, cols] / k[:4, i, None, None] for i, cols in enumerate(lik._h_columns)]
+    Q_full, ld_full, _ = whitened_mahalanobis_batch(lik._gram, full[:4], *h)
+    Q, ld, frozen = whitened_mahalanobis_batch(
+        lik._gram, e_bridge[:4], *h, off_bridge=(problem.bridge_column, road[:4],
+                                                 problem._grid_signals),
+    )  # fmt: skip
+    assert np.array_equal(Q, Q_full) and np.array_equal(ld, ld_full)
+    assert np.all(frozen < problem.x.size)  # the factor reached its steady state
+    n = problem.x.size
+    got = lik(theta)
+    assert got[4] == -np.inf
+    # To the freezing tolerance: the factor freezes for 8 sets together (here 5 vs 4 sets;
+    # measured 3.6e-4 of 4.6e4, against 2e-3 from the exact filter).
+    expected = -0.5 * n * np.log(Q) - 0.5 * ld - 0.5 * n * np.log(2 * np.pi)
+    assert np.max(np.abs(got[:4] - expected)) < 1e-3
 
 
 def test_noise_through_the_real_map_is_white_after_filtering(short_problem):

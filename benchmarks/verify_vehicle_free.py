@@ -1,0 +1,203 @@
+"""Calibration with the vehicle parameters free (issue 10, point 4).
+
+The paper2021 crossing at 0.01 % uniform sensor noise, `--replicates` replicates (road and
+noise seeds of `calibration.replicate_model`). In each, the true vehicle is drawn from the
+prior: k_s1, k_s2, c_s1, c_s2, k_u1, k_u2, m_u1, m_u2 each its nominal value times
+1 + 0.1 z, z ~ N(0, 1) (as from a data sheet with a 10 % sd); the bridge is the nominal one.
+The posterior: EI, rhoA (uniform 0.5..1.5) and those eight (normal, mean 1, sd 0.1), whitened
+likelihood with sigma marginalised, the vehicle-free banded filter.
+
+Sampler (per replicate): the MAP by L-BFGS-B from the prior mean (central-difference
+gradients, one batch each), polished twice in the coordinates whitened by the Laplace
+covariance (a central-difference Hessian, one batch of 201 sets), then emcee (DE /
+DE-snooker moves) with `--ensembles` independent ensembles of `--walkers` walkers drawn
+from the Laplace Gaussian at the MAP (inflated 1.5x), at least
+`--min-steps` and at most `--max-steps` steps, stopping when every ensemble is longer than
+`--tau-factor` autocorrelation times with tau settled and R-hat across the ensembles < 1.01
+(the engine's verdict; a replicate that stops at max_steps unconverged is counted and shown).
+
+Prints per parameter: the 90 % coverage (central interval of the draws covering the truth),
+the mean and sd over replicates of the standardised error z = (posterior median - truth) /
+posterior sd (a bias shows as a mean z away from 0: its standard error is about
+1 / sqrt(replicates)), and the median posterior sd; then the sampler figures. Last line: one
+JSON object.
+
+    python benchmarks/verify_vehicle_free.py [--replicates 20] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+# One core per process (the machine is shared).
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import scipy.optimize  # noqa: E402
+
+from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
+from vbi_bayes.inference.calibration import replicate_model  # noqa: E402
+from vbi_bayes.inference.engines.base import ENGINES, Target  # noqa: E402
+from vbi_bayes.inference.engines.emcee import SamplerSettings  # noqa: E402
+from vbi_bayes.inference.posterior import InferenceSettings, build_posterior  # noqa: E402
+from vbi_bayes.simulate import simulate  # noqa: E402
+
+VEHICLE = ("k_s1", "k_s2", "c_s1", "c_s2", "k_u1", "k_u2", "m_u1", "m_u2")
+FREE = ("EI", "rhoA") + VEHICLE
+PRIOR_SD = 0.1
+PROB = 0.9
+
+
+def replicate(r: int, noise_percent: float):
+    """(posterior problem, true multipliers) of replicate r: the vehicle drawn from the prior."""
+    nominal = replicate_model(load_model("paper2021"), r, noise_percent)
+    factors = 1.0 + PRIOR_SD * np.random.default_rng(10_000 + r).standard_normal(len(VEHICLE))
+    d = model_to_dict(nominal)
+    for name, f in zip(VEHICLE, factors, strict=True):
+        d["vehicle"][name] *= float(f)
+    ds = simulate(parse_model(d), warn=False).to_dataset()
+    priors = {name: f"normal:1:{PRIOR_SD}" for name in VEHICLE}
+    post = build_posterior(ds, nominal, InferenceSettings(free=FREE, priors=priors))
+    return post, np.concatenate([[1.0, 1.0], factors])
+
+
+def ascend(log_post, x0: np.ndarray, L: np.ndarray, h: float) -> np.ndarray:
+    """A local maximum of log_post by L-BFGS-B in the coordinates u, x = x0 + L u, the
+    gradient by central differences at step h in u (one batch of 2 d + 1 sets each)."""
+    d = x0.size
+    E = np.vstack([np.zeros(d), h * np.eye(d), -h * np.eye(d)])
+
+    def neg(u: np.ndarray):
+        f = log_post(x0 + (u + E) @ L.T)
+        if not np.isfinite(f[0]):
+            return 1e300, np.zeros(d)
+        g = (f[1 : 1 + d] - f[1 + d :]) / (2 * h)
+        return -f[0], -np.where(np.isfinite(g), g, 0.0)
+
+    options = {"maxiter": 500, "ftol": 1e-15, "gtol": 1e-8}
+    res = scipy.optimize.minimize(neg, np.zeros(d), jac=True, method="L-BFGS-B", options=options)
+    return x0 + L @ res.x
+
+
+def hessian_cov(log_post, x: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Covariance of the Laplace Gaussian at x: minus the inverse of the central-difference
+    Hessian at steps h (one batch of 2 d^2 + 1 sets); non-concave directions clipped."""
+    d = x.size
+    E = np.diag(h)
+    pairs = [(i, j) for i in range(d) for j in range(i + 1, d)]
+    pts = [x] + [x + E[i] for i in range(d)] + [x - E[i] for i in range(d)]
+    for i, j in pairs:
+        pts += [x + E[i] + E[j], x + E[i] - E[j], x - E[i] + E[j], x - E[i] - E[j]]
+    f = log_post(np.array(pts))
+    f0, fp, fm = f[0], f[1 : 1 + d], f[1 + d : 1 + 2 * d]
+    H = np.diag((fp - 2 * f0 + fm) / h**2)
+    for k, (i, j) in enumerate(pairs):
+        a, b, c, e = f[1 + 2 * d + 4 * k : 5 + 2 * d + 4 * k]
+        H[i, j] = H[j, i] = (a - b - c + e) / (4 * h[i] * h[j])
+    w, V = np.linalg.eigh(-0.5 * (H + H.T))
+    w = np.maximum(w, 1e-6 * w.max())
+    return (V / w) @ V.T
+
+
+def posterior_map(log_post, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """(MAP, Laplace covariance): L-BFGS-B from the prior mean in scaled coordinates, then
+    twice in the coordinates whitened by the Laplace covariance there."""
+    x = ascend(log_post, np.ones(d), np.diag(np.r_[1e-3, 1e-3, np.full(d - 2, 0.1)]), 1e-3)
+    cov = hessian_cov(log_post, x, np.r_[1e-5, 1e-5, np.full(d - 2, 1e-4)])
+    for _ in range(2):
+        x = ascend(log_post, x, np.linalg.cholesky(cov), 0.1)
+        cov = hessian_cov(log_post, x, 0.3 * np.sqrt(np.diag(cov)))
+    return x, cov
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--replicates", type=int, default=20)
+    parser.add_argument("--noise", type=float, default=0.01, help="noise, percent")
+    parser.add_argument("--walkers", type=int, default=24)
+    parser.add_argument("--ensembles", type=int, default=2)
+    parser.add_argument("--min-steps", type=int, default=1000)
+    parser.add_argument("--max-steps", type=int, default=3000)
+    parser.add_argument("--tau-factor", type=float, default=20.0)
+    parser.add_argument("--quick", action="store_true", help="2 replicates, 300 steps")
+    args = parser.parse_args()
+    if args.quick:
+        args.replicates, args.min_steps, args.max_steps = min(args.replicates, 2), 250, 250
+    settings = SamplerSettings(
+        nwalkers=args.walkers, n_ensembles=args.ensembles, min_steps=args.min_steps,
+        max_steps=args.max_steps, check_interval=250, tau_factor=args.tau_factor,
+        init="ball", init_center=tuple(np.ones(len(FREE))), init_scale=1e-4, progress=False,
+    )  # fmt: skip
+    lo_q, hi_q = (1 - PROB) / 2, (1 + PROB) / 2
+    hits = np.zeros(len(FREE), dtype=int)
+    z, sds, facts = [], [], []
+    t_start = time.process_time()
+    for r in range(args.replicates):
+        t0 = time.process_time()
+        post, truth = replicate(r, args.noise)
+        center, cov = posterior_map(post.log_posterior, len(FREE))
+        lp_gap = float(post.log_posterior(center[None])[0] - post.log_posterior(truth[None])[0])
+        t_fit = time.process_time() - t0
+        rng = np.random.default_rng(20_000 + r)
+        start = rng.multivariate_normal(center, 1.5**2 * cov, args.ensembles * args.walkers)
+        run = dataclasses.replace(settings, init_center=tuple(center), seed=r)
+        res = ENGINES["emcee"].run(Target(post.likelihood, post.priors), run, seed=r,
+                                   progress=False, start=start)  # fmt: skip
+        draws = res.draws.reshape(-1, len(FREE))
+        lo, med, hi = np.quantile(draws, [lo_q, 0.5, hi_q], axis=0)
+        sd = draws.std(axis=0)
+        hits += (lo <= truth) & (truth <= hi)
+        z.append((med - truth) / sd)
+        sds.append(sd)
+        steps = res.facts["steps"][0]
+        facts.append(
+            {
+                "converged": bool(res.converged),
+                "steps": steps,
+                "max_tau": max(res.facts["tau"].values()),
+                "evaluations": res.evaluations,
+                "cpu_s": round(time.process_time() - t0, 1),
+                "fit_cpu_s": round(t_fit, 1),
+                "lp_map_minus_truth": round(lp_gap, 2),
+                "rhat_max": max(res.facts["rhat_ensembles"].values()),
+            }
+        )
+        print(
+            f"replicate {r}: converged {res.converged}, {facts[-1]}, z "
+            f"{np.array2string(z[-1], precision=2, max_line_width=200)}",
+            flush=True,
+        )
+    z, sds = np.array(z), np.array(sds)
+    n = args.replicates
+    print(
+        f"\npaper2021, {args.noise} % noise, {n} replicates, true vehicle drawn from the "
+        f"prior (normal, sd {PRIOR_SD}); {args.ensembles} x {args.walkers} walkers"
+    )
+    print(f"{'parameter':<10}{'90 % coverage':>15}{'mean z':>9}{'sd z':>7}{'median sd':>12}")
+    for i, name in enumerate(FREE):
+        print(
+            f"{name:<10}{f'{hits[i]}/{n}':>15}{z[:, i].mean():>9.2f}{z[:, i].std():>7.2f}"
+            f"{np.median(sds[:, i]):>12.2e}"
+        )
+    conv = sum(f["converged"] for f in facts)
+    print(
+        f"converged {conv}/{n}; CPU {time.process_time() - t_start:.0f} s; standard error "
+        f"of a mean z about {1 / np.sqrt(n):.2f}"
+    )
+    print(json.dumps({
+        "replicates": n, "noise_percent": args.noise, "free": list(FREE),
+        "coverage": dict(zip(FREE, hits.tolist(), strict=True)),
+        "mean_z": dict(zip(FREE, np.round(z.mean(0), 3).tolist(), strict=True)),
+        "sd_z": dict(zip(FREE, np.round(z.std(0), 3).tolist(), strict=True)),
+        "median_sd": dict(zip(FREE, np.median(sds, 0).tolist(), strict=True)),
+        "converged": conv, "replicate_facts": facts,
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
