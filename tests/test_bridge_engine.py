@@ -12,6 +12,7 @@ from vbi_bayes.errors import DataError
 from vbi_bayes.identify import bridge_engine as be
 from vbi_bayes.identify.bridge_engine import (
     LANES,
+    LoadTerms,
     MovingLoadCase,
     ResidualGrid,
     bridge_profiles,
@@ -203,6 +204,32 @@ def test_objective_and_residual_match_numpy(batch: dict[str, np.ndarray], per_se
     assert rel(e, e_ref) < 1e-9
     assert np.max(np.abs(J - J_ref) / J_ref) < 1e-9
     np.testing.assert_allclose(J, grid.offset + np.sum(e**2, axis=-1), rtol=1e-12)
+
+
+def test_load_terms_equal_their_dense_loads(batch: dict[str, np.ndarray]) -> None:
+    """Loads given as per-set weights of a few signals (formed per step in the kernel, as
+    the vehicle-free inverse map passes them) against the same loads written out, and the
+    reference profiles of those loads."""
+    rng = np.random.default_rng(17)
+    n = batch["EI"].shape[0]
+    case = paper_case()
+    signal = np.stack([noisy_loads(rng, (3, N_STEPS)), noisy_loads(rng, (3, N_STEPS))])
+    weight = rng.uniform(-1.0, 1.0, (n, 2, 3))
+    weight[:, 1, 2] = 0.0  # a padded term
+    terms = LoadTerms(weight, signal)
+    dense = np.einsum("sit,itk->sik", weight, signal)
+    params = (batch["EI"], batch["rhoA"], batch["zeta"])
+    grid = make_grid(rng, n)
+    e = mismatch_residual(case, terms, *params, grid)
+    e_dense = mismatch_residual(case, dense, *params, grid)
+    assert rel(e, e_dense) < 1e-13
+    J = mismatch_objective(case, terms, *params, grid)
+    np.testing.assert_allclose(J, mismatch_objective(case, dense, *params, grid), rtol=1e-12)
+    one = LoadTerms(weight[:1], signal)
+    ref = bridge_profiles_reference(case, one, *(p[:1] for p in params))
+    assert rel(bridge_profiles(case, terms, *params)[0], ref[0]) < 1e-9
+    with pytest.raises(DataError, match="load terms"):
+        mismatch_objective(case, LoadTerms(weight[:2], signal), *params, grid)
 
 
 def test_non_physical_sets_give_inf_and_leave_the_others(batch: dict[str, np.ndarray]) -> None:

@@ -55,15 +55,18 @@ from .modal_analysis import (
     newmark_biquad_coefficients,
 )
 from .moving_load import (
+    LoadTerms,
     MovingLoadCase,
     ResidualGrid,
     _element_free_index,
     _prepare,
+    _prepare_terms,
     valid_parameter_sets,
 )
 
 __all__ = [
     "LANES",
+    "LoadTerms",
     "MAX_MODES",
     "MovingLoadCase",
     "ResidualGrid",
@@ -139,6 +142,11 @@ def _run(
         )
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
+    if isinstance(loads, LoadTerms):
+        load_weight, load_signal = _prepare_terms(case, loads, n_sets)
+        loads = np.zeros((1, case.n_axles, 0))
+    else:
+        load_weight, load_signal = np.zeros((1, case.n_axles, 0)), np.zeros((case.n_axles, 0, 1))
     if grid is None:
         e0 = np.zeros((1, 0))
         g_index = np.zeros((case.n_axles, 0), dtype=np.int64)
@@ -160,6 +168,8 @@ def _run(
             case.element,
             case.shape,
             loads,
+            load_weight,
+            load_signal,
             np.ascontiguousarray(EI),
             np.ascontiguousarray(rhoA),
             np.ascontiguousarray(zeta),
@@ -190,7 +200,8 @@ def bridge_profiles(
 ) -> np.ndarray:
     """Bridge profiles y~_i(t_k), fast (modal biquads); same contract as the reference.
 
-    loads: (n_axles, n_steps) shared by all sets, or (n_sets, n_axles, n_steps), in N (downward);
+    loads: (n_axles, n_steps) shared by all sets, or (n_sets, n_axles, n_steps), in N (downward),
+    or a `LoadTerms` (formed per step in the kernel);
     EI, rhoA: (n_sets, n_elements); zeta: (n_sets,). Returns (n_sets, n_axles, n_steps) float64 in
     m, NaN for non-physical sets.
     """

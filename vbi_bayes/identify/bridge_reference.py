@@ -10,7 +10,7 @@ import scipy.linalg
 
 from vbi_bayes.physics.bridge import assemble_matrices, rayleigh_coefficients
 
-from .moving_load import MovingLoadCase, _prepare, valid_parameter_sets
+from .moving_load import LoadTerms, MovingLoadCase, _prepare, valid_parameter_sets
 
 
 def bridge_profiles_reference(
@@ -22,10 +22,13 @@ def bridge_profiles_reference(
 ) -> np.ndarray:
     """Bridge profiles y~_i(t_k) by plain full-matrix Newmark, one set at a time (slow).
 
-    loads: (n_axles, n_steps) or (n_sets, n_axles, n_steps), downward contact forces in N; EI,
+    loads: (n_axles, n_steps), (n_sets, n_axles, n_steps) or `LoadTerms`, downward contact
+    forces in N; EI,
     rhoA: (n_sets, n_elements) in N m^2 and kg/m; zeta: (n_sets,). Returns (n_sets, n_axles,
     n_steps) in m (positive up); NaN for non-physical sets.
     """
+    if isinstance(loads, LoadTerms):
+        loads = loads.dense()
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
     dt = case.dt

@@ -9,8 +9,11 @@ import numpy as np
 from numba import njit
 from numba.np.numpy_support import carray
 
-from .kernel_tools import _JIT, _STATE_SIZE, LANES, MAX_MODES, _fma, _stack_f64
+from .kernel_tools import _JIT, _STATE_SIZE, LANES, MAX_LOAD_TERMS, MAX_MODES, _fma, _stack_f64
 from .modal_analysis import _group_model
+
+# Stack buffer of the per-lane load weights (at most 2 axles).
+_LOAD_TERMS_SIZE = 2 * MAX_LOAD_TERMS * LANES
 
 # Kernel modes (one kernel, three outputs).
 _PROFILES, _OBJECTIVE, _RESIDUAL = 0, 1, 2
@@ -22,6 +25,8 @@ def _engine(
     element: np.ndarray,
     shape: np.ndarray,
     loads: np.ndarray,
+    load_weight: np.ndarray,
+    load_signal: np.ndarray,
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
@@ -43,7 +48,10 @@ def _engine(
     """Modes, filters and time loop of every group of LANES sets; writes the output of `mode`.
 
     lane_set (n_groups * LANES,): the set of each lane, -1 for padding (which computes set
-    lane_set[0]). One or two axles. Outputs are written only for sets whose model is finite.
+    lane_set[0]). One or two axles. The loads are `loads` (1 or n_sets, n_axles, n_steps), or,
+    when load_weight (n_sets, n_axles, n_terms) has terms, sum_t load_weight[s, i, t]
+    load_signal[i, t, k] formed per step (no (n_sets, n_axles, n_steps) array is read).
+    Outputs are written only for sets whose model is finite.
 
     Per step and mode, for all lanes at once: phi~_n at each axle (a cubic in its local
     coordinate, see `_group_filters`), the modal force g~ = -sum_i P_i phi~_n(x_i), one filter
@@ -62,6 +70,8 @@ def _engine(
     inv_h = 1.0 / he
     two = n_axles == 2
     shared_loads = loads.shape[0] == 1
+    n_terms = load_weight.shape[2]
+    term_loads = n_terms > 0
     shared_e0 = e0.shape[0] == 1
     n_grid = g_index.shape[1]
     n_taps = g_weight.shape[2]
@@ -77,12 +87,17 @@ def _engine(
     acc = carray(_stack_f64(LANES), (LANES,))
     res = carray(_stack_f64(LANES), (LANES,))
     ok = np.empty(LANES)
+    lw = carray(_stack_f64(_LOAD_TERMS_SIZE), (2, MAX_LOAD_TERMS, LANES))
     src = np.empty(LANES, dtype=np.int64)
     B = np.empty((n_e + 1, 4, n_modes, LANES))
     prof = np.empty((n_axles, n_steps, LANES))  # every entry is written each group
     for grp in range(n_groups):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]
         _group_model(EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok)
+        for i in range(n_axles):
+            for t in range(n_terms):
+                for v in range(LANES):
+                    lw[i, t, v] = load_weight[src[v], i, t]
         for n in range(n_modes):
             for v in range(LANES):
                 s1[n, v] = 0.0
@@ -98,7 +113,23 @@ def _engine(
                 eb = element[1, k]
                 eb = off if eb < 0 else eb
                 xb = shape[1, k, 2] + (shape[1, k, 1] + shape[1, k, 3]) * inv_h
-            if shared_loads:
+            if term_loads:
+                s0 = load_signal[0, 0, k]
+                for v in range(LANES):
+                    p0[v] = lw[0, 0, v] * s0
+                for t in range(1, n_terms):
+                    s0 = load_signal[0, t, k]
+                    for v in range(LANES):
+                        p0[v] += lw[0, t, v] * s0
+                for v in range(LANES):
+                    p0[v] = -p0[v]
+                    p1[v] = 0.0
+                if two:
+                    for t in range(n_terms):
+                        s1t = load_signal[1, t, k]
+                        for v in range(LANES):
+                            p1[v] -= lw[1, t, v] * s1t
+            elif shared_loads:
                 for v in range(LANES):
                     p0[v] = -loads[0, 0, k]
                     p1[v] = -loads[0, 1, k] if two else 0.0

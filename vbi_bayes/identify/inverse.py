@@ -37,6 +37,7 @@ from ..errors import DataError
 from ..physics.newmark import integrate_acceleration
 from ..physics.vehicle import VehicleModel, build_vehicle
 from .bridge_engine import (
+    LoadTerms,
     MovingLoadCase,
     ResidualGrid,
     bridge_profiles,
@@ -493,29 +494,46 @@ class InverseProblem:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`bridge_inputs` for free vehicle values (n_sets each), without a VehicleModel per
         set: e0 on the grid (full) or at the bridge points, J off the bridge, the contact
-        forces over the window. Each axle's k_i u_i and P_i are the nominal signal plus the
-        change of each free value times its unit signal."""
+        forces over the window (see `_road_terms`). Each axle's k_i u_i and P_i are the
+        nominal signal plus the change of each free value times its unit signal."""
         coef, P = self._road_terms(values)
-        e0, off = road_difference(coef, self._grid_signals, self._bridge_mask, full)
-        return e0, off, P
+        if full:
+            e0, off = road_difference(coef, self._grid_signals, self._bridge_mask, True)
+            return e0, off, P
+        # Off the bridge e0 = B coef with B = Q R (thin QR, once), so its sum of squares is
+        # |R coef|^2: only the bridge points are formed (to round-off, as the direct sum).
+        e0, _ = road_difference(coef, self._bridge_signals, self._all_bridge, False)
+        return e0, np.sum((coef @ self._off_bridge_r.T) ** 2, axis=1), P
 
-    def _road_terms(self, values: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(coef (n_sets, n_terms), P (n_sets, n_axles, n_window)) of `batch_inputs`: e0 on
-        the grid is coef @ _grid_signals.T."""
+    def _road_terms(self, values: dict[str, np.ndarray]):
+        """(coef (n_sets, n_terms), P) of `batch_inputs`: e0 on the grid is coef @
+        _grid_signals.T; the contact forces over the window as `LoadTerms` for the fast
+        engine (formed per step in its kernel), else (n_sets, n_axles, n_window)."""
         n = len(next(iter(values.values())))
         rows = self._vehicle_rows
         k = np.broadcast_to(rows.base[1], (n, rows.base[1].size)).copy()
         for name, v in values.items():
             k += (np.asarray(v, float) - rows.nominal[name])[:, None] * rows.slopes[name][1]
         coefs = []
-        P = np.empty((n, k.shape[1], self.k_stop - self.k_start))
-        for i, (names, _, on_window) in enumerate(self._vehicle_signals):
-            c = np.ones((n, 1 + len(names)))
+        weight = np.zeros((n,) + self._load_signals.shape[:2])
+        for i, (names, _, _) in enumerate(self._vehicle_signals):
+            c = weight[:, i, : 1 + len(names)]
+            c[:, 0] = 1.0
             for j, name in enumerate(names):
                 c[:, 1 + j] = values[name] - rows.nominal[name]
             coefs.append(c * ((1.0 if i == 0 else -1.0) / k[:, i, None]))
-            np.matmul(c, on_window, out=P[:, i])
-        return np.hstack(coefs), P
+        P = LoadTerms(weight, self._load_signals)
+        return np.hstack(coefs), (P if self.engine == "fast" else P.dense())
+
+    @cached_property
+    def _load_signals(self) -> np.ndarray:
+        """The axles' window signals of `_vehicle_signals`, zero-padded to one number of
+        terms, (n_axles, n_terms, n_window)."""
+        sig = [s[2] for s in self._vehicle_signals]
+        out = np.zeros((len(sig), max(s.shape[0] for s in sig), sig[0].shape[1]))
+        for i, s in enumerate(sig):
+            out[i, : s.shape[0]] = s
+        return out
 
     def vehicle_free_residual(self, theta: np.ndarray):
         """Vehicle parameters free, for the whitened likelihood: (phys, e at the bridge points
@@ -530,6 +548,11 @@ class InverseProblem:
         )
         e[~phys.valid] = np.nan
         return phys, e, coef
+
+    @cached_property
+    def _off_bridge_r(self) -> np.ndarray:
+        """R of the thin QR of the grid signals off the bridge, (n_terms, n_terms)."""
+        return np.linalg.qr(self._grid_signals[~self._bridge_mask], mode="r")
 
     @cached_property
     def _bridge_signals(self) -> np.ndarray:

@@ -19,6 +19,8 @@ LANES = 16
 # Bound on the number of modes (2 n_elements), for the stack buffers of the filter state.
 MAX_MODES = 64
 _STATE_SIZE = MAX_MODES * LANES
+# Bound on the terms of an axle's load given as a sum of signals (`moving_load.LoadTerms`).
+MAX_LOAD_TERMS = 16
 
 
 @intrinsic

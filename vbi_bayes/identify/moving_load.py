@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vbi_bayes.errors import DataError
+from vbi_bayes.identify.kernel_tools import MAX_LOAD_TERMS
 from vbi_bayes.physics.bridge import evaluate_shapes, free_dofs, hermite_shape_functions
 
 
@@ -178,6 +179,35 @@ def valid_parameter_sets(EI: np.ndarray, rhoA: np.ndarray, zeta: np.ndarray) -> 
     return ok_e & ok_m & np.isfinite(zeta) & (zeta >= 0) & (zeta < 1)
 
 
+@dataclass(frozen=True)
+class LoadTerms:
+    """Contact forces as sums of signals, P[s, i, k] = sum_t weight[s, i, t] signal[i, t, k]
+    (N, downward): the fast engine forms them per step instead of reading (n_sets, n_axles,
+    n_steps). weight (n_sets, n_axles, n_terms), signal (n_axles, n_terms, n_steps)."""
+
+    weight: np.ndarray
+    signal: np.ndarray
+
+    def dense(self) -> np.ndarray:
+        """P (n_sets, n_axles, n_steps)."""
+        return np.einsum("sit,itk->sik", self.weight, self.signal)
+
+
+def _prepare_terms(case: MovingLoadCase, loads: LoadTerms, n_sets: int):
+    """Checked, contiguous (weight, signal) of load terms."""
+    w = np.ascontiguousarray(loads.weight, dtype=np.float64)
+    sig = np.ascontiguousarray(loads.signal, dtype=np.float64)
+    if (w.ndim != 3 or sig.ndim != 3 or w.shape[1:] != sig.shape[:2]
+            or sig.shape[::2] != (case.n_axles, case.n_steps) or w.shape[0] != n_sets):  # fmt: skip
+        raise DataError(
+            f"load terms: weight {w.shape} must be ({n_sets}, {case.n_axles}, n_terms), signal "
+            f"{sig.shape} ({case.n_axles}, n_terms, {case.n_steps})"
+        )
+    if not 0 < w.shape[2] <= MAX_LOAD_TERMS:
+        raise DataError(f"load terms: 1 to {MAX_LOAD_TERMS} per axle, got {w.shape[2]}")
+    return w, sig
+
+
 def _prepare(
     case: MovingLoadCase,
     loads: np.ndarray,
@@ -185,8 +215,8 @@ def _prepare(
     rhoA: np.ndarray,
     zeta: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Check and broadcast the inputs: loads (1 or n_sets, n_axles, n_steps), EI, rhoA
-    (n_sets, n_elements), zeta (n_sets,)."""
+    """Check and broadcast the inputs: loads (1 or n_sets, n_axles, n_steps) or LoadTerms
+    (checked by `_prepare_terms`), EI, rhoA (n_sets, n_elements), zeta (n_sets,)."""
     EI = np.atleast_2d(np.asarray(EI, dtype=np.float64))
     rhoA = np.atleast_2d(np.asarray(rhoA, dtype=np.float64))
     n_sets = max(EI.shape[0], rhoA.shape[0])
@@ -197,6 +227,8 @@ def _prepare(
         zeta = np.broadcast_to(np.asarray(zeta, dtype=np.float64), (n_sets,))
     except ValueError as exc:
         raise DataError(f"EI, rhoA must be (n_sets, {case.n_elements}), zeta (n_sets,)") from exc
+    if isinstance(loads, LoadTerms):
+        return loads, EI, rhoA, zeta
     loads = np.asarray(loads, dtype=np.float64)
     if loads.ndim == 2:
         loads = loads[None]
