@@ -7,14 +7,15 @@ prior: k_s1, k_s2, c_s1, c_s2, k_u1, k_u2, m_u1, m_u2 each its nominal value tim
 The posterior: EI, rhoA (uniform 0.5..1.5) and those eight (normal, mean 1, sd 0.1), whitened
 likelihood with sigma marginalised, the vehicle-free banded filter.
 
-Sampler (per replicate): the MAP by L-BFGS-B from the prior mean (central-difference
-gradients, one batch each), polished twice in the coordinates whitened by the Laplace
-covariance (a central-difference Hessian, one batch of 201 sets), then emcee (DE /
-DE-snooker moves) with `--ensembles` independent ensembles of `--walkers` walkers drawn
-from the Laplace Gaussian at the MAP (inflated 1.5x), at least
+Sampler (per replicate): the MAP by L-BFGS-B from the prior mean and three prior draws
+(central-difference gradients, one batch each; the best kept), polished twice in the
+coordinates whitened by the Laplace covariance (a central-difference Hessian, one batch of
+201 sets), then emcee (DE / DE-snooker moves) with `--ensembles` independent ensembles of
+`--walkers` walkers drawn from the Laplace Gaussian at the MAP (inflated 1.5x), at least
 `--min-steps` and at most `--max-steps` steps, stopping when every ensemble is longer than
-`--tau-factor` autocorrelation times with tau settled and R-hat across the ensembles < 1.01
-(the engine's verdict; a replicate that stops at max_steps unconverged is counted and shown).
+`--tau-factor` autocorrelation times with tau settled (and, with several ensembles, R-hat
+across them < 1.01): the engine's verdict, without R-hat for one ensemble; a replicate that
+stops at max_steps unconverged is counted and its failed checks shown.
 
 Prints per parameter: the 90 % coverage (central interval of the draws covering the truth),
 the mean and sd over replicates of the standardised error z = (posterior median - truth) /
@@ -104,14 +105,22 @@ def hessian_cov(log_post, x: np.ndarray, h: np.ndarray) -> np.ndarray:
     return (V / w) @ V.T
 
 
-def posterior_map(log_post, d: int) -> tuple[np.ndarray, np.ndarray]:
-    """(MAP, Laplace covariance): L-BFGS-B from the prior mean in scaled coordinates, then
-    twice in the coordinates whitened by the Laplace covariance there."""
-    x = ascend(log_post, np.ones(d), np.diag(np.r_[1e-3, 1e-3, np.full(d - 2, 0.1)]), 1e-3)
-    cov = hessian_cov(log_post, x, np.r_[1e-5, 1e-5, np.full(d - 2, 1e-4)])
+def posterior_map(log_post, priors, rng: np.random.Generator, n_starts: int = 4):
+    """(MAP, Laplace covariance): L-BFGS-B in scaled coordinates from the prior mean and from
+    n_starts - 1 prior draws (the best kept: a start can end on a far lower local ridge),
+    then twice in the coordinates whitened by the Laplace covariance there. The Hessian's
+    steps are fixed (1e-5 for EI, rhoA; 1e-4 for the vehicle): log L carries round-off of
+    about 1e-3, which steps scaled to a shrinking sd would amplify."""
+    d = priors.ndim
+    scale = np.diag(np.r_[1e-3, 1e-3, np.full(d - 2, 0.1)])
+    starts = np.vstack([np.ones(d), priors.sample(rng, n_starts - 1)])
+    ends = np.array([ascend(log_post, x0, scale, 1e-3) for x0 in starts])
+    x = ends[int(np.argmax(log_post(ends)))]
+    h = np.r_[1e-5, 1e-5, np.full(d - 2, 1e-4)]
+    cov = hessian_cov(log_post, x, h)
     for _ in range(2):
         x = ascend(log_post, x, np.linalg.cholesky(cov), 0.1)
-        cov = hessian_cov(log_post, x, 0.3 * np.sqrt(np.diag(cov)))
+        cov = hessian_cov(log_post, x, h)
     return x, cov
 
 
@@ -124,7 +133,9 @@ def main() -> None:
     parser.add_argument("--min-steps", type=int, default=1000)
     parser.add_argument("--max-steps", type=int, default=3000)
     parser.add_argument("--tau-factor", type=float, default=20.0)
-    parser.add_argument("--quick", action="store_true", help="2 replicates, 300 steps")
+    parser.add_argument("--starts", type=int, default=4, help="starts of the MAP search")
+    parser.add_argument("--only", type=int, nargs="*", help="run only these replicates")
+    parser.add_argument("--quick", action="store_true", help="2 replicates, 250 steps")
     args = parser.parse_args()
     if args.quick:
         args.replicates, args.min_steps, args.max_steps = min(args.replicates, 2), 250, 250
@@ -137,13 +148,14 @@ def main() -> None:
     hits = np.zeros(len(FREE), dtype=int)
     z, sds, facts = [], [], []
     t_start = time.process_time()
-    for r in range(args.replicates):
+    todo = range(args.replicates) if args.only is None else args.only
+    for r in todo:
         t0 = time.process_time()
         post, truth = replicate(r, args.noise)
-        center, cov = posterior_map(post.log_posterior, len(FREE))
+        rng = np.random.default_rng(20_000 + r)
+        center, cov = posterior_map(post.log_posterior, post.priors, rng, args.starts)
         lp_gap = float(post.log_posterior(center[None])[0] - post.log_posterior(truth[None])[0])
         t_fit = time.process_time() - t0
-        rng = np.random.default_rng(20_000 + r)
         start = rng.multivariate_normal(center, 1.5**2 * cov, args.ensembles * args.walkers)
         run = dataclasses.replace(settings, init_center=tuple(center), seed=r)
         res = ENGINES["emcee"].run(Target(post.likelihood, post.priors), run, seed=r,
@@ -151,29 +163,26 @@ def main() -> None:
         draws = res.draws.reshape(-1, len(FREE))
         lo, med, hi = np.quantile(draws, [lo_q, 0.5, hi_q], axis=0)
         sd = draws.std(axis=0)
-        hits += (lo <= truth) & (truth <= hi)
+        covered = (lo <= truth) & (truth <= hi)
+        hits += covered
         z.append((med - truth) / sd)
         sds.append(sd)
         steps = res.facts["steps"][0]
-        facts.append(
-            {
-                "converged": bool(res.converged),
-                "steps": steps,
-                "max_tau": max(res.facts["tau"].values()),
-                "evaluations": res.evaluations,
-                "cpu_s": round(time.process_time() - t0, 1),
-                "fit_cpu_s": round(t_fit, 1),
-                "lp_map_minus_truth": round(lp_gap, 2),
-                "rhat_max": max(res.facts["rhat_ensembles"].values()),
-            }
-        )
-        print(
-            f"replicate {r}: converged {res.converged}, {facts[-1]}, z "
-            f"{np.array2string(z[-1], precision=2, max_line_width=200)}",
-            flush=True,
-        )
+        # One ensemble has no R-hat across ensembles: its verdict is the other checks.
+        failed = [
+            k for k, ok in res.checks.items() if not ok and (k != "rhat" or args.ensembles > 1)
+        ]
+        rhat = [v for v in res.facts["rhat_ensembles"].values() if v is not None]
+        facts.append({
+            "converged": not failed, "failed_checks": failed, "steps": steps,
+            "max_tau": round(max(res.facts["tau"].values()), 1), "evaluations": res.evaluations,
+            "cpu_s": round(time.process_time() - t0, 1), "fit_cpu_s": round(t_fit, 1),
+            "lp_map_minus_truth": round(lp_gap, 2), "rhat_max": max(rhat, default=None),
+        })  # fmt: skip
+        print(f"replicate {r}: {facts[-1]}, covered {covered.astype(int).tolist()}, z "
+              f"{np.array2string(z[-1], precision=2, max_line_width=200)}", flush=True)  # fmt: skip
     z, sds = np.array(z), np.array(sds)
-    n = args.replicates
+    n = len(todo)
     print(
         f"\npaper2021, {args.noise} % noise, {n} replicates, true vehicle drawn from the "
         f"prior (normal, sd {PRIOR_SD}); {args.ensembles} x {args.walkers} walkers"
