@@ -95,6 +95,8 @@ def inference_settings(
     sigma: float | str | None = None,
     init: str | None = None,
     highpass: float | None = None,
+    noise_model: str | None = None,
+    noise_hyper: str | None = None,
 ) -> InferenceSettings:
     """The model's ``[inference]`` settings with the given ones replacing them, validated."""
     from .errors import ConfigError
@@ -107,7 +109,8 @@ def inference_settings(
         if not settings.free:
             raise ConfigError("free: no parameter names given (e.g. free = ['EI', 'rhoA'])")
     for key, value in (("likelihood", likelihood), ("sigma", sigma), ("init", init),
-                       ("highpass", highpass)):  # fmt: skip
+                       ("highpass", highpass), ("noise_model", noise_model),
+                       ("noise_hyper", noise_hyper)):  # fmt: skip
         if value is not None:
             setattr(settings, key, value)
     if priors:
@@ -126,6 +129,8 @@ def sample(
     sigma: float | str | None = None,
     init: str | None = None,
     highpass: float | None = None,
+    noise_model: str | None = None,
+    noise_hyper: str | None = None,
     engine: str | None = None,
     output: PathLike | None = None,
     **sampler_options: Any,
@@ -136,8 +141,9 @@ def sample(
     posterior, the log-likelihood summed over the passes, the bridge parameters shared, each
     pass's own parameters named ``NAME@k``); ``model``: the nominal parameters (default: the
     model stored in each dataset). ``free``, ``priors`` (name -> spec such as
-    ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init`` and ``highpass`` replace the
-    model's ``[inference]`` settings (pass 1's model where each dataset brings its own);
+    ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init``, ``highpass``,
+    ``noise_model`` ("white", "channels", "ar1") and ``noise_hyper`` ("plugin", "sample")
+    replace the model's ``[inference]`` settings (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
     ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
@@ -153,7 +159,8 @@ def sample(
     if output is not None:
         check_output_file(output, "posterior file")
     settings = inference_settings(models[0], free=free, priors=priors, likelihood=likelihood,
-                                  sigma=sigma, init=init, highpass=highpass)  # fmt: skip
+                                  sigma=sigma, init=init, highpass=highpass,
+                                  noise_model=noise_model, noise_hyper=noise_hyper)  # fmt: skip
     sampler = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call

@@ -635,6 +635,12 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--sigma", metavar="S",
         help="noise scale: a number > 0, 'marginal' (Jeffreys, analytic) or 'sample' "
              "(default: marginal)"),
+    arg("--noise-model", choices=("white", "channels", "ar1"),
+        help="sensor noise model of the whitened likelihood: one white sd (default), an sd "
+        "per channel, or an sd and an AR(1) coefficient per channel"),
+    arg("--noise-hyper", choices=("plugin", "sample"),
+        help="the noise model's hyper-parameters: estimated by maximum likelihood and held "
+        "(plugin, default) or sampled with priors (sigma_<channel>, phi_<channel>)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
@@ -688,9 +694,13 @@ def _inference_settings(args: argparse.Namespace, model):
         st.init = args.init
     if args.engine:
         st.engine = args.engine
+    if args.noise_model:
+        st.noise_model = args.noise_model
+    if args.noise_hyper:
+        st.noise_hyper = args.noise_hyper
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in _name_values(args.prior, "--prior").items():
-        if name not in free:
+        if name not in free and not st.is_noise_name(name):
             raise VBIError(
                 f"--prior {name}={spec}: {name} is not free (free: {', '.join(sorted(free))}; "
                 "add it to --free)"

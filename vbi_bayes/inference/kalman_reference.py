@@ -76,9 +76,18 @@ def _chain_cov(n_ch: int, steps: int, dt: float, noise=None):
     noise = noise if noise is not None else (np.ones(n_ch), np.zeros(n_ch))
     Fb, Gb = _chain_blocks(dt, noise)
     P = np.diag(np.ravel(np.outer(np.asarray(noise[0], float) ** 2, [1.0, 0.0, 0.0])))
-    for _ in range(steps):
-        P = Fb @ P @ Fb.T + Gb @ Gb.T
-    return P, Fb, Gb
+    # P_k = F^k P_0 F^kT + S_k, S_k = sum_{j<k} F^j W F^jT, by doubling over k's binary digits
+    # (S_{a+b} = S_b + F^b S_a F^bT): log2(steps) products instead of `steps`.
+    Fk, Sk = np.eye(Fb.shape[0]), np.zeros_like(Fb)
+    Fp, Sp = Fb, Gb @ Gb.T  # F^(2^i), S_(2^i)
+    k = steps
+    while k:
+        if k & 1:
+            Fk, Sk = Fp @ Fk, Sp + Fp @ Sk @ Fp.T
+        k >>= 1
+        if k:
+            Fp, Sp = Fp @ Fp, Sp + Fp @ Sp @ Fp.T
+    return Fk @ P @ Fk.T + Sk, Fb, Gb
 
 
 def noise_state_space(

@@ -9,13 +9,14 @@ has its own level on every sensor and often coloured noise. Noise models (`NOISE
 - "ar1": per channel an sd and an AR(1) coefficient, a_k = phi a_{k-1} + innovation,
   parameters sigma_<channel> (the stationary sd) and phi_<channel> (0 <= phi < 1).
 
-Both enter the noise's state-space model exactly (`kalman_reference.noise_state_space`), and
-`VaryingKalmanNoiseModel` gives the exact Gaussian likelihood of the residual for every set of
-hyper-parameters (a new filter each: about 20 ms on the paper grid at a constant speed, where
-the gains reach their steady state). `NoiseHyperLikelihood` takes the hyper-parameters as
-extra columns of theta (to be sampled with priors); `estimate_noise` maximises the likelihood
-over them at a given theta (a plug-in, empirical-Bayes estimate: with thousands of residual
-samples and a handful of hyper-parameters their posterior is narrow).
+Both enter the noise's state-space model exactly (`kalman_reference.noise_state_space`).
+`NoiseHyperLikelihood` takes the hyper-parameters as extra columns of theta (`[inference]
+noise_hyper = "sample"`: sampled with priors, `default_noise_priors`), each set filtered by
+`hyper_filter` (its filter fused with its data pass, the gain frozen once steady);
+`VaryingKalmanNoiseModel` is the exact filter of one set (`noise_model_for`, the reference).
+`estimate_noise` maximises the likelihood over them at a given theta (`noise_hyper =
+"plugin"`: a plug-in, empirical-Bayes estimate; with thousands of residual samples and a
+handful of hyper-parameters their posterior is narrow).
 """
 
 from __future__ import annotations
@@ -26,11 +27,19 @@ import numpy as np
 import scipy.optimize
 
 from ..errors import ConfigError, DataError
+from .hyper_filter import FilterBatch
 from .likelihood import Likelihood
 from .noise_layout import axle_coefficients
 from .varying_noise import VaryingKalmanNoiseModel
 
 NOISE_MODELS = ("white", "channels", "ar1")
+#: How the hyper-parameters enter: estimated and held ("plugin") or sampled with priors.
+NOISE_HYPER = ("plugin", "sample")
+#: Default prior of sigma_<channel>: log-uniform over this factor either side of the white
+#: model's sd estimate sqrt(Q/n) at the nominal parameters.
+SIGMA_PRIOR_FACTOR = 100.0
+#: Default prior of phi_<channel>: uniform on [0, PHI_PRIOR_UPPER].
+PHI_PRIOR_UPPER = 0.99
 #: Hyper-parameter sets whose noise filters are kept (samplers revisit sets).
 _CACHE = 64
 
@@ -70,27 +79,25 @@ class NoiseHyperLikelihood(Likelihood):
         self.noise_names = noise_parameter_names(problem.vehicle, noise_model)
         self._index = [problem.vehicle.dof_names.index(c) for c in noise_channels(problem.vehicle)]
         self._models: dict[bytes, VaryingKalmanNoiseModel] = {}
+        self._filters = FilterBatch(problem, problem.vehicle)
 
     @property
     def names(self) -> tuple[str, ...]:
         return self.problem.space.names + self.noise_names
 
     def noise_model_for(self, hyper: np.ndarray) -> VaryingKalmanNoiseModel | None:
-        """The filter of one hyper-parameter row; None outside their domain."""
-        m = len(self._index)
-        sd, phi = hyper[:m], (hyper[m:] if self.noise_model == "ar1" else np.zeros(m))
-        if not (np.all(np.isfinite(hyper)) and np.all(sd > 0) and np.all((phi >= 0) & (phi < 1))):
+        """The exact filter of one hyper-parameter row, built on its own (the reference of
+        the batched path); None outside their domain."""
+        scales, phis, ok = self.split(np.asarray(hyper, dtype=float))
+        if not ok[0]:
             return None
         key = np.asarray(hyper, dtype=float).tobytes()
         if key not in self._models:
             if len(self._models) >= _CACHE:
                 self._models.pop(next(iter(self._models)))
-            scales = np.ones(self.problem.vehicle.n_dof)
-            phis = np.zeros(self.problem.vehicle.n_dof)
-            scales[self._index], phis[self._index] = sd, phi
             try:
                 self._models[key] = VaryingKalmanNoiseModel(
-                    self.problem, self.problem.vehicle, scales, phis
+                    self.problem, self.problem.vehicle, scales[0], phis[0]
                 )
             except DataError:  # a covariance singular to working precision: outside
                 return None
@@ -99,18 +106,34 @@ class NoiseHyperLikelihood(Likelihood):
     def terms(self, theta):
         raise NotImplementedError("the noise hyper-parameters change the log-determinant")
 
+    def split(self, hyper: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows of hyper-parameters (n_sets, k) as per-vehicle-channel (scales, phi), and
+        whether each row is inside their domain (sd > 0, 0 <= phi < 1)."""
+        hyper = np.atleast_2d(hyper)
+        m = len(self._index)
+        sd = hyper[:, :m]
+        phi = hyper[:, m:] if self.noise_model == "ar1" else np.zeros_like(sd)
+        ok = np.all(np.isfinite(hyper), axis=1) & np.all(sd > 0, axis=1)
+        ok &= np.all((phi >= 0) & (phi < 1), axis=1)
+        scales = np.ones((hyper.shape[0], self.problem.vehicle.n_dof))
+        phis = np.zeros_like(scales)
+        scales[:, self._index], phis[:, self._index] = sd, phi
+        return scales, phis, ok
+
     def __call__(self, theta: np.ndarray) -> np.ndarray:
+        """Every set with its own filter, fused with its data pass (`hyper_filter`)."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         k = len(self.noise_names)
         params, hyper = theta[:, :-k], theta[:, -k:]
-        e = self.problem.residual(params)
+        scales, phis, ok = self.split(hyper)
         out = np.full(theta.shape[0], -np.inf)
-        for b in range(theta.shape[0]):
-            model = self.noise_model_for(hyper[b])
-            if model is None or not np.all(np.isfinite(e[b])):
-                continue
-            Q = model.mahalanobis(e[b : b + 1])[0]
-            out[b] = -0.5 * (Q + model.logdet + model.n * np.log(2 * np.pi))
+        if ok.any():
+            e = self.problem.residual(params[ok])
+            good = np.all(np.isfinite(e), axis=1)
+            rows = np.flatnonzero(ok)[good]
+            if rows.size:
+                ll = self._filters.loglik(e[good], scales[rows], phis[rows])
+                out[rows] = np.where(np.isfinite(ll), ll, -np.inf)
         return out
 
     def describe(self) -> str:
@@ -179,8 +202,18 @@ class PluginNoiseLikelihood(Likelihood):
         raise NotImplementedError("see NoiseHyperLikelihood")
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
+        """The exact filter of the held hyper-parameters, built once (`noise_model_for`)."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        return self.hyper_likelihood(np.hstack([theta, np.tile(self.hyper, (len(theta), 1))]))
+        model = self.hyper_likelihood.noise_model_for(self.hyper)
+        out = np.full(theta.shape[0], -np.inf)
+        if model is None:
+            return out
+        e = self.problem.residual(theta)
+        ok = np.all(np.isfinite(e), axis=1)
+        if ok.any():
+            Q = model.mahalanobis(e[ok])
+            out[ok] = -0.5 * (Q + model.logdet + model.n * np.log(2 * np.pi))
+        return out
 
     def describe(self) -> str:
         values = ", ".join(f"{n} = {v:.4g}" for n, v in zip(self.hyper_likelihood.noise_names,
@@ -198,3 +231,35 @@ def make_noise_likelihood(
     return PluginNoiseLikelihood(
         hyper_likelihood, estimate_noise(hyper_likelihood, theta, start_sd)
     )
+
+
+def default_noise_priors(names: Sequence[str], white_sd: float) -> dict[str, object]:
+    """The default priors of the noise hyper-parameters `names`: sigma_<channel> log-uniform
+    on white_sd / SIGMA_PRIOR_FACTOR .. white_sd x SIGMA_PRIOR_FACTOR (white_sd: the white
+    model's sd estimate, m/s^2), phi_<channel> uniform on 0 .. PHI_PRIOR_UPPER."""
+    from .priors import LogUniform, Uniform
+
+    out: dict[str, object] = {}
+    for name in names:
+        if name.startswith("sigma_"):
+            out[name] = LogUniform(white_sd / SIGMA_PRIOR_FACTOR, white_sd * SIGMA_PRIOR_FACTOR)
+        else:
+            out[name] = Uniform(0.0, PHI_PRIOR_UPPER)
+    return out
+
+
+def true_noise_parameters(model, noise_sd: float, names: Sequence[str]) -> dict[str, float]:
+    """The hyper-parameters a simulated dataset's own model (`model`) had: sigma_<channel> =
+    noise_sd x channel_scales (m/s^2), phi_<channel> = ar_phi."""
+    from ..physics.vehicle import build_vehicle
+
+    channels = build_vehicle(model.vehicle).dof_names
+    m = model.measurement
+    scales = m.channel_scales or (1.0,) * len(channels)
+    out = {}
+    for name in names:
+        kind, _, channel = name.partition("_")
+        if channel in channels:
+            c = channels.index(channel)
+            out[name] = noise_sd * float(scales[c]) if kind == "sigma" else float(m.ar_phi)
+    return out

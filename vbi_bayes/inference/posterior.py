@@ -10,6 +10,8 @@ The `[inference]` section of a model file (all keys optional):
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
     engine = "auto"                # auto (default), emcee, pt, dynesty or grid
+    noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
+    noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
@@ -52,7 +54,14 @@ from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
 from .multipass import MultiPassLikelihood
-from .noise_hyper import NOISE_MODELS, make_noise_likelihood
+from .noise_hyper import (
+    NOISE_HYPER,
+    NOISE_MODELS,
+    NoiseHyperLikelihood,
+    default_noise_priors,
+    make_noise_likelihood,
+    true_noise_parameters,
+)
 from .priors import PriorSet, Uniform
 from .sampling import SamplerSettings, check_attrs
 from .tree import build_tree
@@ -63,7 +72,7 @@ START_POOL = 256
 ENGINE_TABLES = ("grid", "pt", "dynesty")
 INFERENCE_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", *ENGINE_TABLES,
+    "noise_model", "noise_hyper", *ENGINE_TABLES,
 )  # fmt: skip
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
@@ -88,6 +97,7 @@ class InferenceSettings:
     sampler: dict[str, Any] = field(default_factory=dict)
     engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
+    noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -104,7 +114,8 @@ class InferenceSettings:
             if isinstance(free, str):
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
-        for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model"):
+        for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model",
+                    "noise_hyper"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
         s.priors = dict(raw.get("priors", {}))
@@ -120,6 +131,14 @@ class InferenceSettings:
         if self.noise_model not in NOISE_MODELS:
             raise ConfigError(f"{where} noise_model: unknown {self.noise_model!r} (valid: "
                               f"{', '.join(NOISE_MODELS)})")  # fmt: skip
+        if self.noise_hyper not in NOISE_HYPER:
+            raise ConfigError(f"{where} noise_hyper: unknown {self.noise_hyper!r} (valid: "
+                              f"{', '.join(NOISE_HYPER)})")  # fmt: skip
+        if self.noise_hyper == "sample" and self.noise_model == "white":
+            raise ConfigError(
+                f"{where} noise_hyper = 'sample' needs noise_model 'channels' or 'ar1' (the "
+                "white model's one sd is sampled with sigma = 'sample')"
+            )
         if self.noise_model != "white" and (
             self.likelihood != "whitened" or self.sigma != "marginal"
         ):
@@ -158,13 +177,19 @@ class InferenceSettings:
         if unknown:
             raise ConfigError(f"{where}.sampler unknown key(s): {', '.join(sorted(unknown))}")
         names = set(self.free) | ({"sigma"} if self.sigma == "sample" else set())
-        extra = set(self.priors) - names
+        extra = {n for n in set(self.priors) - names if not self.is_noise_name(n)}
         if extra:
             raise ConfigError(
                 f"{where}.priors: prior for {', '.join(sorted(extra))}, which is not free"
             )
         if self.sigma == "sample" and "sigma" not in self.priors:
             raise ConfigError(f"{where}.priors: sigma = 'sample' needs a prior for 'sigma'")
+
+    def is_noise_name(self, name: str) -> bool:
+        """Whether `name` may be a sampled noise hyper-parameter (sigma_<channel>,
+        phi_<channel>; checked against the vehicle's channels by `build_posterior`)."""
+        prefixes = ("sigma_", "phi_") if self.noise_model == "ar1" else ("sigma_",)
+        return self.noise_hyper == "sample" and name.startswith(prefixes)
 
 
 @dataclass
@@ -246,21 +271,39 @@ def build_posterior(
     problem = _inverse_problem(ds, model, settings, source, engine)
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
+    defaults: dict[str, Any] = {}
     if settings.noise_model != "white":
-        # Hyper-parameters by maximum likelihood at the nominal parameters, then held (a
-        # plug-in); the white model's noise sd, sqrt(Q/n), is where the search starts.
+        # The white model's noise sd, sqrt(Q/n) at the nominal parameters, is where the
+        # plug-in's search starts and what the sampled sds' default priors are centred on.
         nominal = problem.space.nominal()
         Q, _, n = likelihood.terms(nominal[None, :])
-        likelihood = make_noise_likelihood(
-            problem, settings.noise_model, nominal, float(np.sqrt(Q[0] / n))
-        )
-    priors = PriorSet({name: settings.priors.get(name, DEFAULT_PRIOR) for name in likelihood.names})
+        white_sd = float(np.sqrt(Q[0] / n))
+        if settings.noise_hyper == "plugin":  # maximum likelihood at the nominal, then held
+            likelihood = make_noise_likelihood(problem, settings.noise_model, nominal, white_sd)
+        else:
+            likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
+            defaults = default_noise_priors(likelihood.noise_names, white_sd)
+            names = likelihood.noise_names
+            unknown = [n for n in settings.priors if settings.is_noise_name(n) and n not in names]
+            if unknown:
+                raise ConfigError(
+                    f"{model.source}: [inference.priors] {', '.join(unknown)}: not a noise "
+                    f"hyper-parameter of this vehicle (valid: {', '.join(likelihood.noise_names)})"
+                )
+    priors = PriorSet({
+        name: settings.priors.get(name, defaults.get(name, DEFAULT_PRIOR))
+        for name in likelihood.names
+    })  # fmt: skip
     truths: dict[str, float] = {}
     if int(ds.attrs.get("simulated", 0)):
         truths = {name: _true_multiplier(ds, model, name) for name in settings.free}
         std = _noise_std(ds)
         if settings.sigma == "sample" and std is not None and settings.likelihood == "whitened":
             truths["sigma"] = std
+        if isinstance(likelihood, NoiseHyperLikelihood) and std is not None:
+            from ..io import dataset_model
+
+            truths.update(true_noise_parameters(dataset_model(ds), std, likelihood.noise_names))
     return PosteriorProblem(likelihood, priors, settings, truths)
 
 
@@ -320,6 +363,11 @@ def _build_multipass(
     """The posterior of several passes: one likelihood per pass, summed."""
     settings = settings or InferenceSettings.from_model(models[0])
     settings.validate(models[0].source)
+    if settings.noise_model != "white":
+        raise ConfigError(
+            f"{models[0].source}: [inference] noise_model = {settings.noise_model!r}: one "
+            "dataset at a time (several passes take the white model)"
+        )
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = MultiPassLikelihood([
         make_likelihood(settings.likelihood, _inverse_problem(d, m, settings, s, engine), sigma)

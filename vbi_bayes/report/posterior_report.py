@@ -317,6 +317,16 @@ def physical_values(summary: pd.DataFrame, scales: dict[str, tuple[float, str]])
     return lines
 
 
+def _axis_name(name: str) -> str:
+    """A marginal's axis: ``EI multiplier``; the noise parameters are no multipliers:
+    ``sigma_z_s1 (m/s^2)`` (a sensor noise sd), ``phi_z_s1 (AR(1) coefficient)``."""
+    if name.partition("@")[0].startswith("sigma_"):
+        return f"{name} (m/s^2, sensor noise sd)"
+    if name.partition("@")[0].startswith("phi_"):
+        return f"{name} (AR(1) coefficient)"
+    return f"{name} multiplier"
+
+
 def _label(name: str, scales: dict[str, tuple[float, str]]) -> str:
     """Axis label of a multiplier: ``EI (x 1.56e+11 N m^2)``."""
     if name not in scales:
@@ -551,7 +561,7 @@ def _marginals_figure(
                 ax.annotate(f"{100 * mass:.1f} %", (loc, 0.97 - 0.07 * (i % 3)),
                             xycoords=("data", "axes fraction"), fontsize=7, color="tab:red",
                             ha="center", va="top")  # fmt: skip
-        ax.set_xlabel(f"{name} multiplier")
+        ax.set_xlabel(_axis_name(name))
         ax.set_ylabel("posterior density")
         if name in scales:
             nominal, unit = scales[name]
