@@ -9,6 +9,13 @@ x_front (as from a wheel encoder or GNSS).
 
     python benchmarks/make_logger_csv.py -o logger.csv
     vbi-bayes import-csv logger.csv -o logger.nc
+    vbi-bayes sample logger.nc --noise-model ar1 --engine grid -o post.nc
+    vbi-bayes report post.nc -o report
+
+The README's "A measured record, end to end" walks it through, with the figures it gives:
+the vehicle's few percent off nominal are what sends a plain fit (and the white model's
+posterior) to the prior bound of EI, and what the `ar1` noise model absorbs as a large,
+uninformative noise on the body channels unless the vehicle is known (`--set vehicle.*`).
 """
 
 from __future__ import annotations
