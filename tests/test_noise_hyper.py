@@ -203,6 +203,13 @@ def test_sampled_noise_hyper_parameters_priors_truths_and_errors(scaled_data):
         InferenceSettings(noise_model="ar1", noise_hyper="maybe").validate()
     with pytest.raises(ConfigError, match="one dataset at a time"):
         build_posterior([ds, ds], model, InferenceSettings(noise_model="ar1"))
+    # the Python API takes them where the other inference overrides go (vb.sample)
+    from vbi_bayes.api import inference_settings
+
+    api = inference_settings(model, noise_model="ar1", noise_hyper="sample")
+    assert (api.noise_model, api.noise_hyper) == ("ar1", "sample")
+    with pytest.raises(ConfigError, match="noise_model: unknown 'pink'"):
+        inference_settings(model, noise_model="pink")
 
 
 def test_cli_noise_model_flag_help_errors_and_plugin_run(scaled_data, tmp_path):
