@@ -11,9 +11,10 @@ is filtered on. What it costs is the transient of the covariance recursion, not 
 
 The frozen gain is the one tolerance of this path: measured on the paper grid, log L within
 1e-5 of the exact filter's (about 1e5; `benchmarks/bench_noise_hyper.py`), and
-tests/test_noise_hyper.py checks 1e-9 relative against the dense Gaussian. `FilterBatch.build` takes each set's (scales, phi) per vehicle channel; the
-state-space model is `kalman_reference.noise_state_space`, the transitions per number of rear
-steps those of `varying_noise` (a varying speed has no steady state before its last change).
+tests/test_noise_hyper.py checks 1e-9 relative against the dense Gaussian. `FilterBatch`
+takes each set's (scales, phi) per vehicle channel; the state-space model is
+`kalman_reference.noise_state_space`, the transitions per number of rear steps those of
+`varying_noise` (a varying speed has no steady state before its last change).
 """
 
 from __future__ import annotations
