@@ -165,3 +165,65 @@ def test_checkpoint_fingerprint_holds_every_pass_file(pass_files, tmp_path):
     assert again[0] == 0, again[2]
     a, c = (xr.open_datatree(tmp_path / f"{n}.nc") for n in "ac")
     np.testing.assert_array_equal(a.posterior["EI"].values, c.posterior["EI"].values)
+
+
+def test_inference_data_names_the_passes(pass_files, tmp_path):
+    """``[inference] data`` (paths relative to the model file) gives `sample` its passes:
+    the same posterior as the files given on the command line; a missing file is named."""
+    text = model_to_toml(load_model("paper2021", OVERRIDES))
+    model = pass_files[0].parent / "campaign.toml"
+    model.write_text(text + '\n[inference]\ndata = ["pass1.nc", "pass2.nc"]\n' + GRID)
+    listed, given = tmp_path / "listed.nc", tmp_path / "given.nc"
+    common = ["--free", "EI", "--engine", "grid", "--no-progress"]
+    code, _, err = run(["sample", "--model", model, *common, "-o", listed])
+    assert code == 0, err
+    assert run(["sample", *pass_files, "--model", model, *common, "-o", given])[0] == 0
+    a, b = xr.open_datatree(listed), xr.open_datatree(given)
+    assert a.attrs["passes"] == 2 and a.attrs["data_sha256"] == b.attrs["data_sha256"]
+    np.testing.assert_array_equal(a.posterior["EI"].values, b.posterior["EI"].values)
+    api = vb.sample(model=model, free=["EI"], engine="grid", progress=False)
+    np.testing.assert_array_equal(api.posterior["EI"].values, a.posterior["EI"].values)
+    # A missing file: one line naming the model and the file, nothing written.
+    bad = pass_files[0].parent / "bad.toml"
+    bad.write_text(text + '\n[inference]\ndata = ["pass1.nc", "nowhere.nc"]\n')
+    out = tmp_path / "never.nc"
+    code, _, err = run(["sample", "--model", bad, *common, "-o", out])
+    assert code == 2 and err.count("\n") == 1 and not out.exists()
+    assert "bad.toml: [inference] data: nowhere.nc: no such file" in err
+    code, _, err = run(["sample", *common, "-o", out])
+    assert code == 2 and "give the DATA.nc files, or --model" in err and not out.exists()
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text(text + "\n[inference]\ndata = [1, 2]\n")
+    with pytest.raises(ConfigError, match=r"\[inference\] data: a file name or a non-empty"):
+        vb.sample(model=wrong)
+
+
+def test_noise_model_is_a_plugin_per_pass():
+    """``noise_model = "channels"`` over two passes: each pass gets its own plug-in
+    likelihood, its hyper-parameters the maximum of its own data's noise likelihood at the
+    nominal parameters (not pass 1's for all), and the posterior sums them."""
+    from vbi_bayes.inference.noise_hyper import PluginNoiseLikelihood
+
+    # Short passes on a coarse time grid (the hyper-parameter search is the cost).
+    base = load_model("paper2021", [*OVERRIDES, "scenario.dt=0.004",
+                                    "measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"])  # fmt: skip
+    plan = plan_campaign(base, uniform_passes(2, parse_speeds("10:14", 2)), seed=3)
+    datasets = [simulate(p.model, warn=False).to_dataset() for p in plan]
+    post = build_posterior(datasets, [p.model for p in plan], settings(noise_model="channels"))
+    passes = post.likelihood.passes
+    assert all(isinstance(lik, PluginNoiseLikelihood) for lik in passes)
+    assert not np.allclose(passes[0].hyper, passes[1].hyper)
+    for lik in passes:
+        # Its own estimate is a maximum of its own hyper-likelihood: no sd x 1.02 or / 1.02
+        # raises it (beyond the search's tolerance; a channel whose noise barely enters
+        # leaves it flat).
+        at = np.r_[1.0, lik.hyper]
+        best = lik.hyper_likelihood(at[None])[0]
+        for i in range(1, at.size):
+            for f in (1.02, 1 / 1.02):
+                moved = at.copy()
+                moved[i] *= f
+                assert lik.hyper_likelihood(moved[None])[0] < best + 1e-6
+    theta = np.array([[0.999], [1.0], [1.002]])
+    np.testing.assert_allclose(post.likelihood(theta),
+                               passes[0](theta) + passes[1](theta), rtol=1e-13)  # fmt: skip

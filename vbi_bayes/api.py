@@ -117,7 +117,7 @@ def inference_settings(
 
 
 def sample(
-    data: xr.Dataset | PathLike | Sequence[xr.Dataset | PathLike],
+    data: xr.Dataset | PathLike | Sequence[xr.Dataset | PathLike] | None = None,
     model: Model | PathLike | None = None,
     *,
     free: Sequence[str] | str | None = None,
@@ -134,8 +134,9 @@ def sample(
 
     ``data``: a dataset or its file, or a list of them (passes over one bridge: one
     posterior, the log-likelihood summed over the passes, the bridge parameters shared, each
-    pass's own parameters named ``NAME@k``); ``model``: the nominal parameters (default: the
-    model stored in each dataset). ``free``, ``priors`` (name -> spec such as
+    pass's own parameters named ``NAME@k``), or None: the files that the model's
+    ``[inference] data`` names; ``model``: the nominal parameters (default: the model
+    stored in each dataset). ``free``, ``priors`` (name -> spec such as
     ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init`` and ``highpass`` replace the
     model's ``[inference]`` settings (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
@@ -145,6 +146,16 @@ def sample(
     """
     from .io import check_output_file, dataset_model, dataset_source
 
+    if data is None:
+        from .errors import ConfigError
+        from .inference.posterior import inference_data_files
+
+        if model is None:
+            raise ConfigError("sample: give data, or a model whose [inference] data names it")
+        model = _model(model)
+        data = inference_data_files(model)
+        if not data:
+            raise ConfigError(f"{model.source}: no data given and its [inference] has no data")
     several = isinstance(data, list | tuple)
     datasets = [d if _is_dataset(d) else read_dataset(d) for d in (data if several else [data])]
     models = (

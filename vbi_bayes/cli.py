@@ -779,28 +779,40 @@ def posterior_warnings(tree) -> list[str]:
 PASSES_ARG = arg(
     "data",
     type=Path,
-    nargs="+",
+    nargs="*",
     metavar="DATA.nc",
     help="dataset(s) (vbi-bayes simulate or import-csv); several: passes over one bridge in "
-    "one posterior (log-likelihood summed, bridge parameters shared)",
+    "one posterior (log-likelihood summed, bridge parameters shared); none: the files that "
+    "--model's [inference] data names",
 )
 
 
 def _passes_and_models(args: argparse.Namespace):
-    """The datasets of `sample` and one nominal model per pass (``--model`` for all, else
-    each dataset's own, with the ``--set`` overrides)."""
+    """The data files of `sample` (the arguments or, when none, the files that ``--model``'s
+    ``[inference] data`` names), their datasets and one nominal model per pass (``--model``
+    for all, else each dataset's own, with the ``--set`` overrides)."""
     from .config import load_model
+    from .inference.posterior import inference_data_files
     from .io import read_dataset
 
+    model = load_model(args.model, args.overrides) if args.model else None
+    paths = list(args.data)
+    if not paths:
+        if model is None:
+            raise VBIError("sample: give the DATA.nc files, or --model MODEL whose [inference] "
+                           "data names them")  # fmt: skip
+        paths = inference_data_files(model)
+        if not paths:
+            raise VBIError(f"{args.model}: no DATA.nc given and its [inference] has no data")
     seen = set()
-    for path in args.data:
+    for path in paths:
         if path.resolve() in seen:
             raise VBIError(f"{path}: given twice (each pass once)")
         seen.add(path.resolve())
-    datasets = [read_dataset(path) for path in args.data]
-    if args.model:
-        return datasets, [load_model(args.model, args.overrides)] * len(datasets)
-    return datasets, [_own_model(ds, args.overrides) for ds in datasets]
+    datasets = [read_dataset(path) for path in paths]
+    if model is not None:
+        return paths, datasets, [model] * len(datasets)
+    return paths, datasets, [_own_model(ds, args.overrides) for ds in datasets]
 
 
 @command(
@@ -832,12 +844,12 @@ def _sample(args: argparse.Namespace) -> int:
         )
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
-    datasets, models = _passes_and_models(args)
+    paths, datasets, models = _passes_and_models(args)
     plan = _sampling_plan(args, models[0])
     if len(datasets) == 1:  # one pass: the single-dataset path, unchanged
-        _run_sampling(plan, datasets[0], models[0], args.output, str(args.data[0]))
+        _run_sampling(plan, datasets[0], models[0], args.output, str(paths[0]))
     else:
-        _run_sampling(plan, datasets, models, args.output, [str(p) for p in args.data])
+        _run_sampling(plan, datasets, models, args.output, [str(p) for p in paths])
     return 0
 
 

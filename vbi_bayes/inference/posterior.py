@@ -10,6 +10,9 @@ The `[inference]` section of a model file (all keys optional):
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
     engine = "auto"                # auto (default), emcee, pt, dynesty or grid
+    data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
+                                   # `vb.sample(model=FILE)` read when given no data
+                                   # (paths relative to the model file)
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
@@ -63,7 +66,7 @@ START_POOL = 256
 ENGINE_TABLES = ("grid", "pt", "dynesty")
 INFERENCE_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", *ENGINE_TABLES,
+    "noise_model", "data", *ENGINE_TABLES,
 )  # fmt: skip
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
@@ -88,6 +91,8 @@ class InferenceSettings:
     sampler: dict[str, Any] = field(default_factory=dict)
     engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
+    #: The data files of the passes, as written in the file (see `inference_data_files`).
+    data: tuple[str, ...] = ()
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -107,6 +112,16 @@ class InferenceSettings:
         for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model"):
             if key in raw:
                 setattr(s, key, raw[key])
+        if "data" in raw:
+            data = [raw["data"]] if isinstance(raw["data"], str) else raw["data"]
+            if not isinstance(data, list) or not data or not all(
+                isinstance(d, str) and d.strip() for d in data
+            ):
+                raise ConfigError(
+                    f"{model.source}: [inference] data: a file name or a non-empty list of "
+                    f"file names (got {raw['data']!r})"
+                )
+            s.data = tuple(data)
         s.priors = dict(raw.get("priors", {}))
         s.sampler = dict(raw.get("sampler", {}))
         s.engine_options = {k: dict(raw[k]) for k in ENGINE_TABLES if k in raw}
@@ -213,6 +228,21 @@ class PosteriorProblem:
         return local.x if local.fun <= res.fun else res.x
 
 
+def inference_data_files(model: Model) -> list[Path]:
+    """The data files that the model's ``[inference] data`` names (empty if none), each
+    relative to the model file's folder (to the working directory for a model that is not
+    read from a file); a missing file is a ConfigError naming it."""
+    files = InferenceSettings.from_model(model).data
+    base = Path(model.source).parent if Path(model.source).is_file() else Path()
+    out = []
+    for name in files:
+        path = base / name
+        if not path.is_file():
+            raise ConfigError(f"{model.source}: [inference] data: {name}: no such file ({path})")
+        out.append(path)
+    return out
+
+
 def _noise_std(ds: xr.Dataset) -> float | None:
     """Standard deviation of the simulated sensor noise, when the data say."""
     A = ds.attrs.get("noise_amplitude")
@@ -243,17 +273,7 @@ def build_posterior(
         ds, model, source = datasets[0], models[0], sources[0]
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
-    problem = _inverse_problem(ds, model, settings, source, engine)
-    sigma = None if settings.sigma == "marginal" else settings.sigma
-    likelihood = make_likelihood(settings.likelihood, problem, sigma)
-    if settings.noise_model != "white":
-        # Hyper-parameters by maximum likelihood at the nominal parameters, then held (a
-        # plug-in); the white model's noise sd, sqrt(Q/n), is where the search starts.
-        nominal = problem.space.nominal()
-        Q, _, n = likelihood.terms(nominal[None, :])
-        likelihood = make_noise_likelihood(
-            problem, settings.noise_model, nominal, float(np.sqrt(Q[0] / n))
-        )
+    likelihood = _pass_likelihood(_inverse_problem(ds, model, settings, source, engine), settings)
     priors = PriorSet({name: settings.priors.get(name, DEFAULT_PRIOR) for name in likelihood.names})
     truths: dict[str, float] = {}
     if int(ds.attrs.get("simulated", 0)):
@@ -262,6 +282,21 @@ def build_posterior(
         if settings.sigma == "sample" and std is not None and settings.likelihood == "whitened":
             truths["sigma"] = std
     return PosteriorProblem(likelihood, priors, settings, truths)
+
+
+def _pass_likelihood(problem: InverseProblem, settings: InferenceSettings) -> Likelihood:
+    """The likelihood of one dataset (or pass) under the settings. A noise model other than
+    white gets its hyper-parameters by maximum likelihood at the nominal parameters, then
+    held (a plug-in, per pass); the white model's noise sd, sqrt(Q/n), starts the search."""
+    sigma = None if settings.sigma == "marginal" else settings.sigma
+    likelihood = make_likelihood(settings.likelihood, problem, sigma)
+    if settings.noise_model != "white":
+        nominal = problem.space.nominal()
+        Q, _, n = likelihood.terms(nominal[None, :])
+        likelihood = make_noise_likelihood(
+            problem, settings.noise_model, nominal, float(np.sqrt(Q[0] / n))
+        )
+    return likelihood
 
 
 def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
@@ -320,9 +355,8 @@ def _build_multipass(
     """The posterior of several passes: one likelihood per pass, summed."""
     settings = settings or InferenceSettings.from_model(models[0])
     settings.validate(models[0].source)
-    sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = MultiPassLikelihood([
-        make_likelihood(settings.likelihood, _inverse_problem(d, m, settings, s, engine), sigma)
+        _pass_likelihood(_inverse_problem(d, m, settings, s, engine), settings)
         for d, m, s in zip(datasets, models, sources, strict=True)
     ])  # fmt: skip
     # A pass's own parameter NAME@k takes the prior given for NAME.
