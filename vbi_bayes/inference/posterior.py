@@ -114,8 +114,10 @@ class InferenceSettings:
                 setattr(s, key, raw[key])
         if "data" in raw:
             data = [raw["data"]] if isinstance(raw["data"], str) else raw["data"]
-            if not isinstance(data, list) or not data or not all(
-                isinstance(d, str) and d.strip() for d in data
+            if (
+                not isinstance(data, list)
+                or not data
+                or not all(isinstance(d, str) and d.strip() for d in data)
             ):
                 raise ConfigError(
                     f"{model.source}: [inference] data: a file name or a non-empty list of "
