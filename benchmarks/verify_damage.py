@@ -1,0 +1,476 @@
+"""Evidence that the damage posterior localises damage (issue 11, point 4).
+
+Case: the paper bridge (paper2021) on ``--elements`` elements with one damage zone, 20 % of
+EI lost over 6.5..8.5 m (2 m centred at L/4; on 16 elements the zone cuts elements 4 and 5,
+each carrying the flexibility-weighted EI, a reduction of 11.8 %). Passes at speeds spread
+evenly over 8..14 m/s (`campaign.plan_campaign`, spawned noise seeds), uniform noise.
+Free: EI_1..EI_n as multipliers of the *intact* model; rhoA, damping and the vehicle are held
+at their true values (stated, not sampled). Whitened likelihood, each pass's sigma
+marginalised (`MultiPassLikelihood`). Prior of every EI_j: `MostlyIntact` ``damage:W:S:M:U``
+(default 0.1:0.01:0.5:1.2). "Damaged" = P(EI_j < 0.95 EI_j,ref).
+
+Parts (each prints its figures and one JSON line; `--json FILE` also writes that line):
+
+* ``full``: the headline posterior with the package's sampler: `build_posterior` +
+  `sample_posterior` (engine emcee, its MAP fit, scan and convergence verdict), its cost.
+* ``surrogate``: the cheap method on the same data (`surrogate_posterior`, below), and, given
+  ``--full FILE`` (the JSON of ``full``), the per-element differences to the full sampler.
+* ``plot``: the figure of a sweep's JSON (``--sweep FILE --plot PNG``).
+* ``sweep``: the surrogate over replicates (a new road seed and new noise seeds each) for
+  the number of passes (at ``--noise``) and the noise level (at 5 passes): detection rate,
+  false-alarm rate and 90 % interval coverage; ``--plot PNG`` draws them.
+
+The surrogate: a quadratic model of log L in u_j = log h_j (finite differences) at the
+posterior mode (found by a trust-region Newton method on that model plus the exact prior), times the
+exact damage prior (with the Jacobian of u), sampled by a griddy Gibbs sampler (each
+coordinate drawn from its exact conditional on a local grid); then importance-corrected with
+the exact multi-pass log-likelihood on a thinned subset of the draws (weights
+L_exact / L_quadratic, effective sample size reported). Shared, loaded 2-core machine.
+
+    python benchmarks/verify_damage.py full --json full.json
+    python benchmarks/verify_damage.py surrogate --full full.json
+    python benchmarks/verify_damage.py sweep --replicates 20 --plot docs/figures/damage_sweep.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import scipy.optimize
+
+from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
+from vbi_bayes.config import load_model
+from vbi_bayes.inference.damage import (
+    MostlyIntact,
+    detection_rates,
+    summarize_damage,
+    true_reductions,
+)
+from vbi_bayes.inference.multipass import MultiPassLikelihood, problems_from_datasets
+from vbi_bayes.simulate import simulate
+
+ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
+SPEEDS = "8:14"
+
+
+def bridge_models(n: int, road_seed: int = 2021):
+    """(truth model with the damage zone, intact nominal model) on n elements."""
+    common = [f"bridge.n_elements={n}", f"road.seed={road_seed}"]
+    return load_model("paper2021", [*common, ZONE]), load_model("paper2021", common)
+
+
+def campaign(truth, n_passes: int, noises, seed: int) -> dict[float, list]:
+    """One simulation per pass (speeds over 8..14 m/s); its datasets at each noise level
+    (the same clean response, the noise drawn with the pass's own seed)."""
+    speeds = parse_speeds(SPEEDS, n_passes) if n_passes > 1 else (11.0,)
+    plan = plan_campaign(truth, uniform_passes(n_passes, speeds), seed=seed)
+    sims = [simulate(p.model, warn=False) for p in plan]
+    return {
+        p: [s.to_dataset(dataclasses.replace(s.model.measurement, noise_percent=p)) for s in sims]
+        for p in noises
+    }
+
+
+def multipass(data, nominal, n: int) -> MultiPassLikelihood:
+    free = [f"EI_{j}" for j in range(1, n + 1)]
+    return MultiPassLikelihood.from_problems(problems_from_datasets(data, free, model=nominal))
+
+
+def parse_prior(spec: str) -> MostlyIntact:
+    w, s, m, u = (float(v) for v in spec.split(":"))
+    return MostlyIntact(w, s, m, u)
+
+
+def damage_figures(draws: np.ndarray, truth: np.ndarray) -> dict:
+    """Per-element P(damaged), median reduction, 90 % interval, coverage, rates."""
+    s = summarize_damage(draws)
+    detected, false = detection_rates(s.probability, truth)
+    return {
+        "probability": s.probability.tolist(),
+        "median": s.median.tolist(),
+        "lower": s.lower.tolist(),
+        "upper": s.upper.tolist(),
+        "covers": s.covers(truth).tolist(),
+        "detection": detected,
+        "false_alarm": false,
+    }
+
+
+def print_map(title: str, fig: dict, truth: np.ndarray, h: float) -> None:
+    print(f"\n{title}: detection {fig['detection']:.2f}, false alarms {fig['false_alarm']:.2f}")
+    print(f"{'el.':>4} {'x (m)':>6} {'true':>6} {'P':>6} {'median':>7} {'90 % interval':>16}")
+    for j, t in enumerate(truth):
+        print(f"{j + 1:4d} {(j + 0.5) * h:6.2f} {t:6.3f} {fig['probability'][j]:6.3f} "
+              f"{fig['median'][j]:7.3f} [{fig['lower'][j]:6.3f}, {fig['upper'][j]:6.3f}]"
+              f"{'' if fig['covers'][j] else '  (misses)'}")  # fmt: skip
+
+
+CHUNK = 128
+
+
+def loglike_u(loglike: MultiPassLikelihood, u: np.ndarray) -> np.ndarray:
+    """The exact log-likelihood at multipliers h = exp(u), in batches of CHUNK sets."""
+    h = np.exp(np.atleast_2d(u))
+    return np.concatenate([loglike(h[i : i + CHUNK]) for i in range(0, len(h), CHUNK)])
+
+
+def quadratic_model(loglike, u0: np.ndarray, step: float):
+    """log L(u) ~ f0 + g.(u - u0) - (u - u0)' P (u - u0) / 2 by finite differences at u0:
+    (f0, g, P, evaluations). g and the diagonal of P are central differences, the mixed
+    terms forward ones, (f(u0 + e_i + e_j) - f(u0 + e_i) - f(u0 + e_j) + f0) / step^2
+    (1 + 2n + n(n-1)/2 evaluations in one batch). P is made positive definite (eigenvalues
+    clipped at 1e-6 of the largest: a direction that is not curved down becomes nearly flat,
+    which only widens the proposal the importance weights correct)."""
+    n = u0.size
+    E = step * np.eye(n)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    points = [u0, *(u0 + E), *(u0 - E), *(u0 + E[i] + E[j] for i, j in pairs)]
+    f = loglike_u(loglike, np.array(points))
+    f0, fp, fm = f[0], f[1 : n + 1], f[n + 1 : 2 * n + 1]
+    g = (fp - fm) / (2 * step)
+    H = np.diag((fp - 2 * f0 + fm) / step**2)
+    for (i, j), fij in zip(pairs, f[2 * n + 1 :], strict=True):
+        H[i, j] = H[j, i] = (fij - fp[i] - fp[j] + f0) / step**2
+    w, V = np.linalg.eigh(-0.5 * (H + H.T))
+    w = np.maximum(w, 1e-6 * w.max())
+    return float(f0), g, (V * w) @ V.T, len(points)
+
+
+def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100, cells=96):
+    """Draws (n_chains * (sweeps - burn), n) of u from exp(quadratic) x prior(e^u) e^u.
+
+    Each coordinate is drawn from its exact conditional: Gaussian from the quadratic (mean
+    mu, sd s) times the prior, tabulated on ``cells`` cells over mu +- 6 s within the
+    support (the prior density is bounded, so the conditional's mass lies there), a cell
+    drawn by its mass and the point uniformly inside it."""
+    n = u0.size
+    lo, hi = np.log(prior.support[0]), np.log(prior.support[1])
+    # Start near the expansion point, the posterior mode (a Gibbs chain moves by conditional
+    # sds, far less than the marginal ones where the elements trade stiffness).
+    u = np.clip(u0 + 0.005 * rng.standard_normal((n_chains, n)), lo + 1e-9, hi - 1e-9)
+    sd = 1.0 / np.sqrt(np.diag(P))
+    frac = (np.arange(cells) + 0.5) / cells
+    out = []
+    for sweep in range(sweeps):
+        for j in range(n):
+            d = u - u0
+            mu = u0[j] + (g[j] - d @ P[j] + P[j, j] * d[:, j]) / P[j, j]
+            left = np.clip(mu - 6 * sd[j], lo, max(lo, hi - 12 * sd[j]))
+            right = np.minimum(left + 12 * sd[j], hi)
+            t = left[:, None] + frac[None, :] * (right - left)[:, None]
+            logp = -0.5 * ((t - mu[:, None]) / sd[j]) ** 2 + prior.logpdf(np.exp(t)) + t
+            p = np.exp(logp - logp.max(axis=1, keepdims=True))
+            c = np.cumsum(p, axis=1)
+            k = np.argmax(c >= rng.random(n_chains)[:, None] * c[:, -1:], axis=1)
+            u[:, j] = left + (k + rng.random(n_chains)) * (right - left) / cells
+        if sweep >= burn:
+            out.append(u.copy())
+    return np.concatenate(out)
+
+
+@dataclasses.dataclass
+class Surrogate:
+    draws: np.ndarray  # importance-resampled multipliers h (the estimate)
+    raw: np.ndarray  # the surrogate's own draws of h, before the correction
+    ess: float  # effective sample size of the importance weights
+    n_weighted: int
+    evaluations: int
+    moves: int  # trust-region iterations of the mode search
+
+
+def log_prior_u(prior: MostlyIntact, u: np.ndarray) -> np.ndarray:
+    """log prior density of u = log h (rows), the Jacobian e^u included."""
+    return np.sum(prior.logpdf(np.exp(u)) + u, axis=-1)
+
+
+def posterior_mode(loglike, prior: MostlyIntact, n: int, step: float, max_iter: int = 25):
+    """The posterior mode in u by a trust-region Newton method: at u the quadratic model of
+    log L (`quadratic_model`) plus the exact log prior is maximised within a box of radius r
+    (L-BFGS-B, no likelihood evaluations); the step is taken where the exact log posterior
+    rises by at least a quarter of the predicted rise (r doubled when the prediction held
+    to 3/4 at the box edge), else r is quartered. Starts at the intact model.
+    Returns (u, f0, g, P at u, evaluations, iterations)."""
+    lo, hi = np.log(prior.support[0]) + 1e-6, np.log(prior.support[1]) - 1e-6
+    u, r = np.zeros(n), 0.05
+    f0, g, P, evaluations = quadratic_model(loglike, u, step)
+    current = f0 + log_prior_u(prior, u)
+    iterations = 0
+    while iterations < max_iter:
+        iterations += 1
+
+        def model(v, u=u, f0=f0, g=g, P=P):
+            d = v - u
+            return f0 + d @ g - 0.5 * d @ P @ d + log_prior_u(prior, v)
+
+        box = list(zip(np.maximum(u - r, lo), np.minimum(u + r, hi), strict=True))
+        v = scipy.optimize.minimize(lambda v: -model(v), u, method="L-BFGS-B", bounds=box).x
+        predicted = model(v) - current
+        if predicted < 1e-3:
+            break
+        new = float(loglike_u(loglike, v[None])[0]) + log_prior_u(prior, v)
+        evaluations += 1
+        if new - current > 0.25 * predicted:
+            if new - current > 0.75 * predicted and np.max(np.abs(v - u)) > 0.99 * r:
+                r *= 2
+            u, current = v, new
+            f0, g, P, used = quadratic_model(loglike, u, step)
+            evaluations += used
+        else:
+            r /= 4
+    return u, f0, g, P, evaluations, iterations
+
+
+#: Gibbs run of the headline (chains, sweeps, burn-in, cells) and of the sweep (cheaper).
+HEADLINE_GIBBS = (48, 200, 60, 96)
+SWEEP_GIBBS = (32, 150, 50, 64)
+
+
+def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float = 5e-4,
+                        n_weighted: int = 800, run=HEADLINE_GIBBS) -> Surrogate:  # fmt: skip
+    """The cheap posterior of EI_1..EI_n (see the module docstring): the quadratic model at
+    the posterior mode (`posterior_mode`) times the exact prior, sampled by Gibbs, then
+    importance-corrected with the exact likelihood."""
+    u0, f0, g, P, evaluations, moves = posterior_mode(loglike, prior, n, step)
+    chains, sweeps, burn, cells = run
+    U = gibbs(u0, g, P, prior, rng, n_chains=chains, sweeps=sweeps, burn=burn, cells=cells)
+    V = U[rng.choice(len(U), n_weighted, replace=False)]
+    d = V - u0
+    quad = f0 + d @ g - 0.5 * np.einsum("ij,jk,ik->i", d, P, d)
+    logw = loglike_u(loglike, V) - quad
+    evaluations += n_weighted
+    w = np.exp(logw - logw.max())
+    w /= w.sum()
+    pick = rng.choice(n_weighted, size=4000, p=w)
+    return Surrogate(np.exp(V[pick]), np.exp(U), float(1.0 / np.sum(w**2)), n_weighted,
+                     evaluations, moves)  # fmt: skip
+
+
+def headline_data(args):
+    truth_model, nominal = bridge_models(args.elements)
+    t0 = time.perf_counter()
+    data = campaign(truth_model, args.passes, [args.noise], seed=args.seed)[args.noise]
+    return truth_model, nominal, data, time.perf_counter() - t0
+
+
+def compare(fig: dict, full: dict) -> dict:
+    """Per-element differences of a damage map to the full sampler's."""
+    diff = {key: np.abs(np.subtract(fig[key], full[key])) for key in
+            ("probability", "median", "lower", "upper")}  # fmt: skip
+    return {"max_dP": float(diff["probability"].max()),
+            "max_dmedian": float(diff["median"].max()),
+            "max_dinterval_end": float(max(diff["lower"].max(), diff["upper"].max())),
+            "dP": diff["probability"].tolist()}  # fmt: skip
+
+
+def part_headline(args) -> dict:
+    """The headline case: the surrogate, then the full sampler (emcee engine) started from
+    the surrogate's draws, and their per-element differences."""
+    from vbi_bayes.inference.engines import ENGINES
+    from vbi_bayes.inference.engines.base import Target
+    from vbi_bayes.inference.priors import PriorSet
+    from vbi_bayes.inference.sampling import SamplerSettings
+    from vbi_bayes.inference.tree import build_tree
+
+    truth_model, nominal, data, sim_s = headline_data(args)
+    n = args.elements
+    loglike = multipass(data, nominal, n)
+    prior = parse_prior(args.prior_spec.removeprefix("damage:"))
+    truth = true_reductions(truth_model.bridge)
+    h = truth_model.bridge.element_length
+    rng = np.random.default_rng(args.seed)
+    t0 = time.perf_counter()
+    sur = surrogate_posterior(loglike, prior, n, rng)
+    sur_s = time.perf_counter() - t0
+    fig_sur, fig_raw = damage_figures(sur.draws, truth), damage_figures(sur.raw, truth)
+    print_map("surrogate, importance-corrected", fig_sur, truth, h)
+    print(
+        f"surrogate: {sur_s:.1f} s, {sur.evaluations} log-likelihood evaluations, "
+        f"{sur.moves} moves, importance ESS {sur.ess:.0f} of {sur.n_weighted}"
+    )
+
+    priors = PriorSet({f"EI_{j}": prior for j in range(1, n + 1)})
+    sampler = SamplerSettings(nwalkers=args.walkers, n_ensembles=2, max_steps=args.steps,
+                              min_steps=min(1000, args.steps), check_interval=250,
+                              progress=True, seed=args.seed)  # fmt: skip
+    start = sur.raw[rng.choice(len(sur.raw), 2 * args.walkers, replace=False)]
+    t0 = time.perf_counter()
+    result = ENGINES["emcee"].run(Target(loglike, priors), sampler, seed=args.seed,
+                                  progress=True, start=start)  # fmt: skip
+    tree = build_tree(result, priors, seed=args.seed)
+    full_s = time.perf_counter() - t0
+    draws = np.stack([tree["posterior"][f"EI_{j}"].values.ravel() for j in range(1, n + 1)], -1)
+    fig_full = damage_figures(draws, truth)
+    a = tree.attrs
+    print_map(f"full posterior (emcee, {n} elements, {args.passes} passes, {args.noise} % noise)",
+              fig_full, truth, h)  # fmt: skip
+    print(f"full sampler: {full_s:.0f} s, {a['evaluations']} evaluations, steps {a['steps']}, "
+          f"converged {a['converged']}, tau {a['tau']}, R-hat {a['rhat_ensembles']}, "
+          f"warnings {a['run_warnings']}")  # fmt: skip
+    vs = {"corrected": compare(fig_sur, fig_full), "uncorrected": compare(fig_raw, fig_full)}
+    for key, d in vs.items():
+        print(
+            f"surrogate ({key}) vs full: max |dP| {d['max_dP']:.3f}, max |d median| "
+            f"{d['max_dmedian']:.4f}, max |d interval end| {d['max_dinterval_end']:.4f}"
+        )
+    return {
+        "part": "headline", "elements": n, "passes": args.passes, "noise_percent": args.noise,
+        "prior": args.prior_spec, "true_reduction": truth.tolist(), "simulate_s": sim_s,
+        "surrogate": {**fig_sur, "ess": sur.ess, "n_weighted": sur.n_weighted,
+                      "evaluations": sur.evaluations, "moves": sur.moves, "wall_s": sur_s},
+        "surrogate_uncorrected": fig_raw,
+        "full": {**fig_full, "wall_s": full_s, "evaluations": a["evaluations"],
+                 "steps": a["steps"], "converged": a["converged"], "tau": a["tau"],
+                 "rhat": a["rhat_ensembles"], "warnings": a["run_warnings"],
+                 "n_draws": int(draws.shape[0])},
+        "surrogate_vs_full": vs,
+    }  # fmt: skip
+
+
+#: The sweep: passes at the headline noise, and noise levels at 5 passes. Each replicate
+#: simulates one campaign of 10 passes (speeds 8, 8.67, ..., 14 m/s); the smaller cases are
+#: subsets of it (indices below: 1 pass at 10.67 m/s; 8 and 14; 8, 9.33, 10.67, 12.67, 14).
+SWEEP_PASSES = {1: (4,), 2: (0, 9), 5: (0, 2, 4, 7, 9), 10: tuple(range(10))}
+SWEEP_NOISE = (0.001, 0.01, 0.1)
+
+
+def part_sweep(args) -> dict:
+    """Detection, false alarms and coverage over replicates (surrogate posteriors)."""
+    n = args.elements
+    prior = parse_prior(args.prior_spec.removeprefix("damage:"))
+    cases = [(k, args.noise) for k in SWEEP_PASSES]
+    cases += [(5, p) for p in SWEEP_NOISE if p != args.noise]
+    rows = {f"{k}@{p}": [] for k, p in cases}
+    levels = sorted({p for _, p in cases})
+    t_start = time.perf_counter()
+    for r in range(args.replicates):
+        truth_model, nominal = bridge_models(n, road_seed=1000 + r)
+        truth = true_reductions(truth_model.bridge)
+        data = campaign(truth_model, 10, levels, seed=100 + r)
+        for k, p in cases:
+            t0 = time.perf_counter()
+            passes = [data[p][i] for i in SWEEP_PASSES[k]]
+            sur = surrogate_posterior(multipass(passes, nominal, n), prior, n,
+                                      np.random.default_rng([r, k]), n_weighted=500,
+                                      run=SWEEP_GIBBS)  # fmt: skip
+            fig = damage_figures(sur.draws, truth)
+            rows[f"{k}@{p}"].append({
+                "detection": fig["detection"], "false_alarm": fig["false_alarm"],
+                "covers": fig["covers"], "probability": fig["probability"],
+                "ess": sur.ess, "moves": sur.moves, "wall_s": time.perf_counter() - t0,
+            })  # fmt: skip
+        print(f"replicate {r + 1}/{args.replicates} done, {time.perf_counter() - t_start:.0f} s",
+              flush=True)  # fmt: skip
+        out = sweep_summary(rows, args, time.perf_counter() - t_start)
+        if args.json:  # after every replicate: a cut run keeps what it finished
+            with open(args.json, "w") as fh:
+                fh.write(json.dumps({"verify_damage": out}) + "\n")
+    print(f"\n{'passes':>6} {'noise %':>8} {'detect':>7} {'false al.':>9} {'cover':>6} "
+          f"{'min cover':>9} {'ESS med':>7} {'s/post':>6}")  # fmt: skip
+    for s in out["summary"].values():
+        print(f"{s['passes']:>6} {s['noise_percent']:>8} {s['detection']:7.2f} "
+              f"{s['false_alarm']:9.3f} {s['coverage']:6.2f} "
+              f"{min(s['coverage_per_element']):9.2f} {s['ess_median']:7.0f} "
+              f"{s['seconds_per_posterior']:6.1f}")  # fmt: skip
+    if args.plot:
+        plot_sweep(out["summary"], args.noise, args.plot)
+    return out
+
+
+def sweep_summary(rows: dict, args, wall: float) -> dict:
+    """Per case: mean detection and false-alarm rates, the fraction of replicates with every
+    damaged element detected / no false alarm, 90 % interval coverage (all elements, and per
+    element), the importance ESS and the cost."""
+    summary = {}
+    for key, rs in rows.items():
+        k, p = key.split("@")
+        cov = np.array([x["covers"] for x in rs], dtype=float)
+        summary[key] = {
+            "passes": int(k), "noise_percent": float(p), "replicates": len(rs),
+            "detection": float(np.mean([x["detection"] for x in rs])),
+            "false_alarm": float(np.mean([x["false_alarm"] for x in rs])),
+            "all_detected": float(np.mean([x["detection"] == 1.0 for x in rs])),
+            "no_false_alarm": float(np.mean([x["false_alarm"] == 0.0 for x in rs])),
+            "coverage": float(cov.mean()), "coverage_per_element": cov.mean(axis=0).tolist(),
+            "ess_median": float(np.median([x["ess"] for x in rs])),
+            "ess_min": float(np.min([x["ess"] for x in rs])),
+            "seconds_per_posterior": float(np.mean([x["wall_s"] for x in rs])),
+        }  # fmt: skip
+    return {"part": "sweep", "elements": args.elements, "prior": args.prior_spec,
+            "headline_noise": args.noise, "summary": summary, "rows": rows,
+            "wall_s": wall}  # fmt: skip
+
+
+def plot_sweep(summary: dict, noise: float, path: str) -> None:
+    """Detection and false-alarm rates against passes and noise level; coverage beside."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    by_passes = sorted((s for s in summary.values() if s["noise_percent"] == noise),
+                       key=lambda s: s["passes"])  # fmt: skip
+    by_noise = sorted((s for s in summary.values() if s["passes"] == 5),
+                      key=lambda s: s["noise_percent"])  # fmt: skip
+    for ax, rows, x, label, log in (
+        (axes[0], by_passes, "passes", f"passes ({noise} % noise)", False),
+        (axes[1], by_noise, "noise_percent", "noise level % (5 passes)", True),
+    ):
+        xs = [s[x] for s in rows]
+        ax.plot(xs, [s["detection"] for s in rows], "o-", label="detection (P > 0.9)")
+        ax.plot(xs, [s["false_alarm"] for s in rows], "s-", label="false alarms (P >= 0.2)")
+        ax.plot(xs, [s["coverage"] for s in rows], "^--", label="90 % interval coverage")
+        ax.axhline(0.85, color="grey", lw=0.6, ls=":")
+        ax.set_xlabel(label)
+        if log:
+            ax.set_xscale("log")
+        else:
+            ax.set_xticks(xs)
+        ax.grid(alpha=0.3)
+    n_rep = rows[0]["replicates"]
+    axes[0].set_ylabel(f"rate over {n_rep} replicates")
+    axes[0].set_ylim(-0.03, 1.03)
+    axes[1].legend(loc="center right", fontsize=8)
+    fig.suptitle("Damage localisation, 20 % EI loss over 2 m at L/4 (16 elements, surrogate "
+                 "posterior)", fontsize=10)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("part", choices=["headline", "sweep", "plot"])
+    parser.add_argument("--elements", type=int, default=16)
+    parser.add_argument("--passes", type=int, default=5)
+    parser.add_argument("--noise", type=float, default=0.01)
+    parser.add_argument("--prior", dest="prior_spec", default="damage:0.1:0.01:0.5:1.2")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--walkers", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--replicates", type=int, default=20)
+    parser.add_argument("--json", help="also write the JSON line to this file")
+    parser.add_argument("--plot", help="sweep, plot: the figure (PNG)")
+    parser.add_argument("--sweep", help="plot: the JSON of a sweep (complete or cut)")
+    args = parser.parse_args()
+    parse_prior(args.prior_spec.removeprefix("damage:"))
+    if args.part == "plot":
+        with open(args.sweep) as fh:
+            done = json.loads(fh.readline())["verify_damage"]
+        plot_sweep(done["summary"], done["headline_noise"], args.plot)
+        return
+    parts = {"headline": part_headline, "sweep": part_sweep}
+    out = parts[args.part](args)
+    line = json.dumps({"verify_damage": out})
+    print(line)
+    if args.json:
+        with open(args.json, "w") as fh:
+            fh.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
