@@ -63,12 +63,13 @@ def bridge_models(n: int, road_seed: int = 2021):
     return load_model("paper2021", [*common, ZONE]), load_model("paper2021", common)
 
 
-def campaign(truth, n_passes: int, noises, seed: int) -> dict[float, list]:
-    """One simulation per pass (speeds over 8..14 m/s); its datasets at each noise level
-    (the same clean response, the noise drawn with the pass's own seed)."""
+def campaign(truth, n_passes: int, noises, seed: int, only=None) -> dict[float, list]:
+    """One simulation per pass (speeds over 8..14 m/s; ``only``: those passes, 0-based);
+    its datasets at each noise level (the same clean response, the noise drawn with the
+    pass's own seed)."""
     speeds = parse_speeds(SPEEDS, n_passes) if n_passes > 1 else (11.0,)
     plan = plan_campaign(truth, uniform_passes(n_passes, speeds), seed=seed)
-    sims = [simulate(p.model, warn=False) for p in plan]
+    sims = [simulate(p.model, warn=False) for i, p in enumerate(plan) if only is None or i in only]
     return {
         p: [s.to_dataset(dataclasses.replace(s.model.measurement, noise_percent=p)) for s in sims]
         for p in noises
@@ -187,15 +188,21 @@ def log_prior_u(prior: MostlyIntact, u: np.ndarray) -> np.ndarray:
     return np.sum(prior.logpdf(np.exp(u)) + u, axis=-1)
 
 
+#: Start of the mode search: h = 0.998 for every element (inside the intact spike).
+START_U = float(np.log(0.998))
+
+
 def posterior_mode(loglike, prior: MostlyIntact, n: int, step: float, max_iter: int = 25):
     """The posterior mode in u by a trust-region Newton method: at u the quadratic model of
     log L (`quadratic_model`) plus the exact log prior is maximised within a box of radius r
     (L-BFGS-B, no likelihood evaluations); the step is taken where the exact log posterior
     rises by at least a quarter of the predicted rise (r doubled when the prediction held
-    to 3/4 at the box edge), else r is quartered. Starts at the intact model.
+    to 3/4 at the box edge), else r is quartered. Starts at h = 0.998 (`START_U`).
     Returns (u, f0, g, P at u, evaluations, iterations)."""
     lo, hi = np.log(prior.support[0]) + 1e-6, np.log(prior.support[1]) - 1e-6
-    u, r = np.zeros(n), 0.05
+    # Not at h = 1 exactly: the slab's density ends there, and a finite-difference gradient
+    # of the prior across that step stalls L-BFGS-B at its start.
+    u, r = np.full(n, START_U), 0.05
     f0, g, P, evaluations = quadratic_model(loglike, u, step)
     current = f0 + log_prior_u(prior, u)
     iterations = 0
@@ -343,16 +350,19 @@ def part_sweep(args) -> dict:
     prior = parse_prior(args.prior_spec.removeprefix("damage:"))
     cases = [(k, args.noise) for k in SWEEP_PASSES]
     cases += [(5, p) for p in SWEEP_NOISE if p != args.noise]
+    if args.cases:
+        cases = [c for c in cases if f"{c[0]}@{c[1]}" in args.cases.split(",")]
+    needed = sorted({i for k, _ in cases for i in SWEEP_PASSES[k]})
     rows = {f"{k}@{p}": [] for k, p in cases}
     levels = sorted({p for _, p in cases})
     t_start = time.perf_counter()
     for r in range(args.replicates):
         truth_model, nominal = bridge_models(n, road_seed=1000 + r)
         truth = true_reductions(truth_model.bridge)
-        data = campaign(truth_model, 10, levels, seed=100 + r)
+        data = campaign(truth_model, 10, levels, seed=100 + r, only=needed)
         for k, p in cases:
             t0 = time.perf_counter()
-            passes = [data[p][i] for i in SWEEP_PASSES[k]]
+            passes = [data[p][needed.index(i)] for i in SWEEP_PASSES[k]]
             sur = surrogate_posterior(multipass(passes, nominal, n), prior, n,
                                       np.random.default_rng([r, k]), n_weighted=500,
                                       run=SWEEP_GIBBS)  # fmt: skip
@@ -404,6 +414,10 @@ def sweep_summary(rows: dict, args, wall: float) -> dict:
             "wall_s": wall}  # fmt: skip
 
 
+#: Below this median importance ESS (of 500 weighted draws) a case's surrogate is not trusted.
+TRUSTED_ESS = 100
+
+
 def plot_sweep(summary: dict, noise: float, path: str) -> None:
     """Detection and false-alarm rates against passes and noise level; coverage beside."""
     import matplotlib
@@ -424,6 +438,10 @@ def plot_sweep(summary: dict, noise: float, path: str) -> None:
         ax.plot(xs, [s["detection"] for s in rows], "o-", label="detection (P > 0.9)")
         ax.plot(xs, [s["false_alarm"] for s in rows], "s-", label="false alarms (P >= 0.2)")
         ax.plot(xs, [s["coverage"] for s in rows], "^--", label="90 % interval coverage")
+        bad = [s for s in rows if s["ess_median"] < TRUSTED_ESS]
+        if bad:
+            ax.plot([s[x] for s in bad], [s["detection"] for s in bad], "rx", ms=12,
+                    label=f"importance ESS < {TRUSTED_ESS}: surrogate not validated")  # fmt: skip
         ax.axhline(0.85, color="grey", lw=0.6, ls=":")
         ax.set_xlabel(label)
         if log:
@@ -455,13 +473,22 @@ def main() -> None:
     parser.add_argument("--replicates", type=int, default=20)
     parser.add_argument("--json", help="also write the JSON line to this file")
     parser.add_argument("--plot", help="sweep, plot: the figure (PNG)")
-    parser.add_argument("--sweep", help="plot: the JSON of a sweep (complete or cut)")
+    parser.add_argument(
+        "--sweep",
+        nargs="+",
+        help="plot: the JSON of sweeps (complete or cut; "
+        "a later file's cases replace an earlier one's)",
+    )
+    parser.add_argument("--cases", help="sweep: only these cases, e.g. 1@0.01,5@0.1")
     args = parser.parse_args()
     parse_prior(args.prior_spec.removeprefix("damage:"))
     if args.part == "plot":
-        with open(args.sweep) as fh:
-            done = json.loads(fh.readline())["verify_damage"]
-        plot_sweep(done["summary"], done["headline_noise"], args.plot)
+        summary = {}
+        for path in args.sweep:
+            with open(path) as fh:
+                done = json.loads(fh.readline())["verify_damage"]
+            summary.update(done["summary"])
+        plot_sweep(summary, done["headline_noise"], args.plot)
         return
     parts = {"headline": part_headline, "sweep": part_sweep}
     out = parts[args.part](args)
