@@ -202,7 +202,7 @@ def test_sampled_noise_hyper_parameters_priors_truths_and_errors(scaled_data):
     with pytest.raises(ConfigError, match="noise_hyper: unknown 'maybe'"):
         InferenceSettings(noise_model="ar1", noise_hyper="maybe").validate()
     with pytest.raises(ConfigError, match="one dataset at a time"):
-        build_posterior([ds, ds], model, InferenceSettings(noise_model="ar1"))
+        build_posterior([ds, ds], model, InferenceSettings(noise_model="ar1", noise_hyper="sample"))
     # the Python API takes them where the other inference overrides go (vb.sample)
     from vbi_bayes.api import inference_settings
 

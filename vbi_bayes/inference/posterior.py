@@ -12,6 +12,9 @@ The `[inference]` section of a model file (all keys optional):
     engine = "auto"                # auto (default), emcee, pt, dynesty or grid
     noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
+    data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
+                                   # `vb.sample(model=FILE)` read when given no data
+                                   # (paths relative to the model file)
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
@@ -72,7 +75,7 @@ START_POOL = 256
 ENGINE_TABLES = ("grid", "pt", "dynesty")
 INFERENCE_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", "noise_hyper", *ENGINE_TABLES,
+    "noise_model", "noise_hyper", "data", *ENGINE_TABLES,
 )  # fmt: skip
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
@@ -98,6 +101,8 @@ class InferenceSettings:
     engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
+    #: The data files of the passes, as written in the file (see `inference_data_files`).
+    data: tuple[str, ...] = ()
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -118,6 +123,18 @@ class InferenceSettings:
                     "noise_hyper"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
+        if "data" in raw:
+            data = [raw["data"]] if isinstance(raw["data"], str) else raw["data"]
+            if (
+                not isinstance(data, list)
+                or not data
+                or not all(isinstance(d, str) and d.strip() for d in data)
+            ):
+                raise ConfigError(
+                    f"{model.source}: [inference] data: a file name or a non-empty list of "
+                    f"file names (got {raw['data']!r})"
+                )
+            s.data = tuple(data)
         s.priors = dict(raw.get("priors", {}))
         s.sampler = dict(raw.get("sampler", {}))
         s.engine_options = {k: dict(raw[k]) for k in ENGINE_TABLES if k in raw}
@@ -238,6 +255,21 @@ class PosteriorProblem:
         return local.x if local.fun <= res.fun else res.x
 
 
+def inference_data_files(model: Model) -> list[Path]:
+    """The data files that the model's ``[inference] data`` names (empty if none), each
+    relative to the model file's folder (to the working directory for a model that is not
+    read from a file); a missing file is a ConfigError naming it."""
+    files = InferenceSettings.from_model(model).data
+    base = Path(model.source).parent if Path(model.source).is_file() else Path()
+    out = []
+    for name in files:
+        path = base / name
+        if not path.is_file():
+            raise ConfigError(f"{model.source}: [inference] data: {name}: no such file ({path})")
+        out.append(path)
+    return out
+
+
 def _noise_std(ds: xr.Dataset) -> float | None:
     """Standard deviation of the simulated sensor noise, when the data say."""
     A = ds.attrs.get("noise_amplitude")
@@ -268,28 +300,9 @@ def build_posterior(
         ds, model, source = datasets[0], models[0], sources[0]
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
-    problem = _inverse_problem(ds, model, settings, source, engine)
-    sigma = None if settings.sigma == "marginal" else settings.sigma
-    likelihood = make_likelihood(settings.likelihood, problem, sigma)
-    defaults: dict[str, Any] = {}
-    if settings.noise_model != "white":
-        # The white model's noise sd, sqrt(Q/n) at the nominal parameters, is where the
-        # plug-in's search starts and what the sampled sds' default priors are centred on.
-        nominal = problem.space.nominal()
-        Q, _, n = likelihood.terms(nominal[None, :])
-        white_sd = float(np.sqrt(Q[0] / n))
-        if settings.noise_hyper == "plugin":  # maximum likelihood at the nominal, then held
-            likelihood = make_noise_likelihood(problem, settings.noise_model, nominal, white_sd)
-        else:
-            likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
-            defaults = default_noise_priors(likelihood.noise_names, white_sd)
-            names = likelihood.noise_names
-            unknown = [n for n in settings.priors if settings.is_noise_name(n) and n not in names]
-            if unknown:
-                raise ConfigError(
-                    f"{model.source}: [inference.priors] {', '.join(unknown)}: not a noise "
-                    f"hyper-parameter of this vehicle (valid: {', '.join(likelihood.noise_names)})"
-                )
+    likelihood, defaults = _pass_likelihood(
+        _inverse_problem(ds, model, settings, source, engine), settings, model.source
+    )
     priors = PriorSet({
         name: settings.priors.get(name, defaults.get(name, DEFAULT_PRIOR))
         for name in likelihood.names
@@ -305,6 +318,35 @@ def build_posterior(
 
             truths.update(true_noise_parameters(dataset_model(ds), std, likelihood.noise_names))
     return PosteriorProblem(likelihood, priors, settings, truths)
+
+
+def _pass_likelihood(
+    problem: InverseProblem, settings: InferenceSettings, source: str
+) -> tuple[Likelihood, dict[str, str]]:
+    """The likelihood of one dataset (or pass) under the settings, and the default priors of
+    its noise hyper-parameters where they are sampled. A noise model other than white gets
+    its hyper-parameters by maximum likelihood at the nominal parameters, then held (a
+    plug-in, per pass), or sampled (`NoiseHyperLikelihood`); the white model's noise sd,
+    sqrt(Q/n) at the nominal parameters, starts the plug-in's search and centres the sampled
+    sds' default priors."""
+    sigma = None if settings.sigma == "marginal" else settings.sigma
+    likelihood = make_likelihood(settings.likelihood, problem, sigma)
+    if settings.noise_model == "white":
+        return likelihood, {}
+    nominal = problem.space.nominal()
+    Q, _, n = likelihood.terms(nominal[None, :])
+    white_sd = float(np.sqrt(Q[0] / n))
+    if settings.noise_hyper == "plugin":
+        return make_noise_likelihood(problem, settings.noise_model, nominal, white_sd), {}
+    likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
+    names = likelihood.noise_names
+    unknown = [n for n in settings.priors if settings.is_noise_name(n) and n not in names]
+    if unknown:
+        raise ConfigError(
+            f"{source}: [inference.priors] {', '.join(unknown)}: not a noise "
+            f"hyper-parameter of this vehicle (valid: {', '.join(names)})"
+        )
+    return likelihood, default_noise_priors(names, white_sd)
 
 
 def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
@@ -363,14 +405,13 @@ def _build_multipass(
     """The posterior of several passes: one likelihood per pass, summed."""
     settings = settings or InferenceSettings.from_model(models[0])
     settings.validate(models[0].source)
-    if settings.noise_model != "white":
+    if settings.noise_model != "white" and settings.noise_hyper == "sample":
         raise ConfigError(
-            f"{models[0].source}: [inference] noise_model = {settings.noise_model!r}: one "
-            "dataset at a time (several passes take the white model)"
+            f"{models[0].source}: [inference] noise_hyper = 'sample': one dataset at a time "
+            "(several passes take each pass's plug-in estimate: noise_hyper = 'plugin')"
         )
-    sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = MultiPassLikelihood([
-        make_likelihood(settings.likelihood, _inverse_problem(d, m, settings, s, engine), sigma)
+        _pass_likelihood(_inverse_problem(d, m, settings, s, engine), settings, m.source)[0]
         for d, m, s in zip(datasets, models, sources, strict=True)
     ])  # fmt: skip
     # A pass's own parameter NAME@k takes the prior given for NAME.
