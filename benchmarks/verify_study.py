@@ -1,15 +1,16 @@
 """Verification of the noise study at reduced scale (issue 9, point 4), too slow for the suite.
 
-The study of docs/study (paper scenario, full record; EI and rhoA free, uniform priors
-0.5..1.5; levels 0 to 1 %; 20 replicates each; exact grid posteriors of the
-whitened and iid likelihoods; the J minimum by differential evolution), run or resumed with
+The headline study of docs/study (paper scenario, full record; EI and rhoA free, uniform
+priors 0.5..1.5; levels 0 to 1 %; exact grid posteriors (coarse grid 100 x 100) of the
+whitened and iid likelihoods; the J minimum by differential evolution), at least its first
+20 replicates per level, run or resumed with
 
-    vbi-bayes study paper2021 -o docs/study/STUDY.nc --levels 0,0.001,0.01,0.03,0.1,0.3,1 \\
-        --replicates 20 --free EI,rhoA --likelihood whitened,iid --engine grid --workers 1
+    vbi-bayes study paper2021 -o docs/study/STUDY.nc --levels 0.001,0.01,0.03,0.1,0.3,1,0 \\
+        --replicates 20 --free EI,rhoA --likelihood whitened,iid --engine grid --grid-points 100
 
 (`python benchmarks/verify_study.py [STUDY.nc]` runs it when the file is missing or short).
 Checks: at 0.01 % the whitened 90 % intervals cover the truth in a number of replicates inside
-the binomial 95 % band of Binomial(20, 0.9), the iid ones fall below it for at least one
+the binomial 95 % band of Binomial(n, 0.9), the iid ones fall below it for at least one
 parameter; the paper estimate's median absolute error grows from 0.001 to 0.01 to 0.1 %.
 Last line: one JSON object.
 """
@@ -26,8 +27,9 @@ import scipy.stats
 from vbi_bayes.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMAND = ["study", "paper2021", "--levels", "0,0.001,0.01,0.03,0.1,0.3,1", "--replicates", "20",
-           "--free", "EI,rhoA", "--likelihood", "whitened,iid", "--engine", "grid"]  # fmt: skip
+COMMAND = ["study", "paper2021", "--levels", "0.001,0.01,0.03,0.1,0.3,1,0", "--replicates", "20",
+           "--free", "EI,rhoA", "--likelihood", "whitened,iid", "--engine", "grid",
+           "--grid-points", "100"]  # fmt: skip
 
 
 def main() -> int:
