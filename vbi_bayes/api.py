@@ -160,8 +160,6 @@ def sample(
             raise ConfigError("sample: give data, or a model whose [inference] data names it")
         model = _model(model)
         data = inference_data_files(model)
-        if not data:
-            raise ConfigError(f"{model.source}: no data given and its [inference] has no data")
     several = isinstance(data, list | tuple)
     datasets = [d if _is_dataset(d) else read_dataset(d) for d in (data if several else [data])]
     models = (

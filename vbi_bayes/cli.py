@@ -812,8 +812,6 @@ def _passes_and_models(args: argparse.Namespace):
             raise VBIError("sample: give the DATA.nc files, or --model MODEL whose [inference] "
                            "data names them")  # fmt: skip
         paths = inference_data_files(model)
-        if not paths:
-            raise VBIError(f"{args.model}: no DATA.nc given and its [inference] has no data")
     seen = set()
     for path in paths:
         if path.resolve() in seen:

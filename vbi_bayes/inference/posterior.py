@@ -256,10 +256,12 @@ class PosteriorProblem:
 
 
 def inference_data_files(model: Model) -> list[Path]:
-    """The data files that the model's ``[inference] data`` names (empty if none), each
-    relative to the model file's folder (to the working directory for a model that is not
-    read from a file); a missing file is a ConfigError naming it."""
+    """The data files that the model's ``[inference] data`` names, each relative to the
+    model file's folder (to the working directory for a model that is not read from a file),
+    for a caller given no data; none named, or a missing file, is a ConfigError naming it."""
     files = InferenceSettings.from_model(model).data
+    if not files:
+        raise ConfigError(f"{model.source}: no data given and its [inference] has no data")
     base = Path(model.source).parent if Path(model.source).is_file() else Path()
     out = []
     for name in files:
