@@ -9,7 +9,9 @@ machine may be shared). Two problems side by side:
   Kalman filter set by set over the 13 integrator states, `kalman_reference`);
 - vehicle parameters free (EI, rhoA, k_s1, m_u2): J, the whitened log-likelihood (banded
   factor per set, frozen in its steady state), and the exact per-vehicle Kalman filter of
-  the previous implementation (`exact_vehicle_noise=True`) as the baseline.
+  the previous implementation (`exact_vehicle_noise=True`) as the baseline; and the
+  log-likelihood `build_posterior` gives there (k_s1 enters the body: with the body
+  equation's residual, `inference.body_equation`).
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -35,6 +37,7 @@ import numpy as np  # noqa: E402
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
+from vbi_bayes.inference.body_equation import WithBodyEquation  # noqa: E402
 from vbi_bayes.inference.kalman_reference import KalmanNoiseModel  # noqa: E402
 from vbi_bayes.inference.likelihood import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
@@ -90,8 +93,11 @@ def main() -> None:
     previous = PreviousWhitened(problem)
     loglike_v = WhitenedLikelihood(vehicle)
     exact_v = WhitenedLikelihood(vehicle, exact_vehicle_noise=True)
+    # What `build_posterior` gives with k_s1 free: the body equation's residual added.
+    body_v = WithBodyEquation(loglike_v, vehicle)
     for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
-                   (vehicle.objective, theta_v), (loglike_v, theta_v)):  # fmt: skip
+                   (vehicle.objective, theta_v), (loglike_v, theta_v),
+                   (body_v, theta_v)):  # fmt: skip
         fn(th)  # warm-up: compilation or cache load
     diff = float(np.max(np.abs(loglike(theta) - previous(theta))))
     diff_v = float(np.max(np.abs(loglike_v(theta_v) - exact_v(theta_v))))
@@ -107,6 +113,7 @@ def main() -> None:
         # New vehicles in every batch, as a sampler's: no cache helps.
         "J, vehicle free": rate(lambda: vehicle.objective(fresh()), n, rep),
         "log L, vehicle free": rate(lambda: loglike_v(fresh()), n, max(rep // 2, 3)),
+        "log L, vehicle free, body equation": rate(lambda: body_v(fresh()), n, max(rep // 2, 3)),
         "exact per-vehicle log L (baseline)": rate(lambda: exact_v(fresh()), n, 2),
     }
     print(f"paper2021, 0.01 % noise, batch {n}; {meas.n_steps} samples, {problem.x.size} grid "
@@ -127,6 +134,9 @@ def main() -> None:
         "speedup": round(med["log L, bridge only"] / med["previous log L (baseline)"], 2),
         "objective_vehicle_free_evals_per_s": round(med["J, vehicle free"], 1),
         "whitened_vehicle_free_evals_per_s": round(med["log L, vehicle free"], 1),
+        "whitened_vehicle_free_body_evals_per_s": round(
+            med["log L, vehicle free, body equation"], 1
+        ),
         "exact_vehicle_free_evals_per_s": round(med["exact per-vehicle log L (baseline)"], 1),
         "vehicle_free_cost_vs_bridge_only": round(med["log L, bridge only"]
                                                   / med["log L, vehicle free"], 2),

@@ -8,7 +8,8 @@ The posterior: EI, rhoA (uniform 0.5..1.5) and those eight (normal, mean 1, sd 0
 likelihood with sigma marginalised, the vehicle-free banded filter.
 
 Sampler (per replicate): the MAP by L-BFGS-B from the prior mean and three prior draws
-(central-difference gradients, one batch each; the best kept), polished twice in the
+(central-difference gradients, one batch each; the best kept), climbed again from the best
+maxima of slices through it along rhoA and EI while that helps (`--scan`), polished twice in the
 coordinates whitened by the Laplace covariance (a central-difference Hessian, one batch of
 201 sets), then emcee (DE / DE-snooker moves) with `--ensembles` independent ensembles of
 `--walkers` walkers drawn from the Laplace Gaussian at the MAP (inflated 1.5x), at least
@@ -54,7 +55,7 @@ PRIOR_SD = 0.1
 PROB = 0.9
 
 
-def replicate(r: int, noise_percent: float):
+def replicate(r: int, noise_percent: float, body_equation: str = "auto"):
     """(posterior problem, true multipliers) of replicate r: the vehicle drawn from the prior."""
     nominal = replicate_model(load_model("paper2021"), r, noise_percent)
     factors = 1.0 + PRIOR_SD * np.random.default_rng(10_000 + r).standard_normal(len(VEHICLE))
@@ -63,7 +64,8 @@ def replicate(r: int, noise_percent: float):
         d["vehicle"][name] *= float(f)
     ds = simulate(parse_model(d), warn=False).to_dataset()
     priors = {name: f"normal:1:{PRIOR_SD}" for name in VEHICLE}
-    post = build_posterior(ds, nominal, InferenceSettings(free=FREE, priors=priors))
+    settings = InferenceSettings(free=FREE, priors=priors, body_equation=body_equation)
+    post = build_posterior(ds, nominal, settings)
     return post, np.concatenate([[1.0, 1.0], factors])
 
 
@@ -105,17 +107,42 @@ def hessian_cov(log_post, x: np.ndarray, h: np.ndarray) -> np.ndarray:
     return (V / w) @ V.T
 
 
-def posterior_map(log_post, priors, rng: np.random.Generator, n_starts: int = 4):
+def rescan(log_post, x: np.ndarray, scale: np.ndarray, n: int = 201, rounds: int = 3):
+    """Climb again from the best local maxima of slices through x along rhoA and EI (n points
+    over 0.5..1.5, one batch each) while that raises log_post. rhoA's landscape is multimodal
+    (the paper's finding: maxima about 0.03 apart, a main peak about 0.01 wide) and a climb
+    from the prior can end thousands of nats below the main mode."""
+    grid = np.linspace(0.5, 1.5, n)
+    best = float(log_post(x[None])[0])
+    for _ in range(rounds):
+        starts = []
+        for i in (1, 0):
+            X = np.tile(x, (n, 1))
+            X[:, i] = grid
+            lp = log_post(X)
+            peak = np.flatnonzero((lp[1:-1] >= lp[:-2]) & (lp[1:-1] >= lp[2:])) + 1
+            starts += [X[j] for j in peak[np.argsort(-lp[peak])][:3]]
+        ends = np.array([ascend(log_post, x0, scale, 1e-3) for x0 in starts])
+        lp = log_post(ends)
+        if lp.max() < best + 1.0:
+            break
+        x, best = ends[int(np.argmax(lp))], float(lp.max())
+    return x
+
+
+def posterior_map(log_post, priors, rng: np.random.Generator, n_starts: int = 4, n_scan: int = 0):
     """(MAP, Laplace covariance): L-BFGS-B in scaled coordinates from the prior mean and from
-    n_starts - 1 prior draws (the best kept: a start can end on a far lower local ridge),
-    then twice in the coordinates whitened by the Laplace covariance there. The Hessian's
-    steps are fixed (1e-5 for EI, rhoA; 1e-4 for the vehicle): log L carries round-off of
-    about 1e-3, which steps scaled to a shrinking sd would amplify."""
+    n_starts - 1 prior draws (the best kept), then (n_scan > 0) `rescan` with n_scan points
+    per slice, then twice in the coordinates whitened by the Laplace covariance there. The
+    Hessian's steps are fixed (1e-5 for EI, rhoA; 1e-4 for the vehicle): log L carries
+    round-off of about 1e-3, which steps scaled to a shrinking sd would amplify."""
     d = priors.ndim
     scale = np.diag(np.r_[1e-3, 1e-3, np.full(d - 2, 0.1)])
     starts = np.vstack([np.ones(d), priors.sample(rng, n_starts - 1)])
     ends = np.array([ascend(log_post, x0, scale, 1e-3) for x0 in starts])
     x = ends[int(np.argmax(log_post(ends)))]
+    if n_scan:
+        x = rescan(log_post, x, scale, n_scan)
     h = np.r_[1e-5, 1e-5, np.full(d - 2, 1e-4)]
     cov = hessian_cov(log_post, x, h)
     for _ in range(2):
@@ -134,8 +161,16 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=3000)
     parser.add_argument("--tau-factor", type=float, default=20.0)
     parser.add_argument("--starts", type=int, default=4, help="starts of the MAP search")
+    parser.add_argument(
+        "--scan", type=int, default=201,
+        help="points of the rhoA and EI slices that restart the MAP search (0: none)",
+    )  # fmt: skip
     parser.add_argument("--only", type=int, nargs="*", help="run only these replicates")
     parser.add_argument("--quick", action="store_true", help="2 replicates, 250 steps")
+    parser.add_argument(
+        "--body-equation", choices=("auto", "on", "off"), default="auto",
+        help="the body residual in the likelihood (auto: on, k_s and c_s are free)",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.quick:
         args.replicates, args.min_steps, args.max_steps = min(args.replicates, 2), 250, 250
@@ -151,9 +186,9 @@ def main() -> None:
     todo = range(args.replicates) if args.only is None else args.only
     for r in todo:
         t0 = time.process_time()
-        post, truth = replicate(r, args.noise)
+        post, truth = replicate(r, args.noise, args.body_equation)
         rng = np.random.default_rng(20_000 + r)
-        center, cov = posterior_map(post.log_posterior, post.priors, rng, args.starts)
+        center, cov = posterior_map(post.log_posterior, post.priors, rng, args.starts, args.scan)
         lp_gap = float(post.log_posterior(center[None])[0] - post.log_posterior(truth[None])[0])
         t_fit = time.process_time() - t0
         start = rng.multivariate_normal(center, 1.5**2 * cov, args.ensembles * args.walkers)
@@ -185,7 +220,8 @@ def main() -> None:
     n = len(todo)
     print(
         f"\npaper2021, {args.noise} % noise, {n} replicates, true vehicle drawn from the "
-        f"prior (normal, sd {PRIOR_SD}); {args.ensembles} x {args.walkers} walkers"
+        f"prior (normal, sd {PRIOR_SD}); {args.ensembles} x {args.walkers} walkers; "
+        f"{post.likelihood.describe()}"
     )
     print(f"{'parameter':<10}{'90 % coverage':>15}{'mean z':>9}{'sd z':>7}{'median sd':>12}")
     for i, name in enumerate(FREE):
@@ -200,6 +236,7 @@ def main() -> None:
     )
     print(json.dumps({
         "replicates": n, "noise_percent": args.noise, "free": list(FREE),
+        "likelihood": post.likelihood.describe(),
         "coverage": dict(zip(FREE, hits.tolist(), strict=True)),
         "mean_z": dict(zip(FREE, np.round(z.mean(0), 3).tolist(), strict=True)),
         "sd_z": dict(zip(FREE, np.round(z.std(0), 3).tolist(), strict=True)),

@@ -97,6 +97,7 @@ def inference_settings(
     highpass: float | None = None,
     noise_model: str | None = None,
     noise_hyper: str | None = None,
+    body_equation: str | None = None,
 ) -> InferenceSettings:
     """The model's ``[inference]`` settings with the given ones replacing them, validated."""
     from .errors import ConfigError
@@ -110,7 +111,7 @@ def inference_settings(
             raise ConfigError("free: no parameter names given (e.g. free = ['EI', 'rhoA'])")
     for key, value in (("likelihood", likelihood), ("sigma", sigma), ("init", init),
                        ("highpass", highpass), ("noise_model", noise_model),
-                       ("noise_hyper", noise_hyper)):  # fmt: skip
+                       ("noise_hyper", noise_hyper), ("body_equation", body_equation)):  # fmt: skip
         if value is not None:
             setattr(settings, key, value)
     if priors:
@@ -131,6 +132,7 @@ def sample(
     highpass: float | None = None,
     noise_model: str | None = None,
     noise_hyper: str | None = None,
+    body_equation: str | None = None,
     engine: str | None = None,
     output: PathLike | None = None,
     **sampler_options: Any,
@@ -143,8 +145,9 @@ def sample(
     ``[inference] data`` names; ``model``: the nominal parameters (default: the model
     stored in each dataset). ``free``, ``priors`` (name -> spec such as
     ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init``, ``highpass``,
-    ``noise_model`` ("white", "channels", "ar1") and ``noise_hyper`` ("plugin", "sample")
-    replace the model's ``[inference]`` settings (pass 1's model where each dataset brings its own);
+    ``noise_model`` ("white", "channels", "ar1"), ``noise_hyper`` ("plugin", "sample") and
+    ``body_equation`` ("auto", "on", "off") replace the model's ``[inference]`` settings
+    (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
     ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
@@ -169,7 +172,8 @@ def sample(
         check_output_file(output, "posterior file")
     settings = inference_settings(models[0], free=free, priors=priors, likelihood=likelihood,
                                   sigma=sigma, init=init, highpass=highpass,
-                                  noise_model=noise_model, noise_hyper=noise_hyper)  # fmt: skip
+                                  noise_model=noise_model, noise_hyper=noise_hyper,
+                                  body_equation=body_equation)  # fmt: skip
     sampler = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call

@@ -641,6 +641,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--noise-hyper", choices=("plugin", "sample"),
         help="the noise model's hyper-parameters: estimated by maximum likelihood and held "
         "(plugin, default) or sampled with priors (sigma_<channel>, phi_<channel>)"),
+    arg("--body-equation", choices=("auto", "on", "off"),
+        help="the half car's body residual (pitch minus d3 x heave) in the whitened "
+        "likelihood: auto (default: on when a free parameter enters it, e.g. k_s1), on, off"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
@@ -698,6 +701,8 @@ def _inference_settings(args: argparse.Namespace, model):
         st.noise_model = args.noise_model
     if args.noise_hyper:
         st.noise_hyper = args.noise_hyper
+    if args.body_equation:
+        st.body_equation = args.body_equation
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in _name_values(args.prior, "--prior").items():
         if name not in free and not st.is_noise_name(name):

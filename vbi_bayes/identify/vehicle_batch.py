@@ -34,22 +34,24 @@ class VehicleRows:
     """Contact rows, tyre stiffnesses and static loads of a batch of vehicles, by linearity.
 
     build(values) is the VehicleModel of the model's vehicle with some keys replaced;
-    nominal: the nominal value of each free vehicle key.
+    nominal: the nominal value of each free vehicle key; rows: what is taken from each
+    vehicle (a tuple of arrays linear in the free values; default `contact_rows`).
     """
 
     def __init__(
         self,
         build: Callable[[dict[str, float]], VehicleModel],
         nominal: dict[str, float],
+        rows: Callable[[VehicleModel], tuple[np.ndarray, ...]] = contact_rows,
     ):
         self.names: Sequence[str] = tuple(nominal)
         self.nominal = {k: float(v) for k, v in nominal.items()}
-        self.base = contact_rows(build({}))
+        self.base = rows(build({}))
         self.slopes = {}
         for name, p0 in self.nominal.items():
             step = p0 if p0 != 0.0 else 1.0
-            one = contact_rows(build({name: p0 + step}))
-            half = contact_rows(build({name: p0 + 0.5 * step}))
+            one = rows(build({name: p0 + step}))
+            half = rows(build({name: p0 + 0.5 * step}))
             slope = tuple((a - b) / step for a, b in zip(one, self.base, strict=True))
             for s, h, b in zip(slope, half, self.base, strict=True):
                 scale = max(float(np.max(np.abs(b))), float(np.max(np.abs(h))), 1e-300)
@@ -58,7 +60,8 @@ class VehicleRows:
             self.slopes[name] = slope
 
     def __call__(self, values: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
-        """(coef (n, n_axles, 3 n_dof), k (n, n_axles), W (n, n_axles)) for physical values."""
+        """The rows for physical values (n each): with `contact_rows`, (coef (n, n_axles,
+        3 n_dof), k (n, n_axles), W (n, n_axles))."""
         n = len(next(iter(values.values())))
         out = [np.broadcast_to(b, (n,) + b.shape).copy() for b in self.base]
         for name, v in values.items():

@@ -12,6 +12,8 @@ The `[inference]` section of a model file (all keys optional):
     engine = "auto"                # auto (default), emcee, pt, dynesty or grid
     noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
+    body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
+                                   # (on when a free parameter enters it), "on" or "off"
     data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
                                    # `vb.sample(model=FILE)` read when given no data
                                    # (paths relative to the model file)
@@ -50,6 +52,7 @@ from ..config import Model, model_to_toml
 from ..errors import ConfigError
 from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
+from .body_equation import BODY_EQUATION, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
 from .engines import ENGINES
 from .engines.base import Target
@@ -75,7 +78,7 @@ START_POOL = 256
 ENGINE_TABLES = ("grid", "pt", "dynesty")
 INFERENCE_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", "noise_hyper", "data", *ENGINE_TABLES,
+    "noise_model", "noise_hyper", "body_equation", "data", *ENGINE_TABLES,
 )  # fmt: skip
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
@@ -101,6 +104,7 @@ class InferenceSettings:
     engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
+    body_equation: str = "auto"  # see inference.body_equation: "auto", "on", "off"
     #: The data files of the passes, as written in the file (see `inference_data_files`).
     data: tuple[str, ...] = ()
 
@@ -120,7 +124,7 @@ class InferenceSettings:
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
         for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model",
-                    "noise_hyper"):  # fmt: skip
+                    "noise_hyper", "body_equation"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
         if "data" in raw:
@@ -151,6 +155,16 @@ class InferenceSettings:
         if self.noise_hyper not in NOISE_HYPER:
             raise ConfigError(f"{where} noise_hyper: unknown {self.noise_hyper!r} (valid: "
                               f"{', '.join(NOISE_HYPER)})")  # fmt: skip
+        if self.body_equation not in BODY_EQUATION:
+            raise ConfigError(f"{where} body_equation: unknown {self.body_equation!r} (valid: "
+                              f"{', '.join(BODY_EQUATION)})")  # fmt: skip
+        if self.body_equation == "on" and (
+            self.likelihood != "whitened" or self.noise_model != "white"
+        ):
+            raise ConfigError(
+                f"{where} body_equation = 'on' needs the whitened likelihood with the white "
+                "noise model"
+            )
         if self.noise_hyper == "sample" and self.noise_model == "white":
             raise ConfigError(
                 f"{where} noise_hyper = 'sample' needs noise_model 'channels' or 'ar1' (the "
@@ -334,7 +348,7 @@ def _pass_likelihood(
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
     if settings.noise_model == "white":
-        return likelihood, {}
+        return with_body_equation(likelihood, problem, settings.body_equation), {}
     nominal = problem.space.nominal()
     Q, _, n = likelihood.terms(nominal[None, :])
     white_sd = float(np.sqrt(Q[0] / n))
