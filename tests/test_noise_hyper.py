@@ -278,3 +278,56 @@ def test_report_shows_noise_hyper_parameters_with_truths(tmp_path):
     assert _axis_name("sigma_z_s1") == "sigma_z_s1 (m/s^2, sensor noise sd)"
     assert _axis_name("phi_z_u2") == "phi_z_u2 (AR(1) coefficient)"
     assert _axis_name("EI") == "EI multiplier"
+
+
+def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density():
+    """Noise model 'channels' with vehicle parameters free: the banded per-set path with each
+    channel's sd folded into its coefficients, against the dense Gaussian of the vehicle each
+    set stands for (a problem whose nominal vehicle is that one); and what build_posterior
+    makes of the setting (plug-in sds, the body equation; ar1 refused)."""
+    import dataclasses
+
+    from vbi_bayes.config import model_to_dict, parse_model
+    from vbi_bayes.inference.body_equation import WithBodyEquation
+    from vbi_bayes.inference.likelihood import WhitenedLikelihood
+    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+
+    model = load_model(
+        "paper2021",
+        ["scenario.duration=5.0", "scenario.dt=0.004", "measurement.noise_percent=0.01",
+         "measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"],
+    )  # fmt: skip
+    ds = simulate(model, warn=False).to_dataset()
+    meas = Measurement.from_dataset(ds, list(ds["channel"].values))
+    free = ["EI", "rhoA", "k_s1", "m_u2"]
+    problem = InverseProblem(meas, model, free)
+    sd = ds.attrs["noise_amplitude"] / np.sqrt(3.0) * SCALES  # uniform noise
+    like = WhitenedLikelihood(problem, 1.0, channel_scales=sd)
+    theta = np.array([[1.01, 0.99, 1.07, 0.95]])
+    got = like(theta)
+    for row, (EI, rhoA, k_s1, m_u2) in zip(got, theta, strict=True):
+        d = model_to_dict(model)
+        d["vehicle"].update(k_s1=d["vehicle"]["k_s1"] * k_s1, m_u2=d["vehicle"]["m_u2"] * m_u2)
+        same = InverseProblem(meas, parse_model(d), ["EI", "rhoA"])
+        e = same.residual(np.array([[EI, rhoA]]))[0]
+        L = np.linalg.cholesky(dense_noise_covariance(same, sd))
+        z = scipy.linalg.solve_triangular(L, e, lower=True)
+        dense = -0.5 * z @ z - np.sum(np.log(np.diag(L))) - 0.5 * e.size * np.log(2 * np.pi)
+        # The vehicle-free path's tolerance: 1e-2 absolute, about 1e-7 of a larger log L.
+        assert row == pytest.approx(dense, rel=1e-7, abs=1e-2)
+    with pytest.raises(ConfigError, match="channel_scales: for vehicle parameters free"):
+        WhitenedLikelihood(InverseProblem(meas, model, ["EI"]), 1.0, channel_scales=sd)
+    inf = {"noise_model": "channels", "free": ["EI", "rhoA", "k_s1"]}
+    post = build_posterior(ds, dataclasses.replace(model, inference=inf))
+    assert isinstance(post.likelihood, WithBodyEquation)
+    assert "noise model channels (sigma_z_s1 = " in post.likelihood.describe()
+    # One residual does not separate the four sds (the body channels reach e weakly, and b
+    # mostly through one combination of the two body accelerations): what the data fix is
+    # that combination, sum_c (h_c sd_c)^2 over b's acceleration coefficients h_c.
+    est = post.likelihood.base.channel_scales
+    body = post.likelihood.body
+    h_a = body._h({n: np.array([body.reference[n]]) for n in body._rows.names}, 1)[0, :, 0]
+    h_a = h_a / est  # the body term holds the estimated sds in its coefficients
+    assert np.sum((h_a * est) ** 2) == pytest.approx(np.sum((h_a * sd) ** 2), rel=0.1)
+    with pytest.raises(ConfigError, match="'ar1' with vehicle parameters free"):
+        build_posterior(ds, model, InferenceSettings(free=("EI", "k_s1"), noise_model="ar1"))

@@ -90,7 +90,9 @@ class BodyEquation:
     twice), where the posterior concentrates; `exact=True` refactorises for every set.
     """
 
-    def __init__(self, problem, exact: bool = False):
+    def __init__(self, problem, exact: bool = False, channel_scales: np.ndarray | None = None):
+        """channel_scales: the noise sd of each vehicle channel relative to sigma (default
+        ones: the same white noise on every channel)."""
         space = problem.space
         names = space.vehicle_names
         body_constraint_rows(problem.vehicle)  # DataError unless a half car
@@ -107,6 +109,8 @@ class BodyEquation:
         motion = problem._motion  # (3 n_dof, n_steps): [z''; z'; z] by channel
         self.n_dof = problem.vehicle.n_dof
         self.n = motion.shape[1]
+        scales = np.ones(self.n_dof) if channel_scales is None else channel_scales
+        self._scales = np.asarray(scales, float)[None, :, None]
         self.exact = exact
         # Only the free values that enter b move it: the nominal signal plus one per unit
         # change of each of them.
@@ -126,8 +130,10 @@ class BodyEquation:
             (coef,) = self._rows({n: np.asarray(v, float) for n, v in values.items()})
         else:
             coef = np.broadcast_to(self._rows.base[0], (n_sets,) + self._rows.base[0].shape)
-        # Channel c's coefficients on (a, v, z): columns c, n_dof + c, 2 n_dof + c.
-        return np.ascontiguousarray(coef[:, 0].reshape(n_sets, 3, self.n_dof).transpose(0, 2, 1))
+        # Channel c's coefficients on (a, v, z): columns c, n_dof + c, 2 n_dof + c; a channel
+        # with noise sd s enters like unit noise through s times them.
+        h = coef[:, 0].reshape(n_sets, 3, self.n_dof).transpose(0, 2, 1) * self._scales
+        return np.ascontiguousarray(h)
 
     def _weights(self, values: dict[str, np.ndarray], n_sets: int) -> np.ndarray:
         w = np.ones((n_sets, 1 + len(self._names)))
@@ -166,6 +172,14 @@ class BodyEquation:
             out[name] = self._rows.nominal[name] + float(d)
         return out if all(v > 0 for v in out.values()) else dict(self.reference)
 
+    def log_density(self, values: dict[str, float], channel_scales: np.ndarray) -> float:
+        """log L of b for one vehicle (physical values of the free ones) under the given
+        noise sd per channel (m/s^2), by the exact factorisation (for estimating the sds)."""
+        one = {n: np.array([float(values[n])]) for n in self._rows.names}
+        h = self._h(one, 1) * np.asarray(channel_scales, float)[None, :, None]
+        Q, logdet = self._mahalanobis(self._weights(one, 1) @ self._signals, h)
+        return float(-0.5 * (Q[0] + logdet[0] + self.n * np.log(2.0 * np.pi)))
+
     def terms(self, physical_vehicle: dict[str, np.ndarray], n_sets: int):
         """(Q, logdet) of b for the physical vehicle values of a batch (n_sets each)."""
         values = {n: physical_vehicle[n] for n in self._rows.names}
@@ -189,7 +203,7 @@ class WithBodyEquation(Likelihood):
         self.base = base
         self.kind = base.kind
         self.sigma_units = base.sigma_units
-        self.body = BodyEquation(problem)
+        self.body = BodyEquation(problem, channel_scales=getattr(base, "channel_scales", None))
 
     def terms(self, theta):
         theta = np.atleast_2d(theta)

@@ -128,7 +128,11 @@ class WhitenedLikelihood(Likelihood):
         problem: InverseProblem,
         sigma: float | str | None = None,
         exact_vehicle_noise: bool = False,
+        channel_scales: np.ndarray | None = None,
     ):
+        """channel_scales: the sensor noise sd of each vehicle channel (n_dof,), relative to
+        sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of noise
+        model 'channels'); default the same on every channel."""
         if problem.highpass is not None:
             raise ConfigError(
                 "the whitened likelihood models the noise drift itself: use it without a "
@@ -141,6 +145,19 @@ class WhitenedLikelihood(Likelihood):
         self.varying = problem.measurement.x_front is not None
         self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
         self.exact_vehicle_noise = exact_vehicle_noise or self.varying
+        if channel_scales is not None and (
+            self.exact_vehicle_noise or not problem.space.vehicle_names
+        ):
+            raise ConfigError(
+                "channel_scales: for vehicle parameters free at a constant speed only (the "
+                "bridge-only plug-in is noise_hyper.PluginNoiseLikelihood)"
+            )
+        # A channel with noise sd s enters like unit noise through coefficients s h.
+        n_dof = problem.vehicle.n_dof
+        scales = np.ones(n_dof) if channel_scales is None else np.asarray(channel_scales, float)
+        if scales.shape != (n_dof,) or not np.all(scales > 0):
+            raise ConfigError(f"channel_scales: {n_dof} positive values, one per channel")
+        self.channel_scales = scales
         self._nominal = self._model_class(problem, problem.vehicle)
         if self.varying:
             return
@@ -153,6 +170,8 @@ class WhitenedLikelihood(Likelihood):
         self._h_columns = [
             np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
         ]
+        scales = self.channel_scales
+        self._axle_scales = [scales[ch][None, :, None] for ch in (ch_f, ch_r)]
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
@@ -161,6 +180,13 @@ class WhitenedLikelihood(Likelihood):
             self._contiguous = pts.size == g1 - g0
             self._fixed_stretch = fixed[g0:g1]
             self._pts_in_stretch = pts - g0
+
+    def describe(self) -> str:
+        if self.sigma == 1.0 and np.any(self.channel_scales != 1.0):
+            sds = ", ".join(f"sigma_{c} = {s:.4g}" for c, s in zip(
+                self.problem.vehicle.dof_names, self.channel_scales, strict=True))  # fmt: skip
+            return f"whitened, noise model channels ({sds})"
+        return super().describe()
 
     def _model_for(self, vehicle: VehicleModel) -> WhitenedNoiseModel:
         """The noise model of a vehicle, cached by its matrices (samplers revisit sets)."""
@@ -194,7 +220,8 @@ class WhitenedLikelihood(Likelihood):
                 e, phys, off_bridge = problem.residual(theta), space.physical(theta), None
             coef, k, _ = problem._vehicle_rows(phys.vehicle)
             h = [
-                coef[:, i][:, cols] / k[:, i, None, None] for i, cols in enumerate(self._h_columns)
+                coef[:, i][:, cols] / k[:, i, None, None] * self._axle_scales[i]
+                for i, cols in enumerate(self._h_columns)
             ]
             Q, logdet, _ = whitened_mahalanobis_batch(
                 self._gram, e, *h, tol=STEADY_TOLERANCE, off_bridge=off_bridge

@@ -21,7 +21,7 @@ handful of hyper-parameters their posterior is narrow).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -146,8 +146,12 @@ def estimate_noise(
     start_sd: float,
     start_phi: float = 0.5,
     max_evaluations: int = 600,
+    extra: Callable[[np.ndarray], float] | None = None,
 ) -> np.ndarray:
     """Maximum-likelihood noise hyper-parameters at theta (without the noise columns).
+
+    extra(hyper): a log-density of further data under the same hyper-parameters, added (the
+    body equation's residual, `posterior._vehicle_free_plugin`).
 
     Powell over log sd (within 1e-3..1e3 of start_sd) and phi (0..0.999), from sd =
     start_sd and phi = start_phi. Some combinations of the channels' sds are weakly
@@ -162,6 +166,8 @@ def estimate_noise(
 
     def neg(u: np.ndarray) -> float:
         v = likelihood(np.r_[theta, hyper(u)][None, :])[0]
+        if extra is not None:
+            v += extra(hyper(u))
         return -v if np.isfinite(v) else 1e300
 
     lo = np.log(start_sd)

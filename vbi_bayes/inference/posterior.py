@@ -52,11 +52,11 @@ from ..config import Model, model_to_toml
 from ..errors import ConfigError
 from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
-from .body_equation import BODY_EQUATION, with_body_equation
+from .body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
 from .engines import ENGINES
 from .engines.base import Target
-from .likelihood import LIKELIHOODS, Likelihood, make_likelihood
+from .likelihood import LIKELIHOODS, Likelihood, WhitenedLikelihood, make_likelihood
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
 from .multipass import MultiPassLikelihood
@@ -65,6 +65,7 @@ from .noise_hyper import (
     NOISE_MODELS,
     NoiseHyperLikelihood,
     default_noise_priors,
+    estimate_noise,
     make_noise_likelihood,
     true_noise_parameters,
 )
@@ -352,6 +353,8 @@ def _pass_likelihood(
     nominal = problem.space.nominal()
     Q, _, n = likelihood.terms(nominal[None, :])
     white_sd = float(np.sqrt(Q[0] / n))
+    if settings.noise_hyper == "plugin" and problem.space.vehicle_names:
+        return _vehicle_free_plugin(problem, settings, white_sd, source), {}
     if settings.noise_hyper == "plugin":
         return make_noise_likelihood(problem, settings.noise_model, nominal, white_sd), {}
     likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
@@ -363,6 +366,44 @@ def _pass_likelihood(
             f"hyper-parameter of this vehicle (valid: {', '.join(names)})"
         )
     return likelihood, default_noise_priors(names, white_sd)
+
+
+def _vehicle_free_plugin(
+    problem: InverseProblem, settings: InferenceSettings, white_sd: float, source: str
+) -> Likelihood:
+    """Noise model 'channels' with vehicle parameters free: each channel's sd estimated, then
+    held as the vehicle-free banded likelihood's channel scales (sigma = 1, m/s^2), with the
+    body equation as `settings.body_equation` says. The sds are the maximum of the bridge-only
+    likelihood at the nominal bridge plus, where the body equation is on, its residual's: the
+    body channels reach e only weakly, b mostly through them. Both at the body equation's own
+    estimate of the suspension (the nominal vehicle otherwise)."""
+    if settings.noise_model != "channels":
+        raise ConfigError(
+            f"{source}: [inference] noise_model = {settings.noise_model!r} with vehicle "
+            "parameters free: not supported (use 'channels', or hold the vehicle)"
+        )
+    white = WhitenedLikelihood(problem)
+    with_body = with_body_equation(white, problem, settings.body_equation)
+    model, extra = problem.model, None
+    if isinstance(with_body, WithBodyEquation):
+        body = with_body.body
+        model = dataclasses.replace(model, vehicle=problem.space.vehicle_config(body.reference))
+    vehicle = set(problem.space.vehicle_names)
+    bridge = [n for n in problem.space.names if n not in vehicle] or ["EI"]
+    held = InverseProblem(problem.measurement, model, bridge, engine=problem.engine)
+    hyper_likelihood = NoiseHyperLikelihood(held, "channels")
+
+    def scales(sds: np.ndarray) -> np.ndarray:
+        return hyper_likelihood.split(np.asarray(sds)[None, :])[0][0]
+
+    if isinstance(with_body, WithBodyEquation):
+
+        def extra(sds: np.ndarray) -> float:
+            return body.log_density(body.reference, scales(sds))
+
+    sds = estimate_noise(hyper_likelihood, held.space.nominal(), white_sd, extra=extra)
+    likelihood = WhitenedLikelihood(problem, 1.0, channel_scales=scales(sds))
+    return with_body_equation(likelihood, problem, settings.body_equation)
 
 
 def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
