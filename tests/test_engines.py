@@ -253,6 +253,12 @@ def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
     grid = sample_posterior(post, sampler_settings(st, progress=False), model=model,
                             engine="grid")  # fmt: skip
     assert np.sum(grid["modes"]["mass"].values > 0.01) >= 3
+    # The tree tabulates the grid's own modes (not the scan's), with their draws' masses.
+    found = json.loads(grid.attrs["modes_found"])
+    assert grid["modes"].sizes["mode"] == len(found) + 1  # and the row of the rest
+    np.testing.assert_allclose(
+        grid["modes"]["rhoA_location"].values[:-1], [m["location"][0] for m in found]
+    )
     run = dict(nwalkers=16, n_ensembles=2, max_steps=500, min_steps=500, progress=False)
     auto = sample_posterior(post, sampler_settings(st, **run), model=model)
     rows = compare_with_grid(grid, auto)

@@ -56,6 +56,7 @@ from .body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
 from .engines import ENGINES
 from .engines.base import Target
+from .engines.grid import grid_modes
 from .likelihood import LIKELIHOODS, Likelihood, WhitenedLikelihood, make_likelihood
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
@@ -630,8 +631,11 @@ def sample_posterior(
             start = mode_starts(scan.modes, post.priors, 1, START_POOL,
                                 sampler.seed)  # fmt: skip
         result = ENGINES[name].run(target, eng_settings, start=start, **run)
+    # The grid's own modes (it searches the whole box) are the ones to tabulate and check,
+    # not the scan's along the axes through the MAP, which can miss a mode off them.
+    modes = grid_modes(result) if name == "grid" else None
     return build_tree(result, post.priors, seed=sampler.seed, attrs=attrs,
-                      observed=observed, scan=scan)  # fmt: skip
+                      observed=observed, scan=scan, modes=modes)  # fmt: skip
 
 
 def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:

@@ -76,9 +76,9 @@ def _mode_summary(modes: xr.Dataset | None, n_free: int) -> tuple[np.ndarray, np
 
 
 def _modes_table(tree: xr.DataTree, names) -> xr.Dataset | None:
-    """The tree's `modes` table; for the grid engine, that of the modes the grid itself found
-    (its `modes_found`; the tree tabulates the likelihood scan's, along the axes through the
-    MAP, which can miss a mode off them), their masses from the weighted grid points."""
+    """The tree's `modes` table; for the grid engine, the modes the grid itself found (its
+    `modes_found`, which the tree tabulates too) with their masses from the weighted grid
+    points rather than from the equally weighted draws (no Monte Carlo error)."""
     if "modes_found" in tree.attrs and "weighted" in tree.children:
         found = [Mode.from_json(m) for m in json.loads(tree.attrs["modes_found"])]
         w = tree["weighted"]
