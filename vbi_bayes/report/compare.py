@@ -21,8 +21,7 @@ from vbi_bayes.errors import DataError, OutputError, VBIError
 from vbi_bayes.inference.damage import DEFAULT_THRESHOLD, change_between
 from vbi_bayes.inference.diagnostics import RunInfo
 from vbi_bayes.report import damage_report
-from vbi_bayes.report.posterior_report import DPI, FORMATS, load_posterior
-from vbi_bayes.report.posterior_report import _markdown_table as markdown_table
+from vbi_bayes.report.posterior_report import DPI, FORMATS, load_posterior, markdown_table
 
 OWN_FILES = ("change.csv", "change.md", *(f"change.{fmt}" for fmt in FORMATS))
 

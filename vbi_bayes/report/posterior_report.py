@@ -226,13 +226,13 @@ def _write_all(
     summary.to_csv(folder / "summary.csv")
     table = _formatted(summary)
     values = physical_values(summary, scales)
-    markdown = _markdown_table(table)
+    markdown = markdown_table(table)
     if values:
         markdown += "\nPhysical values (multiplier x nominal; mean, sd, 90 % interval):\n\n"
         markdown += "".join(f"- {line}\n" for line in values)
     if modes is not None:
         modes.to_csv(folder / "modes.csv")
-        markdown += "\n## Modes\n\n" + _markdown_table(_formatted_modes(modes))
+        markdown += "\n## Modes\n\n" + markdown_table(_formatted_modes(modes))
     (folder / "summary.md").write_text(markdown, encoding="utf-8")
     (folder / "warnings.txt").write_text("".join(w + "\n" for w in warnings), encoding="utf-8")
     page = _html_page(
@@ -614,7 +614,8 @@ def _formatted(summary: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
-def _markdown_table(table: pd.DataFrame) -> str:
+def markdown_table(table: pd.DataFrame) -> str:
+    """A data frame as a markdown table, its index as the first column."""
     header = [table.index.name or "", *table.columns]
     rows = [[str(i), *r] for i, r in zip(table.index, table.to_numpy().tolist(), strict=True)]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
