@@ -167,7 +167,10 @@ class BodyEquation:
         if not self._names:
             return out
         G = self._G
-        change = np.linalg.solve(G[1:, 1:], -G[1:, 0])
+        try:
+            change = np.linalg.solve(G[1:, 1:], -G[1:, 0])
+        except np.linalg.LinAlgError:  # b does not separate the free values: keep the reference
+            return out
         for name, d in zip(self._names, change, strict=True):
             out[name] = self._rows.nominal[name] + float(d)
         return out if all(v > 0 for v in out.values()) else dict(self.reference)
