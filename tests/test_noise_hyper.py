@@ -128,17 +128,23 @@ def test_bad_noise_options_are_config_errors():
         simulate(model, warn=False).measure()
 
 
-def test_inference_noise_model_builds_the_plugin_posterior():
-    import dataclasses
-
-    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
-
+@pytest.fixture(scope="module")
+def channel_data():
+    """A short, coarse, noisy crossing with per-channel noise levels (white, uniform)."""
     model = load_model(
         "paper2021",
         ["scenario.duration=5.0", "scenario.dt=0.004", "measurement.noise_percent=0.01",
          "measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"],
     )  # fmt: skip
-    ds = simulate(model, warn=False).to_dataset()
+    return model, simulate(model, warn=False).to_dataset()
+
+
+def test_inference_noise_model_builds_the_plugin_posterior(channel_data):
+    import dataclasses
+
+    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+
+    model, ds = channel_data
     post = build_posterior(ds, dataclasses.replace(model, inference={"noise_model": "channels"}))
     assert isinstance(post.likelihood, PluginNoiseLikelihood)
     assert post.names == ("EI", "rhoA")
@@ -280,7 +286,7 @@ def test_report_shows_noise_hyper_parameters_with_truths(tmp_path):
     assert _axis_name("EI") == "EI multiplier"
 
 
-def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density():
+def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density(channel_data):
     """Noise model 'channels' with vehicle parameters free: the banded per-set path with each
     channel's sd folded into its coefficients, against the dense Gaussian of the vehicle each
     set stands for (a problem whose nominal vehicle is that one); and what build_posterior
@@ -292,12 +298,7 @@ def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density():
     from vbi_bayes.inference.likelihood import WhitenedLikelihood
     from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 
-    model = load_model(
-        "paper2021",
-        ["scenario.duration=5.0", "scenario.dt=0.004", "measurement.noise_percent=0.01",
-         "measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"],
-    )  # fmt: skip
-    ds = simulate(model, warn=False).to_dataset()
+    model, ds = channel_data
     meas = Measurement.from_dataset(ds, list(ds["channel"].values))
     free = ["EI", "rhoA", "k_s1", "m_u2"]
     problem = InverseProblem(meas, model, free)
