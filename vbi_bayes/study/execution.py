@@ -126,8 +126,13 @@ def _pool(design, keys, keep, on_result, workers: int) -> None:
             for fut in concurrent.futures.as_completed(futures):
                 on_result(fut.result())
         except BaseException:
-            for fut in futures:
-                fut.cancel()
+            # Ctrl-C or a failure: the replicates in flight cannot be recorded any more, so
+            # stop their workers now instead of waiting for them (shutdown would). The
+            # executor has no public way to do that before Python 3.14 (terminate_workers).
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
             raise
 
 
