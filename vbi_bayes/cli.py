@@ -764,7 +764,7 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
     st = plan.settings
     _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, engine {st.engine}")
     if st.init == "fit" and not plan.sampler.resume:
-        _say("finding the MAP start point (differential evolution, then Nelder-Mead) ...")
+        _say("finding the MAP start point (differential evolution, then Newton steps) ...")
     try:
         tree = run_sampling(ds, model, st, plan.sampler, source)
     except KeyboardInterrupt:

@@ -120,33 +120,48 @@ def _newton(
     return x, False
 
 
+def _negated(log_density: LogDensity) -> Callable[[np.ndarray], np.ndarray]:
+    """-log_density for a batch, 1e300 where it is not finite (outside the support)."""
+
+    def neg(X: np.ndarray) -> np.ndarray:
+        v = -np.asarray(log_density(np.atleast_2d(X)), float)
+        return np.where(np.isfinite(v), v, 1e300)
+
+    return neg
+
+
+def ascend(
+    log_density: LogDensity,
+    start: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """The local maximum near `start`: Newton steps on batched central differences
+    (`_newton`: a few batches instead of hundreds of single evaluations), then Nelder-Mead
+    from the point reached where they stop unconverged (far from a quadratic region, at a
+    bound, a spike narrower than the difference steps)."""
+    neg = _negated(log_density)
+    x, converged = _newton(neg, np.asarray(start, float), bounds)
+    if not converged:
+        x = scipy.optimize.minimize(
+            lambda y: float(neg(y)[0]), x, method="Nelder-Mead",
+            bounds=None if bounds is None else list(zip(*bounds, strict=True)),
+            options={"xatol": 1e-9, "fatol": 1e-7, "maxiter": 4000},
+        ).x  # fmt: skip
+    return x
+
+
 def laplace_fit(
     log_density: LogDensity,
     start: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     polish: bool = True,
 ) -> Laplace | None:
-    """The local maximum near `start` and its Gaussian fit; None where the maximum is not a
-    regular interior one (a non-positive Hessian: a bound or a plateau).
+    """The local maximum near `start` (`ascend`, unless polish is False) and its Gaussian fit;
+    None where the maximum is not a regular interior one (a non-positive Hessian: a bound or
+    a plateau)."""
 
-    The maximum is found by Newton steps on batched central differences (`_newton`: a few
-    batches instead of hundreds of single evaluations); where they stop unconverged (far from
-    a quadratic region, at a bound, a spike narrower than the difference steps), Nelder-Mead
-    goes on from the point reached."""
-
-    def neg(X: np.ndarray) -> np.ndarray:
-        v = -np.asarray(log_density(np.atleast_2d(X)), float)
-        return np.where(np.isfinite(v), v, 1e300)
-
-    x = np.asarray(start, float)
-    if polish:
-        x, converged = _newton(neg, x, bounds)
-        if not converged:
-            x = scipy.optimize.minimize(
-                lambda y: float(neg(y)[0]), x, method="Nelder-Mead",
-                bounds=None if bounds is None else list(zip(*bounds, strict=True)),
-                options={"xatol": 1e-9, "fatol": 1e-7, "maxiter": 4000},
-            ).x  # fmt: skip
+    neg = _negated(log_density)
+    x = ascend(log_density, start, bounds) if polish else np.asarray(start, float)
     with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
         f0, _, H = derivatives(neg, x, _steps(x))
     if not np.all(np.isfinite(H)):

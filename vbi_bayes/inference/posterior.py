@@ -57,6 +57,7 @@ from .checkpoint import load_prelude, require_resumable, save_prelude
 from .engines import ENGINES
 from .engines.base import Target
 from .engines.grid import grid_modes
+from .laplace import ascend
 from .likelihood import LIKELIHOODS, Likelihood, WhitenedLikelihood, make_likelihood
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
@@ -251,8 +252,9 @@ class PosteriorProblem:
         return out
 
     def fit(self, seed: int = 0, maxiter: int = 60) -> np.ndarray:
-        """Maximum a posteriori estimate by differential evolution (batched) then polish,
-        within the prior's finite box (quantiles 1e-6 .. 1 - 1e-6, `modes.search_box`)."""
+        """Maximum a posteriori estimate by differential evolution (batched) then
+        `laplace.ascend`, within the prior's finite box (quantiles 1e-6 .. 1 - 1e-6,
+        `modes.search_box`)."""
         lo, hi = search_box(self.priors)
 
         def neg(x: np.ndarray) -> np.ndarray:
@@ -263,12 +265,11 @@ class PosteriorProblem:
             neg, list(zip(lo, hi, strict=True)), seed=seed, maxiter=maxiter, polish=False,
             vectorized=True, updating="deferred", tol=1e-10, popsize=16,
         )  # fmt: skip
-        local = scipy.optimize.minimize(
-            lambda x: float(neg(x)[0]), res.x, method="Nelder-Mead",
-            bounds=list(zip(lo, hi, strict=True)),
-            options={"xatol": 1e-9, "fatol": 1e-6, "maxiter": 4000},
-        )  # fmt: skip
-        return local.x if local.fun <= res.fun else res.x
+        # Polished by Newton steps on batched differences (Nelder-Mead only where they stop
+        # short): a few batches instead of thousands of single evaluations with many
+        # parameters (16 per-element EI of a damage posterior).
+        local = ascend(self.log_posterior, res.x, (lo, hi))
+        return local if neg(local)[0] <= res.fun else res.x
 
 
 def inference_data_files(model: Model) -> list[Path]:
