@@ -15,6 +15,8 @@ Parts (each prints its figures and one JSON line; `--json FILE` also writes that
   `sample_posterior` (engine emcee, its MAP fit, scan and convergence verdict), its cost.
 * ``surrogate``: the cheap method on the same data (`surrogate_posterior`, below), and, given
   ``--full FILE`` (the JSON of ``full``), the per-element differences to the full sampler.
+* ``prelude``: the package's own path (`build_posterior` + `sample_posterior`'s prelude: MAP
+  fit and likelihood scan) on the headline data, its cost and modes.
 * ``plot``: the figure of a sweep's JSON (``--sweep FILE --plot PNG``).
 * ``sweep``: the surrogate over replicates (a new road seed and new noise seeds each) for
   the number of passes (at ``--noise``) and the noise level (at 5 passes): detection rate,
@@ -344,6 +346,42 @@ SWEEP_PASSES = {1: (4,), 2: (0, 9), 5: (0, 2, 4, 7, 9), 10: tuple(range(10))}
 SWEEP_NOISE = (0.001, 0.01, 0.1)
 
 
+def part_prelude(args) -> dict:
+    """The package's own path on the headline data: `build_posterior` with the damage prior,
+    then `sample_posterior`'s prelude (the MAP fit and the likelihood scan along each of the
+    n parameters, `posterior._prelude`), its cost and the modes it finds."""
+    from vbi_bayes.inference.posterior import InferenceSettings, _prelude, build_posterior
+
+    truth_model, nominal, data, _ = headline_data(args)
+    free = tuple(f"EI_{j}" for j in range(1, args.elements + 1))
+    st = InferenceSettings(free=free, priors={n: args.prior_spec for n in free})
+    post = build_posterior(data, [nominal] * len(data), st)
+    counted = [0]
+
+    class Counting:  # the likelihood, counting the parameter sets it is given
+        def __init__(self, likelihood):
+            self.likelihood = likelihood
+
+        def __call__(self, theta: np.ndarray) -> np.ndarray:
+            counted[0] += np.atleast_2d(theta).shape[0]
+            return self.likelihood(theta)
+
+        def __getattr__(self, name: str):
+            return getattr(self.likelihood, name)
+
+    post.likelihood = Counting(post.likelihood)
+    cpu, wall = time.process_time(), time.perf_counter()
+    scan = _prelude(post, args.seed, None, False, None)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    main_mode = scan.modes[0].location if scan.modes else scan.center
+    where = np.round(main_mode, 3).tolist()
+    print(f"prelude (MAP fit + scan of {args.elements} parameters, {args.passes} passes): "
+          f"{cpu:.0f} CPU-s, {wall:.0f} s wall, {counted[0]} likelihood evaluations, "
+          f"{len(scan.modes)} mode(s); main mode EI_j: {where}")  # fmt: skip
+    return {"prelude_cpu_s": cpu, "prelude_wall_s": wall, "evaluations": counted[0],
+            "modes": len(scan.modes), "main_mode": main_mode.tolist()}  # fmt: skip
+
+
 def part_sweep(args) -> dict:
     """Detection, false alarms and coverage over replicates (surrogate posteriors)."""
     n = args.elements
@@ -462,7 +500,7 @@ def plot_sweep(summary: dict, noise: float, path: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("part", choices=["headline", "sweep", "plot"])
+    parser.add_argument("part", choices=["headline", "prelude", "sweep", "plot"])
     parser.add_argument("--elements", type=int, default=16)
     parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--noise", type=float, default=0.01)
@@ -490,7 +528,7 @@ def main() -> None:
             summary.update(done["summary"])
         plot_sweep(summary, done["headline_noise"], args.plot)
         return
-    parts = {"headline": part_headline, "sweep": part_sweep}
+    parts = {"headline": part_headline, "prelude": part_prelude, "sweep": part_sweep}
     out = parts[args.part](args)
     line = json.dumps({"verify_damage": out})
     print(line)
