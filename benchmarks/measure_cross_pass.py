@@ -41,8 +41,9 @@ from vbi_bayes.inference.kalman_reference import (  # noqa: E402
     _filter,
     _kalman_gains,
     noise_state_space,
+    sparse_rows,
 )
-from vbi_bayes.inference.noise_layout import NoiseLayout  # noqa: E402
+from vbi_bayes.inference.noise_layout import NoiseLayout, axle_coefficients  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
 FREE = ("EI", "rhoA")
@@ -87,17 +88,10 @@ class SumFilter:
         P0 = scipy.linalg.block_diag(*(b[3] for b in blocks))
         self.n = NoiseLayout.from_problem(passes[0][0]).n_grid
         self.K, self.s = _kalman_gains(self.F, GGt, self.H, P0, self.n)
-        nz = self.F != 0.0
-        self.csr = (
-            np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64),
-            np.nonzero(nz)[1].astype(np.int64),
-            self.F[nz],
-        )
+        self.csr = sparse_rows(self.F)
 
     @staticmethod
     def _front_size(problem: InverseProblem) -> int:
-        from vbi_bayes.inference.noise_layout import axle_coefficients
-
         return 3 * axle_coefficients(problem.vehicle)[1].shape[0]
 
     def mahalanobis(self, r: np.ndarray) -> np.ndarray:

@@ -60,24 +60,34 @@ def body_constraint_rows(vehicle: VehicleModel) -> tuple[np.ndarray]:
     return ((weights @ rows)[None, :],)
 
 
+def _body_rows(problem) -> VehicleRows:
+    """The body combination's rows for the problem's free vehicle values, by linearity
+    (DataError unless a half car; ConfigError for a value that does not enter linearly)."""
+    space = problem.space
+    body_constraint_rows(problem.vehicle)
+    try:
+        return VehicleRows(
+            lambda values: build_vehicle(space.vehicle_config(values)),
+            {n: getattr(problem.model.vehicle, n) for n in space.vehicle_names},
+            rows=body_constraint_rows,
+        )
+    except ValueError as exc:
+        raise ConfigError(f"body equation: {exc}; set [inference] body_equation = 'off'") from None
+
+
+def _entering(rows: VehicleRows) -> list[str]:
+    """The free values whose change moves the body combination."""
+    return [n for n in rows.names if np.any(rows.slopes[n][0] != 0.0)]
+
+
 def body_parameters(problem) -> tuple[str, ...]:
     """The free vehicle parameters that enter the body combination (empty when none do)."""
-    names = problem.space.vehicle_names
-    if not names:
+    if not problem.space.vehicle_names:
         return ()
-    vehicle = problem.vehicle
     try:
-        base = body_constraint_rows(vehicle)[0]
+        return tuple(_entering(_body_rows(problem)))
     except DataError:
         return ()
-    out = []
-    for name in names:
-        value = getattr(problem.model.vehicle, name)
-        step = value if value != 0 else 1.0
-        cfg = problem.space.vehicle_config({name: value + step})
-        if np.any(body_constraint_rows(build_vehicle(cfg))[0] != base):
-            out.append(name)
-    return tuple(out)
 
 
 class BodyEquation:
@@ -93,19 +103,7 @@ class BodyEquation:
     def __init__(self, problem, exact: bool = False, channel_scales: np.ndarray | None = None):
         """channel_scales: the noise sd of each vehicle channel relative to sigma (default
         ones: the same white noise on every channel)."""
-        space = problem.space
-        names = space.vehicle_names
-        body_constraint_rows(problem.vehicle)  # DataError unless a half car
-        try:
-            self._rows = VehicleRows(
-                lambda values: build_vehicle(space.vehicle_config(values)),
-                {n: getattr(problem.model.vehicle, n) for n in names},
-                rows=body_constraint_rows,
-            )
-        except ValueError as exc:
-            raise ConfigError(
-                f"body equation: {exc}; set [inference] body_equation = 'off'"
-            ) from None
+        self._rows = _body_rows(problem)
         motion = problem._motion  # (3 n_dof, n_steps): [z''; z'; z] by channel
         self.n_dof = problem.vehicle.n_dof
         self.n = motion.shape[1]
@@ -114,7 +112,7 @@ class BodyEquation:
         self.exact = exact
         # Only the free values that enter b move it: the nominal signal plus one per unit
         # change of each of them.
-        self._names = [n for n in names if np.any(self._rows.slopes[n][0] != 0.0)]
+        self._names = _entering(self._rows)
         coefs = [self._rows.base[0][0]] + [self._rows.slopes[n][0][0] for n in self._names]
         self._signals = np.ascontiguousarray(np.stack([c @ motion for c in coefs]))
         layout = NoiseLayout(float(problem.measurement.dt), 0, 0, np.ones(1), self.n)

@@ -191,6 +191,16 @@ def _filter(e, f_ptr, f_col, f_val, H, K, s, x_prior, g0, g1):
     return Q, X
 
 
+def sparse_rows(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """F in CSR form (row pointers, columns, values), as `_filter` takes it."""
+    nz = F != 0.0
+    return (
+        np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64),
+        np.nonzero(nz)[1].astype(np.int64),
+        F[nz],
+    )
+
+
 class KalmanNoiseModel:
     """The whitened likelihood's Q and logdet by a Kalman filter, set by set (the reference).
 
@@ -207,12 +217,7 @@ class KalmanNoiseModel:
         self.K, self.s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H, ss.P0, layout.n_grid)
         if not np.all(self.s > 0):
             raise DataError("whitened likelihood: singular residual noise covariance")
-        nz = ss.F != 0.0
-        self._csr = (
-            np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64),
-            np.nonzero(nz)[1].astype(np.int64),
-            ss.F[nz],
-        )
+        self._csr = sparse_rows(ss.F)
         self.n = layout.n_grid
         self.logdet = float(np.sum(np.log(self.s)))
         self._split = None

@@ -356,7 +356,7 @@ def _pass_likelihood(
     Q, _, n = likelihood.terms(nominal[None, :])
     white_sd = float(np.sqrt(Q[0] / n))
     if settings.noise_hyper == "plugin" and problem.space.vehicle_names:
-        return _vehicle_free_plugin(problem, settings, white_sd, source), {}
+        return _vehicle_free_plugin(problem, settings, likelihood, white_sd, source), {}
     if settings.noise_hyper == "plugin":
         return make_noise_likelihood(problem, settings.noise_model, nominal, white_sd), {}
     likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
@@ -371,11 +371,16 @@ def _pass_likelihood(
 
 
 def _vehicle_free_plugin(
-    problem: InverseProblem, settings: InferenceSettings, white_sd: float, source: str
+    problem: InverseProblem,
+    settings: InferenceSettings,
+    white: Likelihood,
+    white_sd: float,
+    source: str,
 ) -> Likelihood:
     """Noise model 'channels' with vehicle parameters free: each channel's sd estimated, then
     held as the vehicle-free banded likelihood's channel scales (sigma = 1, m/s^2), with the
-    body equation as `settings.body_equation` says. The sds are the maximum of the bridge-only
+    body equation as `settings.body_equation` says (for `white`, the problem's white-noise
+    likelihood). The sds are the maximum of the bridge-only
     likelihood at the nominal bridge plus, where the body equation is on, its residual's: the
     body channels reach e only weakly, b mostly through them. Both at the body equation's own
     estimate of the suspension (the nominal vehicle otherwise)."""
@@ -384,7 +389,6 @@ def _vehicle_free_plugin(
             f"{source}: [inference] noise_model = {settings.noise_model!r} with vehicle "
             "parameters free: not supported (use 'channels', or hold the vehicle)"
         )
-    white = WhitenedLikelihood(problem)
     with_body = with_body_equation(white, problem, settings.body_equation)
     model, extra = problem.model, None
     if isinstance(with_body, WithBodyEquation):
