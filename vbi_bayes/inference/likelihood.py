@@ -166,12 +166,10 @@ class WhitenedLikelihood(Likelihood):
         # filter per vehicle (slow: for checks).
         self._gram = NoiseGram.build(self._nominal.layout)
         ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
-        n_dof = problem.vehicle.n_dof
         self._h_columns = [
             np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
         ]
-        scales = self.channel_scales
-        self._axle_scales = [scales[ch][None, :, None] for ch in (ch_f, ch_r)]
+        self._axle_scales = [self.channel_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
