@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import xarray as xr
@@ -253,15 +254,19 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_end(worksp
     assert code == 0, err
     checkpoint, output = tmp_path / "c.h5", tmp_path / "p.nc"
     rng = random.Random(8)
-    kills = 0
+    kills, left = 0, []
     for attempt in range(2):
         cmd = _sample_command(data, output, checkpoint, resume=attempt > 0)
-        status = _kill_when_running(cmd, checkpoint, rng.uniform(0.0, 0.6))
+        # after the first writes of the buffered checkpoint (once a second), before the end
+        status = _kill_when_running(cmd, checkpoint, rng.uniform(1.2, 2.5))
         if status is not None:
             assert status == -signal.SIGKILL
             kills += 1
             assert not output.exists()  # a killed run leaves no posterior file
+            with h5py.File(checkpoint, "r") as f:
+                left.append(min(int(g.attrs["iteration"]) for g in f.values()))
     assert kills >= 1, "the run ended before any kill: make it longer"
+    assert any(0 < steps < 500 for steps in left), left  # killed mid-run, resumed from there
     done = subprocess.run(_sample_command(data, output, checkpoint, resume=True),
                           capture_output=True, text=True, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr

@@ -2,13 +2,16 @@
 kill/resume, the output tree and its file round trip, and settings validation."""
 
 import json
+import math
 
 import emcee
+import h5py
 import numpy as np
 import pytest
 import xarray as xr
 
 from vbi_bayes.errors import ConfigError, DataError
+from vbi_bayes.inference.checkpoint import EmceeCheckpoint
 from vbi_bayes.inference.priors import PriorSet
 from vbi_bayes.inference.result import load_posterior, posterior_samples, save_posterior, truths
 from vbi_bayes.inference.sampling import RUN_ATTRS, SamplerSettings, SnookerMove, run_sampler
@@ -203,6 +206,53 @@ def test_kill_and_resume(tmp_path):
         run_sampler(Killer(0), WIDE, settings(**run, checkpoint=early))
     resumed = run_sampler(gaussian, WIDE, settings(**run, checkpoint=early, resume=True))
     assert_same_chains(resumed, reference)
+
+
+def _on_disk(path, name="ensemble_0") -> int:
+    """Steps of a checkpoint group as the file holds them (h5py, not the backend)."""
+    with h5py.File(path, "r") as f:
+        return int(f[name].attrs["iteration"])
+
+
+def _blobbed(theta: np.ndarray) -> np.ndarray:
+    return np.column_stack([gaussian(theta), gaussian(theta), np.zeros(len(theta))])
+
+
+def test_checkpoint_buffers_steps_reads_see_them_and_a_kill_loses_only_those(tmp_path):
+    def sampler(backend):
+        s = emcee.EnsembleSampler(8, 2, _blobbed, vectorize=True, backend=backend)
+        s.random_state = np.random.RandomState(np.random.MT19937(4)).get_state()
+        return s
+
+    start = np.random.default_rng(1).normal(size=(8, 2))
+    reference = sampler(emcee.backends.Backend())
+    reference.run_mcmc(start, 40)
+
+    path = tmp_path / "c.h5"
+    store = EmceeCheckpoint(path, {"run": 1}, resume=False, flush_s=math.inf)
+    buffered = sampler(store.backend(0))
+    buffered.run_mcmc(start, 30)
+    assert _on_disk(path) == 0  # the 30 steps wait in memory
+    np.testing.assert_array_equal(buffered.get_chain(), reference.get_chain()[:30])
+    assert _on_disk(path) == 30  # reading wrote them first
+    buffered.run_mcmc(None, 10)
+    assert _on_disk(path) == 30  # killed here, these 10 steps would be lost; the file resumes:
+    again = sampler(EmceeCheckpoint(path, {"run": 1}, resume=True).backend(0))
+    assert again.iteration == 30
+    again.run_mcmc(again.get_last_sample(), 10)
+    for name in ("chain", "log_prob", "blobs"):
+        np.testing.assert_array_equal(again.get_value(name), reference.get_value(name))
+    np.testing.assert_array_equal(again.backend.accepted, reference.backend.accepted)
+
+    buffered.backend._pending.clear()  # (the killed process is gone with its memory)
+
+    ended = EmceeCheckpoint(tmp_path / "end.h5", {}, resume=False, flush_s=math.inf)
+    sampler(ended.backend(0)).run_mcmc(start, 5)
+    ended.record(7, 1.5)  # the run's end writes what waits
+    assert _on_disk(ended.path) == 5
+    every = tmp_path / "every.h5"
+    sampler(EmceeCheckpoint(every, {}, resume=False, flush_s=0.0).backend(0)).run_mcmc(start, 5)
+    assert _on_disk(every) == 5
 
 
 def test_output_attrs_and_file_round_trip(tmp_path):

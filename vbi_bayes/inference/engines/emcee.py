@@ -3,8 +3,8 @@
 Convergence is checked every ``check_interval`` steps (`inference.convergence`): the run stops
 once every ensemble is longer than ``tau_factor`` autocorrelation times with tau settled, the
 R-hat across ensembles is below 1.01 and no walker is stuck. Every step is checkpointed to
-HDF5 (`inference.checkpoint.EmceeCheckpoint`) and a resume continues bit for bit, since emcee
-stores its random state with every step.
+HDF5 (`inference.checkpoint.EmceeCheckpoint`, written at least once a second) and a resume
+continues bit for bit, since the random state is stored with the steps.
 """
 
 from __future__ import annotations
