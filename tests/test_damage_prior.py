@@ -139,6 +139,18 @@ def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
     assert np.isnan(PRIOR.ppf(1.5))
 
 
+@pytest.mark.parametrize("spec", ["damage:0.3:0.05:0.5:1.5", "damage:0.01:0.002:0.9:1.1",
+                                  "damage:0.5:0.2:0.3:2.0"])  # fmt: skip
+def test_ppf_inverts_the_cdf_for_wide_and_narrow_spikes(spec):
+    from vbi_bayes.inference.priors import prior_from_spec
+
+    prior = prior_from_spec("EI_1", spec)
+    u = np.linspace(0.0, 1.0, 20001)
+    h = prior.ppf(u)
+    assert np.all(np.diff(h) >= 0)
+    np.testing.assert_allclose(prior.cdf(h), u, atol=1e-12)
+
+
 def test_dynesty_samples_the_damage_prior_through_its_ppf():
     """Nested sampling maps unit-cube points through the ppf: prior x a Gaussian likelihood
     at h = 0.93 (sd 0.02), where the spike at 1 and the slab compete, must give the evidence

@@ -40,6 +40,9 @@ __all__ = [
     "true_reductions",
 ]
 
+# A bound on the Newton steps of the mixture's quantile (it converges in far fewer).
+_MAX_NEWTON_STEPS = 100
+
 #: The reduction d of "damaged": P(EI_j < (1 - d) EI_j,ref).
 DEFAULT_THRESHOLD = 0.05
 
@@ -93,17 +96,21 @@ class MostlyIntact(Prior):
         return (1.0 - self.weight) * intact + self.weight * damaged
 
     def _ppf_valid(self, u: np.ndarray) -> np.ndarray:
-        # No closed form for the mixture's quantile: bisection on the closed-form cdf, which
-        # is continuous and strictly increasing on the support; 60 halvings of the support
-        # reach float resolution, and the result is monotone in u.
-        lo = np.full(np.shape(u), self.support[0])
-        hi = np.full(np.shape(u), self.support[1])
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            below = self.cdf(mid) < u
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
-        return 0.5 * (lo + hi)
+        # Above h = 1 only the intact part has mass: its closed-form quantile. Below, the
+        # mixture's cdf has no closed-form inverse, but there its density rises towards 1
+        # (the cdf is convex), so Newton's method started right of the root, at the quantile
+        # of the slab alone, descends to it without overshooting; a few steps reach float
+        # resolution where bisection needs 60 evaluations of the cdf.
+        lower, w = 1.0 - self.max_reduction, self.weight
+        at_kink = float(self.cdf(1.0))
+        above = self._intact.ppf(np.clip((u - w) / (1.0 - w), 0.0, 1.0))
+        x = np.minimum(lower + self.max_reduction * u / w, 1.0)
+        for _ in range(_MAX_NEWTON_STEPS):
+            step = np.maximum(self.cdf(x) - u, 0.0) / np.exp(self._logpdf_inside(x))
+            x = np.maximum(x - step, lower)
+            if np.all(step <= 4 * np.finfo(float).eps):
+                break
+        return np.where(u > at_kink, above, x)
 
     def damage_probability(self, d: float = DEFAULT_THRESHOLD) -> float:
         """The prior P(h < 1 - d), to read a posterior probability against."""
