@@ -9,28 +9,41 @@ from vbi_bayes.inference.noise_layout import axle_coefficients
 from vbi_bayes.physics.newmark import integrate_acceleration
 
 
-def dense_noise_covariance(p, scales=None, phi=None):
-    """Cov(e) of the sensor noise: per channel c sd scales[c] and AR(1) coefficient phi[c]
-    (default white, unit), Cov(a_c[i], a_c[j]) = scales[c]^2 phi[c]^|i-j|. Each axle's
-    u = h . (a, v, z) with (v, z) the Newmark integrals of impulses, read at the grid samples
-    with the problem's taps."""
+def road_noise_maps(p) -> list[list[tuple[int, np.ndarray]]]:
+    """Per axle, (channel c, A_c): the axle's road estimate on the grid moves by A_c a_c for
+    a noise a_c on channel c. u = h . (a, v, z) with (v, z) the Newmark integrals of
+    impulses, read at the grid samples with the problem's taps."""
     n = p.measurement.n_steps
-    n_dof = p.vehicle.n_dof
-    scales = np.ones(n_dof) if scales is None else np.asarray(scales, float)
-    phi = np.zeros(n_dof) if phi is None else np.asarray(phi, float)
     eye = np.eye(n)
     v, z = integrate_acceleration(eye, p.measurement.dt, axis=0)
-    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
     ch_f, h_front, ch_r, h_rear = axle_coefficients(p.vehicle)
     rows = np.arange(p.x.size)
-    cov = np.zeros((p.x.size, p.x.size))
+    maps = []
     for axle, channels, hs in ((0, ch_f, h_front), (1, ch_r, h_rear)):
         S = np.zeros((p.x.size, n))
         for t in range(p.sample_weight.shape[-1]):
             k = np.minimum(p.sample_index[axle] + t, n - 1)
             np.add.at(S, (rows, k), p.sample_weight[axle, :, t])
-        for c, h in zip(channels, hs, strict=True):
-            A = S @ (h[0] * eye + h[1] * v + h[2] * z)
-            R = scales[c] ** 2 * phi[c] ** lag if phi[c] > 0 else scales[c] ** 2 * eye
+        maps.append(
+            [
+                (int(c), S @ (h[0] * eye + h[1] * v + h[2] * z))
+                for c, h in zip(channels, hs, strict=True)
+            ]
+        )
+    return maps
+
+
+def dense_noise_covariance(p, scales=None, phi=None):
+    """Cov(e) of the sensor noise: per channel c sd scales[c] and AR(1) coefficient phi[c]
+    (default white, unit), Cov(a_c[i], a_c[j]) = scales[c]^2 phi[c]^|i-j|."""
+    n = p.measurement.n_steps
+    n_dof = p.vehicle.n_dof
+    scales = np.ones(n_dof) if scales is None else np.asarray(scales, float)
+    phi = np.zeros(n_dof) if phi is None else np.asarray(phi, float)
+    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    cov = np.zeros((p.x.size, p.x.size))
+    for axle_maps in road_noise_maps(p):
+        for c, A in axle_maps:
+            R = scales[c] ** 2 * phi[c] ** lag if phi[c] > 0 else scales[c] ** 2 * np.eye(n)
             cov += A @ R @ A.T
     return cov

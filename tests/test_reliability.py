@@ -184,6 +184,11 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "empty --free": ([*smp, "--free", ""], ["--free", "no parameter names"]),
         "prior not free": ([*smp, "--prior", "k_s1=uniform:0:1"], ["--prior k_s1", "not free"]),
         "negative sigma": ([*smp, "--sigma", "-1"], ["--sigma -1", "> 0"]),
+        "cross-pass of one pass": ([*smp, "--cross-pass"], ["cross_pass", "two or more passes"]),
+        "--dx without passes": (
+            ["simulate", "paper2021", "--dx", "0.01", "-o", w / "x.nc"],
+            ["--dx", "--passes"],
+        ),
         "overflowing prior": ([*smp, "--prior", "EI=normal:1:1e-300"], ["--prior EI", "sigma"]),
         "misspelled prior": ([*smp, "--prior", "EI=unifrom:0:1"], ["--prior EI", "'unifrom'"]),
         "window on sample": ([*smp, "--window", "0:10"], ["--window"]),

@@ -98,6 +98,7 @@ def inference_settings(
     noise_model: str | None = None,
     noise_hyper: str | None = None,
     body_equation: str | None = None,
+    cross_pass: bool | None = None,
 ) -> InferenceSettings:
     """The model's ``[inference]`` settings with the given ones replacing them, validated."""
     from .errors import ConfigError
@@ -111,7 +112,8 @@ def inference_settings(
             raise ConfigError("free: no parameter names given (e.g. free = ['EI', 'rhoA'])")
     for key, value in (("likelihood", likelihood), ("sigma", sigma), ("init", init),
                        ("highpass", highpass), ("noise_model", noise_model),
-                       ("noise_hyper", noise_hyper), ("body_equation", body_equation)):  # fmt: skip
+                       ("noise_hyper", noise_hyper), ("body_equation", body_equation),
+                       ("cross_pass", cross_pass)):  # fmt: skip
         if value is not None:
             setattr(settings, key, value)
     if priors:
@@ -133,6 +135,7 @@ def sample(
     noise_model: str | None = None,
     noise_hyper: str | None = None,
     body_equation: str | None = None,
+    cross_pass: bool | None = None,
     engine: str | None = None,
     output: PathLike | None = None,
     **sampler_options: Any,
@@ -146,7 +149,8 @@ def sample(
     stored in each dataset). ``free``, ``priors`` (name -> spec such as
     ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init``, ``highpass``,
     ``noise_model`` ("white", "channels", "ar1"), ``noise_hyper`` ("plugin", "sample") and
-    ``body_equation`` ("auto", "on", "off") replace the model's ``[inference]`` settings
+    ``body_equation`` ("auto", "on", "off") and ``cross_pass`` (True: add the passes' road
+    consistency, `inference.cross_pass`) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
@@ -173,7 +177,7 @@ def sample(
     settings = inference_settings(models[0], free=free, priors=priors, likelihood=likelihood,
                                   sigma=sigma, init=init, highpass=highpass,
                                   noise_model=noise_model, noise_hyper=noise_hyper,
-                                  body_equation=body_equation)  # fmt: skip
+                                  body_equation=body_equation, cross_pass=cross_pass)  # fmt: skip
     sampler = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call

@@ -176,14 +176,19 @@ def spawn_seeds(root: int, n_passes: int) -> list[int]:
 
 
 def plan_campaign(
-    model: Model, specs: Sequence[PassSpec], seed: int | None = None
+    model: Model, specs: Sequence[PassSpec], seed: int | None = None, dx: float | None = None
 ) -> list[CampaignPass]:
     """Validate every pass and build its model; nothing is simulated.
 
     seed: the root of the spawned noise seeds (default: the model's [measurement] seed).
+    dx: sample every pass every dx metres (its dt = dx / speed), so that all passes sample
+    the road at the same positions (as distance-triggered logging does; the cross-pass
+    term needs it); default: every pass at the model's dt.
     A pass that overrides anything but its vehicle, engine or noise level, or two passes with
     the same noise seed, are ConfigErrors naming the pass.
     """
+    if dx is not None and not (np.isfinite(dx) and dx > 0):
+        raise ConfigError(f"--dx {dx}: must be a finite number > 0 m")
     root = model.measurement.seed if seed is None else seed
     spawned = spawn_seeds(root, len(specs))
     raw = model_to_dict(model)
@@ -212,6 +217,7 @@ def plan_campaign(
             f"scenario.speed={speed!r}",
             f"scenario.duration={distance / speed!r}",  # the same stretch of road
             f"measurement.seed={noise_seed}",
+            *([] if dx is None else [f"scenario.dt={dx / speed!r}"]),
         ]
         try:
             pass_model = parse_with_overrides(raw, [*spec.overrides, *fixed], model.source)

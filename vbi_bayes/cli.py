@@ -204,6 +204,9 @@ def _simulate_dataset(model):
         "(default: the model's)"),
     arg("--campaign", type=Path, metavar="CAMPAIGN.toml",
         help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
+    arg("--dx", type=float, metavar="M",
+        help="with --passes or --campaign: sample every pass every M metres (dt = M / speed), "
+        "so that all passes sample the road at the same positions (what --cross-pass needs)"),
 )  # fmt: skip
 def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true
@@ -213,10 +216,11 @@ def _simulate(args: argparse.Namespace) -> int:
 
     if args.passes is not None or args.campaign is not None:
         return _simulate_campaign(args)
-    if args.speeds is not None:
+    if args.speeds is not None or args.dx is not None:
         from .errors import ConfigError
 
-        raise ConfigError("--speeds needs --passes N (or a --campaign file)")
+        flag = "--speeds" if args.speeds is not None else "--dx"
+        raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
     _check_output(args.output, "dataset")
     ds = _simulate_dataset(_load(args))
     write_dataset(ds, args.output)
@@ -255,13 +259,13 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
     paths = output_paths(args.output, len(specs))
     for path in paths:
         _check_output(path, "dataset")
-    plan = plan_campaign(model, specs, seed)
+    plan = plan_campaign(model, specs, seed, dx=args.dx)
     datasets = []
     for p in plan:
         sc = p.model.scenario
         changes = "".join(f" --set {o}" for o in p.overrides)
         _say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
-             f" noise seed {p.noise_seed}{changes}")  # fmt: skip
+             f" dt {sc.dt:.4g} s, noise seed {p.noise_seed}{changes}")  # fmt: skip
         ds = _simulate_dataset(p.model)
         ds.attrs.update(campaign_attrs(p, len(plan)))
         datasets.append(ds)
@@ -644,6 +648,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--body-equation", choices=("auto", "on", "off"),
         help="the half car's body residual (pitch minus d3 x heave) in the whitened "
         "likelihood: auto (default: on when a free parameter enters it, e.g. k_s1), on, off"),
+    arg("--cross-pass", action="store_true", default=None,
+        help="several passes on one spatial grid (simulate --dx): add the road consistency "
+        "between passes (each pass's mean road must match pass 1's) to the likelihood"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
@@ -703,6 +710,8 @@ def _inference_settings(args: argparse.Namespace, model):
         st.noise_hyper = args.noise_hyper
     if args.body_equation:
         st.body_equation = args.body_equation
+    if getattr(args, "cross_pass", None):
+        st.cross_pass = True
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in _name_values(args.prior, "--prior").items():
         if name not in free and not st.is_noise_name(name):

@@ -6,8 +6,10 @@ every pass, while what belongs to a pass stays its own: its free vehicle paramet
 ``sigma = "sample"``, its noise scale, named ``NAME@k`` (k = 1, 2, ...). The default
 ``sigma = None`` marginalises each pass's sigma analytically, so every pass brings its own
 noise level without a parameter. Passes are independent given theta (independent sensor
-noise), so the sum is the exact joint log-likelihood of the passes' inverse-map residuals;
-what the passes share beyond the bridge (the road) is not used here.
+noise), so the sum is the exact joint log-likelihood of the passes' inverse-map residuals.
+What the passes share beyond the bridge, the road, enters with a `cross_pass` term
+(`inference.cross_pass`): log p(d | e) of the passes' mean roads' differences, added to the
+sum, which makes it the joint log-likelihood of both.
 """
 
 from __future__ import annotations
@@ -55,8 +57,9 @@ class MultiPassLikelihood:
     the same EI in every pass). ``names``: the shared bridge names, then each pass's own.
     """
 
-    def __init__(self, likelihoods: Sequence[Likelihood]):
+    def __init__(self, likelihoods: Sequence[Likelihood], cross_pass=None):
         self.passes = tuple(likelihoods)
+        self.cross_pass = cross_pass  # a CrossPassTerm over these passes' problems, or None
         if not self.passes:
             raise ConfigError("a multi-pass likelihood needs at least one pass")
         first = self.passes[0].problem.space
@@ -86,6 +89,11 @@ class MultiPassLikelihood:
             columns.append(np.array(index, dtype=int))
         self.names: tuple[str, ...] = tuple(names)
         self._columns = tuple(columns)
+        # each pass's inverse-map parameters among its likelihood's (no sigma column)
+        self._road_columns = tuple(
+            cols[[lik.names.index(n) for n in lik.problem.space.names]]
+            for lik, cols in zip(self.passes, self._columns, strict=True)
+        )
 
     @classmethod
     def from_problems(
@@ -113,11 +121,16 @@ class MultiPassLikelihood:
                                                                   strict=True)])  # fmt: skip
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
-        """(n_sets,) sum over the passes; -inf where any pass is -inf."""
-        return np.sum(self.per_pass(theta), axis=0)
+        """(n_sets,) sum over the passes (and the cross-pass term); -inf where any is."""
+        total = np.sum(self.per_pass(theta), axis=0)
+        if self.cross_pass is not None:
+            theta = self._as_batch(theta)
+            total = total + self.cross_pass([theta[:, c] for c in self._road_columns])
+        return total
 
     def _as_batch(self, theta: np.ndarray) -> np.ndarray:
         return parameter_batch(theta, self.names)
 
     def describe(self) -> str:
-        return f"{self.n_passes} passes, each {self.passes[0].describe()}"
+        cross = "" if self.cross_pass is None else " + cross-pass road term"
+        return f"{self.n_passes} passes, each {self.passes[0].describe()}{cross}"

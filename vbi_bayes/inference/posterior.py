@@ -54,6 +54,7 @@ from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
 from .body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
+from .cross_pass import CrossPassTerm, nominal_sds
 from .engines import ENGINES
 from .engines.base import Target
 from .engines.grid import grid_modes
@@ -81,7 +82,7 @@ START_POOL = 256
 ENGINE_TABLES = ("grid", "pt", "dynesty")
 INFERENCE_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", "noise_hyper", "body_equation", "data", *ENGINE_TABLES,
+    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data", *ENGINE_TABLES,
 )  # fmt: skip
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
@@ -108,6 +109,7 @@ class InferenceSettings:
     noise_model: str = "white"  # see inference.noise_hyper: "white", "channels", "ar1"
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
     body_equation: str = "auto"  # see inference.body_equation: "auto", "on", "off"
+    cross_pass: bool = False  # the passes' road consistency (inference.cross_pass)
     #: The data files of the passes, as written in the file (see `inference_data_files`).
     data: tuple[str, ...] = ()
 
@@ -127,7 +129,7 @@ class InferenceSettings:
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
         for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model",
-                    "noise_hyper", "body_equation"):  # fmt: skip
+                    "noise_hyper", "body_equation", "cross_pass"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
         if "data" in raw:
@@ -167,6 +169,15 @@ class InferenceSettings:
             raise ConfigError(
                 f"{where} body_equation = 'on' needs the whitened likelihood with the white "
                 "noise model"
+            )
+        if not isinstance(self.cross_pass, bool):
+            raise ConfigError(f"{where} cross_pass: true or false, got {self.cross_pass!r}")
+        if self.cross_pass and (
+            self.likelihood != "whitened" or self.noise_model != "white" or self.sigma == "sample"
+        ):
+            raise ConfigError(
+                f"{where} cross_pass = true needs the whitened likelihood with the white noise "
+                "model and sigma 'marginal' or a number (the term plugs in each pass's sd)"
             )
         if self.noise_hyper == "sample" and self.noise_model == "white":
             raise ConfigError(
@@ -319,6 +330,11 @@ def build_posterior(
         ds, model, source = datasets[0], models[0], sources[0]
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
+    if settings.cross_pass:
+        raise ConfigError(
+            f"{model.source}: [inference] cross_pass = true needs two or more passes (got one "
+            "dataset)"
+        )
     likelihood, defaults = _pass_likelihood(
         _inverse_problem(ds, model, settings, source, engine), settings, model.source
     )
@@ -473,10 +489,17 @@ def _build_multipass(
             f"{models[0].source}: [inference] noise_hyper = 'sample': one dataset at a time "
             "(several passes take each pass's plug-in estimate: noise_hyper = 'plugin')"
         )
-    likelihood = MultiPassLikelihood([
-        _pass_likelihood(_inverse_problem(d, m, settings, s, engine), settings, m.source)[0]
-        for d, m, s in zip(datasets, models, sources, strict=True)
-    ])  # fmt: skip
+    problems = [_inverse_problem(d, m, settings, s, engine)
+                for d, m, s in zip(datasets, models, sources, strict=True)]  # fmt: skip
+    cross = None
+    if settings.cross_pass:
+        sigma = None if isinstance(settings.sigma, str) else float(settings.sigma)
+        cross = CrossPassTerm(problems, nominal_sds(problems) if sigma is None else
+                              [sigma] * len(problems))  # fmt: skip
+    likelihood = MultiPassLikelihood(
+        [_pass_likelihood(p, settings, m.source)[0] for p, m in zip(problems, models, strict=True)],
+        cross_pass=cross,
+    )
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({
         name: settings.priors.get(name.partition("@")[0], DEFAULT_PRIOR)
