@@ -1,0 +1,259 @@
+"""What every command shares: the command registry, common arguments, messages, model and
+data loading, value parsing."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import inspect
+import math
+import sys
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..errors import VBIError
+
+#: Exit code of every user error (bad input, unreadable data, failed output).
+EXIT_ERROR = 2
+
+Arg = tuple[tuple[Any, ...], dict[str, Any]]
+
+
+def arg(*names: Any, **options: Any) -> Arg:
+    """One ``add_argument`` call, declared for :func:`command`."""
+    return names, options
+
+
+@dataclass(frozen=True)
+class Command:
+    """A registered subcommand: its name, one-line help, arguments and function."""
+
+    name: str
+    help: str
+    arguments: tuple[Arg, ...]
+    run: Callable[[argparse.Namespace], int]
+    description: str = ""
+
+
+#: Subcommand name -> Command, in the order they are listed by ``--help``.
+COMMANDS: dict[str, Command] = {}
+
+
+def command(name: str, help: str, *arguments: Arg) -> Callable[[Callable], Callable]:
+    """Register the decorated function ``f(args) -> int`` as subcommand ``name``."""
+
+    def register(func: Callable[[argparse.Namespace], int]) -> Callable:
+        doc = inspect.cleandoc(func.__doc__ or "")
+        COMMANDS[name] = Command(name, help, tuple(arguments), func, doc)
+        return func
+
+    return register
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+#: The model file and its overrides, shared by every command that takes a model.
+MODEL_ARGS: tuple[Arg, ...] = (
+    arg(
+        "model",
+        metavar="MODEL",
+        help="model file (.toml) or preset name (e.g. paper2021)",
+    ),
+    arg(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one key of the model file (repeatable), e.g. --set road.class=B",
+    ),
+)
+
+MEASUREMENT_ARGS: tuple[Arg, ...] = (
+    arg("--noise", type=float, metavar="PERCENT", help="measurement.noise_percent"),
+    arg("--seed", type=int, metavar="N", help="measurement.seed (seed of the sensor noise)"),
+)
+
+
+def _say(message: str) -> None:
+    print(message, flush=True)
+
+
+def _warn(message: str) -> None:
+    print(f"warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+
+def _one_line(text: object) -> str:
+    lines = [s.strip() for s in str(text).strip().splitlines() if s.strip()]
+    return " ".join(lines) if lines else "unknown error"
+
+
+@contextlib.contextmanager
+def _printed_warnings() -> Iterator[None]:
+    """Print the Python warnings raised inside the block as ``warning: ...`` lines, each once,
+    as they happen (a long run announces itself before it starts)."""
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        text = str(message)
+        if text not in seen:
+            seen.add(text)
+            _warn(text)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = show
+        yield
+
+
+def _load(args: argparse.Namespace):
+    """The model of MODEL_ARGS (and MEASUREMENT_ARGS, where the command has them)."""
+    from ..config import load_model
+    from ..errors import ConfigError
+
+    overrides = list(args.overrides)
+    flags = {}  # the override a flag stands for -> the flag, for error messages
+    for flag, key in (("noise", "noise_percent"), ("seed", "seed")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides.append(f"measurement.{key}={value!r}")
+            flags[f"--set {overrides[-1]}"] = f"--{flag} {value!r} (measurement.{key})"
+    try:
+        return load_model(args.model, overrides)
+    except ConfigError as exc:
+        message = str(exc)
+        for override, flag in flags.items():
+            message = message.replace(override, flag)
+        raise ConfigError(message) from None
+
+
+def _check_output(path: Path | None, what: str, figure: bool = False) -> None:
+    """Refuse an output path that cannot be written, before the command does any work."""
+    from ..io import check_output_file
+
+    if path is not None:
+        check_output_file(path, what, _figure_formats() if figure else ())
+
+
+def _figure_formats() -> tuple[str, ...]:
+    from matplotlib.figure import Figure
+
+    return tuple(Figure().canvas.get_supported_filetypes())
+
+
+# --------------------------------------------------------------------------- identification
+
+DATA_ARGS: tuple[Arg, ...] = (
+    arg("data", type=Path, metavar="DATA.nc", help="dataset (vbi-bayes simulate or import-csv)"),
+    arg(
+        "--model",
+        metavar="MODEL",
+        help="model file or preset with the nominal parameters (default: the dataset's own)",
+    ),
+    arg(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one key of the model (repeatable)",
+    ),
+    arg("--highpass", type=float, metavar="CYCLES_PER_M", help="spatial high-pass on R1 - R2"),
+)
+#: The spatial window of J: objective, scan and fit only (the likelihood uses the full grid).
+WINDOW_ARG = arg("--window", metavar="X0:X1", help="spatial window of J in m (default: both axles)")
+
+
+def _data_and_model(args: argparse.Namespace):
+    from ..config import load_model
+    from ..io import read_dataset
+
+    ds = read_dataset(args.data)
+    if args.model:
+        return ds, load_model(args.model, args.overrides)
+    return ds, _own_model(ds, args.overrides)
+
+
+def _own_model(ds, overrides: Sequence[str]):
+    """The model stored in a dataset, with ``--set`` overrides."""
+    from ..config import model_to_dict, parse_with_overrides
+    from ..io import dataset_model
+
+    model = dataset_model(ds)
+    if overrides:
+        model = parse_with_overrides(model_to_dict(model), overrides, model.source)
+    return model
+
+
+def _window(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise VBIError(f"--window: expected X0:X1 in m, got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise VBIError(f"--window {text}: expected finite X0 < X1 in m")
+    return lo, hi
+
+
+def _problem(args: argparse.Namespace, free: Sequence[str]):
+    from ..identify.inverse import InverseProblem, Measurement
+    from ..physics.vehicle import build_vehicle
+
+    ds, model = _data_and_model(args)
+    channels = build_vehicle(model.vehicle).dof_names
+    meas = Measurement.from_dataset(ds, channels, str(args.data))
+    problem = InverseProblem(meas, model, free, window=_window(args.window), highpass=args.highpass)
+    return ds, model, problem
+
+
+def _name_values(items: Sequence[str], what: str) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise VBIError(f"{what}: expected NAME=VALUE, got {item!r}")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise VBIError(f"{what}: not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise VBIError(f"{what}: must be finite, got {text!r}")
+    return value
+
+
+def _multiplier(text: str, what: str) -> float:
+    """A parameter multiplier: a finite number > 0 (1.0 = the model's value)."""
+    value = _float(text, what)
+    if value <= 0:
+        raise VBIError(f"{what}: a multiplier of the model's value must be > 0, got {text!r}")
+    return value
+
+
+def _fraction(value: float, what: str) -> float:
+    """A damage threshold: a fraction of EI in (0, 1)."""
+    if not (math.isfinite(value) and 0 < value < 1):
+        raise VBIError(f"{what} {value!r}: a fraction of EI in (0, 1), e.g. 0.05")
+    return value
+
+
+def _print_json(obj: Any) -> None:
+    import json
+
+    print(json.dumps(obj, indent=2, allow_nan=False, default=float))
+
+
+def _free_names(text: str) -> tuple[str, ...]:
+    names = tuple(f.strip() for f in text.split(",") if f.strip())
+    if not names:
+        raise VBIError(f"--free {text!r}: no parameter names given (e.g. --free EI,rhoA)")
+    return names

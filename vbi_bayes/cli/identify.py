@@ -1,0 +1,192 @@
+"""Commands objective, scan, fit and import-csv: J and point estimates."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from pathlib import Path
+
+from ..errors import VBIError
+from .base import (
+    DATA_ARGS,
+    WINDOW_ARG,
+    _check_output,
+    _float,
+    _free_names,
+    _multiplier,
+    _name_values,
+    _print_json,
+    _problem,
+    _say,
+    arg,
+    command,
+)
+
+
+@command(
+    "objective",
+    "print the road-mismatch objective J for one parameter set",
+    *DATA_ARGS,
+    WINDOW_ARG,
+    arg("--param", action="append", default=[], metavar="NAME=VALUE",
+        help="a free parameter and its multiplier of the nominal value, > 0 (repeatable; "
+             "default EI=1.0)"),
+    arg("--json", action="store_true", help="print JSON"),
+)  # fmt: skip
+def _objective(args: argparse.Namespace) -> int:
+    """J(theta) = sum_x (R_1(x) - R_2(x))^2 with the given multipliers (others nominal)."""
+    import numpy as np
+
+    params = _name_values(args.param, "--param") or {"EI": "1.0"}
+    _, _, problem = _problem(args, list(params))
+    theta = np.array([[_multiplier(v, f"--param {k}") for k, v in params.items()]])
+    J = float(problem.objective(theta)[0])
+    if not np.isfinite(J):
+        given = " ".join(f"{k}={v}" for k, v in params.items())
+        raise VBIError(
+            f"--param {given}: J is not finite: the parameters make the model non-physical "
+            "(every value must stay > 0 and damping_ratio < 1)"
+        )
+    if args.json:
+        values = {k: float(v) for k, v in zip(params, theta[0], strict=True)}
+        finite = J if np.isfinite(J) else None
+        _print_json({"parameters": values, "J": finite, "n_grid": int(problem.x.size)})
+    else:
+        _say(f"J = {J:.10g} (over {problem.x.size} grid points)")
+    return 0
+
+
+def _range(text: str, what: str):
+    import numpy as np
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise VBIError(f"{what}: expected START:STOP:N, got {text!r}")
+    start, stop = _float(parts[0], what), _float(parts[1], what)
+    try:
+        n = int(parts[2])
+    except ValueError:
+        raise VBIError(f"{what}: N must be an integer, got {parts[2]!r}") from None
+    if n < 2:
+        raise VBIError(f"{what}: N must be >= 2, got {n}")
+    return np.linspace(start, stop, n)
+
+
+@command(
+    "scan",
+    "brute-force 1-D or 2-D scan of J, written to NetCDF and plotted",
+    *DATA_ARGS,
+    WINDOW_ARG,
+    arg("--param", required=True, metavar="NAME", help="parameter to scan"),
+    arg("--range", required=True, metavar="START:STOP:N", help="multipliers to scan"),
+    arg("--param2", metavar="NAME2", help="second parameter (2-D scan)"),
+    arg("--range2", metavar="START:STOP:N", help="multipliers of the second parameter"),
+    arg("-o", "--output", required=True, type=Path, metavar="SCAN.nc", help="scan to write"),
+    arg("--plot", type=Path, metavar="SCAN.png", help="also draw the scan"),
+    arg("--log", action="store_true", help="logarithmic J axis (1-D plots)"),
+)
+def _scan(args: argparse.Namespace) -> int:
+    """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
+    from ..identify.scan import scan_1d, scan_2d, scan_minima, write_scan
+    from ..io import atomic_path
+    from ..report.scan_plots import plot_scan
+
+    if (args.param2 is None) != (args.range2 is None):
+        raise VBIError("--param2 and --range2 go together")
+    _check_output(args.output, "scan file")
+    _check_output(args.plot, "figure", figure=True)
+    if args.plot is not None and Path(args.plot).resolve() == Path(args.output).resolve():
+        raise VBIError(f"--plot {args.plot}: the same file as -o")
+    grid = _range(args.range, "--range")
+    grid2 = _range(args.range2, "--range2") if args.param2 else None
+    free = [args.param] + ([args.param2] if args.param2 else [])
+    ds, _, problem = _problem(args, free)
+    if args.param2:
+        scan = scan_2d(problem, args.param, grid, args.param2, grid2, data=ds)
+    else:
+        scan = scan_1d(problem, args.param, grid, data=ds)
+    # The scan and its figure appear together, or neither does.
+    with contextlib.ExitStack() as stack:
+        write_scan(scan, stack.enter_context(atomic_path(args.output)))
+        if args.plot:
+            plot_scan(scan, stack.enter_context(atomic_path(args.plot)), log=args.log)
+    _say(f"wrote {args.output}")
+    if args.plot:
+        _say(f"wrote {args.plot}")
+    minima, best = scan_minima(scan)
+    if best:
+        _say("minimum: " + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()))
+    _say(f"local minima: {len(minima)}")
+    for m in minima:
+        _say("  " + ", ".join(f"{k} = {v:.6g}" for k, v in m.items()))
+    return 0
+
+
+@command(
+    "fit",
+    "point estimates of free parameters by minimising J",
+    *DATA_ARGS,
+    WINDOW_ARG,
+    arg("--free", required=True, metavar="NAMES", help="comma-separated free parameters"),
+    arg("--method", default="local", metavar="METHOD",
+        help="secant-paper, secant, local, global or pso (default: local)"),
+    arg("--bounds", action="append", default=[], metavar="NAME=LO:HI",
+        help="bounds of a parameter (repeatable; default 0.5:1.5)"),
+    arg("--x0", action="append", default=[], metavar="NAME=VALUE",
+        help="start of secant and local (repeatable; default: the middle of the bounds)"),
+    arg("--fit-seed", type=int, default=0, metavar="N", help="seed of global and pso (default 0)"),
+    arg("--json", action="store_true", help="print JSON"),
+)  # fmt: skip
+def _fit(args: argparse.Namespace) -> int:
+    """Estimate the free parameters; report the estimate, J and the evaluations used."""
+    from ..identify.fit import fit
+
+    free = _free_names(args.free)
+    bounds = {}
+    for name, text in _name_values(args.bounds, "--bounds").items():
+        lo, _, hi = text.partition(":")
+        what = f"--bounds {name}={text}"
+        bounds[name] = (_float(lo, what), _float(hi, what))
+        if not 0 <= bounds[name][0] < bounds[name][1]:
+            raise VBIError(f"{what}: expected 0 <= LO < HI")
+    x0 = {k: _multiplier(v, f"--x0 {k}") for k, v in _name_values(args.x0, "--x0").items()}
+    _, _, problem = _problem(args, free)
+    res = fit(problem, free, method=args.method, bounds=bounds or None, x0=x0 or None,
+              seed=args.fit_seed)  # fmt: skip
+    if args.json:
+        out = res.to_dict()
+        out.pop("history", None)
+        _print_json(out)
+    else:
+        est = ", ".join(f"{k} = {v:.8g}" for k, v in res.as_mapping().items())
+        _say(f"{res.method}: {est}")
+        _say(f"J = {res.objective:.6g}, evaluations: {res.evaluations}, "
+             f"converged: {res.converged}")  # fmt: skip
+    return 0
+
+
+@command(
+    "import-csv",
+    "turn a CSV table of measured accelerations into a dataset",
+    arg("csv", type=Path, metavar="DATA.csv",
+        help="header row, then columns time, z_s1, z_s2, z_u1, z_u2 (and optional speed, x0, "
+             "or x_front: the front axle position per sample, for a varying speed)"),
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc", help="dataset to write"),
+    arg("--model", default="paper2021", metavar="MODEL",
+        help="model whose vehicle names the channels (default: paper2021)"),
+    arg("--speed", type=float, metavar="M_PER_S", help="vehicle speed (else the speed column)"),
+    arg("--x0", type=float, metavar="M", help="front axle position at t = 0 (else column x0)"),
+)  # fmt: skip
+def _import_csv(args: argparse.Namespace) -> int:
+    """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
+    from ..config import load_model, model_to_toml
+    from ..io import read_csv_measurement, write_dataset
+    from ..physics.vehicle import build_vehicle
+
+    _check_output(args.output, "dataset")
+    model = load_model(args.model)
+    ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed, args.x0)
+    ds.attrs["model_toml"] = model_to_toml(model)
+    write_dataset(ds, args.output)
+    _say(f"wrote {args.output} ({ds.sizes['time']} samples)")
+    return 0

@@ -1,0 +1,221 @@
+"""Commands simulate (one pass or a campaign), plot-sim and demo."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import VBIError
+from .base import (
+    MEASUREMENT_ARGS,
+    MODEL_ARGS,
+    _check_output,
+    _load,
+    _printed_warnings,
+    _say,
+    _warn,
+    arg,
+    command,
+)
+
+
+def _simulate_dataset(model):
+    """Simulate a model, print its summary and warnings; return the dataset."""
+    from ..simulate import simulate
+
+    with _printed_warnings():
+        sim = simulate(model)
+    ds = sim.to_dataset()
+    sc = model.scenario
+    lost = sim.loss_of_contact
+    for i, axle in enumerate(sim.vehicle.axle_names):
+        if lost[:, i].any():
+            k = int(lost[:, i].argmax())
+            _warn(
+                f"the {axle} wheel loses contact (contact force < 0) in "
+                f"{int(lost[:, i].sum())} steps, first at t = {sim.time[k]:.4g} s"
+            )
+    iters = sim.response.iterations
+    m = model.measurement
+    _say(f"model: {model.source} ({sim.vehicle.kind}, {sc.coupling} coupling)")
+    _say(f"steps: {sim.time.size} of dt = {sc.dt:g} s ({sc.n_steps * sc.dt:g} s)")
+    _say(f"max coupling iterations: {int(iters.max())} (mean {float(iters.mean()):.3g})")
+    _say(f"loss-of-contact steps: {int(lost.any(axis=1).sum())}")
+    _say(f"bridge midspan min: {1e3 * float(sim.midspan_displacement.min()):.4g} mm")
+    _say(
+        f"noise: {m.noise_kind} {m.noise_percent:g} % "
+        f"(A = {ds.attrs['noise_amplitude']:.3g} m/s^2, seed {m.seed})"
+    )
+    return ds
+
+
+# --------------------------------------------------------------------------- commands
+
+
+@command(
+    "simulate",
+    "simulate a vehicle crossing a bridge and write the dataset (NetCDF)",
+    *MODEL_ARGS,
+    arg("-o", "--output", required=True, type=Path, metavar="DATA.nc",
+        help="dataset to write; with --passes or --campaign a folder (DIR/pass_01.nc ...) "
+        "or a prefix (PREFIX_01.nc ...)"),
+    *MEASUREMENT_ARGS,
+    arg("--passes", type=int, metavar="N",
+        help="a campaign of N passes over the same bridge and road, each with its own noise "
+        "seed (spawned from --seed) and file"),
+    arg("--speeds", metavar="V0:V1|V1,V2,...",
+        help="speeds of the passes (m/s): V0:V1 spread uniformly, or one per pass "
+        "(default: the model's)"),
+    arg("--campaign", type=Path, metavar="CAMPAIGN.toml",
+        help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
+    arg("--dx", type=float, metavar="M",
+        help="with --passes or --campaign: sample every pass every M metres (dt = M / speed), "
+        "so that all passes sample the road at the same positions (what --cross-pass needs)"),
+)  # fmt: skip
+def _simulate(args: argparse.Namespace) -> int:
+    """Simulate the crossing of MODEL and write the measured accelerations, the true
+    responses and the model to DATA.nc (schema in the README). With --passes or --campaign,
+    simulate a campaign of passes over one bridge and road, one dataset per pass."""
+    from ..io import write_dataset
+
+    if args.passes is not None or args.campaign is not None:
+        return _simulate_campaign(args)
+    if args.speeds is not None or args.dx is not None:
+        from ..errors import ConfigError
+
+        flag = "--speeds" if args.speeds is not None else "--dx"
+        raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
+    _check_output(args.output, "dataset")
+    ds = _simulate_dataset(_load(args))
+    write_dataset(ds, args.output)
+    _say(f"wrote {args.output}")
+    return 0
+
+
+def _simulate_campaign(args: argparse.Namespace) -> int:
+    """Plan and check every pass and output first, then simulate all, then write all."""
+    from ..campaign import (
+        campaign_attrs,
+        output_paths,
+        parse_speeds,
+        plan_campaign,
+        read_campaign,
+        uniform_passes,
+        write_all,
+    )
+    from ..errors import ConfigError
+
+    if args.passes is not None and args.passes < 1:
+        raise ConfigError(f"--passes {args.passes}: must be >= 1")
+    seed = None
+    if args.campaign is not None:
+        if args.speeds is not None:
+            raise ConfigError("--speeds and --campaign: give the speeds in one place")
+        seed, specs = read_campaign(args.campaign)
+        if args.passes is not None and args.passes != len(specs):
+            raise ConfigError(f"--passes {args.passes}: {args.campaign} has {len(specs)} passes")
+    else:
+        speeds = None if args.speeds is None else parse_speeds(args.speeds, args.passes)
+        specs = uniform_passes(args.passes, speeds)
+    if seed is not None and args.seed is not None:
+        raise ConfigError(f"--seed {args.seed}: {args.campaign} sets the campaign's seed itself")
+    model = _load(args)
+    paths = output_paths(args.output, len(specs))
+    for path in paths:
+        _check_output(path, "dataset")
+    plan = plan_campaign(model, specs, seed, dx=args.dx)
+    datasets = []
+    for p in plan:
+        sc = p.model.scenario
+        changes = "".join(f" --set {o}" for o in p.overrides)
+        _say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
+             f" dt {sc.dt:.4g} s, noise seed {p.noise_seed}{changes}")  # fmt: skip
+        ds = _simulate_dataset(p.model)
+        ds.attrs.update(campaign_attrs(p, len(plan)))
+        datasets.append(ds)
+    write_all(datasets, paths)
+    for path in paths:
+        _say(f"wrote {path}")
+    return 0
+
+
+@command(
+    "plot-sim",
+    "draw the vehicle, bridge and contact-force histories of a simulated dataset",
+    arg("data", type=Path, metavar="DATA.nc", help="dataset written by 'vbi-bayes simulate'"),
+    arg("-o", "--output", required=True, type=Path, metavar="FIG.png", help="figure to write"),
+)
+def _plot_sim(args: argparse.Namespace) -> int:
+    """Draw what the paper's figures 3 and 4 show (vehicle displacements with the input
+    profile, bridge midspan displacement) and the contact forces."""
+    from ..io import read_dataset
+    from ..report.simulation_plots import plot_simulation
+
+    _check_output(args.output, "figure", figure=True)
+    plot_simulation(read_dataset(args.data), args.output)
+    _say(f"wrote {args.output}")
+    return 0
+
+
+DEMO_MODEL = "paper2021"
+DEMO_NOISE_PERCENT = 0.01
+
+
+@command(
+    "demo",
+    "the whole pipeline on the paper scenario: simulate, sample the posterior, report",
+    arg(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("demo-output"),
+        metavar="DIR",
+        help="output folder, created if missing (its parent must exist; default: demo-output)",
+    ),
+    arg("--steps", type=int, default=3000, help="most sampler steps (default 3000)"),
+    arg("--walkers", type=int, default=16, help="walkers, >= 4 (default 16)"),
+    arg("--no-progress", action="store_true", help="no progress bar"),
+)
+def _demo(args: argparse.Namespace) -> int:
+    """Simulate the paper scenario (preset paper2021) with 0.01 % uniform noise, sample the
+    posterior of EI and rhoA with the whitened likelihood, and write DIR/data.nc,
+    DIR/simulation.png, DIR/posterior.nc and the report DIR/report/index.html."""
+    from ..config import load_model
+    from ..io import atomic_path, check_output_folder, write_dataset
+    from ..report.posterior_report import check_report_folder, write_report
+    from ..report.simulation_plots import plot_simulation
+
+    out: Path = args.output
+    check_output_folder(out, "demo folder")
+    model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
+    data, figure, posterior = out / "data.nc", out / "simulation.png", out / "posterior.nc"
+    # imported here: the package imports this module first, so that --help lists it first
+    from . import build_parser
+    from .sample import _run_sampling, _sampling_plan
+
+    sample_args = build_parser().parse_args(
+        ["sample", str(data), "-o", str(posterior), "--free", "EI,rhoA",
+         "--walkers", str(args.walkers), "--steps", str(args.steps),
+         "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
+        + (["--no-progress"] if args.no_progress else [])
+    )  # fmt: skip
+    # Everything is checked before the first file is written.
+    plan = _sampling_plan(sample_args, model)
+    for path in (data, figure, posterior):
+        if path.is_dir():
+            raise VBIError(f"{path}: is a folder; the demo writes a file there")
+    if out.is_dir():
+        check_report_folder(out / "report", posterior, force=False)
+    out.mkdir(exist_ok=True)
+    ds = _simulate_dataset(model)
+    # Both files appear together, or neither does.
+    with atomic_path(data) as tmp_data, atomic_path(figure) as tmp_figure:
+        write_dataset(ds, tmp_data)
+        ds.encoding["source"] = str(data)
+        plot_simulation(ds, tmp_figure)
+    _say(f"wrote {data} (dataset)")
+    _say(f"wrote {figure} (simulation figure)")
+    _run_sampling(plan, ds, model, posterior, str(data))
+    index = write_report(posterior, out / "report")
+    _say(f"wrote {index} (report)")
+    return 0
