@@ -55,21 +55,21 @@ def command(name: str, help: str, *arguments: Arg) -> Callable[[Callable], Calla
 
 # --------------------------------------------------------------------------- shared pieces
 
+
 #: The model file and its overrides, shared by every command that takes a model.
+def _overrides_arg(help: str) -> Arg:
+    """The repeatable ``--set SECTION.KEY=VALUE`` of a model."""
+    return arg("--set", dest="overrides", action="append", default=[],
+               metavar="SECTION.KEY=VALUE", help=help)  # fmt: skip
+
+
 MODEL_ARGS: tuple[Arg, ...] = (
     arg(
         "model",
         metavar="MODEL",
         help="model file (.toml) or preset name (e.g. paper2021)",
     ),
-    arg(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one key of the model file (repeatable), e.g. --set road.class=B",
-    ),
+    _overrides_arg("override one key of the model file (repeatable), e.g. --set road.class=B"),
 )
 
 MEASUREMENT_ARGS: tuple[Arg, ...] = (
@@ -153,14 +153,7 @@ DATA_ARGS: tuple[Arg, ...] = (
         metavar="MODEL",
         help="model file or preset with the nominal parameters (default: the dataset's own)",
     ),
-    arg(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one key of the model (repeatable)",
-    ),
+    _overrides_arg("override one key of the model (repeatable)"),
     arg("--highpass", type=float, metavar="CYCLES_PER_M", help="spatial high-pass on R1 - R2"),
 )
 #: The spatial window of J: objective, scan and fit only (the likelihood uses the full grid).
