@@ -26,6 +26,7 @@ from vbi_bayes.inference.posterior import InferenceSettings
 from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
 from vbi_bayes.study.replicate import posterior_summary, weighted_summary
+from vbi_bayes.study.report import study_table
 from vbi_bayes.study.store import PartStore, read_study
 
 SHORT = ["scenario.dt=0.004", "scenario.duration=6.0"]
@@ -283,3 +284,12 @@ def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
     cov = ds["posterior_covers_90"].sel(likelihood="iid").mean("replicate")
     np.testing.assert_allclose(iid["coverage_90"].to_numpy(), cov.values.ravel())
     assert "| level | estimate |" in (tmp_path / "report" / "summary.md").read_text()
+    # every verdict that is not "converged" counts, whatever checks it names
+    verdicts = ds["verdict"].sel(likelihood="iid").values  # (level, replicate)
+    verdicts[0, :3] = ["not converged (rhat)", "not converged (chain_over_tau, mode_masses)",
+                       "failed: ValueError"]  # fmt: skip
+    ds["verdict"].loc[{"likelihood": "iid"}] = verdicts
+    rows = study_table(ds)
+    at = rows[(rows.estimate == "iid") & (rows.level == design.levels[0])].iloc[0]
+    want = sum(str(v).startswith("not converged") for v in verdicts[0])
+    assert want >= 2 and at["not_converged"] == want and at["failed"] >= 1

@@ -288,7 +288,8 @@ def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dic
         "mean_modes": mean("posterior_n_modes"),
         "mean_mass_outside": mean("posterior_mass_outside_main"),
         "failed": sum(v.startswith("failed") for v in verdicts),
-        "not_converged": sum(v == "not converged" for v in verdicts),
+        # a verdict names the failed checks: "not converged (rhat, mode_masses)"
+        "not_converged": sum(v.startswith("not converged") for v in verdicts),
         "median_wall_s": float(ds["posterior_wall_s"].sel(at).where(done).median()),
         "median_evaluations": float(ds["posterior_evaluations"].sel(at).where(done).median()),
     }
