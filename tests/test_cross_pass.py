@@ -45,28 +45,33 @@ def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
     return float(-0.5 * (z @ z + 2 * np.sum(np.log(np.diag(L))) + r.size * np.log(2 * np.pi)))
 
 
-def test_cross_pass_term_is_the_dense_conditional_density():
-    problems = _campaign(dx=0.097)
-    term = CrossPassTerm(problems, SDS)
+@pytest.mark.parametrize(
+    ("speeds", "sds"), [((9.7, 12.125), SDS), ((9.7, 12.125, 8.0), (*SDS, 1.5e-4))]
+)
+def test_cross_pass_term_is_the_dense_conditional_density(speeds, sds):
+    problems = _campaign(dx=0.097, speeds=speeds)
+    K = len(problems)
+    term = CrossPassTerm(problems, sds)
     theta = np.array([[1.0, 1.0], [1.02, 0.97]])
-    obs = term.contrasts([theta, theta])  # (sets, grid, e_1 e_2 d_2)
-    # Every channel's noise moves (e_1, e_2, d) through the axles' road maps: e = u_f - u_r,
-    # R_bar = (u_f + u_r) / 2, d = R_bar_1 - R_bar_2.
+    obs = term.contrasts([theta] * K)  # (sets, grid, e_1..e_K d_2..d_K)
+    # Every channel's noise moves (e, d) through the axles' road maps: e_k = u_f - u_r,
+    # R_bar_k = (u_f + u_r) / 2, d_k = R_bar_1 - R_bar_k.
     n = problems[0].x.size
     maps = []
-    for k, (problem, sd) in enumerate(zip(problems, SDS, strict=True)):
-        front, rear = road_noise_maps(problem)
-        for axle, axle_maps in ((0, front), (1, rear)):
+    for k, (problem, sd) in enumerate(zip(problems, sds, strict=True)):
+        for axle, axle_maps in enumerate(road_noise_maps(problem)):
             for _, A in axle_maps:
-                block = np.zeros((3 * n, A.shape[1]))
+                block = np.zeros(((2 * K - 1) * n, A.shape[1]))
                 block[k * n : (k + 1) * n] = sd * (A if axle == 0 else -A)  # e_k
-                block[2 * n :] = (0.5 if k == 0 else -0.5) * sd * A  # d_2
+                for j in range(1, K):  # d_{j+1}: pass 1 in every one, pass j+1 in its own
+                    if k in (0, j):
+                        block[(K + j - 1) * n : (K + j) * n] = (0.5 if k == 0 else -0.5) * sd * A
                 maps.append(block)
     for s in range(theta.shape[0]):
-        r = obs[s].T.ravel()  # e_1, e_2, d_2 stacked
+        r = obs[s].T.ravel()  # e_1..e_K, d_2..d_K stacked
         joint = _dense_log_density(r, maps)
-        own = _dense_log_density(r[: 2 * n], [m[: 2 * n] for m in maps])
-        got = term([theta[s : s + 1]] * 2)[0]
+        own = _dense_log_density(r[: K * n], [m[: K * n] for m in maps])
+        got = term([theta[s : s + 1]] * K)[0]
         assert got == pytest.approx(joint - own, rel=1e-7, abs=1e-6)
 
 
