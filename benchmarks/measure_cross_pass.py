@@ -87,7 +87,8 @@ class SumFilter:
         self.H = np.concatenate([blocks[0][2], -blocks[1][2]])
         P0 = scipy.linalg.block_diag(*(b[3] for b in blocks))
         self.n = NoiseLayout.from_problem(passes[0][0]).n_grid
-        self.K, self.s = _kalman_gains(self.F, GGt, self.H, P0, self.n)
+        K, s = _kalman_gains(self.F, GGt, self.H[None, :], P0, self.n)
+        self.K, self.s = np.ascontiguousarray(K[:, 0]), np.ascontiguousarray(s[:, 0])
         self.csr = sparse_rows(self.F)
 
     @staticmethod

@@ -31,35 +31,13 @@ import scipy.linalg
 from numba import njit
 
 from ..errors import ConfigError, DataError
-from .kalman_reference import noise_state_space, sparse_rows
+from .kalman_reference import _kalman_gains, noise_state_space, sparse_rows
 from .noise_layout import NoiseLayout, axle_coefficients
 
 __all__ = ["CrossPassTerm", "check_shared_grid", "nominal_sds"]
 
 # The passes' grids may differ by rounding of speed x dt only (m).
 GRID_TOLERANCE = 1e-6
-
-
-@njit(cache=True)
-def _gains(F, GGt, M, P0, n_grid):
-    """Gains K (n_grid, m, n) and innovation variances s (n_grid, m) of a filter that
-    observes the m rows of M at every grid point, one row after the other (no measurement
-    noise: each row's innovation is conditioned on the rows before it)."""
-    n, m = F.shape[0], M.shape[0]
-    K = np.empty((n_grid, m, n))
-    s = np.empty((n_grid, m))
-    P = P0.copy()
-    for g in range(n_grid):
-        if g > 0:
-            P = F @ P @ F.T + GGt
-        for j in range(m):
-            PH = P @ M[j]
-            sj = M[j] @ PH
-            s[g, j] = sj
-            K[g, j] = PH / sj
-            P = P - np.outer(K[g, j], PH)
-        P = 0.5 * (P + P.T)
-    return K, s
 
 
 @njit(cache=True)
@@ -104,7 +82,7 @@ class _Filter:
 
     def __init__(self, F, GGt, M, P0, n_grid: int) -> None:
         self.M = np.ascontiguousarray(M)
-        self.K, self.s = _gains(F, GGt, self.M, P0, n_grid)
+        self.K, self.s = _kalman_gains(F, GGt, self.M, P0, n_grid)
         if not np.all(self.s > 0):
             raise DataError("cross-pass term: singular noise covariance of the road contrasts")
         self.csr = sparse_rows(F)

@@ -139,21 +139,24 @@ def noise_state_space(
 
 
 @njit(cache=True)
-def _kalman_gains(F, GGt, H, P0, n_grid):
-    """Gains K_g (n_grid, n) and innovation variances s_g of the filter (data-independent)."""
-    n = F.shape[0]
-    K = np.empty((n_grid, n))
-    s = np.empty(n_grid)
+def _kalman_gains(F, GGt, M, P0, n_grid):
+    """Gains K (n_grid, m, n) and innovation variances s (n_grid, m) of the filter
+    (data-independent) that observes the m rows of M at every grid point, one row after the
+    other (no measurement noise: each row's innovation is conditioned on the rows before it;
+    m = 1 for the residual e alone, more for the cross-pass contrasts)."""
+    n, m = F.shape[0], M.shape[0]
+    K = np.empty((n_grid, m, n))
+    s = np.empty((n_grid, m))
     P = P0.copy()
     for g in range(n_grid):
         if g > 0:
             P = F @ P @ F.T + GGt
-        PH = P @ H
-        sg = H @ PH
-        s[g] = sg
-        Kg = PH / sg
-        K[g] = Kg
-        P = P - np.outer(Kg, PH)
+        for j in range(m):
+            PH = P @ M[j]
+            sj = M[j] @ PH
+            s[g, j] = sj
+            K[g, j] = PH / sj
+            P = P - np.outer(K[g, j], PH)
         P = 0.5 * (P + P.T)
     return K, s
 
@@ -214,7 +217,8 @@ class KalmanNoiseModel:
         self.layout = layout
         self.ss = noise_state_space(vehicle, layout)
         ss = self.ss
-        self.K, self.s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H, ss.P0, layout.n_grid)
+        K, s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H[None, :], ss.P0, layout.n_grid)
+        self.K, self.s = np.ascontiguousarray(K[:, 0]), np.ascontiguousarray(s[:, 0])
         if not np.all(self.s > 0):
             raise DataError("whitened likelihood: singular residual noise covariance")
         self._csr = sparse_rows(ss.F)
