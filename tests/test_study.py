@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -253,6 +254,40 @@ def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     assert 1 <= done < 4 and not out.exists()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     xr.testing.assert_identical(_comparable(read_study(out)), _comparable(reference))
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (Linux /proc)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+def test_pool_workers_end_with_a_killed_driver(tmp_path):
+    cmd = [*_cli(tmp_path / "study.nc")[:-3], "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    deadline = time.monotonic() + 120
+    workers: list[int] = []
+    while len(workers) < 2 and time.monotonic() < deadline:
+        assert proc.poll() is None, "the study ended before it could be killed"
+        workers = [int(c) for c in children.read_text().split()]
+        time.sleep(0.05)
+    # the pool's two workers (and possibly its resource tracker)
+    assert len(workers) >= 2
+    time.sleep(1.0)  # let them start their work
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 15
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _alive(w)]
+    for w in left:  # do not leave them running whatever the outcome
+        os.kill(w, signal.SIGKILL)
+    assert left == [], "pool workers outlived their killed driver"
 
 
 # ------------------------------------------------------------------ science and report

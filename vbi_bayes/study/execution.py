@@ -14,6 +14,7 @@ import concurrent.futures
 import contextlib
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -59,6 +60,28 @@ def warm_up(design: StudyDesign) -> float:
 
 def _install(design: StudyDesign, keep_posteriors: Path | None) -> None:
     _WORKER.update(design=design, keep=keep_posteriors, warm_s=warm_up(design))
+
+
+#: Seconds between a pool worker's checks that its driver is still there.
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker process once its driver is gone: after a kill -9 of the driver the
+    worker would otherwise finish a replicate that nobody records (its part is written by the
+    driver), holding a core for minutes."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="vbi-bayes-parent-watch", daemon=True).start()
+
+
+def _install_pool_worker(design: StudyDesign, keep_posteriors: Path | None, parent: int) -> None:
+    _exit_with_parent(parent)
+    _install(design, keep_posteriors)
 
 
 def _run_key(key: tuple[float, int]) -> dict[str, Any]:
@@ -118,7 +141,10 @@ def _pool(design, keys, keep, on_result, workers: int) -> None:
     with (
         _single_threaded_children(),
         concurrent.futures.ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_install, initargs=(design, keep)
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=_install_pool_worker,
+            initargs=(design, keep, os.getpid()),
         ) as pool,
     ):
         futures = [pool.submit(_run_key, key) for key in keys]
