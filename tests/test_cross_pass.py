@@ -11,7 +11,8 @@ from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.cross_pass import CrossPassTerm, nominal_sds
+from vbi_bayes.inference.cross_pass import CrossPassTerm
+from vbi_bayes.inference.likelihood import WhitenedLikelihood, white_noise_sd
 from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
@@ -130,4 +131,5 @@ def test_plug_in_sds_are_each_pass_own_noise_sd():
         problems.append(InverseProblem(meas, p.model, ["EI", "rhoA"]))
         true_sd.append(float(ds.attrs["noise_amplitude"]) / np.sqrt(3.0))
     assert true_sd[1] > 1.1 * true_sd[0]  # each pass its own noise level
-    np.testing.assert_allclose(nominal_sds(problems), true_sd, rtol=0.02)
+    sds = [white_noise_sd(WhitenedLikelihood(p)) for p in problems]
+    np.testing.assert_allclose(sds, true_sd, rtol=0.02)

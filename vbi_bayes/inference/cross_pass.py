@@ -19,7 +19,7 @@ positions (one spatial grid: the same start and speed x dt, as distance-triggere
 gives, or `simulate --dx`), every vehicle is held fixed (no free vehicle parameter: the noise
 factor of each pass must not change with theta) and the noise model is white with one sd per
 pass, plugged in at the nominal parameters (the maximum-likelihood sd of each pass's own
-residual there).
+residual there, `likelihood.white_noise_sd`).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from ..errors import ConfigError, DataError
 from .kalman_reference import _kalman_gains, noise_state_space, sparse_rows
 from .noise_layout import NoiseLayout, axle_coefficients
 
-__all__ = ["CrossPassTerm", "check_shared_grid", "nominal_sds"]
+__all__ = ["CrossPassTerm", "check_shared_grid"]
 
 # The passes' grids may differ by rounding of speed x dt only (m).
 GRID_TOLERANCE = 1e-6
@@ -113,19 +113,6 @@ def check_shared_grid(problems: Sequence) -> None:
             )
 
 
-def nominal_sds(problems: Sequence) -> list[float]:
-    """Each pass's white sensor-noise sd, the maximum-likelihood one of its own residual e
-    at the nominal parameters: sd^2 = e^T Cov_1^-1 e / n_grid under unit noise."""
-    from .kalman_reference import KalmanNoiseModel
-
-    sds = []
-    for problem in problems:
-        e = problem.roads(problem.space.nominal()[None, :]).residual
-        q = KalmanNoiseModel(problem, problem.vehicle).mahalanobis(e)[0]
-        sds.append(float(np.sqrt(q / e.shape[-1])))
-    return sds
-
-
 class CrossPassTerm:
     """log p(d_2..d_K | e_1..e_K) of passes on one spatial grid (see the module docstring).
 
@@ -149,15 +136,15 @@ class CrossPassTerm:
         if self.sds.shape != (len(problems),) or not np.all(self.sds > 0):
             raise ConfigError(f"cross_pass: needs one sd > 0 per pass, got {list(self.sds)}")
         blocks, own = [], []
-        for problem, sd in zip(problems, self.sds, strict=True):
-            layout = NoiseLayout.from_problem(problem)
+        layouts = [NoiseLayout.from_problem(problem) for problem in problems]
+        for problem, layout, sd in zip(problems, layouts, self.sds, strict=True):
             ss = noise_state_space(problem.vehicle, layout)
             front = 3 * axle_coefficients(problem.vehicle)[1].shape[0]
             mean_road = ss.H.copy()
             mean_road[front:] *= -1.0  # R_bar = (R_1 + rear taps) / 2: the rear part flips
             blocks.append((ss, sd * ss.H, 0.5 * sd * mean_road))
             own.append(_Filter(ss.F, ss.G @ ss.G.T, (sd * ss.H)[None, :], ss.P0, layout.n_grid))
-        self.n_grid = NoiseLayout.from_problem(problems[0]).n_grid
+        self.n_grid = layouts[0].n_grid
         sizes = [b[0].F.shape[0] for b in blocks]
         starts = np.concatenate([[0], np.cumsum(sizes)])
         K = len(problems)

@@ -250,6 +250,13 @@ class WhitenedLikelihood(Likelihood):
         return e
 
 
+def white_noise_sd(likelihood: Likelihood) -> float:
+    """The white sensor-noise sd that maximises the likelihood at the nominal parameters:
+    sqrt(Q / n) of its unit-noise terms there (the plug-in estimate of one sd)."""
+    Q, _, n = likelihood.terms(likelihood.problem.space.nominal()[None, :])
+    return float(np.sqrt(Q[0] / n))
+
+
 def make_likelihood(
     kind: str, problem: InverseProblem, sigma: float | str | None = None
 ) -> Likelihood:

@@ -54,12 +54,18 @@ from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
 from .body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
-from .cross_pass import CrossPassTerm, nominal_sds
+from .cross_pass import CrossPassTerm
 from .engines import ENGINES
 from .engines.base import Target
 from .engines.grid import grid_modes
 from .laplace import ascend
-from .likelihood import LIKELIHOODS, Likelihood, WhitenedLikelihood, make_likelihood
+from .likelihood import (
+    LIKELIHOODS,
+    Likelihood,
+    WhitenedLikelihood,
+    make_likelihood,
+    white_noise_sd,
+)
 from .modes import Mode, Scan, scan_modes, search_box
 from .moves import mode_mixture
 from .multipass import MultiPassLikelihood
@@ -369,8 +375,7 @@ def _pass_likelihood(
     if settings.noise_model == "white":
         return with_body_equation(likelihood, problem, settings.body_equation), {}
     nominal = problem.space.nominal()
-    Q, _, n = likelihood.terms(nominal[None, :])
-    white_sd = float(np.sqrt(Q[0] / n))
+    white_sd = white_noise_sd(likelihood)
     if settings.noise_hyper == "plugin" and problem.space.vehicle_names:
         return _vehicle_free_plugin(problem, settings, likelihood, white_sd, source), {}
     if settings.noise_hyper == "plugin":
@@ -491,15 +496,15 @@ def _build_multipass(
         )
     problems = [_inverse_problem(d, m, settings, s, engine)
                 for d, m, s in zip(datasets, models, sources, strict=True)]  # fmt: skip
+    passes = [_pass_likelihood(p, settings, m.source)[0]
+              for p, m in zip(problems, models, strict=True)]  # fmt: skip
     cross = None
     if settings.cross_pass:
-        sigma = None if isinstance(settings.sigma, str) else float(settings.sigma)
-        cross = CrossPassTerm(problems, nominal_sds(problems) if sigma is None else
-                              [sigma] * len(problems))  # fmt: skip
-    likelihood = MultiPassLikelihood(
-        [_pass_likelihood(p, settings, m.source)[0] for p, m in zip(problems, models, strict=True)],
-        cross_pass=cross,
-    )
+        # each pass's sd: the number given, else its own likelihood's plug-in estimate
+        sds = [settings.sigma if not isinstance(settings.sigma, str) else white_noise_sd(lik)
+               for lik in passes]  # fmt: skip
+        cross = CrossPassTerm(problems, sds)
+    likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({
         name: settings.priors.get(name.partition("@")[0], DEFAULT_PRIOR)
