@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from noise_fixtures import road_noise_maps
+from scipy.interpolate import BarycentricInterpolator
 
 from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import load_model, model_to_dict, parse_model
-from vbi_bayes.errors import ConfigError
+from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.inference.cross_pass import CrossPassTerm
 from vbi_bayes.inference.likelihood import WhitenedLikelihood, white_noise_sd
@@ -30,12 +31,23 @@ def _passes(dx: float | None, speeds=(9.7, 12.125), **vehicle):
     return [(simulate(p.model, warn=False).to_dataset(), p.model) for p in plan]
 
 
-def _campaign(dx: float | None, free=("EI", "rhoA"), **kwargs):
+def _campaign(dx: float | None, free=("EI", "rhoA"), accelerations=(), **kwargs):
+    """The passes' problems; accelerations: per pass a constant acceleration (m/s^2) of a
+    varying-speed pass (its x_front in the file), for the first passes."""
     problems = []
-    for ds, model in _passes(dx, **kwargs):
+    for k, (ds, model) in enumerate(_passes(dx, **kwargs)):
+        if k < len(accelerations):
+            model = load_model_dict(model, {"acceleration": accelerations[k]})
+            ds = simulate(model, warn=False).to_dataset()
         meas = Measurement.from_dataset(ds, list(ds["channel"].values))
         problems.append(InverseProblem(meas, model, list(free)))
     return problems
+
+
+def load_model_dict(model, scenario: dict):
+    d = model_to_dict(model)
+    d["scenario"].update(scenario)
+    return parse_model(d)
 
 
 def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
@@ -46,43 +58,128 @@ def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
     return float(-0.5 * (z @ z + 2 * np.sum(np.log(np.diag(L))) + r.size * np.log(2 * np.pi)))
 
 
-@pytest.mark.parametrize(
-    ("speeds", "sds"), [((9.7, 12.125), SDS), ((9.7, 12.125, 8.0), (*SDS, 1.5e-4))]
-)
-def test_cross_pass_term_is_the_dense_conditional_density(speeds, sds):
-    problems = _campaign(dx=0.097, speeds=speeds)
+def _interpolation_matrix(x_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of x_ref that x surrounds with 6 points (or holds), and the matrix C with
+    (C f)[i] = f's value at x_ref[row i]: the degree-5 polynomial through the 6 points around
+    it (scipy's barycentric form), or f itself at a shared point."""
+    rows, C = [], []
+    for i, xr in enumerate(x_ref):
+        hit = np.flatnonzero(np.abs(x - xr) <= 1e-6)
+        c = np.zeros(x.size)
+        if hit.size:
+            c[hit[0]] = 1.0
+        else:
+            j = np.searchsorted(x, xr) - 1
+            if j - 2 < 0 or j + 3 >= x.size:
+                continue
+            for t in range(6):
+                unit = np.zeros(6)
+                unit[t] = 1.0
+                c[j - 2 + t] = BarycentricInterpolator(x[j - 2 : j + 4], unit)(xr)
+        rows.append(i)
+        C.append(c)
+    return np.array(rows), np.array(C)
+
+
+CASES = {
+    "one grid": dict(dx=0.097),
+    "one grid, 3 passes": dict(dx=0.097, speeds=(9.7, 12.125, 8.0)),
+    "time-sampled at other speeds": dict(dx=None),
+    "a varying speed": dict(dx=None, speeds=(9.7, 9.7), accelerations=(0.0, 0.4)),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_cross_pass_term_is_the_dense_conditional_density(case):
+    problems = _campaign(**CASES[case])
     K = len(problems)
+    sds = (*SDS, 1.5e-4)[:K]
     term = CrossPassTerm(problems, sds)
     theta = np.array([[1.0, 1.0], [1.02, 0.97]])
-    obs = term.contrasts([theta] * K)  # (sets, grid, e_1..e_K d_2..d_K)
-    # Every channel's noise moves (e, d) through the axles' road maps: e_k = u_f - u_r,
-    # R_bar_k = (u_f + u_r) / 2, d_k = R_bar_1 - R_bar_k.
-    n = problems[0].x.size
+    ((e, d),) = term.contrasts([theta] * K)
+    # Every channel's noise moves e_k = u_f - u_r and R_bar_k = (u_f + u_r) / 2 through the
+    # axles' road maps; d_k = R_bar_1 - C_k R_bar_k with the test's own interpolation C_k.
+    x1 = problems[0].x
+    interp = [_interpolation_matrix(x1, p.x) for p in problems[1:]]
+    bars = [p.roads(theta).road.mean(axis=1) for p in problems]
+    for (rows, C), dk, bar in zip(interp, d, bars[1:], strict=True):
+        want = bars[0][:, rows] - bar @ C.T
+        np.testing.assert_allclose(dk, want, rtol=0, atol=1e-9 * np.abs(want).max())
+    sizes = [p.x.size for p in problems] + [rows.size for rows, _ in interp]
+    starts = np.concatenate([[0], np.cumsum(sizes)])
     maps = []
     for k, (problem, sd) in enumerate(zip(problems, sds, strict=True)):
         for axle, axle_maps in enumerate(road_noise_maps(problem)):
             for _, A in axle_maps:
-                block = np.zeros(((2 * K - 1) * n, A.shape[1]))
-                block[k * n : (k + 1) * n] = sd * (A if axle == 0 else -A)  # e_k
-                for j in range(1, K):  # d_{j+1}: pass 1 in every one, pass j+1 in its own
-                    if k in (0, j):
-                        block[(K + j - 1) * n : (K + j) * n] = (0.5 if k == 0 else -0.5) * sd * A
+                block = np.zeros((starts[-1], A.shape[1]))
+                block[starts[k] : starts[k + 1]] = sd * (A if axle == 0 else -A)  # e_k
+                for j, (rows, C) in enumerate(interp, 1):  # d_{j+1}
+                    part = (starts[K + j - 1], starts[K + j])
+                    if k == 0:
+                        block[part[0] : part[1]] = 0.5 * sd * A[rows]
+                    elif k == j:
+                        block[part[0] : part[1]] = -0.5 * sd * (C @ A)
                 maps.append(block)
+    if case.startswith(("time-sampled", "a varying")):  # most points between pass 2's
+        assert 0 < interp[0][0].size < x1.size and np.mean(interp[0][1].max(axis=1) < 1) > 0.7
     for s in range(theta.shape[0]):
-        r = obs[s].T.ravel()  # e_1..e_K, d_2..d_K stacked
+        r = np.concatenate([*(v[s] for v in e), *(v[s] for v in d)])
         joint = _dense_log_density(r, maps)
-        own = _dense_log_density(r[: K * n], [m[: K * n] for m in maps])
+        own = _dense_log_density(r[: starts[K]], [m[: starts[K]] for m in maps])
         got = term([theta[s : s + 1]] * K)[0]
         assert got == pytest.approx(joint - own, rel=1e-7, abs=1e-6)
 
 
-def test_cross_pass_term_rejects_other_grids_and_free_vehicles():
-    with pytest.raises(ConfigError, match="pass 2 samples the road at other positions"):
-        CrossPassTerm(_campaign(dx=None), SDS)
-    with pytest.raises(ConfigError, match="pass 1 has free vehicle parameters"):
-        CrossPassTerm(_campaign(dx=0.097, free=("EI", "k_s1")), SDS)
+def test_cross_pass_term_errors():
+    a, b = _campaign(dx=None)
+    apart = InverseProblem(b.measurement, b.model, ["EI", "rhoA"], window=(10.0, 30.0))
+    before = InverseProblem(a.measurement, a.model, ["EI", "rhoA"], window=(-19.0, 5.0))
+    with pytest.raises(ConfigError, match="pass 2's road .* does not overlap pass 1's"):
+        CrossPassTerm([before, apart], SDS)
     with pytest.raises(ConfigError, match="one sd > 0 per pass"):
-        CrossPassTerm(_campaign(dx=0.097), (1e-4,))
+        CrossPassTerm([a, b], (1e-4,))
+    with pytest.raises(ConfigError, match="3 lanes for 2 passes"):
+        CrossPassTerm([a, b], SDS, lanes=[1, 1, 2])
+    with pytest.raises(ConfigError, match="no two passes share a lane"):
+        CrossPassTerm([a, b], SDS, lanes=[1, 2])
+
+
+def test_passes_of_other_lanes_are_left_out_of_each_others_term():
+    p1, p2, p3 = _campaign(dx=None, speeds=(9.7, 12.125, 8.0))
+    sds = (*SDS, 1.5e-4)
+    theta = np.array([[1.0, 1.0], [1.02, 0.97]])
+    split = CrossPassTerm([p1, p2, p3], sds, lanes=[1, 2, 1])
+    alone = CrossPassTerm([p1, p3], (sds[0], sds[2]))
+    np.testing.assert_allclose(split([theta] * 3), alone([theta] * 2), rtol=1e-12)
+    assert split.describe() == "cross-pass road term (lane 1: passes 1, 3)"
+    two = CrossPassTerm([p1, p2, p3, p2], (*sds, SDS[1]), lanes=[1, 2, 1, 2])
+    pair = CrossPassTerm([p2, p2], (SDS[1], SDS[1]))
+    np.testing.assert_allclose(two([theta] * 4), alone([theta] * 2) + pair([theta] * 2),
+                               rtol=1e-12)  # fmt: skip
+
+
+def test_free_vehicle_parameters_keep_the_noise_factor_at_the_nominal_vehicle():
+    """The contrasts use each set's vehicle, the gains the nominal one; against the exact
+    term (built under the other vehicle) at 1 % off in k_s1 the difference is 0.030 nats of a
+    term that moves by 38 (and by 1e-3 from one bridge set to another)."""
+    passes = _passes(dx=None)
+    free = _campaign(dx=None, free=("EI", "rhoA", "k_s1"))
+    term = CrossPassTerm(free, SDS)
+    assert term.nominal_vehicle and "nominal vehicle" in term.describe()
+    bridge = np.array([[1.0, 1.0], [1.01, 0.99], [0.99, 1.01]])
+    off = []
+    for ds, model in passes:
+        d = model_to_dict(model)
+        d["vehicle"]["k_s1"] *= 1.01
+        meas = Measurement.from_dataset(ds, list(ds["channel"].values))
+        off.append(InverseProblem(meas, parse_model(d), ["EI", "rhoA"]))
+    exact = CrossPassTerm(off, SDS)([bridge] * 2)
+    theta = np.c_[bridge, np.full(3, 1.01)]
+    approx = term([theta] * 2)
+    at_nominal = term([np.c_[bridge, np.ones(3)]] * 2)
+    assert np.all(at_nominal - exact > 20.0)  # the road consistency pins k_s1 too
+    assert np.all(np.abs(approx - exact) < 0.1)
+    assert np.ptp(approx - exact) < 0.01
 
 
 def test_the_multipass_posterior_adds_the_term_and_it_sharpens_rhoA():
@@ -114,10 +211,13 @@ def test_cross_pass_settings_errors():
         InferenceSettings(cross_pass=True, noise_model="channels").validate()
     with pytest.raises(ConfigError, match="cross_pass: true or false"):
         InferenceSettings(cross_pass="yes").validate()
-    datasets = [p[0] for p in _passes(dx=None)]
-    with pytest.raises(ConfigError, match="pass 2 samples the road at other positions"):
-        build_posterior(datasets, [p[1] for p in _passes(dx=None)],
-                        InferenceSettings(cross_pass=True))  # fmt: skip
+    datasets, models = [p[0] for p in passes], [p[1] for p in passes]
+    datasets[1] = datasets[1].assign_attrs(lane=2)
+    with pytest.raises(ConfigError, match=r"no two passes share a lane \(lanes 1, 2\)"):
+        build_posterior(datasets, models, InferenceSettings(cross_pass=True))
+    datasets[1] = datasets[1].assign_attrs(lane="left")
+    with pytest.raises(DataError, match="attribute 'lane' must be an integer >= 1, got 'left'"):
+        build_posterior(datasets, models, InferenceSettings(cross_pass=True))
 
 
 def test_plug_in_sds_are_each_pass_own_noise_sd():

@@ -37,6 +37,7 @@ __all__ = [
     "atomic_path",
     "check_output_file",
     "check_output_folder",
+    "dataset_lane",
     "dataset_model",
     "dataset_source",
     "read_dataset",
@@ -296,6 +297,17 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
             f"{kind} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
         )
     return ds
+
+
+def dataset_lane(ds: xr.Dataset, source: str | None = None) -> int:
+    """The lane a dataset's pass drove in (its ``lane`` attribute; 1 when it has none)."""
+    lane = ds.attrs.get("lane", 1)
+    if isinstance(lane, np.ndarray) and lane.size == 1:
+        lane = lane.item()
+    if isinstance(lane, bool) or not isinstance(lane, int | np.integer) or lane < 1:
+        src = source if source is not None else dataset_source(ds)
+        raise DataError(f"{src}: attribute 'lane' must be an integer >= 1, got {lane!r}")
+    return int(lane)
 
 
 def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:

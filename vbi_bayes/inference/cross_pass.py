@@ -1,4 +1,4 @@
-"""Cross-pass road consistency: every pass rolls over the same road.
+"""Cross-pass road consistency: every pass over one lane rolls over the same road.
 
 Within one pass the likelihood uses e = R_1 - R_2, the front tyre's road minus the rear's.
 Passes over one lane also share the road between them: the mean road of pass 1,
@@ -6,171 +6,229 @@ R_bar_1 = (R_1 + R_2) / 2, must match that of pass k at the same positions, so
 d_k = R_bar_1 - R_bar_k is noise alone at the true bridge; under a wrong one it carries the
 difference of the two passes' bridge responses (different speeds, different vehicles).
 
+Pass k samples the road at its own positions (its speed x dt, a varying speed, another
+start): R_bar_k at pass 1's grid point x is read by quintic Lagrange interpolation in position
+over the six grid points of pass k around x (one point, weight 1, where a grid point of pass
+k is at x, as on the shared grid of distance-triggered logging or `simulate --dx`). Its error
+on the road's highest harmonic (2 cycles/m) is about 5e-5 of its amplitude at 3 cm spacing.
+
 This module gives log p(d | e): the log-density of the contrasts d_2..d_K given every pass's
 own residual e_1..e_K, the term that `MultiPassLikelihood` adds to its sum over passes (which
 is log p(e)), so that the total is the joint log p(e, d) of everything the road estimates say
 about the bridge. It is exact under the passes' white sensor noise: one Kalman filter over all
-the passes' integrator states (the state space of `kalman_reference`, one block per pass)
-observes e_1..e_K and d_2..d_K at each grid point, log p(e, d); the passes' own filters give
-log p(e). The noise model's gains do not depend on the data, so they are computed once.
+the passes' integrator states (each pass's `varying_noise.grid_state_space`, advancing at its
+own rate, `multirate_filter`) observes every e_k and d_k; the passes' own filters give log
+p(e). The noise model's gains do not depend on the data, so they are computed once.
 
-Conditions (each a one-line error otherwise): the passes sample the road at the same
-positions (one spatial grid: the same start and speed x dt, as distance-triggered logging
-gives, or `simulate --dx`), every vehicle is held fixed (no free vehicle parameter: the noise
-factor of each pass must not change with theta) and the noise model is white with one sd per
-pass, plugged in at the nominal parameters (the maximum-likelihood sd of each pass's own
-residual there, `likelihood.white_noise_sd`).
+Passes in different lanes see different roads: `lanes` gives each pass's lane, and the term
+joins only the passes of one lane (one group per lane with two passes or more). With free
+vehicle parameters the noise factor would change with theta; the term keeps it at the nominal
+vehicle (the contrasts themselves use each set's vehicle): an approximation whose size
+`benchmarks/verify_cross_pass.py` reports. The noise model is white with one sd per pass,
+plugged in (`likelihood.white_noise_sd`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-from numba import njit
 
-from ..errors import ConfigError, DataError
-from .kalman_reference import _kalman_gains, noise_state_space, sparse_rows
-from .noise_layout import NoiseLayout, axle_coefficients
+from ..errors import ConfigError
+from ..identify.inverse import INTERPOLATION_TAPS
+from .multirate_filter import Chain, Schedule
+from .varying_noise import grid_state_space
 
-__all__ = ["CrossPassTerm", "check_shared_grid"]
+__all__ = ["CrossPassTerm", "RoadTaps", "road_taps"]
 
-# The passes' grids may differ by rounding of speed x dt only (m).
+#: Taps of the interpolation of pass k's mean road at pass 1's positions.
+ROAD_TAPS = INTERPOLATION_TAPS
+#: Positions closer than this are the same grid point (m): speed x dt rounding.
 GRID_TOLERANCE = 1e-6
 
 
-@njit(cache=True)
-def _mahalanobis(obs, f_ptr, f_col, f_val, M, K, s):
-    """sum over grid points and rows of nu^2 / s for observations obs (n_grid, m, n_sets);
-    F in CSR form (it is mostly zeros). The sets run innermost, side by side (the loops
-    over them vectorise), and zero entries of M are skipped."""
-    n_grid, m, n_sets = obs.shape
-    n = M.shape[1]
-    Q = np.zeros(n_sets)
-    x = np.zeros((n, n_sets))
-    xp = np.empty((n, n_sets))
-    nu = np.empty(n_sets)
-    for g in range(n_grid):
-        if g > 0:
-            for i in range(n):
-                xp[i, :] = 0.0
-                for p in range(f_ptr[i], f_ptr[i + 1]):
-                    c, col = f_val[p], f_col[p]
-                    for b in range(n_sets):
-                        xp[i, b] += c * x[col, b]
-            x, xp = xp, x
-        for j in range(m):
-            nu[:] = obs[g, j]
-            for i in range(n):
-                h = M[j, i]
-                if h != 0.0:
-                    for b in range(n_sets):
-                        nu[b] -= h * x[i, b]
-            inv = 1.0 / s[g, j]
-            for b in range(n_sets):
-                Q[b] += nu[b] * nu[b] * inv
-            for i in range(n):
-                k = K[g, j, i]
-                for b in range(n_sets):
-                    x[i, b] += k * nu[b]
-    return Q
+@dataclass(frozen=True)
+class RoadTaps:
+    """Pass k's mean road at pass 1's grid points: rows (n,) of pass 1's grid; first (n,)
+    pass k's grid point of the first tap; weights (n, ROAD_TAPS) of first .. first + T - 1."""
+
+    rows: np.ndarray
+    first: np.ndarray
+    weights: np.ndarray
+
+    def nodes(self, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """Row r's grid points of pass k and their weights (nonzero ones only)."""
+        w = self.weights[r]
+        keep = np.flatnonzero(w)
+        return self.first[r] + keep, w[keep]
+
+    def apply(self, road: np.ndarray) -> np.ndarray:
+        """(n_sets, rows.size): the interpolation of road (n_sets, n_grid_k)."""
+        idx = np.minimum(self.first[:, None] + np.arange(self.weights.shape[1]), road.shape[-1] - 1)
+        return np.sum(road[:, idx] * self.weights, axis=-1)
 
 
-class _Filter:
-    """A filter of fixed gains over the observation rows M of a state space (F, GGt, P0)."""
+def road_taps(x_ref: np.ndarray, x: np.ndarray, n_taps: int = ROAD_TAPS) -> RoadTaps:
+    """Where the increasing positions x (pass k's grid) are read at x_ref (pass 1's): one
+    tap at a coincident point, else Lagrange over the n_taps points around; points of x_ref
+    that x does not surround with n_taps points are left out."""
+    j = np.searchsorted(x, x_ref, side="right") - 1  # x[j] <= x_ref < x[j + 1]
+    lo, hi = np.clip(j, 0, x.size - 1), np.clip(j + 1, 0, x.size - 1)
+    at_lo = (j >= 0) & (np.abs(x[lo] - x_ref) <= GRID_TOLERANCE)
+    at_hi = (j + 1 < x.size) & (np.abs(x[hi] - x_ref) <= GRID_TOLERANCE)
+    first = j - (n_taps // 2 - 1)
+    single = at_lo | at_hi
+    keep = single | ((first >= 0) & (first + n_taps <= x.size))
+    rows = np.flatnonzero(keep)
+    single, first = single[rows], np.where(at_lo, lo, np.where(at_hi, hi, first))[rows]
+    weights = np.zeros((rows.size, n_taps))
+    weights[single, 0] = 1.0
+    f = ~single
+    nodes = x[first[f, None] + np.arange(n_taps)]
+    target = x_ref[rows[f], None]
+    w = np.ones_like(nodes)
+    for i in range(n_taps):
+        for m in range(n_taps):
+            if m != i:
+                w[:, i] *= (target[:, 0] - nodes[:, m]) / (nodes[:, i] - nodes[:, m])
+    weights[f] = w
+    return RoadTaps(rows, first, weights)
 
-    def __init__(self, F, GGt, M, P0, n_grid: int) -> None:
-        self.M = np.ascontiguousarray(M)
-        self.K, self.s = _kalman_gains(F, GGt, self.M, P0, n_grid)
-        if not np.all(self.s > 0):
-            raise DataError("cross-pass term: singular noise covariance of the road contrasts")
-        self.csr = sparse_rows(F)
-        self.logdet = float(np.sum(np.log(self.s)))
 
-    def log_density(self, obs: np.ndarray) -> np.ndarray:
-        """log N(obs; 0, Cov) per set, obs (n_sets, n_grid, m)."""
-        lanes = np.ascontiguousarray(np.transpose(obs, (1, 2, 0)))
-        q = _mahalanobis(lanes, *self.csr, self.M, self.K, self.s)
-        return -0.5 * (q + self.logdet + self.s.size * np.log(2.0 * np.pi))
+def _chain(problem, sd: float, memory: int) -> tuple[Chain, np.ndarray]:
+    """Pass's noise chain (mean-road rows scaled by its sd) and its residual rows sd H."""
+    ss = grid_state_space(problem, problem.vehicle)
+    mean_road = 0.5 * sd * ss.H
+    mean_road[:, ss.n_front :] *= -1.0  # R_bar = (R_1 + rear taps) / 2: the rear part flips
+    return Chain(ss.Fs, ss.Ws, ss.steps, ss.P0, mean_road, memory), sd * ss.H
 
 
-def check_shared_grid(problems: Sequence) -> None:
-    """ConfigError unless every pass samples the road at pass 1's positions."""
-    x1 = problems[0].x
-    for k, problem in enumerate(problems[1:], 2):
-        x = problem.x
-        if x.shape != x1.shape or not np.allclose(x, x1, rtol=0.0, atol=GRID_TOLERANCE):
-            dx = [
-                float(p.x[1] - p.x[0]) if p.x.size > 1 else float("nan")
-                for p in (problems[0], problem)
-            ]
-            raise ConfigError(
-                f"cross_pass: pass {k} samples the road at other positions than pass 1 "
-                f"({x.size} points from {x[0]:.6g} m every {dx[1]:.6g} m, against {x1.size} "
-                f"from {x1[0]:.6g} m every {dx[0]:.6g} m); the term needs one spatial grid "
-                "(the same start and speed x dt: simulate --dx, or distance-triggered logging)"
-            )
+class _LaneGroup:
+    """log p(d | e) of the passes of one lane (the first of them is the reference grid)."""
+
+    def __init__(self, problems: Sequence, sds: np.ndarray) -> None:
+        x1 = problems[0].x
+        self.taps = [road_taps(x1, p.x) for p in problems[1:]]
+        for k, (t, p) in enumerate(zip(self.taps, problems[1:], strict=True), 2):
+            if t.rows.size == 0:
+                raise ConfigError(
+                    f"cross_pass: pass {k}'s road ({p.x[0]:.6g} .. {p.x[-1]:.6g} m) does not "
+                    f"overlap pass 1's ({x1[0]:.6g} .. {x1[-1]:.6g} m)"
+                )
+        built = [_chain(p, sd, 0 if k == 0 else ROAD_TAPS - 1)
+                 for k, (p, sd) in enumerate(zip(problems, sds, strict=True))]  # fmt: skip
+        chains, rows = [c for c, _ in built], [r for _, r in built]
+        n_grid = [r.shape[0] for r in rows]
+        self.n_obs = [*n_grid, *(t.rows.size for t in self.taps)]
+        starts = np.concatenate([[0], np.cumsum(self.n_obs)]).astype(int)
+        sched = Schedule(chains)
+
+        def advance(k: int) -> None:
+            g = sched.current[k] + 1
+            sched.advance(k, sched.state_columns(k), rows[k][g], starts[k] + g)
+
+        K = len(problems)
+        next_row = [0] * K
+        for g in range(n_grid[0]):
+            advance(0)
+            for k in range(1, K):
+                taps, r = self.taps[k - 1], next_row[k]
+                if r >= taps.rows.size or taps.rows[r] != g:
+                    continue
+                next_row[k] += 1
+                nodes, w = taps.nodes(r)
+                while sched.current[k] < nodes.max():
+                    advance(k)
+                cols, vals = [sched.state_columns(0)], [chains[0].Hbar[g]]
+                for node, wt in zip(nodes, w, strict=True):
+                    if node == sched.current[k]:
+                        cols.append(sched.state_columns(k))
+                        vals.append(-wt * chains[k].Hbar[node])
+                    else:
+                        cols.append([sched.held_column(k, node)])
+                        vals.append([-wt])
+                sched.observe(np.concatenate(cols), np.concatenate(vals), starts[K + k - 1] + r)
+        for k in range(K):
+            while sched.current[k] < n_grid[k] - 1:
+                advance(k)
+        self.joint = sched.filter()
+        self.own = []
+        for k, chain in enumerate(chains):
+            one = Schedule([Chain(chain.Fs, chain.Ws, chain.steps, chain.P0, chain.Hbar, 0)])
+            for g in range(n_grid[k]):
+                one.advance(0, one.state_columns(0), rows[k][g], g)
+            self.own.append(one.filter())
+
+    def contrasts(self, roads: Sequence) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """e_1..e_K and d_2..d_K (each (n_sets, n)) from the passes' `RoadEstimate`s."""
+        e = [r.residual for r in roads]
+        bar = [r.road.mean(axis=1) for r in roads]
+        return e, [bar[0][:, t.rows] - t.apply(b) for t, b in zip(self.taps, bar[1:],
+                                                                   strict=True)]  # fmt: skip
+
+    def log_density(self, e: Sequence[np.ndarray], d: Sequence[np.ndarray]) -> np.ndarray:
+        """log p(d | e) per set."""
+        obs = np.concatenate([*e, *d], axis=1)
+        out = self.joint.log_density(obs)
+        for own, ek in zip(self.own, e, strict=True):
+            out -= own.log_density(ek)
+        return np.where(np.isfinite(obs).all(axis=1), out, -np.inf)
 
 
 class CrossPassTerm:
-    """log p(d_2..d_K | e_1..e_K) of passes on one spatial grid (see the module docstring).
+    """log p(d | e) of the passes of each lane (see the module docstring).
 
-    problems: the passes' `InverseProblem`s (same grid, no free vehicle parameter); sds: each
-    pass's white sensor-noise sd (m/s^2 on every channel).
+    problems: the passes' `InverseProblem`s; sds: each pass's white sensor-noise sd (m/s^2 on
+    every channel); lanes: each pass's lane (default: one lane for all); only lanes with two
+    passes or more contribute.
     """
 
-    def __init__(self, problems: Sequence, sds: Sequence[float]) -> None:
+    def __init__(self, problems: Sequence, sds: Sequence[float], lanes: Sequence | None = None):
         if len(problems) < 2:
             raise ConfigError("cross_pass: needs at least two passes")
-        for k, problem in enumerate(problems, 1):
-            if problem.space.vehicle_names:
-                raise ConfigError(
-                    f"cross_pass: pass {k} has free vehicle parameters "
-                    f"({', '.join(problem.space.vehicle_names)}); the term needs every vehicle "
-                    "held fixed"
-                )
-        check_shared_grid(problems)
         self.problems = tuple(problems)
         self.sds = np.asarray(sds, dtype=float)
         if self.sds.shape != (len(problems),) or not np.all(self.sds > 0):
             raise ConfigError(f"cross_pass: needs one sd > 0 per pass, got {list(self.sds)}")
-        blocks, own = [], []
-        layouts = [NoiseLayout.from_problem(problem) for problem in problems]
-        for problem, layout, sd in zip(problems, layouts, self.sds, strict=True):
-            ss = noise_state_space(problem.vehicle, layout)
-            front = 3 * axle_coefficients(problem.vehicle)[1].shape[0]
-            mean_road = ss.H.copy()
-            mean_road[front:] *= -1.0  # R_bar = (R_1 + rear taps) / 2: the rear part flips
-            blocks.append((ss, sd * ss.H, 0.5 * sd * mean_road))
-            own.append(_Filter(ss.F, ss.G @ ss.G.T, (sd * ss.H)[None, :], ss.P0, layout.n_grid))
-        self.n_grid = layouts[0].n_grid
-        sizes = [b[0].F.shape[0] for b in blocks]
-        starts = np.concatenate([[0], np.cumsum(sizes)])
-        K = len(problems)
-        M = np.zeros((2 * K - 1, starts[-1]))
-        for k, (_, h, hbar) in enumerate(blocks):
-            M[k, starts[k] : starts[k + 1]] = h  # e_k
-            if k:
-                M[K + k - 1, : starts[1]] = blocks[0][2]  # d_k = R_bar_1 - R_bar_k
-                M[K + k - 1, starts[k] : starts[k + 1]] = -hbar
-        F = scipy.linalg.block_diag(*(b[0].F for b in blocks))
-        GGt = scipy.linalg.block_diag(*(b[0].G @ b[0].G.T for b in blocks))
-        P0 = scipy.linalg.block_diag(*(b[0].P0 for b in blocks))
-        self._joint = _Filter(F, GGt, M, P0, self.n_grid)
-        self._own = own
+        lanes = [1] * len(problems) if lanes is None else list(lanes)
+        if len(lanes) != len(problems):
+            raise ConfigError(f"cross_pass: {len(lanes)} lanes for {len(problems)} passes")
+        members: dict = {}
+        for k, lane in enumerate(lanes):
+            members.setdefault(lane, []).append(k)
+        self.lanes = tuple(lanes)
+        self.groups = [(idx, _LaneGroup([problems[k] for k in idx], self.sds[idx]))
+                       for idx in members.values() if len(idx) > 1]  # fmt: skip
+        if not self.groups:
+            raise ConfigError(
+                f"cross_pass: no two passes share a lane (lanes {', '.join(map(str, lanes))}); "
+                "the road consistency needs passes over one road"
+            )
+        self.nominal_vehicle = any(p.space.vehicle_names for p in problems)
 
-    def contrasts(self, thetas: Sequence[np.ndarray]) -> np.ndarray:
-        """Observations (n_sets, n_grid, 2K - 1): e_1..e_K, then d_2..d_K (m)."""
-        roads = [p.roads(t) for p, t in zip(self.problems, thetas, strict=True)]
-        e = [r.residual for r in roads]
-        bar = [r.road.mean(axis=1) for r in roads]
-        return np.stack([*e, *(bar[0] - b for b in bar[1:])], axis=-1)
+    def describe(self) -> str:
+        """ "cross-pass road term", with its lanes' passes where not every pass is in one."""
+        text = "cross-pass road term"
+        if len(self.groups) > 1 or len(self.groups[0][0]) < len(self.problems):
+            text += " (" + "; ".join(
+                f"lane {self.lanes[idx[0]]}: passes {', '.join(str(k + 1) for k in idx)}"
+                for idx, _ in self.groups
+            ) + ")"  # fmt: skip
+        if self.nominal_vehicle:
+            text += ", noise factor at the nominal vehicle"
+        return text
+
+    def contrasts(self, thetas: Sequence[np.ndarray]) -> list[tuple[list, list]]:
+        """Per lane group, (e, d) of `_LaneGroup.contrasts` for each pass's sets."""
+        out = []
+        for idx, group in self.groups:
+            out.append(group.contrasts([self.problems[k].roads(thetas[k]) for k in idx]))
+        return out
 
     def __call__(self, thetas: Sequence[np.ndarray]) -> np.ndarray:
         """log p(d | e) per set; thetas: each pass's parameter columns (n_sets, n_free)."""
-        obs = self.contrasts(thetas)
-        out = self._joint.log_density(obs)
-        for k, own in enumerate(self._own):
-            out -= own.log_density(obs[:, :, k : k + 1])
-        return np.where(np.isfinite(obs).all(axis=(1, 2)), out, -np.inf)
+        total = 0.0
+        for (_, group), (e, d) in zip(self.groups, self.contrasts(thetas), strict=True):
+            total = total + group.log_density(e, d)
+        return total

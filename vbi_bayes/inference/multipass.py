@@ -132,5 +132,5 @@ class MultiPassLikelihood:
         return parameter_batch(theta, self.names)
 
     def describe(self) -> str:
-        cross = "" if self.cross_pass is None else " + cross-pass road term"
+        cross = "" if self.cross_pass is None else f" + {self.cross_pass.describe()}"
         return f"{self.n_passes} passes, each {self.passes[0].describe()}{cross}"

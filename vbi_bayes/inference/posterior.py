@@ -503,7 +503,10 @@ def _build_multipass(
         # each pass's sd: the number given, else its own likelihood's plug-in estimate
         sds = [settings.sigma if not isinstance(settings.sigma, str) else white_noise_sd(lik)
                for lik in passes]  # fmt: skip
-        cross = CrossPassTerm(problems, sds)
+        from ..io import dataset_lane
+
+        lanes = [dataset_lane(d, s) for d, s in zip(datasets, sources, strict=True)]
+        cross = CrossPassTerm(problems, sds, lanes)
     likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({

@@ -24,6 +24,8 @@ acceleration state then carries the AR(1) memory: `kalman_reference._channel_tra
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 
@@ -150,6 +152,37 @@ def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
     return Q
 
 
+@dataclass(frozen=True)
+class GridStateSpace:
+    """The residual's noise on the grid of any `InverseProblem` as a time-varying model:
+    X_g = Fs[steps[g]] X_{g-1} + w, Cov(w) = Ws[steps[g]], e_g = H[g] . X_g, X_0 ~ N(0, P0);
+    the first n_front states are the front axle's chains (the rest the rear axle's)."""
+
+    layout: NoiseLayout
+    steps: np.ndarray
+    Fs: np.ndarray
+    Ws: np.ndarray
+    H: np.ndarray
+    P0: np.ndarray
+    n_front: int
+
+
+def grid_state_space(problem, vehicle, scales=None, phi=None) -> GridStateSpace:
+    """The `GridStateSpace` of a problem's grid (constant or varying speed) under a vehicle;
+    scales, phi as in `noise_state_space` (default: white unit noise on every channel)."""
+    layout, steps, weights = varying_layout(problem)
+    ss = noise_state_space(vehicle, layout, scales, phi)
+    _, h_f, _, h_r = axle_coefficients(vehicle)
+    n_front, n_rear = h_f.size, h_r.size
+    Fs, Ws = _transitions(ss.F, ss.G, n_front, h_f.shape[0], int(steps.max()))
+    # The observation of grid point g: the fixed front part, the rear part with its weights.
+    H = np.zeros((layout.n_grid, ss.H.size))
+    H[:, :n_front] = h_f.ravel()
+    H[:, n_front : n_front + n_rear] = -weights[:, -1:] * h_r.ravel()
+    H[:, n_front + n_rear :] = -weights[:, :-1]
+    return GridStateSpace(layout, steps, Fs, Ws, H, ss.P0, n_front)
+
+
 class VaryingKalmanNoiseModel:
     """Q and logdet of the residual's sensor noise on any grid of the map (exact, per vehicle).
 
@@ -159,22 +192,14 @@ class VaryingKalmanNoiseModel:
     """
 
     def __init__(self, problem, vehicle, scales=None, phi=None):
-        layout, self.steps, weights = varying_layout(problem)
-        self.layout = layout
-        ss = noise_state_space(vehicle, layout, scales, phi)
-        _, h_f, _, h_r = axle_coefficients(vehicle)
-        n_front, n_rear = h_f.size, h_r.size
-        self.Fs, Ws = _transitions(ss.F, ss.G, n_front, h_f.shape[0], int(self.steps.max()))
-        # The observation of grid point g: the fixed front part, the rear part with its weights.
-        self.H = np.zeros((layout.n_grid, ss.H.size))
-        self.H[:, :n_front] = h_f.ravel()
-        self.H[:, n_front : n_front + n_rear] = -weights[:, -1:] * h_r.ravel()
-        self.H[:, n_front + n_rear :] = -weights[:, :-1]
+        ss = grid_state_space(problem, vehicle, scales, phi)
+        self.layout, self.steps, self.Fs, self.H = ss.layout, ss.steps, ss.Fs, ss.H
         g_stat = stationary_from(self.H, self.steps)
-        self.K, self.s = _gains(self.Fs, Ws, self.H, self.steps, ss.P0, g_stat, STEADY_TOLERANCE)
+        self.K, self.s = _gains(self.Fs, ss.Ws, self.H, self.steps, ss.P0, g_stat,
+                                STEADY_TOLERANCE)  # fmt: skip
         if not np.all(self.s > 0):
             raise DataError("whitened likelihood: singular residual noise covariance")
-        self.n = layout.n_grid
+        self.n = ss.layout.n_grid
         self.logdet = float(np.sum(np.log(self.s)))
         self._csr = _sparse_rows(self.Fs)
 
