@@ -93,6 +93,21 @@ def test_campaign_file_with_vehicles_and_seeds(tmp_path):
     assert a.attrs["noise_seed"] == spawn_seeds(11, 2)[0] and b.attrs["noise_seed"] == 3
     assert json.loads(a.attrs["campaign_overrides"]) == ["vehicle.m_s=9500.0"]
     assert "--set vehicle.m_s=9500.0" in out
+    assert (a.attrs["lane"], b.attrs["lane"]) == (1, 1)
+
+
+def test_a_pass_in_another_lane_has_that_lanes_road(tmp_path):
+    spec = tmp_path / "c.toml"
+    spec.write_text("[[campaign.pass]]\n[[campaign.pass]]\nlane = 2\n[[campaign.pass]]\nlane = 2\n")
+    code, out, err = run(["simulate", "paper2021", "--campaign", spec, "-o", tmp_path, *SHORT])
+    assert code == 0, err
+    data = [read_dataset(tmp_path / f"pass_0{k}.nc") for k in (1, 2, 3)]
+    assert [ds.attrs["lane"] for ds in data] == [1, 2, 2]
+    seeds = [dataset_model(ds).road.seed for ds in data]
+    assert seeds == [2021, 2022, 2022]  # lane 2: the road seed + 1
+    x = np.linspace(-10.0, 15.0, 51)
+    lane1, lane2 = (build_road(dataset_model(data[k]))(x) for k in (0, 1))
+    assert np.corrcoef(lane1, lane2)[0, 1] < 0.9  # another profile
 
 
 def _bad(tmp_path, argv, *fragments):
@@ -132,6 +147,7 @@ def test_bad_campaign_files(tmp_path):
          "pass 2: noise seed 4 is also the seed of pass 1"),
         ("[[campaign.pass]]\nspeed = -1\n", "[campaign] pass[0].speed: must be a number > 0"),
         ("[[campaign.pass]]\nspeeed = 1\n", "pass[0]: unknown key 'speeed'"),
+        ("[[campaign.pass]]\nlane = 0\n", "[campaign] pass[0].lane: must be an integer >= 1"),
         ("[campaign]\nseed = 1\n", "needs at least one [[campaign.pass]]"),
         ('[[campaign.pass]]\nset = ["vehicle.m_s=-1"]\n', "pass 1: --set vehicle.m_s=-1"),
     ]  # fmt: skip

@@ -229,6 +229,13 @@ def test_import_csv(tmp_path):
     ds = read_dataset(tmp_path / "m.nc")
     assert ds.attrs["speed"] == 10.0 and list(ds["channel"].values) == ["z_s1", "z_s2", "z_u1",
                                                                            "z_u2"]  # fmt: skip
+    assert ds.attrs["lane"] == 1
+    code, _, err = run(["import-csv", good, "-o", tmp_path / "l.nc", "--speed", "10", "--x0",
+                        "-20", "--lane", "3"])  # fmt: skip
+    assert code == 0, err
+    assert read_dataset(tmp_path / "l.nc").attrs["lane"] == 3
+    expect_error(["import-csv", good, "-o", tmp_path / "z.nc", "--speed", "10", "--x0", "0",
+                  "--lane", "0"], tmp_path, "--lane 0")  # fmt: skip
     bad = tmp_path / "bad.csv"
     bad.write_text("\n".join(rows[:6] + ["0.005,nan,0.2,0.3,0.4"] + rows[7:]) + "\n")
     expect_error(["import-csv", bad, "-o", tmp_path / "b.nc", "--speed", "10", "--x0", "0"],

@@ -3,12 +3,13 @@
 A campaign is a list of passes over the bridge and road of one model file. Each pass may
 have its own speed, its own vehicle (and engine, noise level) through ``SECTION.KEY=VALUE``
 overrides, and has its own sensor-noise seed; the bridge, the road (its seed and start, so
-the same profile at the same positions) and the time step are shared. Every pass travels the
-same distance as the model (duration = model duration x model speed / pass speed), so every
-pass covers the same stretch of road. Noise seeds are spawned from one root seed by
-``numpy.random.SeedSequence`` (distinct streams), unless a pass gives its own; each file
-records its seed (``noise_seed``, ``[measurement] seed`` in ``model_toml``), the root seed and
-its place in the campaign.
+the same profile at the same positions; a pass in another lane has that lane's own profile)
+and the time step are shared. Every pass travels the same distance as the model (duration =
+model duration x model speed / pass speed), so every pass covers the same stretch of road.
+Noise seeds are spawned from one root seed by ``numpy.random.SeedSequence`` (distinct
+streams), unless a pass gives its own; each file records its seed (``noise_seed``,
+``[measurement] seed`` in ``model_toml``), the root seed, its place in the campaign and its
+lane (``lane``).
 
 Campaign files (TOML)::
 
@@ -19,6 +20,9 @@ Campaign files (TOML)::
     set = ["vehicle.m_s=9500.0"]   # this pass's overrides: vehicle.*, engine.*,
                                    # measurement.noise_percent, measurement.noise_kind
     seed = 3                       # this pass's noise seed (default: spawned from the root)
+    lane = 1                       # its lane (default 1): each lane its own road profile,
+                                   # the model's with road seed + lane - 1; the dataset's
+                                   # `lane` attribute (the cross-pass term joins one lane)
 """
 
 from __future__ import annotations
@@ -61,23 +65,25 @@ PASS_OVERRIDES: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class PassSpec:
-    """One pass as asked for: its speed (None: the model's), overrides and noise seed (None:
-    spawned from the campaign's root seed)."""
+    """One pass as asked for: its speed (None: the model's), overrides, noise seed (None:
+    spawned from the campaign's root seed) and lane (each lane its own road)."""
 
     speed: float | None = None
     overrides: tuple[str, ...] = ()
     seed: int | None = None
+    lane: int = 1
 
 
 @dataclass(frozen=True)
 class CampaignPass:
     """One pass as planned: its 1-based index, the validated model it is simulated with, its
-    overrides (as given) and the campaign's root seed."""
+    overrides (as given), the campaign's root seed and its lane."""
 
     index: int
     model: Model
     overrides: tuple[str, ...]
     root_seed: int
+    lane: int = 1
 
     @property
     def noise_seed(self) -> int:
@@ -141,10 +147,10 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         where = f"{source}: [campaign] pass[{i}]"
         if not isinstance(item, dict):
             raise ConfigError(f"{where}: must be a table")
-        unknown = set(item) - {"speed", "set", "seed"}
+        unknown = set(item) - {"speed", "set", "seed", "lane"}
         if unknown:
             raise ConfigError(
-                f"{where}: unknown key {sorted(unknown)[0]!r}; valid keys: speed, set, seed"
+                f"{where}: unknown key {sorted(unknown)[0]!r}; valid keys: speed, set, seed, lane"
             )
         speed = item.get("speed")
         if speed is not None and (
@@ -161,12 +167,22 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         pass_seed = item.get("seed")
         if pass_seed is not None and not _is_seed(pass_seed):
             raise ConfigError(f"{where}.seed: must be an integer >= 0, got {pass_seed!r}")
-        specs.append(PassSpec(None if speed is None else float(speed), tuple(overrides), pass_seed))
+        lane = item.get("lane", 1)
+        if not is_lane(lane):
+            raise ConfigError(f"{where}.lane: must be an integer >= 1, got {lane!r}")
+        specs.append(
+            PassSpec(None if speed is None else float(speed), tuple(overrides), pass_seed, lane)
+        )
     return seed, specs
 
 
 def _is_seed(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def is_lane(value: object) -> bool:
+    """A lane number: an integer >= 1."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
 
 
 def spawn_seeds(root: int, n_passes: int) -> list[int]:
@@ -218,12 +234,13 @@ def plan_campaign(
             f"scenario.duration={distance / speed!r}",  # the same stretch of road
             f"measurement.seed={noise_seed}",
             *([] if dx is None else [f"scenario.dt={dx / speed!r}"]),
+            *([] if spec.lane == 1 else [f"road.seed={model.road.seed + spec.lane - 1}"]),
         ]
         try:
             pass_model = parse_with_overrides(raw, [*spec.overrides, *fixed], model.source)
         except ConfigError as exc:
             raise ConfigError(f"{name}: {exc}") from None
-        plan.append(CampaignPass(i + 1, pass_model, tuple(spec.overrides), root))
+        plan.append(CampaignPass(i + 1, pass_model, tuple(spec.overrides), root, spec.lane))
     return plan
 
 
@@ -247,6 +264,7 @@ def campaign_attrs(p: CampaignPass, n_passes: int) -> dict[str, object]:
         "campaign_passes": n_passes,
         "campaign_seed": p.root_seed,
         "campaign_overrides": json.dumps(list(p.overrides)),
+        "lane": p.lane,
     }
 
 

@@ -6,7 +6,7 @@ import argparse
 import contextlib
 from pathlib import Path
 
-from ..errors import VBIError
+from ..errors import ConfigError, VBIError
 from .base import (
     DATA_ARGS,
     WINDOW_ARG,
@@ -176,6 +176,8 @@ def _fit(args: argparse.Namespace) -> int:
         help="model whose vehicle names the channels (default: paper2021)"),
     arg("--speed", type=float, metavar="M_PER_S", help="vehicle speed (else the speed column)"),
     arg("--x0", type=float, metavar="M", help="front axle position at t = 0 (else column x0)"),
+    arg("--lane", type=int, default=1, metavar="N",
+        help="lane the pass drove in (default 1; the cross-pass term joins passes of one lane)"),
 )  # fmt: skip
 def _import_csv(args: argparse.Namespace) -> int:
     """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
@@ -184,9 +186,12 @@ def _import_csv(args: argparse.Namespace) -> int:
     from ..physics.vehicle import build_vehicle
 
     _check_output(args.output, "dataset")
+    if args.lane < 1:
+        raise ConfigError(f"--lane {args.lane}: must be an integer >= 1")
     model = load_model(args.model)
     ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed, args.x0)
     ds.attrs["model_toml"] = model_to_toml(model)
+    ds.attrs["lane"] = args.lane
     write_dataset(ds, args.output)
     _say(f"wrote {args.output} ({ds.sizes['time']} samples)")
     return 0
