@@ -34,6 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 
 from ..errors import ConfigError
 from ..identify.inverse import INTERPOLATION_TAPS
@@ -63,10 +64,14 @@ class RoadTaps:
         keep = np.flatnonzero(w)
         return self.first[r] + keep, w[keep]
 
-    def apply(self, road: np.ndarray) -> np.ndarray:
-        """(n_sets, rows.size): the interpolation of road (n_sets, n_grid_k)."""
-        idx = np.minimum(self.first[:, None] + np.arange(self.weights.shape[1]), road.shape[-1] - 1)
-        return np.sum(road[:, idx] * self.weights, axis=-1)
+    def matrix(self, n_grid: int) -> scipy.sparse.csr_array:
+        """C (rows.size, n_grid): C @ f is f (on pass k's grid) read at the rows."""
+        rows = np.repeat(np.arange(self.rows.size), self.weights.shape[1])
+        cols = np.minimum(self.first[:, None] + np.arange(self.weights.shape[1]), n_grid - 1)
+        C = scipy.sparse.csr_array((self.weights.ravel(), (rows, cols.ravel())),
+                                   shape=(self.rows.size, n_grid))  # fmt: skip
+        C.eliminate_zeros()
+        return C
 
 
 def road_taps(x_ref: np.ndarray, x: np.ndarray, n_taps: int = ROAD_TAPS) -> RoadTaps:
@@ -110,6 +115,7 @@ class _LaneGroup:
     def __init__(self, problems: Sequence, sds: np.ndarray) -> None:
         x1 = problems[0].x
         self.taps = [road_taps(x1, p.x) for p in problems[1:]]
+        self._read = [t.matrix(p.x.size) for t, p in zip(self.taps, problems[1:], strict=True)]
         for k, (t, p) in enumerate(zip(self.taps, problems[1:], strict=True), 2):
             if t.rows.size == 0:
                 raise ConfigError(
@@ -164,8 +170,8 @@ class _LaneGroup:
         """e_1..e_K and d_2..d_K (each (n_sets, n)) from the passes' `RoadEstimate`s."""
         e = [r.residual for r in roads]
         bar = [r.road.mean(axis=1) for r in roads]
-        return e, [bar[0][:, t.rows] - t.apply(b) for t, b in zip(self.taps, bar[1:],
-                                                                   strict=True)]  # fmt: skip
+        return e, [bar[0][:, t.rows] - (C @ b.T).T
+                   for t, C, b in zip(self.taps, self._read, bar[1:], strict=True)]  # fmt: skip
 
     def log_density(self, e: Sequence[np.ndarray], d: Sequence[np.ndarray]) -> np.ndarray:
         """log p(d | e) per set."""
