@@ -86,7 +86,11 @@ CASES = {
     "one grid, 3 passes": dict(dx=0.097, speeds=(9.7, 12.125, 8.0)),
     "time-sampled at other speeds": dict(dx=None),
     "a varying speed": dict(dx=None, speeds=(9.7, 9.7), accelerations=(0.0, 0.4)),
+    "AR(1) noise per channel": dict(dx=None),
 }
+#: Per pass: each channel's sd and AR(1) coefficient (z_s1, z_s2, z_u1, z_u2) for that case.
+AR1 = [([2e-4, 1e-4, 3e-4, 2.5e-4], [0.5, 0.0, 0.8, 0.3]),
+       ([1.5e-4, 2e-4, 2e-4, 4e-4], [0.2, 0.6, 0.0, 0.9])]  # fmt: skip
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -94,7 +98,12 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
     problems = _campaign(**CASES[case])
     K = len(problems)
     sds = (*SDS, 1.5e-4)[:K]
-    term = CrossPassTerm(problems, sds)
+    n_dof = problems[0].vehicle.n_dof
+    scales = [np.full(n_dof, sd) for sd in sds]
+    phis = [np.zeros(n_dof)] * K
+    if case.startswith("AR(1)"):
+        scales, phis = [np.array(a[0]) for a in AR1], [np.array(a[1]) for a in AR1]
+    term = CrossPassTerm(problems, scales, phis=phis)
     theta = np.array([[1.0, 1.0], [1.02, 0.97]])
     ((e, d),) = term.contrasts([theta] * K)
     # Every channel's noise moves e_k = u_f - u_r and R_bar_k = (u_f + u_r) / 2 through the
@@ -108,18 +117,21 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
     sizes = [p.x.size for p in problems] + [rows.size for rows, _ in interp]
     starts = np.concatenate([[0], np.cumsum(sizes)])
     maps = []
-    for k, (problem, sd) in enumerate(zip(problems, sds, strict=True)):
+    for k, problem in enumerate(problems):
+        n = problem.measurement.n_steps
+        lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
         for axle, axle_maps in enumerate(road_noise_maps(problem)):
-            for _, A in axle_maps:
+            for c, A in axle_maps:  # channel c's noise: sd scales[k][c], AR(1) phis[k][c]
                 block = np.zeros((starts[-1], A.shape[1]))
-                block[starts[k] : starts[k + 1]] = sd * (A if axle == 0 else -A)  # e_k
+                block[starts[k] : starts[k + 1]] = A if axle == 0 else -A  # e_k
                 for j, (rows, C) in enumerate(interp, 1):  # d_{j+1}
                     part = (starts[K + j - 1], starts[K + j])
                     if k == 0:
-                        block[part[0] : part[1]] = 0.5 * sd * A[rows]
+                        block[part[0] : part[1]] = 0.5 * A[rows]
                     elif k == j:
-                        block[part[0] : part[1]] = -0.5 * sd * (C @ A)
-                maps.append(block)
+                        block[part[0] : part[1]] = -0.5 * (C @ A)
+                root = np.linalg.cholesky(phis[k][c] ** lag) if phis[k][c] else np.eye(n)
+                maps.append(scales[k][c] * block @ root)
     if case.startswith(("time-sampled", "a varying")):  # most points between pass 2's
         assert 0 < interp[0][0].size < x1.size and np.mean(interp[0][1].max(axis=1) < 1) > 0.7
     for s in range(theta.shape[0]):
@@ -136,8 +148,10 @@ def test_cross_pass_term_errors():
     before = InverseProblem(a.measurement, a.model, ["EI", "rhoA"], window=(-19.0, 5.0))
     with pytest.raises(ConfigError, match="pass 2's road .* does not overlap pass 1's"):
         CrossPassTerm([before, apart], SDS)
-    with pytest.raises(ConfigError, match="one sd > 0 per pass"):
+    with pytest.raises(ConfigError, match="needs the noise of each of the 2 passes"):
         CrossPassTerm([a, b], (1e-4,))
+    with pytest.raises(ConfigError, match="pass 2 needs sds > 0 and AR"):
+        CrossPassTerm([a, b], (1e-4, -1.0))
     with pytest.raises(ConfigError, match="3 lanes for 2 passes"):
         CrossPassTerm([a, b], SDS, lanes=[1, 1, 2])
     with pytest.raises(ConfigError, match="no two passes share a lane"):
@@ -203,12 +217,29 @@ def test_the_multipass_posterior_adds_the_term_and_it_sharpens_rhoA():
     assert curvature(cross.likelihood) > 1.05 * curvature(plain.likelihood)
 
 
+def test_each_pass_brings_its_plug_in_channel_noise_into_the_term():
+    passes = _passes(dx=None)
+    datasets, models = [p[0] for p in passes], [p[1] for p in passes]
+    settings = dict(free=("EI", "rhoA"), noise_model="ar1")
+    plain = build_posterior(datasets, models, InferenceSettings(**settings))
+    cross = build_posterior(datasets, models, InferenceSettings(**settings, cross_pass=True))
+    held = [lik.hyper_likelihood.split(lik.hyper[None, :]) for lik in plain.likelihood.passes]
+    assert held[0][0][0, 0] != held[1][0][0, 0]  # each pass its own estimate
+    problems = [lik.problem for lik in plain.likelihood.passes]
+    by_hand = CrossPassTerm(problems, [h[0][0] for h in held], phis=[h[1][0] for h in held])
+    theta = np.array([[1.0, 1.0], [1.01, 0.99]])
+    want = plain.likelihood(theta) + by_hand([theta, theta])
+    np.testing.assert_allclose(cross.likelihood(theta), want, rtol=1e-12)
+
+
 def test_cross_pass_settings_errors():
     passes = _passes(dx=0.097)
     with pytest.raises(ConfigError, match="cross_pass = true needs two or more passes"):
         build_posterior(passes[0][0], passes[0][1], InferenceSettings(cross_pass=True))
     with pytest.raises(ConfigError, match="cross_pass = true needs the whitened likelihood"):
-        InferenceSettings(cross_pass=True, noise_model="channels").validate()
+        InferenceSettings(cross_pass=True, noise_model="channels", noise_hyper="sample").validate()
+    with pytest.raises(ConfigError, match="cross_pass = true needs the whitened likelihood"):
+        InferenceSettings(cross_pass=True, likelihood="iid").validate()
     with pytest.raises(ConfigError, match="cross_pass: true or false"):
         InferenceSettings(cross_pass="yes").validate()
     datasets, models = [p[0] for p in passes], [p[1] for p in passes]

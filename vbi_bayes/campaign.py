@@ -198,8 +198,8 @@ def plan_campaign(
 
     seed: the root of the spawned noise seeds (default: the model's [measurement] seed).
     dx: sample every pass every dx metres (its dt = dx / speed), so that all passes sample
-    the road at the same positions (as distance-triggered logging does; the cross-pass
-    term needs it); default: every pass at the model's dt.
+    the road at the same positions (as distance-triggered logging does); default: every
+    pass at the model's dt. A pass's lane (`PassSpec.lane`) picks its road.
     A pass that overrides anything but its vehicle, engine or noise level, or two passes with
     the same noise seed, are ConfigErrors naming the pass.
     """

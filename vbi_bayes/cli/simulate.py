@@ -70,7 +70,8 @@ def _simulate_dataset(model):
         help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
     arg("--dx", type=float, metavar="M",
         help="with --passes or --campaign: sample every pass every M metres (dt = M / speed), "
-        "so that all passes sample the road at the same positions (what --cross-pass needs)"),
+        "so that all passes sample the road at the same positions (as distance-triggered "
+        "logging does)"),
 )  # fmt: skip
 def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true

@@ -23,9 +23,10 @@ p(e). The noise model's gains do not depend on the data, so they are computed on
 Passes in different lanes see different roads: `lanes` gives each pass's lane, and the term
 joins only the passes of one lane (one group per lane with two passes or more). With free
 vehicle parameters the noise factor would change with theta; the term keeps it at the nominal
-vehicle (the contrasts themselves use each set's vehicle): an approximation whose size
-`benchmarks/verify_cross_pass.py` reports. The noise model is white with one sd per pass,
-plugged in (`likelihood.white_noise_sd`).
+vehicle (the contrasts themselves use each set's vehicle): an approximation, 0.03 nats from
+the exact term at 1 % off in k_s1 (`tests/test_cross_pass.py`). Each pass brings its own
+sensor noise, held: one white sd, or per channel an sd and an AR(1) coefficient (the plug-in
+of noise model 'channels' or 'ar1'; `pass_noise` reads it from the pass's likelihood).
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ import scipy.sparse
 
 from ..errors import ConfigError
 from ..identify.inverse import INTERPOLATION_TAPS
+from .likelihood import WhitenedLikelihood, white_noise_sd
 from .multirate_filter import Chain, Schedule
+from .noise_hyper import PluginNoiseLikelihood
 from .varying_noise import grid_state_space
 
-__all__ = ["CrossPassTerm", "RoadTaps", "road_taps"]
+__all__ = ["CrossPassTerm", "RoadTaps", "pass_noise", "road_taps"]
 
 #: Taps of the interpolation of pass k's mean road at pass 1's positions.
 ROAD_TAPS = INTERPOLATION_TAPS
@@ -101,18 +104,37 @@ def road_taps(x_ref: np.ndarray, x: np.ndarray, n_taps: int = ROAD_TAPS) -> Road
     return RoadTaps(rows, first, weights)
 
 
-def _chain(problem, sd: float, memory: int) -> tuple[Chain, np.ndarray]:
-    """Pass's noise chain (mean-road rows scaled by its sd) and its residual rows sd H."""
-    ss = grid_state_space(problem, problem.vehicle)
-    mean_road = 0.5 * sd * ss.H
+def _chain(problem, noise: tuple[np.ndarray, np.ndarray], memory: int):
+    """A pass's noise chain under its sensor noise (per channel sd, AR(1) coefficient) and
+    its residual rows H."""
+    ss = grid_state_space(problem, problem.vehicle, *noise)
+    mean_road = 0.5 * ss.H
     mean_road[:, ss.n_front :] *= -1.0  # R_bar = (R_1 + rear taps) / 2: the rear part flips
-    return Chain(ss.Fs, ss.Ws, ss.steps, ss.P0, mean_road, memory), sd * ss.H
+    return Chain(ss.Fs, ss.Ws, ss.steps, ss.P0, mean_road, memory), ss.H
+
+
+def pass_noise(likelihood) -> tuple[np.ndarray, np.ndarray]:
+    """The sensor noise a pass's likelihood holds, per vehicle channel: sd (m/s^2) and AR(1)
+    coefficient; the plug-in of noise model 'channels' or 'ar1', else one white sd (the
+    number given as sigma, or the plug-in `likelihood.white_noise_sd`)."""
+    base = getattr(likelihood, "base", likelihood)  # under the body equation's wrapper
+    n_dof = base.problem.vehicle.n_dof
+    if isinstance(base, PluginNoiseLikelihood):
+        scales, phis, _ = base.hyper_likelihood.split(base.hyper[None, :])
+        return scales[0], phis[0]
+    if not isinstance(base, WhitenedLikelihood) or base.sigma == "sample":
+        raise ConfigError(f"cross_pass: needs a whitened likelihood with its noise held, got "
+                          f"{likelihood.describe()}")  # fmt: skip
+    if np.any(base.channel_scales != 1.0):  # the vehicle-free plug-in of 'channels'
+        return base.channel_scales * float(base.sigma), np.zeros(n_dof)
+    sd = white_noise_sd(likelihood) if base.sigma is None else float(base.sigma)
+    return np.full(n_dof, sd), np.zeros(n_dof)
 
 
 class _LaneGroup:
     """log p(d | e) of the passes of one lane (the first of them is the reference grid)."""
 
-    def __init__(self, problems: Sequence, sds: np.ndarray) -> None:
+    def __init__(self, problems: Sequence, noises: Sequence) -> None:
         x1 = problems[0].x
         self.taps = [road_taps(x1, p.x) for p in problems[1:]]
         self._read = [t.matrix(p.x.size) for t, p in zip(self.taps, problems[1:], strict=True)]
@@ -122,8 +144,8 @@ class _LaneGroup:
                     f"cross_pass: pass {k}'s road ({p.x[0]:.6g} .. {p.x[-1]:.6g} m) does not "
                     f"overlap pass 1's ({x1[0]:.6g} .. {x1[-1]:.6g} m)"
                 )
-        built = [_chain(p, sd, 0 if k == 0 else ROAD_TAPS - 1)
-                 for k, (p, sd) in enumerate(zip(problems, sds, strict=True))]  # fmt: skip
+        built = [_chain(p, noise, 0 if k == 0 else ROAD_TAPS - 1)
+                 for k, (p, noise) in enumerate(zip(problems, noises, strict=True))]  # fmt: skip
         chains, rows = [c for c, _ in built], [r for _, r in built]
         n_grid = [r.shape[0] for r in rows]
         self.n_obs = [*n_grid, *(t.rows.size for t in self.taps)]
@@ -185,18 +207,35 @@ class _LaneGroup:
 class CrossPassTerm:
     """log p(d | e) of the passes of each lane (see the module docstring).
 
-    problems: the passes' `InverseProblem`s; sds: each pass's white sensor-noise sd (m/s^2 on
-    every channel); lanes: each pass's lane (default: one lane for all); only lanes with two
-    passes or more contribute.
+    problems: the passes' `InverseProblem`s; sds: each pass's sensor-noise sd (m/s^2), one
+    number (every channel) or one per vehicle channel; phis: each pass's AR(1) coefficients
+    per channel (default: white noise); lanes: each pass's lane (default: one lane for all);
+    only lanes with two passes or more contribute.
     """
 
-    def __init__(self, problems: Sequence, sds: Sequence[float], lanes: Sequence | None = None):
+    def __init__(
+        self,
+        problems: Sequence,
+        sds: Sequence,
+        lanes: Sequence | None = None,
+        phis: Sequence | None = None,
+    ):
         if len(problems) < 2:
             raise ConfigError("cross_pass: needs at least two passes")
         self.problems = tuple(problems)
-        self.sds = np.asarray(sds, dtype=float)
-        if self.sds.shape != (len(problems),) or not np.all(self.sds > 0):
-            raise ConfigError(f"cross_pass: needs one sd > 0 per pass, got {list(self.sds)}")
+        if len(sds) != len(problems) or (phis is not None and len(phis) != len(problems)):
+            raise ConfigError(f"cross_pass: needs the noise of each of the {len(problems)} passes")
+        noises = []
+        for k, (p, sd) in enumerate(zip(problems, sds, strict=True)):
+            n_dof = p.vehicle.n_dof
+            scales = np.broadcast_to(np.asarray(sd, dtype=float), (n_dof,))
+            phi = np.zeros(n_dof) if phis is None else np.asarray(phis[k], dtype=float)
+            if phi.shape != (n_dof,) or not (np.all(scales > 0) and np.all(np.abs(phi) < 1)):
+                raise ConfigError(
+                    f"cross_pass: pass {k + 1} needs sds > 0 and AR(1) coefficients in (-1, 1) "
+                    f"for its {n_dof} channels, got sd {sd} and phi {phis[k] if phis else 0}"
+                )
+            noises.append((np.array(scales), phi))
         lanes = [1] * len(problems) if lanes is None else list(lanes)
         if len(lanes) != len(problems):
             raise ConfigError(f"cross_pass: {len(lanes)} lanes for {len(problems)} passes")
@@ -204,7 +243,7 @@ class CrossPassTerm:
         for k, lane in enumerate(lanes):
             members.setdefault(lane, []).append(k)
         self.lanes = tuple(lanes)
-        self.groups = [(idx, _LaneGroup([problems[k] for k in idx], self.sds[idx]))
+        self.groups = [(idx, _LaneGroup([problems[k] for k in idx], [noises[k] for k in idx]))
                        for idx in members.values() if len(idx) > 1]  # fmt: skip
         if not self.groups:
             raise ConfigError(

@@ -54,7 +54,7 @@ from ..identify.inverse import InverseProblem, Measurement
 from ..physics.vehicle import build_vehicle
 from .body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
 from .checkpoint import load_prelude, require_resumable, save_prelude
-from .cross_pass import CrossPassTerm
+from .cross_pass import CrossPassTerm, pass_noise
 from .engines import ENGINES
 from .engines.base import Target
 from .engines.grid import grid_modes
@@ -179,11 +179,12 @@ class InferenceSettings:
         if not isinstance(self.cross_pass, bool):
             raise ConfigError(f"{where} cross_pass: true or false, got {self.cross_pass!r}")
         if self.cross_pass and (
-            self.likelihood != "whitened" or self.noise_model != "white" or self.sigma == "sample"
+            self.likelihood != "whitened" or self.noise_hyper == "sample" or self.sigma == "sample"
         ):
             raise ConfigError(
-                f"{where} cross_pass = true needs the whitened likelihood with the white noise "
-                "model and sigma 'marginal' or a number (the term plugs in each pass's sd)"
+                f"{where} cross_pass = true needs the whitened likelihood with the noise held "
+                "(sigma 'marginal' or a number, noise_hyper 'plugin'): the term plugs in each "
+                "pass's noise"
             )
         if self.noise_hyper == "sample" and self.noise_model == "white":
             raise ConfigError(
@@ -500,13 +501,12 @@ def _build_multipass(
               for p, m in zip(problems, models, strict=True)]  # fmt: skip
     cross = None
     if settings.cross_pass:
-        # each pass's sd: the number given, else its own likelihood's plug-in estimate
-        sds = [settings.sigma if not isinstance(settings.sigma, str) else white_noise_sd(lik)
-               for lik in passes]  # fmt: skip
         from ..io import dataset_lane
 
+        # each pass's noise as its own likelihood holds it (a white sd or per channel)
+        noise = [pass_noise(lik) for lik in passes]
         lanes = [dataset_lane(d, s) for d, s in zip(datasets, sources, strict=True)]
-        cross = CrossPassTerm(problems, sds, lanes)
+        cross = CrossPassTerm(problems, [n[0] for n in noise], lanes, [n[1] for n in noise])
     likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({
