@@ -7,12 +7,16 @@ EI multipliers EI_1..EI_n free, it times on batches of `--sets` parameter sets (
 
 - `MultiPassLikelihood` (whitened, sigma marginalised per pass) over all passes;
 - the baseline: each pass's own `Likelihood` called alone, the times summed;
-- J of the first pass (`InverseProblem.objective`), for scale.
+- J of the first pass (`InverseProblem.objective`), for scale;
+- with `--cross-pass` (from 2 passes): the cross-pass road term over the same passes (each
+  pass's white plug-in sd; time-sampled, so pass k's road is interpolated at pass 1's
+  positions), its set-up (the multi-rate filter's gains) and its call.
 
 Prints a table and, as the last line, one JSON object. Shared machine: rerun quietly for
 figures.
 
     python benchmarks/bench_multipass.py [--elements 16 32] [--passes 1 5 10] [--sets 64]
+                                         [--cross-pass]
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ import numpy as np
 
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
+from vbi_bayes.inference.cross_pass import CrossPassTerm
+from vbi_bayes.inference.likelihood import white_noise_sd
 from vbi_bayes.inference.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.simulate import simulate
 
@@ -47,6 +53,7 @@ def main() -> None:
     parser.add_argument("--passes", type=int, nargs="+", default=[1, 5, 10])
     parser.add_argument("--sets", type=int, default=64)
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--cross-pass", action="store_true", help="time the cross-pass term")
     args = parser.parse_args()
     rows = []
     most = max(args.passes)
@@ -71,9 +78,18 @@ def main() -> None:
                          "sum_of_passes_s": t_alone, "ratio": t_joint / t_alone,
                          "J_one_pass_s": t_J})  # fmt: skip
             r = rows[-1]
+            cross = ""
+            if args.cross_pass and k > 1:
+                t0 = time.perf_counter()
+                sds = [white_noise_sd(lik) for lik in joint.passes]
+                term = CrossPassTerm(problems[:k], sds)
+                r["cross_pass_setup_s"] = time.perf_counter() - t0
+                r["cross_pass_s"] = median_time(lambda: term([theta] * k), args.repeat)  # noqa: B023
+                cross = (f"; cross-pass term {r['cross_pass_s'] * 1e3:8.1f} ms "
+                         f"(set-up {r['cross_pass_setup_s']:.1f} s)")  # fmt: skip
             print(f"{n:3d} elements, {k:2d} passes: multi-pass {t_joint * 1e3:8.1f} ms, "
                   f"sum of passes {t_alone * 1e3:8.1f} ms (ratio {r['ratio']:.2f}), "
-                  f"J of one pass {t_J * 1e3:7.1f} ms, per {args.sets} sets")  # fmt: skip
+                  f"J of one pass {t_J * 1e3:7.1f} ms, per {args.sets} sets{cross}")  # fmt: skip
     print(json.dumps({"bench_multipass": rows}))
 
 
