@@ -59,8 +59,8 @@ def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
 
 
 def _interpolation_matrix(x_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of x_ref that x surrounds with 6 points (or holds), and the matrix C with
-    (C f)[i] = f's value at x_ref[row i]: the degree-5 polynomial through the 6 points around
+    """Rows of x_ref (pass k's points) that x (the reference's) surrounds with 6 points (or
+    holds), and the matrix C with (C f)[i] = f's value at x_ref[row i]: the degree-5 polynomial through the 6 points around
     it (scipy's barycentric form), or f itself at a shared point."""
     rows, C = [], []
     for i, xr in enumerate(x_ref):
@@ -107,12 +107,14 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
     theta = np.array([[1.0, 1.0], [1.02, 0.97]])
     ((e, d),) = term.contrasts([theta] * K)
     # Every channel's noise moves e_k = u_f - u_r and R_bar_k = (u_f + u_r) / 2 through the
-    # axles' road maps; d_k = R_bar_1 - C_k R_bar_k with the test's own interpolation C_k.
-    x1 = problems[0].x
-    interp = [_interpolation_matrix(x1, p.x) for p in problems[1:]]
+    # axles' road maps; d_k = C_k R_bar_ref - R_bar_k, with the test's own interpolation C_k
+    # of the reference (the pass with the most grid points) at pass k's points.
+    ref = int(np.argmax([p.x.size for p in problems]))
+    others = [k for k in range(K) if k != ref]
+    interp = [_interpolation_matrix(problems[k].x, problems[ref].x) for k in others]
     bars = [p.roads(theta).road.mean(axis=1) for p in problems]
-    for (rows, C), dk, bar in zip(interp, d, bars[1:], strict=True):
-        want = bars[0][:, rows] - bar @ C.T
+    for k, (rows, C), dk in zip(others, interp, d, strict=True):
+        want = bars[ref] @ C.T - bars[k][:, rows]
         np.testing.assert_allclose(dk, want, rtol=0, atol=1e-9 * np.abs(want).max())
     sizes = [p.x.size for p in problems] + [rows.size for rows, _ in interp]
     starts = np.concatenate([[0], np.cumsum(sizes)])
@@ -124,16 +126,16 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
             for c, A in axle_maps:  # channel c's noise: sd scales[k][c], AR(1) phis[k][c]
                 block = np.zeros((starts[-1], A.shape[1]))
                 block[starts[k] : starts[k + 1]] = A if axle == 0 else -A  # e_k
-                for j, (rows, C) in enumerate(interp, 1):  # d_{j+1}
-                    part = (starts[K + j - 1], starts[K + j])
-                    if k == 0:
-                        block[part[0] : part[1]] = 0.5 * A[rows]
-                    elif k == j:
-                        block[part[0] : part[1]] = -0.5 * (C @ A)
+                for i, (other, (rows, C)) in enumerate(zip(others, interp, strict=True)):
+                    part = slice(starts[K + i], starts[K + i + 1])  # d of pass `other`
+                    if k == ref:
+                        block[part] = 0.5 * (C @ A)
+                    elif k == other:
+                        block[part] = -0.5 * A[rows]
                 root = np.linalg.cholesky(phis[k][c] ** lag) if phis[k][c] else np.eye(n)
                 maps.append(scales[k][c] * block @ root)
-    if case.startswith(("time-sampled", "a varying")):  # most points between pass 2's
-        assert 0 < interp[0][0].size < x1.size and np.mean(interp[0][1].max(axis=1) < 1) > 0.7
+    if case.startswith(("time-sampled", "a varying")):  # most points between the reference's
+        assert np.mean(interp[0][1].max(axis=1) < 1) > 0.7
     for s in range(theta.shape[0]):
         r = np.concatenate([*(v[s] for v in e), *(v[s] for v in d)])
         joint = _dense_log_density(r, maps)

@@ -1,24 +1,26 @@
 """Cross-pass road consistency: every pass over one lane rolls over the same road.
 
 Within one pass the likelihood uses e = R_1 - R_2, the front tyre's road minus the rear's.
-Passes over one lane also share the road between them: the mean road of pass 1,
-R_bar_1 = (R_1 + R_2) / 2, must match that of pass k at the same positions, so
-d_k = R_bar_1 - R_bar_k is noise alone at the true bridge; under a wrong one it carries the
-difference of the two passes' bridge responses (different speeds, different vehicles).
+Passes over one lane also share the road between them: the mean road of pass k,
+R_bar_k = (R_1 + R_2) / 2, must match that of the reference pass (the one with the most grid
+points) at the same positions, so d_k = R_bar_ref - R_bar_k is noise alone at the true
+bridge; under a wrong one it carries the difference of the two passes' bridge responses
+(different speeds, different vehicles).
 
-Pass k samples the road at its own positions (its speed x dt, a varying speed, another
-start): R_bar_k at pass 1's grid point x is read by quintic Lagrange interpolation in position
-over the six grid points of pass k around x (one point, weight 1, where a grid point of pass
-k is at x, as on the shared grid of distance-triggered logging or `simulate --dx`). Its error
-on the road's highest harmonic (2 cycles/m) is about 5e-5 of its amplitude at 3 cm spacing.
+Each pass samples the road at its own positions (its speed x dt, a varying speed, another
+start): R_bar_ref at pass k's grid point x is read by quintic Lagrange interpolation in
+position over the reference's six grid points around x (one point, weight 1, where a grid
+point of the reference is at x, as on the shared grid of distance-triggered logging or
+`simulate --dx`). Its error on the road's highest harmonic (2 cycles/m) is about 5e-5 of its
+amplitude at 3 cm spacing.
 
-This module gives log p(d | e): the log-density of the contrasts d_2..d_K given every pass's
-own residual e_1..e_K, the term that `MultiPassLikelihood` adds to its sum over passes (which
-is log p(e)), so that the total is the joint log p(e, d) of everything the road estimates say
-about the bridge. It is exact under the passes' white sensor noise: one Kalman filter over all
-the passes' integrator states (each pass's `varying_noise.grid_state_space`, advancing at its
-own rate, `multirate_filter`) observes every e_k and d_k; the passes' own filters give log
-p(e). The noise model's gains do not depend on the data, so they are computed once.
+This module gives log p(d | e): the log-density of the contrasts d_k given every pass's own
+residual e_1..e_K, the term that `MultiPassLikelihood` adds to its sum over passes (which is
+log p(e)), so that the total is the joint log p(e, d) of everything the road estimates say
+about the bridge. It is exact under the passes' sensor-noise model: one Kalman filter over
+all the passes' integrator states (each pass's `varying_noise.grid_state_space`, advancing at
+its own rate, `multirate_filter`) observes every e_k and d_k; the passes' own filters give
+log p(e). The noise model's gains do not depend on the data, so they are computed once.
 
 Passes in different lanes see different roads: `lanes` gives each pass's lane, and the term
 joins only the passes of one lane (one group per lane with two passes or more). With free
@@ -132,19 +134,30 @@ def pass_noise(likelihood) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _LaneGroup:
-    """log p(d | e) of the passes of one lane (the first of them is the reference grid)."""
+    """log p(d | e) of the passes of one lane.
+
+    The reference is the pass with the most grid points (the densest); every other pass k
+    is compared with it at each of its own grid points j: d_k(j) = R_bar_ref(x_k(j)) -
+    R_bar_k(j), the reference read there. Each row then holds a value of its own, R_bar_k(j),
+    so no row repeats what others say (the other way round, reading a sparser pass at the
+    reference's points, gives more rows than the noise has dimensions once three or more
+    passes are sparser than the reference)."""
 
     def __init__(self, problems: Sequence, noises: Sequence) -> None:
-        x1 = problems[0].x
-        self.taps = [road_taps(x1, p.x) for p in problems[1:]]
-        self._read = [t.matrix(p.x.size) for t, p in zip(self.taps, problems[1:], strict=True)]
-        for k, (t, p) in enumerate(zip(self.taps, problems[1:], strict=True), 2):
+        K = len(problems)
+        self.ref = ref = int(np.argmax([p.x.size for p in problems]))
+        self.others = [k for k in range(K) if k != ref]
+        x_ref = problems[ref].x
+        self.taps = [road_taps(problems[k].x, x_ref) for k in self.others]
+        self._read = [t.matrix(x_ref.size) for t in self.taps]
+        for k, t in zip(self.others, self.taps, strict=True):
             if t.rows.size == 0:
+                x = problems[k].x
                 raise ConfigError(
-                    f"cross_pass: pass {k}'s road ({p.x[0]:.6g} .. {p.x[-1]:.6g} m) does not "
-                    f"overlap pass 1's ({x1[0]:.6g} .. {x1[-1]:.6g} m)"
+                    f"cross_pass: pass {k + 1}'s road ({x[0]:.6g} .. {x[-1]:.6g} m) does not "
+                    f"overlap pass {ref + 1}'s ({x_ref[0]:.6g} .. {x_ref[-1]:.6g} m)"
                 )
-        built = [_chain(p, noise, 0 if k == 0 else ROAD_TAPS - 1)
+        built = [_chain(p, noise, ROAD_TAPS - 1 if k == ref else 0)
                  for k, (p, noise) in enumerate(zip(problems, noises, strict=True))]  # fmt: skip
         chains, rows = [c for c, _ in built], [r for _, r in built]
         n_grid = [r.shape[0] for r in rows]
@@ -156,27 +169,29 @@ class _LaneGroup:
             g = sched.current[k] + 1
             sched.advance(k, sched.state_columns(k), rows[k][g], starts[k] + g)
 
-        K = len(problems)
-        next_row = [0] * K
-        for g in range(n_grid[0]):
-            advance(0)
-            for k in range(1, K):
-                taps, r = self.taps[k - 1], next_row[k]
-                if r >= taps.rows.size or taps.rows[r] != g:
-                    continue
-                next_row[k] += 1
-                nodes, w = taps.nodes(r)
-                while sched.current[k] < nodes.max():
-                    advance(k)
-                cols, vals = [sched.state_columns(0)], [chains[0].Hbar[g]]
-                for node, wt in zip(nodes, w, strict=True):
-                    if node == sched.current[k]:
-                        cols.append(sched.state_columns(k))
-                        vals.append(-wt * chains[k].Hbar[node])
-                    else:
-                        cols.append([sched.held_column(k, node)])
-                        vals.append([-wt])
-                sched.observe(np.concatenate(cols), np.concatenate(vals), starts[K + k - 1] + r)
+        # the contrasts in order of position (the reference advances as they need it)
+        where = np.concatenate([problems[k].x[t.rows] for k, t in zip(self.others, self.taps,
+                                                                         strict=True)])  # fmt: skip
+        which = np.concatenate([np.full(t.rows.size, i) for i, t in enumerate(self.taps)])
+        row = np.concatenate([np.arange(t.rows.size) for t in self.taps])
+        for n in np.lexsort((row, which, where)):
+            i, r = int(which[n]), int(row[n])
+            k, taps = self.others[i], self.taps[i]
+            j = int(taps.rows[r])
+            while sched.current[k] < j:
+                advance(k)
+            nodes, w = taps.nodes(r)
+            while sched.current[ref] < nodes.max():
+                advance(ref)
+            cols, vals = [sched.state_columns(k)], [-chains[k].Hbar[j]]
+            for node, wt in zip(nodes, w, strict=True):
+                if node == sched.current[ref]:
+                    cols.append(sched.state_columns(ref))
+                    vals.append(wt * chains[ref].Hbar[node])
+                else:
+                    cols.append([sched.held_column(ref, node)])
+                    vals.append([wt])
+            sched.observe(np.concatenate(cols), np.concatenate(vals), starts[K + i] + r)
         for k in range(K):
             while sched.current[k] < n_grid[k] - 1:
                 advance(k)
@@ -189,11 +204,13 @@ class _LaneGroup:
             self.own.append(one.filter())
 
     def contrasts(self, roads: Sequence) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """e_1..e_K and d_2..d_K (each (n_sets, n)) from the passes' `RoadEstimate`s."""
+        """e_1..e_K and, for each pass but the reference, d_k (each (n_sets, n)) from the
+        passes' `RoadEstimate`s."""
         e = [r.residual for r in roads]
         bar = [r.road.mean(axis=1) for r in roads]
-        return e, [bar[0][:, t.rows] - (C @ b.T).T
-                   for t, C, b in zip(self.taps, self._read, bar[1:], strict=True)]  # fmt: skip
+        ref = bar[self.ref]
+        return e, [(C @ ref.T).T - bar[k][:, t.rows]
+                   for k, t, C in zip(self.others, self.taps, self._read, strict=True)]  # fmt: skip
 
     def log_density(self, e: Sequence[np.ndarray], d: Sequence[np.ndarray]) -> np.ndarray:
         """log p(d | e) per set."""

@@ -34,33 +34,58 @@ def _advance_matrix(Fs, Hbar, steps, k, g, a, m):
 
 
 @njit(cache=True)
-def _event_gains(P0, off, nx, nm, Fs, Ws, steps, Hbar, ev_chain, ev_g, r_ptr, r_col, r_val):
-    """Gains K (n_events, n) and innovation variances s (n_events,) of the schedule."""
-    n = P0.shape[0]
+def _event_gains(S0, off, nx, nm, Fs, W_root, steps, Hbar, ev_chain, ev_g, r_ptr, r_col, r_val):
+    """Gains K (n_events, n) and innovation variances s (n_events,) of the schedule.
+
+    The covariance is carried as a factor, P = S S^T (S0: of the prior), and each
+    observation (without measurement noise) projects it: S <- S (I - f f^T / s) with
+    f = S^T h, s = f . f (Potter's square-root update). Every observation leaves P singular
+    along what it saw; the plain update P - K h^T P then drifts to slightly negative
+    variances there, which a later, nearly aligned observation turns into s < 0 (seen with
+    six passes). The factor keeps P positive semi-definite and s a sum of squares. The
+    transition's noise enters as columns W_root (W = W_root W_root^T) appended to S, which is
+    re-triangularised (QR) when it gets wide."""
+    n = S0.shape[0]
     n_ev = ev_chain.size
+    r_max = W_root.shape[3]
+    cap = 2 * n + r_max
+    S = np.zeros((n, cap))
+    S[:, :n] = S0
+    w = n
     K = np.empty((n_ev, n))
     s = np.empty(n_ev)
-    P = P0.copy()
     for i in range(n_ev):
         k, g = ev_chain[i], ev_g[i]
         if k >= 0 and g > 0:
             o, a, m = off[k], nx[k], nm[k]
             b = a + m
+            if w + r_max > cap:
+                R = np.linalg.qr(np.ascontiguousarray(S[:, :w].T))[1]  # S S^T = R^T R
+                S[:, :] = 0.0
+                S[:, : R.shape[0]] = R.T
+                w = R.shape[0]
             A = _advance_matrix(Fs, Hbar, steps, k, g, a, m)
-            P[o : o + b, :] = A @ np.ascontiguousarray(P[o : o + b, :])
-            P[:, o : o + b] = np.ascontiguousarray(P[:, o : o + b]) @ A.T
-            P[o : o + a, o : o + a] += Ws[k, steps[k, g], :a, :a]
-        PH = np.zeros(n)
+            S[o : o + b, :w] = A @ np.ascontiguousarray(S[o : o + b, :w])
+            S[:, w : w + r_max] = 0.0
+            S[o : o + a, w : w + r_max] = W_root[k, steps[k, g], :a]
+            w += r_max
+        f = np.zeros(w)
         for p in range(r_ptr[i], r_ptr[i + 1]):
-            PH += r_val[p] * P[:, r_col[p]]
-        si = 0.0
-        for p in range(r_ptr[i], r_ptr[i + 1]):
-            si += r_val[p] * PH[r_col[p]]
+            f += r_val[p] * S[r_col[p], :w]
+        si = f @ f
+        PH = np.ascontiguousarray(S[:, :w]) @ f
         s[i] = si
         K[i] = PH / si
-        P -= np.outer(K[i], PH)
-        P = 0.5 * (P + P.T)
+        S[:, :w] -= np.outer(K[i], f)
     return K, s
+
+
+def _root(P: np.ndarray) -> np.ndarray:
+    """A factor L (n, rank) with L L^T = P of a positive semi-definite P (its eigenvectors
+    scaled; the rank counts eigenvalues above round-off)."""
+    vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
+    keep = vals > 1e-15 * max(vals.max(), 0.0)
+    return vecs[:, keep] * np.sqrt(vals[keep])
 
 
 @njit(cache=True)
@@ -197,16 +222,22 @@ class MultirateFilter:
         Ws = _padded([c.Ws for c in chains], (d_max, a_max, a_max))
         steps = _padded([c.steps for c in chains], (g_max,), np.int64)
         Hbar = _padded([c.Hbar for c in chains], (g_max, a_max))
-        P0 = np.zeros((off[-1], off[-1]))
+        S0 = np.zeros((off[-1], off[-1]))
         for k, c in enumerate(chains):
-            P0[off[k] : off[k] + nx[k], off[k] : off[k] + nx[k]] = c.P0
+            root = _root(c.P0)
+            S0[off[k] : off[k] + nx[k], off[k] : off[k] + root.shape[1]] = root
+        roots = [[_root(Ws[k, d]) for d in range(d_max)] for k in range(Ws.shape[0])]
+        W_root = np.zeros((*Ws.shape[:3], max(1, max(r.shape[1] for rs in roots for r in rs))))
+        for k, rs in enumerate(roots):
+            for d, r in enumerate(rs):
+                W_root[k, d, :, : r.shape[1]] = r
         ev_chain = np.array(schedule._chain, dtype=np.int64)
         ev_g = np.array(schedule._g, dtype=np.int64)
         r_ptr = np.concatenate([[0], np.cumsum([c.size for c in schedule._cols])]).astype(np.int64)
         r_col = np.concatenate(schedule._cols).astype(np.int64)
         r_val = np.concatenate(schedule._vals)
-        K, s = _event_gains(P0, off, nx, nm, Fs, Ws, steps, Hbar, ev_chain, ev_g, r_ptr, r_col,
-                            r_val)  # fmt: skip
+        K, s = _event_gains(S0, off, nx, nm, Fs, W_root, steps, Hbar, ev_chain, ev_g, r_ptr,
+                            r_col, r_val)  # fmt: skip
         if not np.all(s > 0):
             raise DataError("cross-pass term: singular noise covariance of the road contrasts")
         # Each chain's transitions in CSR form, padded to one shape (columns within the block).
