@@ -60,8 +60,9 @@ def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
 
 def _interpolation_matrix(x_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rows of x_ref (pass k's points) that x (the reference's) surrounds with 6 points (or
-    holds), and the matrix C with (C f)[i] = f's value at x_ref[row i]: the degree-5 polynomial through the 6 points around
-    it (scipy's barycentric form), or f itself at a shared point."""
+    holds), and the matrix C with (C f)[i] = f's value at x_ref[row i]: the degree-5
+    polynomial through the 6 points around it (scipy's barycentric form), or f itself at a
+    shared point."""
     rows, C = [], []
     for i, xr in enumerate(x_ref):
         hit = np.flatnonzero(np.abs(x - xr) <= 1e-6)
