@@ -247,7 +247,7 @@ def test_cross_pass_settings_errors():
         InferenceSettings(cross_pass="yes").validate()
     datasets, models = [p[0] for p in passes], [p[1] for p in passes]
     datasets[1] = datasets[1].assign_attrs(lane=2)
-    with pytest.raises(ConfigError, match=r"no two passes share a lane \(lanes 1, 2\)"):
+    with pytest.raises(ConfigError, match=r"share a lane and a direction \(lanes 1, 2\)"):
         build_posterior(datasets, models, InferenceSettings(cross_pass=True))
     datasets[1] = datasets[1].assign_attrs(lane="left")
     with pytest.raises(DataError, match="attribute 'lane' must be an integer >= 1, got 'left'"):

@@ -23,6 +23,8 @@ Campaign files (TOML)::
     lane = 1                       # its lane (default 1): each lane its own road profile,
                                    # the model's with road seed + lane - 1; the dataset's
                                    # `lane` attribute (the cross-pass term joins one lane)
+    direction = -1                 # towards -x over the same stretch (default 1): it starts
+                                   # where the others end (x0 + their travel)
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ class PassSpec:
     overrides: tuple[str, ...] = ()
     seed: int | None = None
     lane: int = 1
+    direction: int = 1
 
 
 @dataclass(frozen=True)
@@ -147,10 +150,11 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         where = f"{source}: [campaign] pass[{i}]"
         if not isinstance(item, dict):
             raise ConfigError(f"{where}: must be a table")
-        unknown = set(item) - {"speed", "set", "seed", "lane"}
+        unknown = set(item) - {"speed", "set", "seed", "lane", "direction"}
         if unknown:
             raise ConfigError(
-                f"{where}: unknown key {sorted(unknown)[0]!r}; valid keys: speed, set, seed, lane"
+                f"{where}: unknown key {sorted(unknown)[0]!r}; valid keys: speed, set, seed, "
+                "lane, direction"
             )
         speed = item.get("speed")
         if speed is not None and (
@@ -170,9 +174,11 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         lane = item.get("lane", 1)
         if not is_lane(lane):
             raise ConfigError(f"{where}.lane: must be an integer >= 1, got {lane!r}")
-        specs.append(
-            PassSpec(None if speed is None else float(speed), tuple(overrides), pass_seed, lane)
-        )
+        direction = item.get("direction", 1)
+        if isinstance(direction, bool) or direction not in (1, -1):
+            raise ConfigError(f"{where}.direction: 1 or -1, got {direction!r}")
+        specs.append(PassSpec(None if speed is None else float(speed), tuple(overrides),
+                              pass_seed, lane, int(direction)))  # fmt: skip
     return seed, specs
 
 
@@ -235,6 +241,15 @@ def plan_campaign(
             f"measurement.seed={noise_seed}",
             *([] if dx is None else [f"scenario.dt={dx / speed!r}"]),
             *([] if spec.lane == 1 else [f"road.seed={model.road.seed + spec.lane - 1}"]),
+            # the other way over the same stretch: from where the model's travel ends
+            *(
+                []
+                if spec.direction == sc.direction
+                else [
+                    f"scenario.direction={spec.direction}",
+                    f"scenario.x0={sc.x0 + sc.direction * distance!r}",
+                ]
+            ),
         ]
         try:
             pass_model = parse_with_overrides(raw, [*spec.overrides, *fixed], model.source)

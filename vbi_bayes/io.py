@@ -387,6 +387,7 @@ def read_csv_measurement(
     channels: Sequence[str],
     speed: float | None = None,
     x0: float | None = None,
+    direction: int | None = None,
 ) -> xr.Dataset:
     """A measured data set from a CSV table: a header row, then one row per sample.
 
@@ -394,7 +395,9 @@ def read_csv_measurement(
     vehicle DOFs, e.g. z_s1, z_s2, z_u1, z_u2), and optionally ``speed`` (m/s) and ``x0``
     (m, front axle position at t = 0), constant columns; the options override them. Or, for a
     varying speed, ``x_front`` (m): the front axle's position at every sample (it must
-    increase; then neither speed nor x0 may be given). A duplicate or unknown column, a
+    increase, or decrease for a vehicle going towards -x; then neither speed nor x0 may be
+    given). direction: 1 (default) or -1, the way a constant-speed record went (an x_front
+    column says it itself). A duplicate or unknown column, a
     ragged row or a cell that is not a number is a DataError naming the line. The result
     passes `validate_measurement` and has the dataset schema's ``acceleration`` (and
     ``x_front`` when given).
@@ -409,14 +412,20 @@ def read_csv_measurement(
         if clash:
             raise DataError(f"{src}: column 'x_front' gives the travel; drop {', '.join(clash)}")
         x_front = table[:, cols.index(CSV_POSITION_COLUMN)]
-        if not np.all(np.diff(x_front) > 0):
-            k = int(np.argmax(np.diff(x_front) <= 0)) + 1
+        way = 1 if x_front[-1] > x_front[0] else -1  # towards +x or -x
+        if direction is not None and direction != way:
+            raise DataError(f"{src}: column 'x_front' runs towards {'+' if way > 0 else '-'}x; "
+                            f"drop --direction {direction}")  # fmt: skip
+        direction = way
+        if not np.all(way * np.diff(x_front) > 0):
+            k = int(np.argmax(way * np.diff(x_front) <= 0)) + 1
             raise DataError(
-                f"{src}: column 'x_front' must increase (the vehicle moves forwards); row "
-                f"{k + 1} of the data: {x_front[k]!r} after {x_front[k - 1]!r}"
+                f"{src}: column 'x_front' must increase or decrease throughout (the vehicle "
+                f"moves forwards); row {k + 1} of the data: {x_front[k]!r} after "
+                f"{x_front[k - 1]!r}"
             )
         duration = table[-1, cols.index("time")] - table[0, cols.index("time")]
-        speed = float((x_front[-1] - x_front[0]) / duration) if duration > 0 else None
+        speed = float(abs(x_front[-1] - x_front[0]) / duration) if duration > 0 else None
         x0 = float(x_front[0])
 
     def constant(name: str, given: float | None) -> float:
@@ -446,7 +455,7 @@ def read_csv_measurement(
         ds["x_front"].attrs["units"] = "m"
     ds.attrs.update(
         {"speed": constant("speed", speed), "x0": constant("x0", x0), "source_csv": src,
-         "simulated": 0}
+         "simulated": 0, "direction": 1 if direction is None else direction}
     )  # fmt: skip
     validate_measurement(ds, src)
     ds.attrs["dt"] = float(np.median(np.diff(ds["time"].values)))

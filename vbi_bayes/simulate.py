@@ -25,7 +25,7 @@ from .config import MeasurementConfig, Model, model_to_toml
 from .errors import ConfigError
 from .physics.bridge import Bridge, unresolved_damage_edges
 from .physics.coupling import AxleInputs, CoupledResponse, solve_coupled
-from .physics.kinematics import front_axle_motion
+from .physics.kinematics import front_axle_motion, road_start
 from .physics.newmark import period_elongation
 from .physics.road import RoadProfile
 from .physics.vehicle import VehicleModel, build_vehicle, engine_force
@@ -173,7 +173,7 @@ def build_road(model: Model) -> RoadProfile:
     return RoadProfile.iso8608(
         r.road_class,
         r.seed,
-        x_start=model.scenario.x0,
+        x_start=road_start(model.scenario),
         n_min=r.n_min,
         n_max=r.n_max,
         n_harmonics=r.n_harmonics,
@@ -273,7 +273,8 @@ class Simulation:
             coords={"time": self.time, "channel": channels, "axle": axles},
         )
         if not sc.constant_speed:  # the inverse map reads the travel from here
-            ds["x_front"] = ("time", self.axle_position[:, 0] + self.vehicle.axle_offsets[0])
+            ds["x_front"] = ("time", self.axle_position[:, 0]
+                             + sc.direction * self.vehicle.axle_offsets[0])  # fmt: skip
             ds["x_front"].attrs["units"] = "m"
         units = {
             "time": "s",
@@ -299,6 +300,7 @@ class Simulation:
                 "vehicle_type": self.vehicle.kind,
                 "speed": sc.speed,
                 "x0": sc.x0,
+                "direction": sc.direction,
                 "dt": sc.dt,
                 "axle_offsets": json.dumps(self.vehicle.axle_offsets.tolist()),
                 "coupling": sc.coupling,
@@ -402,12 +404,11 @@ def _simulate(model: Model, warn: bool) -> Simulation:
     bridge = Bridge(model.bridge)
     time = sc.time
     x_front, speed = front_axle_motion(sc)
-    positions = x_front[:, None] - vehicle.axle_offsets[None, :]
+    positions = x_front[:, None] - sc.direction * vehicle.axle_offsets[None, :]
     road = build_road(model)
     if sc.constant_speed:
-        r, slope = np.stack(
-            [road.evaluate_grid(x, sc.speed * sc.dt, time.size) for x in positions[0]], axis=-1
-        )
+        dx = sc.direction * sc.speed * sc.dt
+        r, slope = np.stack([road.evaluate_grid(x, dx, time.size) for x in positions[0]], axis=-1)
     else:
         r, slope = road.evaluate(positions)
     shapes = bridge.shapes(positions)

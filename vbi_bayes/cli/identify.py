@@ -176,6 +176,8 @@ def _fit(args: argparse.Namespace) -> int:
         help="model whose vehicle names the channels (default: paper2021)"),
     arg("--speed", type=float, metavar="M_PER_S", help="vehicle speed (else the speed column)"),
     arg("--x0", type=float, metavar="M", help="front axle position at t = 0 (else column x0)"),
+    arg("--direction", type=int, choices=(1, -1), metavar="1|-1",
+        help="travel towards +x (1, default) or -x (-1) (an x_front column says it itself)"),
     arg("--lane", type=int, default=1, metavar="N",
         help="lane the pass drove in (default 1; the cross-pass term joins passes of one lane)"),
 )  # fmt: skip
@@ -189,7 +191,8 @@ def _import_csv(args: argparse.Namespace) -> int:
     if args.lane < 1:
         raise ConfigError(f"--lane {args.lane}: must be an integer >= 1")
     model = load_model(args.model)
-    ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed, args.x0)
+    ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed,
+                              args.x0, args.direction)  # fmt: skip
     ds.attrs["model_toml"] = model_to_toml(model)
     ds.attrs["lane"] = args.lane
     write_dataset(ds, args.output)

@@ -32,6 +32,8 @@ class ScenarioConfig:
     # `speed` at t = 0, or a table of (time s, front axle position m) rows that replaces it.
     acceleration: float = 0.0
     profile: tuple[tuple[float, float], ...] = ()
+    # Direction of travel: 1 towards +x, -1 towards -x (x0 - speed t); the speed stays > 0.
+    direction: int = 1
 
     @property
     def constant_speed(self) -> bool:

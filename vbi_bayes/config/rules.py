@@ -68,6 +68,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "max_iterations": _COUNT,
         "acceleration": _FINITE,
         "profile": _Rule("pairs"),
+        "direction": _Rule("int"),
     },
     HalfCarConfig: {
         "m_s": _POS,
@@ -388,6 +389,10 @@ def _check_profile(values: dict[str, Any], where: _Where) -> None:
     # on the table and the closed form, not on the time grid (which may be huge).
     rows = values["profile"]
     t_end = (round(values["duration"] / values["dt"]) - 1) * values["dt"]
+    sign = values["direction"]
+    if sign not in (1, -1):
+        raise where.error(f"direction: 1 (towards +x) or -1 (towards -x), got {sign!r}",
+                          "direction")  # fmt: skip
     if rows:
         if values["acceleration"] != 0.0:
             raise where.error(
@@ -408,10 +413,11 @@ def _check_profile(values: dict[str, Any], where: _Where) -> None:
             raise where.error(
                 f"profile: ends at t = {t[-1]!r} s, before the end of the record", "profile"
             )
-        if np.any(np.diff(x) <= 0):  # then the monotone cubic keeps the speed > 0
-            k = int(np.argmax(np.diff(x) <= 0)) + 1
+        if np.any(sign * np.diff(x) <= 0):  # then the monotone cubic keeps the speed > 0
+            k = int(np.argmax(sign * np.diff(x) <= 0)) + 1
+            way = "increase" if sign > 0 else "decrease (direction = -1)"
             raise where.error(
-                f"profile: positions must increase (the vehicle moves forwards); row {k} "
+                f"profile: positions must {way}: the vehicle moves forwards; row {k} "
                 f"{list(rows[k])!r} after {list(rows[k - 1])!r}",
                 "profile",
             )

@@ -131,8 +131,9 @@ class Measurement:
     """Vehicle accelerations and where the vehicle was: what the inverse map needs.
 
     acceleration: (n_steps, n_channels) in the vehicle's DOF order; dt (s). The front axle is at
-    x0 + speed t (x0: m at t = 0, speed: m/s), unless x_front (n_steps,) gives its position
-    at every sample (a varying speed; then speed and x0 are its mean speed and start).
+    x0 + direction speed t (x0: m at t = 0, speed: m/s > 0, direction: 1 towards +x, -1
+    towards -x), unless x_front (n_steps,) gives its position at every sample (a varying
+    speed; then speed and x0 are its mean speed and start, direction the sign of its travel).
     """
 
     acceleration: np.ndarray
@@ -141,6 +142,7 @@ class Measurement:
     x0: float
     source: str = "<array>"
     x_front: np.ndarray | None = None
+    direction: int = 1
 
     @classmethod
     def from_positions(
@@ -151,11 +153,12 @@ class Measurement:
         if x.shape != (acceleration.shape[0],):
             raise DataError(f"{source}: x_front has {x.size} values, {acceleration.shape[0]} "
                             "acceleration samples")  # fmt: skip
-        if not (np.all(np.isfinite(x)) and np.all(np.diff(x) > 0)):
-            raise DataError(f"{source}: x_front must be finite and increase (the vehicle moves "
-                            "forwards)")  # fmt: skip
-        speed = float((x[-1] - x[0]) / (dt * (x.size - 1)))
-        return cls(acceleration, float(dt), speed, float(x[0]), source, x)
+        direction = 1 if x.size > 1 and x[-1] > x[0] else -1
+        if not (np.all(np.isfinite(x)) and np.all(direction * np.diff(x) > 0)):
+            raise DataError(f"{source}: x_front must be finite and increase or decrease "
+                            "throughout (the vehicle moves forwards)")  # fmt: skip
+        speed = float(abs(x[-1] - x[0]) / (dt * (x.size - 1)))
+        return cls(acceleration, float(dt), speed, float(x[0]), source, x, direction)
 
     @classmethod
     def from_dataset(cls, ds: xr.Dataset, channels: Sequence[str], source: str = "<dataset>"):
@@ -172,13 +175,19 @@ class Measurement:
         for key in ("speed", "x0"):
             if key not in ds.attrs:
                 raise DataError(f"{source}: attribute '{key}' missing (speed and start position)")
-        return cls(acc, dt, float(ds.attrs["speed"]), float(ds.attrs["x0"]), source)
+        direction = ds.attrs.get("direction", 1)
+        if isinstance(direction, np.ndarray) and direction.size == 1:
+            direction = direction.item()
+        if isinstance(direction, bool) or direction not in (1, -1):
+            raise DataError(f"{source}: attribute 'direction' must be 1 or -1, got {direction!r}")
+        return cls(acc, dt, float(ds.attrs["speed"]), float(ds.attrs["x0"]), source, None,
+                   int(direction))  # fmt: skip
 
     def front_position(self) -> np.ndarray:
         """The front axle's position at every sample (m), (n_steps,)."""
         if self.x_front is not None:
             return np.asarray(self.x_front, dtype=float)
-        return self.x0 + self.speed * (np.arange(self.n_steps) * self.dt)
+        return self.x0 + self.direction * self.speed * (np.arange(self.n_steps) * self.dt)
 
     @property
     def n_steps(self) -> int:
@@ -254,7 +263,10 @@ class InverseProblem:
         self.z_ddot = m.acceleration
         self.z_dot, self.z = integrate_acceleration(m.acceleration, m.dt, axis=0)
         self.front = m.front_position()  # (n_steps,)
-        self.positions = self.front[None, :] - self.vehicle.axle_offsets[:, None]
+        # The axles follow the front one in the direction of travel; `travel` is the distance
+        # along it (increasing), in which the grid is set up whichever way the vehicle goes.
+        self.travel = m.direction * self.front
+        self.positions = self.front[None, :] - m.direction * self.vehicle.axle_offsets[:, None]
         L = self.model.bridge.length
         on = (self.positions >= 0.0) & (self.positions <= L)
         steps = np.flatnonzero(on.any(axis=0))
@@ -272,7 +284,9 @@ class InverseProblem:
     def _setup_grid(self, window: tuple[float, float] | None) -> None:
         m = self.measurement
         offsets = self.vehicle.axle_offsets
-        x_lo, x_hi = self.front[0], self.front[-1] - offsets[-1]
+        # what both axles covered, as travel (s_lo, s_hi) and as positions (x_lo, x_hi)
+        s_lo, s_hi = self.travel[0], self.travel[-1] - offsets[-1]
+        x_lo, x_hi = sorted((m.direction * s_lo, m.direction * s_hi))
         if window is not None:
             lo, hi = map(float, window)
             if not lo < hi:
@@ -282,13 +296,13 @@ class InverseProblem:
                     f"window [{lo}, {hi}] m is outside what both axles covered "
                     f"[{x_lo:.6g}, {x_hi:.6g}] m"
                 )
-            x_lo, x_hi = lo, hi
+            s_lo, s_hi = sorted((m.direction * lo, m.direction * hi))
         if m.x_front is None:
-            grid, lo_idx, weight = self._uniform_taps(x_lo, x_hi)
+            grid, lo_idx, weight = self._uniform_taps(s_lo, s_hi)
         else:
             if self.highpass is not None:
                 raise DataError("the high-pass filter needs a constant speed (a uniform grid)")
-            grid, lo_idx, weight = self._varying_taps(x_lo, x_hi)
+            grid, lo_idx, weight = self._varying_taps(s_lo, s_hi)
         n_taps = weight.shape[-1]
         self.x = self.front[grid]
         self.sample_index = lo_idx  # (n_axles, n_grid): sample of the first tap
@@ -322,13 +336,15 @@ class InverseProblem:
                 HIGHPASS_ORDER, self.highpass, btype="highpass", fs=fs, output="sos"
             )
 
-    def _uniform_taps(self, x_lo: float, x_hi: float):
-        """Constant speed: grid samples, first taps and weights (the same at every point)."""
+    def _uniform_taps(self, s_lo: float, s_hi: float):
+        """Constant speed: grid samples, first taps and weights (the same at every point), for
+        the stretch s_lo..s_hi of travel."""
         m = self.measurement
         dx = m.speed * m.dt
         offsets = self.vehicle.axle_offsets
-        j0 = int(np.ceil((x_lo - m.x0) / dx - 1e-9))
-        j1 = int(np.floor((x_hi - m.x0) / dx + 1e-9))
+        s0 = self.travel[0]
+        j0 = int(np.ceil((s_lo - s0) / dx - 1e-9))
+        j1 = int(np.floor((s_hi - s0) / dx + 1e-9))
         # Axle i passes grid point x0 + j dx at sample j + offset_i / dx: a whole sample plus a
         # fraction that is the same for every grid point.
         shift = offsets / dx
@@ -349,14 +365,14 @@ class InverseProblem:
         weight = np.ascontiguousarray(np.broadcast_to(taps[:, None, :], lo_idx.shape + (n_taps,)))
         return grid, lo_idx, weight
 
-    def _varying_taps(self, x_lo: float, x_hi: float):
+    def _varying_taps(self, s_lo: float, s_hi: float):
         """Varying speed: the grid is the front axle's samples; every other axle reaches each
         grid point between two samples, at a fraction of its own, found on the same quintic
         Lagrange interpolant of the front positions (exact for a constant acceleration)."""
         m = self.measurement
         n_taps = VARYING_INTERPOLATION_TAPS
-        front, n, half = self.front, m.n_steps, n_taps // 2 - 1
-        grid = np.flatnonzero((front >= x_lo - 1e-9) & (front <= x_hi + 1e-9))
+        front, n, half = self.travel, m.n_steps, n_taps // 2 - 1
+        grid = np.flatnonzero((front >= s_lo - 1e-9) & (front <= s_hi + 1e-9))
         idx, wts = [], []
         for offset in self.vehicle.axle_offsets:
             if offset == 0.0:

@@ -23,7 +23,9 @@ its own rate, `multirate_filter`) observes every e_k and d_k; the passes' own fi
 log p(e). The noise model's gains do not depend on the data, so they are computed once.
 
 Passes in different lanes see different roads: `lanes` gives each pass's lane, and the term
-joins only the passes of one lane (one group per lane with two passes or more). With free
+joins only the passes of one lane and one direction (one group for each with two passes or
+more): a pass the other way has its noise chain running against the others' positions, which
+one forward filter cannot follow with a few held values. With free
 vehicle parameters the noise factor would change with theta; the term keeps it at the nominal
 vehicle (the contrasts themselves use each set's vehicle): an approximation, 0.03 nats from
 the exact term at 1 % off in k_s1 (`tests/test_cross_pass.py`). Each pass brings its own
@@ -148,7 +150,9 @@ class _LaneGroup:
         self.ref = ref = int(np.argmax([p.x.size for p in problems]))
         self.others = [k for k in range(K) if k != ref]
         x_ref = problems[ref].x
-        self.taps = [road_taps(problems[k].x, x_ref) for k in self.others]
+        # positions along the travel, increasing (the passes of a group go one way)
+        travel = [p.measurement.direction * p.x for p in problems]
+        self.taps = [road_taps(travel[k], travel[ref]) for k in self.others]
         self._read = [t.matrix(x_ref.size) for t in self.taps]
         for k, t in zip(self.others, self.taps, strict=True):
             if t.rows.size == 0:
@@ -170,8 +174,8 @@ class _LaneGroup:
             sched.advance(k, sched.state_columns(k), rows[k][g], starts[k] + g)
 
         # the contrasts in order of position (the reference advances as they need it)
-        where = np.concatenate([problems[k].x[t.rows] for k, t in zip(self.others, self.taps,
-                                                                         strict=True)])  # fmt: skip
+        where = np.concatenate([travel[k][t.rows] for k, t in zip(self.others, self.taps,
+                                                                     strict=True)])  # fmt: skip
         which = np.concatenate([np.full(t.rows.size, i) for i, t in enumerate(self.taps)])
         row = np.concatenate([np.arange(t.rows.size) for t in self.taps])
         for n in np.lexsort((row, which, where)):
@@ -257,15 +261,16 @@ class CrossPassTerm:
         if len(lanes) != len(problems):
             raise ConfigError(f"cross_pass: {len(lanes)} lanes for {len(problems)} passes")
         members: dict = {}
-        for k, lane in enumerate(lanes):
-            members.setdefault(lane, []).append(k)
+        for k, (lane, p) in enumerate(zip(lanes, problems, strict=True)):
+            members.setdefault((lane, p.measurement.direction), []).append(k)
         self.lanes = tuple(lanes)
         self.groups = [(idx, _LaneGroup([problems[k] for k in idx], [noises[k] for k in idx]))
                        for idx in members.values() if len(idx) > 1]  # fmt: skip
         if not self.groups:
             raise ConfigError(
-                f"cross_pass: no two passes share a lane (lanes {', '.join(map(str, lanes))}); "
-                "the road consistency needs passes over one road"
+                f"cross_pass: no two passes share a lane and a direction (lanes "
+                f"{', '.join(map(str, lanes))}); the road consistency needs passes over one "
+                "road, one way"
             )
         self.nominal_vehicle = any(p.space.vehicle_names for p in problems)
 
@@ -273,8 +278,12 @@ class CrossPassTerm:
         """ "cross-pass road term", with its lanes' passes where not every pass is in one."""
         text = "cross-pass road term"
         if len(self.groups) > 1 or len(self.groups[0][0]) < len(self.problems):
+            ways = {p.measurement.direction for p in self.problems}
             text += " (" + "; ".join(
-                f"lane {self.lanes[idx[0]]}: passes {', '.join(str(k + 1) for k in idx)}"
+                f"lane {self.lanes[idx[0]]}"
+                + (f" towards {'+' if self.problems[idx[0]].measurement.direction > 0 else '-'}x"
+                   if len(ways) > 1 else "")
+                + f": passes {', '.join(str(k + 1) for k in idx)}"
                 for idx, _ in self.groups
             ) + ")"  # fmt: skip
         if self.nominal_vehicle:

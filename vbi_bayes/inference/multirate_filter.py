@@ -42,9 +42,9 @@ def _event_gains(S0, off, nx, nm, Fs, W_root, steps, Hbar, ev_chain, ev_g, r_ptr
     f = S^T h, s = f . f (Potter's square-root update). Every observation leaves P singular
     along what it saw; the plain update P - K h^T P then drifts to slightly negative
     variances there, which a later, nearly aligned observation turns into s < 0 (seen with
-    six passes). The factor keeps P positive semi-definite and s a sum of squares. The
-    transition's noise enters as columns W_root (W = W_root W_root^T) appended to S, which is
-    re-triangularised (QR) when it gets wide."""
+    six passes and nearly redundant rows). The factor keeps P positive semi-definite and s
+    a sum of squares. The transition's noise enters as columns W_root (W = W_root W_root^T)
+    appended to S, which is re-triangularised (QR) when it gets wide."""
     n = S0.shape[0]
     n_ev = ev_chain.size
     r_max = W_root.shape[3]
@@ -183,10 +183,12 @@ class Schedule:
         return int(self.offsets[k]) + chain.P0.shape[0] + chain.memory - back
 
     def advance(self, k: int, cols: np.ndarray, vals: np.ndarray, obs: int) -> None:
+        """Move chain k to its next grid point, then observe the row (cols, vals) there."""
         self.current[k] += 1
         self._append(k, self.current[k], cols, vals, obs)
 
     def observe(self, cols: np.ndarray, vals: np.ndarray, obs: int) -> None:
+        """Observe the row (cols, vals) with every chain where it is."""
         self._append(-1, 0, cols, vals, obs)
 
     def _append(self, k, g, cols, vals, obs) -> None:
@@ -198,6 +200,7 @@ class Schedule:
         self._obs.append(obs)
 
     def filter(self) -> MultirateFilter:
+        """The filter of these events (its gains computed now)."""
         return MultirateFilter(self)
 
 
