@@ -91,6 +91,11 @@ def test_a_campaign_pass_the_other_way_covers_the_same_stretch(tmp_path):
     assert back.model.scenario.direction == -1 and back.model.scenario.x0 == 60.0
     x_back = front_axle_motion(back.model.scenario)[0]
     assert x_back[0] == 60.0 and x_back[-1] == pytest.approx(-20.0, abs=0.013)
+    # a model going towards -x: its passes go that way unless they say otherwise
+    back_model = load_model("paper2021", BACK)
+    plan = plan_campaign(back_model, [PassSpec(speed=8.0), PassSpec(direction=1)], seed=1)
+    assert [p.model.scenario.direction for p in plan] == [-1, 1]
+    assert plan[1].model.scenario.x0 == -20.0  # where the model's travel ends
     spec.write_text("[[campaign.pass]]\ndirection = 0\n")
     with pytest.raises(ConfigError, match=r"pass\[0\].direction: 1 or -1"):
         read_campaign(spec)

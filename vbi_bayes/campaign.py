@@ -23,8 +23,8 @@ Campaign files (TOML)::
     lane = 1                       # its lane (default 1): each lane its own road profile,
                                    # the model's with road seed + lane - 1; the dataset's
                                    # `lane` attribute (the cross-pass term joins one lane)
-    direction = -1                 # towards -x over the same stretch (default 1): it starts
-                                   # where the others end (x0 + their travel)
+    direction = -1                 # towards -x over the same stretch (default: the model's
+                                   # direction): it starts where the model's travel ends
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class PassSpec:
     overrides: tuple[str, ...] = ()
     seed: int | None = None
     lane: int = 1
-    direction: int = 1
+    direction: int | None = None  # 1 or -1; None: the model's
 
 
 @dataclass(frozen=True)
@@ -174,11 +174,11 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         lane = item.get("lane", 1)
         if not is_lane(lane):
             raise ConfigError(f"{where}.lane: must be an integer >= 1, got {lane!r}")
-        direction = item.get("direction", 1)
-        if isinstance(direction, bool) or direction not in (1, -1):
+        direction = item.get("direction")
+        if direction is not None and (isinstance(direction, bool) or direction not in (1, -1)):
             raise ConfigError(f"{where}.direction: 1 or -1, got {direction!r}")
         specs.append(PassSpec(None if speed is None else float(speed), tuple(overrides),
-                              pass_seed, lane, int(direction)))  # fmt: skip
+                              pass_seed, lane, direction))  # fmt: skip
     return seed, specs
 
 
@@ -244,7 +244,7 @@ def plan_campaign(
             # the other way over the same stretch: from where the model's travel ends
             *(
                 []
-                if spec.direction == sc.direction
+                if spec.direction in (None, sc.direction)
                 else [
                     f"scenario.direction={spec.direction}",
                     f"scenario.x0={sc.x0 + sc.direction * distance!r}",
