@@ -224,8 +224,10 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(workspace, name):
 
 # --------------------------------------------------------------------------- kill -9, resume
 
+# Steps reach the file at least every 0.1 s, so a kill a few tenths of a second into the
+# sampling leaves a mid-run checkpoint on any machine.
 KILL_ARGS = ["--free", "rhoA", "--walkers", "8", "--steps", "500", "--min-steps", "500",
-             "--init", "prior", "--no-progress"]  # fmt: skip
+             "--init", "prior", "--no-progress", "--checkpoint-interval", "0.1"]  # fmt: skip
 
 
 def _sample_command(data: Path, output: Path, checkpoint: Path, resume: bool) -> list[str]:
@@ -257,13 +259,15 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_end(worksp
     argv = ["sample", data, *KILL_ARGS, "--checkpoint", tmp_path / "ref.h5", "-o", reference]
     code, _, err = run(argv)
     assert code == 0, err
+    # how long the sampling itself took here: from the prelude's file to the posterior's
+    sampling = reference.stat().st_mtime - (tmp_path / "ref.h5.prelude.json").stat().st_mtime
     checkpoint, output = tmp_path / "c.h5", tmp_path / "p.nc"
     rng = random.Random(8)
     kills, left = 0, []
     for attempt in range(2):
         cmd = _sample_command(data, output, checkpoint, resume=attempt > 0)
-        # after the first writes of the buffered checkpoint (once a second), before the end
-        status = _kill_when_running(cmd, checkpoint, rng.uniform(1.2, 2.5))
+        # after some writes of the buffered checkpoint, well before the end
+        status = _kill_when_running(cmd, checkpoint, max(0.3, rng.uniform(0.2, 0.5) * sampling))
         if status is not None:
             assert status == -signal.SIGKILL
             kills += 1

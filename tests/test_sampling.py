@@ -348,6 +348,7 @@ def test_bad_likelihood_output():
         ({"tau_rtol": float("nan")}, "sampler.tau_rtol"),
         ({"burn_in": 200}, "sampler.burn_in: must be < min_steps"),
         ({"thin": 0}, "sampler.thin"),
+        ({"checkpoint_interval": 0.0}, "sampler.checkpoint_interval"),
         ({"resume": True}, "sampler.resume"),
     ],
 )

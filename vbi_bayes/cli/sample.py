@@ -63,6 +63,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="the engine's checkpoint file (emcee: HDF5 written every step; its folder must "
         "exist), plus FILE.prelude.json"),
     arg("--resume", action="store_true", help="continue from --checkpoint (must exist)"),
+    arg("--checkpoint-interval", type=float, metavar="S",
+        help="emcee: write the checkpoint's steps at least every S seconds (default 1.0: a "
+        "kill -9 loses at most that much)"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
@@ -126,6 +129,7 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
     st = _inference_settings(args, model)
     flags = {"nwalkers": ("--walkers", args.walkers), "max_steps": ("--steps", args.steps),
              "min_steps": ("--min-steps", args.min_steps),
+             "checkpoint_interval": ("--checkpoint-interval", args.checkpoint_interval),
              "n_ensembles": ("--ensembles", args.ensembles),
              "seed": ("--sample-seed", args.sample_seed)}  # fmt: skip
     try:

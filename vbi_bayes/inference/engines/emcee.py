@@ -80,6 +80,7 @@ class SamplerSettings:
     progress: bool = True
     checkpoint: Path | None = None
     resume: bool = False
+    checkpoint_interval: float = 1.0  # s: the most steps a kill -9 loses (writes are batched)
     jump: GaussianMixture | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -120,6 +121,8 @@ class SamplerSettings:
                     f"sampler.burn_in: must be < min_steps ({self.min_steps}) (got {self.burn_in})"
                 )
         self.thin = _check_int("thin", self.thin, 1)
+        self.checkpoint_interval = _check_positive("checkpoint_interval",
+                                                   self.checkpoint_interval)  # fmt: skip
         if self.checkpoint is not None:
             self.checkpoint = Path(self.checkpoint)
         if self.resume and self.checkpoint is None:
@@ -419,7 +422,8 @@ class EmceeEngine:
                            **target.fingerprint}  # fmt: skip
             if start is not None:
                 fingerprint["start_sha256"] = hashlib.sha256(start.tobytes()).hexdigest()
-            store = EmceeCheckpoint(Path(checkpoint), fingerprint, resume)
+            store = EmceeCheckpoint(Path(checkpoint), fingerprint, resume,
+                                    flush_s=settings.checkpoint_interval)  # fmt: skip
         else:
             require_resumable(None, resume)
         # Children 0..K-1 seed the ensembles (child K: the prior group, see inference.tree).
