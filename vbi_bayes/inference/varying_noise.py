@@ -126,29 +126,37 @@ def _sparse_rows(Fs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @njit(cache=True)
 def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
-    """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid); F(D) in CSR form (mostly zeros)."""
-    n_sets, n_grid = e.shape
+    """sum_g nu_g^2 / s_g for residuals e (n_grid, n_sets): the sets side by side, innermost
+    (the loops over them vectorise); F(D) in CSR form (mostly zeros)."""
+    n_grid, n_sets = e.shape
     n = H.shape[1]
     Q = np.zeros(n_sets)
-    xp = np.empty(n)
-    for b in range(n_sets):
-        x = np.zeros(n)
-        for g in range(n_grid):
-            if g > 0:
-                d = steps[g]
-                for i in range(n):
-                    acc = 0.0
-                    for p in range(f_ptr[d, i], f_ptr[d, i + 1]):
-                        acc += f_val[d, p] * x[f_col[d, p]]
-                    xp[i] = acc
-            else:
-                xp[:] = x
-            nu = e[b, g]
+    x = np.zeros((n, n_sets))
+    xp = np.empty((n, n_sets))
+    nu = np.empty(n_sets)
+    for g in range(n_grid):
+        if g > 0:
+            d = steps[g]
             for i in range(n):
-                nu -= H[g, i] * xp[i]
-            Q[b] += nu * nu / s[g]
-            for i in range(n):
-                x[i] = xp[i] + K[g, i] * nu
+                xp[i, :] = 0.0
+                for p in range(f_ptr[d, i], f_ptr[d, i + 1]):
+                    c, col = f_val[d, p], f_col[d, p]
+                    for b in range(n_sets):
+                        xp[i, b] += c * x[col, b]
+            x, xp = xp, x
+        nu[:] = e[g]
+        for i in range(n):
+            h = H[g, i]
+            if h != 0.0:
+                for b in range(n_sets):
+                    nu[b] -= h * x[i, b]
+        inv = 1.0 / s[g]
+        for b in range(n_sets):
+            Q[b] += nu[b] * nu[b] * inv
+        for i in range(n):
+            k = K[g, i]
+            for b in range(n_sets):
+                x[i, b] += k * nu[b]
     return Q
 
 
@@ -205,5 +213,5 @@ class VaryingKalmanNoiseModel:
 
     def mahalanobis(self, e: np.ndarray) -> np.ndarray:
         """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
-        e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
-        return _mahalanobis(e, *self._csr, self.H, self.steps, self.K, self.s)
+        lanes = np.ascontiguousarray(np.atleast_2d(e).T, dtype=float)
+        return _mahalanobis(lanes, *self._csr, self.H, self.steps, self.K, self.s)
