@@ -173,9 +173,10 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
         raise SystemExit(130) from None
     save_posterior(tree, output)
     a = tree.attrs
-    facts = ", ".join(f"{k} {a[k]}" for k in ("steps", "tau") if k in a)
-    _say(f"wrote {output}: engine {a['engine']}, converged {a['converged']}, {facts}, "
-         f"evaluations {a['evaluations']}, {float(a['wall_s']):.1f} s")  # fmt: skip
+    facts = [f"engine {a['engine']}", f"converged {a['converged']}"]
+    facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid engine
+    facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
+    _say(f"wrote {output}: {', '.join(facts)}")
     for line in posterior_warnings(tree):
         _warn(line)
     return tree
