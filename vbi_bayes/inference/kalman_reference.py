@@ -162,6 +162,19 @@ def _kalman_gains(F, GGt, M, P0, n_grid):
 
 
 @njit(cache=True)
+def update_lanes(x, gain, nu, inv_s, Q):
+    """One scalar observation's update of sets side by side (innermost): Q += nu^2 / s and
+    x += gain nu, for the states x (n, n_sets), the innovations nu (n_sets,) and gain (n,)."""
+    for b in range(nu.size):
+        Q[b] += nu[b] * nu[b] * inv_s
+    for j in range(gain.size):
+        c = gain[j]
+        if c != 0.0:
+            for b in range(nu.size):
+                x[j, b] += c * nu[b]
+
+
+@njit(cache=True)
 def _filter(e, f_ptr, f_col, f_val, H, K, s, x_prior, g0, g1):
     """Run the filter over grid points g0..g1-1 for a batch of residuals e (n_sets, n_grid).
 

@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import DataError
+from .kalman_reference import update_lanes
 
 
 @njit(cache=True)
@@ -127,14 +128,7 @@ def _event_mahalanobis(obs, obs_index, ev_chain, ev_g, off, nx, nm, steps, f_ptr
             c, col = r_val[p], r_col[p]
             for b in range(n_sets):
                 nu[b] -= c * x[col, b]
-        inv = 1.0 / s[i]
-        for b in range(n_sets):
-            Q[b] += nu[b] * nu[b] * inv
-        for j in range(n):
-            c = K[i, j]
-            if c != 0.0:
-                for b in range(n_sets):
-                    x[j, b] += c * nu[b]
+        update_lanes(x, K[i], nu, 1.0 / s[i], Q)
     return Q
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import DataError
-from .kalman_reference import noise_state_space
+from .kalman_reference import noise_state_space, update_lanes
 from .noise_layout import NoiseLayout, axle_coefficients
 
 #: Relative change of the gain below which a time-invariant stretch is in its steady state.
@@ -150,13 +150,7 @@ def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
             if h != 0.0:
                 for b in range(n_sets):
                     nu[b] -= h * x[i, b]
-        inv = 1.0 / s[g]
-        for b in range(n_sets):
-            Q[b] += nu[b] * nu[b] * inv
-        for i in range(n):
-            k = K[g, i]
-            for b in range(n_sets):
-                x[i, b] += k * nu[b]
+        update_lanes(x, K[g], nu, 1.0 / s[g], Q)
     return Q
 
 
