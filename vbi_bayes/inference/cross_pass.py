@@ -46,11 +46,11 @@ from ..identify.inverse import INTERPOLATION_TAPS
 from .likelihood import WhitenedLikelihood, white_noise_sd
 from .multirate_filter import Chain, Schedule
 from .noise_hyper import PluginNoiseLikelihood
-from .varying_noise import grid_state_space
+from .varying_noise import VaryingKalmanNoiseModel, grid_state_space
 
 __all__ = ["CrossPassTerm", "RoadTaps", "pass_noise", "road_taps"]
 
-#: Taps of the interpolation of pass k's mean road at pass 1's positions.
+#: Taps of the interpolation of the reference's mean road at another pass's positions.
 ROAD_TAPS = INTERPOLATION_TAPS
 #: Positions closer than this are the same grid point (m): speed x dt rounding.
 GRID_TOLERANCE = 1e-6
@@ -58,21 +58,22 @@ GRID_TOLERANCE = 1e-6
 
 @dataclass(frozen=True)
 class RoadTaps:
-    """Pass k's mean road at pass 1's grid points: rows (n,) of pass 1's grid; first (n,)
-    pass k's grid point of the first tap; weights (n, ROAD_TAPS) of first .. first + T - 1."""
+    """A grid read at target positions: rows (n,) the targets read (of pass k's grid points);
+    first (n,) the read grid's point of the first tap (the reference's); weights
+    (n, ROAD_TAPS) of first .. first + T - 1."""
 
     rows: np.ndarray
     first: np.ndarray
     weights: np.ndarray
 
     def nodes(self, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """Row r's grid points of pass k and their weights (nonzero ones only)."""
+        """Row r's points of the read grid and their weights (nonzero ones only)."""
         w = self.weights[r]
         keep = np.flatnonzero(w)
         return self.first[r] + keep, w[keep]
 
     def matrix(self, n_grid: int) -> scipy.sparse.csr_array:
-        """C (rows.size, n_grid): C @ f is f (on pass k's grid) read at the rows."""
+        """C (rows.size, n_grid): C @ f is f (on the read grid) read at the rows."""
         rows = np.repeat(np.arange(self.rows.size), self.weights.shape[1])
         cols = np.minimum(self.first[:, None] + np.arange(self.weights.shape[1]), n_grid - 1)
         C = scipy.sparse.csr_array((self.weights.ravel(), (rows, cols.ravel())),
@@ -82,9 +83,9 @@ class RoadTaps:
 
 
 def road_taps(x_ref: np.ndarray, x: np.ndarray, n_taps: int = ROAD_TAPS) -> RoadTaps:
-    """Where the increasing positions x (pass k's grid) are read at x_ref (pass 1's): one
-    tap at a coincident point, else Lagrange over the n_taps points around; points of x_ref
-    that x does not surround with n_taps points are left out."""
+    """Where the increasing positions x (the reference's grid) are read at the targets
+    x_ref (another pass's grid): one tap at a coincident point, else Lagrange over the n_taps
+    points around; targets that x does not surround with n_taps points are left out."""
     j = np.searchsorted(x, x_ref, side="right") - 1  # x[j] <= x_ref < x[j + 1]
     lo, hi = np.clip(j, 0, x.size - 1), np.clip(j + 1, 0, x.size - 1)
     at_lo = (j >= 0) & (np.abs(x[lo] - x_ref) <= GRID_TOLERANCE)
@@ -200,12 +201,9 @@ class _LaneGroup:
             while sched.current[k] < n_grid[k] - 1:
                 advance(k)
         self.joint = sched.filter()
-        self.own = []
-        for k, chain in enumerate(chains):
-            one = Schedule([Chain(chain.Fs, chain.Ws, chain.steps, chain.P0, chain.Hbar, 0)])
-            for g in range(n_grid[k]):
-                one.advance(0, one.state_columns(0), rows[k][g], g)
-            self.own.append(one.filter())
+        # each pass's own log p(e_k): the pass's time-varying filter under the same noise
+        self.own = [VaryingKalmanNoiseModel(p, p.vehicle, *noise)
+                    for p, noise in zip(problems, noises, strict=True)]  # fmt: skip
 
     def contrasts(self, roads: Sequence) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """e_1..e_K and, for each pass but the reference, d_k (each (n_sets, n)) from the
@@ -221,7 +219,7 @@ class _LaneGroup:
         obs = np.concatenate([*e, *d], axis=1)
         out = self.joint.log_density(obs)
         for own, ek in zip(self.own, e, strict=True):
-            out -= own.log_density(ek)
+            out += 0.5 * (own.mahalanobis(ek) + own.logdet + own.n * np.log(2.0 * np.pi))
         return np.where(np.isfinite(obs).all(axis=1), out, -np.inf)
 
 

@@ -19,6 +19,7 @@ from numba import njit
 
 from ..errors import DataError
 from .kalman_reference import update_lanes
+from .varying_noise import stacked_sparse_rows
 
 
 @njit(cache=True)
@@ -238,16 +239,10 @@ class MultirateFilter:
         if not np.all(s > 0):
             raise DataError("cross-pass term: singular noise covariance of the road contrasts")
         # Each chain's transitions in CSR form, padded to one shape (columns within the block).
-        nz = Fs != 0.0
-        f_ptr = np.zeros((Fs.shape[0], d_max, a_max + 1), dtype=np.int64)
-        f_ptr[..., 1:] = np.cumsum(nz.sum(axis=3), axis=2)
-        width = int(f_ptr[..., -1].max())
-        f_col = np.zeros((Fs.shape[0], d_max, width), dtype=np.int64)
-        f_val = np.zeros((Fs.shape[0], d_max, width))
-        for k in range(Fs.shape[0]):
-            for d in range(d_max):
-                r, c = np.nonzero(nz[k, d])
-                f_col[k, d, : r.size], f_val[k, d, : r.size] = c, Fs[k, d][r, c]
+        ptr, col, val = stacked_sparse_rows(Fs.reshape(-1, a_max, a_max))
+        f_ptr = ptr.reshape(len(chains), d_max, a_max + 1)
+        f_col = col.reshape(len(chains), d_max, -1)
+        f_val = val.reshape(len(chains), d_max, -1)
         self.obs_index = np.array(schedule._obs, dtype=np.int64)
         self._args = (ev_chain, ev_g, off, nx, nm, steps, f_ptr, f_col, f_val, Hbar, r_ptr,
                       r_col, r_val, np.ascontiguousarray(K), s)  # fmt: skip

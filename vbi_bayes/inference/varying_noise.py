@@ -109,8 +109,9 @@ def _gains(Fs, Ws, H, steps, P0, g_stat, tol):
     return K, s
 
 
-def _sparse_rows(Fs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each F(D) in CSR form, padded to one shape: ptr (D, n + 1), col and val (D, nnz)."""
+def stacked_sparse_rows(Fs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each F(D) of a stack (D, n, n) in CSR form, padded to one shape: ptr (D, n + 1), col
+    and val (D, nnz)."""
     nz = Fs != 0.0
     counts = nz.sum(axis=2)
     ptr = np.zeros((Fs.shape[0], Fs.shape[1] + 1), dtype=np.int64)
@@ -203,7 +204,7 @@ class VaryingKalmanNoiseModel:
             raise DataError("whitened likelihood: singular residual noise covariance")
         self.n = ss.layout.n_grid
         self.logdet = float(np.sum(np.log(self.s)))
-        self._csr = _sparse_rows(self.Fs)
+        self._csr = stacked_sparse_rows(self.Fs)
 
     def mahalanobis(self, e: np.ndarray) -> np.ndarray:
         """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
