@@ -37,6 +37,7 @@ __all__ = [
     "atomic_path",
     "check_output_file",
     "check_output_folder",
+    "dataset_direction",
     "dataset_lane",
     "dataset_model",
     "dataset_source",
@@ -299,15 +300,29 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
     return ds
 
 
+def _integer_attr(ds, key: str, default: int, valid, rule: str, source: str | None) -> int:
+    """The attribute ``key`` (``default`` when absent) as an int; DataError unless
+    ``valid(value)``, saying ``rule``."""
+    value = ds.attrs.get(key, default)
+    if isinstance(value, np.ndarray) and value.size == 1:  # as a NetCDF file may give it
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not valid(value):
+        src = source if source is not None else dataset_source(ds)
+        raise DataError(f"{src}: attribute '{key}' must be {rule}, got {value!r}")
+    return int(value)
+
+
 def dataset_lane(ds: xr.Dataset, source: str | None = None) -> int:
     """The lane a dataset's pass drove in (its ``lane`` attribute; 1 when it has none)."""
-    lane = ds.attrs.get("lane", 1)
-    if isinstance(lane, np.ndarray) and lane.size == 1:
-        lane = lane.item()
-    if isinstance(lane, bool) or not isinstance(lane, int | np.integer) or lane < 1:
-        src = source if source is not None else dataset_source(ds)
-        raise DataError(f"{src}: attribute 'lane' must be an integer >= 1, got {lane!r}")
-    return int(lane)
+    from .campaign import is_lane
+
+    return _integer_attr(ds, "lane", 1, is_lane, "an integer >= 1", source)
+
+
+def dataset_direction(ds: xr.Dataset, source: str | None = None) -> int:
+    """The way a dataset's pass went: 1 towards +x, -1 towards -x (its ``direction``
+    attribute; 1 when it has none)."""
+    return _integer_attr(ds, "direction", 1, lambda v: v in (1, -1), "1 or -1", source)
 
 
 def dataset_model(ds: xr.Dataset, source: str | None = None) -> Model:

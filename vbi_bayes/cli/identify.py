@@ -183,12 +183,13 @@ def _fit(args: argparse.Namespace) -> int:
 )  # fmt: skip
 def _import_csv(args: argparse.Namespace) -> int:
     """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
+    from ..campaign import is_lane
     from ..config import load_model, model_to_toml
     from ..io import read_csv_measurement, write_dataset
     from ..physics.vehicle import build_vehicle
 
     _check_output(args.output, "dataset")
-    if args.lane < 1:
+    if not is_lane(args.lane):
         raise ConfigError(f"--lane {args.lane}: must be an integer >= 1")
     model = load_model(args.model)
     ds = read_csv_measurement(args.csv, build_vehicle(model.vehicle).dof_names, args.speed,

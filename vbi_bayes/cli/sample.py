@@ -41,8 +41,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="the half car's body residual (pitch minus d3 x heave) in the whitened "
         "likelihood: auto (default: on when a free parameter enters it, e.g. k_s1), on, off"),
     arg("--cross-pass", action="store_true", default=None,
-        help="several passes: add the road consistency between the passes of each lane (a "
-        "pass's mean road must match pass 1's at its positions) to the likelihood"),
+        help="several passes: add the road consistency between the passes of each lane and "
+        "direction (a pass's mean road must match the densest pass's at its positions) to "
+        "the likelihood"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "

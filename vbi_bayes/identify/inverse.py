@@ -34,6 +34,7 @@ import xarray as xr
 
 from ..config import Model
 from ..errors import DataError
+from ..io import dataset_direction
 from ..physics.newmark import integrate_acceleration
 from ..physics.vehicle import VehicleModel, build_vehicle
 from .bridge_engine import (
@@ -175,13 +176,8 @@ class Measurement:
         for key in ("speed", "x0"):
             if key not in ds.attrs:
                 raise DataError(f"{source}: attribute '{key}' missing (speed and start position)")
-        direction = ds.attrs.get("direction", 1)
-        if isinstance(direction, np.ndarray) and direction.size == 1:
-            direction = direction.item()
-        if isinstance(direction, bool) or direction not in (1, -1):
-            raise DataError(f"{source}: attribute 'direction' must be 1 or -1, got {direction!r}")
         return cls(acc, dt, float(ds.attrs["speed"]), float(ds.attrs["x0"]), source, None,
-                   int(direction))  # fmt: skip
+                   dataset_direction(ds, source))  # fmt: skip
 
     def front_position(self) -> np.ndarray:
         """The front axle's position at every sample (m), (n_steps,)."""
