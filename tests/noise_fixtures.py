@@ -4,6 +4,7 @@ Kalman noise models (small problems only)."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import BarycentricInterpolator
 
 from vbi_bayes.inference.noise_layout import axle_coefficients
 from vbi_bayes.physics.newmark import integrate_acceleration
@@ -47,3 +48,35 @@ def dense_noise_covariance(p, scales=None, phi=None):
             R = scales[c] ** 2 * phi[c] ** lag if phi[c] > 0 else scales[c] ** 2 * np.eye(n)
             cov += A @ R @ A.T
     return cov
+
+
+def dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
+    """log N(r; 0, sum_j A_j A_j^T) for the noise maps A_j (one per independent noise)."""
+    cov = sum(A @ A.T for A in maps)
+    L = np.linalg.cholesky(cov)
+    z = np.linalg.solve(L, r)
+    return float(-0.5 * (z @ z + 2 * np.sum(np.log(np.diag(L))) + r.size * np.log(2 * np.pi)))
+
+
+def interpolation_matrix(x_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of x_ref (pass k's points) that x (the reference's, increasing) surrounds with 6
+    points (or holds), and the matrix C with (C f)[i] = f's value at x_ref[row i]: the
+    degree-5 polynomial through the 6 points around it (scipy's barycentric form), or f
+    itself at a shared point. The cross-pass term's independent reference."""
+    rows, C = [], []
+    for i, xr in enumerate(x_ref):
+        hit = np.flatnonzero(np.abs(x - xr) <= 1e-6)
+        c = np.zeros(x.size)
+        if hit.size:
+            c[hit[0]] = 1.0
+        else:
+            j = np.searchsorted(x, xr) - 1
+            if j - 2 < 0 or j + 3 >= x.size:
+                continue
+            for t in range(6):
+                unit = np.zeros(6)
+                unit[t] = 1.0
+                c[j - 2 + t] = BarycentricInterpolator(x[j - 2 : j + 4], unit)(xr)
+        rows.append(i)
+        C.append(c)
+    return np.array(rows), np.array(C)

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from noise_fixtures import road_noise_maps
-from scipy.interpolate import BarycentricInterpolator
+from noise_fixtures import dense_log_density, interpolation_matrix, road_noise_maps
 
 from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import load_model, model_to_dict, parse_model
@@ -50,38 +49,6 @@ def load_model_dict(model, scenario: dict):
     return parse_model(d)
 
 
-def _dense_log_density(r: np.ndarray, maps: list[np.ndarray]) -> float:
-    """log N(r; 0, sum_j A_j A_j^T) for the noise maps A_j (one per independent noise)."""
-    cov = sum(A @ A.T for A in maps)
-    L = np.linalg.cholesky(cov)
-    z = np.linalg.solve(L, r)
-    return float(-0.5 * (z @ z + 2 * np.sum(np.log(np.diag(L))) + r.size * np.log(2 * np.pi)))
-
-
-def _interpolation_matrix(x_ref: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of x_ref (pass k's points) that x (the reference's) surrounds with 6 points (or
-    holds), and the matrix C with (C f)[i] = f's value at x_ref[row i]: the degree-5
-    polynomial through the 6 points around it (scipy's barycentric form), or f itself at a
-    shared point."""
-    rows, C = [], []
-    for i, xr in enumerate(x_ref):
-        hit = np.flatnonzero(np.abs(x - xr) <= 1e-6)
-        c = np.zeros(x.size)
-        if hit.size:
-            c[hit[0]] = 1.0
-        else:
-            j = np.searchsorted(x, xr) - 1
-            if j - 2 < 0 or j + 3 >= x.size:
-                continue
-            for t in range(6):
-                unit = np.zeros(6)
-                unit[t] = 1.0
-                c[j - 2 + t] = BarycentricInterpolator(x[j - 2 : j + 4], unit)(xr)
-        rows.append(i)
-        C.append(c)
-    return np.array(rows), np.array(C)
-
-
 CASES = {
     "one grid": dict(dx=0.097),
     "one grid, 3 passes": dict(dx=0.097, speeds=(9.7, 12.125, 8.0)),
@@ -112,7 +79,7 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
     # of the reference (the pass with the most grid points) at pass k's points.
     ref = int(np.argmax([p.x.size for p in problems]))
     others = [k for k in range(K) if k != ref]
-    interp = [_interpolation_matrix(problems[k].x, problems[ref].x) for k in others]
+    interp = [interpolation_matrix(problems[k].x, problems[ref].x) for k in others]
     bars = [p.roads(theta).road.mean(axis=1) for p in problems]
     for k, (rows, C), dk in zip(others, interp, d, strict=True):
         want = bars[ref] @ C.T - bars[k][:, rows]
@@ -139,8 +106,8 @@ def test_cross_pass_term_is_the_dense_conditional_density(case):
         assert np.mean(interp[0][1].max(axis=1) < 1) > 0.7
     for s in range(theta.shape[0]):
         r = np.concatenate([*(v[s] for v in e), *(v[s] for v in d)])
-        joint = _dense_log_density(r, maps)
-        own = _dense_log_density(r[: starts[K]], [m[: starts[K]] for m in maps])
+        joint = dense_log_density(r, maps)
+        own = dense_log_density(r[: starts[K]], [m[: starts[K]] for m in maps])
         got = term([theta[s : s + 1]] * K)[0]
         assert got == pytest.approx(joint - own, rel=1e-7, abs=1e-6)
 

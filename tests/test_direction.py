@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from noise_fixtures import road_noise_maps
+from noise_fixtures import dense_log_density, interpolation_matrix, road_noise_maps
 
 from vbi_bayes.campaign import PassSpec, plan_campaign, read_campaign
 from vbi_bayes.config import load_model
@@ -137,7 +137,8 @@ def test_the_cross_pass_term_joins_each_direction_on_its_own():
     assert mixed.describe() == "cross-pass road term (lane 1 towards -x: passes 1, 2)"
     # the two passes towards -x against their dense Gaussian (as in test_cross_pass)
     ((e, d),) = back.contrasts([theta] * 2)
-    (rows, C) = _reference_taps(problems[1], problems[0])
+    assert problems[0].x.size > problems[1].x.size  # the reference: the slower pass
+    rows, C = interpolation_matrix(-problems[1].x, -problems[0].x)  # along the travel
     bars = [p.roads(theta).road.mean(axis=1) for p in problems[:2]]
     np.testing.assert_allclose(d[0], bars[0] @ C.T - bars[1][:, rows], rtol=0,
                                atol=1e-9 * np.abs(d[0]).max())  # fmt: skip
@@ -153,37 +154,6 @@ def test_the_cross_pass_term_joins_each_direction_on_its_own():
                 maps.append(sds[k] * block)
     for s in range(2):
         r = np.concatenate([e[0][s], e[1][s], d[0][s]])
-        cov = sum(A @ A.T for A in maps)
-        want = _log_normal(r, cov) - _log_normal(r[: sizes[2]], cov[: sizes[2], : sizes[2]])
+        own = dense_log_density(r[: sizes[2]], [m[: sizes[2]] for m in maps])
+        want = dense_log_density(r, maps) - own
         assert back([theta[s : s + 1]] * 2)[0] == pytest.approx(want, rel=1e-7)
-
-
-def _reference_taps(problem, reference):
-    """Pass `problem`'s points that the reference (more points) surrounds, and the reference
-    read there by the degree-5 Lagrange polynomial through its six points around, along the
-    travel (-x here)."""
-    from scipy.interpolate import BarycentricInterpolator
-
-    assert reference.x.size > problem.x.size
-    x, xr = -problem.x, -reference.x
-    rows, C = [], []
-    for i, v in enumerate(x):
-        j = np.searchsorted(xr, v) - 1
-        c = np.zeros(xr.size)
-        hit = np.flatnonzero(np.abs(xr - v) <= 1e-6)
-        if hit.size:
-            c[hit[0]] = 1.0
-        elif 2 <= j and j + 3 < xr.size:
-            for t in range(6):
-                c[j - 2 + t] = BarycentricInterpolator(xr[j - 2 : j + 4], np.eye(6)[t])(v)
-        else:
-            continue
-        rows.append(i)
-        C.append(c)
-    return np.array(rows), np.array(C)
-
-
-def _log_normal(r, cov):
-    L = np.linalg.cholesky(cov)
-    z = np.linalg.solve(L, r)
-    return float(-0.5 * (z @ z + 2 * np.sum(np.log(np.diag(L))) + r.size * np.log(2 * np.pi)))
