@@ -266,8 +266,11 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_end(worksp
     kills, left = 0, []
     for attempt in range(2):
         cmd = _sample_command(data, output, checkpoint, resume=attempt > 0)
-        # after some writes of the buffered checkpoint, well before the end
-        status = _kill_when_running(cmd, checkpoint, max(0.3, rng.uniform(0.2, 0.5) * sampling))
+        # after some writes of the buffered checkpoint, well before the end: a resumed run has
+        # only the steps left to do, and under a loaded machine a run may go twice as fast as
+        # its reference did (a kill after the posterior is written would find it there)
+        todo = sampling * (1.0 - (left[-1] / 500 if left else 0.0))
+        status = _kill_when_running(cmd, checkpoint, max(0.3, rng.uniform(0.15, 0.35) * todo))
         if status is not None:
             assert status == -signal.SIGKILL
             kills += 1
