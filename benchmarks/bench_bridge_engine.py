@@ -29,7 +29,7 @@ from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from vbi_bayes.identify import bridge_engine as be  # noqa: E402
+from vbi_bayes.identify import fast_bridge as be  # noqa: E402
 
 L, NE, DT, SPEED, SPACING, N_STEPS, N_SETS = 30.0, 6, 1e-3, 10.0, 3.0, 3300, 64
 

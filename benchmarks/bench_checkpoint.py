@@ -17,9 +17,9 @@ from pathlib import Path
 import emcee
 import numpy as np
 
-from vbi_bayes.inference import checkpoint
-from vbi_bayes.inference.priors import PriorSet
-from vbi_bayes.inference.sampling import SamplerSettings, run_sampler
+from vbi_bayes.posterior.sampling import SamplerSettings, run_sampler
+from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.samplers.emcee import checkpoint
 
 PRIORS = PriorSet({"a": "uniform:-20:20", "b": "uniform:-20:20"})
 ENSEMBLES, WALKERS, STEPS = 4, 32, 500

@@ -11,7 +11,7 @@ machine may be shared). Two problems side by side:
   factor per set, frozen in its steady state), and the exact per-vehicle Kalman filter of
   the previous implementation (`exact_vehicle_noise=True`) as the baseline; and the
   log-likelihood `build_posterior` gives there (k_s1 enters the body: with the body
-  equation's residual, `inference.body_equation`).
+  equation's residual, `likelihood.body_equation`).
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -37,9 +37,9 @@ import numpy as np  # noqa: E402
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
-from vbi_bayes.inference.body_equation import WithBodyEquation  # noqa: E402
-from vbi_bayes.inference.kalman_reference import KalmanNoiseModel  # noqa: E402
-from vbi_bayes.inference.likelihood import WhitenedLikelihood, make_likelihood  # noqa: E402
+from vbi_bayes.likelihood.body_equation import WithBodyEquation  # noqa: E402
+from vbi_bayes.likelihood.core import WhitenedLikelihood, make_likelihood  # noqa: E402
+from vbi_bayes.noise.kalman import KalmanNoiseModel  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
 

@@ -20,9 +20,9 @@ import time
 
 from verify_7param import DYNESTY_OPTIONS, FREE, PT_OPTIONS, main_mode, paper_target, summarise
 
-import vbi_bayes.inference.engines.dynesty  # noqa: F401  (registers the engine)
-import vbi_bayes.inference.engines.pt  # noqa: F401
-from vbi_bayes.inference.engines.base import ENGINES
+import vbi_bayes.samplers.dynesty  # noqa: F401  (registers the engine)
+import vbi_bayes.samplers.pt  # noqa: F401
+from vbi_bayes.samplers.base import ENGINES
 
 CASES = {"1d": (0.3, ("rhoA",)), "7param": (0.1, FREE)}
 OPTIONS = {

@@ -40,7 +40,7 @@ import tracemalloc  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vbi_bayes.config import load_model  # noqa: E402
-from vbi_bayes.identify import bridge_engine  # noqa: E402
+from vbi_bayes.identify import fast_bridge as bridge_engine  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.physics.bridge import assemble_matrices, modal_analysis  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402

@@ -13,7 +13,7 @@ import json
 import time
 
 from vbi_bayes.config import load_model
-from vbi_bayes.inference.posterior import (
+from vbi_bayes.posterior.build import (
     InferenceSettings,
     build_posterior,
     sample_posterior,

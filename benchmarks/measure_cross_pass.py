@@ -36,14 +36,14 @@ import scipy.linalg  # noqa: E402
 
 from vbi_bayes.config import load_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
-from vbi_bayes.inference.kalman_reference import (  # noqa: E402
+from vbi_bayes.noise.kalman import (  # noqa: E402
     KalmanNoiseModel,
     _filter,
     _kalman_gains,
     noise_state_space,
     sparse_rows,
 )
-from vbi_bayes.inference.noise_layout import NoiseLayout, axle_coefficients  # noqa: E402
+from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
 FREE = ("EI", "rhoA")

@@ -28,11 +28,11 @@ import time
 import arviz_stats as azs
 import numpy as np
 
-import vbi_bayes.inference.engines.dynesty  # noqa: F401  (registers the engine)
-import vbi_bayes.inference.engines.pt  # noqa: F401
+import vbi_bayes.samplers.dynesty  # noqa: F401  (registers the engine)
+import vbi_bayes.samplers.pt  # noqa: F401
 from vbi_bayes.config import load_model
-from vbi_bayes.inference.engines.base import ENGINES, EngineResult, Target
-from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.samplers.base import ENGINES, EngineResult, Target
 from vbi_bayes.simulate import simulate
 
 FREE = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")

@@ -46,13 +46,13 @@ import scipy.optimize
 
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
-from vbi_bayes.inference.damage import (
+from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
+from vbi_bayes.priors.damage import (
     MostlyIntact,
     detection_rates,
     summarize_damage,
     true_reductions,
 )
-from vbi_bayes.inference.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.simulate import simulate
 
 ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
@@ -278,11 +278,11 @@ def compare(fig: dict, full: dict) -> dict:
 def part_headline(args) -> dict:
     """The headline case: the surrogate, then the full sampler (emcee engine) started from
     the surrogate's draws, and their per-element differences."""
-    from vbi_bayes.inference.engines import ENGINES
-    from vbi_bayes.inference.engines.base import Target
-    from vbi_bayes.inference.priors import PriorSet
-    from vbi_bayes.inference.sampling import SamplerSettings
-    from vbi_bayes.inference.tree import build_tree
+    from vbi_bayes.posterior.sampling import SamplerSettings
+    from vbi_bayes.posterior.tree import build_tree
+    from vbi_bayes.priors.distributions import PriorSet
+    from vbi_bayes.samplers import ENGINES
+    from vbi_bayes.samplers.base import Target
 
     truth_model, nominal, data, sim_s = headline_data(args)
     n = args.elements
@@ -350,7 +350,7 @@ def part_prelude(args) -> dict:
     """The package's own path on the headline data: `build_posterior` with the damage prior,
     then `sample_posterior`'s prelude (the MAP fit and the likelihood scan along each of the
     n parameters, `posterior._prelude`), its cost and the modes it finds."""
-    from vbi_bayes.inference.posterior import InferenceSettings, _prelude, build_posterior
+    from vbi_bayes.posterior.build import InferenceSettings, _prelude, build_posterior
 
     truth_model, nominal, data, _ = headline_data(args)
     free = tuple(f"EI_{j}" for j in range(1, args.elements + 1))

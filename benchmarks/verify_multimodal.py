@@ -17,13 +17,13 @@ import json
 import time
 
 from vbi_bayes.config import load_model
-from vbi_bayes.inference.posterior import (
+from vbi_bayes.posterior.build import (
     InferenceSettings,
     build_posterior,
     sample_posterior,
     sampler_settings,
 )
-from vbi_bayes.inference.reference import compare_with_grid
+from vbi_bayes.posterior.grid_check import compare_with_grid
 from vbi_bayes.simulate import simulate
 
 CASES = [

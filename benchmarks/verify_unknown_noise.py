@@ -33,15 +33,15 @@ import numpy as np
 
 from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.calibration import grid_intervals, replicate_model
-from vbi_bayes.inference.likelihood import make_likelihood
-from vbi_bayes.inference.noise_hyper import (
+from vbi_bayes.likelihood.core import make_likelihood
+from vbi_bayes.likelihood.noise_hyper import (
     NoiseHyperLikelihood,
     PluginNoiseLikelihood,
     default_noise_priors,
     estimate_noise,
 )
-from vbi_bayes.inference.priors import PriorSet, Uniform
+from vbi_bayes.posterior.calibration import grid_intervals, replicate_model
+from vbi_bayes.priors.distributions import PriorSet, Uniform
 from vbi_bayes.simulate import noise_amplitude, simulate
 
 CASES = {

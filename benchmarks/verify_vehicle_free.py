@@ -43,10 +43,10 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
-from vbi_bayes.inference.calibration import replicate_model  # noqa: E402
-from vbi_bayes.inference.engines.base import ENGINES, Target  # noqa: E402
-from vbi_bayes.inference.engines.emcee import SamplerSettings  # noqa: E402
-from vbi_bayes.inference.posterior import InferenceSettings, build_posterior  # noqa: E402
+from vbi_bayes.posterior.build import InferenceSettings, build_posterior  # noqa: E402
+from vbi_bayes.posterior.calibration import replicate_model  # noqa: E402
+from vbi_bayes.samplers.base import ENGINES, Target  # noqa: E402
+from vbi_bayes.samplers.emcee.sampler import SamplerSettings  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
 VEHICLE = ("k_s1", "k_s2", "c_s1", "c_s2", "k_u1", "k_u2", "m_u1", "m_u2")

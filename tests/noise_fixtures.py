@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import BarycentricInterpolator
 
-from vbi_bayes.inference.noise_layout import axle_coefficients
+from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.physics.newmark import integrate_acceleration
 
 

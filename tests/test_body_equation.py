@@ -9,15 +9,15 @@ import pytest
 from vbi_bayes.config import QuarterCarConfig, load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.body_equation import (
+from vbi_bayes.likelihood.body_equation import (
     BodyEquation,
     WithBodyEquation,
     body_constraint_rows,
     body_parameters,
 )
-from vbi_bayes.inference.likelihood import WhitenedLikelihood
-from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+from vbi_bayes.likelihood.core import WhitenedLikelihood
 from vbi_bayes.physics.vehicle import build_vehicle
+from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
 SUSPENSION = ("k_s1", "k_s2", "c_s1", "c_s2")

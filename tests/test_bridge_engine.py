@@ -1,4 +1,4 @@
-"""Tests of vbi_bayes.identify.bridge_engine: the modal-biquad engine against independent
+"""Tests of vbi_bayes.identify.fast_bridge: the modal-biquad engine against independent
 references (plain Newmark on one oscillator, the full-matrix Newmark reference, NumPy's
 eigensolver, a NumPy evaluation of the objective, and the static solution K^-1 F)."""
 
@@ -9,8 +9,8 @@ import pytest
 import scipy.linalg
 
 from vbi_bayes.errors import DataError
-from vbi_bayes.identify import bridge_engine as be
-from vbi_bayes.identify.bridge_engine import (
+from vbi_bayes.identify import fast_bridge as be
+from vbi_bayes.identify.fast_bridge import (
     LANES,
     LoadTerms,
     MovingLoadCase,

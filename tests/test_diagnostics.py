@@ -7,7 +7,7 @@ import pytest
 from posterior_fixtures import ar1_draws, make_posterior_tree
 
 from vbi_bayes.errors import DataError
-from vbi_bayes.inference.diagnostics import (
+from vbi_bayes.posterior.diagnostics import (
     Thresholds,
     diagnostic_warnings,
     pooled_chains,

@@ -12,8 +12,8 @@ from vbi_bayes.campaign import PassSpec, plan_campaign, read_campaign
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.cross_pass import CrossPassTerm
 from vbi_bayes.io import read_csv_measurement
+from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.physics.kinematics import front_axle_motion
 from vbi_bayes.simulate import build_road, simulate
 

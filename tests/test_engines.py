@@ -16,24 +16,24 @@ import scipy.stats
 
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.checkpoint import deferred_interrupt
-from vbi_bayes.inference.convergence import piled_at_bound, stuck_walkers
-from vbi_bayes.inference.engines import ENGINES, Target
-from vbi_bayes.inference.engines.emcee import SamplerSettings
-from vbi_bayes.inference.engines.grid import grid_modes
-from vbi_bayes.inference.laplace import laplace_fit
-from vbi_bayes.inference.modes import modes_from_dataset, scan_modes
-from vbi_bayes.inference.moves import SnookerMove, mode_mixture
-from vbi_bayes.inference.posterior import (
+from vbi_bayes.posterior.build import (
     InferenceSettings,
     build_posterior,
     sample_posterior,
     sampler_settings,
 )
-from vbi_bayes.inference.priors import PriorSet
-from vbi_bayes.inference.reference import compare_with_grid
-from vbi_bayes.inference.sampling import run_sampler
-from vbi_bayes.inference.tree import build_tree
+from vbi_bayes.posterior.grid_check import compare_with_grid
+from vbi_bayes.posterior.sampling import run_sampler
+from vbi_bayes.posterior.tree import build_tree
+from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.samplers import ENGINES, Target
+from vbi_bayes.samplers.convergence import piled_at_bound, stuck_walkers
+from vbi_bayes.samplers.emcee.checkpoint import deferred_interrupt
+from vbi_bayes.samplers.emcee.moves import SnookerMove, mode_mixture
+from vbi_bayes.samplers.emcee.sampler import SamplerSettings
+from vbi_bayes.samplers.grid import grid_modes
+from vbi_bayes.samplers.laplace import laplace_fit
+from vbi_bayes.samplers.modes import modes_from_dataset, scan_modes
 
 # 0.3 N(0, 0.02^2) + 0.7 N(1, 0.01^2): two narrow modes 50 sd apart
 WEIGHTS, MEANS, SDS = np.array([0.3, 0.7]), np.array([0.0, 1.0]), np.array([0.02, 0.01])

@@ -10,10 +10,10 @@ import pytest
 from scipy.special import logsumexp
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.engines.base import ENGINES, Target
-from vbi_bayes.inference.engines.dynesty import ENGINE as DYNESTY
-from vbi_bayes.inference.engines.pt import ENGINE as PT
-from vbi_bayes.inference.priors import PriorSet
+from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.samplers.base import ENGINES, Target
+from vbi_bayes.samplers.dynesty import ENGINE as DYNESTY
+from vbi_bayes.samplers.pt import ENGINE as PT
 
 WEIGHTS = np.array([0.8, 0.2])
 

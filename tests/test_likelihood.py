@@ -12,15 +12,15 @@ from scipy.stats import multivariate_normal
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.calibration import coverage_study
-from vbi_bayes.inference.kalman_reference import KalmanNoiseModel
-from vbi_bayes.inference.likelihood import (
+from vbi_bayes.likelihood.core import (
     WhitenedLikelihood,
     WhitenedNoiseModel,
     make_likelihood,
 )
-from vbi_bayes.inference.noise_model import STEADY_TOLERANCE, whitened_mahalanobis_batch
-from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+from vbi_bayes.noise.banded import STEADY_TOLERANCE, whitened_mahalanobis_batch
+from vbi_bayes.noise.kalman import KalmanNoiseModel
+from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.calibration import coverage_study
 from vbi_bayes.simulate import simulate
 
 

@@ -16,8 +16,8 @@ import vbi_bayes as vb
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model, model_to_toml
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
 from vbi_bayes.io import dataset_model, read_dataset, write_dataset
+from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 
 #: Two short passes (the front axle is on the bridge from t = 2 s) keep the test fast.
@@ -202,7 +202,7 @@ def test_noise_model_is_a_plugin_per_pass():
     """``noise_model = "channels"`` over two passes: each pass gets its own plug-in
     likelihood, its hyper-parameters the maximum of its own data's noise likelihood at the
     nominal parameters (not pass 1's for all), and the posterior sums them."""
-    from vbi_bayes.inference.noise_hyper import PluginNoiseLikelihood
+    from vbi_bayes.likelihood.noise_hyper import PluginNoiseLikelihood
 
     # Short passes on a coarse time grid (the hyper-parameter search is the cost).
     base = load_model("paper2021", [*OVERRIDES, "scenario.dt=0.004",

@@ -11,12 +11,12 @@ from noise_fixtures import dense_noise_covariance
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.inference.noise_hyper import (
+from vbi_bayes.likelihood.noise_hyper import (
     NoiseHyperLikelihood,
     PluginNoiseLikelihood,
     noise_parameter_names,
 )
-from vbi_bayes.inference.varying_noise import VaryingKalmanNoiseModel
+from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.simulate import measurement_noise, simulate
 
@@ -96,7 +96,7 @@ def test_batched_hyper_filter_is_the_dense_log_density_at_several_sets(coarse, m
 
 
 def test_chain_start_covariance_by_doubling_equals_the_step_by_step_recursion():
-    from vbi_bayes.inference.kalman_reference import _chain_blocks, _chain_cov
+    from vbi_bayes.noise.kalman import _chain_blocks, _chain_cov
 
     noise = (np.array([2.0, 0.5]), np.array([0.9, 0.3]))
     Fb, Gb = _chain_blocks(0.001, noise)
@@ -142,7 +142,7 @@ def channel_data():
 def test_inference_noise_model_builds_the_plugin_posterior(channel_data):
     import dataclasses
 
-    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 
     model, ds = channel_data
     post = build_posterior(ds, dataclasses.replace(model, inference={"noise_model": "channels"}))
@@ -170,9 +170,9 @@ def scaled_data():
 
 
 def test_sampled_noise_hyper_parameters_priors_truths_and_errors(scaled_data):
-    from vbi_bayes.inference.multipass import MultiPassLikelihood  # noqa: F401
-    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
-    from vbi_bayes.inference.priors import LogUniform, Uniform
+    from vbi_bayes.likelihood.multipass import MultiPassLikelihood  # noqa: F401
+    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+    from vbi_bayes.priors.distributions import LogUniform, Uniform
 
     model, ds = scaled_data
     st = InferenceSettings(noise_model="ar1", noise_hyper="sample",
@@ -294,9 +294,9 @@ def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density(channel_
     import dataclasses
 
     from vbi_bayes.config import model_to_dict, parse_model
-    from vbi_bayes.inference.body_equation import WithBodyEquation
-    from vbi_bayes.inference.likelihood import WhitenedLikelihood
-    from vbi_bayes.inference.posterior import InferenceSettings, build_posterior
+    from vbi_bayes.likelihood.body_equation import WithBodyEquation
+    from vbi_bayes.likelihood.core import WhitenedLikelihood
+    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 
     model, ds = channel_data
     meas = Measurement.from_dataset(ds, list(ds["channel"].values))

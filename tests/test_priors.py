@@ -7,7 +7,7 @@ import pytest
 from scipy import integrate, stats
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.priors import (
+from vbi_bayes.priors.distributions import (
     DISTRIBUTIONS,
     LogNormal,
     LogUniform,

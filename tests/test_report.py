@@ -9,7 +9,7 @@ from posterior_fixtures import ar1_draws, make_posterior_tree, write_posterior
 
 import vbi_bayes.report.posterior_report as report
 from vbi_bayes.errors import DataError, OutputError
-from vbi_bayes.inference.diagnostics import (
+from vbi_bayes.posterior.diagnostics import (
     diagnostic_warnings,
     posterior_correlation,
     summarize,

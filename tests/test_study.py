@@ -23,7 +23,7 @@ import xarray as xr
 from vbi_bayes.cli import main
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.inference.posterior import InferenceSettings
+from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
 from vbi_bayes.study.replicate import posterior_summary, weighted_summary
@@ -138,7 +138,7 @@ def test_grid_engine_with_the_mode_on_a_prior_bound():
     """rhoA alone, prior uniform 0.5..0.99 (the truth, 1.0, outside): the posterior piles up
     at 0.99; the study's summary (the grid engine's draws) agrees with a dense 1-D quadrature
     of the same posterior."""
-    from vbi_bayes.inference.posterior import build_posterior
+    from vbi_bayes.posterior.build import build_posterior
     from vbi_bayes.simulate import simulate
 
     m = StudyDesign(_model()).replicate_model(0.01, 0)
@@ -178,9 +178,9 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
     """The study's mode summary of the grid engine's tree: mean, number of modes and mass
     outside the main mode as the mixture's closed form (the second bump lies off the axes
     through the MAP, where the likelihood scan looks: the grid's own modes find it)."""
-    from vbi_bayes.inference.posterior import PosteriorProblem, sample_posterior
-    from vbi_bayes.inference.priors import PriorSet, Uniform
-    from vbi_bayes.inference.sampling import SamplerSettings
+    from vbi_bayes.posterior.build import PosteriorProblem, sample_posterior
+    from vbi_bayes.posterior.sampling import SamplerSettings
+    from vbi_bayes.priors.distributions import PriorSet, Uniform
     from vbi_bayes.study.replicate import _mode_summary, _modes_table
 
     priors = PriorSet({"a": Uniform(0.0, 1.0), "b": Uniform(0.0, 1.0)})
@@ -199,7 +199,7 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
 def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     """One replicate, rhoA alone, whitened: emcee's 5/50/95 % quantiles match the exact grid
     posterior's within a fifth of its sd; the kept draws are a posterior file."""
-    from vbi_bayes.inference.result import load_posterior
+    from vbi_bayes.posterior.files import load_posterior
     from vbi_bayes.simulate import simulate
 
     m = StudyDesign(_model()).replicate_model(0.01, 1)

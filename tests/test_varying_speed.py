@@ -138,7 +138,7 @@ def coarse():
 def test_varying_kalman_equals_the_dense_gaussian(coarse):
     import scipy.linalg
 
-    from vbi_bayes.inference.varying_noise import VaryingKalmanNoiseModel
+    from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 
     model, ds = coarse
     p = problem(ds, model, ["EI"])
@@ -156,7 +156,7 @@ def test_whitened_likelihood_at_a_varying_speed_whitens_the_noise(coarse):
     """Noise-only residuals from the simulator's own noise: Q(truth) / n near 1 per draw."""
     import dataclasses
 
-    from vbi_bayes.inference.likelihood import make_likelihood
+    from vbi_bayes.likelihood.core import make_likelihood
 
     model, _ = coarse
     sim = simulate(model, warn=False)

@@ -7,7 +7,7 @@
     vb.report("posterior.nc", "report")                 # index.html and the figures
 
 Each is a thin layer over the modules the command line uses (`vbi_bayes.config`,
-`vbi_bayes.simulate`, `vbi_bayes.io`, `vbi_bayes.inference.posterior`,
+`vbi_bayes.simulate`, `vbi_bayes.io`, `vbi_bayes.posterior.build`,
 `vbi_bayes.report.posterior_report`); every user error is a `vbi_bayes.errors.VBIError`.
 ``vb.simulate`` and ``vb.report`` are the modules `vbi_bayes.simulate` and `vbi_bayes.report`
 made callable, so that ``from vbi_bayes.simulate import ...`` keeps working beside them.
@@ -26,9 +26,9 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # the heavy imports wait until a function is called
     import xarray as xr
 
-    from .config import Model
-    from .inference.posterior import InferenceSettings
-    from .inference.sampling import SamplerSettings
+    from vbi_bayes.config import Model
+    from vbi_bayes.posterior.build import InferenceSettings
+    from vbi_bayes.posterior.sampling import SamplerSettings
 
 __all__ = ["load_model", "read_dataset", "report", "sample", "simulate"]
 
@@ -38,13 +38,13 @@ PathLike = str | os.PathLike[str]
 def load_model(path_or_preset: PathLike, overrides: Sequence[str] = ()) -> Model:
     """A validated model: a ``.toml`` path or a preset name (``"paper2021"``), with
     ``SECTION.KEY=VALUE`` overrides."""
-    from .config import load_model as load
+    from vbi_bayes.config import load_model as load
 
     return load(path_or_preset, overrides)
 
 
 def _model(model: Model | PathLike) -> Model:
-    from .config import Model
+    from vbi_bayes.config import Model
 
     return model if isinstance(model, Model) else load_model(model)
 
@@ -61,8 +61,8 @@ def simulate(
     ``noise_percent`` and ``seed`` replace the model's ``[measurement]`` values; ``output``
     also writes the dataset (NetCDF, atomically; its folder must exist).
     """
-    from .io import check_output_file, write_dataset
-    from .simulate import simulate as run
+    from vbi_bayes.io import check_output_file, write_dataset
+    from vbi_bayes.simulate import simulate as run
 
     model = _model(model)
     if output is not None:
@@ -81,7 +81,7 @@ def simulate(
 
 def read_dataset(path: PathLike) -> xr.Dataset:
     """Read and validate a dataset file (``vbi-bayes simulate`` or ``import-csv``)."""
-    from .io import read_dataset as read
+    from vbi_bayes.io import read_dataset as read
 
     return read(path)
 
@@ -101,8 +101,8 @@ def inference_settings(
     cross_pass: bool | None = None,
 ) -> InferenceSettings:
     """The model's ``[inference]`` settings with the given ones replacing them, validated."""
-    from .errors import ConfigError
-    from .inference.posterior import InferenceSettings
+    from vbi_bayes.errors import ConfigError
+    from vbi_bayes.posterior.build import InferenceSettings
 
     settings = InferenceSettings.from_model(model)
     if free is not None:
@@ -150,18 +150,18 @@ def sample(
     ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init``, ``highpass``,
     ``noise_model`` ("white", "channels", "ar1"), ``noise_hyper`` ("plugin", "sample") and
     ``body_equation`` ("auto", "on", "off") and ``cross_pass`` (True: add the passes' road
-    consistency, `inference.cross_pass`) replace the model's ``[inference]`` settings
+    consistency, `likelihood.cross_pass`) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
     ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
     the posterior file.
     """
-    from .io import check_output_file, dataset_model, dataset_source
+    from vbi_bayes.io import check_output_file, dataset_model, dataset_source
 
     if data is None:
-        from .errors import ConfigError
-        from .inference.posterior import inference_data_files
+        from vbi_bayes.errors import ConfigError
+        from vbi_bayes.posterior.build import inference_data_files
 
         if model is None:
             raise ConfigError("sample: give data, or a model whose [inference] data names it")
@@ -184,7 +184,7 @@ def sample(
         datasets, models, sources = datasets[0], models[0], sources[0]
     tree = run_sampling(datasets, models, settings, sampler, sources, engine=engine)
     if output is not None:
-        from .inference.result import save_posterior
+        from vbi_bayes.posterior.files import save_posterior
 
         save_posterior(tree, output)
     return tree
@@ -198,7 +198,7 @@ def _is_dataset(data: object) -> bool:
 
 def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
     """The sampler settings of ``[inference.sampler]`` with ``options`` replacing them."""
-    from .inference.posterior import sampler_settings as build
+    from vbi_bayes.posterior.build import sampler_settings as build
 
     return build(settings, **options)
 
@@ -217,7 +217,12 @@ def run_sampling(
     run once every input is checked)."""
     import xarray as xr
 
-    from .inference.posterior import as_passes, build_posterior, observed_passes, sample_posterior
+    from vbi_bayes.posterior.build import (
+        as_passes,
+        build_posterior,
+        observed_passes,
+        sample_posterior,
+    )
 
     post = build_posterior(ds, model, settings, source=source)
     extra = {} if engine is None else {"engine": engine}
@@ -245,7 +250,7 @@ def report(
     format, ``png``, ``svg`` or ``pdf``. ``damage_threshold``: the d of the damage section
     (per-element EI free), P(EI_j < (1 - d) EI_j,ref).
     """
-    from .report.posterior_report import write_report
+    from vbi_bayes.report.posterior_report import write_report
 
     return write_report(posterior, out_dir, force=force, fmt=fmt,
                         damage_threshold=damage_threshold)  # fmt: skip

@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Model, model_to_dict, parse_with_overrides
-from .errors import ConfigError
+from vbi_bayes.config import Model, model_to_dict, parse_with_overrides
+from vbi_bayes.errors import ConfigError
 
 __all__ = [
     "PASS_OVERRIDES",
@@ -286,7 +286,7 @@ def campaign_attrs(p: CampaignPass, n_passes: int) -> dict[str, object]:
 def write_all(datasets: Sequence, paths: Sequence[Path]) -> None:
     """Write every dataset, all or none: each goes to a temporary file first, and they are
     renamed into place only once all of them are written."""
-    from .io import atomic_path, write_dataset
+    from vbi_bayes.io import atomic_path, write_dataset
 
     with contextlib.ExitStack() as stack:
         temporaries = [stack.enter_context(atomic_path(path)) for path in paths]

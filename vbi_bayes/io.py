@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .config import Model, parse_model
-from .errors import ConfigError, DataError, OutputError
+from vbi_bayes.config import Model, parse_model
+from vbi_bayes.errors import ConfigError, DataError, OutputError
 
 __all__ = [
     "NETCDF_ENGINE",
@@ -314,7 +314,7 @@ def _integer_attr(ds, key: str, default: int, valid, rule: str, source: str | No
 
 def dataset_lane(ds: xr.Dataset, source: str | None = None) -> int:
     """The lane a dataset's pass drove in (its ``lane`` attribute; 1 when it has none)."""
-    from .campaign import is_lane
+    from vbi_bayes.campaign import is_lane
 
     return _integer_attr(ds, "lane", 1, is_lane, "an integer >= 1", source)
 

@@ -19,16 +19,16 @@ import numpy as np
 import scipy.signal
 import xarray as xr
 
-from . import __version__
-from .api import make_module_callable
-from .config import MeasurementConfig, Model, model_to_toml
-from .errors import ConfigError
-from .physics.bridge import Bridge, unresolved_damage_edges
-from .physics.coupling import AxleInputs, CoupledResponse, solve_coupled
-from .physics.kinematics import front_axle_motion, road_start
-from .physics.newmark import period_elongation
-from .physics.road import RoadProfile
-from .physics.vehicle import VehicleModel, build_vehicle, engine_force
+from vbi_bayes import __version__
+from vbi_bayes.api import make_module_callable
+from vbi_bayes.config import MeasurementConfig, Model, model_to_toml
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.physics.bridge import Bridge, unresolved_damage_edges
+from vbi_bayes.physics.coupling import AxleInputs, CoupledResponse, solve_coupled
+from vbi_bayes.physics.kinematics import front_axle_motion, road_start
+from vbi_bayes.physics.newmark import period_elongation
+from vbi_bayes.physics.road import RoadProfile
+from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle, engine_force
 
 #: Largest period elongation of the Newmark scheme tolerated without a warning.
 MAX_PERIOD_ELONGATION = 0.05
@@ -436,7 +436,7 @@ def _simulate(model: Model, warn: bool) -> Simulation:
 
 def _api_simulate(*args, **kwargs):
     """``vb.simulate(model, noise_percent=..., seed=..., output=...)``: see vbi_bayes.api."""
-    from .api import simulate as run
+    from vbi_bayes.api import simulate as run
 
     return run(*args, **kwargs)
 

@@ -17,9 +17,8 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from .. import __version__
-from ..errors import VBIError
-from .base import (  # noqa: F401  (the package's interface, also for study.cli)
+from vbi_bayes import __version__
+from vbi_bayes.cli.base import (  # noqa: F401  (the package's interface, also for study.cli)
     COMMANDS,
     EXIT_ERROR,
     MODEL_ARGS,
@@ -31,6 +30,7 @@ from .base import (  # noqa: F401  (the package's interface, also for study.cli)
     arg,
     command,
 )
+from vbi_bayes.errors import VBIError
 
 # The commands register themselves on import, in the order --help lists them.
 for _module in ("simulate", "identify", "sample", "report", "..study.cli"):

@@ -2,6 +2,6 @@
 
 import sys
 
-from . import main
+from vbi_bayes.cli import main
 
 sys.exit(main())

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import VBIError
+from vbi_bayes.errors import VBIError
 
 #: Exit code of every user error (bad input, unreadable data, failed output).
 EXIT_ERROR = 2
@@ -111,8 +111,8 @@ def _printed_warnings() -> Iterator[None]:
 
 def _load(args: argparse.Namespace):
     """The model of MODEL_ARGS (and MEASUREMENT_ARGS, where the command has them)."""
-    from ..config import load_model
-    from ..errors import ConfigError
+    from vbi_bayes.config import load_model
+    from vbi_bayes.errors import ConfigError
 
     overrides = list(args.overrides)
     flags = {}  # the override a flag stands for -> the flag, for error messages
@@ -132,7 +132,7 @@ def _load(args: argparse.Namespace):
 
 def _check_output(path: Path | None, what: str, figure: bool = False) -> None:
     """Refuse an output path that cannot be written, before the command does any work."""
-    from ..io import check_output_file
+    from vbi_bayes.io import check_output_file
 
     if path is not None:
         check_output_file(path, what, _figure_formats() if figure else ())
@@ -161,8 +161,8 @@ WINDOW_ARG = arg("--window", metavar="X0:X1", help="spatial window of J in m (de
 
 
 def _data_and_model(args: argparse.Namespace):
-    from ..config import load_model
-    from ..io import read_dataset
+    from vbi_bayes.config import load_model
+    from vbi_bayes.io import read_dataset
 
     ds = read_dataset(args.data)
     if args.model:
@@ -172,8 +172,8 @@ def _data_and_model(args: argparse.Namespace):
 
 def _own_model(ds, overrides: Sequence[str]):
     """The model stored in a dataset, with ``--set`` overrides."""
-    from ..config import model_to_dict, parse_with_overrides
-    from ..io import dataset_model
+    from vbi_bayes.config import model_to_dict, parse_with_overrides
+    from vbi_bayes.io import dataset_model
 
     model = dataset_model(ds)
     if overrides:
@@ -194,8 +194,8 @@ def _window(text: str | None) -> tuple[float, float] | None:
 
 
 def _problem(args: argparse.Namespace, free: Sequence[str]):
-    from ..identify.inverse import InverseProblem, Measurement
-    from ..physics.vehicle import build_vehicle
+    from vbi_bayes.identify.inverse import InverseProblem, Measurement
+    from vbi_bayes.physics.vehicle import build_vehicle
 
     ds, model = _data_and_model(args)
     channels = build_vehicle(model.vehicle).dof_names

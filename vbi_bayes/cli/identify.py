@@ -6,8 +6,7 @@ import argparse
 import contextlib
 from pathlib import Path
 
-from ..errors import ConfigError, VBIError
-from .base import (
+from vbi_bayes.cli.base import (
     DATA_ARGS,
     WINDOW_ARG,
     _check_output,
@@ -21,6 +20,7 @@ from .base import (
     arg,
     command,
 )
+from vbi_bayes.errors import ConfigError, VBIError
 
 
 @command(
@@ -87,9 +87,9 @@ def _range(text: str, what: str):
 )
 def _scan(args: argparse.Namespace) -> int:
     """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
-    from ..identify.scan import scan_1d, scan_2d, scan_minima, write_scan
-    from ..io import atomic_path
-    from ..report.scan_plots import plot_scan
+    from vbi_bayes.identify.scan import scan_1d, scan_2d, scan_minima, write_scan
+    from vbi_bayes.io import atomic_path
+    from vbi_bayes.report.scan_plots import plot_scan
 
     if (args.param2 is None) != (args.range2 is None):
         raise VBIError("--param2 and --range2 go together")
@@ -139,7 +139,7 @@ def _scan(args: argparse.Namespace) -> int:
 )  # fmt: skip
 def _fit(args: argparse.Namespace) -> int:
     """Estimate the free parameters; report the estimate, J and the evaluations used."""
-    from ..identify.fit import fit
+    from vbi_bayes.identify.fit import fit
 
     free = _free_names(args.free)
     bounds = {}
@@ -183,10 +183,10 @@ def _fit(args: argparse.Namespace) -> int:
 )  # fmt: skip
 def _import_csv(args: argparse.Namespace) -> int:
     """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
-    from ..campaign import is_lane
-    from ..config import load_model, model_to_toml
-    from ..io import read_csv_measurement, write_dataset
-    from ..physics.vehicle import build_vehicle
+    from vbi_bayes.campaign import is_lane
+    from vbi_bayes.config import load_model, model_to_toml
+    from vbi_bayes.io import read_csv_measurement, write_dataset
+    from vbi_bayes.physics.vehicle import build_vehicle
 
     _check_output(args.output, "dataset")
     if not is_lane(args.lane):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .base import _fraction, _say, _warn, arg, command
+from vbi_bayes.cli.base import _fraction, _say, _warn, arg, command
 
 
 @command(
@@ -27,11 +27,11 @@ from .base import _fraction, _say, _warn, arg, command
 def _report(args: argparse.Namespace) -> int:
     """Write the posterior report (or a noise study's report) and print its diagnostic
     warnings and the physical values (multiplier x nominal value, with units)."""
-    from ..api import report
-    from ..study.store import is_study_file
+    from vbi_bayes.api import report
+    from vbi_bayes.study.store import is_study_file
 
     if is_study_file(args.posterior):  # a noise study has its own report
-        from ..study.report import write_study_report
+        from vbi_bayes.study.report import write_study_report
 
         _say(f"wrote {write_study_report(args.posterior, args.output)}")
         return 0
@@ -68,7 +68,7 @@ def _compare(args: argparse.Namespace) -> int:
     """Both posteriors need the same per-element EI free (EI_1..EI_n) on the same mesh; each
     current draw is divided by a randomly paired baseline draw (independent campaigns), in
     physical EI. Prints P(reduction > D), the median and 90 % interval per element."""
-    from ..report.compare import compare_campaigns
+    from vbi_bayes.report.compare import compare_campaigns
 
     d = _fraction(args.damage_threshold, "--damage-threshold")
     m = compare_campaigns(args.baseline, args.current, args.output, d=d, fmt=args.fmt)

@@ -7,8 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import VBIError
-from .base import (
+from vbi_bayes.cli.base import (
     DATA_ARGS,
     Arg,
     _check_output,
@@ -21,6 +20,7 @@ from .base import (
     arg,
     command,
 )
+from vbi_bayes.errors import VBIError
 
 # --------------------------------------------------------------------------- posteriors
 
@@ -73,7 +73,7 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
 
 def _inference_settings(args: argparse.Namespace, model):
     """The model's [inference] settings with the flags applied; a bad flag names itself."""
-    from ..inference.posterior import InferenceSettings
+    from vbi_bayes.posterior.build import InferenceSettings
 
     st = InferenceSettings.from_model(model)  # the model's own settings, checked on their own
     if args.free is not None:
@@ -123,9 +123,9 @@ class _SamplingPlan:
 
 def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
-    from ..errors import ConfigError
-    from ..inference.posterior import DEFAULT_PRIOR, sampler_settings
-    from ..inference.priors import PriorSet
+    from vbi_bayes.errors import ConfigError
+    from vbi_bayes.posterior.build import DEFAULT_PRIOR, sampler_settings
+    from vbi_bayes.priors.distributions import PriorSet
 
     st = _inference_settings(args, model)
     flags = {"nwalkers": ("--walkers", args.walkers), "max_steps": ("--steps", args.steps),
@@ -157,8 +157,8 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
 
 
 def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
-    from ..api import run_sampling
-    from ..inference.result import save_posterior
+    from vbi_bayes.api import run_sampling
+    from vbi_bayes.posterior.files import save_posterior
 
     st = plan.settings
     _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, engine {st.engine}")
@@ -185,7 +185,11 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
 
 def posterior_warnings(tree) -> list[str]:
     """Every diagnostic warning of a posterior tree: the same list the report shows."""
-    from ..inference.diagnostics import diagnostic_warnings, posterior_correlation, summarize
+    from vbi_bayes.posterior.diagnostics import (
+        diagnostic_warnings,
+        posterior_correlation,
+        summarize,
+    )
 
     return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
@@ -206,9 +210,9 @@ def _passes_and_models(args: argparse.Namespace):
     """The data files of `sample` (the arguments or, when none, the files that ``--model``'s
     ``[inference] data`` names), their datasets and one nominal model per pass (``--model``
     for all, else each dataset's own, with the ``--set`` overrides)."""
-    from ..config import load_model
-    from ..inference.posterior import inference_data_files
-    from ..io import read_dataset
+    from vbi_bayes.config import load_model
+    from vbi_bayes.io import read_dataset
+    from vbi_bayes.posterior.build import inference_data_files
 
     model = load_model(args.model, args.overrides) if args.model else None
     paths = list(args.data)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..errors import VBIError
-from .base import (
+from vbi_bayes.cli.base import (
     MEASUREMENT_ARGS,
     MODEL_ARGS,
     _check_output,
@@ -17,11 +16,12 @@ from .base import (
     arg,
     command,
 )
+from vbi_bayes.errors import VBIError
 
 
 def _simulate_dataset(model):
     """Simulate a model, print its summary and warnings; return the dataset."""
-    from ..simulate import simulate
+    from vbi_bayes.simulate import simulate
 
     with _printed_warnings():
         sim = simulate(model)
@@ -77,12 +77,12 @@ def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true
     responses and the model to DATA.nc (schema in the README). With --passes or --campaign,
     simulate a campaign of passes over one bridge and road, one dataset per pass."""
-    from ..io import write_dataset
+    from vbi_bayes.io import write_dataset
 
     if args.passes is not None or args.campaign is not None:
         return _simulate_campaign(args)
     if args.speeds is not None or args.dx is not None:
-        from ..errors import ConfigError
+        from vbi_bayes.errors import ConfigError
 
         flag = "--speeds" if args.speeds is not None else "--dx"
         raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
@@ -95,7 +95,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _simulate_campaign(args: argparse.Namespace) -> int:
     """Plan and check every pass and output first, then simulate all, then write all."""
-    from ..campaign import (
+    from vbi_bayes.campaign import (
         campaign_attrs,
         output_paths,
         parse_speeds,
@@ -104,7 +104,7 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
         uniform_passes,
         write_all,
     )
-    from ..errors import ConfigError
+    from vbi_bayes.errors import ConfigError
 
     if args.passes is not None and args.passes < 1:
         raise ConfigError(f"--passes {args.passes}: must be >= 1")
@@ -149,8 +149,8 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
 def _plot_sim(args: argparse.Namespace) -> int:
     """Draw what the paper's figures 3 and 4 show (vehicle displacements with the input
     profile, bridge midspan displacement) and the contact forces."""
-    from ..io import read_dataset
-    from ..report.simulation_plots import plot_simulation
+    from vbi_bayes.io import read_dataset
+    from vbi_bayes.report.simulation_plots import plot_simulation
 
     _check_output(args.output, "figure", figure=True)
     plot_simulation(read_dataset(args.data), args.output)
@@ -181,18 +181,18 @@ def _demo(args: argparse.Namespace) -> int:
     """Simulate the paper scenario (preset paper2021) with 0.01 % uniform noise, sample the
     posterior of EI and rhoA with the whitened likelihood, and write DIR/data.nc,
     DIR/simulation.png, DIR/posterior.nc and the report DIR/report/index.html."""
-    from ..config import load_model
-    from ..io import atomic_path, check_output_folder, write_dataset
-    from ..report.posterior_report import check_report_folder, write_report
-    from ..report.simulation_plots import plot_simulation
+    from vbi_bayes.config import load_model
+    from vbi_bayes.io import atomic_path, check_output_folder, write_dataset
+    from vbi_bayes.report.posterior_report import check_report_folder, write_report
+    from vbi_bayes.report.simulation_plots import plot_simulation
 
     out: Path = args.output
     check_output_folder(out, "demo folder")
     model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
     data, figure, posterior = out / "data.nc", out / "simulation.png", out / "posterior.nc"
     # imported here: the package imports this module first, so that --help lists it first
-    from . import build_parser
-    from .sample import _run_sampling, _sampling_plan
+    from vbi_bayes.cli import build_parser
+    from vbi_bayes.cli.sample import _run_sampling, _sampling_plan
 
     sample_args = build_parser().parse_args(
         ["sample", str(data), "-o", str(posterior), "--free", "EI,rhoA",

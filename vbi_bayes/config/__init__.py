@@ -7,7 +7,7 @@ reported as one :class:`~vbi_bayes.errors.ConfigError` line of the form
 ``<source>: [section] key: problem``; validation stops at the first problem.
 """
 
-from .files import (  # noqa: F401
+from vbi_bayes.config.files import (  # noqa: F401
     PRESET_DIR,
     apply_overrides,
     available_presets,
@@ -16,7 +16,7 @@ from .files import (  # noqa: F401
     model_to_toml,
     parse_with_overrides,
 )
-from .model import (  # noqa: F401
+from vbi_bayes.config.model import (  # noqa: F401
     COUPLINGS,
     NOISE_KINDS,
     ROAD_CLASSES,
@@ -33,7 +33,7 @@ from .model import (  # noqa: F401
     SprungMassConfig,
     VehicleConfig,
 )
-from .rules import (  # noqa: F401
+from vbi_bayes.config.rules import (  # noqa: F401
     _RULES,
     BRIDGE_KEYS,
     ENGINE_KEYS,

@@ -13,9 +13,9 @@ from os import PathLike
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError
-from .model import Model
-from .rules import _TOML_NAME, _type_name, parse_model
+from vbi_bayes.config.model import Model
+from vbi_bayes.config.rules import _TOML_NAME, _type_name, parse_model
+from vbi_bayes.errors import ConfigError
 
 #: Directory of the preset model files (``load_model("paper2021")``).
 PRESET_DIR = Path(__file__).resolve().parents[2] / "models"

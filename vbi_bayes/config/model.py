@@ -140,7 +140,7 @@ class BridgeConfig:
         package (the beam, the simulator, the inverse map's nominal model) gets EI from."""
         if not self.damage:
             return self.EI_intact
-        from ..physics.bridge import damage_factors
+        from vbi_bayes.physics.bridge import damage_factors
 
         factors = damage_factors(self.length, self.n_elements, self.damage)
         return tuple(float(v) for v in np.asarray(self.EI_intact) * factors)

@@ -16,8 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..errors import ConfigError
-from .model import (
+from vbi_bayes.config.model import (
     COUPLINGS,
     NOISE_KINDS,
     ROAD_CLASSES,
@@ -34,6 +33,7 @@ from .model import (
     SprungMassConfig,
     VehicleConfig,
 )
+from vbi_bayes.errors import ConfigError
 
 # --------------------------------------------------------------------------- key rules
 

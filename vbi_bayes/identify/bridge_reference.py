@@ -8,9 +8,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+from vbi_bayes.identify.moving_load import LoadTerms, MovingLoadCase, _prepare, valid_parameter_sets
 from vbi_bayes.physics.bridge import assemble_matrices, rayleigh_coefficients
-
-from .moving_load import LoadTerms, MovingLoadCase, _prepare, valid_parameter_sets
 
 
 def bridge_profiles_reference(

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
-from ..errors import ConfigError
+from vbi_bayes.errors import ConfigError
 
 __all__ = ["DEFAULT_BOUNDS", "METHODS", "FitResult", "fit"]
 

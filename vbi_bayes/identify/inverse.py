@@ -32,12 +32,9 @@ import numpy as np
 import scipy.signal
 import xarray as xr
 
-from ..config import Model
-from ..errors import DataError
-from ..io import dataset_direction
-from ..physics.newmark import integrate_acceleration
-from ..physics.vehicle import VehicleModel, build_vehicle
-from .bridge_engine import (
+from vbi_bayes.config import Model
+from vbi_bayes.errors import DataError
+from vbi_bayes.identify.fast_bridge import (
     LoadTerms,
     MovingLoadCase,
     ResidualGrid,
@@ -46,8 +43,11 @@ from .bridge_engine import (
     mismatch_objective,
     mismatch_residual,
 )
-from .parameters import ParameterSpace
-from .vehicle_batch import VehicleRows, road_difference
+from vbi_bayes.identify.parameters import ParameterSpace
+from vbi_bayes.identify.vehicle_batch import VehicleRows, road_difference
+from vbi_bayes.io import dataset_direction
+from vbi_bayes.physics.newmark import integrate_acceleration
+from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle
 
 #: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
 HIGHPASS_ORDER = 2

@@ -15,9 +15,8 @@ import numpy as np
 from numba import njit
 from numba.np.numpy_support import carray
 
+from vbi_bayes.identify.kernel_tools import _JIT, LANES, _stack_f64
 from vbi_bayes.physics.bridge import assemble_matrices
-
-from .kernel_tools import _JIT, LANES, _stack_f64
 
 # Jacobi: a rotation is done while |a_pq| > tol sqrt(|a_pp a_qq|); sweeps are capped (a 12-DOF
 # bridge needs about 7).

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import VEHICLE_KEYS, Model
-from ..errors import ConfigError
+from vbi_bayes.config import VEHICLE_KEYS, Model
+from vbi_bayes.errors import ConfigError
 
 #: Vehicle keys that cannot be free: they fix where each axle is at each sample.
 FIXED_VEHICLE_KEYS = ("d1", "d2")

@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from numba import njit
 
-from ..physics.vehicle import VehicleModel
+from vbi_bayes.physics.vehicle import VehicleModel
 
 #: Relative deviation from linearity above which a vehicle parameter is refused by the batch
 #: path (every parameter of the vehicle models in `physics.vehicle` is linear).

@@ -17,7 +17,7 @@ import numpy as np
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from ..config import BridgeConfig, DamageZone
+    from vbi_bayes.config import BridgeConfig, DamageZone
 
 # Hermite element matrices in units of EI/h^3 and rhoA h/420, written for h = 1; the powers of
 # h are applied by `_element_scaling`.

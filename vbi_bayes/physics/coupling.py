@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..errors import ConvergenceError
+from vbi_bayes.errors import ConvergenceError
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import (
+from vbi_bayes.config import (
     HalfCarConfig,
     MovingForceConfig,
     QuarterCarConfig,

@@ -3,7 +3,7 @@
 Both posteriors must have per-element EI multipliers EI_1..EI_n free (the same elements) over
 bridges of the same mesh. Each draw is turned into physical EI (multiplier x its own nominal
 value, so two campaigns sampled against different nominal models compare correctly), and
-`inference.damage.change_between` pairs the current draws with randomly drawn baseline ones
+`priors.damage.change_between` pairs the current draws with randomly drawn baseline ones
 (independent campaigns: the product of their posteriors is the joint): per element the
 reduction 1 - EI_now / EI_then, P(reduction > d), its median and 90 % interval. Written into
 DIR: ``change.csv``, ``change.md`` and the figure ``change.png`` (the damage-map figure of the
@@ -18,8 +18,8 @@ import numpy as np
 
 from vbi_bayes.config import parse_model
 from vbi_bayes.errors import DataError, OutputError, VBIError
-from vbi_bayes.inference.damage import DEFAULT_THRESHOLD, change_between
-from vbi_bayes.inference.diagnostics import RunInfo
+from vbi_bayes.posterior.diagnostics import RunInfo
+from vbi_bayes.priors.damage import DEFAULT_THRESHOLD, change_between
 from vbi_bayes.report import damage_report
 from vbi_bayes.report.posterior_report import DPI, FORMATS, load_posterior, markdown_table
 

@@ -5,7 +5,7 @@ draw gives the reduction of element j against the healthy reference, the nominal
 EI_j before damage (`BridgeConfig.EI_intact`): delta_j = 1 - h_j EI_j,nominal / EI_j,intact
 (1 - h_j for a nominal model without damage). Per element: P(delta_j > d), i.e.
 P(EI_j < (1 - d) EI_j,ref), and the reduction's median and 90 % interval
-(`inference.damage.summarize_damage`), plotted along the span; for simulated data the true
+(`priors.damage.summarize_damage`), plotted along the span; for simulated data the true
 reduction (the truths of the multipliers against the same reference) is marked. `compare`
 uses the same table and figure for the change between two campaigns (`change_between`).
 """
@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from vbi_bayes.inference.damage import DamageSummary, summarize_damage
+from vbi_bayes.priors.damage import DamageSummary, summarize_damage
 
 #: The probabilities a damage map is read against: detected above, clear below.
 DETECT, CLEAR = 0.9, 0.2

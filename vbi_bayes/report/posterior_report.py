@@ -47,8 +47,7 @@ from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
 
 from vbi_bayes.errors import DataError, OutputError
-from vbi_bayes.inference.damage import DEFAULT_THRESHOLD
-from vbi_bayes.inference.diagnostics import (
+from vbi_bayes.posterior.diagnostics import (
     RunInfo,
     ci_columns,
     diagnostic_warnings,
@@ -56,6 +55,7 @@ from vbi_bayes.inference.diagnostics import (
     summarize,
     validate_tree,
 )
+from vbi_bayes.priors.damage import DEFAULT_THRESHOLD
 from vbi_bayes.report import damage_report
 
 CI_PROB = 0.9

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..errors import DataError
-from ..io import atomic_path
+from vbi_bayes.errors import DataError
+from vbi_bayes.io import atomic_path
 
 __all__ = ["plot_scan", "scan_title"]
 

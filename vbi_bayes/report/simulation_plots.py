@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from ..errors import DataError, VBIError
-from ..io import atomic_path, dataset_model, dataset_source
+from vbi_bayes.errors import DataError, VBIError
+from vbi_bayes.io import atomic_path, dataset_model, dataset_source
 
 __all__ = ["SIMULATION_VARIABLES", "axle_channels", "on_bridge_interval", "plot_simulation"]
 

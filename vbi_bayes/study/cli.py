@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..cli import MODEL_ARGS, _load, _name_values, _say, arg, command
-from .design import DEFAULT_LEVELS, ENGINES, NOISE_KINDS
+from vbi_bayes.cli import MODEL_ARGS, _load, _name_values, _say, arg, command
+from vbi_bayes.study.design import DEFAULT_LEVELS, ENGINES, NOISE_KINDS
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
@@ -51,9 +51,9 @@ def _study(args: argparse.Namespace) -> int:
     --seed), estimate the parameters by the minimum of J (the paper) and summarise the
     posterior of each likelihood. Rerunning the same command resumes an interrupted study;
     more --replicates or --levels make it grow. Report: vbi-bayes report STUDY.nc -o DIR."""
-    from ..inference.posterior import InferenceSettings
-    from .design import StudyDesign, parse_levels
-    from .execution import run_study
+    from vbi_bayes.posterior.build import InferenceSettings
+    from vbi_bayes.study.design import StudyDesign, parse_levels
+    from vbi_bayes.study.execution import run_study
 
     model = _load(args)
     settings = InferenceSettings.from_model(model)

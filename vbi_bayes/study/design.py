@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Model, model_to_dict, model_to_toml, parse_model
-from ..errors import ConfigError
-from ..inference.likelihood import LIKELIHOODS
-from ..inference.posterior import InferenceSettings, engine_names
-from ..inference.sampling import SamplerSettings
+from vbi_bayes.config import Model, model_to_dict, model_to_toml, parse_model
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.likelihood.core import LIKELIHOODS
+from vbi_bayes.posterior.build import InferenceSettings, engine_names
+from vbi_bayes.posterior.sampling import SamplerSettings
 
 __all__ = [
     "DEFAULT_LEVELS",
@@ -192,7 +192,7 @@ class StudyDesign:
             "walkers": self.walkers,
             "steps": self.steps,
             "grid_points": self.grid_points,
-            # the posterior engines: those of `sample` (not the study's former private grid)
+            # the samplers: those of `sample` (a stored fingerprint value: keep its old spelling)
             "engine_layer": "inference.engines",
             "engine_options": json.loads(json.dumps(s.engine_options, default=str)),
             "fit_method": self.fit_method,

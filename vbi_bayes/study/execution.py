@@ -24,10 +24,10 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from ..errors import ConfigError
-from .design import StudyDesign
-from .replicate import run_replicate
-from .store import PartStore, merge_parts, write_study
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.study.design import StudyDesign
+from vbi_bayes.study.replicate import run_replicate
+from vbi_bayes.study.store import PartStore, merge_parts, write_study
 
 __all__ = ["run_study", "warm_up"]
 
@@ -42,10 +42,10 @@ _WORKER: dict[str, Any] = {}
 
 def warm_up(design: StudyDesign) -> float:
     """Compile or load every numba kernel a replicate uses; returns the seconds it took."""
-    from ..identify.inverse import InverseProblem, Measurement
-    from ..inference.posterior import build_posterior
-    from ..physics.vehicle import build_vehicle
-    from ..simulate import simulate
+    from vbi_bayes.identify.inverse import InverseProblem, Measurement
+    from vbi_bayes.physics.vehicle import build_vehicle
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.simulate import simulate
 
     start = time.perf_counter()
     model = design.replicate_model(max(design.levels), 0)

@@ -17,22 +17,22 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from ..config import Model
-from ..errors import VBIError
-from ..identify.fit import fit
-from ..identify.inverse import InverseProblem, Measurement
-from ..inference.calibration import _weighted_quantiles
-from ..inference.modes import Mode, assign, mode_masses, modes_dataset
-from ..inference.posterior import (
+from vbi_bayes.config import Model
+from vbi_bayes.errors import VBIError
+from vbi_bayes.identify.fit import fit
+from vbi_bayes.identify.inverse import InverseProblem, Measurement
+from vbi_bayes.physics.vehicle import build_vehicle
+from vbi_bayes.posterior.build import (
     InferenceSettings,
     build_posterior,
     sample_posterior,
     sampler_settings,
 )
-from ..inference.tree import MISSED_MODE_SHARE
-from ..physics.vehicle import build_vehicle
-from ..simulate import simulate
-from .design import QUANTILES, StudyDesign, level_key, replicate_seeds
+from vbi_bayes.posterior.calibration import _weighted_quantiles
+from vbi_bayes.posterior.tree import MISSED_MODE_SHARE
+from vbi_bayes.samplers.modes import Mode, assign, mode_masses, modes_dataset
+from vbi_bayes.simulate import simulate
+from vbi_bayes.study.design import QUANTILES, StudyDesign, level_key, replicate_seeds
 
 #: Per-parameter entries of a posterior summary, besides "quantiles".
 SUMMARY_KEYS = ("mean", "median", "sd", "covers_50", "covers_90", "truth_cdf", "n_modes",
@@ -111,12 +111,12 @@ def posterior_summary(
     its verdict, wall time and likelihood evaluations.
 
     engine: any engine `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
-    `inference.posterior.sample_posterior` with the settings `sample` uses (`sampler`:
+    `posterior.build.sample_posterior` with the settings `sample` uses (`sampler`:
     SamplerSettings overrides; grid_points: the grid engine's coarse points per axis, else
     `[inference.grid]`). The summary is of the tree's equally weighted draws, the modes of
     its `modes` table, the verdict of its checks. keep: a file for the posterior DataTree.
     """
-    from ..inference.result import save_posterior
+    from vbi_bayes.posterior.files import save_posterior
 
     start = time.perf_counter()
     if grid_points is not None:

@@ -29,9 +29,9 @@ import scipy.stats
 import xarray as xr
 from matplotlib.figure import Figure
 
-from ..errors import DataError
-from ..io import atomic_path
-from .store import read_study
+from vbi_bayes.errors import DataError
+from vbi_bayes.io import atomic_path
+from vbi_bayes.study.store import read_study
 
 __all__ = ["study_table", "write_study_report"]
 
@@ -344,7 +344,7 @@ def _markdown(table: pd.DataFrame) -> str:
 
 
 def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
-    from ..report.posterior_report import CSS
+    from vbi_bayes.report.posterior_report import CSS
 
     esc = html.escape
     design = json.loads(ds.attrs.get("design", "{}"))

@@ -24,11 +24,10 @@ import numpy as np
 import xarray as xr
 
 import vbi_bayes
-
-from ..errors import ConfigError, DataError
-from ..io import atomic_path
-from .design import QUANTILES, StudyDesign, replicate_seeds
-from .replicate import SUMMARY_KEYS, replicate_name
+from vbi_bayes.errors import ConfigError, DataError
+from vbi_bayes.io import atomic_path
+from vbi_bayes.study.design import QUANTILES, StudyDesign, replicate_seeds
+from vbi_bayes.study.replicate import SUMMARY_KEYS, replicate_name
 
 __all__ = ["STUDY_KIND", "PartStore", "is_study_file", "merge_parts", "read_study", "write_study"]
 

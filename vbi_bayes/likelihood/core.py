@@ -1,0 +1,272 @@
+"""Likelihoods of the roughness mismatch e = R_1 - R_2 (docs/model.md sections 9-10).
+
+Each likelihood reduces a batch of parameter sets to a Mahalanobis term Q(theta) and a fixed
+log-determinant over the n residual samples, so that with a noise scale sigma
+
+    log L = -Q / (2 sigma^2) - n log sigma - logdet / 2 - (n / 2) log(2 pi).
+
+sigma is given, sampled as the extra parameter `sigma`, or marginalised analytically under
+Jeffreys' prior p(sigma) ~ 1/sigma, which gives log L = -(n/2) log Q - logdet/2 + const.
+
+- `iid`: Q = J, the paper's objective as independent Gaussian samples with standard deviation
+  sigma (m). Over-confident: the residual is dominated by the drift of double-integrated noise.
+- `highpass`: the same on the residual after a zero-phase spatial high-pass filter.
+- `whitened` (default): the measurement-noise model itself. Sensor noise, independent per
+  sample and channel with standard deviation sigma (m/s^2), enters the inverse map linearly:
+  each axle's input profile is u_i = row_ci(M a + C v + K z) / k_i with v, z the Newmark
+  integrals of the noisy accelerations a. The residual noise is therefore the output of a
+  linear state-space model driven by white noise (integrator states of each channel, the rear
+  axle delayed by the wheelbase), and its exact Gaussian likelihood follows from a Kalman
+  filter's prediction-error decomposition: Q = sum_g nu_g^2 / s_g, logdet = sum_g log s_g.
+  `noise_model` evaluates it as a banded recursion on the second difference of e (a few
+  multiply-adds per grid point, sets side by side); `kalman_reference` is the plain filter.
+  At a varying speed the rear axle's samples and weights change along the grid, and
+  `varying_noise` runs the same filter with a transition and an observation per grid point.
+  The covariance depends on the vehicle only: the bridge's share of the noise (noise in the
+  contact force through the bridge response) is neglected; `tests/test_likelihood.py` checks
+  that it is below 1e-6 of the total.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.identify.inverse import InverseProblem
+from vbi_bayes.noise.banded import (
+    STEADY_TOLERANCE,
+    BandedNoiseModel,
+    NoiseGram,
+    whitened_mahalanobis_batch,
+)
+from vbi_bayes.noise.layout import axle_coefficients
+from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
+from vbi_bayes.physics.vehicle import VehicleModel
+
+#: The whitened likelihood's noise model of one vehicle (exact, banded).
+WhitenedNoiseModel = BandedNoiseModel
+
+LIKELIHOODS = ("whitened", "iid", "highpass")
+
+
+# ------------------------------------------------------------------ likelihoods
+
+
+class Likelihood:
+    """log L(theta) for a batch of parameter sets of an `InverseProblem`.
+
+    sigma: a number (fixed noise scale), None (marginalised analytically), or "sample" (the
+    last column of theta is sigma).
+    """
+
+    kind = "base"
+    sigma_units = ""
+
+    def __init__(self, problem: InverseProblem, sigma: float | str | None = None):
+        if isinstance(sigma, str) and sigma != "sample":
+            raise ConfigError(f"sigma must be a number, 'sample' or None; got {sigma!r}")
+        if isinstance(sigma, int | float) and not (np.isfinite(sigma) and sigma > 0):
+            raise ConfigError(f"sigma must be > 0, got {sigma}")
+        self.problem = problem
+        self.sigma = sigma
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        extra = ("sigma",) if self.sigma == "sample" else ()
+        return self.problem.space.names + extra
+
+    def terms(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """(Q, logdet, n) for parameter sets without the sigma column."""
+        raise NotImplementedError
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        if self.sigma == "sample":
+            theta, sigma = theta[:, :-1], theta[:, -1]
+        else:
+            sigma = self.sigma
+        Q, logdet, n = self.terms(theta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if sigma is None:
+                out = -0.5 * n * np.log(Q) - 0.5 * logdet
+            else:
+                sigma = np.asarray(sigma, dtype=float)
+                out = -0.5 * Q / sigma**2 - n * np.log(sigma) - 0.5 * logdet
+            out = out - 0.5 * n * np.log(2 * np.pi)
+        return np.where(np.isfinite(out), out, -np.inf)
+
+    def describe(self) -> str:
+        s = "marginalised (Jeffreys)" if self.sigma is None else str(self.sigma)
+        return f"{self.kind} (sigma: {s} {self.sigma_units})".strip()
+
+
+class IIDLikelihood(Likelihood):
+    """Independent Gaussian residual samples: Q = J (the paper's objective)."""
+
+    kind = "iid"
+    sigma_units = "m"
+
+    def terms(self, theta):
+        J = self.problem.objective(theta)
+        return J, np.zeros(J.shape), self.problem.x.size
+
+
+class HighpassLikelihood(IIDLikelihood):
+    """`iid` on the spatially high-pass filtered residual (the problem carries the filter)."""
+
+    kind = "highpass"
+
+    def __init__(self, problem: InverseProblem, sigma: float | str | None = None):
+        if problem.highpass is None:
+            raise ConfigError("the highpass likelihood needs a high-pass cut-off (--highpass)")
+        super().__init__(problem, sigma)
+
+
+class WhitenedLikelihood(Likelihood):
+    """Gaussian residual with the covariance implied by white sensor noise (the default)."""
+
+    kind = "whitened"
+    sigma_units = "m/s^2"
+
+    def __init__(
+        self,
+        problem: InverseProblem,
+        sigma: float | str | None = None,
+        exact_vehicle_noise: bool = False,
+        channel_scales: np.ndarray | None = None,
+    ):
+        """channel_scales: the sensor noise sd of each vehicle channel (n_dof,), relative to
+        sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of noise
+        model 'channels'); default the same on every channel."""
+        if problem.highpass is not None:
+            raise ConfigError(
+                "the whitened likelihood models the noise drift itself: use it without a "
+                "high-pass filter"
+            )
+        super().__init__(problem, sigma)
+        self._models: dict[tuple, WhitenedNoiseModel] = {}
+        # At a varying speed the layout changes along the grid: the time-varying Kalman filter
+        # (exact; vehicle parameters free take the per-vehicle path below).
+        self.varying = problem.measurement.x_front is not None
+        self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
+        self.exact_vehicle_noise = exact_vehicle_noise or self.varying
+        if channel_scales is not None and (
+            self.exact_vehicle_noise or not problem.space.vehicle_names
+        ):
+            raise ConfigError(
+                "channel_scales: for vehicle parameters free at a constant speed only (the "
+                "bridge-only plug-in is noise_hyper.PluginNoiseLikelihood)"
+            )
+        # A channel with noise sd s enters like unit noise through coefficients s h.
+        n_dof = problem.vehicle.n_dof
+        scales = np.ones(n_dof) if channel_scales is None else np.asarray(channel_scales, float)
+        if scales.shape != (n_dof,) or not np.all(scales > 0):
+            raise ConfigError(f"channel_scales: {n_dof} positive values, one per channel")
+        self.channel_scales = scales
+        self._nominal = self._model_class(problem, problem.vehicle)
+        if self.varying:
+            return
+        # Vehicle parameters free: the noise factor of every set from the banded recursion
+        # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
+        # filter per vehicle (slow: for checks).
+        self._gram = NoiseGram.build(self._nominal.layout)
+        ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
+        self._h_columns = [
+            np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
+        ]
+        self._axle_scales = [self.channel_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
+        if not problem.space.vehicle_names:
+            pts = problem.bridge_points
+            g0, g1 = int(pts[0]), int(pts[-1]) + 1
+            fixed = problem.residual(problem.space.nominal()[None, :])[0]
+            self._nominal.condition_on(fixed, g0, g1)
+            self._contiguous = pts.size == g1 - g0
+            self._fixed_stretch = fixed[g0:g1]
+            self._pts_in_stretch = pts - g0
+
+    def describe(self) -> str:
+        if self.sigma == 1.0 and np.any(self.channel_scales != 1.0):
+            sds = ", ".join(f"sigma_{c} = {s:.4g}" for c, s in zip(
+                self.problem.vehicle.dof_names, self.channel_scales, strict=True))  # fmt: skip
+            return f"whitened, noise model channels ({sds})"
+        return super().describe()
+
+    def _model_for(self, vehicle: VehicleModel) -> WhitenedNoiseModel:
+        """The noise model of a vehicle, cached by its matrices (samplers revisit sets)."""
+        key = (vehicle.M.tobytes(), vehicle.C.tobytes(), vehicle.K.tobytes())
+        if key not in self._models:
+            if len(self._models) > 256:
+                self._models.clear()
+            self._models[key] = self._model_class(self.problem, vehicle)
+        return self._models[key]
+
+    def terms(self, theta):
+        problem = self.problem
+        space = problem.space
+        if not space.vehicle_names and self.varying:
+            e = problem.residual(theta)
+            bad = ~np.all(np.isfinite(e), axis=1)  # non-physical sets give NaN residuals
+            Q = self._nominal.mahalanobis(np.where(bad[:, None], 0.0, e))
+            Q[bad] = np.inf
+            return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
+        if not space.vehicle_names:
+            Q = self._nominal.stretch_mahalanobis(self._stretch(theta))
+            Q[~np.isfinite(Q)] = np.inf  # non-physical sets give NaN residuals
+            return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
+        if not self.exact_vehicle_noise:
+            if problem.engine == "fast":
+                # The residual at the bridge points from the engine, elsewhere formed in the
+                # filter's kernel from the vehicle terms (no (n_sets, n_grid) array).
+                phys, e, road = problem.vehicle_free_residual(theta)
+                off_bridge = (problem.bridge_column, road, problem._grid_signals)
+            else:
+                e, phys, off_bridge = problem.residual(theta), space.physical(theta), None
+            coef, k, _ = problem._vehicle_rows(phys.vehicle)
+            h = [
+                coef[:, i][:, cols] / k[:, i, None, None] * self._axle_scales[i]
+                for i, cols in enumerate(self._h_columns)
+            ]
+            Q, logdet, _ = whitened_mahalanobis_batch(
+                self._gram, e, *h, tol=STEADY_TOLERANCE, off_bridge=off_bridge
+            )
+            Q[~phys.valid] = np.inf  # NaN residuals give Q = inf already
+            return Q, logdet, self._nominal.n
+        e = problem.residual(theta)
+        phys = space.physical(theta)
+        Q = np.empty(e.shape[0])
+        logdet = np.empty(e.shape[0])
+        for b, veh in enumerate(problem._vehicles(phys.vehicle, e.shape[0])):
+            if not phys.valid[b]:
+                Q[b], logdet[b] = np.inf, 0.0
+                continue
+            model = self._model_for(veh)
+            Q[b] = model.mahalanobis(e[b : b + 1])[0]
+            logdet[b] = model.logdet
+        Q[~np.all(np.isfinite(e), axis=1)] = np.inf
+        return Q, logdet, self._nominal.n
+
+    def _stretch(self, theta) -> np.ndarray:
+        """The residual over the conditioned stretch [g0, g1), (n_sets, g1 - g0)."""
+        e_pts = self.problem.bridge_residual(theta)
+        if self._contiguous:
+            return e_pts
+        e = np.repeat(self._fixed_stretch[None], e_pts.shape[0], axis=0)
+        e[:, self._pts_in_stretch] = e_pts
+        return e
+
+
+def white_noise_sd(likelihood: Likelihood) -> float:
+    """The white sensor-noise sd that maximises the likelihood at the nominal parameters:
+    sqrt(Q / n) of its unit-noise terms there (the plug-in estimate of one sd)."""
+    Q, _, n = likelihood.terms(likelihood.problem.space.nominal()[None, :])
+    return float(np.sqrt(Q[0] / n))
+
+
+def make_likelihood(
+    kind: str, problem: InverseProblem, sigma: float | str | None = None
+) -> Likelihood:
+    """The likelihood called `kind` ('whitened', 'iid', 'highpass')."""
+    classes = {"whitened": WhitenedLikelihood, "iid": IIDLikelihood, "highpass": HighpassLikelihood}
+    if kind not in classes:
+        raise ConfigError(f"unknown likelihood '{kind}' (valid: {', '.join(LIKELIHOODS)})")
+    return classes[kind](problem, sigma)

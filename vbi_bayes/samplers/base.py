@@ -1,0 +1,138 @@
+"""The interface every posterior engine implements (emcee, pt, dynesty, grid).
+
+An engine turns a `Target` (prior x vectorised log-likelihood) into an `EngineResult`:
+equally weighted draws arranged as chains, plus what the engine knows about its own
+reliability. Everything after that (the DataTree, the modes table, the verdict, the report) is
+shared code and treats every engine alike.
+
+Chains: ``draws`` is (n_chain, n_draw, ndim) with n_chain = n_ensembles * chains_per_ensemble.
+An MCMC engine maps walkers to chains (ensemble-major); a weighted engine (dynesty, grid)
+resamples its weighted points into equally weighted draws, one chain per independent run (or
+a single chain), and keeps the weighted originals in ``weighted``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import xarray as xr
+
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.priors.distributions import PriorSet
+
+LogLikelihood = Callable[[np.ndarray], np.ndarray]
+JSONValue = Any
+
+
+@dataclasses.dataclass
+class Target:
+    """What an engine samples: independent priors times a vectorised log-likelihood.
+
+    log_likelihood maps theta (n, ndim) to (n,) values (-inf allowed, never NaN) and is only
+    called on rows inside the prior support. fingerprint is JSON-able and names everything a
+    checkpoint must match to be resumed (data sha256, likelihood, free parameters, priors).
+    """
+
+    log_likelihood: LogLikelihood
+    priors: PriorSet
+    fingerprint: dict[str, JSONValue] = dataclasses.field(default_factory=dict)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.priors.names
+
+    @property
+    def ndim(self) -> int:
+        return self.priors.ndim
+
+
+@dataclasses.dataclass
+class EngineResult:
+    """Output of one engine run, before the shared tree building.
+
+    draws (n_chain, n_draw, ndim), log_likelihood and log_prior (n_chain, n_draw): equally
+    weighted posterior draws (burn-in removed). n_ensembles: independent groups of chains
+    (R-hat is computed across them). checks: each criterion of the engine's own verdict
+    (name -> passed); converged is their conjunction as the engine judged it. facts:
+    engine-specific JSON-able numbers (tau, swap acceptance, ladder, log_z, log_z_err, ...).
+    weighted: the weighted originals (dynesty's dead points, the grid's points): dims
+    (sample,), one variable per parameter plus ``weight`` (normalised) and ``log_likelihood``.
+    """
+
+    engine: str
+    draws: np.ndarray
+    log_likelihood: np.ndarray
+    log_prior: np.ndarray
+    n_ensembles: int
+    converged: bool
+    checks: dict[str, bool] = dataclasses.field(default_factory=dict)
+    warnings: list[str] = dataclasses.field(default_factory=list)
+    facts: dict[str, JSONValue] = dataclasses.field(default_factory=dict)
+    evaluations: int = 0
+    wall_s: float = 0.0
+    weighted: xr.Dataset | None = None
+
+    def __post_init__(self) -> None:
+        if self.draws.ndim != 3:
+            raise ValueError(f"draws must be (n_chain, n_draw, ndim), got {self.draws.shape}")
+        if self.log_likelihood.shape != self.draws.shape[:2]:
+            raise ValueError("log_likelihood must be (n_chain, n_draw)")
+        if self.log_prior.shape != self.draws.shape[:2]:
+            raise ValueError("log_prior must be (n_chain, n_draw)")
+        if self.draws.shape[0] % self.n_ensembles:
+            raise ValueError("n_chain must be a multiple of n_ensembles")
+
+
+class Engine(Protocol):
+    """A posterior engine: ``name``, its validated ``Settings`` and ``run``."""
+
+    name: str
+
+    def settings(self, options: Mapping[str, Any]) -> Any:
+        """Validate engine options (ConfigError naming the key) into a settings object."""
+
+    def run(
+        self,
+        target: Target,
+        settings: Any,
+        *,
+        seed: int,
+        checkpoint: Path | None = None,
+        resume: bool = False,
+        progress: bool = True,
+        start: np.ndarray | None = None,
+    ) -> EngineResult:
+        """Sample target. checkpoint: the engine's own file (a resume continues it to the same
+        end; a fingerprint mismatch is a ConfigError); start: optional initial positions
+        (n, ndim) for engines that take them (walkers seeded in every mode)."""
+
+
+def check_fingerprint(
+    path: Path, saved: Mapping[str, JSONValue], expected: Mapping[str, JSONValue]
+) -> None:
+    """Refuse to resume checkpoint `path` unless every key of `expected` matches `saved`.
+
+    Raises ConfigError naming the file, the first differing key and both values.
+    """
+    import json
+
+    for key, value in expected.items():
+        if key not in saved or saved[key] != value:
+            raise ConfigError(
+                f"checkpoint file '{path}' was written with {key} = "
+                f"{json.dumps(saved.get(key))}, not {json.dumps(value)}: "
+                "restore the setting or delete the file"
+            )
+
+
+#: name -> engine; filled by the engine modules (see engines/__init__.py).
+ENGINES: dict[str, Engine] = {}
+
+
+def register(engine: Engine) -> Engine:
+    ENGINES[engine.name] = engine
+    return engine
