@@ -22,7 +22,7 @@ from verify_7param import DYNESTY_OPTIONS, FREE, PT_OPTIONS, main_mode, paper_ta
 
 import vbi_bayes.samplers.dynesty  # noqa: F401  (registers the engine)
 import vbi_bayes.samplers.pt  # noqa: F401
-from vbi_bayes.samplers.base import ENGINES
+from vbi_bayes.samplers import SAMPLERS
 
 CASES = {"1d": (0.3, ("rhoA",)), "7param": (0.1, FREE)}
 OPTIONS = {
@@ -38,7 +38,7 @@ OPTIONS = {
 
 def bench(case: str, engine_name: str, seed: int) -> dict:
     noise, free = CASES[case]
-    engine = ENGINES.get(engine_name)
+    engine = SAMPLERS.get(engine_name)
     if engine is None:
         return {"slot": "engine not available on this branch"}
     if engine_name == "grid" and len(free) > 2:

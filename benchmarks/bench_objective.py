@@ -1,17 +1,17 @@
-"""Objective evaluations per second on the paper problem, reference and fast engine, one core.
+"""Objective evaluations per second on the paper problem, reference and fast solver, one core.
 
 The problem of issue 3: the paper2021 scenario (8000 samples, 6 elements, noise-free data),
 7 free parameters EI_1..EI_6, rhoA, batches of 64 random parameter sets uniform in 0.8..1.2.
-After a warm-up (numba compilation or cache load), times `InverseProblem(..., engine=...)`
-calls: the fast engine `--repeat` batches (best and median), the plain per-step Newmark
+After a warm-up (numba compilation or cache load), times `InverseProblem(..., solver=...)`
+calls: the fast solver `--repeat` batches (best and median), the plain per-step Newmark
 reference `--ref-repeat` batches. Then the parts of one fast call:
 
 - modal analysis: `assemble_matrices` + `modal_analysis` for the 64 sets (NumPy, batched), for
-  comparison only: the engine does its modal analysis in compiled code inside `_modal_groups`;
-- modal packing: the engine's `_modal_groups` (modal analysis + biquad coefficients + packing);
-- engine call: `mismatch_objective` as InverseProblem calls it (input checks + modal packing +
-  the compiled kernel); kernel = engine call - modal packing;
-- Python layer: InverseProblem.__call__ - engine call (parameter map, residual grid set-up,
+  comparison only: the solver does its modal analysis in compiled code inside `_modal_groups`;
+- modal packing: the solver's `_modal_groups` (modal analysis + biquad coefficients + packing);
+- solver call: `mismatch_objective` as InverseProblem calls it (input checks + modal packing +
+  the compiled kernel); kernel = solver call - modal packing;
+- Python layer: InverseProblem.__call__ - solver call (parameter map, residual grid set-up,
   slicing of the loads, the final np.where), itemised by timing its steps one by one.
 
 Peak memory: `resource.getrusage` max RSS of the process (`peak_memory_mb`) and, in a separate
@@ -40,7 +40,7 @@ import tracemalloc  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vbi_bayes.config import load_model  # noqa: E402
-from vbi_bayes.identify import fast_bridge as bridge_engine  # noqa: E402
+from vbi_bayes.identify import fast_bridge  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.physics.bridge import assemble_matrices, modal_analysis  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
@@ -58,7 +58,7 @@ def best_and_median(fn, repeat: int) -> tuple[float, float]:
 
 
 def python_layer_items(p: InverseProblem, theta: np.ndarray, repeat: int) -> dict[str, float]:
-    """Median seconds of the steps InverseProblem.objective takes around the engine call.
+    """Median seconds of the steps InverseProblem.objective takes around the solver call.
 
     Mirrors inverse.py's fused path step by step (it reads the same attributes); if that code
     changes, these items may no longer add up to the measured Python layer.
@@ -77,7 +77,7 @@ def python_layer_items(p: InverseProblem, theta: np.ndarray, repeat: int) -> dic
     grid = p._grid(e0b[0])
     med("nominal vehicle inputs (cached lookup)", lambda: p._nominal_bridge_inputs)
     med("grid.check (index bounds)", lambda: grid.check(p.load_case, theta.shape[0]))
-    med("engine _prepare (broadcast, checks)", lambda: bridge_engine._prepare(
+    med("solver _prepare (broadcast, checks)", lambda: fast_bridge._prepare(
         p.load_case, loads, phys.EI, phys.rhoA, phys.damping_ratio))  # fmt: skip
     J = np.zeros(theta.shape[0])
     med("np.where(valid & isfinite)", lambda: np.where(phys.valid & np.isfinite(J), J, np.inf))
@@ -87,7 +87,7 @@ def python_layer_items(p: InverseProblem, theta: np.ndarray, repeat: int) -> dic
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=64, help="parameter sets per call")
-    parser.add_argument("--repeat", type=int, default=200, help="timed fast-engine batches")
+    parser.add_argument("--repeat", type=int, default=200, help="timed fast-solver batches")
     parser.add_argument("--ref-repeat", type=int, default=1, help="timed reference batches")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -97,7 +97,7 @@ def main() -> None:
     ds = sim.to_dataset()
     meas = Measurement.from_dataset(ds, list(sim.vehicle.dof_names), source="paper2021")
     fast = InverseProblem(meas, model, FREE)
-    ref = InverseProblem(meas, model, FREE, engine="reference")
+    ref = InverseProblem(meas, model, FREE, solver="reference")
     rng = np.random.default_rng(args.seed)
     theta = rng.uniform(0.8, 1.2, size=(args.batch, len(FREE)))
 
@@ -128,20 +128,20 @@ def main() -> None:
 
     comp = {
         "modal_analysis": best_and_median(modal, reps)[1],
-        "engine_call": best_and_median(
-            lambda: bridge_engine.mismatch_objective(case, loads, EI, rhoA, zeta, grid), reps
+        "solver_call": best_and_median(
+            lambda: fast_bridge.mismatch_objective(case, loads, EI, rhoA, zeta, grid), reps
         )[1],
         "inverse_problem_call": fast_med,
     }
-    try:  # a private helper of the engine: may be renamed by its owner
-        valid = bridge_engine.valid_parameter_sets(EI, rhoA, zeta)
+    try:  # a private helper of the solver: may be renamed by its owner
+        valid = fast_bridge.valid_parameter_sets(EI, rhoA, zeta)
         comp["modal_packing"] = best_and_median(
-            lambda: bridge_engine._modal_groups(case, EI, rhoA, zeta, valid.copy()), reps
+            lambda: fast_bridge._modal_groups(case, EI, rhoA, zeta, valid.copy()), reps
         )[1]
-        comp["kernel"] = comp["engine_call"] - comp["modal_packing"]
+        comp["kernel"] = comp["solver_call"] - comp["modal_packing"]
     except (AttributeError, TypeError):
         comp["modal_packing"] = comp["kernel"] = float("nan")
-    comp["python_layer"] = comp["inverse_problem_call"] - comp["engine_call"]
+    comp["python_layer"] = comp["inverse_problem_call"] - comp["solver_call"]
     items = python_layer_items(fast, theta, reps)
 
     # Memory: a traced pass (Python heap) apart from the timings, then the process's max RSS.
@@ -162,7 +162,7 @@ def main() -> None:
     print(f"fast vs reference J: max relative difference {rel:.2e}; cold first call "
           f"{cold_s:.3f} s")  # fmt: skip
     print()
-    print(f"{'engine':<12}{'batches':>9}{'best s/batch':>14}{'median s':>12}{'evals/s':>12}")
+    print(f"{'solver':<12}{'batches':>9}{'best s/batch':>14}{'median s':>12}{'evals/s':>12}")
     print(f"{'reference':<12}{args.ref_repeat:>9}{ref_best:>14.4f}{ref_med:>12.4f}"
           f"{ref_rate:>12.1f}")  # fmt: skip
     print(f"{'fast':<12}{args.repeat:>9}{fast_best:>14.6f}{fast_med:>12.6f}{fast_rate:>12.0f}")
@@ -172,11 +172,11 @@ def main() -> None:
     total = comp["inverse_problem_call"]
     for key, label in [
         ("inverse_problem_call", "InverseProblem.__call__ (all)"),
-        ("engine_call", "  mismatch_objective (engine call)"),
+        ("solver_call", "  mismatch_objective (solver call)"),
         ("modal_packing", "    modal analysis + packing (_modal_groups)"),
         ("modal_analysis", "      (NumPy assemble + modal_analysis, not used)"),
-        ("kernel", "    compiled kernel (engine call - packing)"),
-        ("python_layer", "  Python layer in inverse.py (all - engine call)"),
+        ("kernel", "    compiled kernel (solver call - packing)"),
+        ("python_layer", "  Python layer in inverse.py (all - solver call)"),
     ]:
         v = comp[key]
         print(f"  {label:<50}{1e6 * v:>10.1f} us {100 * v / total:>6.1f} %")

@@ -34,7 +34,7 @@ def main() -> None:
     sampler = sampler_settings(settings, nwalkers=32, max_steps=20000, min_steps=1000,
                                check_interval=250, progress=False)  # fmt: skip
     # the plain ensemble sampler (K = 4 ensembles by default): this posterior is unimodal
-    tree = sample_posterior(post, sampler, model=model, engine="emcee")
+    tree = sample_posterior(post, sampler, model=model, sampler="emcee")
     wall = time.perf_counter() - t0
     tau = json.loads(tree.attrs["tau"])
     steps = json.loads(tree.attrs["steps"])

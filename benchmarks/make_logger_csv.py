@@ -9,7 +9,7 @@ x_front (as from a wheel encoder or GNSS).
 
     python benchmarks/make_logger_csv.py -o logger.csv
     vbi-bayes import-csv logger.csv -o logger.nc
-    vbi-bayes sample logger.nc --noise-model ar1 --engine grid -o post.nc
+    vbi-bayes sample logger.nc --noise-model ar1 --sampler grid -o post.nc
     vbi-bayes report post.nc -o report
 
 The README's "A measured record, end to end" walks it through, with the figures it gives:

@@ -32,7 +32,7 @@ import vbi_bayes.samplers.dynesty  # noqa: F401  (registers the engine)
 import vbi_bayes.samplers.pt  # noqa: F401
 from vbi_bayes.config import load_model
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
-from vbi_bayes.samplers.base import ENGINES, EngineResult, Target
+from vbi_bayes.samplers import SAMPLERS, SamplerResult, Target
 from vbi_bayes.simulate import simulate
 
 FREE = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")
@@ -72,7 +72,7 @@ class Summary:
     outside_se: float
 
 
-def _points(result: EngineResult, names) -> tuple[np.ndarray, np.ndarray]:
+def _points(result: SamplerResult, names) -> tuple[np.ndarray, np.ndarray]:
     """(values (n, ndim), weights (n,)): the weighted originals if any, else the draws."""
     if result.weighted is not None:
         w = result.weighted
@@ -81,7 +81,7 @@ def _points(result: EngineResult, names) -> tuple[np.ndarray, np.ndarray]:
     return flat, np.full(len(flat), 1.0 / len(flat))
 
 
-def summarise(result: EngineResult, names, main: tuple[float, float]) -> Summary:
+def summarise(result: SamplerResult, names, main: tuple[float, float]) -> Summary:
     values, weights = _points(result, names)
     kish = 1.0 / np.sum(np.square(weights / weights.sum()))
     j = names.index("rhoA")
@@ -110,7 +110,7 @@ def summarise(result: EngineResult, names, main: tuple[float, float]) -> Summary
     return Summary(quantiles, ses, p, math.sqrt(p * (1 - p) / ess))
 
 
-def main_mode(target: Target, results: list[EngineResult]) -> tuple[float, float, float]:
+def main_mode(target: Target, results: list[SamplerResult]) -> tuple[float, float, float]:
     """(lower, upper, peak) rhoA of the main mode: midpoints to the neighbouring local maxima
     of the log-likelihood along rhoA, the other parameters at the best point found."""
     best = max(
@@ -143,7 +143,7 @@ def main() -> None:
     build_s = time.perf_counter() - t0
     results = {}
     for name, options in (("pt", PT_OPTIONS), ("dynesty", DYNESTY_OPTIONS)):
-        engine = ENGINES[name]
+        engine = SAMPLERS[name]
         settings = engine.settings(QUICK[name] if args.quick else options)
         results[name] = engine.run(target, settings, seed=args.seed, progress=False)
         r = results[name]

@@ -50,7 +50,7 @@ def compare(model, dx: float | None) -> dict:
     out: dict = {}
     for label, cross in (("per-pass sum", False), ("with the cross-pass term", True)):
         t0 = time.perf_counter()
-        tree = vb.sample(datasets, free=list(FREE), engine="grid", cross_pass=cross,
+        tree = vb.sample(datasets, free=list(FREE), sampler="grid", cross_pass=cross,
                          progress=False)  # fmt: skip
         wall = time.perf_counter() - t0
         post = tree["posterior"]

@@ -281,7 +281,7 @@ def part_headline(args) -> dict:
     from vbi_bayes.posterior.sampling import SamplerSettings
     from vbi_bayes.posterior.tree import build_tree
     from vbi_bayes.priors.distributions import PriorSet
-    from vbi_bayes.samplers import ENGINES
+    from vbi_bayes.samplers import SAMPLERS
     from vbi_bayes.samplers.base import Target
 
     truth_model, nominal, data, sim_s = headline_data(args)
@@ -307,7 +307,7 @@ def part_headline(args) -> dict:
                               progress=True, seed=args.seed)  # fmt: skip
     start = sur.raw[rng.choice(len(sur.raw), 2 * args.walkers, replace=False)]
     t0 = time.perf_counter()
-    result = ENGINES["emcee"].run(Target(loglike, priors), sampler, seed=args.seed,
+    result = SAMPLERS["emcee"].run(Target(loglike, priors), sampler, seed=args.seed,
                                   progress=True, start=start)  # fmt: skip
     tree = build_tree(result, priors, seed=args.seed)
     full_s = time.perf_counter() - t0

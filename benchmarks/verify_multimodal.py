@@ -40,7 +40,7 @@ def run_case(label: str, noise: float, free: tuple[str, ...], init: str) -> dict
     st = InferenceSettings(free=free, priors={n: "uniform:0.5:3" for n in free}, init=init)
     post = build_posterior(ds, model, st)
     t0 = time.perf_counter()
-    grid = sample_posterior(post, sampler_settings(st, progress=False), model=model, engine="grid")
+    grid = sample_posterior(post, sampler_settings(st, progress=False), model=model, sampler="grid")
     t_grid = time.perf_counter() - t0
     t0 = time.perf_counter()
     auto = sample_posterior(post, sampler_settings(st, progress=False), model=model)

@@ -28,7 +28,7 @@ from vbi_bayes.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMAND = ["study", "paper2021", "--levels", "0.001,0.01,0.03,0.1,0.3,1,0", "--replicates", "20",
-           "--free", "EI,rhoA", "--likelihood", "whitened,iid", "--engine", "grid",
+           "--free", "EI,rhoA", "--likelihood", "whitened,iid", "--sampler", "grid",
            "--grid-points", "100"]  # fmt: skip
 
 

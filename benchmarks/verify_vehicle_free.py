@@ -45,7 +45,7 @@ import scipy.optimize  # noqa: E402
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior  # noqa: E402
 from vbi_bayes.posterior.calibration import replicate_model  # noqa: E402
-from vbi_bayes.samplers.base import ENGINES, Target  # noqa: E402
+from vbi_bayes.samplers import SAMPLERS, Target  # noqa: E402
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 
@@ -193,7 +193,7 @@ def main() -> None:
         t_fit = time.process_time() - t0
         start = rng.multivariate_normal(center, 1.5**2 * cov, args.ensembles * args.walkers)
         run = dataclasses.replace(settings, init_center=tuple(center), seed=r)
-        res = ENGINES["emcee"].run(Target(post.likelihood, post.priors), run, seed=r,
+        res = SAMPLERS["emcee"].run(Target(post.likelihood, post.priors), run, seed=r,
                                    progress=False, start=start)  # fmt: skip
         draws = res.draws.reshape(-1, len(FREE))
         lo, med, hi = np.quantile(draws, [lo_q, 0.5, hi_q], axis=0)

@@ -49,8 +49,8 @@ design = StudyDesign(
     levels=(0.001, 0.01, 0.1),
     replicates=2 if SMALL else 10,
     likelihoods=("whitened", "iid"),
-    engine="grid",
-    grid_points=21 if SMALL else None,  # None: the grid engine default
+    sampler="grid",
+    grid_points=21 if SMALL else None,  # None: the grid sampler's default
     seed=0,
 )
 study = run_study(design, workdir / "study.nc", workers=1, progress=not SMALL)

@@ -155,7 +155,7 @@ def test_dynesty_samples_the_damage_prior_through_its_ppf():
     """Nested sampling maps unit-cube points through the ppf: prior x a Gaussian likelihood
     at h = 0.93 (sd 0.02), where the spike at 1 and the slab compete, must give the evidence
     and P(reduced) of quadrature."""
-    from vbi_bayes.samplers import ENGINES
+    from vbi_bayes.samplers import SAMPLERS
     from vbi_bayes.samplers.base import Target
 
     mu, sd = 0.93, 0.02
@@ -169,7 +169,7 @@ def test_dynesty_samples_the_damage_prior_through_its_ppf():
     z = scipy.integrate.quad(weighted, 0.5, 1.2, points=[0.93, 1.0], limit=200)[0]
     p_reduced = scipy.integrate.quad(weighted, 0.5, 0.95, limit=200)[0] / z
     assert 0.2 < p_reduced < 0.8  # a test that can fail either way
-    dyn = ENGINES["dynesty"]
+    dyn = SAMPLERS["dynesty"]
     result = dyn.run(Target(log_likelihood, PriorSet({"EI_2": PRIOR}), {"data": "damage"}),
                      dyn.settings({"nlive": 300}), seed=3, progress=False)  # fmt: skip
     facts = result.facts

@@ -26,7 +26,7 @@ from vbi_bayes.posterior.grid_check import compare_with_grid
 from vbi_bayes.posterior.sampling import run_sampler
 from vbi_bayes.posterior.tree import build_tree
 from vbi_bayes.priors.distributions import PriorSet
-from vbi_bayes.samplers import ENGINES, Target
+from vbi_bayes.samplers import SAMPLERS, Target
 from vbi_bayes.samplers.convergence import piled_at_bound, stuck_walkers
 from vbi_bayes.samplers.emcee.checkpoint import deferred_interrupt
 from vbi_bayes.samplers.emcee.moves import SnookerMove, mode_mixture
@@ -51,7 +51,7 @@ def mixture_quantile(q: float) -> float:
 
 
 def test_grid_engine_1d_matches_closed_form():
-    grid = ENGINES["grid"]
+    grid = SAMPLERS["grid"]
     result = grid.run(Target(mixture, PRIOR_1D), grid.settings({}), seed=0, progress=False)
     tree = build_tree(result, PRIOR_1D, seed=0, modes=grid_modes(result))
     masses = tree["modes"]["mass"].values
@@ -83,7 +83,7 @@ def test_grid_engine_2d_ridge_matches_gaussian():
         return -0.5 * np.einsum("ni,ij,nj->n", d, precision, d)
 
     priors = PriorSet({"a": "uniform:0.5:3", "b": "uniform:0.5:3"})
-    grid = ENGINES["grid"]
+    grid = SAMPLERS["grid"]
     result = grid.run(Target(gauss, priors), grid.settings({}), seed=1, progress=False)
     w = result.weighted
     x = np.column_stack([w["a"].values, w["b"].values])
@@ -97,7 +97,7 @@ def test_grid_engine_2d_ridge_matches_gaussian():
 
 def test_grid_engine_refuses_three_parameters():
     priors = PriorSet({n: "uniform:0:1" for n in "abc"})
-    grid = ENGINES["grid"]
+    grid = SAMPLERS["grid"]
     with pytest.raises(ConfigError, match="1 or 2 free parameters"):
         grid.run(Target(lambda t: np.zeros(len(t)), priors), grid.settings({}), seed=0)
 
@@ -112,7 +112,7 @@ def test_mode_jumps_give_the_mode_masses_from_a_one_mode_start():
                         burn_in=200, progress=False, init="ball", init_center=[0.0],
                         init_scale=0.01)  # fmt: skip
     s = dataclasses.replace(s, jump=mode_mixture(scan.modes, PRIOR_1D))
-    result = ENGINES["emcee"].run(Target(mixture, PRIOR_1D), s, seed=2, progress=False)
+    result = SAMPLERS["emcee"].run(Target(mixture, PRIOR_1D), s, seed=2, progress=False)
     tree = build_tree(result, PRIOR_1D, seed=2, scan=scan)
     modes = tree["modes"]
     major = int(np.argmin(np.abs(modes["x_location"].values[:2] - 1.0)))
@@ -180,7 +180,7 @@ def noisy_03(model, sim):
 def test_case_built_to_fail_is_caught(model, noisy_03, tmp_path, monkeypatch):
     # stretch move, walkers in a ball at the MAP: the walkers never leave the main mode, and
     # the scan's modes (about 10 % of the mass below rhoA 0.93) show it
-    st = InferenceSettings(free=("rhoA",), priors={"rhoA": "uniform:0.5:3"}, engine="emcee")
+    st = InferenceSettings(free=("rhoA",), priors={"rhoA": "uniform:0.5:3"}, sampler="emcee")
     post = build_posterior(noisy_03, model, st)
     run = dict(nwalkers=8, n_ensembles=2, max_steps=300, min_steps=300, moves="stretch",
                progress=False, checkpoint=tmp_path / "c.h5")  # fmt: skip
@@ -215,7 +215,7 @@ def test_ctrl_c_waits_for_a_checkpoint_write():
 
 
 def test_grid_checkpoint_resume_evaluates_nothing(tmp_path):
-    grid = ENGINES["grid"]
+    grid = SAMPLERS["grid"]
     path = tmp_path / "grid.npz"
     first = grid.run(Target(mixture, PRIOR_1D), grid.settings({}), seed=3, checkpoint=path)
 
@@ -247,11 +247,11 @@ def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
     st = InferenceSettings(
         free=("rhoA",),
         priors={"rhoA": "uniform:0.5:3"},
-        engine_options={"grid": {"coarse_1d": 1000, "fine_1d": 201, "chains": 2, "draws": 1000}},
+        sampler_options={"grid": {"coarse_1d": 1000, "fine_1d": 201, "chains": 2, "draws": 1000}},
     )
     post = build_posterior(noisy_03, model, st)
     grid = sample_posterior(post, sampler_settings(st, progress=False), model=model,
-                            engine="grid")  # fmt: skip
+                            sampler="grid")  # fmt: skip
     assert np.sum(grid["modes"]["mass"].values > 0.01) >= 3
     # The tree tabulates the grid's own modes (not the scan's), with their draws' masses.
     found = json.loads(grid.attrs["modes_found"])
@@ -266,12 +266,26 @@ def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
     assert len(rows) >= 7 and rows[0].mcse > 0  # four modes and three quantiles at least
 
 
-def test_engine_from_the_model_file():
-    m = load_model("paper2021", ['inference.engine="grid"', "inference.grid.coarse_1d=500"])
+def test_sampler_from_the_model_file():
+    m = load_model("paper2021", ['inference.sampler="grid"', "inference.grid.coarse_1d=500"])
     st = InferenceSettings.from_model(m)
-    assert st.engine == "grid" and st.engine_options == {"grid": {"coarse_1d": 500}}
-    with pytest.raises(ConfigError, match=r"engine: unknown 'bogus' \(valid: auto, emcee"):
-        InferenceSettings.from_model(load_model("paper2021", ['inference.engine="bogus"']))
+    assert st.sampler == "grid" and st.sampler_options == {"grid": {"coarse_1d": 500}}
+    with pytest.raises(ConfigError, match=r"sampler: unknown 'bogus' \(valid: auto, emcee"):
+        InferenceSettings.from_model(load_model("paper2021", ['inference.sampler="bogus"']))
+
+
+def test_older_spellings_engine_key_and_sampler_table():
+    """`engine = NAME` and the table [inference.sampler] (emcee's options) still read as
+    `sampler = NAME` and [inference.emcee]; both spellings at once is an error."""
+    m = load_model("paper2021", ['inference.engine="grid"', "inference.sampler.nwalkers=12"])
+    st = InferenceSettings.from_model(m)
+    assert st.sampler == "grid" and st.run_options == {"nwalkers": 12}
+    new = load_model("paper2021", ['inference.sampler="grid"', "inference.emcee.nwalkers=12"])
+    assert InferenceSettings.from_model(new) == st
+    with pytest.raises(ConfigError, match=r"engine and sampler name the same choice"):
+        InferenceSettings.from_model(
+            load_model("paper2021", ['inference.engine="grid"', 'inference.sampler="emcee"'])
+        )
 
 
 @pytest.mark.parametrize("d", [2, 7])

@@ -11,9 +11,9 @@ from scipy.special import logsumexp
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.priors.distributions import PriorSet
-from vbi_bayes.samplers.base import ENGINES, Target
-from vbi_bayes.samplers.dynesty import ENGINE as DYNESTY
-from vbi_bayes.samplers.pt import ENGINE as PT
+from vbi_bayes.samplers import SAMPLERS, Target
+from vbi_bayes.samplers.dynesty import SAMPLER as DYNESTY
+from vbi_bayes.samplers.pt import SAMPLER as PT
 
 WEIGHTS = np.array([0.8, 0.2])
 
@@ -276,7 +276,7 @@ def test_dynesty_resume_after_interruption_reaches_the_same_end(tmp_path):
     ],
 )
 def test_dynesty_settings_errors(options, message):
-    assert ENGINES["dynesty"] is DYNESTY and ENGINES["pt"] is PT  # registered
+    assert SAMPLERS["dynesty"] is DYNESTY and SAMPLERS["pt"] is PT  # registered
     with pytest.raises(ConfigError) as err:
         DYNESTY.settings(options)
     assert message in str(err.value)

@@ -268,11 +268,11 @@ def test_sample_report_and_resume(tmp_path):
 def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
     data = tmp_path / "d.nc"
     assert run(["simulate", "paper2021", "-o", data, "--noise", "0.3"])[0] == 0
-    argv = ["sample", data, "--free", "rhoA", "--prior", "rhoA=uniform:0.5:3", "--engine",
+    argv = ["sample", data, "--free", "rhoA", "--prior", "rhoA=uniform:0.5:3", "--sampler",
             "grid", "--no-progress", "-o", tmp_path / "g.nc"]  # fmt: skip
     code, out, err = run(argv)
     assert code == 0, err
-    assert "engine grid, converged 1, evaluations " in out  # no steps or tau for the grid
+    assert "sampler grid, converged 1, evaluations " in out  # no steps or tau for the grid
     # the multimodal posterior is said on stderr, as in the report
     assert "warning: modes: the posterior is multimodal" in err
     code, out, err2 = run(["report", tmp_path / "g.nc", "-o", tmp_path / "rep"])
@@ -286,7 +286,7 @@ def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
     expect_error(argv[:-2] + missing, tmp_path, "none.npz", "does not exist")
     expect_error(["sample", data, "--free", "EI,I_s", "-o", tmp_path / "y.nc"], tmp_path,
                  "I_s", "constant")  # fmt: skip
-    expect_error(["sample", data, "--free", "EI,rhoA,damping_ratio", "--engine", "grid",
+    expect_error(["sample", data, "--free", "EI,rhoA,damping_ratio", "--sampler", "grid",
                   "--checkpoint", tmp_path / "c3.npz", "-o", tmp_path / "w.nc"], tmp_path,
                  "1 or 2 free parameters")  # fmt: skip
 

@@ -68,7 +68,7 @@ def test_two_pass_posterior_sums_the_single_pass_likelihoods(pass_files):
 
 def test_a_list_of_one_pass_is_the_single_dataset_posterior(pass_files):
     ds = read_dataset(pass_files[0])
-    options = dict(free=["EI"], engine="grid", seed=2, progress=False)
+    options = dict(free=["EI"], sampler="grid", seed=2, progress=False)
     one = vb.sample(ds, **options)
     listed = vb.sample([ds], **options)
     np.testing.assert_array_equal(listed.posterior["EI"].values, one.posterior["EI"].values)
@@ -82,7 +82,7 @@ def test_cli_samples_two_passes_into_one_posterior(pass_files, tmp_path):
     model.write_text(text + "\n" + GRID)
     out = tmp_path / "post.nc"
     code, _, err = run(["sample", *pass_files, "--model", model, "--free", "EI",
-                        "--engine", "grid", "--no-progress", "-o", out])  # fmt: skip
+                        "--sampler", "grid", "--no-progress", "-o", out])  # fmt: skip
     assert code == 0, err
     tree = xr.open_datatree(out)
     a = tree.attrs
@@ -101,7 +101,7 @@ def test_cli_samples_two_passes_into_one_posterior(pass_files, tmp_path):
     # Two passes know EI better than the first alone (same grid, same model).
     one = tmp_path / "one.nc"
     code, _, err = run(["sample", pass_files[0], "--model", model, "--free", "EI",
-                        "--engine", "grid", "--no-progress", "-o", one])  # fmt: skip
+                        "--sampler", "grid", "--no-progress", "-o", one])  # fmt: skip
     assert code == 0, err
     sd_one = float(xr.open_datatree(one).posterior["EI"].std())
     assert float(tree.posterior["EI"].std()) < sd_one
@@ -115,7 +115,7 @@ def test_cli_refuses_passes_over_different_bridges(pass_files, tmp_path):
     other = tmp_path / "other_bridge.nc"
     write_dataset(ds, other)
     out = tmp_path / "post.nc"
-    code, stdout, err = run(["sample", pass_files[0], other, "--free", "EI", "--engine", "grid",
+    code, stdout, err = run(["sample", pass_files[0], other, "--free", "EI", "--sampler", "grid",
                              "--no-progress", "-o", out])  # fmt: skip
     assert code == 2 and err.count("\n") == 1
     assert "pass 2: its nominal [bridge] differs" in err and "other_bridge.nc" in err
@@ -154,7 +154,7 @@ def test_checkpoint_fingerprint_holds_every_pass_file(pass_files, tmp_path):
     model = tmp_path / "model.toml"
     model.write_text(model_to_toml(load_model("paper2021", OVERRIDES)) + "\n" + GRID)
     ck = tmp_path / "ck.npz"
-    common = ["--model", model, "--free", "EI", "--engine", "grid", "--no-progress",
+    common = ["--model", model, "--free", "EI", "--sampler", "grid", "--no-progress",
               "--checkpoint", ck]  # fmt: skip
     assert run(["sample", *pass_files, *common, "-o", tmp_path / "a.nc"])[0] == 0
     # The same passes in another order are other data: the resume is refused.
@@ -174,14 +174,14 @@ def test_inference_data_names_the_passes(pass_files, tmp_path):
     model = pass_files[0].parent / "campaign.toml"
     model.write_text(text + '\n[inference]\ndata = ["pass1.nc", "pass2.nc"]\n' + GRID)
     listed, given = tmp_path / "listed.nc", tmp_path / "given.nc"
-    common = ["--free", "EI", "--engine", "grid", "--no-progress"]
+    common = ["--free", "EI", "--sampler", "grid", "--no-progress"]
     code, _, err = run(["sample", "--model", model, *common, "-o", listed])
     assert code == 0, err
     assert run(["sample", *pass_files, "--model", model, *common, "-o", given])[0] == 0
     a, b = xr.open_datatree(listed), xr.open_datatree(given)
     assert a.attrs["passes"] == 2 and a.attrs["data_sha256"] == b.attrs["data_sha256"]
     np.testing.assert_array_equal(a.posterior["EI"].values, b.posterior["EI"].values)
-    api = vb.sample(model=model, free=["EI"], engine="grid", progress=False)
+    api = vb.sample(model=model, free=["EI"], sampler="grid", progress=False)
     np.testing.assert_array_equal(api.posterior["EI"].values, a.posterior["EI"].values)
     # A missing file: one line naming the model and the file, nothing written.
     bad = pass_files[0].parent / "bad.toml"

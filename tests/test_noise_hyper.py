@@ -248,7 +248,7 @@ def test_cli_noise_model_flag_help_errors_and_plugin_run(scaled_data, tmp_path):
     assert code == 2 and "noise_hyper = 'sample' needs noise_model" in err
     assert not (tmp_path / "p.nc").exists()
     code, out, err = run(["sample", data, "--free", "rhoA", "--noise-model", "channels",
-                          "--engine", "grid", "--no-progress", "-o",
+                          "--sampler", "grid", "--no-progress", "-o",
                           tmp_path / "p.nc"])  # fmt: skip
     assert code == 0, err
     import xarray as xr

@@ -60,37 +60,37 @@ def test_truth_is_zero_with_iterative_coupling(model):
     assert J[0] < 1e-16 * J[2]
 
 
-# --------------------------------------------------------------------------- engines
+# --------------------------------------------------------------------------- bridge solvers
 
 
-def test_fast_engine_equals_reference_on_random_sets(clean, model):
+def test_fast_solver_equals_reference_on_random_sets(clean, model):
     rng = np.random.default_rng(3)
     theta = rng.uniform(0.6, 1.4, size=(6, len(SEVEN)))
     theta[0] = 1.0
     fast = problem(clean, model, SEVEN)(theta)
-    ref = problem(clean, model, SEVEN, engine="reference")(theta)
+    ref = problem(clean, model, SEVEN, solver="reference")(theta)
     assert np.all(np.isfinite(ref))
     # measured: <= 3e-11 relative on the non-trivial sets (the truth is ~1e-30 absolute)
     np.testing.assert_allclose(fast[1:], ref[1:], rtol=1e-9, atol=0)
     assert abs(fast[0] - ref[0]) < 1e-9 * ref[1:].min()
 
 
-def test_fast_engine_equals_reference_with_vehicle_parameters(clean, model):
+def test_fast_solver_equals_reference_with_vehicle_parameters(clean, model):
     names = ["EI_2", "rhoA", "k_s1", "m_u2", "c_s2"]
     rng = np.random.default_rng(5)
     theta = rng.uniform(0.8, 1.2, size=(4, len(names)))
     fast = problem(clean, model, names)(theta)
-    ref = problem(clean, model, names, engine="reference")(theta)
+    ref = problem(clean, model, names, solver="reference")(theta)
     np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=0)
     # The vehicle parameters matter: a wrong suspension stiffness alone raises J.
     J = problem(clean, model, ["k_s1"])(at([1.0], [1.2]))
     assert J[0] < 1e-15 * J[1]
 
 
-@pytest.mark.parametrize("engine", ["fast", "reference"])
-def test_non_physical_sets_give_inf_without_exception(clean, model, engine):
+@pytest.mark.parametrize("solver", ["fast", "reference"])
+def test_non_physical_sets_give_inf_without_exception(clean, model, solver):
     names = ["EI_1", "rhoA", "damping_ratio", "k_s1"]
-    p = problem(clean, model, names, engine=engine)
+    p = problem(clean, model, names, solver=solver)
     theta = at(
         [1.0, 1.0, 1.0, 1.0],
         [-0.5, 1.0, 1.0, 1.0],  # negative stiffness

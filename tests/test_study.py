@@ -118,7 +118,7 @@ def test_cli_rejects_bad_study_input(tmp_path, capsys, monkeypatch):
     for extra, culprit in [
         (["--levels", "0.01,abc"], "--levels"),
         (["--levels", "0.01,-1"], "--levels"),
-        (["--free", "EI_1,EI_2,rhoA", "--engine", "grid"], "--engine grid"),
+        (["--free", "EI_1,EI_2,rhoA", "--sampler", "grid"], "--sampler grid"),
         (["--likelihood", "whitened,gauss"], "--likelihood"),
         (["--replicates", "0"], "--replicates"),
     ]:
@@ -186,7 +186,7 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
     priors = PriorSet({"a": Uniform(0.0, 1.0), "b": Uniform(0.0, 1.0)})
     post = PosteriorProblem(_TwoBumps(), priors, InferenceSettings(free=("a", "b")), {})
     tree = sample_posterior(post, SamplerSettings(seed=0, progress=False), model=_model(),
-                            engine="grid")  # fmt: skip
+                            sampler="grid")  # fmt: skip
     w = tree["weighted"]
     s = weighted_summary(np.c_[w["a"].values, w["b"].values], w["weight"].values,
                          np.array([0.5, 0.5]))  # fmt: skip
@@ -208,7 +208,7 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     grid = posterior_summary(ds, m, st, "grid", grid_points=101)
     keep = tmp_path / "draws.nc"
     sampler = {"nwalkers": 16, "max_steps": 700, "min_steps": 700}
-    mc = posterior_summary(ds, m, st, "emcee", seed=3, sampler=sampler, keep=keep)
+    mc = posterior_summary(ds, m, st, "emcee", seed=3, run_options=sampler, keep=keep)
     sd = grid["sd"][0]
     q_grid, q_mc = np.array(grid["quantiles"][0]), np.array(mc["quantiles"][0])
     print(f"quantiles grid {q_grid.round(5)}, emcee {q_mc.round(5)}, sd {sd:.2e}")

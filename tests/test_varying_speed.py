@@ -105,12 +105,12 @@ def test_truth_is_zero_at_a_varying_speed(clean, slowing, name):
     assert J[0] < 1e-12 * J[2]
 
 
-def test_fast_engine_equals_reference_at_a_varying_speed(clean, slowing):
+def test_fast_solver_equals_reference_at_a_varying_speed(clean, slowing):
     names = [f"EI_{i}" for i in range(1, 7)] + ["rhoA"]
     rng = np.random.default_rng(5)
     theta = rng.uniform(0.7, 1.3, size=(4, len(names)))
     fast = problem(clean, slowing, names)(theta)
-    ref = problem(clean, slowing, names, engine="reference")(theta)
+    ref = problem(clean, slowing, names, solver="reference")(theta)
     np.testing.assert_allclose(fast, ref, rtol=1e-9, atol=0)
 
 

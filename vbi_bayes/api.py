@@ -136,8 +136,9 @@ def sample(
     noise_hyper: str | None = None,
     body_equation: str | None = None,
     cross_pass: bool | None = None,
-    engine: str | None = None,
+    sampler: str | None = None,
     output: PathLike | None = None,
+    engine: str | None = None,
     **sampler_options: Any,
 ) -> xr.DataTree:
     """Sample the posterior of the free parameters of a dataset; return the ArviZ DataTree.
@@ -154,8 +155,8 @@ def sample(
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
-    ``engine`` picks the posterior engine where more than one exists. ``output`` also writes
-    the posterior file.
+    ``sampler`` picks the sampler (auto, emcee, pt, dynesty, grid or a registered one;
+    ``engine`` is its older name). ``output`` also writes the posterior file.
     """
     from vbi_bayes.io import check_output_file, dataset_model, dataset_source
 
@@ -178,11 +179,11 @@ def sample(
                                   sigma=sigma, init=init, highpass=highpass,
                                   noise_model=noise_model, noise_hyper=noise_hyper,
                                   body_equation=body_equation, cross_pass=cross_pass)  # fmt: skip
-    sampler = sampler_settings(settings, **sampler_options)
+    run = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call
         datasets, models, sources = datasets[0], models[0], sources[0]
-    tree = run_sampling(datasets, models, settings, sampler, sources, engine=engine)
+    tree = run_sampling(datasets, models, settings, run, sources, sampler=sampler or engine)
     if output is not None:
         from vbi_bayes.posterior.files import save_posterior
 
@@ -197,7 +198,7 @@ def _is_dataset(data: object) -> bool:
 
 
 def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
-    """The sampler settings of ``[inference.sampler]`` with ``options`` replacing them."""
+    """The run settings of ``[inference.emcee]`` with ``options`` replacing them."""
     from vbi_bayes.posterior.build import sampler_settings as build
 
     return build(settings, **options)
@@ -207,10 +208,10 @@ def run_sampling(
     ds: xr.Dataset | Sequence[xr.Dataset],
     model: Model | Sequence[Model],
     settings: InferenceSettings,
-    sampler: SamplerSettings,
+    run: SamplerSettings,
     source: str | Sequence[str],
     *,
-    engine: str | None = None,
+    sampler: str | None = None,
 ) -> xr.DataTree:
     """Build the posterior of ``ds`` (or of several passes: lists of datasets, models and
     sources) and sample it with validated settings (what `sample` and ``vbi-bayes sample``
@@ -225,14 +226,13 @@ def run_sampling(
     )
 
     post = build_posterior(ds, model, settings, source=source)
-    extra = {} if engine is None else {"engine": engine}
     if post.sources:  # several passes: pass 1's model holds the shared bridge
-        return sample_posterior(post, sampler, model=post.models[0],
-                                observed=observed_passes(ds), **extra)  # fmt: skip
+        return sample_posterior(post, run, model=post.models[0],
+                                observed=observed_passes(ds), sampler=sampler)  # fmt: skip
     if not isinstance(ds, xr.Dataset):  # a list of one pass
         (ds,), (model,), (source,) = as_passes(ds, model, source)
-    return sample_posterior(post, sampler, model=model, data_file=source,
-                            observed=ds[["acceleration"]], **extra)  # fmt: skip
+    return sample_posterior(post, run, model=model, data_file=source,
+                            observed=ds[["acceleration"]], sampler=sampler)  # fmt: skip
 
 
 def report(

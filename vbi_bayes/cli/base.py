@@ -27,6 +27,33 @@ def arg(*names: Any, **options: Any) -> Arg:
     return names, options
 
 
+class SamplerChoices:
+    """The registered samplers' names as argparse ``choices``, read from the registry when
+    a value is checked or the help is shown (not when the parser is built: the registry
+    imports the numerical libraries, and a sampler registered later is offered too)."""
+
+    def _names(self) -> tuple[str, ...]:
+        from vbi_bayes.samplers import sampler_names
+
+        return sampler_names()
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
+def sampler_args(help_text: str) -> tuple[Arg, Arg]:
+    """``--sampler NAME`` and its older spelling ``--engine NAME`` (hidden, same value)."""
+    return (
+        arg("--sampler", choices=SamplerChoices(), metavar="NAME",
+            help=f"{help_text} (one of: %(choices)s)"),
+        arg("--engine", dest="sampler", choices=SamplerChoices(), metavar="NAME",
+            help=argparse.SUPPRESS),
+    )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Command:
     """A registered subcommand: its name, one-line help, arguments and function."""

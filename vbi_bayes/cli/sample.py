@@ -19,6 +19,7 @@ from vbi_bayes.cli.base import (
     _warn,
     arg,
     command,
+    sampler_args,
 )
 from vbi_bayes.errors import VBIError
 
@@ -52,16 +53,15 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
     arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
-    arg("--engine", choices=("auto", "emcee", "pt", "dynesty", "grid"),
-        help="posterior engine (default auto: emcee with the modes of a likelihood scan and "
-        "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
+    *sampler_args("sampler (default auto: emcee with the modes of a likelihood scan and "
+                  "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
     arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 4)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
     arg("--init", choices=("fit", "prior"),
         help="start at the modes found (auto) or around the MAP (emcee); or from the prior "
         "(default: fit)"),
     arg("--checkpoint", type=Path, metavar="FILE",
-        help="the engine's checkpoint file (emcee: HDF5 written every step; its folder must "
+        help="the sampler's checkpoint file (emcee: HDF5 written every step; its folder must "
         "exist), plus FILE.prelude.json"),
     arg("--resume", action="store_true", help="continue from --checkpoint (must exist)"),
     arg("--checkpoint-interval", type=float, metavar="S",
@@ -91,8 +91,8 @@ def _inference_settings(args: argparse.Namespace, model):
                 raise VBIError(f"--sigma {args.sigma}: must be > 0 (or 'marginal', 'sample')")
     if args.init:
         st.init = args.init
-    if args.engine:
-        st.engine = args.engine
+    if args.sampler:
+        st.sampler = args.sampler
     if args.noise_model:
         st.noise_model = args.noise_model
     if args.noise_hyper:
@@ -161,7 +161,7 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
     from vbi_bayes.posterior.files import save_posterior
 
     st = plan.settings
-    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, engine {st.engine}")
+    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, sampler {st.sampler}")
     if st.init == "fit" and not plan.sampler.resume:
         _say("finding the MAP start point (differential evolution, then Newton steps) ...")
     try:
@@ -174,8 +174,8 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
         raise SystemExit(130) from None
     save_posterior(tree, output)
     a = tree.attrs
-    facts = [f"engine {a['engine']}", f"converged {a['converged']}"]
-    facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid engine
+    facts = [f"sampler {a['sampler']}", f"converged {a['converged']}"]
+    facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid
     facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
     _say(f"wrote {output}: {', '.join(facts)}")
     for line in posterior_warnings(tree):
@@ -234,7 +234,7 @@ def _passes_and_models(args: argparse.Namespace):
 
 @command(
     "sample",
-    "sample the posterior of the free parameters of one or more passes (engines auto, emcee, "
+    "sample the posterior of the free parameters of one or more passes (samplers auto, emcee, "
     "pt, dynesty, grid; ArviZ NetCDF output)",
     PASSES_ARG,
     *DATA_ARGS[1:],
@@ -243,7 +243,7 @@ def _passes_and_models(args: argparse.Namespace):
         help="posterior file to write (its folder must exist)"),
 )  # fmt: skip
 def _sample(args: argparse.Namespace) -> int:
-    """Posterior of prior x likelihood of the road mismatch. The default engine (auto) scans
+    """Posterior of prior x likelihood of the road mismatch. The default sampler (auto) scans
     the log-likelihood along each free parameter through the MAP, starts walkers in every mode
     found and adds exact mode-jump moves to emcee; it stops once every ensemble is longer than
     50 autocorrelation times, R-hat across the ensembles is below 1.01 and no walker is stuck.

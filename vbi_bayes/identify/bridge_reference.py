@@ -1,6 +1,6 @@
-"""The bridge engine's independent reference: full matrices, plain Newmark, set by set.
+"""The fast bridge solver's independent reference: full matrices, plain Newmark, set by set.
 
-Slow and plainly right: the fast engine (`bridge_engine`) is tested against it.
+Slow and plainly right: the fast solver (`fast_bridge`) is tested against it.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def bridge_profiles_reference(
         K, M = assemble_matrices(EI[s], rhoA[s], case.length)
         with np.errstate(all="ignore"):
             try:
-                # Independent of the engine's modes: scipy's generalised symmetric eigensolver.
+                # Independent of the fast solver's modes: scipy's generalised symmetric eigensolver.
                 lam = scipy.linalg.eigh(K, M, eigvals_only=True, subset_by_index=(0, 1))
             except (ValueError, np.linalg.LinAlgError):
                 continue  # matrices that overflow: the set stays NaN

@@ -17,7 +17,7 @@ Two implementations:
 
 * `bridge_profiles_reference`: full matrices, step by step in Python. Slow and plainly right; it is
   the independent reference of the tests.
-* `bridge_profiles`, `mismatch_objective`, `mismatch_residual`: the fast engine. Rayleigh damping
+* `bridge_profiles`, `mismatch_objective`, `mismatch_residual`: the fast solver. Rayleigh damping
   is diagonal in the undamped modes, so the bridge decouples exactly into n_free modal
   oscillators. Average-acceleration Newmark on one oscillator is the trapezoidal rule, i.e. the
   bilinear (Tustin) transform, so each mode's Newmark recurrence *is* a second-order IIR filter
@@ -33,10 +33,10 @@ Two implementations:
 Parameter sets that are not physical (EI or rhoA <= 0 or non-finite, zeta outside [0, 1)) give
 NaN profiles and residuals and J = +inf, without affecting the other sets of the batch.
 
-This module is the engine's entry points (input checks, lane packing, the driver); the parts
+This module is the fast solver's entry points (input checks, lane packing, the driver); the parts
 live beside it: `moving_load` (MovingLoadCase, ResidualGrid, input checks), `bridge_reference`
 (the full-matrix reference), `modal_analysis` (modes and biquad coefficients, compiled),
-`engine_kernel` (the compiled time loop) and `kernel_tools` (lanes, stack buffers, FMA).
+`fast_kernel` (the compiled time loop) and `kernel_tools` (lanes, stack buffers, FMA).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ import numpy as np
 
 from vbi_bayes.errors import DataError
 from vbi_bayes.identify.bridge_reference import bridge_profiles_reference
-from vbi_bayes.identify.fast_kernel import _OBJECTIVE, _PROFILES, _RESIDUAL, _engine
+from vbi_bayes.identify.fast_kernel import _OBJECTIVE, _PROFILES, _RESIDUAL, _solve
 from vbi_bayes.identify.kernel_tools import LANES, MAX_MODES, _stack_f64
 from vbi_bayes.identify.modal_analysis import (
     _group_modes,
@@ -95,7 +95,7 @@ def _modal_groups(
     zeta: np.ndarray,
     valid: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The fast engine's modal model of the valid sets, by groups (for tests and benchmarks).
+    """The fast solver's modal model of the valid sets, by groups (for tests and benchmarks).
 
     EI, rhoA (n_sets, n_elements), zeta (n_sets,) as `_prepare` returns them. Returns blocks
     (n_groups, n_elements + 1, 4, n_modes, LANES) (the cubics of the mode shapes times sqrt(b_n)
@@ -133,10 +133,10 @@ def _run(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Shared driver of the fast entry points; returns (profiles, residual, J)."""
     if case.n_axles > 2:
-        raise DataError(f"the fast engine handles 1 or 2 axles, the case has {case.n_axles}")
+        raise DataError(f"the fast solver handles 1 or 2 axles, the case has {case.n_axles}")
     if case.n_free > MAX_MODES:
         raise DataError(
-            f"[bridge] n_elements: the fast engine handles up to {MAX_MODES // 2} elements, "
+            f"[bridge] n_elements: the fast solver handles up to {MAX_MODES // 2} elements, "
             f"the model has {case.n_free // 2}"
         )
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
@@ -162,7 +162,7 @@ def _run(
     lane_set = _pack_lanes(valid_parameter_sets(EI, rhoA, zeta))
     if lane_set.size:
         Kb, Mb = _unit_element_matrices(case.n_elements, case.length)
-        _engine(
+        _solve(
             mode,
             case.element,
             case.shape,

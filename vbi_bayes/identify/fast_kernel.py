@@ -1,6 +1,6 @@
-"""The fast engine's time loop: every group's modal filters driven by the moving loads.
+"""The fast solver's time loop: every group's modal filters driven by the moving loads.
 
-One compiled kernel, three outputs (profiles, residual, J); see `_engine`.
+One compiled kernel, three outputs (profiles, residual, J); see `_solve`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ _PROFILES, _OBJECTIVE, _RESIDUAL = 0, 1, 2
 
 
 @njit(**_JIT)
-def _engine(
+def _solve(
     mode: int,
     element: np.ndarray,
     shape: np.ndarray,

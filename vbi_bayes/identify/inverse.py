@@ -213,7 +213,8 @@ class InverseProblem:
     measurement: the accelerations; model: nominal parameters; free: names of the free
     parameters (see `parameters`); window: (x_start, x_end) in m over which J is summed
     (default: everything both axles covered); highpass: cut-off in cycles/m of a zero-phase
-    spatial high-pass filter on R_1 - R_2 (default: none); engine: "fast" or "reference".
+    spatial high-pass filter on R_1 - R_2 (default: none); solver: the bridge solver, "fast"
+    (modal filters, compiled) or "reference" (full matrices, plain Newmark).
     """
 
     def __init__(
@@ -224,7 +225,7 @@ class InverseProblem:
         *,
         window: tuple[float, float] | None = None,
         highpass: float | None = None,
-        engine: str = "fast",
+        solver: str = "fast",
     ):
         self.measurement = measurement
         self.model = model
@@ -242,11 +243,11 @@ class InverseProblem:
             )
         if not np.all(np.isfinite(measurement.acceleration)):
             raise DataError(f"{measurement.source}: acceleration holds NaN or inf")
-        if engine not in ("fast", "reference"):
-            raise DataError(f"unknown engine {engine!r} (fast, reference)")
+        if solver not in ("fast", "reference"):
+            raise DataError(f"unknown bridge solver {solver!r} (fast, reference)")
         if highpass is not None and not highpass > 0:
             raise DataError(f"high-pass cut-off must be > 0 cycles/m, got {highpass}")
-        self.engine = engine
+        self.solver = solver
         self.highpass = highpass
         self._setup_kinematics()
         self._setup_grid(window)
@@ -314,7 +315,7 @@ class InverseProblem:
         use &= self.sample_weight != 0.0
         self.bridge_points = np.flatnonzero(use.any(axis=(0, 2)))
         # Per axle and bridge point, the taps from the first used one on (the others read zero
-        # profiles): the engine reads prof[local + t] with weight[t].
+        # profiles): the fast solver reads prof[local + t] with weight[t].
         use_b = use[:, self.bridge_points]
         first = np.argmax(use_b, axis=-1)
         t = first[..., None] + np.arange(n_taps)
@@ -522,7 +523,7 @@ class InverseProblem:
     def _road_terms(self, values: dict[str, np.ndarray]):
         """(coef (n_sets, n_terms), P) of `batch_inputs`: e0 on the grid is coef @
         _grid_signals.T; the contact forces over the window as `LoadTerms` for the fast
-        engine (formed per step in its kernel), else (n_sets, n_axles, n_window)."""
+        solver (formed per step in its kernel), else (n_sets, n_axles, n_window)."""
         n = len(next(iter(values.values())))
         rows = self._vehicle_rows
         k = np.broadcast_to(rows.base[1], (n, rows.base[1].size)).copy()
@@ -537,7 +538,7 @@ class InverseProblem:
                 c[:, 1 + j] = values[name] - rows.nominal[name]
             coefs.append(c * ((1.0 if i == 0 else -1.0) / k[:, i, None]))
         P = LoadTerms(weight, self._load_signals)
-        return np.hstack(coefs), (P if self.engine == "fast" else P.dense())
+        return np.hstack(coefs), (P if self.solver == "fast" else P.dense())
 
     @cached_property
     def _load_signals(self) -> np.ndarray:
@@ -625,7 +626,7 @@ class InverseProblem:
         # With free vehicle values e0 is a new (n_sets, n_grid) array: fill it in place.
         e = e0 if phys.vehicle else np.broadcast_to(e0, (n_sets, e0.shape[-1])).copy()
         pts = self.bridge_points
-        if self.engine == "fast":
+        if self.solver == "fast":
             grid = self._grid(e[:, pts] if phys.vehicle else self._nominal_e0_bridge[0])
             e[:, pts] = mismatch_residual(
                 self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, grid
@@ -640,7 +641,7 @@ class InverseProblem:
         The lean path of `residual` for the whitened likelihood (no high-pass filter): the rest
         of the grid does not move with the bridge parameters. NaN rows for non-physical sets.
         """
-        if self.highpass is not None or self.engine != "fast":
+        if self.highpass is not None or self.solver != "fast":
             return self.residual(theta)[:, self.bridge_points]
         phys, e0_bridge, _, P = self._split(theta, full=False)
         e = mismatch_residual(
@@ -651,9 +652,9 @@ class InverseProblem:
         return e
 
     def _profiles(self, phys, P_window: np.ndarray) -> np.ndarray:
-        """Bridge profiles y~_i over the on-bridge window with the chosen engine."""
-        engine = bridge_profiles if self.engine == "fast" else bridge_profiles_reference
-        return engine(self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio)
+        """Bridge profiles y~_i over the on-bridge window with the chosen solver."""
+        solve = bridge_profiles if self.solver == "fast" else bridge_profiles_reference
+        return solve(self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio)
 
     def _finish_residual(self, e: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """NaN rows for non-physical sets, then the optional high-pass filter."""
@@ -669,7 +670,7 @@ class InverseProblem:
 
     def objective(self, theta: np.ndarray) -> np.ndarray:
         """J(theta) for a batch (n_sets, n_free) -> (n_sets,); +inf for non-physical sets."""
-        if self.highpass is not None or self.engine != "fast":
+        if self.highpass is not None or self.solver != "fast":
             e = self.residual(theta)
             J = np.sum(e * e, axis=-1)
             return np.where(np.isfinite(J), J, np.inf)

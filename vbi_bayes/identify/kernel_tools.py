@@ -1,4 +1,4 @@
-"""Compile-time building blocks of the fast engine's kernels (numba).
+"""Compile-time building blocks of the fast solver's kernels (numba).
 
 The lane width and buffer bounds, a stack buffer that aliases nothing, an explicit FMA, and
 the compile options every kernel uses.

@@ -1,4 +1,4 @@
-"""The fast engine's modal analysis: each mode's Newmark recurrence as a biquad filter.
+"""The fast solver's modal analysis: each mode's Newmark recurrence as a biquad filter.
 
 Rayleigh damping is diagonal in the undamped modes, so the bridge decouples into modal
 oscillators; average-acceleration Newmark on one oscillator is the bilinear transform, a
@@ -51,7 +51,7 @@ def _unit_element_matrices(n_elements: int, length: float) -> tuple[np.ndarray, 
     """K and M on the free DOFs for EI (resp. rhoA) = 1 on one element and 0 elsewhere.
 
     (n_elements, n_free, n_free) each. K and M are linear in the per-element EI and rhoA, so the
-    compiled engine assembles any set as sum_e EI_e K_e + ..., exactly as `assemble_matrices`.
+    compiled solver assembles any set as sum_e EI_e K_e + ..., exactly as `assemble_matrices`.
     """
     eye = np.eye(n_elements)
     K, M = assemble_matrices(eye, eye, length)
@@ -354,7 +354,7 @@ def _modal_model(
     ok: np.ndarray,
 ) -> None:
     """`_group_model` of every group into arrays with a leading group axis (for inspection and
-    timing; `_engine` builds each group's model just before its time loop)."""
+    timing; `_solve` builds each group's model just before its time loop)."""
     src = np.empty(LANES, dtype=np.int64)
     for grp in range(lane_set.shape[0] // LANES):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]

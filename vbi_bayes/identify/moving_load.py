@@ -2,8 +2,8 @@
 
 `MovingLoadCase` (the element and Hermite shape values under each axle at each step of the
 on-bridge window), `ResidualGrid` (how the road mismatch e = R_1 - R_2 on the spatial grid
-is formed from the axles' bridge profiles), and the input checks shared by the fast engine
-(`bridge_engine`) and its reference (`bridge_reference`).
+is formed from the axles' bridge profiles), and the input checks shared by the fast solver
+(`fast_bridge`) and its reference (`bridge_reference`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ class MovingLoadCase:
     those DOFs in the free-DOF vector (-1 for a constrained DOF, whose entry is dropped). Step 0 is
     the first step of the window; the bridge is at rest there. The constructor checks that each
     shape row is the Hermite functions of one local coordinate a = N_3 + (N_2 + N_4) / h in
-    [0, 1] (the fast engine evaluates mode shapes from a) and converts the arrays to contiguous
+    [0, 1] (the fast solver evaluates mode shapes from a) and converts the arrays to contiguous
     int64 / float64.
     """
 
@@ -55,7 +55,7 @@ class MovingLoadCase:
             raise DataError("element indices must be in [-1, n_elements)")
         if not np.all(np.isfinite(shape)) or np.any(shape[element < 0] != 0.0):
             raise DataError("shape values must be finite and zero off the bridge")
-        # The fast engine reads mode shapes per element, so the DOF map must be the standard one.
+        # The fast solver reads mode shapes per element, so the DOF map must be the standard one.
         on = element >= 0
         expected = _element_free_index(self.n_elements)[element[on]]
         if not np.array_equal(free_index[on], expected):
@@ -182,7 +182,7 @@ def valid_parameter_sets(EI: np.ndarray, rhoA: np.ndarray, zeta: np.ndarray) -> 
 @dataclass(frozen=True)
 class LoadTerms:
     """Contact forces as sums of signals, P[s, i, k] = sum_t weight[s, i, t] signal[i, t, k]
-    (N, downward): the fast engine forms them per step instead of reading (n_sets, n_axles,
+    (N, downward): the fast solver forms them per step instead of reading (n_sets, n_axles,
     n_steps). weight (n_sets, n_axles, n_terms), signal (n_axles, n_terms, n_steps)."""
 
     weight: np.ndarray

@@ -13,7 +13,7 @@ objective's batch axis), and return an `xarray.Dataset`:
   ``minimum_J`` and ``minimum_<name>``, ``truth_<name>`` (the true multiplier when the data are
   simulated, from the data set's own model file; omitted otherwise), and provenance: the data
   source, its noise level, kind and seed, the model file (TOML), the window, the high-pass
-  cut-off and the engine.
+  cut-off and the bridge solver.
 
 `find_local_minima` is the grid minimum finder; `write_scan` / `read_scan` store a scan as
 NetCDF-4 (h5netcdf), atomically.
@@ -234,7 +234,7 @@ def _provenance(problem, data: xr.Dataset | None) -> dict[str, Any]:
         "vbi_bayes_version": __version__,
         "data_source": str(m.source),
         "model_toml": model_to_toml(problem.model),
-        "engine": str(problem.engine),
+        "solver": str(problem.solver),
         "highpass_cycles_per_m": float(problem.highpass) if problem.highpass else 0.0,
         "window": json.dumps([float(problem.x[0]), float(problem.x[-1])]),
         "n_grid_points_J": int(problem.x.size),

@@ -214,8 +214,8 @@ class WhitenedLikelihood(Likelihood):
             Q[~np.isfinite(Q)] = np.inf  # non-physical sets give NaN residuals
             return Q, np.full(Q.shape, self._nominal.logdet), self._nominal.n
         if not self.exact_vehicle_noise:
-            if problem.engine == "fast":
-                # The residual at the bridge points from the engine, elsewhere formed in the
+            if problem.solver == "fast":
+                # The residual at the bridge points from the fast solver, elsewhere formed in the
                 # filter's kernel from the vehicle terms (no (n_sets, n_grid) array).
                 phys, e, road = problem.vehicle_free_residual(theta)
                 off_bridge = (problem.bridge_column, road, problem._grid_signals)

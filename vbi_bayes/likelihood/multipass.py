@@ -26,7 +26,7 @@ __all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
 
 
 def problems_from_datasets(
-    datasets: Sequence, free: Sequence[str], model=None, engine: str = "fast"
+    datasets: Sequence, free: Sequence[str], model=None, solver: str = "fast"
 ) -> list:
     """One `InverseProblem` per dataset: under ``model`` (the nominal parameters of every
     pass) or, when None, under the model each dataset was simulated with."""
@@ -40,7 +40,7 @@ def problems_from_datasets(
         nominal = model if model is not None else dataset_model(ds, source)
         channels = build_vehicle(nominal.vehicle).dof_names
         measurement = Measurement.from_dataset(ds, channels, source)
-        problems.append(InverseProblem(measurement, nominal, free, engine=engine))
+        problems.append(InverseProblem(measurement, nominal, free, solver=solver))
     return problems
 
 

@@ -9,7 +9,7 @@ The `[inference]` section of a model file (all keys optional):
     highpass = 0.05                # cycles/m, for likelihood = "highpass"
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
-    engine = "auto"                # auto (default), emcee, pt, dynesty or grid
+    sampler = "auto"               # auto (default), emcee, pt, dynesty or grid (`samplers`)
     noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
@@ -20,18 +20,19 @@ The `[inference]` section of a model file (all keys optional):
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
-    [inference.sampler]            # any SamplerSettings field
+    [inference.emcee]              # any SamplerSettings field (also spelled [inference.sampler])
     nwalkers = 32
     max_steps = 5000
-    [inference.grid]               # GridSettings of the grid engine (likewise pt, dynesty)
+    [inference.grid]               # GridSettings of the grid sampler (likewise pt, dynesty)
     coarse_1d = 2000
 
-Engines (`engines`): ``auto`` is emcee with the modes of a likelihood scan: the scan
-(`modes.scan_modes`) runs along each free parameter through the MAP, the walkers of every
-ensemble start in the modes found (in proportion to their Laplace masses) and a fifth of the
-moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between modes and the mode
-masses come out right. ``emcee`` is the plain ensemble sampler (no scan-informed moves); the
-scan still runs, for the modes table and the check that no mode was missed.
+Samplers (`vbi_bayes.samplers`, one registry): ``auto`` is emcee with the modes of a
+likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
+the walkers of every ensemble start in the modes found (in proportion to their Laplace masses)
+and a fifth of the moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between
+modes and the mode masses come out right. ``emcee`` is the plain ensemble sampler (no
+scan-informed moves); the scan still runs, for the modes table and the check that no mode was
+missed. ``engine = ...`` is the older spelling of ``sampler = ...``.
 """
 
 from __future__ import annotations
@@ -74,22 +75,33 @@ from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
 from vbi_bayes.posterior.tree import build_tree
 from vbi_bayes.priors.distributions import PriorSet, Uniform
-from vbi_bayes.samplers import ENGINES
+from vbi_bayes.samplers import SAMPLERS, get_sampler
 from vbi_bayes.samplers.base import Target
 from vbi_bayes.samplers.emcee.checkpoint import load_prelude, require_resumable, save_prelude
-from vbi_bayes.samplers.emcee.moves import mode_mixture
-from vbi_bayes.samplers.grid import grid_modes
 from vbi_bayes.samplers.laplace import ascend
-from vbi_bayes.samplers.modes import Mode, Scan, scan_modes, search_box
+from vbi_bayes.samplers.modes import Scan, scan_modes, search_box
 
 DEFAULT_FREE = ("EI", "rhoA")
-#: Seeded start points offered to the engines other than emcee (they take what they need).
-START_POOL = 256
-ENGINE_TABLES = ("grid", "pt", "dynesty")
-INFERENCE_KEYS = (
-    "free", "likelihood", "sigma", "highpass", "init", "engine", "priors", "sampler",
-    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data", *ENGINE_TABLES,
+#: The keys of [inference] besides the samplers' option tables (`inference_keys`).
+SETTING_KEYS = (
+    "free", "likelihood", "sigma", "highpass", "init", "sampler", "engine", "priors",
+    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data",
 )  # fmt: skip
+#: The emcee / run options table: [inference.emcee], or its older spelling [inference.sampler].
+RUN_TABLES = ("emcee", "sampler")
+
+
+def option_tables() -> tuple[str, ...]:
+    """The [inference.<table>] option tables of the registered samplers (grid, pt, ...)."""
+    tables = {s.options_table for s in SAMPLERS.values()} - set(RUN_TABLES)
+    return tuple(sorted(tables))
+
+
+def inference_keys() -> tuple[str, ...]:
+    """Every key `[inference]` may hold."""
+    return (*SETTING_KEYS, "emcee", *option_tables())
+
+
 #: Free parameters the likelihood does not depend on at all (exactly constant): refused.
 CONSTANT_LIKELIHOOD = {
     "I_s": "the pitch inertia does not enter the input profiles the likelihood compares",
@@ -108,10 +120,12 @@ class InferenceSettings:
     sigma: float | str = "marginal"
     highpass: float | None = None
     init: str = "fit"
-    engine: str = "auto"
+    sampler: str = "auto"
     priors: dict[str, Any] = field(default_factory=dict)
-    sampler: dict[str, Any] = field(default_factory=dict)
-    engine_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: [inference.emcee]: `SamplerSettings` fields (emcee's options and every run's seed, ...)
+    run_options: dict[str, Any] = field(default_factory=dict)
+    #: [inference.<name>] of the other samplers: name -> options
+    sampler_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     noise_model: str = "white"  # see likelihood.noise_hyper: "white", "channels", "ar1"
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
     body_equation: str = "auto"  # see likelihood.body_equation: "auto", "on", "off"
@@ -122,19 +136,21 @@ class InferenceSettings:
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
         raw = dict(model.inference)
+        valid = inference_keys()
         for key in raw:
-            if key not in INFERENCE_KEYS:
+            if key not in valid:
                 raise ConfigError(
                     f"{model.source}: [inference] unknown key '{key}'; valid keys: "
-                    f"{', '.join(INFERENCE_KEYS)}"
+                    f"{', '.join(valid)}"
                 )
+        raw = _sampler_keys(raw, model.source)
         s = cls()
         if "free" in raw:
             free = raw["free"]
             if isinstance(free, str):
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
-        for key in ("likelihood", "sigma", "highpass", "init", "engine", "noise_model",
+        for key in ("likelihood", "sigma", "highpass", "init", "sampler", "noise_model",
                     "noise_hyper", "body_equation", "cross_pass"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
@@ -151,8 +167,8 @@ class InferenceSettings:
                 )
             s.data = tuple(data)
         s.priors = dict(raw.get("priors", {}))
-        s.sampler = dict(raw.get("sampler", {}))
-        s.engine_options = {k: dict(raw[k]) for k in ENGINE_TABLES if k in raw}
+        s.run_options = dict(raw.get("emcee", {}))
+        s.sampler_options = {k: dict(raw[k]) for k in option_tables() if k in raw}
         s.validate(model.source)
         return s
 
@@ -215,19 +231,16 @@ class InferenceSettings:
                     f"{where} free: '{name}' cannot be a free parameter: the log-likelihood is "
                     f"exactly constant in it ({CONSTANT_LIKELIHOOD[name]})"
                 )
-        if self.engine not in engine_names():
-            raise ConfigError(
-                f"{where} engine: unknown '{self.engine}' (valid: {', '.join(engine_names())})"
-            )
+        get_sampler(self.sampler, f"{where} sampler")
         if self.init not in ("prior", "fit"):
             raise ConfigError(f"{where} init: 'prior' or 'fit', got {self.init!r}")
         if self.likelihood == "highpass" and self.highpass is None:
             raise ConfigError(f"{where} highpass: the highpass likelihood needs a cut-off")
-        unknown = set(self.sampler) - {
+        unknown = set(self.run_options) - {
             f.name for f in dataclasses.fields(SamplerSettings) if f.name != "jump"
         }
         if unknown:
-            raise ConfigError(f"{where}.sampler unknown key(s): {', '.join(sorted(unknown))}")
+            raise ConfigError(f"{where}.emcee unknown key(s): {', '.join(sorted(unknown))}")
         names = set(self.free) | ({"sigma"} if self.sigma == "sample" else set())
         extra = {n for n in set(self.priors) - names if not self.is_noise_name(n)}
         if extra:
@@ -321,7 +334,7 @@ def build_posterior(
     settings: InferenceSettings | None = None,
     *,
     source: str | Sequence[str] = "<dataset>",
-    engine: str = "fast",
+    solver: str = "fast",
 ) -> PosteriorProblem:
     """Inverse problem, likelihood and priors for a dataset under a model file.
 
@@ -333,7 +346,7 @@ def build_posterior(
     if not isinstance(ds, xr.Dataset):
         datasets, models, sources = as_passes(ds, model, source)
         if len(datasets) > 1:
-            return _build_multipass(datasets, models, settings, sources, engine)
+            return _build_multipass(datasets, models, settings, sources, solver)
         ds, model, source = datasets[0], models[0], sources[0]
     settings = settings or InferenceSettings.from_model(model)
     settings.validate(model.source)
@@ -343,7 +356,7 @@ def build_posterior(
             "dataset)"
         )
     likelihood, defaults = _pass_likelihood(
-        _inverse_problem(ds, model, settings, source, engine), settings, model.source
+        _inverse_problem(ds, model, settings, source, solver), settings, model.source
     )
     priors = PriorSet({
         name: settings.priors.get(name, defaults.get(name, DEFAULT_PRIOR))
@@ -418,7 +431,7 @@ def _vehicle_free_plugin(
         model = dataclasses.replace(model, vehicle=problem.space.vehicle_config(body.reference))
     vehicle = set(problem.space.vehicle_names)
     bridge = [n for n in problem.space.names if n not in vehicle] or ["EI"]
-    held = InverseProblem(problem.measurement, model, bridge, engine=problem.engine)
+    held = InverseProblem(problem.measurement, model, bridge, solver=problem.solver)
     hyper_likelihood = NoiseHyperLikelihood(held, "channels")
 
     def scales(sds: np.ndarray) -> np.ndarray:
@@ -450,12 +463,12 @@ def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
 
 
 def _inverse_problem(
-    ds: xr.Dataset, model: Model, settings: InferenceSettings, source: str, engine: str
+    ds: xr.Dataset, model: Model, settings: InferenceSettings, source: str, solver: str
 ) -> InverseProblem:
     channels = build_vehicle(model.vehicle).dof_names
     measurement = Measurement.from_dataset(ds, channels, source)
     highpass = settings.highpass if settings.likelihood == "highpass" else None
-    return InverseProblem(measurement, model, settings.free, highpass=highpass, engine=engine)
+    return InverseProblem(measurement, model, settings.free, highpass=highpass, solver=solver)
 
 
 def as_passes(
@@ -485,7 +498,7 @@ def _build_multipass(
     models: list[Model],
     settings: InferenceSettings | None,
     sources: list[str],
-    engine: str,
+    solver: str,
 ) -> PosteriorProblem:
     """The posterior of several passes: one likelihood per pass, summed."""
     settings = settings or InferenceSettings.from_model(models[0])
@@ -495,7 +508,7 @@ def _build_multipass(
             f"{models[0].source}: [inference] noise_hyper = 'sample': one dataset at a time "
             "(several passes take each pass's plug-in estimate: noise_hyper = 'plugin')"
         )
-    problems = [_inverse_problem(d, m, settings, s, engine)
+    problems = [_inverse_problem(d, m, settings, s, solver)
                 for d, m, s in zip(datasets, models, sources, strict=True)]  # fmt: skip
     passes = [_pass_likelihood(p, settings, m.source)[0]
               for p, m in zip(problems, models, strict=True)]  # fmt: skip
@@ -543,38 +556,30 @@ def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
 
 
 def sampler_settings(settings: InferenceSettings, **overrides: Any) -> SamplerSettings:
-    values = {**settings.sampler, **{k: v for k, v in overrides.items() if v is not None}}
+    """The run's `SamplerSettings`: [inference.emcee] with `overrides` replacing them."""
+    values = {**settings.run_options, **{k: v for k, v in overrides.items() if v is not None}}
     return SamplerSettings(**values)
 
 
-def engine_names() -> tuple[str, ...]:
-    """The engines `[inference] engine` may name: auto and every registered one."""
-    return ("auto", *ENGINES)
-
-
-def mode_starts(
-    modes: list[Mode], priors: PriorSet, n_ensembles: int, nwalkers: int, seed: int
-) -> np.ndarray:
-    """Walkers seeded in every mode, (n_ensembles * nwalkers, ndim): each ensemble gives the
-    modes walkers in proportion to their Laplace masses (largest remainders), drawn from each
-    mode's Gaussian fit and clipped into the prior support."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
-    log_mass = np.array([m.log_mass for m in modes])
-    share = np.exp(log_mass - log_mass.max())
-    share /= share.sum()
-    quota = share * nwalkers
-    count = np.floor(quota).astype(int)
-    order = np.argsort(-(quota - count))
-    count[order[: nwalkers - count.sum()]] += 1
-    lo, hi = priors.support
-    lo, hi = np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf)
-    out = []
-    for _ in range(n_ensembles):
-        for m, c in zip(modes, count, strict=True):
-            if c:
-                x = rng.multivariate_normal(m.location, m.covariance, size=c)
-                out.append(np.clip(x, lo, hi))
-    return np.concatenate(out)
+def _sampler_keys(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """[inference] with the older spellings read: ``engine = NAME`` for ``sampler = NAME``
+    and the table [inference.sampler] for [inference.emcee]."""
+    raw = dict(raw)
+    if isinstance(raw.get("sampler"), dict):
+        if "emcee" in raw:
+            raise ConfigError(
+                f"{source}: [inference.sampler] and [inference.emcee] are one table "
+                "(emcee's options; [inference.sampler] is its older name): give one"
+            )
+        raw["emcee"] = raw.pop("sampler")
+    if "engine" in raw:
+        if "sampler" in raw:
+            raise ConfigError(
+                f"{source}: [inference] engine and sampler name the same choice (engine is "
+                "the older key): give sampler only"
+            )
+        raw["sampler"] = raw.pop("engine")
+    return raw
 
 
 def _prelude(post: PosteriorProblem, seed: int, checkpoint, resume: bool, fingerprint) -> Scan:
@@ -592,22 +597,20 @@ def _prelude(post: PosteriorProblem, seed: int, checkpoint, resume: bool, finger
 
 def sample_posterior(
     post: PosteriorProblem,
-    sampler: SamplerSettings,
+    run: SamplerSettings,
     *,
     model: Model,
     data_file: str = "",
     observed: xr.Dataset | None = None,
-    engine: str | None = None,
+    sampler: str | None = None,
 ) -> xr.DataTree:
-    """Sample a posterior problem with an engine (default `post.settings.engine`, auto);
-    return the posterior DataTree (`tree.build_tree`: the same groups for every engine).
+    """Sample a posterior problem with a sampler (default `post.settings.sampler`, auto);
+    return the posterior DataTree (`tree.build_tree`: the same groups for every sampler).
 
-    `sampler` holds the emcee settings and, for every engine, the seed, checkpoint, resume
-    and progress; another engine's own options come from `[inference.<engine>]`.
+    `run` holds the emcee settings and, for every sampler, the seed, checkpoint, resume and
+    progress; another sampler's own options come from its ``[inference.<name>]`` table.
     """
-    name = engine or post.settings.engine
-    if name not in engine_names():
-        raise ConfigError(f"engine: unknown '{name}' (valid: {', '.join(engine_names())})")
+    chosen = get_sampler(sampler or post.settings.sampler)
     attrs = check_attrs({
         "model_toml": model_to_toml(model),
         "truths": json.dumps(post.truths),
@@ -627,51 +630,24 @@ def sample_posterior(
             "priors": post.priors.to_spec(),
         },
     )
-    require_resumable(sampler.checkpoint, sampler.resume)
+    require_resumable(run.checkpoint, run.resume)
     # Bad settings are refused before the MAP fit and the scan, which take a while (and
     # would leave a prelude file behind the error).
-    engine_check = getattr(ENGINES.get(name), "check", None)
-    if engine_check is not None:
-        engine_check(target)
-    eng_settings = None
-    if name not in ("auto", "emcee"):
-        options = dict(post.settings.engine_options.get(name, {}))
-        if name == "pt":
-            # the verdict needs R-hat across independent ensembles: K of them, as for emcee
-            options.setdefault("n_ensembles", sampler.n_ensembles)
-        eng_settings = ENGINES[name].settings(options)
-    elif sampler.nwalkers < 2 * target.ndim:
-        raise ConfigError(
-            f"sampler.nwalkers: {target.ndim} parameters need at least {2 * target.ndim} "
-            f"walkers (got {sampler.nwalkers})"
-        )
-    scan = _prelude(post, sampler.seed, sampler.checkpoint, sampler.resume, target.fingerprint)
-    run = dict(seed=sampler.seed, checkpoint=sampler.checkpoint, resume=sampler.resume,
-               progress=sampler.progress)  # fmt: skip
-    start = None
-    if name in ("auto", "emcee"):
-        settings = sampler
-        if name == "auto" and scan.modes:
-            settings = dataclasses.replace(sampler, jump=mode_mixture(scan.modes, post.priors))
-            if post.settings.init == "fit":
-                start = mode_starts(scan.modes, post.priors, sampler.n_ensembles,
-                                    sampler.nwalkers, sampler.seed)  # fmt: skip
-        elif post.settings.init == "fit" and sampler.init == "prior":
-            settings = dataclasses.replace(sampler, init="ball", init_center=tuple(scan.center))
-        result = ENGINES["emcee"].run(target, settings, start=start, **run)
-        if name == "auto":
-            result.engine = "emcee"
-            result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
+    if chosen.options_table == "sampler":
+        settings = chosen.settings(run)
     else:
-        if scan.modes and post.settings.init == "fit":
-            start = mode_starts(scan.modes, post.priors, 1, START_POOL,
-                                sampler.seed)  # fmt: skip
-        result = ENGINES[name].run(target, eng_settings, start=start, **run)
-    # The grid's own modes (it searches the whole box) are the ones to tabulate and check,
-    # not the scan's along the axes through the MAP, which can miss a mode off them.
-    modes = grid_modes(result) if name == "grid" else None
-    return build_tree(result, post.priors, seed=sampler.seed, attrs=attrs,
-                      observed=observed, scan=scan, modes=modes)  # fmt: skip
+        options = {
+            **chosen.defaults_from(run),
+            **post.settings.sampler_options.get(chosen.name, {}),
+        }
+        settings = chosen.settings(options)
+    chosen.check(target, settings)
+    scan = _prelude(post, run.seed, run.checkpoint, run.resume, target.fingerprint)
+    settings, start = chosen.prepare(settings, scan, post.priors, post.settings.init, run.seed)
+    result = chosen.run(target, settings, seed=run.seed, checkpoint=run.checkpoint,
+                        resume=run.resume, progress=run.progress, start=start)  # fmt: skip
+    return build_tree(result, post.priors, seed=run.seed, attrs=attrs,
+                      observed=observed, scan=scan, modes=chosen.modes(result))  # fmt: skip
 
 
 def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:

@@ -33,10 +33,10 @@ import pandas as pd
 import xarray as xr
 
 from vbi_bayes.errors import DataError
+from vbi_bayes.samplers.convergence import pooled_chains
+from vbi_bayes.samplers.registry import is_markov
 
 REQUIRED_GROUPS = ("posterior", "sample_stats", "prior")
-#: Engines whose draws are Markov chains; the others (grid, dynesty) resample weighted points.
-MCMC_ENGINES = ("emcee", "pt")
 TAIL_PROBS = (0.05, 0.95)
 
 
@@ -67,7 +67,9 @@ class RunInfo:
     data_file: str | None = None
     model_toml: str | None = None
     vbi_bayes_version: str | None = None
-    engine: str = "emcee"
+    sampler: str = "emcee"
+    #: from the file's ``markov_chains`` attribute, else from the sampler registry
+    markov_chains: bool | None = None
     log_z: float | None = None
     log_z_err: float | None = None
     checks: dict[str, bool] = field(default_factory=dict)
@@ -76,7 +78,9 @@ class RunInfo:
     @property
     def is_mcmc(self) -> bool:
         """Whether draws are Markov chains (tau and R-hat apply), not resampled points."""
-        return self.engine in MCMC_ENGINES
+        if self.markov_chains is not None:
+            return self.markov_chains
+        return is_markov(self.sampler)
 
     @classmethod
     def from_tree(cls, tree: xr.DataTree) -> RunInfo:
@@ -106,7 +110,11 @@ class RunInfo:
             data_file=_str_attr(attrs, "data_file"),
             model_toml=_str_attr(attrs, "model_toml"),
             vbi_bayes_version=_str_attr(attrs, "vbi_bayes_version"),
-            engine=_str_attr(attrs, "engine") or "emcee",
+            # files written before the samplers were named so call the attribute "engine"
+            sampler=_str_attr(attrs, "sampler") or _str_attr(attrs, "engine") or "emcee",
+            markov_chains=(
+                None if "markov_chains" not in attrs else bool(_int_attr(attrs, "markov_chains"))
+            ),
             log_z=None if "log_z" not in attrs else float(attrs["log_z"]),
             log_z_err=None if "log_z_err" not in attrs else float(attrs["log_z_err"]),
             checks={str(k): bool(v) for k, v in (_json_attr(attrs, "checks") or {}).items()},
@@ -182,23 +190,6 @@ def validate_tree(tree: xr.DataTree) -> RunInfo:
     return info
 
 
-def pooled_chains(
-    values: np.ndarray, n_ensembles: int, nwalkers: int, *, interleave: bool
-) -> np.ndarray:
-    """Reshape draws (chain = ensemble * nwalkers + walker, draw) to (ensemble, pooled draw).
-
-    With `interleave` the pooled draws run in time order (every walker's step t, then step t+1);
-    otherwise one walker's draws follow the previous walker's. A single ensemble is returned
-    unchanged, one chain per walker.
-    """
-    if n_ensembles == 1:
-        return values
-    by_walker = values.reshape(n_ensembles, nwalkers, values.shape[-1])
-    if interleave:
-        by_walker = by_walker.transpose(0, 2, 1)
-    return by_walker.reshape(n_ensembles, -1)
-
-
 def ci_columns(ci_prob: float) -> tuple[str, str]:
     """Names of the lower and upper equal-tailed interval columns, e.g. ci90_lb, ci90_ub."""
     label = f"ci{ci_prob * 100:g}"
@@ -214,7 +205,7 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
     and truth and truth_in_ci when the run records true values.
 
     Run-level facts go to `attrs`: rhat_basis, converged, acceptance_fraction (per walker),
-    n_ensembles, nwalkers, draws, ci_prob, engine, checks (the verdict's criteria) and
+    n_ensembles, nwalkers, draws, ci_prob, sampler, checks (the verdict's criteria) and
     run_warnings (the sampler's own).
     """
     if not 0.0 < ci_prob < 1.0:
@@ -263,7 +254,7 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
         nwalkers=info.nwalkers,
         draws=int(tree["posterior"].sizes["draw"]),
         ci_prob=ci_prob,
-        engine=info.engine,
+        sampler=info.sampler,
         is_mcmc=info.is_mcmc,
         checks=info.checks,
         run_warnings=info.run_warnings,

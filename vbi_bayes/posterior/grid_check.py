@@ -17,7 +17,7 @@ import xarray as xr
 
 from vbi_bayes.posterior.diagnostics import pooled_chains
 from vbi_bayes.posterior.tree import mode_table
-from vbi_bayes.samplers.base import EngineResult
+from vbi_bayes.samplers.base import SamplerResult
 from vbi_bayes.samplers.modes import modes_from_dataset
 
 QUANTILES = (0.05, 0.5, 0.95)
@@ -52,7 +52,7 @@ def compare_with_grid(grid: xr.DataTree, tree: xr.DataTree) -> list[Comparison]:
     draws = np.stack([tree["posterior"][n].values for n in names], -1)
     k = int(tree.attrs["n_ensembles"])
     zeros = np.zeros(draws.shape[:2])
-    table = mode_table(EngineResult("emcee", draws, zeros, zeros, k, True), names, modes)
+    table = mode_table(SamplerResult("emcee", draws, zeros, zeros, k, True), names, modes)
     exact = grid["modes"]["mass"].values
     mass, mcse = table["mass"].values, table["mass_mcse"].values
     out = []

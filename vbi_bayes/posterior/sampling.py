@@ -16,7 +16,7 @@ from vbi_bayes.posterior.tree import N_PRIOR_DRAWS, build_tree
 from vbi_bayes.priors.distributions import PriorSet
 from vbi_bayes.samplers.base import LogLikelihood, Target
 from vbi_bayes.samplers.emcee.moves import MOVE_SETS, SnookerMove
-from vbi_bayes.samplers.emcee.sampler import INITS, EmceeEngine, SamplerSettings
+from vbi_bayes.samplers.emcee.sampler import INITS, EmceeSampler, SamplerSettings
 
 __all__ = [
     "INITS",
@@ -32,7 +32,8 @@ __all__ = [
 RUN_ATTRS = (
     "vbi_bayes_version",
     "created",
-    "engine",
+    "sampler",
+    "markov_chains",
     "free_parameters",
     "priors",
     "nwalkers",
@@ -88,7 +89,7 @@ def run_sampler(
     run, and every key of `attrs` is added to them.
     """
     extra = check_attrs(attrs or {})
-    result = EmceeEngine().run(
+    result = EmceeSampler().run(
         Target(log_likelihood, priors),
         settings,
         seed=settings.seed,

@@ -1,12 +1,12 @@
-"""The posterior DataTree of any engine's `EngineResult` (one builder for every engine).
+"""The posterior DataTree of any sampler's `SamplerResult` (one builder for every sampler).
 
 Groups: ``posterior`` (equally weighted draws, dims (chain, draw), one variable per free
-parameter, for every engine alike), ``sample_stats`` (lp, log_likelihood, log_prior),
-``prior`` (draws from the prior), ``weighted`` (the weighted originals of a weighted engine:
+parameter, for every sampler alike), ``sample_stats`` (lp, log_likelihood, log_prior),
+``prior`` (draws from the prior), ``weighted`` (the weighted originals of a weighted sampler:
 the grid's points, dynesty's dead points), ``modes`` (one row per mode found plus ``other``:
 location, local sd, covariance, Laplace share, mass and its Monte Carlo error), ``scan`` (the
 likelihood slices that located the modes) and, when given, ``observed_data``. Root attributes:
-the run facts (JSON strings where structured), the engine's checks and the verdict.
+the run facts (JSON strings where structured), the sampler's checks and the verdict.
 """
 
 from __future__ import annotations
@@ -21,37 +21,30 @@ import numpy as np
 import xarray as xr
 
 import vbi_bayes
-from vbi_bayes.posterior.diagnostics import MCMC_ENGINES, pooled_chains
 from vbi_bayes.priors.distributions import PriorSet
-from vbi_bayes.samplers.base import EngineResult
+from vbi_bayes.samplers.base import SamplerResult
 from vbi_bayes.samplers.convergence import (
     MAX_R_HAT,
     piled_at_bound,
+    pooled_chains,
     rhat_across_ensembles,
     stuck_walkers,
 )
 from vbi_bayes.samplers.modes import Mode, Scan, assign, mode_masses, modes_dataset
+from vbi_bayes.samplers.registry import SAMPLERS, is_markov
 
 N_PRIOR_DRAWS = 4000
 #: Modes whose Laplace share is at least this are checked for draws in them.
 MISSED_MODE_SHARE = 0.01
 MASS_FACTOR = 3.0
-LIBRARIES = {"emcee": "emcee", "pt": "eryn", "dynesty": "dynesty", "grid": "vbi_bayes"}
 
 
-def _library_version(engine: str) -> tuple[str, str]:
-    import importlib.metadata
-
-    from vbi_bayes.samplers import ENGINES
-
-    library = getattr(ENGINES.get(engine), "library", None)
+def _library_version(sampler: str) -> tuple[str, str]:
+    """(library, version) behind the registered sampler (this package for an unknown one)."""
+    library = getattr(SAMPLERS.get(sampler), "library", None)
     if isinstance(library, tuple):
         return library
-    lib = LIBRARIES.get(engine, engine)
-    try:
-        return lib, importlib.metadata.version(lib)
-    except importlib.metadata.PackageNotFoundError:
-        return lib, vbi_bayes.__version__
+    return "vbi_bayes", vbi_bayes.__version__
 
 
 def _dataset(values: Mapping[str, np.ndarray], attrs: dict[str, str]) -> xr.Dataset:
@@ -77,7 +70,7 @@ def _indicator_mcse(indicator: np.ndarray, n_ensembles: int) -> float:
     return math.sqrt(p * (1 - p) / min(ess, indicator.size))
 
 
-def mode_table(result: EngineResult, names: Sequence[str], modes: Sequence[Mode]) -> xr.Dataset:
+def mode_table(result: SamplerResult, names: Sequence[str], modes: Sequence[Mode]) -> xr.Dataset:
     """Masses of `modes` (and `other`) in the result: from the weighted originals when the
     engine has them (the grid: exact, MC error 0; else binomial with Kish's ESS), else from
     the draws with an MC error from the ESS of each mode's indicator."""
@@ -87,7 +80,7 @@ def mode_table(result: EngineResult, names: Sequence[str], modes: Sequence[Mode]
         x = np.column_stack([w[n].values for n in names])
         weights = w["weight"].values
         mass = mode_masses(assign(x, modes), k, weights)
-        if result.engine == "grid":
+        if getattr(SAMPLERS.get(result.sampler), "exact_weights", False):
             mcse = np.zeros(k + 1)
         else:
             n_eff = weights.sum() ** 2 / np.sum(weights**2)
@@ -119,7 +112,7 @@ def _json(value):
     )
 
 
-def _chain_checks(result: EngineResult, names: Sequence[str], lines: list[str]) -> dict:
+def _chain_checks(result: SamplerResult, names: Sequence[str], lines: list[str]) -> dict:
     """The MCMC criteria an engine did not judge itself: R-hat across its independent
     ensembles and stuck walkers (`convergence`), so that every MCMC verdict needs them."""
     checks = {}
@@ -128,7 +121,7 @@ def _chain_checks(result: EngineResult, names: Sequence[str], lines: list[str]) 
         checks["rhat"] = bool(result.n_ensembles > 1 and np.all(rhat < MAX_R_HAT))
         if result.n_ensembles == 1:
             lines.append(
-                f"run: one {result.engine} ensemble, so no R-hat across independent ensembles: "
+                f"run: one {result.sampler} ensemble, so no R-hat across independent ensembles: "
                 "the verdict needs n_ensembles >= 2 (default 4)"
             )
         elif not checks["rhat"]:
@@ -146,15 +139,15 @@ def _chain_checks(result: EngineResult, names: Sequence[str], lines: list[str]) 
 
 
 def verdict_warnings(
-    result: EngineResult, priors: PriorSet, modes_ds: xr.Dataset | None
+    result: SamplerResult, priors: PriorSet, modes_ds: xr.Dataset | None
 ) -> tuple[dict[str, bool], list[str]]:
-    """Shared checks on any engine's draws: the draws in each mode the scan found agree with
+    """Shared checks on any sampler's draws: the draws in each mode the scan found agree with
     its Laplace mass within a factor MASS_FACTOR (modes of share >= MISSED_MODE_SHARE; a mode
     holding more than MISSED_MODE_SHARE beyond it); nothing piles up against a prior bound."""
     checks: dict[str, bool] = {}
     lines: list[str] = []
     names = priors.names
-    if result.engine in MCMC_ENGINES:
+    if is_markov(result.sampler):
         checks.update(_chain_checks(result, names, lines))
     if modes_ds is not None and modes_ds.sizes["mode"] > 1:
         share = modes_ds["laplace_share"].values[:-1]
@@ -190,7 +183,7 @@ def verdict_warnings(
 
 
 def build_tree(
-    result: EngineResult,
+    result: SamplerResult,
     priors: PriorSet,
     *,
     seed: int,
@@ -202,11 +195,11 @@ def build_tree(
     """The posterior DataTree of `result` (see the module docstring).
 
     modes: the modes to tabulate (default: those of `scan`). The shared checks
-    (`verdict_warnings`) join the engine's: converged is the conjunction of all of them.
+    (`verdict_warnings`) join the sampler's: converged is the conjunction of all of them.
     """
     names = priors.names
     created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-    lib, version = _library_version(result.engine)
+    lib, version = _library_version(result.sampler)
     group_attrs = {
         "created_at": created,
         "inference_library": lib,
@@ -249,7 +242,8 @@ def build_tree(
     tree.attrs = {
         "vbi_bayes_version": vbi_bayes.__version__,
         "created": created,
-        "engine": result.engine,
+        "sampler": result.sampler,
+        "markov_chains": int(is_markov(result.sampler)),
         "free_parameters": json.dumps(list(names)),
         "priors": json.dumps(priors.to_spec()),
         "nwalkers": result.draws.shape[0] // result.n_ensembles,

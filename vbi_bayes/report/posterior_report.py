@@ -648,7 +648,7 @@ def _run_facts(
         ("moves", fact(info.moves)),
         ("seed", fact(info.seed)),
         ("autocorrelation time tau", fact(tau)),
-        ("engine", info.engine),
+        ("sampler", info.sampler),
         (
             "evidence log Z",
             fact(None if info.log_z is None else f"{info.log_z:.3f} +- {info.log_z_err or 0:.3f}"),

@@ -1,21 +1,35 @@
-"""Posterior engines behind one interface (`base.Engine`): emcee, pt, dynesty, grid.
+"""Samplers behind one interface (`base.Sampler`), registered here by name.
 
-Each engine module registers itself in `ENGINES` on import; an engine whose library is
-missing is simply not offered.
+auto (emcee with the modes of a likelihood scan and mode-jump moves), emcee, pt (parallel
+tempering, eryn), dynesty (nested sampling) and grid (the exact grid posterior of one or two
+parameters). eryn and dynesty are plain dependencies of the package, so every sampler is
+always offered.
 """
 
-import importlib
+from vbi_bayes.samplers.base import SamplerResult, Target
+from vbi_bayes.samplers.dynesty import DynestySampler
+from vbi_bayes.samplers.emcee.sampler import AutoSampler, EmceeSampler
+from vbi_bayes.samplers.grid import GridSampler
+from vbi_bayes.samplers.pt import PTSampler
+from vbi_bayes.samplers.registry import (
+    SAMPLERS,
+    get_sampler,
+    is_markov,
+    register,
+    sampler_names,
+    unregister,
+)
 
-from vbi_bayes.samplers import grid  # noqa: F401  (register the engines)
-from vbi_bayes.samplers.base import ENGINES, EngineResult, Target, register
-from vbi_bayes.samplers.emcee import sampler as _emcee  # noqa: F401
+for _sampler in (AutoSampler(), EmceeSampler(), PTSampler(), DynestySampler(), GridSampler()):
+    register(_sampler)
 
-# The tempered and nested engines, each in its own module (one name here per engine).
-for _name in ("pt", "dynesty"):
-    try:
-        importlib.import_module(f"{__name__}.{_name}")
-    except ModuleNotFoundError as _err:
-        if _err.name != f"{__name__}.{_name}":  # a missing dependency is a real error
-            raise
-
-__all__ = ["ENGINES", "EngineResult", "Target", "register"]
+__all__ = [
+    "SAMPLERS",
+    "SamplerResult",
+    "Target",
+    "get_sampler",
+    "is_markov",
+    "register",
+    "sampler_names",
+    "unregister",
+]

@@ -1,6 +1,6 @@
 """The interface every posterior engine implements (emcee, pt, dynesty, grid).
 
-An engine turns a `Target` (prior x vectorised log-likelihood) into an `EngineResult`:
+An engine turns a `Target` (prior x vectorised log-likelihood) into an `SamplerResult`:
 equally weighted draws arranged as chains, plus what the engine knows about its own
 reliability. Everything after that (the DataTree, the modes table, the verdict, the report) is
 shared code and treats every engine alike.
@@ -30,7 +30,7 @@ JSONValue = Any
 
 @dataclasses.dataclass
 class Target:
-    """What an engine samples: independent priors times a vectorised log-likelihood.
+    """What a sampler samples: independent priors times a vectorised log-likelihood.
 
     log_likelihood maps theta (n, ndim) to (n,) values (-inf allowed, never NaN) and is only
     called on rows inside the prior support. fingerprint is JSON-able and names everything a
@@ -51,19 +51,19 @@ class Target:
 
 
 @dataclasses.dataclass
-class EngineResult:
-    """Output of one engine run, before the shared tree building.
+class SamplerResult:
+    """Output of one sampler run, before the shared tree building.
 
     draws (n_chain, n_draw, ndim), log_likelihood and log_prior (n_chain, n_draw): equally
     weighted posterior draws (burn-in removed). n_ensembles: independent groups of chains
     (R-hat is computed across them). checks: each criterion of the engine's own verdict
-    (name -> passed); converged is their conjunction as the engine judged it. facts:
-    engine-specific JSON-able numbers (tau, swap acceptance, ladder, log_z, log_z_err, ...).
+    (name -> passed); converged is their conjunction as the sampler judged it. facts:
+    sampler-specific JSON-able numbers (tau, swap acceptance, ladder, log_z, log_z_err, ...).
     weighted: the weighted originals (dynesty's dead points, the grid's points): dims
     (sample,), one variable per parameter plus ``weight`` (normalised) and ``log_likelihood``.
     """
 
-    engine: str
+    sampler: str
     draws: np.ndarray
     log_likelihood: np.ndarray
     log_prior: np.ndarray
@@ -87,13 +87,30 @@ class EngineResult:
             raise ValueError("n_chain must be a multiple of n_ensembles")
 
 
-class Engine(Protocol):
-    """A posterior engine: ``name``, its validated ``Settings`` and ``run``."""
+class Sampler(Protocol):
+    """A sampler: its registry ``name``, what it is built on and how it runs.
+
+    ``library``: (name, version) of the library behind it, recorded in every posterior file.
+    ``markov_chains``: whether its draws are Markov chains (then the verdict checks R-hat
+    across ensembles, autocorrelation and stuck walkers) or resampled weighted points.
+    ``options_table``: the ``[inference.<table>]`` of a model file that holds its options.
+    """
 
     name: str
+    library: tuple[str, str]
+    markov_chains: bool
+    options_table: str
 
     def settings(self, options: Mapping[str, Any]) -> Any:
-        """Validate engine options (ConfigError naming the key) into a settings object."""
+        """Validate sampler options (ConfigError naming the key) into a settings object."""
+
+    def check(self, target: Target, settings: Any) -> None:
+        """Refuse a target or settings the sampler cannot handle (ConfigError), before any
+        work."""
+
+    def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
+        """Settings and start points from the likelihood scan's modes: (settings, start),
+        start (n, ndim) or None. init is ``[inference] init`` ("fit" or "prior")."""
 
     def run(
         self,
@@ -105,10 +122,47 @@ class Engine(Protocol):
         resume: bool = False,
         progress: bool = True,
         start: np.ndarray | None = None,
-    ) -> EngineResult:
-        """Sample target. checkpoint: the engine's own file (a resume continues it to the same
-        end; a fingerprint mismatch is a ConfigError); start: optional initial positions
-        (n, ndim) for engines that take them (walkers seeded in every mode)."""
+    ) -> SamplerResult:
+        """Sample target. checkpoint: the sampler's own file (a resume continues it to the
+        same end; a fingerprint mismatch is a ConfigError); start: optional initial positions
+        (n, ndim) for samplers that take them (walkers seeded in every mode)."""
+
+    def modes(self, result: SamplerResult) -> Any:
+        """The modes the sampler itself found (a list of `modes.Mode`), or None: then the
+        likelihood scan's modes are tabulated."""
+
+
+class SamplerDefaults:
+    """Defaults for a sampler that takes start points but no scan-informed moves (pt,
+    dynesty, grid): it draws what it needs from a pool of points seeded in every mode; its
+    options are in ``[inference.<name>]``."""
+
+    markov_chains = False
+    #: Whether its weights are exact (no Monte Carlo error on the mode masses): the grid's.
+    exact_weights = False
+    #: Seeded start points offered by `prepare` (the sampler takes what it needs).
+    START_POOL = 256
+
+    @property
+    def options_table(self) -> str:
+        return self.name
+
+    def check(self, target: Target, settings: Any) -> None:
+        return None
+
+    def defaults_from(self, common: Any) -> dict[str, Any]:
+        """Option defaults taken from the run's common settings (`SamplerSettings`)."""
+        return {}
+
+    def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
+        from vbi_bayes.samplers.modes import mode_starts
+
+        if scan.modes and init == "fit":
+            return settings, mode_starts(scan.modes, priors, 1, self.START_POOL, seed)
+        return settings, None
+
+    def modes(self, result: SamplerResult) -> Any:
+        return None
 
 
 def check_fingerprint(
@@ -127,12 +181,3 @@ def check_fingerprint(
                 f"{json.dumps(saved.get(key))}, not {json.dumps(value)}: "
                 "restore the setting or delete the file"
             )
-
-
-#: name -> engine; filled by the engine modules (see engines/__init__.py).
-ENGINES: dict[str, Engine] = {}
-
-
-def register(engine: Engine) -> Engine:
-    ENGINES[engine.name] = engine
-    return engine

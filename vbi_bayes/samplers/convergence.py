@@ -21,8 +21,6 @@ import emcee
 import numpy as np
 import scipy.stats
 
-from vbi_bayes.posterior.diagnostics import pooled_chains
-
 MAX_R_HAT = 1.01
 #: A walker is stuck when even its best log-probability of the second half lies this far
 #: into the upper tail of how far below the typical walker a posterior draw falls.
@@ -92,3 +90,20 @@ def piled_at_bound(
             if frac > max(share, 3 * expected):
                 out.append((i, side))
     return out
+
+
+def pooled_chains(
+    values: np.ndarray, n_ensembles: int, nwalkers: int, *, interleave: bool
+) -> np.ndarray:
+    """Reshape draws (chain = ensemble * nwalkers + walker, draw) to (ensemble, pooled draw).
+
+    With `interleave` the pooled draws run in time order (every walker's step t, then step t+1);
+    otherwise one walker's draws follow the previous walker's. A single ensemble is returned
+    unchanged, one chain per walker.
+    """
+    if n_ensembles == 1:
+        return values
+    by_walker = values.reshape(n_ensembles, nwalkers, values.shape[-1])
+    if interleave:
+        by_walker = by_walker.transpose(0, 2, 1)
+    return by_walker.reshape(n_ensembles, -1)

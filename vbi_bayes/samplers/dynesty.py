@@ -5,7 +5,7 @@ transform, `PriorSet.ppf`) towards the peaks, so every mode the live points see 
 share of the mass without walkers that must cross between modes. Its stopping criterion is
 dynesty's own: the evidence still in the live points, ln(Z + Z_live) - ln(Z), below ``dlogz``;
 that is the engine's check ``dlogz``. The weighted dead (and final live) points are kept in
-`EngineResult.weighted`; ``draws`` are their systematic resampling (dynesty's
+`SamplerResult.weighted`; ``draws`` are their systematic resampling (dynesty's
 ``resample_equal``, seeded) into equally weighted draws, one chain per independent run.
 
 Vectorised likelihood: dynesty asks for one point at a time, but proposes ``queue_size``
@@ -37,7 +37,7 @@ import numpy as np
 import xarray as xr
 
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.samplers.base import EngineResult, Target, check_fingerprint, register
+from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
 from vbi_bayes.samplers.options import check_choice, check_int, check_number, settings_from_options
 
 NAME = "dynesty"
@@ -338,7 +338,7 @@ def _equal_draws(weighted: xr.Dataset, rng: np.random.Generator) -> np.ndarray:
     return resample_equal(index, weighted["weight"].values, rstate=rng)[:, 0].astype(int)
 
 
-class DynestyEngine:
+class DynestySampler(SamplerDefaults):
     """Static nested sampling with dynesty (see the module docstring)."""
 
     name = NAME
@@ -363,7 +363,7 @@ class DynestyEngine:
         resume: bool = False,
         progress: bool = True,
         start: np.ndarray | None = None,  # nested sampling starts from the prior
-    ) -> EngineResult:
+    ) -> SamplerResult:
         fingerprint = {
             "engine": NAME,
             **target.fingerprint,
@@ -418,7 +418,7 @@ class DynestyEngine:
         if len(weighted_runs) > 1:
             weighted = xr.concat(weighted_runs, dim="sample")
             weighted["weight"] = weighted["weight"] / len(weighted_runs)
-        return EngineResult(
+        return SamplerResult(
             engine=NAME,
             draws=draws,
             log_likelihood=log_like,
@@ -434,4 +434,4 @@ class DynestyEngine:
         )
 
 
-ENGINE = register(DynestyEngine())
+SAMPLER = DynestySampler()

@@ -29,7 +29,7 @@ import xarray as xr
 from scipy.ndimage import maximum_filter
 
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.samplers.base import EngineResult, Target, check_fingerprint, register
+from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
 from vbi_bayes.samplers.emcee.checkpoint import require_resumable
 from vbi_bayes.samplers.laplace import batched, rotated_grid
 from vbi_bayes.samplers.modes import BOX, DEPTH, Mode, assign, climb, search_box
@@ -138,16 +138,29 @@ def _load(path: Path, fingerprint: dict[str, Any]) -> tuple[dict[str, Any], int]
     return g, int(meta["evaluations"])
 
 
-class GridEngine:
+class GridSampler(SamplerDefaults):
     """Exact posterior on adaptive grids; see the module docstring."""
 
     name = "grid"
+    exact_weights = True
 
-    def check(self, target: Target) -> None:
+    @property
+    def library(self) -> tuple[str, str]:
+        """The grid is this package's own."""
+        import vbi_bayes
+
+        return "vbi_bayes", vbi_bayes.__version__
+
+    def modes(self, result: SamplerResult) -> list[Mode]:
+        """The grid's own modes (it searches the whole box): the ones to tabulate and check,
+        not the scan's along the axes through the MAP, which can miss a mode off them."""
+        return grid_modes(result)
+
+    def check(self, target: Target, settings: Any = None) -> None:
         """Refuse a target the grid cannot cover (more than two free parameters)."""
         if target.ndim not in (1, 2):
             raise ConfigError(
-                f"engine grid: needs 1 or 2 free parameters, got {target.ndim} "
+                f"sampler grid: needs 1 or 2 free parameters, got {target.ndim} "
                 f"({', '.join(target.names)}); use emcee, pt or dynesty"
             )
 
@@ -164,7 +177,7 @@ class GridEngine:
         resume: bool = False,
         progress: bool = True,
         start: np.ndarray | None = None,
-    ) -> EngineResult:
+    ) -> SamplerResult:
         t0 = time.perf_counter()
         self.check(target)
         fingerprint = {**target.fingerprint, "engine": "grid",
@@ -208,7 +221,7 @@ class GridEngine:
         )
         background = float(w[g["grid"] == 0].sum())
         shape = (settings.chains, settings.draws)
-        return EngineResult(
+        return SamplerResult(
             engine=self.name,
             draws=draws.reshape(*shape, target.ndim),
             log_likelihood=log_like.reshape(shape),
@@ -235,9 +248,6 @@ class GridEngine:
         )
 
 
-def grid_modes(result: EngineResult) -> list[Mode]:
+def grid_modes(result: SamplerResult) -> list[Mode]:
     """The modes the grid engine found (from its facts)."""
     return [Mode.from_json(m) for m in result.facts["modes_found"]]
-
-
-register(GridEngine())

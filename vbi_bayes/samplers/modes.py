@@ -225,3 +225,28 @@ def modes_from_dataset(ds: xr.Dataset, names: Sequence[str]) -> list[Mode]:
         out.append(Mode(location, ds["covariance"].values[j], float(ds["log_density"].values[j]),
                         float(np.log(ds["laplace_share"].values[j]))))  # fmt: skip
     return out
+
+
+def mode_starts(
+    modes: list[Mode], priors: PriorSet, n_ensembles: int, nwalkers: int, seed: int
+) -> np.ndarray:
+    """Walkers seeded in every mode, (n_ensembles * nwalkers, ndim): each ensemble gives the
+    modes walkers in proportion to their Laplace masses (largest remainders), drawn from each
+    mode's Gaussian fit and clipped into the prior support."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    log_mass = np.array([m.log_mass for m in modes])
+    share = np.exp(log_mass - log_mass.max())
+    share /= share.sum()
+    quota = share * nwalkers
+    count = np.floor(quota).astype(int)
+    order = np.argsort(-(quota - count))
+    count[order[: nwalkers - count.sum()]] += 1
+    lo, hi = priors.support
+    lo, hi = np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf)
+    out = []
+    for _ in range(n_ensembles):
+        for m, c in zip(modes, count, strict=True):
+            if c:
+                x = rng.multivariate_normal(m.location, m.covariance, size=c)
+                out.append(np.clip(x, lo, hi))
+    return np.concatenate(out)

@@ -9,7 +9,7 @@ swap acceptance between neighbours; afterwards it is frozen, so the kept draws c
 fixed Markov chain. The posterior draws are the cold chain after the burn-in, one chain per
 cold walker, ensemble-major.
 
-Convergence (each a check of `EngineResult.checks`, all on the kept part of the cold chain):
+Convergence (each a check of `SamplerResult.checks`, all on the kept part of the cold chain):
 ``min_steps`` reached; ``chain_over_tau``: its length exceeds ``tau_factor`` (50) times the
 largest integrated autocorrelation time (emcee's estimator, averaged over walkers);
 ``tau_stable``: tau changed by less than ``tau_rtol`` since the previous check;
@@ -40,7 +40,7 @@ from tqdm.auto import tqdm
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.priors.distributions import PriorSet
-from vbi_bayes.samplers.base import EngineResult, Target, check_fingerprint, register
+from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
 from vbi_bayes.samplers.options import check_bool, check_int, check_number, settings_from_options
 
 NAME = "pt"
@@ -442,10 +442,15 @@ class _Convergence:
         }
 
 
-class PTEngine:
+class PTSampler(SamplerDefaults):
     """Parallel tempering with eryn (see the module docstring)."""
 
     name = NAME
+    markov_chains = True
+
+    def defaults_from(self, common: Any) -> dict[str, Any]:
+        """The verdict needs R-hat across independent ensembles: K of them, as for emcee."""
+        return {"n_ensembles": common.n_ensembles}
 
     @property
     def library(self) -> tuple[str, str]:
@@ -467,7 +472,7 @@ class PTEngine:
         resume: bool = False,
         progress: bool = True,
         start: np.ndarray | None = None,
-    ) -> EngineResult:
+    ) -> SamplerResult:
         t0 = time.perf_counter()
         if settings.nwalkers < 2 * target.ndim:
             raise ConfigError(
@@ -591,7 +596,7 @@ def _result(
     checks: dict[str, bool],
     totals: tuple[int, float],
     target: Target,
-) -> EngineResult:
+) -> SamplerResult:
     burn, thin = settings.burn_in, settings.thin
 
     def by_chain(name: str) -> np.ndarray:
@@ -638,7 +643,7 @@ def _result(
             f"{swap[k][pair]:.3f} < {settings.min_swap_acceptance:g}: the ladder is too sparse, "
             "add temperatures (ntemps)"
         )
-    return EngineResult(
+    return SamplerResult(
         engine=NAME,
         draws=by_chain("chain"),
         log_likelihood=by_chain("log_like"),
@@ -653,4 +658,4 @@ def _result(
     )
 
 
-ENGINE = register(PTEngine())
+SAMPLER = PTSampler()

@@ -6,7 +6,8 @@ import argparse
 from pathlib import Path
 
 from vbi_bayes.cli import MODEL_ARGS, _load, _name_values, _say, arg, command
-from vbi_bayes.study.design import DEFAULT_LEVELS, ENGINES, NOISE_KINDS
+from vbi_bayes.cli.base import sampler_args
+from vbi_bayes.study.design import DEFAULT_LEVELS, NOISE_KINDS
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
@@ -27,14 +28,13 @@ def _names(text: str) -> tuple[str, ...]:
     arg("--free", default="EI,rhoA", metavar="NAMES", help="free parameters (default EI,rhoA)"),
     arg("--likelihood", default="whitened,iid", metavar="NAMES",
         help="likelihoods, comma-separated (default whitened,iid)"),
-    arg("--engine", choices=ENGINES,
-        help="posterior engine, as in sample (default: grid for <= 2 free parameters, exact "
-             "and cheap; else auto)"),
+    *sampler_args("sampler, as in sample (default: grid for <= 2 free parameters, exact and "
+                  "cheap; else auto)"),
     arg("--noise-kind", default="uniform", choices=NOISE_KINDS, help="default uniform"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
     arg("--seed", dest="study_seed", type=int, default=0, metavar="S",
-        help="study seed: every replicate's road, noise and engine seeds derive from it"),
+        help="study seed: every replicate's road, noise and sampler seeds derive from it"),
     arg("--workers", type=int, metavar="N", help="local processes (default: all cores)"),
     arg("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler"),
     arg("--scheduler-file", metavar="FILE", help="run on the Dask scheduler of this JSON file"),
@@ -60,7 +60,7 @@ def _study(args: argparse.Namespace) -> int:
     settings.priors.update(_name_values(args.prior, "--prior"))
     design = StudyDesign(
         model, levels=parse_levels(args.levels), replicates=args.replicates,
-        free=_names(args.free), likelihoods=_names(args.likelihood), engine=args.engine,
+        free=_names(args.free), likelihoods=_names(args.likelihood), sampler=args.sampler,
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
     )  # fmt: skip

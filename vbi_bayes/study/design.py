@@ -20,12 +20,12 @@ import numpy as np
 from vbi_bayes.config import Model, model_to_dict, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.likelihood.core import LIKELIHOODS
-from vbi_bayes.posterior.build import InferenceSettings, engine_names
+from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.sampling import SamplerSettings
+from vbi_bayes.samplers.registry import sampler_names
 
 __all__ = [
     "DEFAULT_LEVELS",
-    "ENGINES",
     "QUANTILES",
     "ReplicateSeeds",
     "StudyDesign",
@@ -35,8 +35,6 @@ __all__ = [
 
 #: Noise levels of the paper's question (percent of the largest unsprung acceleration).
 DEFAULT_LEVELS = (0.0, 0.001, 0.01, 0.03, 0.1, 0.3, 1.0)
-#: Posterior engines a study can use: those of `vbi-bayes sample`.
-ENGINES = engine_names()
 NOISE_KINDS = ("uniform", "gaussian")
 #: Posterior quantiles kept per replicate; 25-75 % is the 50 % interval, 5-95 % the 90 % one.
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -88,7 +86,7 @@ class StudyDesign:
     replicates: int = 20
     free: tuple[str, ...] = ("EI", "rhoA")
     likelihoods: tuple[str, ...] = ("whitened", "iid")
-    engine: str | None = None
+    sampler: str | None = None
     noise_kind: str = "uniform"
     seed: int = 0
     settings: InferenceSettings = dataclasses.field(default_factory=InferenceSettings)
@@ -118,15 +116,15 @@ class StudyDesign:
                 raise ConfigError(
                     f"study --likelihood: unknown '{lik}' (valid: {', '.join(LIKELIHOODS)})"
                 )
-        if self.engine is None:  # cheap and exact where it can: the grid for <= 2 parameters
-            object.__setattr__(self, "engine", "grid" if len(self.free) <= 2 else "auto")
-        if self.engine not in ENGINES:
-            valid = ", ".join(ENGINES)
-            raise ConfigError(f"study --engine: unknown '{self.engine}' (valid: {valid})")
-        if self.engine == "grid" and len(self.free) > 2:
+        if self.sampler is None:  # cheap and exact where it can: the grid for <= 2 parameters
+            object.__setattr__(self, "sampler", "grid" if len(self.free) <= 2 else "auto")
+        if self.sampler not in sampler_names():
+            valid = ", ".join(sampler_names())
+            raise ConfigError(f"study --sampler: unknown '{self.sampler}' (valid: {valid})")
+        if self.sampler == "grid" and len(self.free) > 2:
             raise ConfigError(
-                f"study --engine grid: at most two free parameters, got {len(self.free)} "
-                f"({', '.join(self.free)}); use --engine auto"
+                f"study --sampler grid: at most two free parameters, got {len(self.free)} "
+                f"({', '.join(self.free)}); use --sampler auto"
             )
         if self.noise_kind not in NOISE_KINDS:
             raise ConfigError(
@@ -145,7 +143,7 @@ class StudyDesign:
         """The inference settings of one likelihood's posterior."""
         return dataclasses.replace(
             self.settings, free=tuple(self.free), likelihood=likelihood,
-            priors=dict(self.settings.priors), sampler=dict(self.settings.sampler),
+            priors=dict(self.settings.priors), run_options=dict(self.settings.run_options),
         )  # fmt: skip
 
     def sampler_overrides(self) -> dict[str, int]:
@@ -155,7 +153,7 @@ class StudyDesign:
             out["nwalkers"] = int(self.walkers)
         if self.steps is not None:
             out["max_steps"] = int(self.steps)
-            minimum = self.settings.sampler.get("min_steps", SamplerSettings.min_steps)
+            minimum = self.settings.run_options.get("min_steps", SamplerSettings.min_steps)
             out["min_steps"] = min(int(self.steps), int(minimum))
         return out
 
@@ -181,20 +179,22 @@ class StudyDesign:
             "model_toml": model_to_toml(self.model).split("\n", 1)[1],  # not the source line
             "free": list(self.free),
             "likelihoods": list(self.likelihoods),
-            "engine": self.engine,
+            # The keys are stored in every study file: their spelling stays, so that a study
+            # written before the samplers were named so still resumes.
+            "engine": self.sampler,
             "noise_kind": self.noise_kind,
             "seed": self.seed,
             "sigma": s.sigma,
             "highpass": s.highpass,
             "init": s.init,
             "priors": json.loads(json.dumps(s.priors, default=str)),
-            "sampler": json.loads(json.dumps(s.sampler, default=str)),
+            "sampler": json.loads(json.dumps(s.run_options, default=str)),
             "walkers": self.walkers,
             "steps": self.steps,
             "grid_points": self.grid_points,
             # the samplers: those of `sample` (a stored fingerprint value: keep its old spelling)
             "engine_layer": "inference.engines",
-            "engine_options": json.loads(json.dumps(s.engine_options, default=str)),
+            "engine_options": json.loads(json.dumps(s.sampler_options, default=str)),
             "fit_method": self.fit_method,
         }
 

@@ -100,19 +100,19 @@ def posterior_summary(
     ds: xr.Dataset,
     model: Model,
     settings: InferenceSettings,
-    engine: str,
+    sampler: str,
     *,
     seed: int = 0,
-    sampler: Mapping[str, Any] | None = None,
+    run_options: Mapping[str, Any] | None = None,
     grid_points: int | None = None,
     keep: Path | None = None,
 ) -> dict[str, Any]:
     """The posterior of `settings` on one dataset, summarised (see `weighted_summary`), with
     its verdict, wall time and likelihood evaluations.
 
-    engine: any engine `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
-    `posterior.build.sample_posterior` with the settings `sample` uses (`sampler`:
-    SamplerSettings overrides; grid_points: the grid engine's coarse points per axis, else
+    sampler: any sampler `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
+    `posterior.build.sample_posterior` with the settings `sample` uses (`run_options`:
+    SamplerSettings overrides; grid_points: the grid sampler's coarse points per axis, else
     `[inference.grid]`). The summary is of the tree's equally weighted draws, the modes of
     its `modes` table, the verdict of its checks. keep: a file for the posterior DataTree.
     """
@@ -120,18 +120,18 @@ def posterior_summary(
 
     start = time.perf_counter()
     if grid_points is not None:
-        grid = {**settings.engine_options.get("grid", {}),
+        grid = {**settings.sampler_options.get("grid", {}),
                 "coarse_1d": int(grid_points), "coarse_2d": int(grid_points)}  # fmt: skip
         settings = dataclasses.replace(
-            settings, engine_options={**settings.engine_options, "grid": grid}
+            settings, sampler_options={**settings.sampler_options, "grid": grid}
         )
     post = build_posterior(ds, model, settings)
-    run = sampler_settings(post.settings, seed=seed, progress=False, **dict(sampler or {}))
+    run = sampler_settings(post.settings, seed=seed, progress=False, **dict(run_options or {}))
     # Overflow in finite differences far from the mode is expected at high noise; what
     # matters (a failed posterior) is in the verdict.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        tree = sample_posterior(post, run, model=model, engine=engine)
+        tree = sample_posterior(post, run, model=model, sampler=sampler)
     if keep is not None:
         save_posterior(tree, keep)
     draws = np.stack([tree["posterior"][name].values.reshape(-1) for name in post.names], -1)
@@ -190,7 +190,7 @@ def run_replicate(
             keep = Path(keep_posteriors) / f"{replicate_name(level, replicate)}_{lik}.nc"
         try:
             posteriors[lik] = posterior_summary(
-                ds, model, design.settings_for(lik), design.engine, seed=seeds.sampler,
+                ds, model, design.settings_for(lik), design.sampler, seed=seeds.sampler,
                 sampler=sampler, grid_points=design.grid_points, keep=keep,
             )  # fmt: skip
         except (VBIError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:

@@ -355,7 +355,7 @@ def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
         "replicates per level": ds.sizes["replicate"],
         "free parameters": ", ".join(str(p) for p in ds["parameter"].values),
         "likelihoods": ", ".join(str(v) for v in ds["likelihood"].values),
-        "engine": ds.attrs.get("engine", ""),
+        "sampler": ds.attrs.get("sampler", ds.attrs.get("engine", "")),
         "noise kind": ds.attrs.get("noise_kind", ""),
         "study seed": ds.attrs.get("seed", ""),
         "point estimate": f"identify.fit, method {design.get('fit_method', '')}",

@@ -182,7 +182,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "vbi_bayes_version": vbi_bayes.__version__,
         "model_toml": fp.pop("model_toml"),
         "design": json.dumps(fp, sort_keys=True),
-        "engine": d.engine,
+        "sampler": d.sampler,
         "noise_kind": d.noise_kind,
         "seed": d.seed,
         "seed_rule": "SeedSequence(seed, spawn_key=(round(level / 1e-6 %), replicate))"

@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.priors.distributions import PriorSet
-from vbi_bayes.samplers.base import EngineResult, LogLikelihood, Target, register
+from vbi_bayes.samplers.base import LogLikelihood, SamplerResult, Target
 from vbi_bayes.samplers.convergence import (
     MAX_R_HAT,
     autocorr_time,
@@ -32,7 +32,7 @@ from vbi_bayes.samplers.convergence import (
     stuck_walkers,
 )
 from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint, require_resumable
-from vbi_bayes.samplers.emcee.moves import MOVE_SETS, GaussianMixture, move_set
+from vbi_bayes.samplers.emcee.moves import MOVE_SETS, GaussianMixture, mode_mixture, move_set
 
 INITS = ("prior", "ball")
 
@@ -391,14 +391,39 @@ def _per_name(names: Sequence[str], values: np.ndarray) -> dict[str, float | Non
     return {name: _json_float(v) for name, v in zip(names, values, strict=True)}
 
 
-class EmceeEngine:
+class EmceeSampler:
     """Ensemble MCMC with emcee; see the module docstring."""
 
     name = "emcee"
     library = ("emcee", emcee.__version__)
+    markov_chains = True
+    #: Its options are the run's own `SamplerSettings` (``[inference.sampler]``).
+    options_table = "sampler"
 
-    def settings(self, options: Mapping[str, Any]) -> SamplerSettings:
+    def settings(self, options: Mapping[str, Any] | SamplerSettings) -> SamplerSettings:
+        if isinstance(options, SamplerSettings):
+            return options
         return SamplerSettings(**options)
+
+    def check(self, target: Target, settings: SamplerSettings) -> None:
+        """Refuse too few walkers (before the MAP fit and the scan, which take a while)."""
+        if settings.nwalkers < 2 * target.ndim:
+            raise ConfigError(
+                f"sampler.nwalkers: {target.ndim} parameters need at least {2 * target.ndim} "
+                f"walkers (got {settings.nwalkers})"
+            )
+
+    def prepare(
+        self, settings: SamplerSettings, scan: Any, priors: PriorSet, init: str, seed: int
+    ) -> tuple[SamplerSettings, np.ndarray | None]:
+        """Plain emcee: with init "fit", the walkers start in a ball around the scan's MAP
+        (unless the settings ask for another start)."""
+        if init == "fit" and settings.init == "prior":
+            settings = dataclasses.replace(settings, init="ball", init_center=tuple(scan.center))
+        return settings, None
+
+    def modes(self, result: SamplerResult) -> None:
+        return None
 
     def run(
         self,
@@ -410,13 +435,9 @@ class EmceeEngine:
         resume: bool = False,
         progress: bool = True,
         start: np.ndarray | None = None,
-    ) -> EngineResult:
+    ) -> SamplerResult:
         start_time = time.perf_counter()
-        if settings.nwalkers < 2 * target.ndim:
-            raise ConfigError(
-                f"sampler.nwalkers: {target.ndim} parameters need at least {2 * target.ndim} "
-                f"walkers (got {settings.nwalkers})"
-            )
+        self.check(target, settings)
         if start is not None:
             start = np.asarray(start, float)
             if start.shape != (settings.n_ensembles * settings.nwalkers, target.ndim):
@@ -481,8 +502,8 @@ class EmceeEngine:
         rhat: np.ndarray,
         stuck: np.ndarray,
         totals: tuple[int, float],
-    ) -> EngineResult:
-        """The EngineResult of the run at `steps`: draws after burn-in, checks and facts."""
+    ) -> SamplerResult:
+        """The SamplerResult of the run at `steps`: draws after burn-in, checks and facts."""
         ensembles = rule.ensembles
         names = target.names
         burn_in = rule.burn_in(steps)
@@ -503,8 +524,8 @@ class EmceeEngine:
                 "needs n_ensembles >= 2 (default 4)"
             )
         evaluations, wall_s = totals
-        return EngineResult(
-            engine=self.name,
+        return SamplerResult(
+            sampler=self.name,
             draws=theta,
             log_likelihood=blobs[..., 0],
             log_prior=blobs[..., 1],
@@ -531,4 +552,29 @@ class EmceeEngine:
         )
 
 
-register(EmceeEngine())
+class AutoSampler(EmceeSampler):
+    """emcee informed by the likelihood scan: the walkers of every ensemble start in the modes
+    found (in proportion to their Laplace masses, with init "fit") and a fifth of the moves
+    are exact mode jumps (`moves.ModeJumpMove`), so walkers move between modes and the mode
+    masses come out right. Its result names emcee, the library that ran it."""
+
+    name = "auto"
+
+    def prepare(
+        self, settings: SamplerSettings, scan: Any, priors: PriorSet, init: str, seed: int
+    ) -> tuple[SamplerSettings, np.ndarray | None]:
+        from vbi_bayes.samplers.modes import mode_starts
+
+        if not scan.modes:
+            return settings, None
+        settings = dataclasses.replace(settings, jump=mode_mixture(scan.modes, priors))
+        start = None
+        if init == "fit":
+            start = mode_starts(scan.modes, priors, settings.n_ensembles, settings.nwalkers, seed)
+        return settings, start
+
+    def run(self, target: Target, settings: SamplerSettings, **run: Any) -> SamplerResult:
+        result = super().run(target, settings, **run)
+        result.sampler = "emcee"
+        result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
+        return result

@@ -9,7 +9,7 @@ alone (`_modal_groups`: modal analysis and filter coefficients of the 64 sets), 
 reference (`bridge_profiles_reference` + the residual in NumPy) on `--ref-sets` sets, and checks
 that both give the same J. Prints a table and, as the last line, one JSON object.
 
-    python benchmarks/bench_bridge_engine.py [--repeat 50] [--ref-sets 4] [--ref-repeat 3]
+    python benchmarks/bench_fast_bridge.py [--repeat 50] [--ref-sets 4] [--ref-repeat 3]
 """
 
 from __future__ import annotations

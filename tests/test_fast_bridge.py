@@ -325,7 +325,7 @@ def test_invalid_inputs_raise() -> None:
     with pytest.raises(DataError):  # loads of the wrong length
         bridge_profiles(case, np.ones((2, 49)), EI, rhoA, zeta)
     three = MovingLoadCase.from_positions(np.zeros((3, 50)) + 5.0, L, NE, DT)
-    with pytest.raises(DataError):  # the fast engine takes one or two axles
+    with pytest.raises(DataError):  # the fast solver takes one or two axles
         bridge_profiles(three, np.ones((3, 50)), EI, rhoA, zeta)
     fine = MovingLoadCase.from_positions(np.full((1, 50), 5.0), L, be.MAX_MODES // 2 + 1, DT)
     n_fine = fine.n_elements
