@@ -27,8 +27,8 @@ from vbi_bayes.posterior.sampling import run_sampler
 from vbi_bayes.posterior.tree import build_tree
 from vbi_bayes.priors.distributions import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target
+from vbi_bayes.samplers.checkpoint import deferred_interrupt
 from vbi_bayes.samplers.convergence import piled_at_bound, stuck_walkers
-from vbi_bayes.samplers.emcee.checkpoint import deferred_interrupt
 from vbi_bayes.samplers.emcee.moves import SnookerMove, mode_mixture
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings
 from vbi_bayes.samplers.grid import grid_modes

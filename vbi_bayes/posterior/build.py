@@ -77,7 +77,7 @@ from vbi_bayes.posterior.tree import build_tree
 from vbi_bayes.priors.distributions import PriorSet, Uniform
 from vbi_bayes.samplers import SAMPLERS, get_sampler
 from vbi_bayes.samplers.base import Target
-from vbi_bayes.samplers.emcee.checkpoint import load_prelude, require_resumable, save_prelude
+from vbi_bayes.samplers.checkpoint import load_prelude, require_resumable, save_prelude
 from vbi_bayes.samplers.laplace import ascend
 from vbi_bayes.samplers.modes import Scan, scan_modes, search_box
 

@@ -6,11 +6,9 @@ parameters). eryn and dynesty are plain dependencies of the package, so every sa
 always offered.
 """
 
+from vbi_bayes.samplers import dynesty, grid, pt
 from vbi_bayes.samplers.base import SamplerResult, Target
-from vbi_bayes.samplers.dynesty import DynestySampler
-from vbi_bayes.samplers.emcee.sampler import AutoSampler, EmceeSampler
-from vbi_bayes.samplers.grid import GridSampler
-from vbi_bayes.samplers.pt import PTSampler
+from vbi_bayes.samplers.emcee import sampler as emcee_sampler
 from vbi_bayes.samplers.registry import (
     SAMPLERS,
     get_sampler,
@@ -20,7 +18,9 @@ from vbi_bayes.samplers.registry import (
     unregister,
 )
 
-for _sampler in (AutoSampler(), EmceeSampler(), PTSampler(), DynestySampler(), GridSampler()):
+# Each module's one instance, in the order `sample --help` lists them.
+_BUILT_IN = (emcee_sampler.AUTO, emcee_sampler.SAMPLER, pt.SAMPLER, dynesty.SAMPLER, grid.SAMPLER)
+for _sampler in _BUILT_IN:
     register(_sampler)
 
 __all__ = [

@@ -365,7 +365,7 @@ class DynestySampler(SamplerDefaults):
         start: np.ndarray | None = None,  # nested sampling starts from the prior
     ) -> SamplerResult:
         fingerprint = {
-            "engine": NAME,
+            "sampler": NAME,
             **target.fingerprint,
             "settings": settings.run_fingerprint(),
             "seed": seed,
@@ -419,7 +419,7 @@ class DynestySampler(SamplerDefaults):
             weighted = xr.concat(weighted_runs, dim="sample")
             weighted["weight"] = weighted["weight"] / len(weighted_runs)
         return SamplerResult(
-            engine=NAME,
+            sampler=NAME,
             draws=draws,
             log_likelihood=log_like,
             log_prior=target.priors.logpdf(draws),

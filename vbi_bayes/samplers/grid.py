@@ -30,7 +30,7 @@ from scipy.ndimage import maximum_filter
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
-from vbi_bayes.samplers.emcee.checkpoint import require_resumable
+from vbi_bayes.samplers.checkpoint import require_resumable
 from vbi_bayes.samplers.laplace import batched, rotated_grid
 from vbi_bayes.samplers.modes import BOX, DEPTH, Mode, assign, climb, search_box
 from vbi_bayes.samplers.options import check_int, check_number, settings_from_options
@@ -180,7 +180,7 @@ class GridSampler(SamplerDefaults):
     ) -> SamplerResult:
         t0 = time.perf_counter()
         self.check(target)
-        fingerprint = {**target.fingerprint, "engine": "grid",
+        fingerprint = {**target.fingerprint, "sampler": "grid",
                        "grid": dataclasses.asdict(settings),
                        "free_parameters": list(target.names),
                        "priors": target.priors.to_spec()}  # fmt: skip
@@ -222,7 +222,7 @@ class GridSampler(SamplerDefaults):
         background = float(w[g["grid"] == 0].sum())
         shape = (settings.chains, settings.draws)
         return SamplerResult(
-            engine=self.name,
+            sampler=self.name,
             draws=draws.reshape(*shape, target.ndim),
             log_likelihood=log_like.reshape(shape),
             log_prior=log_prior.reshape(shape),
@@ -246,6 +246,9 @@ class GridSampler(SamplerDefaults):
             wall_s=time.perf_counter() - t0,
             weighted=weighted,
         )
+
+
+SAMPLER = GridSampler()
 
 
 def grid_modes(result: SamplerResult) -> list[Mode]:

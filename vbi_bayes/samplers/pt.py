@@ -480,7 +480,7 @@ class PTSampler(SamplerDefaults):
                 f"walkers (got {settings.nwalkers})"
             )
         fingerprint = {
-            "engine": NAME,
+            "sampler": NAME,
             **target.fingerprint,
             "settings": settings.chain_fingerprint(target.ndim),
             "seed": seed,
@@ -644,7 +644,7 @@ def _result(
             "add temperatures (ntemps)"
         )
     return SamplerResult(
-        engine=NAME,
+        sampler=NAME,
         draws=by_chain("chain"),
         log_likelihood=by_chain("log_like"),
         log_prior=by_chain("log_prior"),

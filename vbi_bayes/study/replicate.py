@@ -191,7 +191,7 @@ def run_replicate(
         try:
             posteriors[lik] = posterior_summary(
                 ds, model, design.settings_for(lik), design.sampler, seed=seeds.sampler,
-                sampler=sampler, grid_points=design.grid_points, keep=keep,
+                run_options=sampler, grid_points=design.grid_points, keep=keep,
             )  # fmt: skip
         except (VBIError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # One failed posterior (e.g. no finite mode at zero noise) must not stop a study

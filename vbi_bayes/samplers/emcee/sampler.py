@@ -25,13 +25,14 @@ from tqdm.auto import tqdm
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.priors.distributions import PriorSet
 from vbi_bayes.samplers.base import LogLikelihood, SamplerResult, Target
+from vbi_bayes.samplers.checkpoint import require_resumable
 from vbi_bayes.samplers.convergence import (
     MAX_R_HAT,
     autocorr_time,
     rhat_across_ensembles,
     stuck_walkers,
 )
-from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint, require_resumable
+from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint
 from vbi_bayes.samplers.emcee.moves import MOVE_SETS, GaussianMixture, mode_mixture, move_set
 
 INITS = ("prior", "ball")
@@ -578,3 +579,7 @@ class AutoSampler(EmceeSampler):
         result.sampler = "emcee"
         result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
         return result
+
+
+SAMPLER = EmceeSampler()
+AUTO = AutoSampler()
