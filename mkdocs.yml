@@ -71,7 +71,7 @@ nav:
   - Physics: model.md
   - Landscapes: landscapes.md
   - Likelihoods and noise models: likelihoods.md
-  - Engines: engines.md
+  - Samplers: samplers.md
   - Several passes and damage: multipass.md
   - Noise studies: studies.md
   - Verification: verification.md
