@@ -18,7 +18,7 @@ import emcee
 import numpy as np
 
 from vbi_bayes.posterior.sampling import SamplerSettings, run_sampler
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.emcee import checkpoint
 
 PRIORS = PriorSet({"a": "uniform:-20:20", "b": "uniform:-20:20"})

@@ -28,7 +28,7 @@ import scipy.stats
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
-from vbi_bayes.priors.damage import true_reductions
+from vbi_bayes.posterior.damage_map import true_reductions
 from vbi_bayes.simulate import simulate
 
 

@@ -47,12 +47,8 @@ import scipy.optimize
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
-from vbi_bayes.priors.damage import (
-    MostlyIntact,
-    detection_rates,
-    summarize_damage,
-    true_reductions,
-)
+from vbi_bayes.posterior.damage_map import detection_rates, summarize_damage, true_reductions
+from vbi_bayes.priors.damage import MostlyIntact
 from vbi_bayes.simulate import simulate
 
 ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
@@ -280,7 +276,7 @@ def part_headline(args) -> dict:
     the surrogate's draws, and their per-element differences."""
     from vbi_bayes.posterior.sampling import SamplerSettings
     from vbi_bayes.posterior.tree import build_tree
-    from vbi_bayes.priors.distributions import PriorSet
+    from vbi_bayes.priors.prior_set import PriorSet
     from vbi_bayes.samplers import SAMPLERS
     from vbi_bayes.samplers.base import Target
 

@@ -41,7 +41,8 @@ from vbi_bayes.likelihood.noise_hyper import (
     estimate_noise,
 )
 from vbi_bayes.posterior.calibration import grid_intervals, replicate_model
-from vbi_bayes.priors.distributions import PriorSet, Uniform
+from vbi_bayes.priors.distributions import Uniform
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.simulate import noise_amplitude, simulate
 
 CASES = {

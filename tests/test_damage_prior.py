@@ -11,8 +11,7 @@ import scipy.stats
 
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.priors.damage import (
-    MostlyIntact,
+from vbi_bayes.posterior.damage_map import (
     change_between,
     damage_probability,
     detection_rates,
@@ -20,7 +19,8 @@ from vbi_bayes.priors.damage import (
     summarize_damage,
     true_reductions,
 )
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.damage import MostlyIntact
+from vbi_bayes.priors.prior_set import PriorSet
 
 PRIOR = MostlyIntact(weight=0.1, sigma=0.01, max_reduction=0.5, upper=1.2)
 
@@ -121,7 +121,7 @@ def test_change_between_two_campaigns():
 
 
 def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
-    from vbi_bayes.priors.distributions import prior_from_spec
+    from vbi_bayes.priors.registry import prior_from_spec
 
     assert prior_from_spec("EI_3", "damage:0.1:0.01:0.5:1.2") == PRIOR
     table = {"dist": "damage", "weight": 0.1, "sigma": 0.01, "max_reduction": 0.5, "upper": 1.2}
@@ -142,7 +142,7 @@ def test_damage_spec_is_registered_with_a_monotone_ppf_inverting_the_cdf():
 @pytest.mark.parametrize("spec", ["damage:0.3:0.05:0.5:1.5", "damage:0.01:0.002:0.9:1.1",
                                   "damage:0.5:0.2:0.3:2.0"])  # fmt: skip
 def test_ppf_inverts_the_cdf_for_wide_and_narrow_spikes(spec):
-    from vbi_bayes.priors.distributions import prior_from_spec
+    from vbi_bayes.priors.registry import prior_from_spec
 
     prior = prior_from_spec("EI_1", spec)
     u = np.linspace(0.0, 1.0, 20001)

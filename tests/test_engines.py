@@ -25,7 +25,7 @@ from vbi_bayes.posterior.build import (
 from vbi_bayes.posterior.grid_check import compare_with_grid
 from vbi_bayes.posterior.sampling import run_sampler
 from vbi_bayes.posterior.tree import build_tree
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target
 from vbi_bayes.samplers.checkpoint import deferred_interrupt
 from vbi_bayes.samplers.convergence import piled_at_bound, stuck_walkers

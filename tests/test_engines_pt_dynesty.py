@@ -10,7 +10,7 @@ import pytest
 from scipy.special import logsumexp
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target
 from vbi_bayes.samplers.dynesty import SAMPLER as DYNESTY
 from vbi_bayes.samplers.pt import SAMPLER as PT

@@ -7,16 +7,9 @@ import pytest
 from scipy import integrate, stats
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.priors.distributions import (
-    DISTRIBUTIONS,
-    LogNormal,
-    LogUniform,
-    Normal,
-    PriorSet,
-    TruncatedNormal,
-    Uniform,
-    prior_from_spec,
-)
+from vbi_bayes.priors.distributions import LogNormal, LogUniform, Normal, TruncatedNormal, Uniform
+from vbi_bayes.priors.prior_set import PriorSet
+from vbi_bayes.priors.registry import DISTRIBUTIONS, prior_from_spec
 
 # (prior, the same distribution in scipy.stats)
 CASES = [

@@ -13,7 +13,7 @@ import xarray as xr
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.posterior.files import load_posterior, posterior_samples, save_posterior, truths
 from vbi_bayes.posterior.sampling import RUN_ATTRS, SamplerSettings, SnookerMove, run_sampler
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint
 
 MEAN = np.array([1.0, -1.0])

@@ -180,7 +180,8 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
     through the MAP, where the likelihood scan looks: the grid's own modes find it)."""
     from vbi_bayes.posterior.build import PosteriorProblem, sample_posterior
     from vbi_bayes.posterior.sampling import SamplerSettings
-    from vbi_bayes.priors.distributions import PriorSet, Uniform
+    from vbi_bayes.priors.distributions import Uniform
+    from vbi_bayes.priors.prior_set import PriorSet
     from vbi_bayes.study.replicate import _mode_summary, _modes_table
 
     priors = PriorSet({"a": Uniform(0.0, 1.0), "b": Uniform(0.0, 1.0)})

@@ -125,7 +125,7 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
     from vbi_bayes.errors import ConfigError
     from vbi_bayes.posterior.build import DEFAULT_PRIOR, sampler_settings
-    from vbi_bayes.priors.distributions import PriorSet
+    from vbi_bayes.priors.prior_set import PriorSet
 
     st = _inference_settings(args, model)
     flags = {"nwalkers": ("--walkers", args.walkers), "max_steps": ("--steps", args.steps),

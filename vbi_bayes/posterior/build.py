@@ -74,7 +74,8 @@ from vbi_bayes.likelihood.noise_hyper import (
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
 from vbi_bayes.posterior.tree import build_tree
-from vbi_bayes.priors.distributions import PriorSet, Uniform
+from vbi_bayes.priors.distributions import Uniform
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, get_sampler
 from vbi_bayes.samplers.base import Target
 from vbi_bayes.samplers.checkpoint import load_prelude, require_resumable, save_prelude

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import xarray as xr
 
 from vbi_bayes.posterior.tree import N_PRIOR_DRAWS, build_tree
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.base import LogLikelihood, Target
 from vbi_bayes.samplers.emcee.moves import MOVE_SETS, SnookerMove
 from vbi_bayes.samplers.emcee.sampler import INITS, EmceeSampler, SamplerSettings

@@ -21,7 +21,7 @@ import numpy as np
 import xarray as xr
 
 import vbi_bayes
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.base import SamplerResult
 from vbi_bayes.samplers.convergence import (
     MAX_R_HAT,

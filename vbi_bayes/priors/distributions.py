@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -18,6 +17,8 @@ from scipy import special
 from vbi_bayes.errors import ConfigError
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
 #: Smallest width of a normal prior relative to its location (max(1, |mu|)): a narrower one
 #: cannot be told from a point in double precision, and its density overflows.
 MIN_RELATIVE_SIGMA = 1e-12
@@ -324,144 +325,3 @@ class TruncatedNormal(Prior):
         log_phi = np.logaddexp(special.log_ndtr(a), np.log(u) + self._log_mass)
         z = special.ndtri_exp(np.minimum(log_phi, 0.0))
         return self.mu + self.sigma * (-z if mirrored else z)
-
-
-DISTRIBUTIONS: dict[str, type[Prior]] = {
-    cls.dist: cls for cls in (Uniform, LogUniform, Normal, LogNormal, TruncatedNormal)
-}
-
-
-def register(cls: type[Prior]) -> type[Prior]:
-    """Add a prior class to the spec registry under its ``dist`` (a class decorator)."""
-    DISTRIBUTIONS[cls.dist] = cls
-    return cls
-
-
-def _parse_spec(spec: Mapping[str, Any] | str) -> Prior:
-    if isinstance(spec, str):
-        dist, *fields = (part.strip() for part in spec.split(":"))
-    elif isinstance(spec, Mapping):
-        if "dist" not in spec:
-            raise ConfigError("missing key 'dist'")
-        dist, values = spec["dist"], {k: v for k, v in spec.items() if k != "dist"}
-    else:
-        raise ConfigError(f"expected a table or a 'dist:value:...' string, got {spec!r}")
-    cls = DISTRIBUTIONS.get(dist) if isinstance(dist, str) else None
-    if cls is None:
-        raise ConfigError(f"unknown distribution {dist!r} (valid: {', '.join(DISTRIBUTIONS)})")
-    names = cls.parameter_names()
-    if isinstance(spec, str):
-        if len(fields) != len(names):
-            raise ConfigError(
-                f"{dist!r} takes {len(names)} values ({dist}:{':'.join(names)}), "
-                f"got {len(fields)} in {spec!r}"
-            )
-        try:
-            values = dict(zip(names, map(float, fields), strict=True))
-        except ValueError:
-            raise ConfigError(f"values must be numbers in {spec!r}") from None
-    for key in values:
-        if key not in names:
-            raise ConfigError(f"unknown key {key!r} for {dist} (valid: {', '.join(names)})")
-    for key in names:
-        if key not in values:
-            raise ConfigError(f"missing key {key!r} for {dist}")
-    return cls(**values)
-
-
-def prior_from_spec(name: str, spec: Mapping[str, Any] | str | Prior) -> Prior:
-    """Build the prior of parameter `name` from its TOML table or CLI string form.
-
-    A `Prior` instance is returned as it is. Raises ConfigError naming `name`.
-    """
-    if isinstance(spec, Prior):
-        return spec
-    try:
-        return _parse_spec(spec)
-    except ConfigError as err:
-        raise ConfigError(f"prior for {name!r}: {err}") from None
-
-
-class PriorSet(Mapping[str, Prior]):
-    """Independent priors of the free parameters, in a fixed order (the columns of theta)."""
-
-    def __init__(self, priors: Mapping[str, Prior | Mapping[str, Any] | str]) -> None:
-        if not priors:
-            raise ConfigError("priors: at least one free parameter is needed")
-        self._priors: dict[str, Prior] = {}
-        for name, spec in priors.items():
-            if not isinstance(name, str) or not name:
-                raise ConfigError(f"priors: parameter names must be non-empty strings ({name!r})")
-            self._priors[name] = prior_from_spec(name, spec)
-
-    @classmethod
-    def from_spec(cls, spec: Mapping[str, Mapping[str, Any] | str]) -> PriorSet:
-        """Inverse of `to_spec`."""
-        return cls(spec)
-
-    def __getitem__(self, name: str) -> Prior:
-        return self._priors[name]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._priors)
-
-    def __len__(self) -> int:
-        return len(self._priors)
-
-    def __repr__(self) -> str:
-        inner = ", ".join(f"{name!r}: {prior!r}" for name, prior in self._priors.items())
-        return f"PriorSet({{{inner}}})"
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Parameter names in column order."""
-        return tuple(self._priors)
-
-    @property
-    def ndim(self) -> int:
-        """Number of free parameters."""
-        return len(self._priors)
-
-    @property
-    def support(self) -> tuple[np.ndarray, np.ndarray]:
-        """Arrays (lo, hi) of shape (ndim,)."""
-        lo, hi = zip(*(prior.support for prior in self._priors.values()), strict=True)
-        return np.array(lo), np.array(hi)
-
-    def logpdf(self, theta: np.ndarray) -> np.ndarray:
-        """Joint log density of the rows of theta (..., ndim) -> (...)."""
-        theta = self._columns(theta, "theta")
-        return sum(
-            (prior.logpdf(theta[..., i]) for i, prior in enumerate(self._priors.values())),
-            start=np.zeros(theta.shape[:-1]),
-        )
-
-    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """n joint draws, shape (n, ndim)."""
-        return np.column_stack([prior.sample(rng, n) for prior in self._priors.values()])
-
-    def ppf(self, u: np.ndarray) -> np.ndarray:
-        """Prior transform: unit-cube points u (..., ndim) -> theta (..., ndim), column-wise
-        inverse CDFs (the priors are independent)."""
-        u = self._columns(u, "u")
-        return np.stack([p.ppf(u[..., i]) for i, p in enumerate(self._priors.values())], -1)
-
-    def cdf(self, theta: np.ndarray) -> np.ndarray:
-        """Inverse of `ppf`: theta (..., ndim) -> unit-cube points (..., ndim)."""
-        theta = self._columns(theta, "theta")
-        return np.stack([p.cdf(theta[..., i]) for i, p in enumerate(self._priors.values())], -1)
-
-    def _columns(self, x: np.ndarray, name: str) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape[-1:] != (self.ndim,):
-            raise ValueError(f"{name} must have {self.ndim} columns, got shape {x.shape}")
-        return x
-
-    def to_spec(self) -> dict[str, dict[str, Any]]:
-        """``{name: prior.to_spec()}``, JSON- and TOML-serialisable."""
-        return {name: prior.to_spec() for name, prior in self._priors.items()}
-
-
-# The damage prior lives in damage.py (which imports this module); importing it here, once
-# every name above exists, registers its spec "damage:..." for every user of the registry.
-from vbi_bayes.priors import damage as _damage  # noqa: E402, F401

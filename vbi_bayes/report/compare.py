@@ -18,8 +18,9 @@ import numpy as np
 
 from vbi_bayes.config import parse_model
 from vbi_bayes.errors import DataError, OutputError, VBIError
+from vbi_bayes.posterior.damage_map import change_between
 from vbi_bayes.posterior.diagnostics import RunInfo
-from vbi_bayes.priors.damage import DEFAULT_THRESHOLD, change_between
+from vbi_bayes.priors.damage import DEFAULT_THRESHOLD
 from vbi_bayes.report import damage_report
 from vbi_bayes.report.posterior_report import DPI, FORMATS, load_posterior, markdown_table
 

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from vbi_bayes.priors.damage import DamageSummary, summarize_damage
+from vbi_bayes.posterior.damage_map import DamageSummary, summarize_damage
 
 #: The probabilities a damage map is read against: detected above, clear below.
 DETECT, CLEAR = 0.9, 0.2

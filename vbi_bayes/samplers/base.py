@@ -22,7 +22,7 @@ import numpy as np
 import xarray as xr
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 
 LogLikelihood = Callable[[np.ndarray], np.ndarray]
 JSONValue = Any

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.laplace import Laplace, LogDensity, laplace_fit
 
 #: Candidates: local maxima of a slice within DEPTH nats of its best point.

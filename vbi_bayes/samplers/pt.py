@@ -39,7 +39,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
 from vbi_bayes.samplers.options import check_bool, check_int, check_number, settings_from_options
 

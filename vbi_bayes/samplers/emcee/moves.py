@@ -17,7 +17,7 @@ import emcee
 import numpy as np
 from scipy.special import logsumexp
 
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 
 #: Share of the mode-jump proposals drawn from the prior: keeps q > 0 wherever the posterior
 #: is, so a walker in a mode the scan missed can still leave it.

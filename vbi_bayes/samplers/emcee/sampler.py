@@ -23,7 +23,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.priors.distributions import PriorSet
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.base import LogLikelihood, SamplerResult, Target
 from vbi_bayes.samplers.checkpoint import require_resumable
 from vbi_bayes.samplers.convergence import (
