@@ -8,6 +8,7 @@ likelihood and 21-point grids: the whole module costs about a minute on 2 shared
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -34,6 +35,8 @@ SHORT = ["scenario.dt=0.004", "scenario.duration=6.0"]
 TINY = ["--levels", "0.001,0.01", "--replicates", "2", "--likelihood", "iid",
         "--grid-points", "21"]  # fmt: skip
 TIMINGS = ["replicate_wall_s", "point_wall_s", "posterior_wall_s"]
+#: The packed part files hold the wall times too.
+TIMED = [*TIMINGS, "part_json"]
 
 
 def _model():
@@ -49,7 +52,7 @@ def _tiny_design() -> StudyDesign:
 
 def _comparable(ds: xr.Dataset) -> xr.Dataset:
     """Everything but the wall times, which no two runs share."""
-    return ds.drop_vars(TIMINGS)
+    return ds.drop_vars(TIMED)
 
 
 def _cli(out) -> list[str]:
@@ -255,6 +258,22 @@ def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     assert 1 <= done < 4 and not out.exists()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     xr.testing.assert_identical(_comparable(read_study(out)), _comparable(reference))
+
+
+def test_the_study_file_alone_resumes_without_recomputing(reference, tmp_path):
+    """The parts are packed into STUDY.nc: with the parts folder gone, a rerun of the same
+    command restores it from the file and computes nothing (the wall times are the first
+    run's), and the file is the same."""
+    first = tmp_path / "first.nc"
+    subprocess.run(_cli(first), check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    packed = read_study(first)
+    shutil.rmtree(tmp_path / "first.nc.parts")
+    subprocess.run(_cli(first), check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert len(list((tmp_path / "first.nc.parts").glob("L*.json"))) == 4
+    again = read_study(first)
+    xr.testing.assert_identical(again.drop_vars("part_json"), packed.drop_vars("part_json"))
+    assert list(again["part_json"].values.ravel()) == list(packed["part_json"].values.ravel())
+    xr.testing.assert_identical(_comparable(again), _comparable(reference))
 
 
 def _alive(pid: int) -> bool:

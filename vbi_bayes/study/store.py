@@ -8,6 +8,10 @@ replicates (missing ones are NaN with ``done = 0``): a study may grow by a rerun
 levels or replicates, and the merged file does not depend on the order in which replicates
 finished.
 
+The parts are packed into ``STUDY.nc`` too (variable ``part_json``, the design in the root
+attributes), so the file alone is the study: a rerun whose parts folder is gone unpacks them
+from the file and resumes. The folder is a working copy; only the file needs keeping.
+
 STUDY.nc (NetCDF via xarray): dims level (percent), replicate, parameter, likelihood,
 quantile; root attribute ``vbi_bayes_kind = "noise_study"`` marks it for ``vbi-bayes report``.
 """
@@ -24,6 +28,7 @@ import numpy as np
 import xarray as xr
 
 import vbi_bayes
+from vbi_bayes.config import model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import atomic_path
 from vbi_bayes.study.design import QUANTILES, StudyDesign, replicate_seeds
@@ -46,6 +51,8 @@ class PartStore:
             raise ConfigError(f"study -o: output folder '{output.parent}' does not exist")
         self.created = not self.folder.exists()
         self.folder.mkdir(exist_ok=True)
+        if self.created and output.exists() and is_study_file(output):
+            self._unpack(output)
         fingerprint = design.fingerprint()
         design_file = self.folder / DESIGN_FILE
         if design_file.exists():
@@ -54,7 +61,7 @@ class PartStore:
             except ValueError as exc:
                 raise DataError(f"{design_file}: not a study design file ({exc})") from None
             for key, value in fingerprint.items():
-                if saved.get(key) != value:
+                if not _same_setting(key, saved.get(key), value):
                     raise ConfigError(
                         f"{self.folder}: the done replicates were computed with {key} = "
                         f"{json.dumps(saved.get(key))[:80]}, not {json.dumps(value)[:80]}: "
@@ -94,10 +101,33 @@ class PartStore:
         except ValueError as exc:
             raise DataError(f"{path}: not a replicate result ({exc})") from None
 
+    def _unpack(self, output: Path) -> None:
+        """Restore the parts folder from the parts packed into the study file `output`."""
+        ds = read_study(output)
+        if "part_json" not in ds or "design" not in ds.attrs:
+            return  # a file written before the parts were packed: nothing to restore
+        design = {**json.loads(ds.attrs["design"]), "model_toml": ds.attrs["model_toml"]}
+        self._write_json(self.folder / DESIGN_FILE, design)
+        for text in ds["part_json"].values.ravel():
+            if text:
+                self.write(json.loads(str(text)))
+
     @staticmethod
     def _write_json(path: Path, obj: Any) -> None:
         with atomic_path(path) as tmp:
             tmp.write_text(json.dumps(obj, indent=1, sort_keys=True))
+
+
+def _same_setting(key: str, saved: Any, value: Any) -> bool:
+    """Whether a stored design setting equals the current one. Models compare as the models
+    they parse to, not as TOML text: a key added to the model files later, with a default
+    that leaves the model as it was, does not make the done replicates stale."""
+    if key == "model_toml" and isinstance(saved, str) and isinstance(value, str):
+        try:
+            return model_to_dict(parse_model(saved)) == model_to_dict(parse_model(value))
+        except (ConfigError, DataError, ValueError):  # an unreadable stored model differs
+            return False
+    return saved == value
 
 
 def merge_parts(store: PartStore) -> xr.Dataset:
@@ -119,6 +149,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
     quant = full(L, R, K, P, Q)
     post_eval, post_wall = full(L, R, K), full(L, R, K)
     verdict = np.full((L, R, K), "", dtype=object)
+    part_json = np.full((L, R), "", dtype=object)
     for i, level in enumerate(levels):
         for r in range(R):
             s = replicate_seeds(d.seed, level, r)
@@ -127,6 +158,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
             if not store.is_done(level, r):
                 continue
             res = store.read(level, r)
+            part_json[i, r] = json.dumps(res, sort_keys=True)
             done[i, r] = 1
             amplitude[i, r], rep_wall[i, r] = res["noise_amplitude"], res["wall_s"]
             point_est[i, r] = res["point"]["estimate"]
@@ -162,6 +194,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "verdict": (lrk, verdict.astype(str), {}),
         "posterior_evaluations": (lrk, post_eval, {}),
         "posterior_wall_s": (lrk, post_wall, {"units": "s"}),
+        "part_json": (lr, part_json.astype(str), {"long_name": "the replicate's part file"}),
     }
     for k in SUMMARY_KEYS:
         data[f"posterior_{k}"] = (lrkp, post[k], {})
