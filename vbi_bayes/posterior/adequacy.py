@@ -1,0 +1,143 @@
+"""A verdict on the model beside the verdict on the sampler: are the whitened innovations what
+the noise model says they are?
+
+Under the likelihood's model the whitened innovations nu_g / sqrt(s_g) of the road mismatch
+are independent, with the sensor's noise variance. Model error (a mis-known vehicle, tyre
+damping, a sensor gain, a speed error, a coarse mesh) leaves structure in the mismatch that
+the whitening cannot remove: the fitted noise sd grows beyond the sensor's and the innovations
+are correlated. Three checks, on the innovations at posterior draws:
+
+- ``noise_sd``: the fitted white-noise sd against the sensor's stated one (when the data or
+  the model state it), within a tolerance (`SD_TOLERANCE`, relative) plus the sampling error
+  of an sd from n innovations;
+- ``whiteness``: the Ljung-Box statistic over the first `LAGS` lags, against chi^2(LAGS) at
+  level `ALPHA` (with thousands of innovations this sees a correlation of a few 1e-2);
+- ``per-channel sd`` (reported, with the channel furthest from the sensor's sd): which
+  channel carries the misfit, from the plug-in of noise model 'channels'.
+
+Normality is reported (excess kurtosis), not judged: the paper's uniform sensor noise keeps its
+kurtosis through the whitening.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+#: Lags of the Ljung-Box statistic.
+LAGS = 20
+#: Level of the whiteness test (false alarms at this rate on a correct model).
+ALPHA = 1e-3
+#: Relative tolerance of the fitted noise sd against the sensor's, besides its sampling error.
+SD_TOLERANCE = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelChecks:
+    """The checks of one run: each check's pass, the figures behind them, and the verdict."""
+
+    checks: dict[str, bool]
+    figures: dict[str, float]
+    culprits: tuple[str, ...] = ()
+
+    @property
+    def adequate(self) -> bool:
+        return all(self.checks.values())
+
+    def failed(self) -> list[str]:
+        return [name for name, ok in self.checks.items() if not ok]
+
+    def warning(self) -> str | None:
+        """The one-line ``model misfit`` warning, or None for an adequate model."""
+        if self.adequate:
+            return None
+        parts = []
+        f = self.figures
+        if not self.checks.get("noise_sd", True):
+            parts.append(
+                f"fitted noise sd {f['noise_sd_ratio']:.3g}x the sensor's "
+                f"({f['fitted_noise_sd']:.3g} against {f['sensor_noise_sd']:.3g} m/s^2)"
+            )
+        if not self.checks.get("whiteness", True):
+            parts.append(
+                f"whitened innovations correlated (Ljung-Box {f['ljung_box']:.4g} over "
+                f"{LAGS} lags, p = {f['ljung_box_p']:.2g}; lag-1 correlation "
+                f"{f['lag1_correlation']:+.3f})"
+            )
+        text = "model misfit: " + "; ".join(parts)
+        if self.culprits:
+            text += f"; likely culprits: {', '.join(self.culprits)}"
+        return text
+
+
+def ljung_box(nu: np.ndarray, lags: int = LAGS) -> tuple[float, float, np.ndarray]:
+    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k) of a sequence (or of each row
+    of a (m, n) array, pooled as independent sequences: Q summed, m * lags degrees of freedom),
+    its p-value against chi^2, and the autocorrelations rho_1..rho_lags (averaged over rows)."""
+    from scipy import stats
+
+    x = np.atleast_2d(np.asarray(nu, dtype=float))
+    x = x - x.mean(axis=1, keepdims=True)
+    n = x.shape[1]
+    if n <= lags + 1:
+        raise ValueError(f"ljung_box: {n} innovations, need more than {lags + 1}")
+    denom = np.sum(x * x, axis=1)
+    rho = np.stack([np.sum(x[:, k:] * x[:, :-k], axis=1) / denom for k in range(1, lags + 1)], 1)
+    q = n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1)), axis=1)
+    total = float(q.sum())
+    dof = lags * x.shape[0]
+    return total, float(stats.chi2.sf(total, dof)), rho.mean(axis=0)
+
+
+def check_innovations(
+    innovations: np.ndarray,
+    *,
+    sensor_sd: float | None = None,
+    channel_sds: Mapping[str, float] | None = None,
+    culprits: Sequence[str] = (),
+    lags: int = LAGS,
+    alpha: float = ALPHA,
+) -> ModelChecks:
+    """The model checks of whitened innovations in the sensor's units (m/s^2), (m, n): one
+    row per posterior draw (each row's innovations of one parameter set, nu_g / sqrt(s_g)
+    times the white-noise unit, so that their rms is the fitted noise sd).
+
+    sensor_sd: the sensor's stated white-noise sd (None: not known, the check is skipped);
+    channel_sds: the plug-in sd of each channel (reported; the furthest from sensor_sd named);
+    culprits: the parameters to free, named in the warning when a check fails.
+    """
+    x = np.atleast_2d(np.asarray(innovations, dtype=float))
+    if not np.all(np.isfinite(x)):
+        raise ValueError("check_innovations: the innovations hold non-finite values")
+    n = x.shape[1]
+    fitted = float(np.sqrt(np.mean(x * x)))
+    q, p, rho = ljung_box(x, lags)
+    centred = x - x.mean(axis=1, keepdims=True)
+    kurtosis = float(np.mean(centred**4) / np.mean(centred**2) ** 2 - 3.0)
+    figures: dict[str, float] = {
+        "fitted_noise_sd": fitted,
+        "ljung_box": q,
+        "ljung_box_p": p,
+        "lag1_correlation": float(rho[0]),
+        "excess_kurtosis": kurtosis,
+        "innovations": float(n),
+    }
+    checks = {"whiteness": bool(p >= alpha)}
+    if sensor_sd is not None and sensor_sd > 0:
+        ratio = fitted / sensor_sd
+        # sd of an sd estimated from n independent values: about 1 / sqrt(2 n) relative
+        allowed = SD_TOLERANCE + 5.0 / math.sqrt(2.0 * n)
+        figures.update(sensor_noise_sd=float(sensor_sd), noise_sd_ratio=float(ratio))
+        checks["noise_sd"] = bool(abs(ratio - 1.0) <= allowed)
+    if channel_sds:
+        for name, sd in channel_sds.items():
+            figures[f"sd_{name}"] = float(sd)
+        if sensor_sd:
+            worst = max(channel_sds, key=lambda c: abs(math.log(channel_sds[c] / sensor_sd)))
+            figures["worst_channel_ratio"] = float(channel_sds[worst] / sensor_sd)
+            culprits = (*culprits, f"channel {worst}")
+    adequate = all(checks.values())
+    return ModelChecks(checks, figures, () if adequate else tuple(culprits))
