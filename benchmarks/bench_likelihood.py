@@ -37,8 +37,8 @@ import numpy as np  # noqa: E402
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
+from vbi_bayes.likelihood import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.likelihood.body_equation import WithBodyEquation  # noqa: E402
-from vbi_bayes.likelihood.core import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.noise.kalman import KalmanNoiseModel  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
-from vbi_bayes.likelihood.core import white_noise_sd
+from vbi_bayes.likelihood.base import white_noise_sd
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.simulate import simulate

@@ -24,7 +24,7 @@ import numpy as np
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.identify import inverse
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.likelihood.core import make_likelihood
+from vbi_bayes.likelihood import make_likelihood
 from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.calibration import coverage_study, replicate_model
 from vbi_bayes.simulate import simulate

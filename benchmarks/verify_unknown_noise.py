@@ -33,7 +33,7 @@ import numpy as np
 
 from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.likelihood.core import make_likelihood
+from vbi_bayes.likelihood import make_likelihood
 from vbi_bayes.likelihood.noise_hyper import (
     NoiseHyperLikelihood,
     PluginNoiseLikelihood,

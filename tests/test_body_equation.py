@@ -15,7 +15,7 @@ from vbi_bayes.likelihood.body_equation import (
     body_constraint_rows,
     body_parameters,
 )
-from vbi_bayes.likelihood.core import WhitenedLikelihood
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate

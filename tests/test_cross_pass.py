@@ -11,8 +11,9 @@ from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.likelihood.core import WhitenedLikelihood, white_noise_sd
+from vbi_bayes.likelihood.base import white_noise_sd
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.simulate import simulate
 

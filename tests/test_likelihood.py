@@ -12,11 +12,8 @@ from scipy.stats import multivariate_normal
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.likelihood.core import (
-    WhitenedLikelihood,
-    WhitenedNoiseModel,
-    make_likelihood,
-)
+from vbi_bayes.likelihood import make_likelihood
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood, WhitenedNoiseModel
 from vbi_bayes.noise.banded import STEADY_TOLERANCE, whitened_mahalanobis_batch
 from vbi_bayes.noise.kalman import KalmanNoiseModel
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior

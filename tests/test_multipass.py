@@ -10,7 +10,7 @@ import pytest
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.likelihood.core import make_likelihood
+from vbi_bayes.likelihood import make_likelihood
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.simulate import simulate
 

@@ -295,7 +295,7 @@ def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density(channel_
 
     from vbi_bayes.config import model_to_dict, parse_model
     from vbi_bayes.likelihood.body_equation import WithBodyEquation
-    from vbi_bayes.likelihood.core import WhitenedLikelihood
+    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
     from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 
     model, ds = channel_data

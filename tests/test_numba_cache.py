@@ -19,7 +19,7 @@ import hashlib
 import numpy as np
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.likelihood.core import make_likelihood
+from vbi_bayes.likelihood import make_likelihood
 
 d = model_to_dict(load_model("paper2021"))
 d["scenario"].update(dt=0.01, duration=6.0, speed=9.7)

@@ -156,7 +156,7 @@ def test_whitened_likelihood_at_a_varying_speed_whitens_the_noise(coarse):
     """Noise-only residuals from the simulator's own noise: Q(truth) / n near 1 per draw."""
     import dataclasses
 
-    from vbi_bayes.likelihood.core import make_likelihood
+    from vbi_bayes.likelihood import make_likelihood
 
     model, _ = coarse
     sim = simulate(model, warn=False)

@@ -31,7 +31,7 @@ import numpy as np
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.vehicle_batch import VehicleRows
-from vbi_bayes.likelihood.core import Likelihood
+from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.noise.banded import STEADY_TOLERANCE, NoiseGram, whitened_mahalanobis_batch
 from vbi_bayes.noise.layout import NoiseLayout
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle

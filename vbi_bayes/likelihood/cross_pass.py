@@ -43,8 +43,9 @@ import scipy.sparse
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import INTERPOLATION_TAPS
-from vbi_bayes.likelihood.core import WhitenedLikelihood, white_noise_sd
+from vbi_bayes.likelihood.base import white_noise_sd
 from vbi_bayes.likelihood.noise_hyper import PluginNoiseLikelihood
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.noise.multirate import Chain, Schedule
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel, grid_state_space
 

@@ -20,7 +20,8 @@ import numpy as np
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import parameter_batch
-from vbi_bayes.likelihood.core import Likelihood, make_likelihood
+from vbi_bayes.likelihood.base import Likelihood
+from vbi_bayes.likelihood.registry import make_likelihood
 
 __all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
 

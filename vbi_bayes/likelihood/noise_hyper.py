@@ -27,7 +27,7 @@ import numpy as np
 import scipy.optimize
 
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.likelihood.core import Likelihood
+from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.noise.hyper_filter import FilterBatch
 from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel

@@ -52,14 +52,8 @@ import xarray as xr
 from vbi_bayes.config import Model, model_to_toml
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
+from vbi_bayes.likelihood.base import Likelihood, white_noise_sd
 from vbi_bayes.likelihood.body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
-from vbi_bayes.likelihood.core import (
-    LIKELIHOODS,
-    Likelihood,
-    WhitenedLikelihood,
-    make_likelihood,
-    white_noise_sd,
-)
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm, pass_noise
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood
 from vbi_bayes.likelihood.noise_hyper import (
@@ -71,6 +65,8 @@ from vbi_bayes.likelihood.noise_hyper import (
     make_noise_likelihood,
     true_noise_parameters,
 )
+from vbi_bayes.likelihood.registry import LIKELIHOODS, make_likelihood
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
 from vbi_bayes.posterior.tree import build_tree

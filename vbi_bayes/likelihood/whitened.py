@@ -1,30 +1,19 @@
-"""Likelihoods of the roughness mismatch e = R_1 - R_2 (docs/model.md sections 9-10).
+"""The whitened likelihood (the default): the residual under the sensor-noise model itself.
 
-Each likelihood reduces a batch of parameter sets to a Mahalanobis term Q(theta) and a fixed
-log-determinant over the n residual samples, so that with a noise scale sigma
-
-    log L = -Q / (2 sigma^2) - n log sigma - logdet / 2 - (n / 2) log(2 pi).
-
-sigma is given, sampled as the extra parameter `sigma`, or marginalised analytically under
-Jeffreys' prior p(sigma) ~ 1/sigma, which gives log L = -(n/2) log Q - logdet/2 + const.
-
-- `iid`: Q = J, the paper's objective as independent Gaussian samples with standard deviation
-  sigma (m). Over-confident: the residual is dominated by the drift of double-integrated noise.
-- `highpass`: the same on the residual after a zero-phase spatial high-pass filter.
-- `whitened` (default): the measurement-noise model itself. Sensor noise, independent per
-  sample and channel with standard deviation sigma (m/s^2), enters the inverse map linearly:
-  each axle's input profile is u_i = row_ci(M a + C v + K z) / k_i with v, z the Newmark
-  integrals of the noisy accelerations a. The residual noise is therefore the output of a
-  linear state-space model driven by white noise (integrator states of each channel, the rear
-  axle delayed by the wheelbase), and its exact Gaussian likelihood follows from a Kalman
-  filter's prediction-error decomposition: Q = sum_g nu_g^2 / s_g, logdet = sum_g log s_g.
-  `noise_model` evaluates it as a banded recursion on the second difference of e (a few
-  multiply-adds per grid point, sets side by side); `kalman_reference` is the plain filter.
-  At a varying speed the rear axle's samples and weights change along the grid, and
-  `varying_noise` runs the same filter with a transition and an observation per grid point.
-  The covariance depends on the vehicle only: the bridge's share of the noise (noise in the
-  contact force through the bridge response) is neglected; `tests/test_likelihood.py` checks
-  that it is below 1e-6 of the total.
+Sensor noise, independent per sample and channel with standard deviation sigma (m/s^2),
+enters the inverse map linearly: each axle's input profile is u_i = row_ci(M a + C v + K z) /
+k_i with v, z the Newmark integrals of the noisy accelerations a. The residual noise is
+therefore the output of a linear state-space model driven by white noise (integrator states
+of each channel, the rear axle delayed by the wheelbase), and its exact Gaussian likelihood
+follows from a Kalman filter's prediction-error decomposition: Q = sum_g nu_g^2 / s_g,
+logdet = sum_g log s_g. `noise.banded` evaluates it as a banded recursion on the second
+difference of e (a few multiply-adds per grid point, sets side by side); `noise.kalman` is
+the plain filter. At a varying speed the rear axle's samples and weights change along the
+grid, and `noise.varying` runs the same filter with a transition and an observation per grid
+point. The covariance depends on the vehicle only: the bridge's share of the noise (noise in
+the contact force through the bridge response) is neglected; `tests/test_likelihood.py`
+checks that it is below 1e-6 of the total. Other noise models (an sd per channel, AR(1)
+noise, ...) are `likelihood.noise_hyper`'s.
 """
 
 from __future__ import annotations
@@ -33,6 +22,7 @@ import numpy as np
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem
+from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.noise.banded import (
     STEADY_TOLERANCE,
     BandedNoiseModel,
@@ -43,83 +33,10 @@ from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 from vbi_bayes.physics.vehicle import VehicleModel
 
+__all__ = ["WhitenedLikelihood", "WhitenedNoiseModel"]
+
 #: The whitened likelihood's noise model of one vehicle (exact, banded).
 WhitenedNoiseModel = BandedNoiseModel
-
-LIKELIHOODS = ("whitened", "iid", "highpass")
-
-
-# ------------------------------------------------------------------ likelihoods
-
-
-class Likelihood:
-    """log L(theta) for a batch of parameter sets of an `InverseProblem`.
-
-    sigma: a number (fixed noise scale), None (marginalised analytically), or "sample" (the
-    last column of theta is sigma).
-    """
-
-    kind = "base"
-    sigma_units = ""
-
-    def __init__(self, problem: InverseProblem, sigma: float | str | None = None):
-        if isinstance(sigma, str) and sigma != "sample":
-            raise ConfigError(f"sigma must be a number, 'sample' or None; got {sigma!r}")
-        if isinstance(sigma, int | float) and not (np.isfinite(sigma) and sigma > 0):
-            raise ConfigError(f"sigma must be > 0, got {sigma}")
-        self.problem = problem
-        self.sigma = sigma
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        extra = ("sigma",) if self.sigma == "sample" else ()
-        return self.problem.space.names + extra
-
-    def terms(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """(Q, logdet, n) for parameter sets without the sigma column."""
-        raise NotImplementedError
-
-    def __call__(self, theta: np.ndarray) -> np.ndarray:
-        theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        if self.sigma == "sample":
-            theta, sigma = theta[:, :-1], theta[:, -1]
-        else:
-            sigma = self.sigma
-        Q, logdet, n = self.terms(theta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if sigma is None:
-                out = -0.5 * n * np.log(Q) - 0.5 * logdet
-            else:
-                sigma = np.asarray(sigma, dtype=float)
-                out = -0.5 * Q / sigma**2 - n * np.log(sigma) - 0.5 * logdet
-            out = out - 0.5 * n * np.log(2 * np.pi)
-        return np.where(np.isfinite(out), out, -np.inf)
-
-    def describe(self) -> str:
-        s = "marginalised (Jeffreys)" if self.sigma is None else str(self.sigma)
-        return f"{self.kind} (sigma: {s} {self.sigma_units})".strip()
-
-
-class IIDLikelihood(Likelihood):
-    """Independent Gaussian residual samples: Q = J (the paper's objective)."""
-
-    kind = "iid"
-    sigma_units = "m"
-
-    def terms(self, theta):
-        J = self.problem.objective(theta)
-        return J, np.zeros(J.shape), self.problem.x.size
-
-
-class HighpassLikelihood(IIDLikelihood):
-    """`iid` on the spatially high-pass filtered residual (the problem carries the filter)."""
-
-    kind = "highpass"
-
-    def __init__(self, problem: InverseProblem, sigma: float | str | None = None):
-        if problem.highpass is None:
-            raise ConfigError("the highpass likelihood needs a high-pass cut-off (--highpass)")
-        super().__init__(problem, sigma)
 
 
 class WhitenedLikelihood(Likelihood):
@@ -253,20 +170,3 @@ class WhitenedLikelihood(Likelihood):
         e = np.repeat(self._fixed_stretch[None], e_pts.shape[0], axis=0)
         e[:, self._pts_in_stretch] = e_pts
         return e
-
-
-def white_noise_sd(likelihood: Likelihood) -> float:
-    """The white sensor-noise sd that maximises the likelihood at the nominal parameters:
-    sqrt(Q / n) of its unit-noise terms there (the plug-in estimate of one sd)."""
-    Q, _, n = likelihood.terms(likelihood.problem.space.nominal()[None, :])
-    return float(np.sqrt(Q[0] / n))
-
-
-def make_likelihood(
-    kind: str, problem: InverseProblem, sigma: float | str | None = None
-) -> Likelihood:
-    """The likelihood called `kind` ('whitened', 'iid', 'highpass')."""
-    classes = {"whitened": WhitenedLikelihood, "iid": IIDLikelihood, "highpass": HighpassLikelihood}
-    if kind not in classes:
-        raise ConfigError(f"unknown likelihood '{kind}' (valid: {', '.join(LIKELIHOODS)})")
-    return classes[kind](problem, sigma)
