@@ -77,7 +77,7 @@ def sampled_intervals(
 ) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """90 % intervals of (EI, rhoA) with the hyper-parameters sampled; and run facts."""
     priors = PriorSet({"EI": Uniform(0.5, 1.5), "rhoA": Uniform(0.5, 1.5),
-                       **default_noise_priors(lik.noise_names, white_sd)})  # fmt: skip
+                       **default_noise_priors(lik, white_sd)})  # fmt: skip
 
     def log_post(x: np.ndarray) -> np.ndarray:
         lp = priors.logpdf(x)

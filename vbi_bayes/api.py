@@ -149,7 +149,8 @@ def sample(
     ``[inference] data`` names; ``model``: the nominal parameters (default: the model
     stored in each dataset). ``free``, ``priors`` (name -> spec such as
     ``"uniform:0.5:1.5"``), ``likelihood``, ``sigma``, ``init``, ``highpass``,
-    ``noise_model`` ("white", "channels", "ar1"), ``noise_hyper`` ("plugin", "sample") and
+    ``noise_model`` ("white", "channels", "ar1" or a noise model registered with
+    `vbi_bayes.noise.register_noise_model`), ``noise_hyper`` ("plugin", "sample") and
     ``body_equation`` ("auto", "on", "off") and ``cross_pass`` (True: add the passes' road
     consistency, `likelihood.cross_pass`) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);

@@ -44,6 +44,22 @@ class SamplerChoices:
         return iter(self._names())
 
 
+class NoiseModelChoices:
+    """The registered noise models' names as argparse ``choices``, read from the registry
+    (`vbi_bayes.noise`) when a value is checked or the help is shown, as `SamplerChoices`."""
+
+    def _names(self) -> tuple[str, ...]:
+        from vbi_bayes.noise import noise_model_names
+
+        return noise_model_names()
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self):
+        return iter(self._names())
+
+
 def sampler_args(help_text: str) -> tuple[Arg, Arg]:
     """``--sampler NAME`` and its older spelling ``--engine NAME`` (hidden, same value)."""
     return (

@@ -10,6 +10,7 @@ from typing import Any
 from vbi_bayes.cli.base import (
     DATA_ARGS,
     Arg,
+    NoiseModelChoices,
     _check_output,
     _float,
     _free_names,
@@ -32,9 +33,10 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--sigma", metavar="S",
         help="noise scale: a number > 0, 'marginal' (Jeffreys, analytic) or 'sample' "
              "(default: marginal)"),
-    arg("--noise-model", choices=("white", "channels", "ar1"),
-        help="sensor noise model of the whitened likelihood: one white sd (default), an sd "
-        "per channel, or an sd and an AR(1) coefficient per channel"),
+    arg("--noise-model", choices=NoiseModelChoices(), metavar="NAME",
+        help="sensor noise model of the whitened likelihood (one of: %(choices)s): white, one "
+        "white sd (default); channels, an sd per channel; ar1, an sd and an AR(1) coefficient "
+        "per channel; or a registered one (vbi_bayes.noise.register_noise_model)"),
     arg("--noise-hyper", choices=("plugin", "sample"),
         help="the noise model's hyper-parameters: estimated by maximum likelihood and held "
         "(plugin, default) or sampled with priors (sigma_<channel>, phi_<channel>)"),

@@ -29,8 +29,9 @@ one forward filter cannot follow with a few held values. With free
 vehicle parameters the noise factor would change with theta; the term keeps it at the nominal
 vehicle (the contrasts themselves use each set's vehicle): an approximation, 0.03 nats from
 the exact term at 1 % off in k_s1 (`tests/test_cross_pass.py`). Each pass brings its own
-sensor noise, held: one white sd, or per channel an sd and an AR(1) coefficient (the plug-in
-of noise model 'channels' or 'ar1'; `pass_noise` reads it from the pass's likelihood).
+sensor noise, held: one white sd, or each channel's noise as the pass's noise model gives it
+(the plug-in of noise model 'channels', 'ar1' or a registered one; `pass_noise` reads it from
+the pass's likelihood).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from vbi_bayes.identify.inverse import INTERPOLATION_TAPS
 from vbi_bayes.likelihood.base import white_noise_sd
 from vbi_bayes.likelihood.noise_hyper import PluginNoiseLikelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+from vbi_bayes.noise.base import ChannelNoise, first_order_channels
 from vbi_bayes.noise.multirate import Chain, Schedule
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel, grid_state_space
 
@@ -110,31 +112,31 @@ def road_taps(x_ref: np.ndarray, x: np.ndarray, n_taps: int = ROAD_TAPS) -> Road
     return RoadTaps(rows, first, weights)
 
 
-def _chain(problem, noise: tuple[np.ndarray, np.ndarray], memory: int):
-    """A pass's noise chain under its sensor noise (per channel sd, AR(1) coefficient) and
-    its residual rows H."""
-    ss = grid_state_space(problem, problem.vehicle, *noise)
+def _chain(problem, noise: Sequence[ChannelNoise], memory: int):
+    """A pass's noise chain under its sensor noise (one `ChannelNoise` per vehicle channel)
+    and its residual rows H."""
+    ss = grid_state_space(problem, problem.vehicle, noise=noise)
     mean_road = 0.5 * ss.H
     mean_road[:, ss.n_front :] *= -1.0  # R_bar = (R_1 + rear taps) / 2: the rear part flips
     return Chain(ss.Fs, ss.Ws, ss.steps, ss.P0, mean_road, memory), ss.H
 
 
-def pass_noise(likelihood) -> tuple[np.ndarray, np.ndarray]:
-    """The sensor noise a pass's likelihood holds, per vehicle channel: sd (m/s^2) and AR(1)
-    coefficient; the plug-in of noise model 'channels' or 'ar1', else one white sd (the
-    number given as sigma, or the plug-in `likelihood.white_noise_sd`)."""
+def pass_noise(likelihood) -> tuple[ChannelNoise, ...]:
+    """The sensor noise a pass's likelihood holds, one `ChannelNoise` per vehicle channel:
+    the plug-in of a noise model with hyper-parameters ('channels', 'ar1', ...), else one
+    white sd on every channel (the number given as sigma, or the plug-in
+    `likelihood.white_noise_sd`)."""
     base = getattr(likelihood, "base", likelihood)  # under the body equation's wrapper
     n_dof = base.problem.vehicle.n_dof
     if isinstance(base, PluginNoiseLikelihood):
-        scales, phis, _ = base.hyper_likelihood.split(base.hyper[None, :])
-        return scales[0], phis[0]
+        return base.hyper_likelihood.channel_noise(base.hyper)
     if not isinstance(base, WhitenedLikelihood) or base.sigma == "sample":
         raise ConfigError(f"cross_pass: needs a whitened likelihood with its noise held, got "
                           f"{likelihood.describe()}")  # fmt: skip
-    if np.any(base.channel_scales != 1.0):  # the vehicle-free plug-in of 'channels'
-        return base.channel_scales * float(base.sigma), np.zeros(n_dof)
+    if np.any(base.channel_scales != 1.0):  # the vehicle-free plug-in of white channels
+        return first_order_channels(base.channel_scales * float(base.sigma))
     sd = white_noise_sd(likelihood) if base.sigma is None else float(base.sigma)
-    return np.full(n_dof, sd), np.zeros(n_dof)
+    return first_order_channels(np.full(n_dof, sd))
 
 
 class _LaneGroup:
@@ -203,7 +205,7 @@ class _LaneGroup:
                 advance(k)
         self.joint = sched.filter()
         # each pass's own log p(e_k): the pass's time-varying filter under the same noise
-        self.own = [VaryingKalmanNoiseModel(p, p.vehicle, *noise)
+        self.own = [VaryingKalmanNoiseModel(p, p.vehicle, noise=noise)
                     for p, noise in zip(problems, noises, strict=True)]  # fmt: skip
 
     def contrasts(self, roads: Sequence) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -229,20 +231,34 @@ class CrossPassTerm:
 
     problems: the passes' `InverseProblem`s; sds: each pass's sensor-noise sd (m/s^2), one
     number (every channel) or one per vehicle channel; phis: each pass's AR(1) coefficients
-    per channel (default: white noise); lanes: each pass's lane (default: one lane for all);
+    per channel (default: white noise); or noises instead of sds and phis: each pass's noise,
+    one `ChannelNoise` per vehicle channel (what `pass_noise` reads from a pass's
+    likelihood, any noise model's); lanes: each pass's lane (default: one lane for all);
     only lanes with two passes or more contribute.
     """
 
     def __init__(
         self,
         problems: Sequence,
-        sds: Sequence,
+        sds: Sequence | None = None,
         lanes: Sequence | None = None,
         phis: Sequence | None = None,
+        *,
+        noises: Sequence[Sequence[ChannelNoise]] | None = None,
     ):
         if len(problems) < 2:
             raise ConfigError("cross_pass: needs at least two passes")
         self.problems = tuple(problems)
+        if (sds is None) == (noises is None):
+            raise ConfigError("cross_pass: give each pass's noise as sds (and phis) or noises")
+        if noises is not None:
+            if len(noises) != len(problems) or any(
+                len(n) != p.vehicle.n_dof for n, p in zip(noises, problems, strict=True)
+            ):
+                raise ConfigError(f"cross_pass: needs the noise of each of the {len(problems)} "
+                                  "passes, one per vehicle channel")  # fmt: skip
+            self._init(problems, [tuple(n) for n in noises], lanes)
+            return
         if len(sds) != len(problems) or (phis is not None and len(phis) != len(problems)):
             raise ConfigError(f"cross_pass: needs the noise of each of the {len(problems)} passes")
         noises = []
@@ -255,7 +271,10 @@ class CrossPassTerm:
                     f"cross_pass: pass {k + 1} needs sds > 0 and AR(1) coefficients in (-1, 1) "
                     f"for its {n_dof} channels, got sd {sd} and phi {phis[k] if phis else 0}"
                 )
-            noises.append((np.array(scales), phi))
+            noises.append(first_order_channels(scales, phi))
+        self._init(problems, noises, lanes)
+
+    def _init(self, problems: Sequence, noises: list, lanes: Sequence | None) -> None:
         lanes = [1] * len(problems) if lanes is None else list(lanes)
         if len(lanes) != len(problems):
             raise ConfigError(f"cross_pass: {len(lanes)} lanes for {len(problems)} passes")

@@ -1,22 +1,24 @@
-"""Unknown sensor noise: its sd per channel, and an AR(1) coefficient per channel, as
-hyper-parameters of the whitened likelihood.
+"""Unknown sensor noise: the hyper-parameters of a noise model (an sd per channel, an
+AR(1) coefficient per channel, ...) as extra parameters of the whitened likelihood.
 
 The whitened likelihood assumes one white noise level on every channel. A measured record
-has its own level on every sensor and often coloured noise. Noise models (`NOISE_MODELS`):
+has its own level on every sensor and often coloured noise. The noise models are registered
+by name (`vbi_bayes.noise`, `NOISE_MODELS`; each a `noise.base.NoiseModel`):
 
 - "white": the whitened likelihood as it is (one sd, given, sampled or marginalised);
 - "channels": white noise with an sd per channel, parameters sigma_<channel> (m/s^2);
 - "ar1": per channel an sd and an AR(1) coefficient, a_k = phi a_{k-1} + innovation,
-  parameters sigma_<channel> (the stationary sd) and phi_<channel> (0 <= phi < 1).
+  parameters sigma_<channel> (the stationary sd) and phi_<channel> (0 <= phi < 1);
 
-Both enter the noise's state-space model exactly (`kalman_reference.noise_state_space`).
-`NoiseHyperLikelihood` takes the hyper-parameters as extra columns of theta (`[inference]
-noise_hyper = "sample"`: sampled with priors, `default_noise_priors`), each set filtered by
-`hyper_filter` (its filter fused with its data pass, the gain frozen once steady);
-`VaryingKalmanNoiseModel` is the exact filter of one set (`noise_model_for`, the reference).
-`estimate_noise` maximises the likelihood over them at a given theta (`noise_hyper =
-"plugin"`: a plug-in, empirical-Bayes estimate; with thousands of residual samples and a
-handful of hyper-parameters their posterior is narrow).
+and any model registered with `noise.register_noise_model`. Each enters the noise's
+state-space model exactly through the per-channel form it gives (`NoiseModel.channel_noise`,
+`noise.kalman.noise_state_space`). `NoiseHyperLikelihood` takes the hyper-parameters as
+extra columns of theta (`[inference] noise_hyper = "sample"`: sampled with priors, the
+model's `default_priors`), each set filtered by `hyper_filter` (its filter fused with its data
+pass, the gain frozen once steady); `VaryingKalmanNoiseModel` is the exact filter of one set
+(`noise_model_for`, the reference). `estimate_noise` maximises the likelihood over them at a
+given theta (`noise_hyper = "plugin"`: a plug-in, empirical-Bayes estimate; with thousands of
+residual samples and a handful of hyper-parameters their posterior is narrow).
 """
 
 from __future__ import annotations
@@ -28,18 +30,26 @@ import scipy.optimize
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.likelihood.base import Likelihood
+from vbi_bayes.noise import NOISE_MODELS, get_noise_model
+from vbi_bayes.noise.base import UNIT_WHITE, ChannelNoise, NoiseModel
 from vbi_bayes.noise.hyper_filter import FilterBatch
 from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 
-NOISE_MODELS = ("white", "channels", "ar1")
+__all__ = [
+    "NOISE_HYPER",
+    "NOISE_MODELS",
+    "NoiseHyperLikelihood",
+    "PluginNoiseLikelihood",
+    "estimate_noise",
+    "make_noise_likelihood",
+    "noise_channels",
+    "noise_parameter_names",
+    "true_noise_parameters",
+]
+
 #: How the hyper-parameters enter: estimated and held ("plugin") or sampled with priors.
 NOISE_HYPER = ("plugin", "sample")
-#: Default prior of sigma_<channel>: log-uniform over this factor either side of the white
-#: model's sd estimate sqrt(Q/n) at the nominal parameters.
-SIGMA_PRIOR_FACTOR = 100.0
-#: Default prior of phi_<channel>: uniform on [0, PHI_PRIOR_UPPER].
-PHI_PRIOR_UPPER = 0.99
 #: Hyper-parameter sets whose noise filters are kept (samplers revisit sets).
 _CACHE = 64
 
@@ -50,54 +60,87 @@ def noise_channels(vehicle) -> tuple[str, ...]:
     return tuple(vehicle.dof_names[c] for c in sorted(np.r_[ch_f, ch_r]))
 
 
-def noise_parameter_names(vehicle, noise_model: str) -> tuple[str, ...]:
+def noise_parameter_names(vehicle, noise_model: str | NoiseModel) -> tuple[str, ...]:
     """Names of the noise hyper-parameters of `noise_model` for this vehicle."""
-    if noise_model not in NOISE_MODELS:
-        raise ConfigError(f"unknown noise model {noise_model!r} (valid: {', '.join(NOISE_MODELS)})")
-    channels = noise_channels(vehicle)
-    names = [] if noise_model == "white" else [f"sigma_{c}" for c in channels]
-    if noise_model == "ar1":
-        names += [f"phi_{c}" for c in channels]
-    return tuple(names)
+    model = _noise_model(noise_model)
+    return model.parameter_names(noise_channels(vehicle))
+
+
+def _noise_model(noise_model: str | NoiseModel) -> NoiseModel:
+    if isinstance(noise_model, NoiseModel):
+        return noise_model
+    return get_noise_model(noise_model, "noise model")
 
 
 class NoiseHyperLikelihood(Likelihood):
-    """log L(theta, noise hyper-parameters): the residual's exact Gaussian likelihood under
-    per-channel noise sds (and AR(1) coefficients). theta's last columns are the
-    hyper-parameters, in `noise_parameter_names` order; vehicle parameters stay fixed."""
+    """log L(theta, noise hyper-parameters): the residual's exact Gaussian likelihood under a
+    noise model with hyper-parameters (per-channel sds, AR(1) coefficients, ...). theta's
+    last columns are the hyper-parameters, in `noise_parameter_names` order; vehicle
+    parameters stay fixed. noise_model: a registered name or a `NoiseModel`."""
 
     kind = "whitened"
     sigma_units = "m/s^2"
 
-    def __init__(self, problem, noise_model: str = "channels"):
-        if noise_model == "white" or noise_model not in NOISE_MODELS:
-            raise ConfigError(f"noise model {noise_model!r}: use 'channels' or 'ar1' here")
+    def __init__(self, problem, noise_model: str | NoiseModel = "channels"):
+        noise = _noise_model(noise_model)
+        channels = noise_channels(problem.vehicle)
+        if noise.takes_sigma or not noise.parameter_names(channels):
+            valid = [m.name for m in NOISE_MODELS.values()
+                     if not m.takes_sigma and m.parameter_names(channels)]  # fmt: skip
+            raise ConfigError(f"noise model {noise.name!r}: use one with hyper-parameters here "
+                              f"({', '.join(map(repr, valid))})")  # fmt: skip
         if problem.space.vehicle_names:
             raise ConfigError("noise hyper-parameters with vehicle parameters free: not yet")
         super().__init__(problem, 1.0)
-        self.noise_model = noise_model
-        self.noise_names = noise_parameter_names(problem.vehicle, noise_model)
-        self._index = [problem.vehicle.dof_names.index(c) for c in noise_channels(problem.vehicle)]
+        self.noise = noise
+        self.noise_model = noise.name
+        self.channels = channels
+        self.noise_names = noise.parameter_names(channels)
+        self._index = [problem.vehicle.dof_names.index(c) for c in channels]
         self._models: dict[bytes, VaryingKalmanNoiseModel] = {}
-        self._filters = FilterBatch(problem, problem.vehicle)
+        typical = noise.from_search(noise.plugin_start(channels, 1.0), channels)
+        self._filters = FilterBatch(problem, problem.vehicle, self.channel_noise(typical))
 
     @property
     def names(self) -> tuple[str, ...]:
         return self.problem.space.names + self.noise_names
 
+    def in_domain(self, hyper: np.ndarray) -> np.ndarray:
+        """Whether each row of hyper-parameters (n_sets, k) is inside the model's domain."""
+        hyper = np.atleast_2d(np.asarray(hyper, dtype=float))
+        return np.all(np.isfinite(hyper), axis=1) & self.noise.in_domain(hyper, self.channels)
+
+    def channel_noise(self, hyper: np.ndarray) -> tuple[ChannelNoise, ...]:
+        """The noise of every vehicle channel under one row of hyper-parameters inside the
+        domain (what the filters take): the model's on the channels that reach the residual,
+        white unit noise on the others (which no filter sees)."""
+        out = [UNIT_WHITE] * self.problem.vehicle.n_dof
+        given = self.noise.channel_noise(np.asarray(hyper, dtype=float), self.channels)
+        if len(given) != len(self._index):
+            raise ValueError(f"noise model {self.noise_model!r}: {len(given)} channel noises "
+                             f"for {len(self._index)} channels")  # fmt: skip
+        for i, noise in zip(self._index, given, strict=True):
+            out[i] = noise
+        return tuple(out)
+
+    def default_priors(self, white_sd: float) -> dict[str, object]:
+        """The model's default priors of the hyper-parameters (white_sd: the white model's sd
+        estimate at the nominal parameters, m/s^2)."""
+        return self.noise.default_priors(self.channels, white_sd)
+
     def noise_model_for(self, hyper: np.ndarray) -> VaryingKalmanNoiseModel | None:
         """The exact filter of one hyper-parameter row, built on its own (the reference of
         the batched path); None outside their domain."""
-        scales, phis, ok = self.split(np.asarray(hyper, dtype=float))
-        if not ok[0]:
+        hyper = np.asarray(hyper, dtype=float)
+        if not self.in_domain(hyper)[0]:
             return None
-        key = np.asarray(hyper, dtype=float).tobytes()
+        key = hyper.tobytes()
         if key not in self._models:
             if len(self._models) >= _CACHE:
                 self._models.pop(next(iter(self._models)))
             try:
                 self._models[key] = VaryingKalmanNoiseModel(
-                    self.problem, self.problem.vehicle, scales[0], phis[0]
+                    self.problem, self.problem.vehicle, noise=self.channel_noise(hyper)
                 )
             except DataError:  # a covariance singular to working precision: outside
                 return None
@@ -107,17 +150,20 @@ class NoiseHyperLikelihood(Likelihood):
         raise NotImplementedError("the noise hyper-parameters change the log-determinant")
 
     def split(self, hyper: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Rows of hyper-parameters (n_sets, k) as per-vehicle-channel (scales, phi), and
-        whether each row is inside their domain (sd > 0, 0 <= phi < 1)."""
-        hyper = np.atleast_2d(hyper)
-        m = len(self._index)
-        sd = hyper[:, :m]
-        phi = hyper[:, m:] if self.noise_model == "ar1" else np.zeros_like(sd)
-        ok = np.all(np.isfinite(hyper), axis=1) & np.all(sd > 0, axis=1)
-        ok &= np.all((phi >= 0) & (phi < 1), axis=1)
-        scales = np.ones((hyper.shape[0], self.problem.vehicle.n_dof))
-        phis = np.zeros_like(scales)
-        scales[:, self._index], phis[:, self._index] = sd, phi
+        """Rows of hyper-parameters (n_sets, k) as per-vehicle-channel (scales, phi), the
+        first-order (white or AR(1)) form of the channels' noise, and whether each row is
+        inside the domain (rows outside: white unit noise). For models of first-order
+        channels only (the built-in ones); `channel_noise` is the general form."""
+        hyper = np.atleast_2d(np.asarray(hyper, dtype=float))
+        ok = self.in_domain(hyper)
+        n_dof = self.problem.vehicle.n_dof
+        scales, phis = np.ones((hyper.shape[0], n_dof)), np.zeros((hyper.shape[0], n_dof))
+        for b in np.flatnonzero(ok):
+            for c, noise in enumerate(self.channel_noise(hyper[b])):
+                if noise.order != 1 or noise.c[0] != 1.0:
+                    raise ConfigError(f"noise model {self.noise_model!r}: not first-order noise "
+                                      "(no (scales, phi) form; use channel_noise)")  # fmt: skip
+                scales[b, c], phis[b, c] = noise.sd, noise.A[0, 0]
         return scales, phis, ok
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
@@ -125,14 +171,15 @@ class NoiseHyperLikelihood(Likelihood):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         k = len(self.noise_names)
         params, hyper = theta[:, :-k], theta[:, -k:]
-        scales, phis, ok = self.split(hyper)
+        ok = self.in_domain(hyper)
         out = np.full(theta.shape[0], -np.inf)
         if ok.any():
             e = self.problem.residual(params[ok])
             good = np.all(np.isfinite(e), axis=1)
             rows = np.flatnonzero(ok)[good]
             if rows.size:
-                ll = self._filters.loglik(e[good], scales[rows], phis[rows])
+                noises = [self.channel_noise(hyper[b]) for b in rows]
+                ll = self._filters.loglik(e[good], noises)
                 out[rows] = np.where(np.isfinite(ll), ll, -np.inf)
         return out
 
@@ -144,7 +191,6 @@ def estimate_noise(
     likelihood: NoiseHyperLikelihood,
     theta: Sequence[float],
     start_sd: float,
-    start_phi: float = 0.5,
     max_evaluations: int = 600,
     extra: Callable[[np.ndarray], float] | None = None,
 ) -> np.ndarray:
@@ -153,16 +199,17 @@ def estimate_noise(
     extra(hyper): a log-density of further data under the same hyper-parameters, added (the
     body equation's residual, `posterior._vehicle_free_plugin`).
 
-    Powell over log sd (within 1e-3..1e3 of start_sd) and phi (0..0.999), from sd =
-    start_sd and phi = start_phi. Some combinations of the channels' sds are weakly
-    identified by one residual (several channels integrate into the same drift); the
-    likelihood, and so the plug-in posterior, is what is well determined."""
+    Powell over the model's search coordinates, from its start within its bounds
+    (`NoiseModel.plugin_start`, `plugin_bounds`, `from_search`; for the built-in models log
+    sd within 1e-3..1e3 of start_sd from sd = start_sd, and phi in 0..0.999 from 0.5). Some
+    combinations of the channels' sds are weakly identified by one residual (several
+    channels integrate into the same drift); the likelihood, and so the plug-in posterior,
+    is what is well determined."""
     theta = np.asarray(theta, dtype=float)
-    m = len(likelihood._index)
-    ar = likelihood.noise_model == "ar1"
+    noise, channels = likelihood.noise, likelihood.channels
 
     def hyper(u: np.ndarray) -> np.ndarray:
-        return np.r_[np.exp(u[:m]), u[m:]]
+        return noise.from_search(u, channels)
 
     def neg(u: np.ndarray) -> float:
         v = likelihood(np.r_[theta, hyper(u)][None, :])[0]
@@ -170,14 +217,11 @@ def estimate_noise(
             v += extra(hyper(u))
         return -v if np.isfinite(v) else 1e300
 
-    lo = np.log(start_sd)
-    u0 = np.r_[np.full(m, lo), np.full(m if ar else 0, start_phi)]
-    bounds = [(lo - 7.0, lo + 7.0)] * m + [(0.0, 0.999)] * (m if ar else 0)
     res = scipy.optimize.minimize(
         neg,
-        u0,
+        noise.plugin_start(channels, start_sd),
         method="Powell",
-        bounds=bounds,
+        bounds=noise.plugin_bounds(channels, start_sd),
         options={"xtol": 1e-2, "ftol": 1e-9, "maxfev": max_evaluations},
     )
     return hyper(res.x)
@@ -228,44 +272,33 @@ class PluginNoiseLikelihood(Likelihood):
 
 
 def make_noise_likelihood(
-    problem, noise_model: str, theta: Sequence[float], start_sd: float
+    problem, noise_model: str | NoiseModel, theta: Sequence[float], start_sd: float
 ) -> Likelihood:
-    """The plug-in likelihood of `noise_model` ("channels" or "ar1"): its hyper-parameters
-    estimated by maximum likelihood at theta, then held fixed. What `[inference] noise_model`
-    is to build (the wiring into `posterior.build_posterior` is left to its owner)."""
+    """The plug-in likelihood of `noise_model` (one with hyper-parameters: "channels",
+    "ar1", ...): its hyper-parameters estimated by maximum likelihood at theta, then held
+    fixed (`[inference] noise_hyper = "plugin"`)."""
     hyper_likelihood = NoiseHyperLikelihood(problem, noise_model)
     return PluginNoiseLikelihood(
         hyper_likelihood, estimate_noise(hyper_likelihood, theta, start_sd)
     )
 
 
-def default_noise_priors(names: Sequence[str], white_sd: float) -> dict[str, object]:
-    """The default priors of the noise hyper-parameters `names`: sigma_<channel> log-uniform
-    on white_sd / SIGMA_PRIOR_FACTOR .. white_sd x SIGMA_PRIOR_FACTOR (white_sd: the white
-    model's sd estimate, m/s^2), phi_<channel> uniform on 0 .. PHI_PRIOR_UPPER."""
-    from vbi_bayes.priors.distributions import LogUniform, Uniform
-
-    out: dict[str, object] = {}
-    for name in names:
-        if name.startswith("sigma_"):
-            out[name] = LogUniform(white_sd / SIGMA_PRIOR_FACTOR, white_sd * SIGMA_PRIOR_FACTOR)
-        else:
-            out[name] = Uniform(0.0, PHI_PRIOR_UPPER)
-    return out
+def default_noise_priors(likelihood: NoiseHyperLikelihood, white_sd: float) -> dict[str, object]:
+    """The default priors of a likelihood's noise hyper-parameters, its noise model's
+    (`NoiseModel.default_priors`; white_sd: the white model's sd estimate, m/s^2)."""
+    return likelihood.default_priors(white_sd)
 
 
-def true_noise_parameters(model, noise_sd: float, names: Sequence[str]) -> dict[str, float]:
-    """The hyper-parameters a simulated dataset's own model (`model`) had: sigma_<channel> =
-    noise_sd x channel_scales (m/s^2), phi_<channel> = ar_phi."""
+def true_noise_parameters(model, noise_sd: float, likelihood: NoiseHyperLikelihood
+                          ) -> dict[str, float]:  # fmt: skip
+    """The hyper-parameters a simulated dataset's own model (`model`) had, where the
+    likelihood's noise model has them (`NoiseModel.simulated_values`): for the built-in
+    models sigma_<channel> = noise_sd x channel_scales (m/s^2), phi_<channel> = ar_phi."""
     from vbi_bayes.physics.vehicle import build_vehicle
 
     channels = build_vehicle(model.vehicle).dof_names
     m = model.measurement
     scales = m.channel_scales or (1.0,) * len(channels)
-    out = {}
-    for name in names:
-        kind, _, channel = name.partition("_")
-        if channel in channels:
-            c = channels.index(channel)
-            out[name] = noise_sd * float(scales[c]) if kind == "sigma" else float(m.ar_phi)
-    return out
+    sds = [noise_sd * float(scales[channels.index(c)]) for c in likelihood.channels]
+    values = likelihood.noise.simulated_values(likelihood.channels, sds, float(m.ar_phi))
+    return {name: values[name] for name in likelihood.noise_names if name in values}

@@ -51,10 +51,12 @@ class WhitenedLikelihood(Likelihood):
         sigma: float | str | None = None,
         exact_vehicle_noise: bool = False,
         channel_scales: np.ndarray | None = None,
+        noise_model: str = "channels",
     ):
         """channel_scales: the sensor noise sd of each vehicle channel (n_dof,), relative to
-        sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of noise
-        model 'channels'); default the same on every channel."""
+        sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of a noise
+        model of white channels, `noise_model`: 'channels' or a registered one, the name
+        `describe` gives); default the same on every channel."""
         if problem.highpass is not None:
             raise ConfigError(
                 "the whitened likelihood models the noise drift itself: use it without a "
@@ -80,6 +82,7 @@ class WhitenedLikelihood(Likelihood):
         if scales.shape != (n_dof,) or not np.all(scales > 0):
             raise ConfigError(f"channel_scales: {n_dof} positive values, one per channel")
         self.channel_scales = scales
+        self.noise_model = noise_model
         self._nominal = self._model_class(problem, problem.vehicle)
         if self.varying:
             return
@@ -105,7 +108,7 @@ class WhitenedLikelihood(Likelihood):
         if self.sigma == 1.0 and np.any(self.channel_scales != 1.0):
             sds = ", ".join(f"sigma_{c} = {s:.4g}" for c, s in zip(
                 self.problem.vehicle.dof_names, self.channel_scales, strict=True))  # fmt: skip
-            return f"whitened, noise model channels ({sds})"
+            return f"whitened, noise model {self.noise_model} ({sds})"
         return super().describe()
 
     def _model_for(self, vehicle: VehicleModel) -> WhitenedNoiseModel:

@@ -1,0 +1,32 @@
+"""The residual's sensor-noise models (`base.NoiseModel`, registered here by name) and their
+Kalman filters (`kalman`, `varying`, `hyper_filter`, `multirate`; `banded` for white noise).
+
+Built-in models: white (one sd, the likelihood's sigma), channels (an sd per channel), ar1
+(an sd and an AR(1) coefficient per channel).
+"""
+
+from vbi_bayes.noise.ar1 import AR1NoiseModel
+from vbi_bayes.noise.base import ChannelNoise, NoiseModel, PerChannelNoiseModel
+from vbi_bayes.noise.channels import ChannelsNoiseModel
+from vbi_bayes.noise.registry import (
+    NOISE_MODELS,
+    get_noise_model,
+    noise_model_names,
+    register_noise_model,
+    unregister_noise_model,
+)
+from vbi_bayes.noise.white import WhiteNoiseModel
+
+for _model in (WhiteNoiseModel(), ChannelsNoiseModel(), AR1NoiseModel()):
+    register_noise_model(_model)
+
+__all__ = [
+    "NOISE_MODELS",
+    "ChannelNoise",
+    "NoiseModel",
+    "PerChannelNoiseModel",
+    "get_noise_model",
+    "noise_model_names",
+    "register_noise_model",
+    "unregister_noise_model",
+]

@@ -12,18 +12,20 @@ is filtered on. What it costs is the transient of the covariance recursion, not 
 The frozen gain is the one tolerance of this path: measured on the paper grid, log L within
 1e-5 of the exact filter's (about 1e5; `benchmarks/bench_noise_hyper.py`), and
 tests/test_noise_hyper.py checks 1e-9 relative against the dense Gaussian. `FilterBatch`
-takes each set's (scales, phi) per vehicle channel; the state-space model is
-`kalman_reference.noise_state_space`, the transitions per number of rear steps those of
-`varying_noise` (a varying speed has no steady state before its last change).
+takes each set's noise as its noise model gives it (one `noise.base.ChannelNoise` per vehicle
+channel); the state-space model is `kalman.noise_state_space`, the transitions per number of
+rear steps those of `varying` (a varying speed has no steady state before its last change).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numba import njit
 
-from vbi_bayes.noise.kalman import noise_state_space
-from vbi_bayes.noise.layout import axle_coefficients
+from vbi_bayes.noise.base import ChannelNoise
+from vbi_bayes.noise.kalman import channel_noises, noise_state_space
 from vbi_bayes.noise.varying import _transitions, stationary_from, varying_layout
 
 #: Relative change of gain and innovation variance below which the filter is frozen.
@@ -177,56 +179,70 @@ def _filter_sets(e, ptr, col, val, Ws, P0, H, steps, g_stat, tol, Q, logdet):
 
 
 class FilterBatch:
-    """What every set of a problem shares (layout, observations, steps); `loglik` per set."""
+    """What every set of a problem shares (layout, observations, steps); `loglik` per set.
 
-    def __init__(self, problem, vehicle):
+    pattern: one `ChannelNoise` per vehicle channel of a typical set of the noise model (the
+    sets share its state sizes, `NoiseModel.channel_noise`); default white unit noise. F's
+    sparsity pattern is that of the sets seen so far, grown when a set brings a new entry."""
+
+    def __init__(self, problem, vehicle, pattern: Sequence[ChannelNoise] | None = None):
         layout, self.steps, weights = varying_layout(problem)
         self.layout, self.vehicle = layout, vehicle
-        _, h_f, _, h_r = axle_coefficients(vehicle)
-        self._front = (h_f.size, h_f.shape[0])
-        n_rear = h_r.size
-        n = h_f.size + n_rear + layout.rear_taps.size - 1
+        ss = noise_state_space(vehicle, layout, noise=pattern)
+        self._sizes = [c.order for c in channel_noises(pattern, vehicle.n_dof)]
+        self._front = (ss.n_front, ss.n_front_inputs)
+        n_front, n_rear = ss.n_front, ss.h_rear.size
+        n = ss.H.size
         self.H = np.zeros((layout.n_grid, n))
-        self.H[:, : h_f.size] = h_f.ravel()
-        self.H[:, h_f.size : h_f.size + n_rear] = -weights[:, -1:] * h_r.ravel()
-        self.H[:, h_f.size + n_rear :] = -weights[:, :-1]
+        self.H[:, :n_front] = ss.h_front
+        self.H[:, n_front : n_front + n_rear] = -weights[:, -1:] * ss.h_rear
+        self.H[:, n_front + n_rear :] = -weights[:, :-1]
         self.g_stat = stationary_from(self.H, self.steps)
         self.n = layout.n_grid
-        # One sparsity pattern of F(d) for every set: that of a set with every phi > 0.
-        n_dof = vehicle.n_dof
-        self._mask = self._transitions(np.ones(n_dof), np.full(n_dof, 0.5))[0] != 0.0
-        nz = self._mask.sum(axis=2)
-        self._ptr = np.zeros((nz.shape[0], n + 1), dtype=np.int64)
+        self._set_pattern(self._transitions(channel_noises(pattern, vehicle.n_dof))[0] != 0.0)
+
+    def _set_pattern(self, mask: np.ndarray) -> None:
+        """F(d)'s sparsity pattern (D, n, n) in padded CSR form (ptr, col) for every set."""
+        self._mask = mask
+        nz = mask.sum(axis=2)
+        self._ptr = np.zeros((nz.shape[0], mask.shape[1] + 1), dtype=np.int64)
         self._ptr[:, 1:] = np.cumsum(nz, axis=1)
-        self._col = np.zeros((nz.shape[0], int(self._ptr[:, -1].max())), dtype=np.int64)
+        self._col = np.zeros((nz.shape[0], max(1, int(self._ptr[:, -1].max()))), dtype=np.int64)
         for d in range(nz.shape[0]):
-            c = np.nonzero(self._mask[d])[1]
+            c = np.nonzero(mask[d])[1]
             self._col[d, : c.size] = c
 
-    def _transitions(self, scales: np.ndarray, phi: np.ndarray):
+    def _transitions(self, noise: Sequence[ChannelNoise]):
         """One set's (Fs, Ws, P0): per number of rear steps, the transition and its noise."""
-        ss = noise_state_space(self.vehicle, self.layout, scales, phi)
+        if [c.order for c in noise] != self._sizes:
+            raise ValueError("FilterBatch: a set's noise has other state sizes than the pattern")
+        ss = noise_state_space(self.vehicle, self.layout, noise=noise)
         return (*_transitions(ss.F, ss.G, *self._front, int(self.steps.max())), ss.P0)
 
-    def models(self, scales: np.ndarray, phi: np.ndarray):
-        """(values of F(d) on the pattern, Ws, P0) of each set: scales, phi (n_sets, n_dof)."""
-        vals, Ws, P0 = [], [], []
+    def models(self, noises: Sequence[Sequence[ChannelNoise]]):
+        """(values of F(d) on the pattern, Ws, P0) of each set: noises, per set one
+        `ChannelNoise` per vehicle channel."""
+        built = [self._transitions(channel_noises(noise, self.vehicle.n_dof)) for noise in noises]
+        mask = self._mask
+        for Fs, _, _ in built:
+            mask = mask | (Fs != 0.0)
+        if np.any(mask != self._mask):
+            self._set_pattern(mask)
+        vals = []
         width = self._col.shape[1]
-        for sc, ph in zip(scales, phi, strict=True):
-            Fs, W, P = self._transitions(sc, ph)
+        for Fs, _, _ in built:
             v = np.zeros((Fs.shape[0], width))
             for d in range(Fs.shape[0]):
                 f = Fs[d][self._mask[d]]
                 v[d, : f.size] = f
             vals.append(v)
-            Ws.append(W)
-            P0.append(P)
-        return np.stack(vals), np.stack(Ws), np.stack(P0)
+        return np.stack(vals), np.stack([b[1] for b in built]), np.stack([b[2] for b in built])
 
-    def loglik(self, e: np.ndarray, scales: np.ndarray, phi: np.ndarray,
+    def loglik(self, e: np.ndarray, noises: Sequence[Sequence[ChannelNoise]],
                tol: float = STEADY_TOLERANCE) -> np.ndarray:  # fmt: skip
-        """Gaussian log-density of each residual e[b] (n_sets, n_grid) under its noise."""
-        val, Ws, P0 = self.models(np.atleast_2d(scales), np.atleast_2d(phi))
+        """Gaussian log-density of each residual e[b] (n_sets, n_grid) under its noise
+        noises[b] (one `ChannelNoise` per vehicle channel)."""
+        val, Ws, P0 = self.models(noises)
         e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
         Q, logdet = np.empty(e.shape[0]), np.empty(e.shape[0])
         _filter_sets(e, self._ptr, self._col, val, Ws, P0, self.H, self.steps, self.g_stat,

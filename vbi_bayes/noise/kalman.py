@@ -10,6 +10,10 @@ linear state-space model driven by white noise, X_{g+1} = F X_g + G w_{g+1}, e_g
           + [rear channels' (a, v, z) at sample r0 + g + T - 1 (the newest tap)]
           + [rear input profile u_2 at samples r0 + g .. r0 + g + T - 2 (the older taps)].
 
+Coloured noise takes each channel's state-space form from its noise model
+(`noise.base.ChannelNoise`: a = c . s with s_k = A s_{k-1} + b w_k): the channel's chain is
+then (s, v, z), and a = c . s where white noise has a itself (`_channel_transition`).
+
 A Kalman filter gives the exact prediction errors nu_g and variances s_g. This is the first,
 plain implementation of the whitened likelihood: the fast one (`noise_model`) takes its
 factor from these gains, and the tests and `benchmarks/bench_likelihood.py` compare against
@@ -18,64 +22,112 @@ factor from these gains, and the tests and `benchmarks/bench_likelihood.py` comp
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from vbi_bayes.errors import DataError
+from vbi_bayes.noise.base import UNIT_WHITE, ChannelNoise, first_order_channels
 from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
 
 
 @dataclass(frozen=True)
 class NoiseStateSpace:
-    """Residual noise as X_{g+1} = F X_g + G w_{g+1}, e_g = H X_g, w ~ N(0, I), X_0 ~ N(0, P0)."""
+    """Residual noise as X_{g+1} = F X_g + G w_{g+1}, e_g = H X_g, w ~ N(0, I), X_0 ~ N(0, P0).
+
+    The first n_front states are the front axle's chains (their noise the first
+    n_front_inputs columns of G), then the rear axle's (n_rear states), then the held rear
+    taps; h_front (n_front,) and h_rear (n_rear,) read each axle's input profile u from its
+    chains' states."""
 
     F: np.ndarray
     G: np.ndarray
     H: np.ndarray
     P0: np.ndarray
+    n_front: int
+    n_front_inputs: int
+    h_front: np.ndarray
+    h_rear: np.ndarray
 
 
-def _channel_transition(
-    dt: float, phi: float = 0.0, scale: float = 1.0
-) -> tuple[np.ndarray, np.ndarray]:
-    """Newmark integration of one channel: state (a_k, v_k, z_k), input the new noise w_k.
+#: The noise of a group of channels: one `ChannelNoise` each, or the (scales, phis) arrays
+#: of first-order (white or AR(1)) noise per channel.
+Noise = Sequence[ChannelNoise] | tuple[np.ndarray, np.ndarray]
 
-    The noise a is AR(1), a_k = phi a_{k-1} + scale sqrt(1 - phi^2) w_k (stationary sd
-    `scale`); phi = 0, scale = 1 is white unit noise.
+
+def channel_noises(noise: Noise | None, n_ch: int | None = None) -> tuple[ChannelNoise, ...]:
+    """`noise` as one `ChannelNoise` per channel (None: white unit noise on each of n_ch)."""
+    if noise is None:
+        if n_ch is None:
+            raise ValueError("channel_noises: no noise and no number of channels")
+        return (UNIT_WHITE,) * n_ch
+    if all(isinstance(c, ChannelNoise) for c in noise):
+        out = tuple(noise)
+    else:
+        out = first_order_channels(*noise)
+    if n_ch is not None and len(out) != n_ch:
+        raise ValueError(f"noise of {len(out)} channels given for {n_ch}")
+    return out
+
+
+def _channel_transition(dt: float, noise: ChannelNoise) -> tuple[np.ndarray, np.ndarray]:
+    """Newmark integration of one channel: state (s_k, v_k, z_k), input the new noise w_k.
+
+    The noise a_k = c . s_k, s_k = A s_{k-1} + b w_k (`ChannelNoise`); the integrals take
+    v_k = v_{k-1} + dt (a_{k-1} + a_k) / 2 and z_k = z_{k-1} + dt v_{k-1} + dt^2 (a_{k-1} +
+    a_k) / 4. With AR(1) noise (one state, A = phi, b = sd sqrt(1 - phi^2)) the state is
+    (a, v, z); phi = 0, sd = 1 is white unit noise.
     """
-    F = np.array(
-        [
-            [phi, 0.0, 0.0],
-            [0.5 * dt * (1.0 + phi), 1.0, 0.0],
-            [0.25 * dt * dt * (1.0 + phi), dt, 1.0],
-        ]
-    )
-    q = scale * np.sqrt(1.0 - phi * phi)
-    G = q * np.array([1.0, 0.5 * dt, 0.25 * dt * dt])
+    p = noise.order
+    ca = noise.c + noise.c @ noise.A  # a_{k-1} + a_k, less the new noise, from s_{k-1}
+    F = np.zeros((p + 2, p + 2))
+    F[:p, :p] = noise.A
+    F[p, :p] = 0.5 * dt * ca
+    F[p, p] = 1.0
+    F[p + 1, :p] = 0.25 * dt * dt * ca
+    F[p + 1, p] = dt
+    F[p + 1, p + 1] = 1.0
+    cb = noise.c @ noise.b
+    G = np.r_[noise.b, cb * np.array([0.5 * dt, 0.25 * dt * dt])]
     return F, G
 
 
-def _chain_blocks(dt: float, noise: tuple[np.ndarray, np.ndarray]):
-    """Block transition Fb (3 n_ch, 3 n_ch) and input Gb (3 n_ch, n_ch) of n_ch channels with
-    noise = (scales, phis) per channel."""
-    scales, phis = noise
-    n_ch = len(scales)
-    Fb = np.zeros((3 * n_ch, 3 * n_ch))
-    Gb = np.zeros((3 * n_ch, n_ch))
-    for c in range(n_ch):
-        Fc, Gc = _channel_transition(dt, float(phis[c]), float(scales[c]))
-        Fb[3 * c : 3 * c + 3, 3 * c : 3 * c + 3] = Fc
-        Gb[3 * c : 3 * c + 3, c] = Gc
+def _chain_blocks(dt: float, noise: Noise):
+    """Block transition Fb (N, N) and input Gb (N, n_ch) of n_ch channels' chains (N: their
+    states, p + 2 per channel of noise order p), noise as `channel_noises` takes it."""
+    noises = channel_noises(noise)
+    start = np.r_[0, np.cumsum([c.order + 2 for c in noises])]
+    Fb = np.zeros((start[-1], start[-1]))
+    Gb = np.zeros((start[-1], len(noises)))
+    for c, cn in enumerate(noises):
+        Fc, Gc = _channel_transition(dt, cn)
+        Fb[start[c] : start[c + 1], start[c] : start[c + 1]] = Fc
+        Gb[start[c] : start[c + 1], c] = Gc
     return Fb, Gb
 
 
-def _chain_cov(n_ch: int, steps: int, dt: float, noise=None):
-    """Covariance of n_ch integration chains `steps` samples after k = 0 (a_0 stationary)."""
-    noise = noise if noise is not None else (np.ones(n_ch), np.zeros(n_ch))
-    Fb, Gb = _chain_blocks(dt, noise)
-    P = np.diag(np.ravel(np.outer(np.asarray(noise[0], float) ** 2, [1.0, 0.0, 0.0])))
+def _chain_start(noises: Sequence[ChannelNoise]) -> np.ndarray:
+    """The chains' covariance at k = 0: each noise stationary, its integrals zero."""
+    start = np.r_[0, np.cumsum([c.order + 2 for c in noises])]
+    P = np.zeros((start[-1], start[-1]))
+    for c, cn in enumerate(noises):
+        P[start[c] : start[c] + cn.order, start[c] : start[c] + cn.order] = cn.P
+    return P
+
+
+def _observation(h: np.ndarray, noises: Sequence[ChannelNoise]) -> np.ndarray:
+    """The row that reads u = sum_c h_c . (a, v, z)_c from the chains' states, h (n_ch, 3)."""
+    return np.concatenate([np.r_[hc[0] * cn.c, hc[1:]] for hc, cn in zip(h, noises, strict=True)])
+
+
+def _chain_cov(n_ch: int, steps: int, dt: float, noise: Noise | None = None):
+    """Covariance of n_ch integration chains `steps` samples after k = 0 (the noise
+    stationary)."""
+    noises = channel_noises(noise, n_ch)
+    Fb, Gb = _chain_blocks(dt, noises)
+    P = _chain_start(noises)
     # P_k = F^k P_0 F^kT + S_k, S_k = sum_{j<k} F^j W F^jT, by doubling over k's binary digits
     # (S_{a+b} = S_b + F^b S_a F^bT): log2(steps) products instead of `steps`.
     Fk, Sk = np.eye(Fb.shape[0]), np.zeros_like(Fb)
@@ -91,24 +143,32 @@ def _chain_cov(n_ch: int, steps: int, dt: float, noise=None):
 
 
 def noise_state_space(
-    vehicle, layout: NoiseLayout, scales: np.ndarray | None = None, phi: np.ndarray | None = None
+    vehicle,
+    layout: NoiseLayout,
+    scales: np.ndarray | None = None,
+    phi: np.ndarray | None = None,
+    noise: Sequence[ChannelNoise] | None = None,
 ) -> NoiseStateSpace:
     """State-space model of the residual noise on the grid.
 
-    scales, phi: per vehicle channel (n_dof,), the noise's sd and AR(1) coefficient (default:
-    white unit noise on every channel).
+    noise: one `ChannelNoise` per vehicle channel (n_dof), what a noise model gives
+    (`NoiseModel.channel_noise`); or scales, phi: per vehicle channel (n_dof,), the noise's
+    sd and AR(1) coefficient. Default: white unit noise on every channel.
     """
     ch_f, hf, ch_r, hr = axle_coefficients(vehicle)
     n_dof = vehicle.n_dof
-    scales = np.ones(n_dof) if scales is None else np.asarray(scales, dtype=float)
-    phi = np.zeros(n_dof) if phi is None else np.asarray(phi, dtype=float)
-    h_f, h_r = hf.ravel(), hr.ravel()
+    if noise is None:
+        scales = np.ones(n_dof) if scales is None else np.asarray(scales, dtype=float)
+        phi = np.zeros(n_dof) if phi is None else np.asarray(phi, dtype=float)
+        noise = first_order_channels(scales, phi)
+    noise = channel_noises(noise, n_dof)
+    front_noise, rear_noise = [noise[c] for c in ch_f], [noise[c] for c in ch_r]
+    h_f, h_r = _observation(hf, front_noise), _observation(hr, rear_noise)
     n_cf, n_cr = hf.shape[0], hr.shape[0]
     taps = layout.rear_taps
     n_old = taps.size - 1  # older rear taps held as values
-    nf, nr = 3 * n_cf, 3 * n_cr
+    nf, nr = h_f.size, h_r.size
     n = nf + nr + n_old
-    front_noise, rear_noise = (scales[ch_f], phi[ch_f]), (scales[ch_r], phi[ch_r])
     F = np.zeros((n, n))
     G = np.zeros((n, n_cf + n_cr))
     F[:nf, :nf], G[:nf, :n_cf] = _chain_blocks(layout.dt, front_noise)
@@ -135,7 +195,7 @@ def noise_state_space(
         B[:nr] = Gb
         P = A @ P @ A.T + B @ B.T
     P0[nf:, nf:] = P
-    return NoiseStateSpace(F, G, H, P0)
+    return NoiseStateSpace(F, G, H, P0, nf, n_cf, h_f, h_r)
 
 
 @njit(cache=True)

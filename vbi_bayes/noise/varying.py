@@ -18,8 +18,9 @@ the chains on by a Newmark step and shifts the held taps), and the front chains 
 The Kalman filter gives the exact prediction-error decomposition (Q = sum nu^2 / s,
 logdet = sum log s), as `KalmanNoiseModel` does at a constant speed; the gains are data-
 independent, computed once per vehicle and noise model. The noise model: white with unit
-variance per sample and channel, or per channel an sd and an AR(1) coefficient (the chain's
-acceleration state then carries the AR(1) memory: `kalman_reference._channel_transition`).
+variance per sample and channel, or per channel the state-space form its noise model gives
+(`noise.base.ChannelNoise`: the chain's noise states then carry its memory,
+`kalman._channel_transition`).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from numba import njit
 
 from vbi_bayes.errors import DataError
 from vbi_bayes.noise.kalman import noise_state_space, update_lanes
-from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
+from vbi_bayes.noise.layout import NoiseLayout
 
 #: Relative change of the gain below which a time-invariant stretch is in its steady state.
 STEADY_TOLERANCE = 1e-14
@@ -170,18 +171,18 @@ class GridStateSpace:
     n_front: int
 
 
-def grid_state_space(problem, vehicle, scales=None, phi=None) -> GridStateSpace:
+def grid_state_space(problem, vehicle, scales=None, phi=None, noise=None) -> GridStateSpace:
     """The `GridStateSpace` of a problem's grid (constant or varying speed) under a vehicle;
-    scales, phi as in `noise_state_space` (default: white unit noise on every channel)."""
+    noise (one `ChannelNoise` per vehicle channel) or scales, phi as in `noise_state_space`
+    (default: white unit noise on every channel)."""
     layout, steps, weights = varying_layout(problem)
-    ss = noise_state_space(vehicle, layout, scales, phi)
-    _, h_f, _, h_r = axle_coefficients(vehicle)
-    n_front, n_rear = h_f.size, h_r.size
-    Fs, Ws = _transitions(ss.F, ss.G, n_front, h_f.shape[0], int(steps.max()))
+    ss = noise_state_space(vehicle, layout, scales, phi, noise)
+    n_front, n_rear = ss.n_front, ss.h_rear.size
+    Fs, Ws = _transitions(ss.F, ss.G, n_front, ss.n_front_inputs, int(steps.max()))
     # The observation of grid point g: the fixed front part, the rear part with its weights.
     H = np.zeros((layout.n_grid, ss.H.size))
-    H[:, :n_front] = h_f.ravel()
-    H[:, n_front : n_front + n_rear] = -weights[:, -1:] * h_r.ravel()
+    H[:, :n_front] = ss.h_front
+    H[:, n_front : n_front + n_rear] = -weights[:, -1:] * ss.h_rear
     H[:, n_front + n_rear :] = -weights[:, :-1]
     return GridStateSpace(layout, steps, Fs, Ws, H, ss.P0, n_front)
 
@@ -189,13 +190,15 @@ def grid_state_space(problem, vehicle, scales=None, phi=None) -> GridStateSpace:
 class VaryingKalmanNoiseModel:
     """Q and logdet of the residual's sensor noise on any grid of the map (exact, per vehicle).
 
-    scales, phi: per vehicle channel (n_dof,), the sensor noise's sd and AR(1) coefficient
-    (default: white unit noise on every channel, the whitened likelihood's model). Made for a
-    varying speed; at a constant speed it is `KalmanNoiseModel` with these noise options.
+    noise: one `ChannelNoise` per vehicle channel, what a noise model gives
+    (`NoiseModel.channel_noise`); or scales, phi: per vehicle channel (n_dof,), the sensor
+    noise's sd and AR(1) coefficient. Default: white unit noise on every channel, the
+    whitened likelihood's model. Made for a varying speed; at a constant speed it is
+    `KalmanNoiseModel` with these noise options.
     """
 
-    def __init__(self, problem, vehicle, scales=None, phi=None):
-        ss = grid_state_space(problem, vehicle, scales, phi)
+    def __init__(self, problem, vehicle, scales=None, phi=None, noise=None):
+        ss = grid_state_space(problem, vehicle, scales, phi, noise)
         self.layout, self.steps, self.Fs, self.H = ss.layout, ss.steps, ss.Fs, ss.H
         g_stat = stationary_from(self.H, self.steps)
         self.K, self.s = _gains(self.Fs, ss.Ws, self.H, self.steps, ss.P0, g_stat,

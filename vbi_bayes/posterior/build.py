@@ -10,7 +10,8 @@ The `[inference]` section of a model file (all keys optional):
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
     sampler = "auto"               # auto (default), emcee, pt, dynesty or grid (`samplers`)
-    noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
+    noise_model = "white"          # "white" (default), "channels", "ar1" or a registered one
+                                   # (`vbi_bayes.noise`, `noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
                                    # (on when a free parameter enters it), "on" or "off"
@@ -58,15 +59,15 @@ from vbi_bayes.likelihood.cross_pass import CrossPassTerm, pass_noise
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood
 from vbi_bayes.likelihood.noise_hyper import (
     NOISE_HYPER,
-    NOISE_MODELS,
     NoiseHyperLikelihood,
-    default_noise_priors,
     estimate_noise,
     make_noise_likelihood,
     true_noise_parameters,
 )
 from vbi_bayes.likelihood.registry import LIKELIHOODS, make_likelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+from vbi_bayes.noise import NOISE_MODELS, get_noise_model
+from vbi_bayes.noise.base import NoiseModel
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
 from vbi_bayes.posterior.tree import build_tree
@@ -122,7 +123,7 @@ class InferenceSettings:
     run_options: dict[str, Any] = field(default_factory=dict)
     #: [inference.<name>] of the other samplers: name -> options
     sampler_options: dict[str, dict[str, Any]] = field(default_factory=dict)
-    noise_model: str = "white"  # see likelihood.noise_hyper: "white", "channels", "ar1"
+    noise_model: str = "white"  # a registered noise model (vbi_bayes.noise): "white", ...
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
     body_equation: str = "auto"  # see likelihood.body_equation: "auto", "on", "off"
     cross_pass: bool = False  # the passes' road consistency (likelihood.cross_pass)
@@ -172,18 +173,14 @@ class InferenceSettings:
         where = f"{source}: [inference]"
         if not self.free or not all(isinstance(f, str) for f in self.free):
             raise ConfigError(f"{where} free: a non-empty list of parameter names")
-        if self.noise_model not in NOISE_MODELS:
-            raise ConfigError(f"{where} noise_model: unknown {self.noise_model!r} (valid: "
-                              f"{', '.join(NOISE_MODELS)})")  # fmt: skip
+        noise = get_noise_model(self.noise_model, f"{where} noise_model")
         if self.noise_hyper not in NOISE_HYPER:
             raise ConfigError(f"{where} noise_hyper: unknown {self.noise_hyper!r} (valid: "
                               f"{', '.join(NOISE_HYPER)})")  # fmt: skip
         if self.body_equation not in BODY_EQUATION:
             raise ConfigError(f"{where} body_equation: unknown {self.body_equation!r} (valid: "
                               f"{', '.join(BODY_EQUATION)})")  # fmt: skip
-        if self.body_equation == "on" and (
-            self.likelihood != "whitened" or self.noise_model != "white"
-        ):
+        if self.body_equation == "on" and (self.likelihood != "whitened" or not noise.takes_sigma):
             raise ConfigError(
                 f"{where} body_equation = 'on' needs the whitened likelihood with the white "
                 "noise model"
@@ -198,14 +195,13 @@ class InferenceSettings:
                 "(sigma 'marginal' or a number, noise_hyper 'plugin'): the term plugs in each "
                 "pass's noise"
             )
-        if self.noise_hyper == "sample" and self.noise_model == "white":
+        if self.noise_hyper == "sample" and noise.takes_sigma:
+            others = [repr(m.name) for m in NOISE_MODELS.values() if not m.takes_sigma]
             raise ConfigError(
-                f"{where} noise_hyper = 'sample' needs noise_model 'channels' or 'ar1' (the "
-                "white model's one sd is sampled with sigma = 'sample')"
+                f"{where} noise_hyper = 'sample' needs noise_model {' or '.join(others)} (the "
+                f"{self.noise_model} model's one sd is sampled with sigma = 'sample')"
             )
-        if self.noise_model != "white" and (
-            self.likelihood != "whitened" or self.sigma != "marginal"
-        ):
+        if not noise.takes_sigma and (self.likelihood != "whitened" or self.sigma != "marginal"):
             raise ConfigError(
                 f"{where} noise_model = {self.noise_model!r} needs the whitened likelihood "
                 "with sigma = 'marginal' (the noise model sets the sds)"
@@ -246,11 +242,16 @@ class InferenceSettings:
         if self.sigma == "sample" and "sigma" not in self.priors:
             raise ConfigError(f"{where}.priors: sigma = 'sample' needs a prior for 'sigma'")
 
+    @property
+    def noise(self) -> NoiseModel:
+        """The noise model `noise_model` names (`vbi_bayes.noise`)."""
+        return get_noise_model(self.noise_model, "[inference] noise_model")
+
     def is_noise_name(self, name: str) -> bool:
-        """Whether `name` may be a sampled noise hyper-parameter (sigma_<channel>,
-        phi_<channel>; checked against the vehicle's channels by `build_posterior`)."""
-        prefixes = ("sigma_", "phi_") if self.noise_model == "ar1" else ("sigma_",)
-        return self.noise_hyper == "sample" and name.startswith(prefixes)
+        """Whether `name` may be a sampled noise hyper-parameter of the noise model (e.g.
+        sigma_<channel>, phi_<channel>; checked against the vehicle's channels by
+        `build_posterior`)."""
+        return self.noise_hyper == "sample" and self.noise.is_parameter_name(name)
 
 
 @dataclass
@@ -367,7 +368,7 @@ def build_posterior(
         if isinstance(likelihood, NoiseHyperLikelihood) and std is not None:
             from vbi_bayes.io import dataset_model
 
-            truths.update(true_noise_parameters(dataset_model(ds), std, likelihood.noise_names))
+            truths.update(true_noise_parameters(dataset_model(ds), std, likelihood))
     return PosteriorProblem(likelihood, priors, settings, truths)
 
 
@@ -382,15 +383,16 @@ def _pass_likelihood(
     sds' default priors."""
     sigma = None if settings.sigma == "marginal" else settings.sigma
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
-    if settings.noise_model == "white":
+    noise = settings.noise
+    if noise.takes_sigma:
         return with_body_equation(likelihood, problem, settings.body_equation), {}
     nominal = problem.space.nominal()
     white_sd = white_noise_sd(likelihood)
     if settings.noise_hyper == "plugin" and problem.space.vehicle_names:
         return _vehicle_free_plugin(problem, settings, likelihood, white_sd, source), {}
     if settings.noise_hyper == "plugin":
-        return make_noise_likelihood(problem, settings.noise_model, nominal, white_sd), {}
-    likelihood = NoiseHyperLikelihood(problem, settings.noise_model)
+        return make_noise_likelihood(problem, noise, nominal, white_sd), {}
+    likelihood = NoiseHyperLikelihood(problem, noise)
     names = likelihood.noise_names
     unknown = [n for n in settings.priors if settings.is_noise_name(n) and n not in names]
     if unknown:
@@ -398,7 +400,7 @@ def _pass_likelihood(
             f"{source}: [inference.priors] {', '.join(unknown)}: not a noise "
             f"hyper-parameter of this vehicle (valid: {', '.join(names)})"
         )
-    return likelihood, default_noise_priors(names, white_sd)
+    return likelihood, likelihood.default_priors(white_sd)
 
 
 def _vehicle_free_plugin(
@@ -408,17 +410,21 @@ def _vehicle_free_plugin(
     white_sd: float,
     source: str,
 ) -> Likelihood:
-    """Noise model 'channels' with vehicle parameters free: each channel's sd estimated, then
-    held as the vehicle-free banded likelihood's channel scales (sigma = 1, m/s^2), with the
-    body equation as `settings.body_equation` says (for `white`, the problem's white-noise
-    likelihood). The sds are the maximum of the bridge-only
+    """A noise model of white channels ('channels', or a registered one with
+    `white_channels`) with vehicle parameters free: its hyper-parameters estimated, then each
+    channel's sd held as the vehicle-free banded likelihood's channel scales (sigma = 1,
+    m/s^2), with the body equation as `settings.body_equation` says (for `white`, the
+    problem's white-noise likelihood). The sds are the maximum of the bridge-only
     likelihood at the nominal bridge plus, where the body equation is on, its residual's: the
     body channels reach e only weakly, b mostly through them. Both at the body equation's own
     estimate of the suspension (the nominal vehicle otherwise)."""
-    if settings.noise_model != "channels":
+    noise = settings.noise
+    if not noise.white_channels:
+        white = [repr(m.name) for m in NOISE_MODELS.values()
+                 if m.white_channels and not m.takes_sigma]  # fmt: skip
         raise ConfigError(
             f"{source}: [inference] noise_model = {settings.noise_model!r} with vehicle "
-            "parameters free: not supported (use 'channels', or hold the vehicle)"
+            f"parameters free: not supported (use {' or '.join(white)}, or hold the vehicle)"
         )
     with_body = with_body_equation(white, problem, settings.body_equation)
     model, extra = problem.model, None
@@ -428,18 +434,20 @@ def _vehicle_free_plugin(
     vehicle = set(problem.space.vehicle_names)
     bridge = [n for n in problem.space.names if n not in vehicle] or ["EI"]
     held = InverseProblem(problem.measurement, model, bridge, solver=problem.solver)
-    hyper_likelihood = NoiseHyperLikelihood(held, "channels")
+    hyper_likelihood = NoiseHyperLikelihood(held, noise)
 
-    def scales(sds: np.ndarray) -> np.ndarray:
-        return hyper_likelihood.split(np.asarray(sds)[None, :])[0][0]
+    def scales(hyper: np.ndarray) -> np.ndarray:
+        """Each vehicle channel's sd (white noise) under the hyper-parameters."""
+        return np.array([c.sd for c in hyper_likelihood.channel_noise(np.asarray(hyper))])
 
     if isinstance(with_body, WithBodyEquation):
 
-        def extra(sds: np.ndarray) -> float:
-            return body.log_density(body.reference, scales(sds))
+        def extra(hyper: np.ndarray) -> float:
+            return body.log_density(body.reference, scales(hyper))
 
-    sds = estimate_noise(hyper_likelihood, held.space.nominal(), white_sd, extra=extra)
-    likelihood = WhitenedLikelihood(problem, 1.0, channel_scales=scales(sds))
+    hyper = estimate_noise(hyper_likelihood, held.space.nominal(), white_sd, extra=extra)
+    likelihood = WhitenedLikelihood(problem, 1.0, channel_scales=scales(hyper),
+                                    noise_model=noise.name)  # fmt: skip
     return with_body_equation(likelihood, problem, settings.body_equation)
 
 
@@ -499,7 +507,7 @@ def _build_multipass(
     """The posterior of several passes: one likelihood per pass, summed."""
     settings = settings or InferenceSettings.from_model(models[0])
     settings.validate(models[0].source)
-    if settings.noise_model != "white" and settings.noise_hyper == "sample":
+    if not settings.noise.takes_sigma and settings.noise_hyper == "sample":
         raise ConfigError(
             f"{models[0].source}: [inference] noise_hyper = 'sample': one dataset at a time "
             "(several passes take each pass's plug-in estimate: noise_hyper = 'plugin')"
@@ -513,9 +521,9 @@ def _build_multipass(
         from vbi_bayes.io import dataset_lane
 
         # each pass's noise as its own likelihood holds it (a white sd or per channel)
-        noise = [pass_noise(lik) for lik in passes]
+        noises = [pass_noise(lik) for lik in passes]
         lanes = [dataset_lane(d, s) for d, s in zip(datasets, sources, strict=True)]
-        cross = CrossPassTerm(problems, [n[0] for n in noise], lanes, [n[1] for n in noise])
+        cross = CrossPassTerm(problems, lanes=lanes, noises=noises)
     likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({
