@@ -13,12 +13,9 @@ import json
 import time
 
 from vbi_bayes.config import load_model
-from vbi_bayes.posterior.build import (
-    InferenceSettings,
-    build_posterior,
-    sample_posterior,
-    sampler_settings,
-)
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.run import sample_posterior
+from vbi_bayes.posterior.settings import InferenceSettings, sampler_settings
 from vbi_bayes.simulate import simulate
 
 FREE = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")

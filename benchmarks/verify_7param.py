@@ -31,7 +31,8 @@ import numpy as np
 import vbi_bayes.samplers.dynesty  # noqa: F401  (registers the engine)
 import vbi_bayes.samplers.pt  # noqa: F401
 from vbi_bayes.config import load_model
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.samplers import SAMPLERS, SamplerResult, Target
 from vbi_bayes.simulate import simulate
 

@@ -22,7 +22,8 @@ import numpy as np
 import vbi_bayes as vb
 from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import model_to_dict, parse_model
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 
 FREE = ("EI", "rhoA")
 

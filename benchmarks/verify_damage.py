@@ -345,8 +345,10 @@ SWEEP_NOISE = (0.001, 0.01, 0.1)
 def part_prelude(args) -> dict:
     """The package's own path on the headline data: `build_posterior` with the damage prior,
     then `sample_posterior`'s prelude (the MAP fit and the likelihood scan along each of the
-    n parameters, `posterior._prelude`), its cost and the modes it finds."""
-    from vbi_bayes.posterior.build import InferenceSettings, _prelude, build_posterior
+    n parameters, `posterior.prelude`), its cost and the modes it finds."""
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.run import prelude
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     truth_model, nominal, data, _ = headline_data(args)
     free = tuple(f"EI_{j}" for j in range(1, args.elements + 1))
@@ -367,7 +369,7 @@ def part_prelude(args) -> dict:
 
     post.likelihood = Counting(post.likelihood)
     cpu, wall = time.process_time(), time.perf_counter()
-    scan = _prelude(post, args.seed, None, False, None)
+    scan = prelude(post, args.seed, None, False, None)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     main_mode = scan.modes[0].location if scan.modes else scan.center
     where = np.round(main_mode, 3).tolist()

@@ -25,8 +25,8 @@ from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.identify import inverse
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood import make_likelihood
-from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.calibration import coverage_study, replicate_model
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 SPEEDS = (5.0, 7.3, 9.7, 12.3, 17.1, 23.9, 29.3, 30.0)

@@ -22,8 +22,8 @@ import numpy as np
 
 from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.calibration import coverage_study
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 SLOWING = ["scenario.speed=12", "scenario.acceleration=-0.5"]

@@ -43,8 +43,9 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior  # noqa: E402
+from vbi_bayes.posterior.build import build_posterior  # noqa: E402
 from vbi_bayes.posterior.calibration import replicate_model  # noqa: E402
+from vbi_bayes.posterior.settings import InferenceSettings  # noqa: E402
 from vbi_bayes.samplers import SAMPLERS, Target  # noqa: E402
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings  # noqa: E402
 from vbi_bayes.simulate import simulate  # noqa: E402

@@ -17,7 +17,8 @@ from vbi_bayes.likelihood.body_equation import (
 )
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 SUSPENSION = ("k_s1", "k_s2", "c_s1", "c_s2")

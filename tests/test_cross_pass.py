@@ -14,7 +14,8 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.base import white_noise_sd
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 SDS = (2.0e-4, 3.0e-4)

@@ -16,14 +16,11 @@ import scipy.stats
 
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.posterior.build import (
-    InferenceSettings,
-    build_posterior,
-    sample_posterior,
-    sampler_settings,
-)
+from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.grid_check import compare_with_grid
+from vbi_bayes.posterior.run import sample_posterior
 from vbi_bayes.posterior.sampling import run_sampler
+from vbi_bayes.posterior.settings import InferenceSettings, sampler_settings
 from vbi_bayes.posterior.tree import build_tree
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target

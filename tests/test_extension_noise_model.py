@@ -33,7 +33,8 @@ from vbi_bayes.noise import (
     register_noise_model,
     unregister_noise_model,
 )
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 CHANNEL_SCALES = (1.0, 2.0, 0.5, 1.5)

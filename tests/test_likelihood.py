@@ -16,8 +16,9 @@ from vbi_bayes.likelihood import make_likelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood, WhitenedNoiseModel
 from vbi_bayes.noise.banded import STEADY_TOLERANCE, whitened_mahalanobis_batch
 from vbi_bayes.noise.kalman import KalmanNoiseModel
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.calibration import coverage_study
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.simulate import simulate
 
 

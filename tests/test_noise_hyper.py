@@ -142,7 +142,8 @@ def channel_data():
 def test_inference_noise_model_builds_the_plugin_posterior(channel_data):
     import dataclasses
 
-    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     model, ds = channel_data
     post = build_posterior(ds, dataclasses.replace(model, inference={"noise_model": "channels"}))
@@ -171,7 +172,8 @@ def scaled_data():
 
 def test_sampled_noise_hyper_parameters_priors_truths_and_errors(scaled_data):
     from vbi_bayes.likelihood.multipass import MultiPassLikelihood  # noqa: F401
-    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
     from vbi_bayes.priors.distributions import LogUniform, Uniform
 
     model, ds = scaled_data
@@ -296,7 +298,8 @@ def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density(channel_
     from vbi_bayes.config import model_to_dict, parse_model
     from vbi_bayes.likelihood.body_equation import WithBodyEquation
     from vbi_bayes.likelihood.whitened import WhitenedLikelihood
-    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     model, ds = channel_data
     meas = Measurement.from_dataset(ds, list(ds["channel"].values))

@@ -8,14 +8,11 @@ import numpy as np
 import pytest
 
 from vbi_bayes.config import load_model
-from vbi_bayes.posterior.build import (
-    InferenceSettings,
-    build_posterior,
-    sample_posterior,
-    sampler_settings,
-)
+from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.calibration import grid_intervals
 from vbi_bayes.posterior.files import posterior_samples
+from vbi_bayes.posterior.run import sample_posterior
+from vbi_bayes.posterior.settings import InferenceSettings, sampler_settings
 from vbi_bayes.simulate import simulate
 
 

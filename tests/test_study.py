@@ -24,7 +24,7 @@ import xarray as xr
 from vbi_bayes.cli import main
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.posterior.build import InferenceSettings
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
 from vbi_bayes.study.replicate import posterior_summary, weighted_summary
@@ -181,7 +181,8 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
     """The study's mode summary of the grid engine's tree: mean, number of modes and mass
     outside the main mode as the mixture's closed form (the second bump lies off the axes
     through the MAP, where the likelihood scan looks: the grid's own modes find it)."""
-    from vbi_bayes.posterior.build import PosteriorProblem, sample_posterior
+    from vbi_bayes.posterior.build import PosteriorProblem
+    from vbi_bayes.posterior.run import sample_posterior
     from vbi_bayes.posterior.sampling import SamplerSettings
     from vbi_bayes.priors.distributions import Uniform
     from vbi_bayes.priors.prior_set import PriorSet

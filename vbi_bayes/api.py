@@ -27,8 +27,8 @@ if TYPE_CHECKING:  # the heavy imports wait until a function is called
     import xarray as xr
 
     from vbi_bayes.config import Model
-    from vbi_bayes.posterior.build import InferenceSettings
     from vbi_bayes.posterior.sampling import SamplerSettings
+    from vbi_bayes.posterior.settings import InferenceSettings
 
 __all__ = ["load_model", "read_dataset", "report", "sample", "simulate"]
 
@@ -102,7 +102,7 @@ def inference_settings(
 ) -> InferenceSettings:
     """The model's ``[inference]`` settings with the given ones replacing them, validated."""
     from vbi_bayes.errors import ConfigError
-    from vbi_bayes.posterior.build import InferenceSettings
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     settings = InferenceSettings.from_model(model)
     if free is not None:
@@ -163,7 +163,7 @@ def sample(
 
     if data is None:
         from vbi_bayes.errors import ConfigError
-        from vbi_bayes.posterior.build import inference_data_files
+        from vbi_bayes.posterior.settings import inference_data_files
 
         if model is None:
             raise ConfigError("sample: give data, or a model whose [inference] data names it")
@@ -200,7 +200,7 @@ def _is_dataset(data: object) -> bool:
 
 def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
     """The run settings of ``[inference.emcee]`` with ``options`` replacing them."""
-    from vbi_bayes.posterior.build import sampler_settings as build
+    from vbi_bayes.posterior.settings import sampler_settings as build
 
     return build(settings, **options)
 
@@ -219,12 +219,8 @@ def run_sampling(
     run once every input is checked)."""
     import xarray as xr
 
-    from vbi_bayes.posterior.build import (
-        as_passes,
-        build_posterior,
-        observed_passes,
-        sample_posterior,
-    )
+    from vbi_bayes.posterior.build import as_passes, build_posterior, observed_passes
+    from vbi_bayes.posterior.run import sample_posterior
 
     post = build_posterior(ds, model, settings, source=source)
     if post.sources:  # several passes: pass 1's model holds the shared bridge

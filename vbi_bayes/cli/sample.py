@@ -75,7 +75,7 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
 
 def _inference_settings(args: argparse.Namespace, model):
     """The model's [inference] settings with the flags applied; a bad flag names itself."""
-    from vbi_bayes.posterior.build import InferenceSettings
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     st = InferenceSettings.from_model(model)  # the model's own settings, checked on their own
     if args.free is not None:
@@ -126,7 +126,7 @@ class _SamplingPlan:
 def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
     from vbi_bayes.errors import ConfigError
-    from vbi_bayes.posterior.build import DEFAULT_PRIOR, sampler_settings
+    from vbi_bayes.posterior.settings import DEFAULT_PRIOR, sampler_settings
     from vbi_bayes.priors.prior_set import PriorSet
 
     st = _inference_settings(args, model)
@@ -214,7 +214,7 @@ def _passes_and_models(args: argparse.Namespace):
     for all, else each dataset's own, with the ``--set`` overrides)."""
     from vbi_bayes.config import load_model
     from vbi_bayes.io import read_dataset
-    from vbi_bayes.posterior.build import inference_data_files
+    from vbi_bayes.posterior.settings import inference_data_files
 
     model = load_model(args.model, args.overrides) if args.model else None
     paths = list(args.data)

@@ -1,258 +1,40 @@
-"""From a dataset and a model file to a posterior: the Python API behind `vbi-bayes sample`.
+"""From datasets and a model file to the target of a sampler: likelihood and priors.
 
-The `[inference]` section of a model file (all keys optional):
-
-    [inference]
-    free = ["EI", "rhoA"]          # free parameters (multipliers of the nominal values)
-    likelihood = "whitened"        # "whitened" (default), "iid" or "highpass"
-    sigma = "marginal"             # a number, "marginal" (Jeffreys, analytic) or "sample"
-    highpass = 0.05                # cycles/m, for likelihood = "highpass"
-    init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
-                                   # ball around the MAP (emcee); "prior": from the prior
-    sampler = "auto"               # auto (default), emcee, pt, dynesty or grid (`samplers`)
-    noise_model = "white"          # "white" (default), "channels", "ar1" or a registered one
-                                   # (`vbi_bayes.noise`, `noise_hyper`)
-    noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
-    body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
-                                   # (on when a free parameter enters it), "on" or "off"
-    data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
-                                   # `vb.sample(model=FILE)` read when given no data
-                                   # (paths relative to the model file)
-    [inference.priors]
-    EI = {dist = "uniform", lower = 0.5, upper = 1.5}
-    rhoA = "uniform:0.5:2.0"
-    [inference.emcee]              # any SamplerSettings field (also spelled [inference.sampler])
-    nwalkers = 32
-    max_steps = 5000
-    [inference.grid]               # GridSettings of the grid sampler (likewise pt, dynesty)
-    coarse_1d = 2000
-
-Samplers (`vbi_bayes.samplers`, one registry): ``auto`` is emcee with the modes of a
-likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
-the walkers of every ensemble start in the modes found (in proportion to their Laplace masses)
-and a fifth of the moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between
-modes and the mode masses come out right. ``emcee`` is the plain ensemble sampler (no
-scan-informed moves); the scan still runs, for the modes table and the check that no mode was
-missed. ``engine = ...`` is the older spelling of ``sampler = ...``.
+`build_posterior` makes the inverse problem of each pass, its likelihood (the noise model's,
+with the body equation and the cross-pass term where the settings ask) and the priors.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
 import xarray as xr
 
-from vbi_bayes.config import Model, model_to_toml
+from vbi_bayes.config import Model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.base import Likelihood, white_noise_sd
-from vbi_bayes.likelihood.body_equation import BODY_EQUATION, WithBodyEquation, with_body_equation
+from vbi_bayes.likelihood.body_equation import WithBodyEquation, with_body_equation
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm, pass_noise
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood
 from vbi_bayes.likelihood.noise_hyper import (
-    NOISE_HYPER,
     NoiseHyperLikelihood,
     estimate_noise,
     make_noise_likelihood,
     true_noise_parameters,
 )
-from vbi_bayes.likelihood.registry import LIKELIHOODS, make_likelihood
+from vbi_bayes.likelihood.registry import make_likelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
-from vbi_bayes.noise import NOISE_MODELS, get_noise_model
-from vbi_bayes.noise.base import NoiseModel
+from vbi_bayes.noise import NOISE_MODELS
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
-from vbi_bayes.posterior.tree import build_tree
-from vbi_bayes.priors.distributions import Uniform
+from vbi_bayes.posterior.settings import DEFAULT_PRIOR, InferenceSettings
 from vbi_bayes.priors.prior_set import PriorSet
-from vbi_bayes.samplers import SAMPLERS, get_sampler
-from vbi_bayes.samplers.base import Target
-from vbi_bayes.samplers.checkpoint import load_prelude, require_resumable, save_prelude
 from vbi_bayes.samplers.laplace import ascend
-from vbi_bayes.samplers.modes import Scan, scan_modes, search_box
-
-DEFAULT_FREE = ("EI", "rhoA")
-#: The keys of [inference] besides the samplers' option tables (`inference_keys`).
-SETTING_KEYS = (
-    "free", "likelihood", "sigma", "highpass", "init", "sampler", "engine", "priors",
-    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data",
-)  # fmt: skip
-#: The emcee / run options table: [inference.emcee], or its older spelling [inference.sampler].
-RUN_TABLES = ("emcee", "sampler")
-
-
-def option_tables() -> tuple[str, ...]:
-    """The [inference.<table>] option tables of the registered samplers (grid, pt, ...)."""
-    tables = {s.options_table for s in SAMPLERS.values()} - set(RUN_TABLES)
-    return tuple(sorted(tables))
-
-
-def inference_keys() -> tuple[str, ...]:
-    """Every key `[inference]` may hold."""
-    return (*SETTING_KEYS, "emcee", *option_tables())
-
-
-#: Free parameters the likelihood does not depend on at all (exactly constant): refused.
-CONSTANT_LIKELIHOOD = {
-    "I_s": "the pitch inertia does not enter the input profiles the likelihood compares",
-    "d3": "the sensor position does not enter the input profiles the likelihood compares",
-}
-#: Default prior of a free multiplier: uniform over the paper's scan range of EI.
-DEFAULT_PRIOR = Uniform(0.5, 1.5)
-
-
-@dataclass
-class InferenceSettings:
-    """What to infer and how; from `[inference]`, overridable from the CLI."""
-
-    free: tuple[str, ...] = DEFAULT_FREE
-    likelihood: str = "whitened"
-    sigma: float | str = "marginal"
-    highpass: float | None = None
-    init: str = "fit"
-    sampler: str = "auto"
-    priors: dict[str, Any] = field(default_factory=dict)
-    #: [inference.emcee]: `SamplerSettings` fields (emcee's options and every run's seed, ...)
-    run_options: dict[str, Any] = field(default_factory=dict)
-    #: [inference.<name>] of the other samplers: name -> options
-    sampler_options: dict[str, dict[str, Any]] = field(default_factory=dict)
-    noise_model: str = "white"  # a registered noise model (vbi_bayes.noise): "white", ...
-    noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
-    body_equation: str = "auto"  # see likelihood.body_equation: "auto", "on", "off"
-    cross_pass: bool = False  # the passes' road consistency (likelihood.cross_pass)
-    #: The data files of the passes, as written in the file (see `inference_data_files`).
-    data: tuple[str, ...] = ()
-
-    @classmethod
-    def from_model(cls, model: Model) -> InferenceSettings:
-        raw = dict(model.inference)
-        valid = inference_keys()
-        for key in raw:
-            if key not in valid:
-                raise ConfigError(
-                    f"{model.source}: [inference] unknown key '{key}'; valid keys: "
-                    f"{', '.join(valid)}"
-                )
-        raw = _sampler_keys(raw, model.source)
-        s = cls()
-        if "free" in raw:
-            free = raw["free"]
-            if isinstance(free, str):
-                free = [f.strip() for f in free.split(",") if f.strip()]
-            s.free = tuple(free)
-        for key in ("likelihood", "sigma", "highpass", "init", "sampler", "noise_model",
-                    "noise_hyper", "body_equation", "cross_pass"):  # fmt: skip
-            if key in raw:
-                setattr(s, key, raw[key])
-        if "data" in raw:
-            data = [raw["data"]] if isinstance(raw["data"], str) else raw["data"]
-            if (
-                not isinstance(data, list)
-                or not data
-                or not all(isinstance(d, str) and d.strip() for d in data)
-            ):
-                raise ConfigError(
-                    f"{model.source}: [inference] data: a file name or a non-empty list of "
-                    f"file names (got {raw['data']!r})"
-                )
-            s.data = tuple(data)
-        s.priors = dict(raw.get("priors", {}))
-        s.run_options = dict(raw.get("emcee", {}))
-        s.sampler_options = {k: dict(raw[k]) for k in option_tables() if k in raw}
-        s.validate(model.source)
-        return s
-
-    def validate(self, source: str = "<settings>") -> None:
-        where = f"{source}: [inference]"
-        if not self.free or not all(isinstance(f, str) for f in self.free):
-            raise ConfigError(f"{where} free: a non-empty list of parameter names")
-        noise = get_noise_model(self.noise_model, f"{where} noise_model")
-        if self.noise_hyper not in NOISE_HYPER:
-            raise ConfigError(f"{where} noise_hyper: unknown {self.noise_hyper!r} (valid: "
-                              f"{', '.join(NOISE_HYPER)})")  # fmt: skip
-        if self.body_equation not in BODY_EQUATION:
-            raise ConfigError(f"{where} body_equation: unknown {self.body_equation!r} (valid: "
-                              f"{', '.join(BODY_EQUATION)})")  # fmt: skip
-        if self.body_equation == "on" and (self.likelihood != "whitened" or not noise.takes_sigma):
-            raise ConfigError(
-                f"{where} body_equation = 'on' needs the whitened likelihood with the white "
-                "noise model"
-            )
-        if not isinstance(self.cross_pass, bool):
-            raise ConfigError(f"{where} cross_pass: true or false, got {self.cross_pass!r}")
-        if self.cross_pass and (
-            self.likelihood != "whitened" or self.noise_hyper == "sample" or self.sigma == "sample"
-        ):
-            raise ConfigError(
-                f"{where} cross_pass = true needs the whitened likelihood with the noise held "
-                "(sigma 'marginal' or a number, noise_hyper 'plugin'): the term plugs in each "
-                "pass's noise"
-            )
-        if self.noise_hyper == "sample" and noise.takes_sigma:
-            others = [repr(m.name) for m in NOISE_MODELS.values() if not m.takes_sigma]
-            raise ConfigError(
-                f"{where} noise_hyper = 'sample' needs noise_model {' or '.join(others)} (the "
-                f"{self.noise_model} model's one sd is sampled with sigma = 'sample')"
-            )
-        if not noise.takes_sigma and (self.likelihood != "whitened" or self.sigma != "marginal"):
-            raise ConfigError(
-                f"{where} noise_model = {self.noise_model!r} needs the whitened likelihood "
-                "with sigma = 'marginal' (the noise model sets the sds)"
-            )
-        if self.likelihood not in LIKELIHOODS:
-            raise ConfigError(
-                f"{where} likelihood: unknown '{self.likelihood}' (valid: {', '.join(LIKELIHOODS)})"
-            )
-        if isinstance(self.sigma, str):
-            if self.sigma not in ("marginal", "sample"):
-                raise ConfigError(f"{where} sigma: a number, 'marginal' or 'sample'")
-        elif isinstance(self.sigma, bool) or not (
-            isinstance(self.sigma, int | float) and self.sigma > 0
-        ):
-            raise ConfigError(f"{where} sigma: must be > 0, got {self.sigma!r}")
-        for name in self.free:
-            if name in CONSTANT_LIKELIHOOD:
-                raise ConfigError(
-                    f"{where} free: '{name}' cannot be a free parameter: the log-likelihood is "
-                    f"exactly constant in it ({CONSTANT_LIKELIHOOD[name]})"
-                )
-        get_sampler(self.sampler, f"{where} sampler")
-        if self.init not in ("prior", "fit"):
-            raise ConfigError(f"{where} init: 'prior' or 'fit', got {self.init!r}")
-        if self.likelihood == "highpass" and self.highpass is None:
-            raise ConfigError(f"{where} highpass: the highpass likelihood needs a cut-off")
-        unknown = set(self.run_options) - {
-            f.name for f in dataclasses.fields(SamplerSettings) if f.name != "jump"
-        }
-        if unknown:
-            raise ConfigError(f"{where}.emcee unknown key(s): {', '.join(sorted(unknown))}")
-        names = set(self.free) | ({"sigma"} if self.sigma == "sample" else set())
-        extra = {n for n in set(self.priors) - names if not self.is_noise_name(n)}
-        if extra:
-            raise ConfigError(
-                f"{where}.priors: prior for {', '.join(sorted(extra))}, which is not free"
-            )
-        if self.sigma == "sample" and "sigma" not in self.priors:
-            raise ConfigError(f"{where}.priors: sigma = 'sample' needs a prior for 'sigma'")
-
-    @property
-    def noise(self) -> NoiseModel:
-        """The noise model `noise_model` names (`vbi_bayes.noise`)."""
-        return get_noise_model(self.noise_model, "[inference] noise_model")
-
-    def is_noise_name(self, name: str) -> bool:
-        """Whether `name` may be a sampled noise hyper-parameter of the noise model (e.g.
-        sigma_<channel>, phi_<channel>; checked against the vehicle's channels by
-        `build_posterior`)."""
-        return self.noise_hyper == "sample" and self.noise.is_parameter_name(name)
+from vbi_bayes.samplers.modes import search_box
 
 
 @dataclass
@@ -299,23 +81,6 @@ class PosteriorProblem:
         # parameters (16 per-element EI of a damage posterior).
         local = ascend(self.log_posterior, res.x, (lo, hi))
         return local if neg(local)[0] <= res.fun else res.x
-
-
-def inference_data_files(model: Model) -> list[Path]:
-    """The data files that the model's ``[inference] data`` names, each relative to the
-    model file's folder (to the working directory for a model that is not read from a file),
-    for a caller given no data; none named, or a missing file, is a ConfigError naming it."""
-    files = InferenceSettings.from_model(model).data
-    if not files:
-        raise ConfigError(f"{model.source}: no data given and its [inference] has no data")
-    base = Path(model.source).parent if Path(model.source).is_file() else Path()
-    out = []
-    for name in files:
-        path = base / name
-        if not path.is_file():
-            raise ConfigError(f"{model.source}: [inference] data: {name}: no such file ({path})")
-        out.append(path)
-    return out
 
 
 def _noise_std(ds: xr.Dataset) -> float | None:
@@ -558,118 +323,3 @@ def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
     observed = xr.Dataset(out)
     observed.attrs["passes"] = len(datasets)
     return observed
-
-
-def sampler_settings(settings: InferenceSettings, **overrides: Any) -> SamplerSettings:
-    """The run's `SamplerSettings`: [inference.emcee] with `overrides` replacing them."""
-    values = {**settings.run_options, **{k: v for k, v in overrides.items() if v is not None}}
-    return SamplerSettings(**values)
-
-
-def _sampler_keys(raw: dict[str, Any], source: str) -> dict[str, Any]:
-    """[inference] with the older spellings read: ``engine = NAME`` for ``sampler = NAME``
-    and the table [inference.sampler] for [inference.emcee]."""
-    raw = dict(raw)
-    if isinstance(raw.get("sampler"), dict):
-        if "emcee" in raw:
-            raise ConfigError(
-                f"{source}: [inference.sampler] and [inference.emcee] are one table "
-                "(emcee's options; [inference.sampler] is its older name): give one"
-            )
-        raw["emcee"] = raw.pop("sampler")
-    if "engine" in raw:
-        if "sampler" in raw:
-            raise ConfigError(
-                f"{source}: [inference] engine and sampler name the same choice (engine is "
-                "the older key): give sampler only"
-            )
-        raw["sampler"] = raw.pop("engine")
-    return raw
-
-
-def _prelude(post: PosteriorProblem, seed: int, checkpoint, resume: bool, fingerprint) -> Scan:
-    """MAP fit and likelihood scan; stored beside a checkpoint so that a resume reuses them
-    (a resumed run starts from exactly the same modes without recomputing them)."""
-    saved = load_prelude(checkpoint, fingerprint) if resume else None
-    if saved is not None:
-        return Scan.from_json(saved["scan"])
-    center = post.fit(seed=seed)
-    scan = scan_modes(post.log_posterior, post.priors, center)
-    if checkpoint is not None:
-        save_prelude(checkpoint, fingerprint, {"map": center.tolist(), "scan": scan.to_json()})
-    return scan
-
-
-def sample_posterior(
-    post: PosteriorProblem,
-    run: SamplerSettings,
-    *,
-    model: Model,
-    data_file: str = "",
-    observed: xr.Dataset | None = None,
-    sampler: str | None = None,
-) -> xr.DataTree:
-    """Sample a posterior problem with a sampler (default `post.settings.sampler`, auto);
-    return the posterior DataTree (`tree.build_tree`: the same groups for every sampler).
-
-    `run` holds the emcee settings and, for every sampler, the seed, checkpoint, resume and
-    progress; another sampler's own options come from its ``[inference.<name>]`` table.
-    """
-    chosen = get_sampler(sampler or post.settings.sampler)
-    attrs = check_attrs({
-        "model_toml": model_to_toml(model),
-        "truths": json.dumps(post.truths),
-        "likelihood": post.likelihood.describe(),
-        "data_file": data_file,
-        "data_sha256": _sha256(data_file),
-        "init_mode": post.settings.init,
-        **_pass_attrs(post),
-    })  # fmt: skip
-    target = Target(
-        post.likelihood,
-        post.priors,
-        {
-            "data_sha256": attrs["data_sha256"],
-            "likelihood": attrs["likelihood"],
-            "free_parameters": list(post.names),
-            "priors": post.priors.to_spec(),
-        },
-    )
-    require_resumable(run.checkpoint, run.resume)
-    # Bad settings are refused before the MAP fit and the scan, which take a while (and
-    # would leave a prelude file behind the error).
-    if chosen.options_table == "sampler":
-        settings = chosen.settings(run)
-    else:
-        options = {
-            **chosen.defaults_from(run),
-            **post.settings.sampler_options.get(chosen.name, {}),
-        }
-        settings = chosen.settings(options)
-    chosen.check(target, settings)
-    scan = _prelude(post, run.seed, run.checkpoint, run.resume, target.fingerprint)
-    settings, start = chosen.prepare(settings, scan, post.priors, post.settings.init, run.seed)
-    result = chosen.run(target, settings, seed=run.seed, checkpoint=run.checkpoint,
-                        resume=run.resume, progress=run.progress, start=start)  # fmt: skip
-    return build_tree(result, post.priors, seed=run.seed, attrs=attrs,
-                      observed=observed, scan=scan, modes=chosen.modes(result))  # fmt: skip
-
-
-def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:
-    """Multi-pass: every pass's file and sha256 (JSON lists, in pass order; they replace the
-    single ``data_file`` / ``data_sha256``, so they enter the checkpoint fingerprint) and each
-    pass's model TOML. Nothing for one dataset, whose attributes stay as they were."""
-    if not post.sources:
-        return {}
-    return {
-        "passes": len(post.sources),
-        "data_file": json.dumps(list(post.sources)),
-        "data_sha256": json.dumps([_sha256(s) for s in post.sources]),
-        "pass_models_toml": json.dumps([model_to_toml(m) for m in post.models]),
-    }
-
-
-def _sha256(path: str) -> str:
-    if not path or not Path(path).is_file():
-        return ""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -16,7 +16,8 @@ import numpy as np
 
 from vbi_bayes.config import Model, model_to_dict, parse_model
 from vbi_bayes.errors import ConvergenceError
-from vbi_bayes.posterior.build import InferenceSettings, PosteriorProblem, build_posterior
+from vbi_bayes.posterior.build import PosteriorProblem, build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.samplers.laplace import laplace_fit, rotated_grid
 from vbi_bayes.simulate import simulate
 

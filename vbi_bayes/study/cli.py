@@ -51,7 +51,7 @@ def _study(args: argparse.Namespace) -> int:
     --seed), estimate the parameters by the minimum of J (the paper) and summarise the
     posterior of each likelihood. Rerunning the same command resumes an interrupted study;
     more --replicates or --levels make it grow. Report: vbi-bayes report STUDY.nc -o DIR."""
-    from vbi_bayes.posterior.build import InferenceSettings
+    from vbi_bayes.posterior.settings import InferenceSettings
     from vbi_bayes.study.design import StudyDesign, parse_levels
     from vbi_bayes.study.execution import run_study
 

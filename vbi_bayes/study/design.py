@@ -20,8 +20,8 @@ import numpy as np
 from vbi_bayes.config import Model, model_to_dict, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.likelihood.registry import LIKELIHOODS
-from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.sampling import SamplerSettings
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.samplers.registry import sampler_names
 
 __all__ = [

@@ -22,13 +22,10 @@ from vbi_bayes.errors import VBIError
 from vbi_bayes.identify.fit import fit
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.posterior.build import (
-    InferenceSettings,
-    build_posterior,
-    sample_posterior,
-    sampler_settings,
-)
+from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.calibration import _weighted_quantiles
+from vbi_bayes.posterior.run import sample_posterior
+from vbi_bayes.posterior.settings import InferenceSettings, sampler_settings
 from vbi_bayes.posterior.tree import MISSED_MODE_SHARE
 from vbi_bayes.samplers.modes import Mode, assign, mode_masses, modes_dataset
 from vbi_bayes.simulate import simulate
@@ -111,7 +108,7 @@ def posterior_summary(
     its verdict, wall time and likelihood evaluations.
 
     sampler: any sampler `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
-    `posterior.build.sample_posterior` with the settings `sample` uses (`run_options`:
+    `posterior.run.sample_posterior` with the settings `sample` uses (`run_options`:
     SamplerSettings overrides; grid_points: the grid sampler's coarse points per axis, else
     `[inference.grid]`). The summary is of the tree's equally weighted draws, the modes of
     its `modes` table, the verdict of its checks. keep: a file for the posterior DataTree.
