@@ -83,3 +83,12 @@ nav:
       - vbi_bayes.physics.vehicle: reference/physics_vehicle.md
       - vbi_bayes.physics.bridge: reference/physics_bridge.md
       - vbi_bayes.identify.inverse: reference/identify_inverse.md
+      - vbi_bayes.samplers.base: reference/samplers_base.md
+      - vbi_bayes.samplers.registry: reference/samplers_registry.md
+      - vbi_bayes.noise.base: reference/noise_base.md
+      - vbi_bayes.noise.registry: reference/noise_registry.md
+      - vbi_bayes.likelihood.base: reference/likelihood_base.md
+      - vbi_bayes.likelihood.registry: reference/likelihood_registry.md
+      - vbi_bayes.priors: reference/priors.md
+      - vbi_bayes.posterior.settings: reference/posterior_settings.md
+      - vbi_bayes.posterior.adequacy: reference/posterior_adequacy.md
