@@ -19,7 +19,7 @@ import statistics
 import time
 
 from vbi_bayes.config import load_model
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 def with_coupling(model, coupling):

@@ -40,7 +40,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.likelihood.body_equation import WithBodyEquation  # noqa: E402
 from vbi_bayes.likelihood.core import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.noise.kalman import KalmanNoiseModel  # noqa: E402
-from vbi_bayes.simulate import simulate  # noqa: E402
+from vbi_bayes.simulation import simulate  # noqa: E402
 
 
 def rate(fn, n: int, repeat: int) -> tuple[float, float]:

@@ -34,7 +34,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.core import white_noise_sd
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 def median_time(fn: Callable[[], object], repeat: int) -> float:

@@ -20,7 +20,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.core import make_likelihood
 from vbi_bayes.likelihood.noise_hyper import NoiseHyperLikelihood, PluginNoiseLikelihood
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 def rate(f, batches: list[np.ndarray]) -> float:

@@ -43,7 +43,7 @@ from vbi_bayes.config import load_model  # noqa: E402
 from vbi_bayes.identify import fast_bridge  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.physics.bridge import assemble_matrices, modal_analysis  # noqa: E402
-from vbi_bayes.simulate import simulate  # noqa: E402
+from vbi_bayes.simulation import simulate  # noqa: E402
 
 FREE = [f"EI_{i}" for i in range(1, 7)] + ["rhoA"]
 

@@ -19,7 +19,7 @@ from vbi_bayes.posterior.build import (
     sample_posterior,
     sampler_settings,
 )
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 FREE = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")
 

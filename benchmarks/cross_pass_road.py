@@ -30,7 +30,7 @@ import numpy as np
 from vbi_bayes.campaign import plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.multipass import problems_from_datasets
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 MULTIPLIERS = (0.9, 0.95, 0.99, 0.999, 1.0, 1.001, 1.01, 1.05, 1.1)
 

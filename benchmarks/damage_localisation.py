@@ -29,7 +29,7 @@ from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.priors.damage import true_reductions
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 def laplace(loglike: MultiPassLikelihood, n: int, step: float = 1e-3):

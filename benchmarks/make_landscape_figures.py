@@ -33,8 +33,8 @@ import numpy as np  # noqa: E402
 from vbi_bayes.config import load_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.identify.scan import scan_1d, scan_2d, scan_minima  # noqa: E402
-from vbi_bayes.report.scan_plots import plot_scan  # noqa: E402
-from vbi_bayes.simulate import simulate  # noqa: E402
+from vbi_bayes.reporting.scan_plots import plot_scan  # noqa: E402
+from vbi_bayes.simulation import simulate  # noqa: E402
 
 HIGHPASS = 0.05  # cycles/m
 

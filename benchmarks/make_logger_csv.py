@@ -25,7 +25,7 @@ import csv
 
 from vbi_bayes.config import load_model
 from vbi_bayes.io import atomic_path
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 #: The truth of this crossing: overrides of paper2021.
 TRUTH = [

@@ -44,7 +44,7 @@ from vbi_bayes.noise.kalman import (  # noqa: E402
     sparse_rows,
 )
 from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients  # noqa: E402
-from vbi_bayes.simulate import simulate  # noqa: E402
+from vbi_bayes.simulation import simulate  # noqa: E402
 
 FREE = ("EI", "rhoA")
 STEP = 1e-4  # central differences in the multipliers (the roads are linear to round-off there)

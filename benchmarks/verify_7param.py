@@ -33,7 +33,7 @@ import vbi_bayes.samplers.pt  # noqa: F401
 from vbi_bayes.config import load_model
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.samplers import SAMPLERS, SamplerResult, Target
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 FREE = ("EI_1", "EI_2", "EI_3", "EI_4", "EI_5", "EI_6", "rhoA")
 PROBS = (0.05, 0.5, 0.95)

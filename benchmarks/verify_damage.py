@@ -53,7 +53,7 @@ from vbi_bayes.priors.damage import (
     summarize_damage,
     true_reductions,
 )
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
 SPEEDS = "8:14"

@@ -27,7 +27,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.core import make_likelihood
 from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.calibration import coverage_study, replicate_model
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SPEEDS = (5.0, 7.3, 9.7, 12.3, 17.1, 23.9, 29.3, 30.0)
 

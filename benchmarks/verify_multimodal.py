@@ -24,7 +24,7 @@ from vbi_bayes.posterior.build import (
     sampler_settings,
 )
 from vbi_bayes.posterior.grid_check import compare_with_grid
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 CASES = [
     ("0.1 % 1-D init prior", 0.1, ("rhoA",), "prior"),

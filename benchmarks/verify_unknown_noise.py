@@ -42,7 +42,7 @@ from vbi_bayes.likelihood.noise_hyper import (
 )
 from vbi_bayes.posterior.calibration import grid_intervals, replicate_model
 from vbi_bayes.priors.distributions import PriorSet, Uniform
-from vbi_bayes.simulate import noise_amplitude, simulate
+from vbi_bayes.simulation import noise_amplitude, simulate
 
 CASES = {
     "scales": (["measurement.channel_scales=[1.0, 2.0, 0.5, 1.5]"], "channels"),

@@ -24,7 +24,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.calibration import coverage_study
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SLOWING = ["scenario.speed=12", "scenario.acceleration=-0.5"]
 PAST_RAMP = (-14.0, 50.0)

@@ -47,7 +47,7 @@ from vbi_bayes.posterior.build import InferenceSettings, build_posterior  # noqa
 from vbi_bayes.posterior.calibration import replicate_model  # noqa: E402
 from vbi_bayes.samplers import SAMPLERS, Target  # noqa: E402
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings  # noqa: E402
-from vbi_bayes.simulate import simulate  # noqa: E402
+from vbi_bayes.simulation import simulate  # noqa: E402
 
 VEHICLE = ("k_s1", "k_s2", "c_s1", "c_s2", "k_u1", "k_u2", "m_u1", "m_u2")
 FREE = ("EI", "rhoA") + VEHICLE

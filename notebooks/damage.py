@@ -23,8 +23,8 @@ from IPython.display import Image, display
 import vbi_bayes as vb
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import DamageZone
-from vbi_bayes.report.compare import compare_campaigns
-from vbi_bayes.simulate import simulate
+from vbi_bayes.reporting.compare import compare_campaigns
+from vbi_bayes.simulation import simulate
 
 SMALL = os.environ.get("VBI_NOTEBOOK_SMALL") == "1"  # reduced size for the test suite
 workdir = Path(os.environ.get("VBI_NOTEBOOK_DIR", "notebook-output"))

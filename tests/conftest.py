@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from vbi_bayes.config import load_model
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 @pytest.fixture(scope="session")

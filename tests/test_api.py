@@ -31,13 +31,18 @@ def test_import_is_cheap_and_lazy():
     assert lines[1] == "True True"
 
 
-def test_callable_modules_stay_modules():
-    import vbi_bayes.report.posterior_report as report_module
-    import vbi_bayes.simulate as simulate_module
-    from vbi_bayes.simulate import simulate
+def test_api_names_are_plain_functions_that_stay_put():
+    """vb.simulate and vb.report are the API functions, also after the modules that do the
+    work (vbi_bayes.simulation, vbi_bayes.reporting) are imported."""
+    import types
 
-    assert vb.simulate is simulate_module and callable(simulate)
-    assert report_module.write_report is vb.report.posterior_report.write_report
+    import vbi_bayes.api as api
+    import vbi_bayes.reporting.posterior_report  # noqa: F401
+    import vbi_bayes.simulation  # noqa: F401
+
+    for name in ("load_model", "simulate", "read_dataset", "sample", "report"):
+        assert isinstance(getattr(vb, name), types.FunctionType), name
+        assert getattr(vb, name) is getattr(api, name)
     assert set(vb.__all__) >= {"load_model", "simulate", "read_dataset", "sample", "report"}
 
 

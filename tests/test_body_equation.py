@@ -18,7 +18,7 @@ from vbi_bayes.likelihood.body_equation import (
 from vbi_bayes.likelihood.core import WhitenedLikelihood
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SUSPENSION = ("k_s1", "k_s2", "c_s1", "c_s2")
 

@@ -14,7 +14,7 @@ from vbi_bayes import cli
 from vbi_bayes.campaign import output_paths, parse_speeds, spawn_seeds, write_all
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import dataset_model, read_dataset
-from vbi_bayes.simulate import build_road
+from vbi_bayes.simulation import build_road
 
 SHORT = ["--set", "scenario.duration=4.0"]  # 40 m of travel: every pass covers -20..20 m
 

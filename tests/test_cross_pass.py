@@ -14,7 +14,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.core import WhitenedLikelihood, white_noise_sd
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SDS = (2.0e-4, 3.0e-4)
 

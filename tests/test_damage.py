@@ -32,7 +32,7 @@ from vbi_bayes.config import (
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import ParameterSpace
 from vbi_bayes.physics.bridge import Bridge, damage_factors, unresolved_damage_edges
-from vbi_bayes.simulate import damage_mesh_warnings
+from vbi_bayes.simulation import damage_mesh_warnings
 
 L, EI0, RHOA = 30.0, 1.56e11, 3000.0  # the paper's bridge
 #: VBI-2D's multiple-damage example on the paper span: 20 % over 2 m at L/4, 10 % over 1 m at L/2.

@@ -15,7 +15,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.io import read_csv_measurement
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.physics.kinematics import front_axle_motion
-from vbi_bayes.simulate import build_road, simulate
+from vbi_bayes.simulation import build_road, simulate
 
 #: 6 elements, 20 % of EI lost over 5..10 m (element 2 of 6): not symmetric about midspan.
 DAMAGED = ["bridge.damage=[{x_start = 5.0, x_end = 10.0, reduction = 0.2}]"]

@@ -19,7 +19,7 @@ import pytest
 
 from vbi_bayes.config import MeasurementConfig, load_model, model_to_dict, parse_model
 from vbi_bayes.physics.vehicle import GRAVITY, build_vehicle
-from vbi_bayes.simulate import measurement_noise, noise_amplitude, simulate, time_step_warnings
+from vbi_bayes.simulation import measurement_noise, noise_amplitude, simulate, time_step_warnings
 
 PAPER = model_to_dict(load_model("paper2021"))
 L, EI, RHOA = 30.0, 1.56e11, 3000.0

@@ -21,7 +21,7 @@ from vbi_bayes import __version__, cli
 from vbi_bayes.config import load_model, model_to_dict, model_to_toml
 from vbi_bayes.errors import DataError
 from vbi_bayes.io import dataset_model, read_dataset, validate_measurement, write_dataset
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 VARIABLES = {
     "acceleration": ("time", "channel"),

@@ -23,7 +23,7 @@ from vbi_bayes.identify.scan import (
     true_multipliers,
     write_scan,
 )
-from vbi_bayes.report.scan_plots import plot_scan
+from vbi_bayes.reporting.scan_plots import plot_scan
 
 #: Local minima of J(rhoA) over 0.5..3 (grid step 0.01) on the noise-free paper data.
 RHOA_MINIMA = [0.56, 0.62, 0.76, 1.0, 1.16, 1.34, 1.65, 2.01, 2.35]

@@ -21,7 +21,7 @@ from vbi_bayes.noise.banded import STEADY_TOLERANCE, whitened_mahalanobis_batch
 from vbi_bayes.noise.kalman import KalmanNoiseModel
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
 from vbi_bayes.posterior.calibration import coverage_study
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 @pytest.fixture(scope="module", params=[10.0, 9.7], ids=["whole-wheelbase", "fractional"])

@@ -12,7 +12,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.likelihood.core import make_likelihood
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from vbi_bayes.config import load_model, model_to_toml
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.io import dataset_model, read_dataset, write_dataset
 from vbi_bayes.posterior.build import InferenceSettings, build_posterior
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 #: Two short passes (the front axle is on the bridge from t = 2 s) keep the test fast.
 OVERRIDES = ["measurement.noise_percent=0.01", "scenario.duration=5.0"]

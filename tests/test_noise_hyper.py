@@ -18,7 +18,7 @@ from vbi_bayes.likelihood.noise_hyper import (
 )
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.simulate import measurement_noise, simulate
+from vbi_bayes.simulation import measurement_noise, simulate
 
 SCALES = np.array([1.0, 2.0, 0.5, 1.5])
 PHI = np.array([0.9, 0.5, 0.8, 0.3])
@@ -262,7 +262,7 @@ def test_report_shows_noise_hyper_parameters_with_truths(tmp_path):
     import pandas as pd
     from posterior_fixtures import write_posterior
 
-    from vbi_bayes.report.posterior_report import _axis_name, write_report
+    from vbi_bayes.reporting.posterior_report import _axis_name, write_report
 
     rng = np.random.default_rng(4)
     draws = {"EI": 1.0 + 0.01 * rng.standard_normal((8, 200)),

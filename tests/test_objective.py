@@ -14,7 +14,7 @@ import scipy.signal
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SEVEN = [f"EI_{i}" for i in range(1, 7)] + ["rhoA"]
 

@@ -16,7 +16,7 @@ from vbi_bayes.posterior.build import (
 )
 from vbi_bayes.posterior.calibration import grid_intervals
 from vbi_bayes.posterior.files import posterior_samples
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 
 @pytest.fixture(scope="module")

@@ -399,7 +399,7 @@ def test_simulation_cost_is_estimated_before_anything_runs():
     with the mesh as the dense solve does; a long run warns before it starts."""
     import tracemalloc
 
-    from vbi_bayes.simulate import check_cost, estimate_cost, simulate
+    from vbi_bayes.simulation import check_cost, estimate_cost, simulate
 
     model = load_model("paper2021", ["scenario.duration=2.0"])
     simulate(model, warn=False)  # compile or load the kernels outside the measurement

@@ -7,14 +7,14 @@ import pandas as pd
 import pytest
 from posterior_fixtures import ar1_draws, make_posterior_tree, write_posterior
 
-import vbi_bayes.report.posterior_report as report
+import vbi_bayes.reporting.posterior_report as report
 from vbi_bayes.errors import DataError, OutputError
 from vbi_bayes.posterior.diagnostics import (
     diagnostic_warnings,
     posterior_correlation,
     summarize,
 )
-from vbi_bayes.report.posterior_report import load_posterior, write_report
+from vbi_bayes.reporting.posterior_report import load_posterior, write_report
 
 FILES = [
     "index.html",

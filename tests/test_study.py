@@ -139,7 +139,7 @@ def test_grid_engine_with_the_mode_on_a_prior_bound():
     at 0.99; the study's summary (the grid engine's draws) agrees with a dense 1-D quadrature
     of the same posterior."""
     from vbi_bayes.posterior.build import build_posterior
-    from vbi_bayes.simulate import simulate
+    from vbi_bayes.simulation import simulate
 
     m = StudyDesign(_model()).replicate_model(0.01, 0)
     ds = simulate(m, warn=False).to_dataset()
@@ -200,7 +200,7 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     """One replicate, rhoA alone, whitened: emcee's 5/50/95 % quantiles match the exact grid
     posterior's within a fifth of its sd; the kept draws are a posterior file."""
     from vbi_bayes.posterior.files import load_posterior
-    from vbi_bayes.simulate import simulate
+    from vbi_bayes.simulation import simulate
 
     m = StudyDesign(_model()).replicate_model(0.01, 1)
     ds = simulate(m, warn=False).to_dataset()

@@ -14,7 +14,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.physics.kinematics import front_axle_motion
-from vbi_bayes.simulate import noise_amplitude, simulate
+from vbi_bayes.simulation import noise_amplitude, simulate
 
 SLOWING = ["scenario.speed=12", "scenario.acceleration=-0.5"]
 #: Past the road's start ramp (x0 + taper_length = -15 m), where the road is smooth: the ramp's

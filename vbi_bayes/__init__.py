@@ -1,7 +1,7 @@
 """vbi_bayes: Bayesian identification of a bridge from the vibration of a vehicle crossing it.
 
-The top level is the Python API (`vbi_bayes.api`); its names load their modules on first use,
-so that ``import vbi_bayes`` stays cheap:
+The top level is the Python API (`vbi_bayes.api`); its names load that module on first use,
+so that ``import vbi_bayes`` imports no numerical library:
 
     import vbi_bayes as vb
     model = vb.load_model("paper2021", ["measurement.noise_percent=0.01"])
@@ -12,29 +12,23 @@ so that ``import vbi_bayes`` stays cheap:
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
-__version__ = "0.1.0"
-__all__ = ["__version__", "load_model", "read_dataset", "report", "sample", "simulate"]
+from vbi_bayes.version import __version__
 
-#: Top-level name -> the module that provides it (``simulate`` and ``report`` are their
-#: modules, made callable; see vbi_bayes.api).
-_LAZY = {
-    "load_model": "vbi_bayes.api",
-    "read_dataset": "vbi_bayes.api",
-    "sample": "vbi_bayes.api",
-    "simulate": "vbi_bayes.simulate",
-    "report": "vbi_bayes.report",
-}
+#: The API functions of `vbi_bayes.api`, offered here (PEP 562: loaded on first use).
+_API = ("load_model", "read_dataset", "report", "sample", "simulate")
+
+__all__ = ["__version__", *_API]
 
 
 def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
+    if name not in _API:
         raise AttributeError(f"module 'vbi_bayes' has no attribute {name!r}")
-    module = importlib.import_module(_LAZY[name])
-    value = module if _LAZY[name].endswith(name) else getattr(module, name)
-    globals()[name] = value
+    from vbi_bayes import api
+
+    value = getattr(api, name)
+    globals()[name] = value  # the next lookup finds it without calling __getattr__
     return value
 
 

@@ -7,19 +7,17 @@
     vb.report("posterior.nc", "report")                 # index.html and the figures
 
 Each is a thin layer over the modules the command line uses (`vbi_bayes.config`,
-`vbi_bayes.simulate`, `vbi_bayes.io`, `vbi_bayes.posterior.build`,
-`vbi_bayes.report.posterior_report`); every user error is a `vbi_bayes.errors.VBIError`.
-``vb.simulate`` and ``vb.report`` are the modules `vbi_bayes.simulate` and `vbi_bayes.report`
-made callable, so that ``from vbi_bayes.simulate import ...`` keeps working beside them.
+`vbi_bayes.simulation`, `vbi_bayes.io`, `vbi_bayes.posterior.build`,
+`vbi_bayes.reporting.posterior_report`); every user error is a `vbi_bayes.errors.VBIError`.
+They are plain functions, and the modules they call have other names, so that importing one
+of those modules never replaces ``vb.simulate`` or ``vb.report`` by a module.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import sys
-import types
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -62,7 +60,7 @@ def simulate(
     also writes the dataset (NetCDF, atomically; its folder must exist).
     """
     from vbi_bayes.io import check_output_file, write_dataset
-    from vbi_bayes.simulate import simulate as run
+    from vbi_bayes.simulation import simulate as run
 
     model = _model(model)
     if output is not None:
@@ -250,23 +248,7 @@ def report(
     format, ``png``, ``svg`` or ``pdf``. ``damage_threshold``: the d of the damage section
     (per-element EI free), P(EI_j < (1 - d) EI_j,ref).
     """
-    from vbi_bayes.report.posterior_report import write_report
+    from vbi_bayes.reporting.posterior_report import write_report
 
     return write_report(posterior, out_dir, force=force, fmt=fmt,
                         damage_threshold=damage_threshold)  # fmt: skip
-
-
-class _CallableModule(types.ModuleType):
-    """A module that is also the API function of its name (``vb.simulate(...)``)."""
-
-    _api_function: Callable[..., Any]
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return type(self)._api_function(*args, **kwargs)
-
-
-def make_module_callable(module_name: str, function: Callable[..., Any]) -> None:
-    """Make the module ``module_name`` call ``function`` when it is called."""
-    module = sys.modules[module_name]
-    cls = type(f"{module_name}:callable", (_CallableModule,), {"_api_function": function})
-    module.__class__ = cls

@@ -17,7 +17,6 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from vbi_bayes import __version__
 from vbi_bayes.cli.base import (  # noqa: F401  (the package's interface, also for study.cli)
     COMMANDS,
     EXIT_ERROR,
@@ -31,6 +30,7 @@ from vbi_bayes.cli.base import (  # noqa: F401  (the package's interface, also f
     command,
 )
 from vbi_bayes.errors import VBIError
+from vbi_bayes.version import __version__
 
 # The commands register themselves on import, in the order --help lists them.
 for _module in ("simulate", "identify", "sample", "report", "..study.cli"):

@@ -89,7 +89,7 @@ def _scan(args: argparse.Namespace) -> int:
     """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
     from vbi_bayes.identify.scan import scan_1d, scan_2d, scan_minima, write_scan
     from vbi_bayes.io import atomic_path
-    from vbi_bayes.report.scan_plots import plot_scan
+    from vbi_bayes.reporting.scan_plots import plot_scan
 
     if (args.param2 is None) != (args.range2 is None):
         raise VBIError("--param2 and --range2 go together")

@@ -68,7 +68,7 @@ def _compare(args: argparse.Namespace) -> int:
     """Both posteriors need the same per-element EI free (EI_1..EI_n) on the same mesh; each
     current draw is divided by a randomly paired baseline draw (independent campaigns), in
     physical EI. Prints P(reduction > D), the median and 90 % interval per element."""
-    from vbi_bayes.report.compare import compare_campaigns
+    from vbi_bayes.reporting.compare import compare_campaigns
 
     d = _fraction(args.damage_threshold, "--damage-threshold")
     m = compare_campaigns(args.baseline, args.current, args.output, d=d, fmt=args.fmt)

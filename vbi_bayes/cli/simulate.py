@@ -21,7 +21,7 @@ from vbi_bayes.errors import VBIError
 
 def _simulate_dataset(model):
     """Simulate a model, print its summary and warnings; return the dataset."""
-    from vbi_bayes.simulate import simulate
+    from vbi_bayes.simulation import simulate
 
     with _printed_warnings():
         sim = simulate(model)
@@ -150,7 +150,7 @@ def _plot_sim(args: argparse.Namespace) -> int:
     """Draw what the paper's figures 3 and 4 show (vehicle displacements with the input
     profile, bridge midspan displacement) and the contact forces."""
     from vbi_bayes.io import read_dataset
-    from vbi_bayes.report.simulation_plots import plot_simulation
+    from vbi_bayes.reporting.simulation_plots import plot_simulation
 
     _check_output(args.output, "figure", figure=True)
     plot_simulation(read_dataset(args.data), args.output)
@@ -183,8 +183,8 @@ def _demo(args: argparse.Namespace) -> int:
     DIR/simulation.png, DIR/posterior.nc and the report DIR/report/index.html."""
     from vbi_bayes.config import load_model
     from vbi_bayes.io import atomic_path, check_output_folder, write_dataset
-    from vbi_bayes.report.posterior_report import check_report_folder, write_report
-    from vbi_bayes.report.simulation_plots import plot_simulation
+    from vbi_bayes.reporting.posterior_report import check_report_folder, write_report
+    from vbi_bayes.reporting.simulation_plots import plot_simulation
 
     out: Path = args.output
     check_output_folder(out, "demo folder")

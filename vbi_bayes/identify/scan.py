@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from vbi_bayes import __version__
 from vbi_bayes.config import Model, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.parameters import ParameterSpace
 from vbi_bayes.io import NETCDF_ENGINE, atomic_path
+from vbi_bayes.version import __version__
 
 __all__ = [
     "BATCH_SIZE",

@@ -18,7 +18,7 @@ from vbi_bayes.config import Model, model_to_dict, parse_model
 from vbi_bayes.errors import ConvergenceError
 from vbi_bayes.posterior.build import InferenceSettings, PosteriorProblem, build_posterior
 from vbi_bayes.samplers.laplace import laplace_fit, rotated_grid
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 #: Posterior density at the grid edge, relative to its peak, above which the grid is widened.
 EDGE_TOLERANCE = 1e-6

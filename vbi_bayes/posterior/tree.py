@@ -20,7 +20,6 @@ import arviz_stats as azs
 import numpy as np
 import xarray as xr
 
-import vbi_bayes
 from vbi_bayes.priors.distributions import PriorSet
 from vbi_bayes.samplers.base import SamplerResult
 from vbi_bayes.samplers.convergence import (
@@ -32,6 +31,7 @@ from vbi_bayes.samplers.convergence import (
 )
 from vbi_bayes.samplers.modes import Mode, Scan, assign, mode_masses, modes_dataset
 from vbi_bayes.samplers.registry import SAMPLERS, is_markov
+from vbi_bayes.version import __version__
 
 N_PRIOR_DRAWS = 4000
 #: Modes whose Laplace share is at least this are checked for draws in them.
@@ -44,7 +44,7 @@ def _library_version(sampler: str) -> tuple[str, str]:
     library = getattr(SAMPLERS.get(sampler), "library", None)
     if isinstance(library, tuple):
         return library
-    return "vbi_bayes", vbi_bayes.__version__
+    return "vbi_bayes", __version__
 
 
 def _dataset(values: Mapping[str, np.ndarray], attrs: dict[str, str]) -> xr.Dataset:
@@ -240,7 +240,7 @@ def build_tree(
     checks = {**result.checks, **checks}
     converged = bool(result.converged and all(checks.values()))
     tree.attrs = {
-        "vbi_bayes_version": vbi_bayes.__version__,
+        "vbi_bayes_version": __version__,
         "created": created,
         "sampler": result.sampler,
         "markov_chains": int(is_markov(result.sampler)),

@@ -147,9 +147,9 @@ class GridSampler(SamplerDefaults):
     @property
     def library(self) -> tuple[str, str]:
         """The grid is this package's own."""
-        import vbi_bayes
+        from vbi_bayes.version import __version__
 
-        return "vbi_bayes", vbi_bayes.__version__
+        return "vbi_bayes", __version__
 
     def modes(self, result: SamplerResult) -> list[Mode]:
         """The grid's own modes (it searches the whole box): the ones to tabulate and check,

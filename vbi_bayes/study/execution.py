@@ -45,7 +45,7 @@ def warm_up(design: StudyDesign) -> float:
     from vbi_bayes.identify.inverse import InverseProblem, Measurement
     from vbi_bayes.physics.vehicle import build_vehicle
     from vbi_bayes.posterior.build import build_posterior
-    from vbi_bayes.simulate import simulate
+    from vbi_bayes.simulation import simulate
 
     start = time.perf_counter()
     model = design.replicate_model(max(design.levels), 0)

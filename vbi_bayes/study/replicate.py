@@ -31,7 +31,7 @@ from vbi_bayes.posterior.build import (
 from vbi_bayes.posterior.calibration import _weighted_quantiles
 from vbi_bayes.posterior.tree import MISSED_MODE_SHARE
 from vbi_bayes.samplers.modes import Mode, assign, mode_masses, modes_dataset
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 from vbi_bayes.study.design import QUANTILES, StudyDesign, level_key, replicate_seeds
 
 #: Per-parameter entries of a posterior summary, besides "quantiles".

@@ -344,7 +344,7 @@ def _markdown(table: pd.DataFrame) -> str:
 
 
 def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
-    from vbi_bayes.report.posterior_report import CSS
+    from vbi_bayes.reporting.posterior_report import CSS
 
     esc = html.escape
     design = json.loads(ds.attrs.get("design", "{}"))

@@ -23,11 +23,11 @@ import h5py
 import numpy as np
 import xarray as xr
 
-import vbi_bayes
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import atomic_path
 from vbi_bayes.study.design import QUANTILES, StudyDesign, replicate_seeds
 from vbi_bayes.study.replicate import SUMMARY_KEYS, replicate_name
+from vbi_bayes.version import __version__
 
 __all__ = ["STUDY_KIND", "PartStore", "is_study_file", "merge_parts", "read_study", "write_study"]
 
@@ -179,7 +179,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
     fp = d.fingerprint()
     ds.attrs = {
         "vbi_bayes_kind": STUDY_KIND,
-        "vbi_bayes_version": vbi_bayes.__version__,
+        "vbi_bayes_version": __version__,
         "model_toml": fp.pop("model_toml"),
         "design": json.dumps(fp, sort_keys=True),
         "sampler": d.sampler,

@@ -20,8 +20,8 @@ from vbi_bayes.config import parse_model
 from vbi_bayes.errors import DataError, OutputError, VBIError
 from vbi_bayes.posterior.diagnostics import RunInfo
 from vbi_bayes.priors.damage import DEFAULT_THRESHOLD, change_between
-from vbi_bayes.report import damage_report
-from vbi_bayes.report.posterior_report import DPI, FORMATS, load_posterior, markdown_table
+from vbi_bayes.reporting import damage_report
+from vbi_bayes.reporting.posterior_report import DPI, FORMATS, load_posterior, markdown_table
 
 OWN_FILES = ("change.csv", "change.md", *(f"change.{fmt}" for fmt in FORMATS))
 

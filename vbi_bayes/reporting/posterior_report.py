@@ -56,7 +56,7 @@ from vbi_bayes.posterior.diagnostics import (
     validate_tree,
 )
 from vbi_bayes.priors.damage import DEFAULT_THRESHOLD
-from vbi_bayes.report import damage_report
+from vbi_bayes.reporting import damage_report
 
 CI_PROB = 0.9
 #: Figure name (without suffix) -> caption.

@@ -19,8 +19,6 @@ import numpy as np
 import scipy.signal
 import xarray as xr
 
-from vbi_bayes import __version__
-from vbi_bayes.api import make_module_callable
 from vbi_bayes.config import MeasurementConfig, Model, model_to_toml
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.physics.bridge import Bridge, unresolved_damage_edges
@@ -29,6 +27,7 @@ from vbi_bayes.physics.kinematics import front_axle_motion, road_start
 from vbi_bayes.physics.newmark import period_elongation
 from vbi_bayes.physics.road import RoadProfile
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle, engine_force
+from vbi_bayes.version import __version__
 
 #: Largest period elongation of the Newmark scheme tolerated without a warning.
 MAX_PERIOD_ELONGATION = 0.05
@@ -432,13 +431,3 @@ def _simulate(model: Model, warn: bool) -> Simulation:
         for msg in time_step_warnings(vehicle, bridge, sc.dt):  # an error, not a warning
             warnings.warn(msg, stacklevel=3)
     return Simulation(model, vehicle, bridge, time, positions, r, bridge_profile, f, response)
-
-
-def _api_simulate(*args, **kwargs):
-    """``vb.simulate(model, noise_percent=..., seed=..., output=...)``: see vbi_bayes.api."""
-    from vbi_bayes.api import simulate as run
-
-    return run(*args, **kwargs)
-
-
-make_module_callable(__name__, _api_simulate)
