@@ -41,6 +41,7 @@ import numpy as np
 
 from vbi_bayes.config import Model, model_to_dict, parse_with_overrides
 from vbi_bayes.errors import ConfigError
+from vbi_bayes.io import atomic_path, is_lane, write_dataset
 
 __all__ = [
     "PASS_OVERRIDES",
@@ -186,11 +187,6 @@ def _is_seed(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
-def is_lane(value: object) -> bool:
-    """A lane number: an integer >= 1."""
-    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
-
-
 def spawn_seeds(root: int, n_passes: int) -> list[int]:
     """n_passes independent noise seeds from one root (numpy SeedSequence children)."""
     children = np.random.SeedSequence(root).spawn(n_passes)
@@ -286,8 +282,6 @@ def campaign_attrs(p: CampaignPass, n_passes: int) -> dict[str, object]:
 def write_all(datasets: Sequence, paths: Sequence[Path]) -> None:
     """Write every dataset, all or none: each goes to a temporary file first, and they are
     renamed into place only once all of them are written."""
-    from vbi_bayes.io import atomic_path, write_dataset
-
     with contextlib.ExitStack() as stack:
         temporaries = [stack.enter_context(atomic_path(path)) for path in paths]
         for ds, tmp in zip(datasets, temporaries, strict=True):

@@ -41,6 +41,7 @@ __all__ = [
     "dataset_lane",
     "dataset_model",
     "dataset_source",
+    "is_lane",
     "read_dataset",
     "validate_measurement",
     "write_dataset",
@@ -312,10 +313,14 @@ def _integer_attr(ds, key: str, default: int, valid, rule: str, source: str | No
     return int(value)
 
 
+def is_lane(value: object) -> bool:
+    """A lane number: an integer >= 1 (a dataset's ``lane`` attribute, a campaign pass's
+    ``lane``)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1
+
+
 def dataset_lane(ds: xr.Dataset, source: str | None = None) -> int:
     """The lane a dataset's pass drove in (its ``lane`` attribute; 1 when it has none)."""
-    from vbi_bayes.campaign import is_lane
-
     return _integer_attr(ds, "lane", 1, is_lane, "an integer >= 1", source)
 
 

@@ -183,9 +183,8 @@ def _fit(args: argparse.Namespace) -> int:
 )  # fmt: skip
 def _import_csv(args: argparse.Namespace) -> int:
     """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
-    from vbi_bayes.campaign import is_lane
     from vbi_bayes.config import load_model, model_to_toml
-    from vbi_bayes.io import read_csv_measurement, write_dataset
+    from vbi_bayes.io import is_lane, read_csv_measurement, write_dataset
     from vbi_bayes.physics.vehicle import build_vehicle
 
     _check_output(args.output, "dataset")
