@@ -29,9 +29,10 @@ from vbi_bayes.config import (
     model_to_toml,
     parse_model,
 )
+from vbi_bayes.config.damage import damage_factors, unresolved_damage_edges
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import ParameterSpace
-from vbi_bayes.physics.bridge import Bridge, damage_factors, unresolved_damage_edges
+from vbi_bayes.physics.bridge import Bridge
 from vbi_bayes.simulation import damage_mesh_warnings
 
 L, EI0, RHOA = 30.0, 1.56e11, 3000.0  # the paper's bridge

@@ -20,8 +20,9 @@ import scipy.signal
 import xarray as xr
 
 from vbi_bayes.config import MeasurementConfig, Model, model_to_toml
+from vbi_bayes.config.damage import unresolved_damage_edges
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.physics.bridge import Bridge, unresolved_damage_edges
+from vbi_bayes.physics.bridge import Bridge
 from vbi_bayes.physics.coupling import AxleInputs, CoupledResponse, solve_coupled
 from vbi_bayes.physics.kinematics import front_axle_motion, road_start
 from vbi_bayes.physics.newmark import period_elongation

@@ -8,6 +8,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from vbi_bayes.config.damage import damage_factors
+
 COUPLINGS: tuple[str, ...] = ("iterative", "monolithic")
 NOISE_KINDS: tuple[str, ...] = ("uniform", "gaussian")
 #: ISO 8608 road classes, plus "smooth" (no roughness).
@@ -119,7 +121,7 @@ class BridgeConfig:
 
     ``EI_intact`` holds the file's key ``EI`` (per element, before damage); ``damage`` the
     zones of ``[bridge] damage``. Every consumer reads :attr:`EI`, the per-element EI of the
-    beam with the damage applied (`vbi_bayes.physics.bridge.damage_factors`).
+    beam with the damage applied (`vbi_bayes.config.damage.damage_factors`).
     """
 
     length: float  # m
@@ -140,8 +142,6 @@ class BridgeConfig:
         package (the beam, the simulator, the inverse map's nominal model) gets EI from."""
         if not self.damage:
             return self.EI_intact
-        from vbi_bayes.physics.bridge import damage_factors
-
         factors = damage_factors(self.length, self.n_elements, self.damage)
         return tuple(float(v) for v in np.asarray(self.EI_intact) * factors)
 
