@@ -460,8 +460,3 @@ class PriorSet(Mapping[str, Prior]):
     def to_spec(self) -> dict[str, dict[str, Any]]:
         """``{name: prior.to_spec()}``, JSON- and TOML-serialisable."""
         return {name: prior.to_spec() for name, prior in self._priors.items()}
-
-
-# The damage prior lives in damage.py (which imports this module); importing it here, once
-# every name above exists, registers its spec "damage:..." for every user of the registry.
-from vbi_bayes.priors import damage as _damage  # noqa: E402, F401
