@@ -46,7 +46,7 @@ import numpy as np
 from vbi_bayes.errors import DataError
 from vbi_bayes.identify.bridge_reference import bridge_profiles_reference
 from vbi_bayes.identify.fast_kernel import _OBJECTIVE, _PROFILES, _RESIDUAL, _solve
-from vbi_bayes.identify.kernel_tools import LANES, MAX_MODES, _stack_f64
+from vbi_bayes.identify.kernel_tools import LANES, MAX_MODES, stack_f64
 from vbi_bayes.identify.modal_analysis import (
     _group_modes,
     _modal_model,
@@ -77,7 +77,7 @@ __all__ = [
     "valid_parameter_sets",
 ]
 # Names of the parts that tests and benchmarks reach through this module.
-_REEXPORTED = (_group_modes, _stack_f64, _unit_element_matrices)
+_REEXPORTED = (_group_modes, stack_f64, _unit_element_matrices)
 
 
 def _pack_lanes(valid: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from vbi_bayes.identify.kernel_tools import (
     MAX_LOAD_TERMS,
     MAX_MODES,
     _fma,
-    _stack_f64,
+    stack_f64,
 )
 from vbi_bayes.identify.modal_analysis import _group_model
 
@@ -83,19 +83,19 @@ def _solve(
     shared_e0 = e0.shape[0] == 1
     n_grid = g_index.shape[1]
     n_taps = g_weight.shape[2]
-    # Filter state and coefficients of one group, lanes innermost, on the stack (_stack_f64).
-    s1 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
-    s2 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
-    c1 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
-    c2 = carray(_stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
-    y0 = carray(_stack_f64(LANES), (LANES,))
-    y1 = carray(_stack_f64(LANES), (LANES,))
-    p0 = carray(_stack_f64(LANES), (LANES,))
-    p1 = carray(_stack_f64(LANES), (LANES,))
-    acc = carray(_stack_f64(LANES), (LANES,))
-    res = carray(_stack_f64(LANES), (LANES,))
+    # Filter state and coefficients of one group, lanes innermost, on the stack (stack_f64).
+    s1 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
+    s2 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
+    c1 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
+    c2 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
+    y0 = carray(stack_f64(LANES), (LANES,))
+    y1 = carray(stack_f64(LANES), (LANES,))
+    p0 = carray(stack_f64(LANES), (LANES,))
+    p1 = carray(stack_f64(LANES), (LANES,))
+    acc = carray(stack_f64(LANES), (LANES,))
+    res = carray(stack_f64(LANES), (LANES,))
     ok = np.empty(LANES)
-    lw = carray(_stack_f64(_LOAD_TERMS_SIZE), (2, MAX_LOAD_TERMS, LANES))
+    lw = carray(stack_f64(_LOAD_TERMS_SIZE), (2, MAX_LOAD_TERMS, LANES))
     src = np.empty(LANES, dtype=np.int64)
     B = np.empty((n_e + 1, 4, n_modes, LANES))
     prof = np.empty((n_axles, n_steps, LANES))  # every entry is written each group

@@ -24,7 +24,7 @@ MAX_LOAD_TERMS = 16
 
 
 @intrinsic
-def _stack_f64(typingctx, n):  # numba intrinsic: typing context and literal size
+def stack_f64(typingctx, n):  # numba intrinsic: typing context and literal size
     """Pointer to n float64 on the stack of the calling compiled function (n a literal int).
 
     Why: LLVM knows that a non-escaping stack buffer aliases no argument array, so loops over

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 from numba.np.numpy_support import carray
 
-from vbi_bayes.identify.kernel_tools import _JIT, LANES, _stack_f64
+from vbi_bayes.identify.kernel_tools import _JIT, LANES, stack_f64
 from vbi_bayes.physics.bridge import assemble_matrices
 
 # Jacobi: a rotation is done while |a_pq| > tol sqrt(|a_pp a_qq|); sweeps are capped (a 12-DOF
@@ -88,10 +88,10 @@ def _group_modes(
     the small eigenvalues that matter most here.
     """
     n_e, n = Kb.shape[0], Kb.shape[1]
-    acc = carray(_stack_f64(LANES), (LANES,))
-    cs = carray(_stack_f64(LANES), (LANES,))
-    sn = carray(_stack_f64(LANES), (LANES,))
-    tn = carray(_stack_f64(LANES), (LANES,))
+    acc = carray(stack_f64(LANES), (LANES,))
+    cs = carray(stack_f64(LANES), (LANES,))
+    sn = carray(stack_f64(LANES), (LANES,))
+    tn = carray(stack_f64(LANES), (LANES,))
     K = np.zeros((n, n, LANES))
     M = np.zeros((n, n, LANES))
     for e in range(n_e):

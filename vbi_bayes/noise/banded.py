@@ -42,7 +42,7 @@ from numba import njit
 from numba.np.numpy_support import carray
 
 from vbi_bayes.errors import DataError
-from vbi_bayes.identify.kernel_tools import _stack_f64
+from vbi_bayes.identify.kernel_tools import stack_f64 as _stack_f64
 from vbi_bayes.noise.kalman import KalmanNoiseModel
 from vbi_bayes.noise.layout import NoiseLayout
 

@@ -40,7 +40,9 @@ class GridSummary:
         return (self.lower <= truth) & (truth <= self.upper)
 
 
-def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, q: Sequence[float]):
+def weighted_quantiles(values: np.ndarray, weights: np.ndarray, q: Sequence[float]):
+    """Quantiles ``q`` of ``values`` weighted by ``weights`` (each point at the middle of its
+    weight in the cumulative sum; linear in between)."""
     order = np.argsort(values)
     cdf = np.cumsum(weights[order])
     cdf = (cdf - 0.5 * weights[order]) / cdf[-1]
@@ -81,7 +83,7 @@ def grid_intervals(
         k *= 2.0
     else:
         raise ConvergenceError("grid posterior: the grid did not capture the posterior mass")
-    ints = np.array([_weighted_quantiles(X[:, i], dens, q) for i in range(mode.size)])
+    ints = np.array([weighted_quantiles(X[:, i], dens, q) for i in range(mode.size)])
     return GridSummary(
         names=post.names, mode=X[np.argmax(dens)], lower=ints[:, 0], upper=ints[:, 1],
         density=cube, grids=[X[:, i].reshape(cube.shape) for i in range(mode.size)],

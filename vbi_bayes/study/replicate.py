@@ -28,7 +28,7 @@ from vbi_bayes.posterior.build import (
     sample_posterior,
     sampler_settings,
 )
-from vbi_bayes.posterior.calibration import _weighted_quantiles
+from vbi_bayes.posterior.calibration import weighted_quantiles
 from vbi_bayes.posterior.tree import MISSED_MODE_SHARE
 from vbi_bayes.samplers.modes import Mode, assign, mode_masses, modes_dataset
 from vbi_bayes.simulation import simulate
@@ -48,7 +48,7 @@ def weighted_summary(values: np.ndarray, weights: np.ndarray, truth: np.ndarray)
     w = w / w.sum()
     mean = w @ values
     sd = np.sqrt(w @ (values - mean) ** 2)
-    q = np.array([_weighted_quantiles(values[:, i], w, QUANTILES) for i in range(values.shape[1])])
+    q = np.array([weighted_quantiles(values[:, i], w, QUANTILES) for i in range(values.shape[1])])
     q05, q25, q50, q75, q95 = (q[:, QUANTILES.index(p)] for p in QUANTILES)
     # Posterior mass below the truth (ties count half): uniform over replicates when calibrated.
     below = np.clip(w @ (values < truth) + 0.5 * (w @ (values == truth)), 0.0, 1.0)  # round-off
