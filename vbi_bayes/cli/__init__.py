@@ -12,66 +12,56 @@ and writes atomically, so a failed command leaves no output file behind.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
-from typing import NoReturn
 
-from vbi_bayes.cli.base import (  # noqa: F401  (the package's interface, also for study.cli)
+from vbi_bayes.cli import identify, report, sample, simulate, study
+from vbi_bayes.cli.base import (
     COMMANDS,
     EXIT_ERROR,
-    MODEL_ARGS,
     Command,
-    _load,
-    _name_values,
-    _one_line,
-    _say,
+    Parser,
+    add_command,
     arg,
     command,
+    one_line,
 )
 from vbi_bayes.errors import VBIError
 from vbi_bayes.version import __version__
 
-# The commands register themselves on import, in the order --help lists them.
-for _module in ("simulate", "identify", "sample", "report", "..study.cli"):
-    importlib.import_module(_module if _module.startswith("..") else f".{_module}", __name__)
+__all__ = ["COMMANDS", "COMMAND_MODULES", "EXIT_ERROR", "Command", "arg", "command", "main"]
 
-__all__ = ["COMMANDS", "EXIT_ERROR", "Command", "arg", "command", "main"]
+#: The command modules, in the order ``--help`` lists their commands. Each registers its
+#: commands (`command`) when it is imported; none imports a numerical library before its
+#: command runs, so that ``--version`` and ``--help`` stay fast.
+COMMAND_MODULES = (simulate, identify, sample, report, study)
 
 # --------------------------------------------------------------------------- parser, main
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors are one line ``error: ...`` and exit code 2."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
-        raise SystemExit(EXIT_ERROR)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="vbi-bayes",
         description="Bayesian identification of bridges from the vibration of a vehicle "
         "that drives over them (vehicle-bridge interaction).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for cmd in COMMANDS.values():
+    rank = {module.__name__: i for i, module in enumerate(COMMAND_MODULES)}
+    # a command registered by another module (a plug-in) is listed after the built-in ones
+    for cmd in sorted(COMMANDS.values(), key=lambda c: rank.get(c.run.__module__, len(rank))):
         p = sub.add_parser(
             cmd.name,
             help=cmd.help,
             description=cmd.description or cmd.help,
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        for names, options in cmd.arguments:
-            p.add_argument(*names, **options)
-        p.set_defaults(func=cmd.run)
+        add_command(p, cmd)
     return parser
 
 
 def _error(message: object) -> int:
-    sys.stderr.write(f"error: {_one_line(message)}\n")
+    sys.stderr.write(f"error: {one_line(message)}\n")
     sys.stderr.flush()
     return EXIT_ERROR
 

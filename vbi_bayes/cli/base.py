@@ -9,10 +9,10 @@ import inspect
 import math
 import sys
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from vbi_bayes.errors import VBIError
 
@@ -27,29 +27,38 @@ def arg(*names: Any, **options: Any) -> Arg:
     return names, options
 
 
-class SamplerChoices:
-    """The registered samplers' names as argparse ``choices``, read from the registry when
-    a value is checked or the help is shown (not when the parser is built: the registry
-    imports the numerical libraries, and a sampler registered later is offered too)."""
+class LazyChoices:
+    """Argparse ``choices`` read from a registry when a value is checked or the help is shown,
+    not when the parser is built: a registry imports the numerical libraries (which
+    ``--version`` and ``--help`` must not load), and a name registered later is offered too.
+    ``names`` returns the current names."""
 
-    def _names(self) -> tuple[str, ...]:
-        from vbi_bayes.samplers import sampler_names
-
-        return sampler_names()
+    def __init__(self, names: Callable[[], Iterable[str]]) -> None:
+        self._names = names
 
     def __contains__(self, name: object) -> bool:
-        return name in self._names()
+        return name in tuple(self._names())
 
-    def __iter__(self):
-        return iter(self._names())
+    def __iter__(self) -> Iterator[str]:
+        return iter(tuple(self._names()))
+
+
+def _sampler_names() -> tuple[str, ...]:
+    from vbi_bayes.samplers import sampler_names
+
+    return sampler_names()
+
+
+#: The registered samplers' names (`vbi_bayes.samplers`).
+SAMPLER_CHOICES = LazyChoices(_sampler_names)
 
 
 def sampler_args(help_text: str) -> tuple[Arg, Arg]:
     """``--sampler NAME`` and its older spelling ``--engine NAME`` (hidden, same value)."""
     return (
-        arg("--sampler", choices=SamplerChoices(), metavar="NAME",
+        arg("--sampler", choices=SAMPLER_CHOICES, metavar="NAME",
             help=f"{help_text} (one of: %(choices)s)"),
-        arg("--engine", dest="sampler", choices=SamplerChoices(), metavar="NAME",
+        arg("--engine", dest="sampler", choices=SAMPLER_CHOICES, metavar="NAME",
             help=argparse.SUPPRESS),
     )  # fmt: skip
 
@@ -65,7 +74,8 @@ class Command:
     description: str = ""
 
 
-#: Subcommand name -> Command, in the order they are listed by ``--help``.
+#: Subcommand name -> Command, in the order they were registered (``--help`` orders them by
+#: `vbi_bayes.cli.COMMAND_MODULES`).
 COMMANDS: dict[str, Command] = {}
 
 
@@ -78,6 +88,31 @@ def command(name: str, help: str, *arguments: Arg) -> Callable[[Callable], Calla
         return func
 
     return register
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line ``error: ...`` and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"error: {self.prog}: {one_line(message)} (see {self.prog} --help)\n")
+        raise SystemExit(EXIT_ERROR)
+
+
+def add_command(parser: argparse.ArgumentParser, cmd: Command) -> None:
+    """Declare ``cmd``'s arguments on ``parser`` (its own parser or a subcommand's)."""
+    for names, options in cmd.arguments:
+        parser.add_argument(*names, **options)
+    parser.set_defaults(func=cmd.run)
+
+
+def command_parser(name: str) -> Parser:
+    """The parser of the one registered command ``name``, as ``vbi-bayes NAME`` parses it (a
+    command that runs another, as demo runs sample, builds that one's arguments with it)."""
+    cmd = COMMANDS[name]
+    parser = Parser(prog=f"vbi-bayes {name}", description=cmd.description or cmd.help,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    add_command(parser, cmd)
+    return parser
 
 
 # --------------------------------------------------------------------------- shared pieces
@@ -105,21 +140,21 @@ MEASUREMENT_ARGS: tuple[Arg, ...] = (
 )
 
 
-def _say(message: str) -> None:
+def say(message: str) -> None:
     print(message, flush=True)
 
 
-def _warn(message: str) -> None:
-    print(f"warning: {_one_line(message)}", file=sys.stderr, flush=True)
+def warn(message: str) -> None:
+    print(f"warning: {one_line(message)}", file=sys.stderr, flush=True)
 
 
-def _one_line(text: object) -> str:
+def one_line(text: object) -> str:
     lines = [s.strip() for s in str(text).strip().splitlines() if s.strip()]
     return " ".join(lines) if lines else "unknown error"
 
 
 @contextlib.contextmanager
-def _printed_warnings() -> Iterator[None]:
+def printed_warnings() -> Iterator[None]:
     """Print the Python warnings raised inside the block as ``warning: ...`` lines, each once,
     as they happen (a long run announces itself before it starts)."""
     seen: set[str] = set()
@@ -128,7 +163,7 @@ def _printed_warnings() -> Iterator[None]:
         text = str(message)
         if text not in seen:
             seen.add(text)
-            _warn(text)
+            warn(text)
 
     with warnings.catch_warnings():
         warnings.simplefilter("always")
@@ -136,7 +171,7 @@ def _printed_warnings() -> Iterator[None]:
         yield
 
 
-def _load(args: argparse.Namespace):
+def model_from_args(args: argparse.Namespace):
     """The model of MODEL_ARGS (and MEASUREMENT_ARGS, where the command has them)."""
     from vbi_bayes.config import load_model
     from vbi_bayes.errors import ConfigError
@@ -157,7 +192,7 @@ def _load(args: argparse.Namespace):
         raise ConfigError(message) from None
 
 
-def _check_output(path: Path | None, what: str, figure: bool = False) -> None:
+def check_output(path: Path | None, what: str, figure: bool = False) -> None:
     """Refuse an output path that cannot be written, before the command does any work."""
     from vbi_bayes.io import check_output_file
 
@@ -194,10 +229,10 @@ def _data_and_model(args: argparse.Namespace):
     ds = read_dataset(args.data)
     if args.model:
         return ds, load_model(args.model, args.overrides)
-    return ds, _own_model(ds, args.overrides)
+    return ds, own_model(ds, args.overrides)
 
 
-def _own_model(ds, overrides: Sequence[str]):
+def own_model(ds, overrides: Sequence[str]):
     """The model stored in a dataset, with ``--set`` overrides."""
     from vbi_bayes.config import model_to_dict, parse_with_overrides
     from vbi_bayes.io import dataset_model
@@ -220,7 +255,7 @@ def _window(text: str | None) -> tuple[float, float] | None:
     return lo, hi
 
 
-def _problem(args: argparse.Namespace, free: Sequence[str]):
+def inverse_problem(args: argparse.Namespace, free: Sequence[str]):
     from vbi_bayes.identify.inverse import InverseProblem, Measurement
     from vbi_bayes.physics.vehicle import build_vehicle
 
@@ -231,7 +266,7 @@ def _problem(args: argparse.Namespace, free: Sequence[str]):
     return ds, model, problem
 
 
-def _name_values(items: Sequence[str], what: str) -> dict[str, str]:
+def name_values(items: Sequence[str], what: str) -> dict[str, str]:
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -241,7 +276,7 @@ def _name_values(items: Sequence[str], what: str) -> dict[str, str]:
     return out
 
 
-def _float(text: str, what: str) -> float:
+def parse_float(text: str, what: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -251,28 +286,28 @@ def _float(text: str, what: str) -> float:
     return value
 
 
-def _multiplier(text: str, what: str) -> float:
+def parse_multiplier(text: str, what: str) -> float:
     """A parameter multiplier: a finite number > 0 (1.0 = the model's value)."""
-    value = _float(text, what)
+    value = parse_float(text, what)
     if value <= 0:
         raise VBIError(f"{what}: a multiplier of the model's value must be > 0, got {text!r}")
     return value
 
 
-def _fraction(value: float, what: str) -> float:
+def parse_fraction(value: float, what: str) -> float:
     """A damage threshold: a fraction of EI in (0, 1)."""
     if not (math.isfinite(value) and 0 < value < 1):
         raise VBIError(f"{what} {value!r}: a fraction of EI in (0, 1), e.g. 0.05")
     return value
 
 
-def _print_json(obj: Any) -> None:
+def print_json(obj: Any) -> None:
     import json
 
     print(json.dumps(obj, indent=2, allow_nan=False, default=float))
 
 
-def _free_names(text: str) -> tuple[str, ...]:
+def free_names(text: str) -> tuple[str, ...]:
     names = tuple(f.strip() for f in text.split(",") if f.strip())
     if not names:
         raise VBIError(f"--free {text!r}: no parameter names given (e.g. --free EI,rhoA)")

@@ -9,16 +9,16 @@ from pathlib import Path
 from vbi_bayes.cli.base import (
     DATA_ARGS,
     WINDOW_ARG,
-    _check_output,
-    _float,
-    _free_names,
-    _multiplier,
-    _name_values,
-    _print_json,
-    _problem,
-    _say,
     arg,
+    check_output,
     command,
+    free_names,
+    inverse_problem,
+    name_values,
+    parse_float,
+    parse_multiplier,
+    print_json,
+    say,
 )
 from vbi_bayes.errors import ConfigError, VBIError
 
@@ -37,9 +37,9 @@ def _objective(args: argparse.Namespace) -> int:
     """J(theta) = sum_x (R_1(x) - R_2(x))^2 with the given multipliers (others nominal)."""
     import numpy as np
 
-    params = _name_values(args.param, "--param") or {"EI": "1.0"}
-    _, _, problem = _problem(args, list(params))
-    theta = np.array([[_multiplier(v, f"--param {k}") for k, v in params.items()]])
+    params = name_values(args.param, "--param") or {"EI": "1.0"}
+    _, _, problem = inverse_problem(args, list(params))
+    theta = np.array([[parse_multiplier(v, f"--param {k}") for k, v in params.items()]])
     J = float(problem.objective(theta)[0])
     if not np.isfinite(J):
         given = " ".join(f"{k}={v}" for k, v in params.items())
@@ -50,9 +50,9 @@ def _objective(args: argparse.Namespace) -> int:
     if args.json:
         values = {k: float(v) for k, v in zip(params, theta[0], strict=True)}
         finite = J if np.isfinite(J) else None
-        _print_json({"parameters": values, "J": finite, "n_grid": int(problem.x.size)})
+        print_json({"parameters": values, "J": finite, "n_grid": int(problem.x.size)})
     else:
-        _say(f"J = {J:.10g} (over {problem.x.size} grid points)")
+        say(f"J = {J:.10g} (over {problem.x.size} grid points)")
     return 0
 
 
@@ -62,7 +62,7 @@ def _range(text: str, what: str):
     parts = text.split(":")
     if len(parts) != 3:
         raise VBIError(f"{what}: expected START:STOP:N, got {text!r}")
-    start, stop = _float(parts[0], what), _float(parts[1], what)
+    start, stop = parse_float(parts[0], what), parse_float(parts[1], what)
     try:
         n = int(parts[2])
     except ValueError:
@@ -93,14 +93,14 @@ def _scan(args: argparse.Namespace) -> int:
 
     if (args.param2 is None) != (args.range2 is None):
         raise VBIError("--param2 and --range2 go together")
-    _check_output(args.output, "scan file")
-    _check_output(args.plot, "figure", figure=True)
+    check_output(args.output, "scan file")
+    check_output(args.plot, "figure", figure=True)
     if args.plot is not None and Path(args.plot).resolve() == Path(args.output).resolve():
         raise VBIError(f"--plot {args.plot}: the same file as -o")
     grid = _range(args.range, "--range")
     grid2 = _range(args.range2, "--range2") if args.param2 else None
     free = [args.param] + ([args.param2] if args.param2 else [])
-    ds, _, problem = _problem(args, free)
+    ds, _, problem = inverse_problem(args, free)
     if args.param2:
         scan = scan_2d(problem, args.param, grid, args.param2, grid2, data=ds)
     else:
@@ -110,15 +110,15 @@ def _scan(args: argparse.Namespace) -> int:
         write_scan(scan, stack.enter_context(atomic_path(args.output)))
         if args.plot:
             plot_scan(scan, stack.enter_context(atomic_path(args.plot)), log=args.log)
-    _say(f"wrote {args.output}")
+    say(f"wrote {args.output}")
     if args.plot:
-        _say(f"wrote {args.plot}")
+        say(f"wrote {args.plot}")
     minima, best = scan_minima(scan)
     if best:
-        _say("minimum: " + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()))
-    _say(f"local minima: {len(minima)}")
+        say("minimum: " + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()))
+    say(f"local minima: {len(minima)}")
     for m in minima:
-        _say("  " + ", ".join(f"{k} = {v:.6g}" for k, v in m.items()))
+        say("  " + ", ".join(f"{k} = {v:.6g}" for k, v in m.items()))
     return 0
 
 
@@ -141,26 +141,26 @@ def _fit(args: argparse.Namespace) -> int:
     """Estimate the free parameters; report the estimate, J and the evaluations used."""
     from vbi_bayes.identify.fit import fit
 
-    free = _free_names(args.free)
+    free = free_names(args.free)
     bounds = {}
-    for name, text in _name_values(args.bounds, "--bounds").items():
+    for name, text in name_values(args.bounds, "--bounds").items():
         lo, _, hi = text.partition(":")
         what = f"--bounds {name}={text}"
-        bounds[name] = (_float(lo, what), _float(hi, what))
+        bounds[name] = (parse_float(lo, what), parse_float(hi, what))
         if not 0 <= bounds[name][0] < bounds[name][1]:
             raise VBIError(f"{what}: expected 0 <= LO < HI")
-    x0 = {k: _multiplier(v, f"--x0 {k}") for k, v in _name_values(args.x0, "--x0").items()}
-    _, _, problem = _problem(args, free)
+    x0 = {k: parse_multiplier(v, f"--x0 {k}") for k, v in name_values(args.x0, "--x0").items()}
+    _, _, problem = inverse_problem(args, free)
     res = fit(problem, free, method=args.method, bounds=bounds or None, x0=x0 or None,
               seed=args.fit_seed)  # fmt: skip
     if args.json:
         out = res.to_dict()
         out.pop("history", None)
-        _print_json(out)
+        print_json(out)
     else:
         est = ", ".join(f"{k} = {v:.8g}" for k, v in res.as_mapping().items())
-        _say(f"{res.method}: {est}")
-        _say(f"J = {res.objective:.6g}, evaluations: {res.evaluations}, "
+        say(f"{res.method}: {est}")
+        say(f"J = {res.objective:.6g}, evaluations: {res.evaluations}, "
              f"converged: {res.converged}")  # fmt: skip
     return 0
 
@@ -187,7 +187,7 @@ def _import_csv(args: argparse.Namespace) -> int:
     from vbi_bayes.io import is_lane, read_csv_measurement, write_dataset
     from vbi_bayes.physics.vehicle import build_vehicle
 
-    _check_output(args.output, "dataset")
+    check_output(args.output, "dataset")
     if not is_lane(args.lane):
         raise ConfigError(f"--lane {args.lane}: must be an integer >= 1")
     model = load_model(args.model)
@@ -196,5 +196,5 @@ def _import_csv(args: argparse.Namespace) -> int:
     ds.attrs["model_toml"] = model_to_toml(model)
     ds.attrs["lane"] = args.lane
     write_dataset(ds, args.output)
-    _say(f"wrote {args.output} ({ds.sizes['time']} samples)")
+    say(f"wrote {args.output} ({ds.sizes['time']} samples)")
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from vbi_bayes.cli.base import _fraction, _say, _warn, arg, command
+from vbi_bayes.cli.base import arg, command, parse_fraction, say, warn
 
 
 @command(
@@ -33,21 +33,21 @@ def _report(args: argparse.Namespace) -> int:
     if is_study_file(args.posterior):  # a noise study has its own report
         from vbi_bayes.study.report import write_study_report
 
-        _say(f"wrote {write_study_report(args.posterior, args.output)}")
+        say(f"wrote {write_study_report(args.posterior, args.output)}")
         return 0
-    d = _fraction(args.damage_threshold, "--damage-threshold")
+    d = parse_fraction(args.damage_threshold, "--damage-threshold")
     index = report(args.posterior, args.output, force=args.force, fmt=args.fmt,
                    damage_threshold=d)  # fmt: skip
     warnings_file = Path(args.output) / "warnings.txt"
     if warnings_file.exists():
         for line in warnings_file.read_text().splitlines():
             if line.strip():
-                _warn(line)
+                warn(line)
     summary = (Path(args.output) / "summary.md").read_text(encoding="utf-8").splitlines()
     for line in summary:
         if line.startswith("- "):
-            _say(line[2:])
-    _say(f"wrote {index}")
+            say(line[2:])
+    say(f"wrote {index}")
     return 0
 
 
@@ -70,12 +70,12 @@ def _compare(args: argparse.Namespace) -> int:
     physical EI. Prints P(reduction > D), the median and 90 % interval per element."""
     from vbi_bayes.reporting.compare import compare_campaigns
 
-    d = _fraction(args.damage_threshold, "--damage-threshold")
+    d = parse_fraction(args.damage_threshold, "--damage-threshold")
     m = compare_campaigns(args.baseline, args.current, args.output, d=d, fmt=args.fmt)
     s = m.summary
     for j, p, med, lo, hi in zip(m.elements, s.probability, s.median, s.lower, s.upper,
                                  strict=True):  # fmt: skip
-        _say(f"EI_{j}: P(reduction > {d:g}) = {p:.3f}, median {med:+.4f} "
+        say(f"EI_{j}: P(reduction > {d:g}) = {p:.3f}, median {med:+.4f} "
              f"({s.interval:.0%}: {lo:+.4f} .. {hi:+.4f})")  # fmt: skip
-    _say(f"wrote {args.output / 'change.csv'}, change.md, change.{args.fmt}")
+    say(f"wrote {args.output / 'change.csv'}, change.md, change.{args.fmt}")
     return 0

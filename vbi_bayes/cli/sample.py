@@ -10,16 +10,16 @@ from typing import Any
 from vbi_bayes.cli.base import (
     DATA_ARGS,
     Arg,
-    _check_output,
-    _float,
-    _free_names,
-    _name_values,
-    _own_model,
-    _say,
-    _warn,
     arg,
+    check_output,
     command,
+    free_names,
+    name_values,
+    own_model,
+    parse_float,
     sampler_args,
+    say,
+    warn,
 )
 from vbi_bayes.errors import VBIError
 
@@ -77,16 +77,16 @@ def _inference_settings(args: argparse.Namespace, model):
 
     st = InferenceSettings.from_model(model)  # the model's own settings, checked on their own
     if args.free is not None:
-        st.free = _free_names(args.free)
+        st.free = free_names(args.free)
     if args.likelihood:
         st.likelihood = args.likelihood
     if args.highpass is not None:
-        st.highpass = _float(str(args.highpass), "--highpass")
+        st.highpass = parse_float(str(args.highpass), "--highpass")
     if args.sigma is not None:
         if args.sigma in ("marginal", "sample"):
             st.sigma = args.sigma
         else:
-            st.sigma = _float(args.sigma, "--sigma")
+            st.sigma = parse_float(args.sigma, "--sigma")
             if st.sigma <= 0:
                 raise VBIError(f"--sigma {args.sigma}: must be > 0 (or 'marginal', 'sample')")
     if args.init:
@@ -102,7 +102,7 @@ def _inference_settings(args: argparse.Namespace, model):
     if getattr(args, "cross_pass", None):
         st.cross_pass = True
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
-    for name, spec in _name_values(args.prior, "--prior").items():
+    for name, spec in name_values(args.prior, "--prior").items():
         if name not in free and not st.is_noise_name(name):
             raise VBIError(
                 f"--prior {name}={spec}: {name} is not free (free: {', '.join(sorted(free))}; "
@@ -114,14 +114,14 @@ def _inference_settings(args: argparse.Namespace, model):
 
 
 @dataclass(frozen=True)
-class _SamplingPlan:
-    """Validated inference and sampler settings: what `_run_sampling` needs besides data."""
+class SamplingPlan:
+    """Validated inference and sampler settings: what `run_plan` needs besides data."""
 
     settings: Any
     sampler: Any
 
 
-def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
+def sampling_plan(args: argparse.Namespace, model) -> SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
     from vbi_bayes.errors import ConfigError
     from vbi_bayes.posterior.build import DEFAULT_PRIOR, sampler_settings
@@ -145,7 +145,7 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
             if value is not None and message.startswith(f"sampler.{key}:"):
                 message = f"{flag} {value} ({message})"
         raise ConfigError(message) from None
-    given = _name_values(args.prior, "--prior")
+    given = name_values(args.prior, "--prior")
     for name in st.free:  # a bad spec fails now, naming the flag that gave it
         try:
             PriorSet({name: st.priors.get(name, DEFAULT_PRIOR)})
@@ -153,23 +153,23 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
             if name not in given:
                 raise
             raise ConfigError(f"--prior {name}={given[name]}: {exc}") from None
-    return _SamplingPlan(st, sampler)
+    return SamplingPlan(st, sampler)
 
 
-def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
+def run_plan(plan: SamplingPlan, ds, model, output: Path, source: str):
     from vbi_bayes.api import run_sampling
     from vbi_bayes.posterior.files import save_posterior
 
     st = plan.settings
-    _say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, sampler {st.sampler}")
+    say(f"sampling {', '.join(st.free)} with the {st.likelihood} likelihood, sampler {st.sampler}")
     if st.init == "fit" and not plan.sampler.resume:
-        _say("finding the MAP start point (differential evolution, then Newton steps) ...")
+        say("finding the MAP start point (differential evolution, then Newton steps) ...")
     try:
         tree = run_sampling(ds, model, st, plan.sampler, source)
     except KeyboardInterrupt:
         if plan.sampler.checkpoint is None:
             raise
-        _warn(f"interrupted; the checkpoint {plan.sampler.checkpoint} holds the run so far: "
+        warn(f"interrupted; the checkpoint {plan.sampler.checkpoint} holds the run so far: "
               "rerun the same command with --resume to continue it")  # fmt: skip
         raise SystemExit(130) from None
     save_posterior(tree, output)
@@ -177,9 +177,9 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
     facts = [f"sampler {a['sampler']}", f"converged {a['converged']}"]
     facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid
     facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
-    _say(f"wrote {output}: {', '.join(facts)}")
+    say(f"wrote {output}: {', '.join(facts)}")
     for line in posterior_warnings(tree):
-        _warn(line)
+        warn(line)
     return tree
 
 
@@ -229,7 +229,7 @@ def _passes_and_models(args: argparse.Namespace):
     datasets = [read_dataset(path) for path in paths]
     if model is not None:
         return paths, datasets, [model] * len(datasets)
-    return paths, datasets, [_own_model(ds, args.overrides) for ds in datasets]
+    return paths, datasets, [own_model(ds, args.overrides) for ds in datasets]
 
 
 @command(
@@ -250,8 +250,8 @@ def _sample(args: argparse.Namespace) -> int:
     Every diagnostic warning is printed on stderr; checkpoints with --checkpoint. Several
     datasets: one posterior of all passes (bridge parameters shared, each pass's sigma
     marginalised, its free vehicle parameters NAME@k its own)."""
-    _check_output(args.output, "posterior file")
-    _check_output(args.checkpoint, "checkpoint")
+    check_output(args.output, "posterior file")
+    check_output(args.checkpoint, "checkpoint")
     if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
         raise VBIError(f"--checkpoint {args.checkpoint}: the same file as -o")
     if args.checkpoint is not None and args.checkpoint.exists() and not args.resume:
@@ -262,9 +262,9 @@ def _sample(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
     paths, datasets, models = _passes_and_models(args)
-    plan = _sampling_plan(args, models[0])
+    plan = sampling_plan(args, models[0])
     if len(datasets) == 1:  # one pass: the single-dataset path, unchanged
-        _run_sampling(plan, datasets[0], models[0], args.output, str(paths[0]))
+        run_plan(plan, datasets[0], models[0], args.output, str(paths[0]))
     else:
-        _run_sampling(plan, datasets, models, args.output, [str(p) for p in paths])
+        run_plan(plan, datasets, models, args.output, [str(p) for p in paths])
     return 0

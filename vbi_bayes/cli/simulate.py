@@ -8,14 +8,16 @@ from pathlib import Path
 from vbi_bayes.cli.base import (
     MEASUREMENT_ARGS,
     MODEL_ARGS,
-    _check_output,
-    _load,
-    _printed_warnings,
-    _say,
-    _warn,
     arg,
+    check_output,
     command,
+    command_parser,
+    model_from_args,
+    printed_warnings,
+    say,
+    warn,
 )
+from vbi_bayes.cli.sample import run_plan, sampling_plan
 from vbi_bayes.errors import VBIError
 
 
@@ -23,7 +25,7 @@ def _simulate_dataset(model):
     """Simulate a model, print its summary and warnings; return the dataset."""
     from vbi_bayes.simulation import simulate
 
-    with _printed_warnings():
+    with printed_warnings():
         sim = simulate(model)
     ds = sim.to_dataset()
     sc = model.scenario
@@ -31,18 +33,18 @@ def _simulate_dataset(model):
     for i, axle in enumerate(sim.vehicle.axle_names):
         if lost[:, i].any():
             k = int(lost[:, i].argmax())
-            _warn(
+            warn(
                 f"the {axle} wheel loses contact (contact force < 0) in "
                 f"{int(lost[:, i].sum())} steps, first at t = {sim.time[k]:.4g} s"
             )
     iters = sim.response.iterations
     m = model.measurement
-    _say(f"model: {model.source} ({sim.vehicle.kind}, {sc.coupling} coupling)")
-    _say(f"steps: {sim.time.size} of dt = {sc.dt:g} s ({sc.n_steps * sc.dt:g} s)")
-    _say(f"max coupling iterations: {int(iters.max())} (mean {float(iters.mean()):.3g})")
-    _say(f"loss-of-contact steps: {int(lost.any(axis=1).sum())}")
-    _say(f"bridge midspan min: {1e3 * float(sim.midspan_displacement.min()):.4g} mm")
-    _say(
+    say(f"model: {model.source} ({sim.vehicle.kind}, {sc.coupling} coupling)")
+    say(f"steps: {sim.time.size} of dt = {sc.dt:g} s ({sc.n_steps * sc.dt:g} s)")
+    say(f"max coupling iterations: {int(iters.max())} (mean {float(iters.mean()):.3g})")
+    say(f"loss-of-contact steps: {int(lost.any(axis=1).sum())}")
+    say(f"bridge midspan min: {1e3 * float(sim.midspan_displacement.min()):.4g} mm")
+    say(
         f"noise: {m.noise_kind} {m.noise_percent:g} % "
         f"(A = {ds.attrs['noise_amplitude']:.3g} m/s^2, seed {m.seed})"
     )
@@ -86,10 +88,10 @@ def _simulate(args: argparse.Namespace) -> int:
 
         flag = "--speeds" if args.speeds is not None else "--dx"
         raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
-    _check_output(args.output, "dataset")
-    ds = _simulate_dataset(_load(args))
+    check_output(args.output, "dataset")
+    ds = _simulate_dataset(model_from_args(args))
     write_dataset(ds, args.output)
-    _say(f"wrote {args.output}")
+    say(f"wrote {args.output}")
     return 0
 
 
@@ -120,23 +122,23 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
         specs = uniform_passes(args.passes, speeds)
     if seed is not None and args.seed is not None:
         raise ConfigError(f"--seed {args.seed}: {args.campaign} sets the campaign's seed itself")
-    model = _load(args)
+    model = model_from_args(args)
     paths = output_paths(args.output, len(specs))
     for path in paths:
-        _check_output(path, "dataset")
+        check_output(path, "dataset")
     plan = plan_campaign(model, specs, seed, dx=args.dx)
     datasets = []
     for p in plan:
         sc = p.model.scenario
         changes = "".join(f" --set {o}" for o in p.overrides)
-        _say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
+        say(f"pass {p.index}/{len(plan)}: speed {sc.speed:g} m/s, duration {sc.duration:.4g} s,"
              f" dt {sc.dt:.4g} s, noise seed {p.noise_seed}{changes}")  # fmt: skip
         ds = _simulate_dataset(p.model)
         ds.attrs.update(campaign_attrs(p, len(plan)))
         datasets.append(ds)
     write_all(datasets, paths)
     for path in paths:
-        _say(f"wrote {path}")
+        say(f"wrote {path}")
     return 0
 
 
@@ -152,9 +154,9 @@ def _plot_sim(args: argparse.Namespace) -> int:
     from vbi_bayes.io import read_dataset
     from vbi_bayes.reporting.simulation_plots import plot_simulation
 
-    _check_output(args.output, "figure", figure=True)
+    check_output(args.output, "figure", figure=True)
     plot_simulation(read_dataset(args.data), args.output)
-    _say(f"wrote {args.output}")
+    say(f"wrote {args.output}")
     return 0
 
 
@@ -190,18 +192,14 @@ def _demo(args: argparse.Namespace) -> int:
     check_output_folder(out, "demo folder")
     model = load_model(DEMO_MODEL, [f"measurement.noise_percent={DEMO_NOISE_PERCENT!r}"])
     data, figure, posterior = out / "data.nc", out / "simulation.png", out / "posterior.nc"
-    # imported here: the package imports this module first, so that --help lists it first
-    from vbi_bayes.cli import build_parser
-    from vbi_bayes.cli.sample import _run_sampling, _sampling_plan
-
-    sample_args = build_parser().parse_args(
-        ["sample", str(data), "-o", str(posterior), "--free", "EI,rhoA",
+    sample_args = command_parser("sample").parse_args(
+        [str(data), "-o", str(posterior), "--free", "EI,rhoA",
          "--walkers", str(args.walkers), "--steps", str(args.steps),
          "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
         + (["--no-progress"] if args.no_progress else [])
     )  # fmt: skip
     # Everything is checked before the first file is written.
-    plan = _sampling_plan(sample_args, model)
+    plan = sampling_plan(sample_args, model)
     for path in (data, figure, posterior):
         if path.is_dir():
             raise VBIError(f"{path}: is a folder; the demo writes a file there")
@@ -214,9 +212,9 @@ def _demo(args: argparse.Namespace) -> int:
         write_dataset(ds, tmp_data)
         ds.encoding["source"] = str(data)
         plot_simulation(ds, tmp_figure)
-    _say(f"wrote {data} (dataset)")
-    _say(f"wrote {figure} (simulation figure)")
-    _run_sampling(plan, ds, model, posterior, str(data))
+    say(f"wrote {data} (dataset)")
+    say(f"wrote {figure} (simulation figure)")
+    run_plan(plan, ds, model, posterior, str(data))
     index = write_report(posterior, out / "report")
-    _say(f"wrote {index} (report)")
+    say(f"wrote {index} (report)")
     return 0

@@ -10,5 +10,7 @@ likelihood, and keeps a compact summary per replicate in one NetCDF file (``STUD
 - `execution`: in-process, local process pool or Dask, with atomic per-replicate results
 - `store`: the per-replicate part files and their merge into ``STUDY.nc``
 - `report`: the study report (figures, tables, index.html)
-- `cli`: the ``vbi-bayes study`` command
+- `defaults`: the default levels and noise kinds (what ``--help`` shows)
+
+The ``vbi-bayes study`` command is `vbi_bayes.cli.study`.
 """

@@ -23,6 +23,7 @@ from vbi_bayes.likelihood.core import LIKELIHOODS
 from vbi_bayes.posterior.build import InferenceSettings
 from vbi_bayes.posterior.sampling import SamplerSettings
 from vbi_bayes.samplers.registry import sampler_names
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS
 
 __all__ = [
     "DEFAULT_LEVELS",
@@ -33,9 +34,6 @@ __all__ = [
     "replicate_seeds",
 ]
 
-#: Noise levels of the paper's question (percent of the largest unsprung acceleration).
-DEFAULT_LEVELS = (0.0, 0.001, 0.01, 0.03, 0.1, 0.3, 1.0)
-NOISE_KINDS = ("uniform", "gaussian")
 #: Posterior quantiles kept per replicate; 25-75 % is the 50 % interval, 5-95 % the 90 % one.
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 #: Resolution of a level in the seed key: levels closer than 1e-6 % share their seeds.

@@ -1,13 +1,20 @@
-"""``vbi-bayes study``: the noise study on the command line (registered by vbi_bayes.cli)."""
+"""Command study: a noise study over levels and replicates (its logic: `vbi_bayes.study`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from vbi_bayes.cli import MODEL_ARGS, _load, _name_values, _say, arg, command
-from vbi_bayes.cli.base import sampler_args
-from vbi_bayes.study.design import DEFAULT_LEVELS, NOISE_KINDS
+from vbi_bayes.cli.base import (
+    MODEL_ARGS,
+    arg,
+    command,
+    model_from_args,
+    name_values,
+    sampler_args,
+    say,
+)
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
@@ -55,9 +62,9 @@ def _study(args: argparse.Namespace) -> int:
     from vbi_bayes.study.design import StudyDesign, parse_levels
     from vbi_bayes.study.execution import run_study
 
-    model = _load(args)
+    model = model_from_args(args)
     settings = InferenceSettings.from_model(model)
-    settings.priors.update(_name_values(args.prior, "--prior"))
+    settings.priors.update(name_values(args.prior, "--prior"))
     design = StudyDesign(
         model, levels=parse_levels(args.levels), replicates=args.replicates,
         free=_names(args.free), likelihoods=_names(args.likelihood), sampler=args.sampler,
@@ -69,5 +76,5 @@ def _study(args: argparse.Namespace) -> int:
         scheduler_file=args.scheduler_file, keep_posteriors=args.keep_posteriors,
         progress=not args.no_progress,
     )  # fmt: skip
-    _say(f"wrote {args.output}: {int(ds['done'].sum())} of {ds['done'].size} replicates done")
+    say(f"wrote {args.output}: {int(ds['done'].sum())} of {ds['done'].size} replicates done")
     return 0
