@@ -162,6 +162,8 @@ def _plot_sim(args: argparse.Namespace) -> int:
 
 DEMO_MODEL = "paper2021"
 DEMO_NOISE_PERCENT = 0.01
+#: The sampler's fewest steps (its default); a demo with fewer --steps runs exactly --steps.
+DEMO_MIN_STEPS = 500
 
 
 @command(
@@ -175,7 +177,12 @@ DEMO_NOISE_PERCENT = 0.01
         metavar="DIR",
         help="output folder, created if missing (its parent must exist; default: demo-output)",
     ),
-    arg("--steps", type=int, default=3000, help="most sampler steps (default 3000)"),
+    arg(
+        "--steps",
+        type=int,
+        default=3000,
+        help="most sampler steps (default 3000; under 500 the sampler runs exactly that many)",
+    ),
     arg("--walkers", type=int, default=16, help="walkers, >= 4 (default 16)"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )
@@ -195,6 +202,7 @@ def _demo(args: argparse.Namespace) -> int:
     sample_args = command_parser("sample").parse_args(
         [str(data), "-o", str(posterior), "--free", "EI,rhoA",
          "--walkers", str(args.walkers), "--steps", str(args.steps),
+         "--min-steps", str(max(1, min(args.steps, DEMO_MIN_STEPS))),
          "--prior", "EI=uniform:0.5:1.5", "--prior", "rhoA=uniform:0.5:1.5"]
         + (["--no-progress"] if args.no_progress else [])
     )  # fmt: skip
