@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib.resources
 import json
 import numbers
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
+from importlib.resources.abc import Traversable
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -17,19 +19,22 @@ from vbi_bayes.config.model import Model
 from vbi_bayes.config.rules import _TOML_NAME, _type_name, parse_model
 from vbi_bayes.errors import ConfigError
 
-#: Directory of the preset model files (``load_model("paper2021")``).
-PRESET_DIR = Path(__file__).resolve().parents[2] / "models"
+#: The folder of the preset model files (``load_model("paper2021")``): the package data of
+#: `vbi_bayes.presets`, wherever the package is installed (a `pathlib.Path` there, as for a
+#: source checkout).
+PRESET_DIR: Traversable = importlib.resources.files("vbi_bayes.presets")
 
 
 # --------------------------------------------------------------------------- loading
 
 
 def available_presets() -> tuple[str, ...]:
-    """Names of the preset model files in ``models/``."""
-    return tuple(sorted(p.stem for p in PRESET_DIR.glob("*.toml")))
+    """Names of the preset model files (``vbi_bayes/presets/*.toml``)."""
+    return tuple(sorted(p.name[: -len(".toml")] for p in PRESET_DIR.iterdir()
+                        if p.name.endswith(".toml") and p.is_file()))  # fmt: skip
 
 
-def _resolve(path_or_preset: str | PathLike[str]) -> Path:
+def _resolve(path_or_preset: str | PathLike[str]) -> Path | Traversable:
     """A bare name (no separator, no .toml suffix) is a preset; anything else a path."""
     text = str(path_or_preset)
     is_preset = isinstance(path_or_preset, str) and not (
