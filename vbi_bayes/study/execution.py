@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import xarray as xr
+from distributed.diagnostics.plugin import WorkerPlugin
 from tqdm.auto import tqdm
 
 from vbi_bayes.errors import ConfigError
@@ -91,13 +92,7 @@ def _run_key(key: tuple[float, int]) -> dict[str, Any]:
     return run_replicate(_WORKER["design"], key[0], key[1], _WORKER["keep"])
 
 
-try:  # Dask is optional at run time: only --scheduler needs it
-    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
-except ImportError:  # pragma: no cover
-    _WorkerPlugin = object
-
-
-class StudyWorkerPlugin(_WorkerPlugin):
+class StudyWorkerPlugin(WorkerPlugin):
     """Installs the design in every Dask worker (present and future) and warms it up."""
 
     name = "vbi-bayes-study"
@@ -163,10 +158,8 @@ def _pool(design, keys, keep, on_result, workers: int) -> None:
 
 
 def _dask(design, keys, keep, on_result, scheduler: str | None, scheduler_file: str | None):
-    try:
-        from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover
-        raise ConfigError("study --scheduler: needs the 'distributed' package") from None
+    from distributed import Client, as_completed  # the whole client: only --scheduler needs it
+
     try:
         client = Client(scheduler, scheduler_file=scheduler_file, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as exc:
