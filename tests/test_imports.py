@@ -4,8 +4,9 @@ command line that starts without the numerical libraries.
 The graph is read from the source with `ast` (nothing is imported): a node per module of
 vbi_bayes (a package is its ``__init__``), an edge per import of another vbi_bayes module,
 at module level or inside a function, relative or absolute. ``from PKG import NAME`` imports
-PKG's ``__init__`` and, where NAME is a submodule of PKG, that submodule too. An import under
-``if TYPE_CHECKING:`` never runs and is no edge.
+PKG's ``__init__`` and, where NAME is a submodule of PKG, that submodule too; importing
+``A.B.C`` also runs the ``__init__`` of A.B (unless the importer is inside A.B: then it is
+already running). An import under ``if TYPE_CHECKING:`` never runs and is no edge.
 
 Cycles are refused through function-level imports too: a function-level import that closes a
 cycle only moves the cycle's failure from import time to the first call of that function. The
@@ -98,6 +99,15 @@ def imports_of(name: str, path: Path) -> list[Import]:
     return [i for i in out if i.imported == PACKAGE or i.imported.startswith(PACKAGE + ".")]
 
 
+def _packages_run_first(importer: str, target: str) -> list[str]:
+    """The packages whose ``__init__`` runs when ``importer`` imports ``target``: the
+    target's enclosing packages, except those that enclose the importer too (they are
+    already being imported when the importer runs)."""
+    parts = target.split(".")
+    enclosing = [".".join(parts[:k]) for k in range(1, len(parts))]
+    return [p for p in enclosing if not importer.startswith(p + ".")]
+
+
 def edges(modules: dict[str, Path]) -> dict[tuple[str, str], Import]:
     """(importer, imported module) -> the first import that makes the edge; an edge made
     at module level anywhere in the importer is a module-level edge."""
@@ -107,6 +117,7 @@ def edges(modules: dict[str, Path]) -> dict[tuple[str, str], Import]:
             targets = [imp.imported] + [
                 f"{imp.imported}.{n}" for n in imp.names if f"{imp.imported}.{n}" in modules
             ]
+            targets += _packages_run_first(name, imp.imported)
             for target in targets:
                 assert target in modules, f"{path}:{imp.line}: imports {target}: no such module"
                 if target == name:
@@ -172,6 +183,15 @@ def test_the_walk_sees_the_package(graph_edges):
     assert any(not imp.function_level for imp in graph_edges.values())
     # `from vbi_bayes.noise import banded`-style imports resolve to the submodule
     assert any(imp.names and b != imp.imported for (_, b), imp in graph_edges.items())
+
+
+def test_importing_a_submodule_runs_the_packages_around_it():
+    run = _packages_run_first
+    assert run("vbi_bayes.posterior.tree", "vbi_bayes.samplers.registry") == ["vbi_bayes.samplers"]
+    assert run("vbi_bayes.samplers.grid", "vbi_bayes.samplers.base") == []
+    assert run("vbi_bayes.api", "vbi_bayes.samplers.emcee.moves") == [
+        "vbi_bayes.samplers", "vbi_bayes.samplers.emcee",
+    ]  # fmt: skip
 
 
 def test_find_cycle_names_the_cycle():
