@@ -49,7 +49,7 @@ from vbi_bayes.config import load_model
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.posterior.damage_map import detection_rates, summarize_damage, true_reductions
 from vbi_bayes.priors.damage import MostlyIntact
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
 SPEEDS = "8:14"

@@ -16,7 +16,7 @@ from vbi_bayes.likelihood.cross_pass import CrossPassTerm
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.settings import InferenceSettings
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 SDS = (2.0e-4, 3.0e-4)
 

@@ -35,7 +35,7 @@ from vbi_bayes.noise import (
 )
 from vbi_bayes.posterior.build import build_posterior
 from vbi_bayes.posterior.settings import InferenceSettings
-from vbi_bayes.simulate import simulate
+from vbi_bayes.simulation import simulate
 
 CHANNEL_SCALES = (1.0, 2.0, 0.5, 1.5)
 
