@@ -23,7 +23,7 @@ def damage_factors(length: float, n_elements: int, zones: Sequence[DamageZone]) 
     one that a zone edge cuts gets the flexibility-weighted (harmonic) mean over its length,
     h / integral(dx / factor(x)): its end rotations under a constant moment, and so its
     curvature energy, are those of the cut element (exact for constant moment; the error for
-    a moment that varies over the element is in tests/test_damage.py and the README).
+    a moment that varies over the element is in tests/unit/posterior/test_damage.py and the README).
     """
     h = length / n_elements
     nodes = np.arange(n_elements + 1) * h

@@ -28,10 +28,10 @@ more): a pass the other way has its noise chain running against the others' posi
 one forward filter cannot follow with a few held values. With free
 vehicle parameters the noise factor would change with theta; the term keeps it at the nominal
 vehicle (the contrasts themselves use each set's vehicle): an approximation, 0.03 nats from
-the exact term at 1 % off in k_s1 (`tests/test_cross_pass.py`). Each pass brings its own
-sensor noise, held: one white sd, or each channel's noise as the pass's noise model gives it
-(the plug-in of noise model 'channels', 'ar1' or a registered one; `pass_noise` reads it from
-the pass's likelihood).
+the exact term at 1 % off in k_s1 (`tests/unit/likelihood/test_cross_pass.py`). Each pass
+brings its own sensor noise, held: one white sd, or each channel's noise as the pass's noise
+model gives it (the plug-in of noise model 'channels', 'ar1' or a registered one;
+`pass_noise` reads it from the pass's likelihood).
 """
 
 from __future__ import annotations

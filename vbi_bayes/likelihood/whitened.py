@@ -11,9 +11,9 @@ difference of e (a few multiply-adds per grid point, sets side by side); `noise.
 the plain filter. At a varying speed the rear axle's samples and weights change along the
 grid, and `noise.varying` runs the same filter with a transition and an observation per grid
 point. The covariance depends on the vehicle only: the bridge's share of the noise (noise in
-the contact force through the bridge response) is neglected; `tests/test_likelihood.py`
-checks that it is below 1e-6 of the total. Other noise models (an sd per channel, AR(1)
-noise, ...) are `likelihood.noise_hyper`'s.
+the contact force through the bridge response) is neglected;
+`tests/unit/likelihood/test_likelihood.py` checks that it is below 1e-6 of the total. Other
+noise models (an sd per channel, AR(1) noise, ...) are `likelihood.noise_hyper`'s.
 """
 
 from __future__ import annotations

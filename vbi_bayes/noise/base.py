@@ -20,7 +20,7 @@ set it (an sd per channel, an AR(1) coefficient per channel, ...). It gives
 
 The built-in models (`noise.white`, `noise.channels`, `noise.ar1`) are registered by
 `vbi_bayes.noise`; a model of one's own is a subclass registered with
-`noise.registry.register_noise_model` (tests/test_extension_noise_model.py does so).
+`noise.registry.register_noise_model` (tests/integration/test_extension_noise_model.py does so).
 """
 
 from __future__ import annotations

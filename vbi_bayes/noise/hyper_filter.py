@@ -11,7 +11,7 @@ is filtered on. What it costs is the transient of the covariance recursion, not 
 
 The frozen gain is the one tolerance of this path: measured on the paper grid, log L within
 1e-5 of the exact filter's (about 1e5; `benchmarks/bench_noise_hyper.py`), and
-tests/test_noise_hyper.py checks 1e-9 relative against the dense Gaussian. `FilterBatch`
+tests/unit/noise/test_noise_hyper.py checks 1e-9 relative against the dense Gaussian. `FilterBatch`
 takes each set's noise as its noise model gives it (one `noise.base.ChannelNoise` per vehicle
 channel); the state-space model is `kalman.noise_state_space`, the transitions per number of
 rear steps those of `varying` (a varying speed has no steady state before its last change).

@@ -201,6 +201,7 @@ def test_grid_engine_finds_the_mass_away_from_the_main_mode():
     np.testing.assert_allclose(outside, [0.4, 0.4], atol=0.01)
 
 
+@pytest.mark.slow
 def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
     """One replicate, rhoA alone, whitened: emcee's 5/50/95 % quantiles match the exact grid
     posterior's within a fifth of its sd; the kept draws are a posterior file."""
@@ -227,6 +228,7 @@ def test_emcee_engine_agrees_with_the_grid_engine(tmp_path):
 # ------------------------------------------------------------------ execution
 
 
+@pytest.mark.slow
 def test_local_pool_and_dask_local_cluster_give_the_same_file(reference, tmp_path):
     from distributed import LocalCluster
 
@@ -244,6 +246,7 @@ def test_local_pool_and_dask_local_cluster_give_the_same_file(reference, tmp_pat
         )
 
 
+@pytest.mark.slow
 def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     out = tmp_path / "study.nc"
     cmd = _cli(out)
@@ -261,6 +264,7 @@ def test_study_killed_mid_run_resumes_to_the_same_result(reference, tmp_path):
     xr.testing.assert_identical(_comparable(read_study(out)), _comparable(reference))
 
 
+@pytest.mark.slow
 def test_the_study_file_alone_resumes_without_recomputing(reference, tmp_path):
     """The parts are packed into STUDY.nc: with the parts folder gone, a rerun of the same
     command restores it from the file and computes nothing (the wall times are the first
@@ -286,6 +290,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
 def test_pool_workers_end_with_a_killed_driver(tmp_path):
     cmd = [*_cli(tmp_path / "study.nc")[:-3], "--workers", "2", "--no-progress"]
@@ -314,6 +319,7 @@ def test_pool_workers_end_with_a_killed_driver(tmp_path):
 # ------------------------------------------------------------------ science and report
 
 
+@pytest.mark.slow
 def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
     """Median absolute error of the J minimum over 4 replicates per level, 0.001 .. 0.1 %;
     the study report's table agrees with the numbers computed here from the file."""

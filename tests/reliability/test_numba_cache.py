@@ -14,6 +14,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 SCRIPT = r"""
 import hashlib
 import numpy as np
@@ -45,6 +47,7 @@ def run(cache: str) -> str:
     return done.stdout.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_cold_and_warm_kernels_give_the_same_bits(tmp_path):
     cache = str(tmp_path / "numba")
     cold = run(cache)  # empty cache: every kernel compiled in this process

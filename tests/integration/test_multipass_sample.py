@@ -67,6 +67,7 @@ def test_two_pass_posterior_sums_the_single_pass_likelihoods(pass_files):
     )
 
 
+@pytest.mark.slow
 def test_a_list_of_one_pass_is_the_single_dataset_posterior(pass_files):
     ds = read_dataset(pass_files[0])
     options = dict(free=["EI"], sampler="grid", seed=2, progress=False)
@@ -77,6 +78,7 @@ def test_a_list_of_one_pass_is_the_single_dataset_posterior(pass_files):
     assert "passes" not in listed.attrs
 
 
+@pytest.mark.slow
 def test_cli_samples_two_passes_into_one_posterior(pass_files, tmp_path):
     model = tmp_path / "model.toml"
     text = model_to_toml(load_model("paper2021", OVERRIDES))
@@ -151,6 +153,7 @@ def test_truths_are_the_data_model_against_the_nominal_one(pass_files):
     assert two.truths == pytest.approx({"EI_2": 0.8, "k_s1@1": 1.0, "k_s1@2": 1.0}, rel=1e-14)
 
 
+@pytest.mark.slow
 def test_checkpoint_fingerprint_holds_every_pass_file(pass_files, tmp_path):
     model = tmp_path / "model.toml"
     model.write_text(model_to_toml(load_model("paper2021", OVERRIDES)) + "\n" + GRID)
@@ -168,6 +171,7 @@ def test_checkpoint_fingerprint_holds_every_pass_file(pass_files, tmp_path):
     np.testing.assert_array_equal(a.posterior["EI"].values, c.posterior["EI"].values)
 
 
+@pytest.mark.slow
 def test_inference_data_names_the_passes(pass_files, tmp_path):
     """``[inference] data`` (paths relative to the model file) gives `sample` its passes:
     the same posterior as the files given on the command line; a missing file is named."""
@@ -199,6 +203,7 @@ def test_inference_data_names_the_passes(pass_files, tmp_path):
         vb.sample(model=wrong)
 
 
+@pytest.mark.slow
 def test_noise_model_is_a_plugin_per_pass():
     """``noise_model = "channels"`` over two passes: each pass gets its own plug-in
     likelihood, its hyper-parameters the maximum of its own data's noise likelihood at the

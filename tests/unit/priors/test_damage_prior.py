@@ -151,6 +151,7 @@ def test_ppf_inverts_the_cdf_for_wide_and_narrow_spikes(spec):
     np.testing.assert_allclose(prior.cdf(h), u, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_dynesty_samples_the_damage_prior_through_its_ppf():
     """Nested sampling maps unit-cube points through the ppf: prior x a Gaussian likelihood
     at h = 0.93 (sd 0.02), where the spike at 1 and the slab compete, must give the evidence

@@ -35,6 +35,7 @@ def test_kinematics_towards_minus_x():
     np.testing.assert_allclose(v, -(10.0 - 0.5 * t), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_both_directions_roll_over_one_road():
     ahead = simulate(load_model("paper2021"), warn=False).to_dataset()
     back = simulate(load_model("paper2021", BACK), warn=False).to_dataset()
@@ -63,6 +64,7 @@ def test_the_inverse_map_keeps_an_asymmetric_damage_in_place():
         assert J[0] < 1e-24 and J[1] > 1e6 * max(J[0], 1e-30) and J[2] > 1e6 * max(J[0], 1e-30)
 
 
+@pytest.mark.slow
 def test_a_varying_speed_towards_minus_x():
     problem = _problem(load_model("paper2021", [*BACK, "scenario.acceleration=-0.4"]),
                        ["EI", "rhoA"])  # fmt: skip
@@ -121,6 +123,7 @@ def test_csv_records_towards_minus_x(tmp_path):
                                60.0 - 10.0 * t)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_the_cross_pass_term_joins_each_direction_on_its_own():
     short = ["scenario.dt=0.01", "scenario.duration=6.0", "measurement.noise_percent=0.01"]
     model = load_model("paper2021", short)

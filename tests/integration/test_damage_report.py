@@ -28,6 +28,7 @@ def write_tree(path, draws, model, truths=None):
     return path
 
 
+@pytest.mark.slow
 def test_report_has_a_damage_map_with_probabilities_and_truth(tmp_path):
     draws = element_draws(0, TRUE_H)
     truths = {f"EI_{j}": float(h) for j, h in enumerate(TRUE_H, 1)}
@@ -45,6 +46,7 @@ def test_report_has_a_damage_map_with_probabilities_and_truth(tmp_path):
     assert "<h2>Damage</h2>" in (tmp_path / "rep" / "index.html").read_text()
 
 
+@pytest.mark.slow
 def test_damage_is_measured_against_the_intact_reference(tmp_path):
     """A nominal model with damage over element 2 (20 %): multipliers of 1 there mean a
     reduction of 0.2 against the healthy EI, and that is the truth of 1.0."""
@@ -63,6 +65,7 @@ def test_damage_is_measured_against_the_intact_reference(tmp_path):
     assert table["P(reduction > 0.05)"].iloc[1] == 1.0
 
 
+@pytest.mark.slow
 def test_report_without_per_element_EI_has_no_damage_section(tmp_path):
     rng = np.random.default_rng(2)
     draws = {"EI": rng.normal(1, 0.01, (4, 300)), "rhoA": rng.normal(1, 0.01, (4, 300))}

@@ -182,6 +182,7 @@ def test_plot_sim_writes_a_png(simulated, tmp_path):
     assert listing(tmp_path) == {"fig.png"}
 
 
+@pytest.mark.slow
 def test_demo_runs_the_whole_pipeline(tmp_path):
     folder = tmp_path / "demo"
     code, out, err = run(["demo", "-o", folder, "--steps", "600", "--walkers", "8"])
@@ -247,6 +248,7 @@ def test_import_csv(tmp_path):
     expect_error(["import-csv", good, "-o", tmp_path / "e.nc", "--x0", "0"], tmp_path, "speed")
 
 
+@pytest.mark.slow
 def test_sample_report_and_resume(tmp_path):
     data = tmp_path / "d.nc"
     assert run(["simulate", "paper2021", "-o", data, "--noise", "0.01"])[0] == 0
@@ -265,6 +267,7 @@ def test_sample_report_and_resume(tmp_path):
                   tmp_path / "z.nc"], tmp_path, "unifrom")  # fmt: skip
 
 
+@pytest.mark.slow
 def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
     data = tmp_path / "d.nc"
     assert run(["simulate", "paper2021", "-o", data, "--noise", "0.3"])[0] == 0

@@ -81,6 +81,7 @@ def test_body_residual_is_zero_at_the_true_vehicle_only():
     assert body.reference["c_s2"] == pytest.approx(2000.0, rel=1e-8)
 
 
+@pytest.mark.slow
 def test_body_likelihood_equals_a_dense_gaussian():
     """Q and logdet of the body residual of noisy data, per vehicle, against the dense
     covariance of the noise through the integrators."""

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 from notebook_runner import run_notebook
 
 
+@pytest.mark.slow
 def test_posterior_notebook_executes(tmp_path, monkeypatch):
     outputs = run_notebook("posterior_analysis", tmp_path, monkeypatch)
     assert "draws of EI, rhoA" in outputs
@@ -13,6 +15,7 @@ def test_posterior_notebook_executes(tmp_path, monkeypatch):
     assert "truth 1.0" in outputs
 
 
+@pytest.mark.slow
 def test_noise_study_notebook_executes(tmp_path, monkeypatch):
     outputs = run_notebook("noise_study", tmp_path, monkeypatch)
     assert "6 replicates done" in outputs
@@ -22,6 +25,7 @@ def test_noise_study_notebook_executes(tmp_path, monkeypatch):
     assert (tmp_path / "study.nc.parts").is_dir()
 
 
+@pytest.mark.slow
 def test_damage_notebook_executes(tmp_path, monkeypatch):
     outputs = run_notebook("damage", tmp_path, monkeypatch)
     assert "damage map:" in outputs and "change since the baseline:" in outputs

@@ -23,6 +23,7 @@ def noisy_paper():
     return model, simulate(model, warn=False).to_dataset(noisy)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("free", [("rhoA",), ("EI", "rhoA")])
 def test_sampler_matches_grid_posterior(noisy_paper, free):
     model, ds = noisy_paper

@@ -63,6 +63,7 @@ AR1 = [([2e-4, 1e-4, 3e-4, 2.5e-4], [0.5, 0.0, 0.8, 0.3]),
        ([1.5e-4, 2e-4, 2e-4, 4e-4], [0.2, 0.6, 0.0, 0.9])]  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_cross_pass_term_is_the_dense_conditional_density(case):
     problems = _campaign(**CASES[case])
@@ -189,6 +190,7 @@ def test_the_multipass_posterior_adds_the_term_and_it_sharpens_rhoA():
     assert curvature(cross.likelihood) > 1.05 * curvature(plain.likelihood)
 
 
+@pytest.mark.slow
 def test_each_pass_brings_its_plug_in_channel_noise_into_the_term():
     passes = _passes(dx=None)
     datasets, models = [p[0] for p in passes], [p[1] for p in passes]

@@ -99,6 +99,7 @@ def test_grid_engine_refuses_three_parameters():
         grid.run(Target(lambda t: np.zeros(len(t)), priors), grid.settings({}), seed=0)
 
 
+@pytest.mark.slow
 def test_mode_jumps_give_the_mode_masses_from_a_one_mode_start():
     # Every walker starts in the minor mode; DE moves alone cannot carry the last walker out
     # of a mode 50 sd wide of the other. With the scan's modes as jump proposals, the mass of
@@ -174,6 +175,7 @@ def noisy_03(model, sim):
     return sim.to_dataset(noisy)
 
 
+@pytest.mark.slow
 def test_case_built_to_fail_is_caught(model, noisy_03, tmp_path, monkeypatch):
     # stretch move, walkers in a ball at the MAP: the walkers never leave the main mode, and
     # the scan's modes (about 10 % of the mass below rhoA 0.93) show it
@@ -238,6 +240,7 @@ def test_grid_checkpoint_resume_evaluates_nothing(tmp_path):
                  checkpoint=path, resume=True)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
     # issue 7's 0.3 % case (rhoA uniform:0.5:3: four modes of 1.7 to 90 %), on a reduced
     # budget; benchmarks/verify_multimodal.py runs it with the default settings

@@ -102,6 +102,7 @@ def test_summary_files_hold_the_summarize_table(flawed_report):
     assert [line.split(" | ")[0] for line in markdown[2:]] == [f"| {n}" for n in NAMES]
 
 
+@pytest.mark.slow
 def test_clean_run_says_all_diagnostics_passed(tmp_path):
     posterior = write_posterior(
         tmp_path / "ok.nc", _draws(2, ridge=False), nwalkers=8, n_ensembles=2
@@ -114,6 +115,7 @@ def test_clean_run_says_all_diagnostics_passed(tmp_path):
     assert "truth" not in pd.read_csv(tmp_path / "out" / "summary.csv").columns
 
 
+@pytest.mark.slow
 def test_rerun_replaces_report_and_failed_run_keeps_old_one(tmp_path, monkeypatch):
     draws = _draws(3, ridge=False, nwalkers=4, n_ensembles=1)
     posterior = write_posterior(tmp_path / "p.nc", draws, nwalkers=4)
@@ -132,6 +134,7 @@ def test_rerun_replaces_report_and_failed_run_keeps_old_one(tmp_path, monkeypatc
     assert sorted(p.name for p in out.iterdir()) == sorted(FILES)
 
 
+@pytest.mark.slow
 def test_report_never_destroys_files_it_did_not_write(tmp_path):
     """A folder holding the input or other files is refused; --force writes beside them."""
     draws = _draws(6, ridge=False, nwalkers=4, n_ensembles=1)
@@ -158,6 +161,7 @@ def test_report_never_destroys_files_it_did_not_write(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p"]
 
 
+@pytest.mark.slow
 def test_physical_values_and_readable_figures(tmp_path):
     """Multipliers are shown with the physical value and unit; corner.png >= 1000 px."""
     from matplotlib.image import imread

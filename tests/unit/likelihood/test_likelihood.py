@@ -271,6 +271,7 @@ def test_noise_free_posterior_concentrates_at_truth():
     assert np.all(post.log_posterior(off) < lp0 - 1e3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("kind", "minimum", "maximum"), [("whitened", 16, 20), ("iid", 0, 12)])
 def test_calibration_of_90_percent_intervals(kind, minimum, maximum):
     """20 replicates (new road and noise each) at 0.01 % noise, exact 2-D grid posterior of

@@ -19,6 +19,7 @@ SHORT = ["scenario.duration=4.0", "measurement.noise_percent=0.01"]
 SAMPLER = {"nwalkers": 8, "max_steps": 60, "min_steps": 60, "progress": False}
 
 
+@pytest.mark.slow
 def test_import_is_cheap_and_lazy():
     heavy = ("numpy", "xarray", "numba", "matplotlib")
     code = (

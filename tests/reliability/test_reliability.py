@@ -253,6 +253,7 @@ def _kill_when_running(cmd: list[str], checkpoint: Path, delay: float) -> int | 
     return proc.returncode
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_end(workspace, tmp_path):
     data = workspace / "d.nc"
     reference = tmp_path / "reference.nc"

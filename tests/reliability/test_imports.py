@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = "vbi_bayes"
 
 #: (importer, imported) function-level edges allowed to close a cycle, each with its reason.

@@ -74,6 +74,7 @@ def pt_settings(**overrides):
     return PT.settings(options)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", [mixture_1d, mixture_2d], ids=["1d", "2d"])
 def test_pt_recovers_mixture_weights_from_one_mode(target):
     target = target()
@@ -139,6 +140,7 @@ def test_pt_flags_a_ladder_too_sparse_to_swap():
     assert any("add temperatures" in w for w in result.warnings)
 
 
+@pytest.mark.slow
 def test_pt_resume_after_interruption_is_bit_for_bit(tmp_path):
     target = mixture_1d()
     settings = pt_settings(nwalkers=8, ntemps=4, min_steps=300, max_steps=600, n_ensembles=2)
@@ -195,6 +197,7 @@ def test_pt_refuses_too_few_walkers_and_bad_starts():
         PT.run(mixture_1d(), pt_settings(), seed=0, start=np.array([[99.0]]), progress=False)
 
 
+@pytest.mark.slow
 def test_dynesty_evidence_of_a_gaussian_under_a_uniform_prior():
     mu, sd = np.array([0.3, -0.2]), np.array([0.05, 0.1])
 
@@ -230,6 +233,7 @@ def test_dynesty_evidence_of_a_gaussian_under_a_uniform_prior():
     np.testing.assert_allclose(result.log_prior, priors.logpdf(result.draws))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", [mixture_1d, mixture_2d], ids=["1d", "2d"])
 def test_dynesty_recovers_mixture_weights_and_evidence(target):
     target = target()

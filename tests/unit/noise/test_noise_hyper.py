@@ -35,6 +35,7 @@ def coarse():
                           ["EI", "rhoA"])  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("phi", [None, PHI])
 def test_channel_and_ar1_noise_filter_equals_the_dense_gaussian(coarse, phi):
     p = coarse
@@ -65,6 +66,7 @@ def test_hyper_likelihood_is_the_dense_log_density(coarse):
     assert plugin(theta[None, :2])[0] == pytest.approx(dense, rel=1e-12)  # the exact filter
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["channels", "ar1"])
 def test_batched_hyper_filter_is_the_dense_log_density_at_several_sets(coarse, model):
     """The sampled path (every row its own filter, fused and frozen once steady) against the
@@ -220,6 +222,7 @@ def test_sampled_noise_hyper_parameters_priors_truths_and_errors(scaled_data):
         inference_settings(model, noise_model="pink")
 
 
+@pytest.mark.slow
 def test_cli_noise_model_flag_help_errors_and_plugin_run(scaled_data, tmp_path):
     import contextlib
     import io
@@ -288,6 +291,7 @@ def test_report_shows_noise_hyper_parameters_with_truths(tmp_path):
     assert _axis_name("EI") == "EI multiplier"
 
 
+@pytest.mark.slow
 def test_channel_scales_with_the_vehicle_free_are_the_dense_log_density(channel_data):
     """Noise model 'channels' with vehicle parameters free: the banded per-set path with each
     channel's sd folded into its coefficients, against the dense Gaussian of the vehicle each
