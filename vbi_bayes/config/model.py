@@ -178,6 +178,9 @@ class MeasurementConfig:
     # channel (one per vehicle DOF, default all 1), and AR(1) memory w_k = phi w_{k-1} + ...
     channel_scales: tuple[float, ...] = ()
     ar_phi: float = 0.0
+    # The sensor's white-noise sd as its data sheet states it (m/s^2; 0: not stated): the
+    # model checks compare the fitted noise sd with it (simulated data carry their own).
+    noise_sd: float = 0.0
 
 
 @dataclass(frozen=True)

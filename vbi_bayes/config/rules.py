@@ -111,6 +111,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "seed": _SEED,
         "channel_scales": _Rule("list", lo=0.0),
         "ar_phi": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
+        "noise_sd": _NONNEG,
     },
 }
 

@@ -213,3 +213,18 @@ class VaryingKalmanNoiseModel:
         """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
         lanes = np.ascontiguousarray(np.atleast_2d(e).T, dtype=float)
         return _mahalanobis(lanes, *self._csr, self.H, self.steps, self.K, self.s)
+
+    def innovations(self, e: np.ndarray) -> np.ndarray:
+        """The whitened innovations nu_g / sqrt(s_g) of residuals e (n_sets, n_grid): white,
+        unit variance under the model (the model checks of `posterior.adequacy` read them).
+        Plain numpy, for a handful of sets."""
+        e = np.atleast_2d(np.asarray(e, dtype=float))
+        x = np.zeros((self.H.shape[1], e.shape[0]))
+        out = np.empty(e.shape)
+        for g in range(self.n):
+            if g > 0:
+                x = self.Fs[self.steps[g]] @ x
+            nu = e[:, g] - self.H[g] @ x
+            x = x + np.outer(self.K[g], nu)
+            out[:, g] = nu / np.sqrt(self.s[g])
+        return out

@@ -11,7 +11,9 @@ are correlated. Three checks, on the innovations at posterior draws:
   the model state it), within a tolerance (`SD_TOLERANCE`, relative) plus the sampling error
   of an sd from n innovations;
 - ``whiteness``: the Ljung-Box statistic over the first `LAGS` lags, against chi^2(LAGS) at
-  level `ALPHA` (with thousands of innovations this sees a correlation of a few 1e-2);
+  level `ALPHA`, the median p-value over the draws (they share one record's noise, so their
+  statistics are not independent); with thousands of innovations this sees a correlation of
+  a few 1e-2;
 - ``per-channel sd`` (reported, with the channel furthest from the sensor's sd): which
   channel carries the misfit, from the plug-in of noise model 'channels'.
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -73,10 +76,10 @@ class ModelChecks:
         return text
 
 
-def ljung_box(nu: np.ndarray, lags: int = LAGS) -> tuple[float, float, np.ndarray]:
-    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k) of a sequence (or of each row
-    of a (m, n) array, pooled as independent sequences: Q summed, m * lags degrees of freedom),
-    its p-value against chi^2, and the autocorrelations rho_1..rho_lags (averaged over rows)."""
+def ljung_box(nu: np.ndarray, lags: int = LAGS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k) of each row of nu (m, n) (or
+    of one sequence), its p-value against chi^2(lags), and the autocorrelations rho_1..rho_lags
+    of each row: arrays (m,), (m,), (m, lags)."""
     from scipy import stats
 
     x = np.atleast_2d(np.asarray(nu, dtype=float))
@@ -87,9 +90,7 @@ def ljung_box(nu: np.ndarray, lags: int = LAGS) -> tuple[float, float, np.ndarra
     denom = np.sum(x * x, axis=1)
     rho = np.stack([np.sum(x[:, k:] * x[:, :-k], axis=1) / denom for k in range(1, lags + 1)], 1)
     q = n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, lags + 1)), axis=1)
-    total = float(q.sum())
-    dof = lags * x.shape[0]
-    return total, float(stats.chi2.sf(total, dof)), rho.mean(axis=0)
+    return q, stats.chi2.sf(q, lags), rho
 
 
 def check_innovations(
@@ -114,7 +115,11 @@ def check_innovations(
         raise ValueError("check_innovations: the innovations hold non-finite values")
     n = x.shape[1]
     fitted = float(np.sqrt(np.mean(x * x)))
-    q, p, rho = ljung_box(x, lags)
+    # The rows (posterior draws) share one record's noise: not independent sequences. Each
+    # draw's own test, and the median over the draws (a posterior predictive p-value).
+    q_rows, p_rows, rho_rows = ljung_box(x, lags)
+    mid = int(np.argsort(p_rows)[len(p_rows) // 2])
+    q, p, rho = float(q_rows[mid]), float(np.median(p_rows)), rho_rows[mid]
     centred = x - x.mean(axis=1, keepdims=True)
     kurtosis = float(np.mean(centred**4) / np.mean(centred**2) ** 2 - 3.0)
     figures: dict[str, float] = {
@@ -141,3 +146,123 @@ def check_innovations(
             culprits = (*culprits, f"channel {worst}")
     adequate = all(checks.values())
     return ModelChecks(checks, figures, () if adequate else tuple(culprits))
+
+
+# --------------------------------------------------------------------------- on a posterior
+
+#: Posterior draws at which the innovations are computed (evenly spread over the draws).
+N_DRAWS = 6
+
+
+def _pass_likelihoods(likelihood) -> list[tuple[Any, Any]]:
+    """(pass likelihood, function theta -> that pass's parameter sets) of a posterior's
+    likelihood: one for a single pass, one per pass of a multi-pass likelihood."""
+    passes = getattr(likelihood, "passes", None)
+    if passes is None:
+        return [(likelihood, lambda theta: theta)]
+    return [
+        (lik, lambda theta, k=k: likelihood.pass_theta(theta, k)) for k, lik in enumerate(passes, 1)
+    ]
+
+
+def _whitening(likelihood) -> tuple[Any, dict[str, Any], bool] | None:
+    """(problem, noise options of `VaryingKalmanNoiseModel`, whether the innovations are in
+    the white model's unit, m/s^2) of a likelihood whose innovations the checks can read; None
+    for those they cannot (iid, highpass, sampled noise hyper-parameters). Under a plug-in
+    noise model the innovations have unit variance instead (its sds are fitted)."""
+    from vbi_bayes.likelihood.noise_hyper import PluginNoiseLikelihood
+    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+
+    base = getattr(likelihood, "base", likelihood)  # the road term of a body-equation one
+    if isinstance(base, PluginNoiseLikelihood):
+        hyper = base.hyper_likelihood
+        return hyper.problem, {"noise": hyper.channel_noise(base.hyper)}, False
+    if isinstance(base, WhitenedLikelihood) and base.sigma != "sample":
+        return base.problem, {"scales": base.channel_scales}, True
+    return None
+
+
+def whitened_innovations(likelihood, theta: np.ndarray) -> np.ndarray | None:
+    """The whitened innovations of the road mismatch at parameter sets theta (m, ndim) of
+    `likelihood` (one pass), in m/s^2 for the white model's unit noise (or unit variance under
+    a plug-in noise model): (m, n_grid). None where the likelihood has none to read."""
+    from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
+    from vbi_bayes.physics.vehicle import build_vehicle
+
+    how = _whitening(likelihood)
+    if how is None:
+        return None
+    problem, noise, _ = how
+    space = problem.space
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))[:, : len(space.names)]
+    e = problem.residual(theta)
+    values = space.physical(theta).vehicle
+    models: dict[tuple, Any] = {}
+    out = np.empty(e.shape)
+    for b in range(theta.shape[0]):
+        key = tuple(float(v[b]) for v in values.values())
+        if key not in models:
+            vehicle = (
+                build_vehicle(space.vehicle_config(dict(zip(values, key, strict=True))))
+                if values
+                else problem.vehicle
+            )
+            models[key] = VaryingKalmanNoiseModel(problem, vehicle, **noise)
+        out[b] = models[key].innovations(e[b : b + 1])[0]
+    return out
+
+
+def posterior_model_checks(
+    likelihood,
+    draws: np.ndarray,
+    sensor_sds: Sequence[float | None],
+    *,
+    free: Sequence[str] = (),
+    seed: int = 0,
+) -> ModelChecks | None:
+    """The model checks of a posterior: innovations at `N_DRAWS` of its draws (n, ndim), each
+    pass against its sensor's stated sd (`sensor_sds`, one per pass, None: unknown).
+    None where the likelihood has no innovations to read (the verdict says "not checked")."""
+    rng = np.random.default_rng(seed)
+    pick = draws[rng.choice(draws.shape[0], size=min(N_DRAWS, draws.shape[0]), replace=False)]
+    results = []
+    for (lik, pass_theta), sensor_sd in zip(_pass_likelihoods(likelihood), sensor_sds,
+                                            strict=True):  # fmt: skip
+        how = _whitening(lik)
+        if how is None:
+            return None
+        nu = whitened_innovations(lik, pass_theta(pick))
+        in_sensor_units = how[2]
+        culprits = _culprits(lik.problem.space.model, free)
+        results.append(check_innovations(nu, sensor_sd=sensor_sd if in_sensor_units else None,
+                                         culprits=culprits))  # fmt: skip
+    return _joined(results)
+
+
+def _culprits(model, free: Sequence[str]) -> tuple[str, ...]:
+    """What to free when the checks fail: the vehicle's parameters and the bridge damping
+    ratio that are not free yet, and the physics the model leaves out."""
+    from vbi_bayes.identify.parameters import valid_parameter_names
+    from vbi_bayes.posterior.settings import CONSTANT_LIKELIHOOD
+
+    names = [
+        n for n in valid_parameter_names(model)
+        if not n.startswith(("EI", "rhoA")) and n not in free and n not in CONSTANT_LIKELIHOOD
+    ]  # fmt: skip
+    out = [f"free the vehicle or damping parameters ({', '.join(names)})"] if names else []
+    return (*out, "or physics the model leaves out (docs: model error)")
+
+
+def _joined(results: Sequence[ModelChecks]) -> ModelChecks:
+    """One verdict of several passes' checks: a check passes if it passes in every pass; the
+    figures of the worst pass (largest sd ratio, smallest Ljung-Box p)."""
+    if len(results) == 1:
+        return results[0]
+    checks: dict[str, bool] = {}
+    for r in results:
+        for name, ok in r.checks.items():
+            checks[name] = checks.get(name, True) and ok
+    worst = min(results, key=lambda r: r.figures["ljung_box_p"])
+    figures = {**worst.figures, "passes": float(len(results))}
+    culprits = next((r.culprits for r in results if r.culprits), ())
+    return ModelChecks(checks, figures, () if all(checks.values()) else culprits)

@@ -48,6 +48,9 @@ class PosteriorProblem:
     #: Multi-pass only: each pass's data source and nominal model (empty for one dataset).
     sources: tuple[str, ...] = ()
     models: tuple[Model, ...] = ()
+    #: Each pass's sensor white-noise sd (m/s^2) as stated by its model or its simulation,
+    #: None where nothing states it: what the model checks compare the fitted sd with.
+    sensor_sds: tuple[float | None, ...] = ()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -81,6 +84,21 @@ class PosteriorProblem:
         # parameters (16 per-element EI of a damage posterior).
         local = ascend(self.log_posterior, res.x, (lo, hi))
         return local if neg(local)[0] <= res.fun else res.x
+
+
+def sensor_noise_sd(ds: xr.Dataset, model: Model) -> float | None:
+    """The sensor's white-noise sd of a pass: ``[measurement] noise_sd`` of the model when it
+    states one, else the simulation's own (white noise only), else None (not known)."""
+    if model.measurement.noise_sd > 0:
+        return float(model.measurement.noise_sd)
+    if not int(ds.attrs.get("simulated", 0)):
+        return None
+    from vbi_bayes.io import dataset_model
+
+    made = dataset_model(ds).measurement  # the noise the simulation added
+    if made.ar_phi != 0.0 or set(made.channel_scales) - {1.0}:
+        return None  # not one white sd
+    return _noise_std(ds)
 
 
 def _noise_std(ds: xr.Dataset) -> float | None:
@@ -135,7 +153,8 @@ def build_posterior(
             from vbi_bayes.io import dataset_model
 
             truths.update(true_noise_parameters(dataset_model(ds), std, likelihood))
-    return PosteriorProblem(likelihood, priors, settings, truths)
+    return PosteriorProblem(likelihood, priors, settings, truths,
+                            sensor_sds=(sensor_noise_sd(ds, model),))  # fmt: skip
 
 
 def _pass_likelihood(
@@ -308,8 +327,9 @@ def _build_multipass(
         elif known:
             truths[name] = _true_multiplier(datasets[int(k or 1) - 1], models[int(k or 1) - 1],
                                             base)  # fmt: skip
+    sensor_sds = tuple(sensor_noise_sd(d, m) for d, m in zip(datasets, models, strict=True))
     return PosteriorProblem(likelihood, priors, settings, truths, sources=tuple(sources),
-                            models=tuple(models))  # fmt: skip
+                            models=tuple(models), sensor_sds=sensor_sds)  # fmt: skip
 
 
 def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:

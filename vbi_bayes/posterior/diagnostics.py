@@ -74,6 +74,9 @@ class RunInfo:
     log_z_err: float | None = None
     checks: dict[str, bool] = field(default_factory=dict)
     run_warnings: tuple[str, ...] = ()
+    #: the verdict on the model (`posterior.adequacy`): 1, 0, or None where not checked
+    model_adequate: bool | None = None
+    model_warning: str | None = None
 
     @property
     def is_mcmc(self) -> bool:
@@ -119,6 +122,10 @@ class RunInfo:
             log_z_err=None if "log_z_err" not in attrs else float(attrs["log_z_err"]),
             checks={str(k): bool(v) for k, v in (_json_attr(attrs, "checks") or {}).items()},
             run_warnings=tuple(str(w) for w in _json_attr(attrs, "run_warnings") or []),
+            model_adequate=(
+                None if "model_adequate" not in attrs else bool(_int_attr(attrs, "model_adequate"))
+            ),
+            model_warning=_str_attr(attrs, "model_warning"),
         )
 
 
@@ -258,6 +265,8 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
         is_mcmc=info.is_mcmc,
         checks=info.checks,
         run_warnings=info.run_warnings,
+        model_adequate=info.model_adequate,
+        model_warning=info.model_warning,
     )
     return summary
 
@@ -353,6 +362,8 @@ def _run_warnings(attrs: Mapping[str, Any], limits: Thresholds) -> list[str]:
         why = f": failed {', '.join(failed)}" if failed else ""
         lines.append(f"run: not converged (converged = 0){why}; do not trust this posterior")
     lines.extend(attrs.get("run_warnings") or ())
+    if attrs.get("model_warning"):
+        lines.append(str(attrs["model_warning"]))
     fractions = np.asarray(attrs.get("acceptance_fraction", ()), dtype=float)
     if fractions.size:
         low, high = limits.acceptance

@@ -84,8 +84,10 @@ def sample_posterior(
     settings, start = chosen.prepare(settings, scan, post.priors, post.settings.init, run.seed)
     result = chosen.run(target, settings, seed=run.seed, checkpoint=run.checkpoint,
                         resume=run.resume, progress=run.progress, start=start)  # fmt: skip
-    return build_tree(result, post.priors, seed=run.seed, attrs=attrs,
+    tree = build_tree(result, post.priors, seed=run.seed, attrs=attrs,
                       observed=observed, scan=scan, modes=chosen.modes(result))  # fmt: skip
+    attach_model_checks(tree, post, run.seed)
+    return tree
 
 
 def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:
@@ -106,3 +108,27 @@ def _sha256(path: str) -> str:
     if not path or not Path(path).is_file():
         return ""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def attach_model_checks(tree: xr.DataTree, post: PosteriorProblem, seed: int = 0) -> None:
+    """The verdict on the model (`posterior.adequacy`) in the tree's root attributes:
+    ``model_adequate`` (1, 0; absent where the likelihood has no innovations to check),
+    ``model_checks`` (JSON: each check, its figures, the culprits) and ``model_warning``."""
+    import numpy as np
+
+    from vbi_bayes.posterior.adequacy import posterior_model_checks
+
+    posterior = tree["posterior"]
+    draws = np.column_stack([posterior[n].values.reshape(-1) for n in post.names])
+    sensor = post.sensor_sds or (None,) * len(getattr(post.likelihood, "passes", (0,)))
+    checks = posterior_model_checks(post.likelihood, draws, sensor,
+                                    free=post.settings.free, seed=seed)  # fmt: skip
+    if checks is None:
+        tree.attrs["model_checks"] = json.dumps({"checked": False})
+        return
+    tree.attrs["model_adequate"] = int(checks.adequate)
+    tree.attrs["model_checks"] = json.dumps(
+        {"checks": checks.checks, "figures": checks.figures, "culprits": list(checks.culprits)}
+    )
+    if not checks.adequate:
+        tree.attrs["model_warning"] = checks.warning()

@@ -53,6 +53,9 @@ RUN_ATTRS = (
     "run_warnings",
     "evaluations",
     "wall_s",
+    "model_adequate",
+    "model_checks",
+    "model_warning",
 )
 
 

@@ -13,7 +13,7 @@ def test_ljung_box_of_white_noise_follows_its_chi2():
     """Q of white sequences has the chi^2(LAGS) distribution: its mean and a KS test over 400
     independent sequences of 2000 (the test's false alarms happen at the stated rate)."""
     rng = np.random.default_rng(1)
-    q = np.array([ljung_box(rng.standard_normal(2000))[0] for _ in range(400)])
+    q = ljung_box(rng.standard_normal((400, 2000)))[0]
     assert abs(q.mean() - LAGS) < 4 * np.sqrt(2 * LAGS / 400)
     assert stats.kstest(q, stats.chi2(LAGS).cdf).pvalue > 1e-3
 
@@ -28,8 +28,8 @@ def test_ljung_box_autocorrelation_of_an_ar1_sequence():
     for k in range(1, n):
         x[k] = phi * x[k - 1] + w[k]
     _, p, rho = ljung_box(x)
-    np.testing.assert_allclose(rho[:3], phi ** np.arange(1, 4), atol=4 / np.sqrt(n))
-    assert p < 1e-12
+    np.testing.assert_allclose(rho[0, :3], phi ** np.arange(1, 4), atol=4 / np.sqrt(n))
+    assert p[0] < 1e-12
 
 
 def test_adequate_white_innovations_at_the_sensor_sd():
@@ -54,6 +54,19 @@ def test_misfit_named_with_its_figures_and_culprits():
     assert out.figures["noise_sd_ratio"] == pytest.approx(2.6, abs=0.05)
     assert "correlated" in text and "k_s1" in text and "channel z_u2" in text
     assert out.figures["lag1_correlation"] == pytest.approx(0.4, abs=0.03)
+
+
+def test_draws_sharing_one_record_do_not_inflate_the_whiteness_test():
+    """Innovations at several posterior draws are nearly the same sequence (one record's
+    noise): pooling their statistics as if independent would reject a white record about
+    half the time at the 1e-3 level; each draw's own test, and their median p, does not."""
+    rng = np.random.default_rng(6)
+    rejected = 0
+    for _ in range(200):
+        base = rng.standard_normal(3000)
+        rows = base + 1e-3 * rng.standard_normal((6, 3000))
+        rejected += not check_innovations(rows).checks["whiteness"]
+    assert rejected <= 3  # 0.2 expected at level 1e-3
 
 
 def test_unknown_sensor_noise_checks_whiteness_only():
