@@ -72,6 +72,7 @@ nav:
   - Landscapes: landscapes.md
   - Likelihoods and noise models: likelihoods.md
   - Samplers: samplers.md
+  - Model error: model-error.md
   - Several passes and damage: multipass.md
   - Noise studies: studies.md
   - Verification: verification.md

@@ -275,7 +275,8 @@ def test_sample_grid_engine_modes_report_and_resume_errors(tmp_path):
             "grid", "--no-progress", "-o", tmp_path / "g.nc"]  # fmt: skip
     code, out, err = run(argv)
     assert code == 0, err
-    assert "sampler grid, converged 1, evaluations " in out  # no steps or tau for the grid
+    # no steps or tau for the grid; the verdict on the model follows the sampler's
+    assert "sampler grid, converged 1, model adequate, evaluations " in out
     # the multimodal posterior is said on stderr, as in the report
     assert "warning: modes: the posterior is multimodal" in err
     code, out, err2 = run(["report", tmp_path / "g.nc", "-o", tmp_path / "rep"])

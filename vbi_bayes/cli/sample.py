@@ -178,6 +178,8 @@ def run_plan(plan: SamplingPlan, ds, model, output: Path, source: str):
     a = tree.attrs
     facts = [f"sampler {a['sampler']}", f"converged {a['converged']}"]
     facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid
+    if "model_adequate" in a:
+        facts.append("model adequate" if int(a["model_adequate"]) else "model misfit")
     facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
     say(f"wrote {output}: {', '.join(facts)}")
     for line in posterior_warnings(tree):

@@ -14,8 +14,8 @@ are correlated. Three checks, on the innovations at posterior draws:
   level `ALPHA`, the median p-value over the draws (they share one record's noise, so their
   statistics are not independent); with thousands of innovations this sees a correlation of
   a few 1e-2;
-- ``per-channel sd`` (reported, with the channel furthest from the sensor's sd): which
-  channel carries the misfit, from the plug-in of noise model 'channels'.
+- the per-channel sd (reported, not judged, when a check fails): the plug-in of noise model
+  'channels' at the posterior median, against the sensor's sd.
 
 Normality is reported (excess kurtosis), not judged: the paper's uniform sensor noise keeps its
 kurtosis through the whitening.
@@ -141,9 +141,11 @@ def check_innovations(
         for name, sd in channel_sds.items():
             figures[f"sd_{name}"] = float(sd)
         if sensor_sd:
-            worst = max(channel_sds, key=lambda c: abs(math.log(channel_sds[c] / sensor_sd)))
-            figures["worst_channel_ratio"] = float(channel_sds[worst] / sensor_sd)
-            culprits = (*culprits, f"channel {worst}")
+            # Reported, not judged: one residual identifies some combinations of the channels'
+            # sds only weakly (several channels integrate into the same drift), so a gain on
+            # one channel can show up as another's sd.
+            for name, sd in channel_sds.items():
+                figures[f"sd_ratio_{name}"] = float(sd / sensor_sd)
     adequate = all(checks.values())
     return ModelChecks(checks, figures, () if adequate else tuple(culprits))
 
@@ -232,11 +234,30 @@ def posterior_model_checks(
         if how is None:
             return None
         nu = whitened_innovations(lik, pass_theta(pick))
-        in_sensor_units = how[2]
+        sensor_sd = sensor_sd if how[2] else None
         culprits = _culprits(lik.problem.space.model, free)
-        results.append(check_innovations(nu, sensor_sd=sensor_sd if in_sensor_units else None,
-                                         culprits=culprits))  # fmt: skip
+        checks = check_innovations(nu, sensor_sd=sensor_sd, culprits=culprits)
+        if not checks.adequate and sensor_sd:
+            # Which channel carries the misfit: the plug-in sd of each, at the median draw.
+            sds = channel_noise_sds(lik, np.median(pass_theta(draws), axis=0), sensor_sd)
+            checks = check_innovations(nu, sensor_sd=sensor_sd, culprits=culprits,
+                                       channel_sds=sds)  # fmt: skip
+        results.append(checks)
     return _joined(results)
+
+
+def channel_noise_sds(likelihood, theta: np.ndarray, start_sd: float) -> dict[str, float]:
+    """Each channel's maximum-likelihood white-noise sd at theta (the plug-in of noise model
+    'channels'), {} where the likelihood is not the bridge's road mismatch alone."""
+    from vbi_bayes.likelihood.noise_hyper import NoiseHyperLikelihood, estimate_noise
+
+    problem = _whitening(likelihood)[0]
+    if problem.space.vehicle_names:
+        return {}
+    hyper_likelihood = NoiseHyperLikelihood(problem, "channels")
+    theta = np.asarray(theta, dtype=float)[: len(problem.space.names)]
+    sds = estimate_noise(hyper_likelihood, theta, start_sd, max_evaluations=300)
+    return dict(zip(hyper_likelihood.channels, map(float, sds), strict=True))
 
 
 def _culprits(model, free: Sequence[str]) -> tuple[str, ...]:

@@ -42,7 +42,8 @@ def test_adequate_white_innovations_at_the_sensor_sd():
 
 def test_misfit_named_with_its_figures_and_culprits():
     """A fitted sd 2.6x the sensor's and correlated innovations: both checks fail, the warning
-    names the figures and the culprits, and the channel furthest from the sensor's sd."""
+    names the figures and the culprits; each channel's fitted sd is reported against the
+    sensor's."""
     rng = np.random.default_rng(4)
     w = rng.standard_normal((2, 5001))
     nu = 7.8e-5 * (w[:, 1:] + 0.5 * w[:, :-1]) / np.sqrt(1.25)
@@ -52,7 +53,8 @@ def test_misfit_named_with_its_figures_and_culprits():
     text = out.warning()
     assert text.startswith("model misfit: fitted noise sd 2.")
     assert out.figures["noise_sd_ratio"] == pytest.approx(2.6, abs=0.05)
-    assert "correlated" in text and "k_s1" in text and "channel z_u2" in text
+    assert "correlated" in text and "k_s1" in text
+    assert out.figures["sd_ratio_z_u2"] == pytest.approx(3.0)
     assert out.figures["lag1_correlation"] == pytest.approx(0.4, abs=0.03)
 
 
