@@ -7,6 +7,7 @@ likelihood and 21-point grids: the whole module costs about a minute on 2 shared
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -27,7 +28,7 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
-from vbi_bayes.study.replicate import posterior_summary, weighted_summary
+from vbi_bayes.study.replicate import posterior_summary, run_replicate, weighted_summary
 from vbi_bayes.study.report import study_table
 from vbi_bayes.study.store import PartStore, read_study
 
@@ -355,3 +356,22 @@ def test_paper_estimate_error_grows_with_noise_and_report(tmp_path, capsys):
     at = rows[(rows.estimate == "iid") & (rows.level == design.levels[0])].iloc[0]
     want = sum(str(v).startswith("not converged") for v in verdicts[0])
     assert want >= 2 and at["not_converged"] == want and at["failed"] >= 1
+
+
+@pytest.mark.slow
+def test_data_overrides_make_the_records_and_leave_the_identification():
+    """--data-set: the records come from the model with the override, the posterior from the
+    model without it; a bad override is refused up front, naming the flag."""
+    base = _tiny_design()
+    design = dataclasses.replace(base, data_overrides=("vehicle.k_s1=4725.0",))
+    nominal = design.replicate_model(0.01, 0)
+    assert nominal.vehicle.k_s1 == 4500.0 and design.data_model(nominal).vehicle.k_s1 == 4725.0
+    assert design.fingerprint()["data_overrides"] == ["vehicle.k_s1=4725.0"]
+    assert "data_overrides" not in base.fingerprint()  # older studies keep their fingerprint
+    with pytest.raises(ConfigError, match=r"study --data-set vehicle\.k_sx=1"):
+        dataclasses.replace(base, data_overrides=("vehicle.k_sx=1",))
+    right = run_replicate(base, 0.01, 0)["posterior"]["iid"]
+    wrong = run_replicate(design, 0.01, 0)["posterior"]["iid"]
+    # a 5 % stiffer suspension in the data only moves the estimate of EI by many sds
+    shift = abs(wrong["median"][0] - right["median"][0])
+    assert shift > 5 * right["sd"][0]

@@ -51,6 +51,10 @@ def _names(text: str) -> tuple[str, ...]:
     arg("--steps", type=int, metavar="N", help="emcee most steps (default [inference.sampler])"),
     arg("--grid-points", type=int, metavar="N",
         help="grid engine coarse points per axis (default [inference.grid])"),
+    arg("--data-set", dest="data_overrides", action="append", default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a key of the model for the data only (repeatable): the records are "
+        "made with it, the identification keeps the model (coverage under model error)"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 def _study(args: argparse.Namespace) -> int:
@@ -70,6 +74,7 @@ def _study(args: argparse.Namespace) -> int:
         free=_names(args.free), likelihoods=_names(args.likelihood), sampler=args.sampler,
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
+        data_overrides=tuple(args.data_overrides),
     )  # fmt: skip
     ds = run_study(
         design, args.output, workers=args.workers, scheduler=args.scheduler,

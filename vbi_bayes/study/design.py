@@ -76,7 +76,9 @@ class StudyDesign:
     "uniform" (the paper) or "gaussian"; seed: the study seed; settings: priors, sigma and
     sampler settings ([inference] of the model); walkers, steps: emcee overrides;
     grid_points: the grid engine's coarse points per axis (default: [inference.grid]);
-    fit_method: the `identify.fit` method of the point estimate.
+    fit_method: the `identify.fit` method of the point estimate; data_overrides:
+    ``SECTION.KEY=VALUE`` overrides applied to the data only (the records are simulated with
+    them, the identification keeps the model): a study of coverage under model error.
     """
 
     model: Model
@@ -92,6 +94,7 @@ class StudyDesign:
     steps: int | None = None
     grid_points: int | None = None
     fit_method: str = "global"
+    data_overrides: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         levels = tuple(float(v) for v in self.levels)
@@ -136,6 +139,9 @@ class StudyDesign:
             raise ConfigError("study: sigma = 'sample' is not supported (use 'marginal')")
         for lik in self.likelihoods:
             self.settings_for(lik).validate(self.model.source)
+        object.__setattr__(self, "data_overrides", tuple(str(o) for o in self.data_overrides))
+        if self.data_overrides:
+            self.data_model(self.model)  # a bad override is refused before any work
 
     def settings_for(self, likelihood: str) -> InferenceSettings:
         """The inference settings of one likelihood's posterior."""
@@ -169,6 +175,17 @@ class StudyDesign:
         d["measurement"]["noise_kind"] = self.noise_kind
         return parse_model(d, self.model.source)
 
+    def data_model(self, model: Model) -> Model:
+        """The model the records are made with: `model` with the data-only overrides."""
+        if not self.data_overrides:
+            return model
+        from vbi_bayes.config import parse_with_overrides
+
+        try:
+            return parse_with_overrides(model_to_dict(model), self.data_overrides, model.source)
+        except ConfigError as exc:
+            raise ConfigError(str(exc).replace("--set ", "study --data-set ", 1)) from None
+
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines one replicate's result (levels and replicates do not:
         a study may grow)."""
@@ -194,6 +211,8 @@ class StudyDesign:
             "engine_layer": "inference.engines",
             "engine_options": json.loads(json.dumps(s.sampler_options, default=str)),
             "fit_method": self.fit_method,
+            # only when given: the fingerprints of studies without it stay as they were
+            **({"data_overrides": list(self.data_overrides)} if self.data_overrides else {}),
         }
 
 

@@ -178,7 +178,7 @@ def run_replicate(
     start = time.perf_counter()
     seeds = replicate_seeds(design.seed, level, replicate)
     model = design.replicate_model(level, replicate)
-    ds = simulate(model, warn=False).to_dataset()
+    ds = simulate(design.data_model(model), warn=False).to_dataset()
     sampler = design.sampler_overrides()
     posteriors = {}
     for lik in design.likelihoods:
