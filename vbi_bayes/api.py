@@ -19,7 +19,7 @@ import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 if TYPE_CHECKING:  # the heavy imports wait until a function is called
     import xarray as xr
@@ -65,7 +65,7 @@ def simulate(
     model = _model(model)
     if output is not None:
         check_output_file(output, "dataset")
-    changes = {"noise_percent": noise_percent, "seed": seed}
+    changes: dict[str, Any] = {"noise_percent": noise_percent, "seed": seed}
     measurement = dataclasses.replace(
         model.measurement, **{k: v for k, v in changes.items() if v is not None}
     )
@@ -157,8 +157,11 @@ def sample(
     ``sampler`` picks the sampler (auto, emcee, pt, dynesty, grid or a registered one;
     ``engine`` is its older name). ``output`` also writes the posterior file.
     """
+    import xarray as xr
+
     from vbi_bayes.io import check_output_file, dataset_model, dataset_source
 
+    passes: list[xr.Dataset | PathLike]
     if data is None:
         from vbi_bayes.errors import ConfigError
         from vbi_bayes.posterior.settings import inference_data_files
@@ -166,9 +169,12 @@ def sample(
         if model is None:
             raise ConfigError("sample: give data, or a model whose [inference] data names it")
         model = _model(model)
-        data = inference_data_files(model)
-    several = isinstance(data, list | tuple)
-    datasets = [d if _is_dataset(d) else read_dataset(d) for d in (data if several else [data])]
+        passes = list(inference_data_files(model))
+    elif isinstance(data, list | tuple):
+        passes = list(data)
+    else:  # one pass: a dataset or its file (read_dataset refuses anything else)
+        passes = [cast("xr.Dataset | PathLike", data)]
+    datasets = [d if isinstance(d, xr.Dataset) else read_dataset(d) for d in passes]
     models = (
         [dataset_model(d) for d in datasets] if model is None else [_model(model)] * len(datasets)
     )
@@ -181,19 +187,15 @@ def sample(
     run = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call
-        datasets, models, sources = datasets[0], models[0], sources[0]
-    tree = run_sampling(datasets, models, settings, run, sources, sampler=sampler or engine)
+        tree = run_sampling(datasets[0], models[0], settings, run, sources[0],
+                            sampler=sampler or engine)  # fmt: skip
+    else:
+        tree = run_sampling(datasets, models, settings, run, sources, sampler=sampler or engine)
     if output is not None:
         from vbi_bayes.posterior.files import save_posterior
 
         save_posterior(tree, output)
     return tree
-
-
-def _is_dataset(data: object) -> bool:
-    import xarray as xr
-
-    return isinstance(data, xr.Dataset)
 
 
 def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
@@ -221,13 +223,13 @@ def run_sampling(
     from vbi_bayes.posterior.run import sample_posterior
 
     post = build_posterior(ds, model, settings, source=source)
+    passes = [ds] if isinstance(ds, xr.Dataset) else ds
     if post.sources:  # several passes: pass 1's model holds the shared bridge
         return sample_posterior(post, run, model=post.models[0],
-                                observed=observed_passes(ds), sampler=sampler)  # fmt: skip
-    if not isinstance(ds, xr.Dataset):  # a list of one pass
-        (ds,), (model,), (source,) = as_passes(ds, model, source)
-    return sample_posterior(post, run, model=model, data_file=source,
-                            observed=ds[["acceleration"]], sampler=sampler)  # fmt: skip
+                                observed=observed_passes(passes), sampler=sampler)  # fmt: skip
+    (one,), (one_model,), (one_source,) = as_passes(passes, model, source)
+    return sample_posterior(post, run, model=one_model, data_file=one_source,
+                            observed=one[["acceleration"]], sampler=sampler)  # fmt: skip
 
 
 def report(
@@ -247,5 +249,5 @@ def report(
     """
     from vbi_bayes.reporting.posterior_report import write_report
 
-    return write_report(posterior, out_dir, force=force, fmt=fmt,
+    return write_report(Path(posterior), Path(out_dir), force=force, fmt=fmt,
                         damage_threshold=damage_threshold)  # fmt: skip
