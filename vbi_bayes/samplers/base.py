@@ -96,10 +96,22 @@ class Sampler(Protocol):
     ``options_table``: the ``[inference.<table>]`` of a model file that holds its options.
     """
 
-    name: str
-    library: tuple[str, str]
-    markov_chains: bool
-    options_table: str
+    # Read-only (properties): a sampler may set each as a class attribute or compute it.
+    @property
+    def name(self) -> str:
+        """The registry name (``sample --sampler``, ``[inference] sampler``)."""
+
+    @property
+    def library(self) -> tuple[str, str]:
+        """(name, version) of the library behind the sampler."""
+
+    @property
+    def markov_chains(self) -> bool:
+        """Whether its draws are Markov chains."""
+
+    @property
+    def options_table(self) -> str:
+        """The ``[inference.<table>]`` that holds its options."""
 
     def settings(self, options: Mapping[str, Any]) -> Any:
         """Validate sampler options (ConfigError naming the key) into a settings object."""
@@ -137,6 +149,8 @@ class SamplerDefaults:
     dynesty, grid): it draws what it needs from a pool of points seeded in every mode; its
     options are in ``[inference.<name>]``."""
 
+    #: The registry name: each sampler sets its own.
+    name: str
     markov_chains = False
     #: Whether its weights are exact (no Monte Carlo error on the mode masses): the grid's.
     exact_weights = False
