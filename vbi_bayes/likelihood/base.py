@@ -50,6 +50,7 @@ class Likelihood:
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        sigma: np.ndarray | float | str | None
         if self.sigma == "sample":
             theta, sigma = theta[:, :-1], theta[:, -1]
         else:
@@ -59,8 +60,8 @@ class Likelihood:
             if sigma is None:
                 out = -0.5 * n * np.log(Q) - 0.5 * logdet
             else:
-                sigma = np.asarray(sigma, dtype=float)
-                out = -0.5 * Q / sigma**2 - n * np.log(sigma) - 0.5 * logdet
+                s = np.asarray(sigma, dtype=float)
+                out = -0.5 * Q / s**2 - n * np.log(s) - 0.5 * logdet
             out = out - 0.5 * n * np.log(2 * np.pi)
         return np.where(np.isfinite(out), out, -np.inf)
 
