@@ -8,6 +8,7 @@ keys (``{dist = "truncnormal", mu = 1, sigma = 0.1, lower = 0.5, upper = 1.5}``)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar
 
@@ -285,12 +286,20 @@ class TruncatedNormal(Prior):
         self._require(
             self.lower < self.upper, f"lower must be < upper (got {self.lower}, {self.upper})"
         )
-        log_mass = _log_normal_mass(*self._standard_bounds())
         self._require(
-            math.isfinite(log_mass), "[lower, upper] holds no probability mass of the normal"
+            math.isfinite(self._log_mass), "[lower, upper] holds no probability mass of the normal"
         )
-        object.__setattr__(self, "_log_mass", log_mass)
-        object.__setattr__(self, "_log_norm", log_mass + math.log(self.sigma) + _LOG_SQRT_2PI)
+
+    # Computed once per instance (cached_property writes the instance's __dict__ directly,
+    # which a frozen dataclass allows); they are not fields, so not parameters of the spec.
+    @functools.cached_property
+    def _log_mass(self) -> float:
+        # log of the normal's mass on [lower, upper]
+        return _log_normal_mass(*self._standard_bounds())
+
+    @functools.cached_property
+    def _log_norm(self) -> float:
+        return self._log_mass + math.log(self.sigma) + _LOG_SQRT_2PI
 
     def _standard_bounds(self) -> tuple[float, float]:
         return (self.lower - self.mu) / self.sigma, (self.upper - self.mu) / self.sigma
