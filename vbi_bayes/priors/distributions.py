@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, overload
 
 import numpy as np
 from scipy import special
@@ -77,7 +77,9 @@ class Prior:
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def sample(self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         """Independent draws (shape `size`) using the generator `rng`."""
         raise NotImplementedError
 
@@ -138,7 +140,9 @@ class Uniform(Prior):
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         return np.full_like(x, -math.log(self.upper - self.lower))
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         return rng.uniform(self.lower, self.upper, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -169,7 +173,9 @@ class LogUniform(Prior):
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         return -np.log(x) - math.log(math.log(self.upper / self.lower))
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         return np.exp(rng.uniform(math.log(self.lower), math.log(self.upper), size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -202,7 +208,9 @@ class Normal(Prior):
         z = (x - self.mu) / self.sigma
         return -0.5 * z**2 - math.log(self.sigma) - _LOG_SQRT_2PI
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         return rng.normal(self.mu, self.sigma, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -244,7 +252,9 @@ class LogNormal(Prior):
             positive, -0.5 * z**2 - log_x - math.log(self.sigma) - _LOG_SQRT_2PI, -np.inf
         )
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         return self.median * np.exp(rng.normal(0.0, self.sigma, size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -254,7 +264,11 @@ class LogNormal(Prior):
         return self.median * np.exp(self.sigma * special.ndtri(u))
 
 
-def _log_normal_mass(a, b):
+@overload
+def _log_normal_mass(a: float, b: float) -> float: ...
+@overload
+def _log_normal_mass(a: float, b: np.ndarray) -> np.ndarray | float: ...
+def _log_normal_mass(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
     """log(Phi(b) - Phi(a)) for a <= b (arrays or floats), accurate far out in either tail."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     # both in the upper tail: use the symmetry Phi(b) - Phi(a) = Phi(-a) - Phi(-b)
@@ -312,7 +326,9 @@ class TruncatedNormal(Prior):
         z = (x - self.mu) / self.sigma
         return -0.5 * z**2 - self._log_norm
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         # Imported here: scipy.stats takes about a second to import. Its sampler stays
         # accurate in the tails, where inverting Phi by hand would not.
         from scipy.stats import truncnorm
