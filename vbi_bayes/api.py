@@ -34,8 +34,10 @@ PathLike = str | os.PathLike[str]
 
 
 def load_model(path_or_preset: PathLike, overrides: Sequence[str] = ()) -> Model:
-    """A validated model: a ``.toml`` path or a preset name (``"paper2021"``), with
-    ``SECTION.KEY=VALUE`` overrides."""
+    """Load a validated model: a ``.toml`` path or a preset name (``"paper2021"``).
+
+    ``overrides``: ``SECTION.KEY=VALUE`` strings, applied to the model before it is validated.
+    """
     from vbi_bayes.config import load_model as load
 
     return load(path_or_preset, overrides)
@@ -98,7 +100,7 @@ def inference_settings(
     body_equation: str | None = None,
     cross_pass: bool | None = None,
 ) -> InferenceSettings:
-    """The model's ``[inference]`` settings with the given ones replacing them, validated."""
+    """Return the model's ``[inference]`` settings with the given ones replacing them, validated."""
     from vbi_bayes.errors import ConfigError
     from vbi_bayes.posterior.settings import InferenceSettings
 
@@ -199,7 +201,7 @@ def sample(
 
 
 def sampler_settings(settings: InferenceSettings, **options: Any) -> SamplerSettings:
-    """The run settings of ``[inference.emcee]`` with ``options`` replacing them."""
+    """Return the run settings of ``[inference.emcee]`` with ``options`` replacing them."""
     from vbi_bayes.posterior.settings import sampler_settings as build
 
     return build(settings, **options)
@@ -214,9 +216,12 @@ def run_sampling(
     *,
     sampler: str | None = None,
 ) -> xr.DataTree:
-    """Build the posterior of ``ds`` (or of several passes: lists of datasets, models and
-    sources) and sample it with validated settings (what `sample` and ``vbi-bayes sample``
-    run once every input is checked)."""
+    """Build the posterior of ``ds`` and sample it with validated settings.
+
+    ``ds`` is one dataset, or a list of passes (then ``model`` is one for all or one per pass,
+    ``source`` one per pass). This is what `sample` and ``vbi-bayes sample`` run once every
+    input is checked.
+    """
     import xarray as xr
 
     from vbi_bayes.posterior.build import as_passes, build_posterior, observed_passes

@@ -1,5 +1,7 @@
-"""Exception types. Every error a user can cause derives from `VBIError`; the CLI turns it
-into one line on stderr and a non-zero exit code."""
+"""Exception types: every error a user can cause derives from `VBIError`.
+
+The CLI turns such an error into one line on stderr and a non-zero exit code.
+"""
 
 
 class VBIError(Exception):
@@ -19,5 +21,8 @@ class ConvergenceError(VBIError, RuntimeError):
 
 
 class OutputError(VBIError, OSError):
-    """An output path cannot be written: a missing folder, no permission, a folder in the way,
-    or files that writing it would destroy."""
+    """An output path cannot be written.
+
+    A missing folder, no permission, a folder in the way, or files that writing it would
+    destroy.
+    """
