@@ -41,6 +41,7 @@ class Likelihood:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of theta's columns: the problem's parameters, then ``sigma`` if it is sampled."""
         extra = ("sigma",) if self.sigma == "sample" else ()
         return self.problem.space.names + extra
 
@@ -49,6 +50,7 @@ class Likelihood:
         raise NotImplementedError
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
+        """Return log L of each row of theta (n, len(names)), -inf where it is not finite."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         sigma: np.ndarray | float | str | None
         if self.sigma == "sample":
@@ -66,12 +68,16 @@ class Likelihood:
         return np.where(np.isfinite(out), out, -np.inf)
 
     def describe(self) -> str:
+        """Return the likelihood in one line (its kind and sigma), as posterior files record it."""
         s = "marginalised (Jeffreys)" if self.sigma is None else str(self.sigma)
         return f"{self.kind} (sigma: {s} {self.sigma_units})".strip()
 
 
 def white_noise_sd(likelihood: Likelihood) -> float:
-    """The white sensor-noise sd that maximises the likelihood at the nominal parameters:
-    sqrt(Q / n) of its unit-noise terms there (the plug-in estimate of one sd)."""
+    """Return the white sensor-noise sd that maximises the likelihood at the nominal parameters.
+
+    It is sqrt(Q / n) of the likelihood's unit-noise terms there (the plug-in estimate of one
+    sd).
+    """
     Q, _, n = likelihood.terms(likelihood.problem.space.nominal()[None, :])
     return float(np.sqrt(Q[0] / n))

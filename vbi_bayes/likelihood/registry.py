@@ -1,5 +1,6 @@
-"""The likelihood registry: name -> factory(problem, sigma) -> `Likelihood`, what
-``[inference] likelihood``, ``sample --likelihood`` and `make_likelihood` read.
+"""The likelihood registry: name -> factory(problem, sigma) -> `Likelihood`.
+
+``[inference] likelihood``, ``sample --likelihood`` and `make_likelihood` read it.
 
 Registration is explicit: `vbi_bayes.likelihood` registers the built-in likelihoods in one
 place (whitened, iid, highpass); one's own is registered by calling `register_likelihood`.
@@ -35,14 +36,14 @@ def unregister_likelihood(name: str) -> None:
 
 
 def likelihood_names() -> tuple[str, ...]:
-    """The names ``[inference] likelihood`` accepts."""
+    """Return the names ``[inference] likelihood`` accepts."""
     return tuple(LIKELIHOODS)
 
 
 def make_likelihood(
     kind: str, problem: InverseProblem, sigma: float | str | None = None
 ) -> Likelihood:
-    """The likelihood called `kind` ('whitened', 'iid', 'highpass' or a registered one)."""
+    """Build the likelihood called `kind` ('whitened', 'iid', 'highpass' or a registered one)."""
     if kind not in LIKELIHOODS:
         raise ConfigError(f"unknown likelihood '{kind}' (valid: {', '.join(LIKELIHOODS)})")
     return LIKELIHOODS[kind](problem, sigma)
