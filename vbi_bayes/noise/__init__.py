@@ -1,5 +1,7 @@
-"""The residual's sensor-noise models (`base.NoiseModel`, registered here by name) and their
-Kalman filters (`kalman`, `varying`, `hyper_filter`, `multirate`; `banded` for white noise).
+"""The residual's sensor-noise models and their Kalman filters.
+
+The models (`base.NoiseModel`) are registered here by name; the filters are `kalman`,
+`varying`, `hyper_filter` and `multirate` (`banded` for white noise).
 
 Built-in models: white (one sd, the likelihood's sigma), channels (an sd per channel), ar1
 (an sd and an AR(1) coefficient per channel).

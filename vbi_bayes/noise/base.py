@@ -33,9 +33,12 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class ChannelNoise:
-    """One channel's sensor noise a_k = c . s_k, s_k = A s_{k-1} + b w_k (w_k white, unit
-    variance), s_0 ~ N(0, P) (P: the stationary covariance, so that the noise is stationary
-    from the first sample). A (p, p), b (p,), c (p,), P (p, p); p is the model's order."""
+    """One channel's sensor noise: a linear state-space model driven by white unit noise.
+
+    a_k = c . s_k, s_k = A s_{k-1} + b w_k (w_k white, unit variance), s_0 ~ N(0, P) (P: the
+    stationary covariance, so that the noise is stationary from the first sample). A (p, p),
+    b (p,), c (p,), P (p, p); p is the model's order.
+    """
 
     A: np.ndarray
     b: np.ndarray
@@ -67,8 +70,10 @@ class ChannelNoise:
 
     @classmethod
     def first_order(cls, sd: float, phi: float = 0.0) -> ChannelNoise:
-        """AR(1) noise a_k = phi a_{k-1} + sd sqrt(1 - phi^2) w_k, stationary sd `sd`; with
-        phi = 0 white noise of sd `sd`. Every built-in model's channels are of this form."""
+        """AR(1) noise a_k = phi a_{k-1} + sd sqrt(1 - phi^2) w_k, stationary sd `sd`.
+
+        With phi = 0, white noise of sd `sd`. Every built-in model's channels are of this form.
+        """
         sd, phi = float(sd), float(phi)
         return cls(
             np.array([[phi]]),
@@ -85,8 +90,10 @@ UNIT_WHITE = ChannelNoise.first_order(1.0)
 def first_order_channels(
     scales: Sequence[float] | np.ndarray, phi: Sequence[float] | np.ndarray | None = None
 ) -> tuple[ChannelNoise, ...]:
-    """Per channel sd scales[c] and AR(1) coefficient phi[c] (default 0: white), as the
-    channels' `ChannelNoise`: the (scales, phi) spelling the filters also take."""
+    """Per channel sd scales[c] and AR(1) coefficient phi[c] (default 0: white), as `ChannelNoise`.
+
+    One `ChannelNoise` per channel, from the (scales, phi) spelling that the filters also take.
+    """
     scales = np.asarray(scales, dtype=float).ravel()
     phi = np.zeros(scales.size) if phi is None else np.asarray(phi, dtype=float).ravel()
     return tuple(ChannelNoise.first_order(s, p) for s, p in zip(scales, phi, strict=True))
@@ -112,17 +119,21 @@ class NoiseModel:
     white_channels: bool = False
 
     def parameter_names(self, channels: Sequence[str]) -> tuple[str, ...]:
-        """The hyper-parameters' names for these channels."""
+        """Return the hyper-parameters' names for these channels."""
         raise NotImplementedError
 
     def is_parameter_name(self, name: str) -> bool:
-        """Whether `name` may be one of this model's hyper-parameters for some vehicle (what
-        the settings accept a prior for before the vehicle's channels are known)."""
+        """Whether `name` may be one of this model's hyper-parameters for some vehicle.
+
+        It is what the settings accept a prior for before the vehicle's channels are known.
+        """
         return False
 
     def default_priors(self, channels: Sequence[str], white_sd: float) -> dict[str, object]:
-        """Default priors of the hyper-parameters (name -> prior distribution); white_sd
-        is the white model's sd estimate sqrt(Q/n) at the nominal parameters (m/s^2)."""
+        """Return the default priors of the hyper-parameters (name -> prior distribution).
+
+        white_sd is the white model's sd estimate sqrt(Q/n) at the nominal parameters (m/s^2).
+        """
         return {}
 
     def in_domain(self, hyper: np.ndarray, channels: Sequence[str]) -> np.ndarray:
@@ -135,7 +146,7 @@ class NoiseModel:
         raise NotImplementedError
 
     def plugin_bounds(self, channels: Sequence[str], white_sd: float) -> list[tuple[float, float]]:
-        """The plug-in search's bounds, one (low, high) per search coordinate."""
+        """Return the plug-in search's bounds, one (low, high) per search coordinate."""
         raise NotImplementedError
 
     def from_search(self, u: np.ndarray, channels: Sequence[str]) -> np.ndarray:
@@ -143,31 +154,41 @@ class NoiseModel:
         return np.asarray(u, dtype=float)
 
     def channel_noise(self, hyper: np.ndarray, channels: Sequence[str]) -> tuple[ChannelNoise, ...]:
-        """The state-space form of each channel's noise under one row of hyper-parameters
-        inside the domain: one `ChannelNoise` per channel, in `channels` order."""
+        """Return the state-space form of each channel's noise under one row of hyper-parameters.
+
+        The row is inside the domain; the result is one `ChannelNoise` per channel, in
+        `channels` order.
+        """
         raise NotImplementedError
 
     def simulated_values(
         self, channels: Sequence[str], sds: Sequence[float], ar_phi: float
     ) -> dict[str, float]:
-        """The hyper-parameters of this model that the simulator's noise had (sds: each
-        channel's sd, m/s^2; ar_phi: its AR(1) coefficient), where the model has them:
-        the truths of a simulated dataset."""
+        """Return the hyper-parameters of this model that the simulator's noise had.
+
+        sds: each channel's sd, m/s^2; ar_phi: its AR(1) coefficient. The values are those of
+        the hyper-parameters the model has: the truths of a simulated dataset.
+        """
         return {}
 
 
 class PerChannelNoiseModel(NoiseModel):
-    """A model whose hyper-parameters are per channel, named ``<kind>_<channel>`` for each
-    kind in `kinds` (kind by kind, channels in order: sigma_z_s1, sigma_z_s2, ...,
-    phi_z_s1, ...). `split` gives them per kind as (n_sets, n_channels) arrays."""
+    """A model whose hyper-parameters are per channel, named ``<kind>_<channel>``.
+
+    One for each kind in `kinds` and each channel (kind by kind, channels in order:
+    sigma_z_s1, sigma_z_s2, ..., phi_z_s1, ...). `split` gives them per kind as
+    (n_sets, n_channels) arrays.
+    """
 
     #: The per-channel kinds of hyper-parameter, in order.
     kinds: tuple[str, ...] = ()
 
     def parameter_names(self, channels: Sequence[str]) -> tuple[str, ...]:
+        """Return ``<kind>_<channel>`` for every kind in `kinds` and channel, kind by kind."""
         return tuple(f"{kind}_{c}" for kind in self.kinds for c in channels)
 
     def is_parameter_name(self, name: str) -> bool:
+        """Whether `name` is ``<kind>_...`` for one of the `kinds`."""
         return name.startswith(tuple(f"{kind}_" for kind in self.kinds))
 
     def split(self, hyper: np.ndarray, channels: Sequence[str]) -> dict[str, np.ndarray]:

@@ -1,5 +1,7 @@
-"""The noise-model registry: name -> `NoiseModel`, what ``[inference] noise_model``,
-``sample --noise-model`` and ``vb.sample(noise_model=...)`` read.
+"""The noise-model registry: name -> `NoiseModel`.
+
+``[inference] noise_model``, ``sample --noise-model`` and ``vb.sample(noise_model=...)`` read
+it.
 
 Registration is explicit: `vbi_bayes.noise` registers the built-in models in one place, and
 a model of one's own is registered by calling `register_noise_model` (the tests do so with a
@@ -33,12 +35,15 @@ def unregister_noise_model(name: str) -> None:
 
 
 def noise_model_names() -> tuple[str, ...]:
-    """The names ``[inference] noise_model`` and ``--noise-model`` accept."""
+    """Return the names ``[inference] noise_model`` and ``--noise-model`` accept."""
     return tuple(NOISE_MODELS)
 
 
 def get_noise_model(name: str, where: str = "noise_model") -> NoiseModel:
-    """The noise model `name`, or a one-line ConfigError naming `where` and the valid names."""
+    """Return the noise model `name`.
+
+    An unknown name is a one-line ConfigError naming `where` and the valid names.
+    """
     try:
         return NOISE_MODELS[name]
     except (KeyError, TypeError):
