@@ -43,10 +43,12 @@ class Target:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Parameter names, in the order of theta's columns (the priors')."""
         return self.priors.names
 
     @property
     def ndim(self) -> int:
+        """Number of free parameters (theta's columns)."""
         return self.priors.ndim
 
 
@@ -117,12 +119,13 @@ class Sampler(Protocol):
         """Validate sampler options (ConfigError naming the key) into a settings object."""
 
     def check(self, target: Target, settings: Any) -> None:
-        """Refuse a target or settings the sampler cannot handle (ConfigError), before any
-        work."""
+        """Refuse a target or settings the sampler cannot handle (ConfigError), before any work."""
 
     def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
-        """Settings and start points from the likelihood scan's modes: (settings, start),
-        start (n, ndim) or None. init is ``[inference] init`` ("fit" or "prior")."""
+        """Return the settings and start points from the likelihood scan's modes: (settings, start).
+
+        start is (n, ndim) or None. init is ``[inference] init`` ("fit" or "prior").
+        """
 
     def run(
         self,
@@ -135,19 +138,26 @@ class Sampler(Protocol):
         progress: bool = True,
         start: np.ndarray | None = None,
     ) -> SamplerResult:
-        """Sample target. checkpoint: the sampler's own file (a resume continues it to the
-        same end; a fingerprint mismatch is a ConfigError); start: optional initial positions
-        (n, ndim) for samplers that take them (walkers seeded in every mode)."""
+        """Sample target.
+
+        checkpoint: the sampler's own file (a resume continues it to the same end; a
+        fingerprint mismatch is a ConfigError); start: optional initial positions (n, ndim) for
+        samplers that take them (walkers seeded in every mode).
+        """
 
     def modes(self, result: SamplerResult) -> Any:
-        """The modes the sampler itself found (a list of `modes.Mode`), or None: then the
-        likelihood scan's modes are tabulated."""
+        """Return the modes the sampler itself found (a list of `modes.Mode`), or None.
+
+        None: then the likelihood scan's modes are tabulated.
+        """
 
 
 class SamplerDefaults:
-    """Defaults for a sampler that takes start points but no scan-informed moves (pt,
-    dynesty, grid): it draws what it needs from a pool of points seeded in every mode; its
-    options are in ``[inference.<name>]``."""
+    """Defaults for samplers that take start points but no scan-informed moves (pt, dynesty, grid).
+
+    Such a sampler draws what it needs from a pool of points seeded in every mode; its options
+    are in ``[inference.<name>]``.
+    """
 
     #: The registry name: each sampler sets its own.
     name: str
@@ -159,9 +169,11 @@ class SamplerDefaults:
 
     @property
     def options_table(self) -> str:
+        """The sampler's name: its options are in ``[inference.<name>]``."""
         return self.name
 
     def check(self, target: Target, settings: Any) -> None:
+        """Accept every target and settings (a sampler with limits overrides this)."""
         return None
 
     def defaults_from(self, common: Any) -> dict[str, Any]:
@@ -169,6 +181,11 @@ class SamplerDefaults:
         return {}
 
     def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
+        """Return (settings, start): `START_POOL` points seeded in the scan's modes, or None.
+
+        The points are drawn when the scan found modes and init is "fit"; otherwise start is
+        None. The settings are returned as they are.
+        """
         from vbi_bayes.samplers.modes import mode_starts
 
         if scan.modes and init == "fit":
@@ -176,6 +193,7 @@ class SamplerDefaults:
         return settings, None
 
     def modes(self, result: SamplerResult) -> Any:
+        """Return None: the likelihood scan's modes are tabulated."""
         return None
 
 

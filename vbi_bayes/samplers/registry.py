@@ -1,5 +1,6 @@
-"""The sampler registry: name -> `Sampler`, what `sample --sampler`, `[inference] sampler`,
-the diagnostics and the posterior files read.
+"""The sampler registry: name -> `Sampler`.
+
+`sample --sampler`, `[inference] sampler`, the diagnostics and the posterior files read it.
 
 Registration is explicit: `vbi_bayes.samplers` registers the built-in samplers in one place,
 and a user's own sampler is registered by calling `register` (tests do so with a toy one).
@@ -30,12 +31,15 @@ def unregister(name: str) -> None:
 
 
 def sampler_names() -> tuple[str, ...]:
-    """The names `[inference] sampler` and `--sampler` accept."""
+    """Return the names `[inference] sampler` and `--sampler` accept."""
     return tuple(SAMPLERS)
 
 
 def get_sampler(name: str, where: str = "sampler") -> Sampler:
-    """The sampler `name`, or a ConfigError naming `where` and the valid names."""
+    """Return the sampler `name`.
+
+    An unknown name is a ConfigError naming `where` and the valid names.
+    """
     try:
         return SAMPLERS[name]
     except KeyError:
@@ -43,8 +47,11 @@ def get_sampler(name: str, where: str = "sampler") -> Sampler:
 
 
 def is_markov(name: str) -> bool:
-    """Whether the draws of sampler `name` are Markov chains (a name no longer registered,
-    read from an old file: emcee and pt were the Markov-chain samplers)."""
+    """Whether the draws of sampler `name` are Markov chains.
+
+    For a name no longer registered (read from an old file): emcee and pt were the
+    Markov-chain samplers.
+    """
     sampler = SAMPLERS.get(name)
     if sampler is None:
         return name in ("emcee", "pt", "auto")
