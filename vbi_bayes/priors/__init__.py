@@ -1,5 +1,7 @@
-"""Priors of the free parameters: distributions, the damage prior, the registry of their
-specs and the set of all free parameters' priors (`PriorSet`).
+"""Priors of the free parameters: the distributions, the registry of their specs, `PriorSet`.
+
+The distributions include the damage prior (`MostlyIntact`); `PriorSet` is the set of all free
+parameters' priors.
 
 The built-in distributions are registered here, explicitly; `register_distribution` adds a
 user's own prior class (a `Prior` with its ``dist`` name) to the specs of model files and

@@ -111,7 +111,7 @@ class Prior:
         raise NotImplementedError
 
     def to_spec(self) -> dict[str, Any]:
-        """The TOML form: ``{"dist": ..., <parameter>: value, ...}``."""
+        """Return the TOML form: ``{"dist": ..., <parameter>: value, ...}``."""
         return {"dist": self.dist, **dataclasses.asdict(self)}
 
     @classmethod
@@ -135,6 +135,7 @@ class Uniform(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -143,6 +144,7 @@ class Uniform(Prior):
     def sample(
         self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
     ) -> np.ndarray | float:
+        """Draw uniformly on [lower, upper] (shape `size`) with the generator `rng`."""
         return rng.uniform(self.lower, self.upper, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -168,6 +170,7 @@ class LogUniform(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -176,6 +179,7 @@ class LogUniform(Prior):
     def sample(
         self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
     ) -> np.ndarray | float:
+        """Draw exp(uniform on [log lower, log upper]) (shape `size`) with the generator `rng`."""
         return np.exp(rng.uniform(math.log(self.lower), math.log(self.upper), size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -202,6 +206,7 @@ class Normal(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The whole real line (-inf, inf)."""
         return -math.inf, math.inf
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -211,6 +216,7 @@ class Normal(Prior):
     def sample(
         self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
     ) -> np.ndarray | float:
+        """Draw from the normal (shape `size`) with the generator `rng`."""
         return rng.normal(self.mu, self.sigma, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -238,6 +244,7 @@ class LogNormal(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The half-line (0, inf), 0 included."""
         # The density vanishes at 0, so including it in the closed interval is harmless.
         return 0.0, math.inf
 
@@ -255,6 +262,7 @@ class LogNormal(Prior):
     def sample(
         self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
     ) -> np.ndarray | float:
+        """Draw median * exp(normal(0, sigma)) (shape `size`) with the generator `rng`."""
         return self.median * np.exp(rng.normal(0.0, self.sigma, size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -320,6 +328,7 @@ class TruncatedNormal(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -329,6 +338,7 @@ class TruncatedNormal(Prior):
     def sample(
         self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
     ) -> np.ndarray | float:
+        """Draw from the truncated normal (shape `size`) with the generator `rng`."""
         # Imported here: scipy.stats takes about a second to import. Its sampler stays
         # accurate in the tails, where inverting Phi by hand would not.
         from scipy.stats import truncnorm

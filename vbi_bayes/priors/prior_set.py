@@ -67,12 +67,14 @@ class PriorSet(Mapping[str, Prior]):
         )
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """n joint draws, shape (n, ndim)."""
+        """Return n joint draws, shape (n, ndim)."""
         return np.column_stack([prior.sample(rng, n) for prior in self._priors.values()])
 
     def ppf(self, u: np.ndarray) -> np.ndarray:
-        """Prior transform: unit-cube points u (..., ndim) -> theta (..., ndim), column-wise
-        inverse CDFs (the priors are independent)."""
+        """Prior transform: unit-cube points u (..., ndim) -> theta (..., ndim).
+
+        The inverse CDFs column by column (the priors are independent).
+        """
         u = self._columns(u, "u")
         return np.stack([p.ppf(u[..., i]) for i, p in enumerate(self._priors.values())], -1)
 

@@ -1,7 +1,8 @@
-"""The prior registry: a spec's ``dist`` name -> its `Prior` class, and the TOML / command-line
-specs read through it (``{dist = "uniform", lower = 0.5, upper = 1.5}`` or
-``"uniform:0.5:1.5"``). The built-in distributions are registered in `vbi_bayes.priors`;
-`register_distribution` adds one of a user's.
+"""The prior registry: a spec's ``dist`` name -> its `Prior` class, and the specs read through it.
+
+The specs are TOML tables or command-line strings (``{dist = "uniform", lower = 0.5,
+upper = 1.5}`` or ``"uniform:0.5:1.5"``). The built-in distributions are registered in
+`vbi_bayes.priors`; `register_distribution` adds one of a user's.
 """
 
 from __future__ import annotations
