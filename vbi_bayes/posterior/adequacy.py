@@ -1,5 +1,6 @@
-"""A verdict on the model beside the verdict on the sampler: are the whitened innovations what
-the noise model says they are?
+"""A verdict on the model beside the verdict on the sampler, from the whitened innovations.
+
+Are the whitened innovations what the noise model says they are?
 
 Under the likelihood's model the whitened innovations nu_g / sqrt(s_g) of the road mismatch
 are independent, with the sensor's noise variance. Model error (a mis-known vehicle, tyre
@@ -45,13 +46,15 @@ class ModelChecks:
 
     @property
     def adequate(self) -> bool:
+        """Whether every check passed."""
         return all(self.checks.values())
 
     def failed(self) -> list[str]:
+        """Return the names of the checks that failed."""
         return [name for name, ok in self.checks.items() if not ok]
 
     def warning(self) -> str | None:
-        """The one-line ``model misfit`` warning, or None for an adequate model."""
+        """Return the one-line ``model misfit`` warning, or None for an adequate model."""
         if self.adequate:
             return None
         parts = []
@@ -74,9 +77,12 @@ class ModelChecks:
 
 
 def ljung_box(nu: np.ndarray, lags: int = LAGS) -> tuple[float, float, np.ndarray]:
-    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k) of a sequence (or of each row
-    of a (m, n) array, pooled as independent sequences: Q summed, m * lags degrees of freedom),
-    its p-value against chi^2, and the autocorrelations rho_1..rho_lags (averaged over rows)."""
+    """Ljung-Box statistic Q = n (n + 2) sum_k rho_k^2 / (n - k), its p-value and autocorrelations.
+
+    Q of a sequence, or of each row of a (m, n) array, pooled as independent sequences (Q
+    summed, m * lags degrees of freedom); its p-value against chi^2; the autocorrelations
+    rho_1..rho_lags (averaged over rows).
+    """
     from scipy import stats
 
     x = np.atleast_2d(np.asarray(nu, dtype=float))
@@ -101,8 +107,9 @@ def check_innovations(
     lags: int = LAGS,
     alpha: float = ALPHA,
 ) -> ModelChecks:
-    """The model checks of whitened innovations in the sensor's units (m/s^2), (m, n): one
-    row per posterior draw (each row's innovations of one parameter set, nu_g / sqrt(s_g)
+    """Run the model checks on whitened innovations in the sensor's units (m/s^2), (m, n).
+
+    One row per posterior draw (each row's innovations of one parameter set, nu_g / sqrt(s_g)
     times the white-noise unit, so that their rms is the fitted noise sd).
 
     sensor_sd: the sensor's stated white-noise sd (None: not known, the check is skipped);

@@ -71,7 +71,7 @@ RUN_TABLES = ("emcee", "sampler")
 
 
 def option_tables() -> tuple[str, ...]:
-    """The [inference.<table>] option tables of the registered samplers (grid, pt, ...)."""
+    """Return the [inference.<table>] option tables of the registered samplers (grid, pt, ...)."""
     tables = {s.options_table for s in SAMPLERS.values()} - set(RUN_TABLES)
     return tuple(sorted(tables))
 
@@ -116,6 +116,7 @@ class InferenceSettings:
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
+        """Read and validate the model's ``[inference]`` (its older spellings included)."""
         raw = dict(model.inference)
         valid = inference_keys()
         for key in raw:
@@ -154,6 +155,7 @@ class InferenceSettings:
         return s
 
     def validate(self, source: str = "<settings>") -> None:
+        """Refuse invalid or inconsistent settings: a ConfigError naming `source` and the key."""
         where = f"{source}: [inference]"
         if not self.free or not all(isinstance(f, str) for f in self.free):
             raise ConfigError(f"{where} free: a non-empty list of parameter names")
@@ -232,16 +234,21 @@ class InferenceSettings:
         return get_noise_model(self.noise_model, "[inference] noise_model")
 
     def is_noise_name(self, name: str) -> bool:
-        """Whether `name` may be a sampled noise hyper-parameter of the noise model (e.g.
-        sigma_<channel>, phi_<channel>; checked against the vehicle's channels by
-        `build_posterior`)."""
+        """Whether `name` may be a sampled noise hyper-parameter of the noise model.
+
+        E.g. sigma_<channel>, phi_<channel>; checked against the vehicle's channels by
+        `build_posterior`.
+        """
         return self.noise_hyper == "sample" and self.noise.is_parameter_name(name)
 
 
 def inference_data_files(model: Model) -> list[Path]:
-    """The data files that the model's ``[inference] data`` names, each relative to the
-    model file's folder (to the working directory for a model that is not read from a file),
-    for a caller given no data; none named, or a missing file, is a ConfigError naming it."""
+    """Return the data files that the model's ``[inference] data`` names.
+
+    Each is relative to the model file's folder (to the working directory for a model that is
+    not read from a file), for a caller given no data; none named, or a missing file, is a
+    ConfigError naming it.
+    """
     files = InferenceSettings.from_model(model).data
     if not files:
         raise ConfigError(f"{model.source}: no data given and its [inference] has no data")
@@ -256,14 +263,17 @@ def inference_data_files(model: Model) -> list[Path]:
 
 
 def sampler_settings(settings: InferenceSettings, **overrides: Any) -> SamplerSettings:
-    """The run's `SamplerSettings`: [inference.emcee] with `overrides` replacing them."""
+    """Return the run's `SamplerSettings`: [inference.emcee] with `overrides` replacing them."""
     values = {**settings.run_options, **{k: v for k, v in overrides.items() if v is not None}}
     return SamplerSettings(**values)
 
 
 def _sampler_keys(raw: dict[str, Any], source: str) -> dict[str, Any]:
-    """[inference] with the older spellings read: ``engine = NAME`` for ``sampler = NAME``
-    and the table [inference.sampler] for [inference.emcee]."""
+    """Return [inference] with the older spellings read.
+
+    ``engine = NAME`` for ``sampler = NAME`` and the table [inference.sampler] for
+    [inference.emcee].
+    """
     raw = dict(raw)
     if isinstance(raw.get("sampler"), dict):
         if "emcee" in raw:
