@@ -41,6 +41,7 @@ class Likelihood:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of theta's columns: the problem's parameters, then ``sigma`` if it is sampled."""
         extra = ("sigma",) if self.sigma == "sample" else ()
         return self.problem.space.names + extra
 
@@ -49,7 +50,9 @@ class Likelihood:
         raise NotImplementedError
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
+        """Return log L of each row of theta (n, len(names)), -inf where it is not finite."""
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
+        sigma: np.ndarray | float | str | None
         if self.sigma == "sample":
             theta, sigma = theta[:, :-1], theta[:, -1]
         else:
@@ -59,18 +62,22 @@ class Likelihood:
             if sigma is None:
                 out = -0.5 * n * np.log(Q) - 0.5 * logdet
             else:
-                sigma = np.asarray(sigma, dtype=float)
-                out = -0.5 * Q / sigma**2 - n * np.log(sigma) - 0.5 * logdet
+                s = np.asarray(sigma, dtype=float)
+                out = -0.5 * Q / s**2 - n * np.log(s) - 0.5 * logdet
             out = out - 0.5 * n * np.log(2 * np.pi)
         return np.where(np.isfinite(out), out, -np.inf)
 
     def describe(self) -> str:
+        """Return the likelihood in one line (its kind and sigma), as posterior files record it."""
         s = "marginalised (Jeffreys)" if self.sigma is None else str(self.sigma)
         return f"{self.kind} (sigma: {s} {self.sigma_units})".strip()
 
 
 def white_noise_sd(likelihood: Likelihood) -> float:
-    """The white sensor-noise sd that maximises the likelihood at the nominal parameters:
-    sqrt(Q / n) of its unit-noise terms there (the plug-in estimate of one sd)."""
+    """Return the white sensor-noise sd that maximises the likelihood at the nominal parameters.
+
+    It is sqrt(Q / n) of the likelihood's unit-noise terms there (the plug-in estimate of one
+    sd).
+    """
     Q, _, n = likelihood.terms(likelihood.problem.space.nominal()[None, :])
     return float(np.sqrt(Q[0] / n))

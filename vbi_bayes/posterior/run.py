@@ -116,7 +116,7 @@ def attach_model_checks(tree: xr.DataTree, post: PosteriorProblem, seed: int = 0
     ``model_checks`` (JSON: each check, its figures, the culprits) and ``model_warning``."""
     import numpy as np
 
-    from vbi_bayes.posterior.adequacy import posterior_model_checks
+    from vbi_bayes.posterior.model_checks import posterior_model_checks
 
     posterior = tree["posterior"]
     draws = np.column_stack([posterior[n].values.reshape(-1) for n in post.names])

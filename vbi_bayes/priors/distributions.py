@@ -8,8 +8,9 @@ keys (``{dist = "truncnormal", mu = 1, sigma = 0.1, lower = 0.5, upper = 1.5}``)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, overload
 
 import numpy as np
 from scipy import special
@@ -76,7 +77,9 @@ class Prior:
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def sample(self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
         """Independent draws (shape `size`) using the generator `rng`."""
         raise NotImplementedError
 
@@ -108,7 +111,7 @@ class Prior:
         raise NotImplementedError
 
     def to_spec(self) -> dict[str, Any]:
-        """The TOML form: ``{"dist": ..., <parameter>: value, ...}``."""
+        """Return the TOML form: ``{"dist": ..., <parameter>: value, ...}``."""
         return {"dist": self.dist, **dataclasses.asdict(self)}
 
     @classmethod
@@ -132,12 +135,16 @@ class Uniform(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         return np.full_like(x, -math.log(self.upper - self.lower))
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
+        """Draw uniformly on [lower, upper] (shape `size`) with the generator `rng`."""
         return rng.uniform(self.lower, self.upper, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -163,12 +170,16 @@ class LogUniform(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         return -np.log(x) - math.log(math.log(self.upper / self.lower))
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
+        """Draw exp(uniform on [log lower, log upper]) (shape `size`) with the generator `rng`."""
         return np.exp(rng.uniform(math.log(self.lower), math.log(self.upper), size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -195,13 +206,17 @@ class Normal(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The whole real line (-inf, inf)."""
         return -math.inf, math.inf
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         z = (x - self.mu) / self.sigma
         return -0.5 * z**2 - math.log(self.sigma) - _LOG_SQRT_2PI
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
+        """Draw from the normal (shape `size`) with the generator `rng`."""
         return rng.normal(self.mu, self.sigma, size)
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -229,6 +244,7 @@ class LogNormal(Prior):
 
     @property
     def support(self) -> tuple[float, float]:
+        """The half-line (0, inf), 0 included."""
         # The density vanishes at 0, so including it in the closed interval is harmless.
         return 0.0, math.inf
 
@@ -243,7 +259,10 @@ class LogNormal(Prior):
             positive, -0.5 * z**2 - log_x - math.log(self.sigma) - _LOG_SQRT_2PI, -np.inf
         )
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
+        """Draw median * exp(normal(0, sigma)) (shape `size`) with the generator `rng`."""
         return self.median * np.exp(rng.normal(0.0, self.sigma, size))
 
     def _cdf_inside(self, x: np.ndarray) -> np.ndarray:
@@ -253,7 +272,11 @@ class LogNormal(Prior):
         return self.median * np.exp(self.sigma * special.ndtri(u))
 
 
-def _log_normal_mass(a, b):
+@overload
+def _log_normal_mass(a: float, b: float) -> float: ...
+@overload
+def _log_normal_mass(a: float, b: np.ndarray) -> np.ndarray | float: ...
+def _log_normal_mass(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
     """log(Phi(b) - Phi(a)) for a <= b (arrays or floats), accurate far out in either tail."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     # both in the upper tail: use the symmetry Phi(b) - Phi(a) = Phi(-a) - Phi(-b)
@@ -285,25 +308,37 @@ class TruncatedNormal(Prior):
         self._require(
             self.lower < self.upper, f"lower must be < upper (got {self.lower}, {self.upper})"
         )
-        log_mass = _log_normal_mass(*self._standard_bounds())
         self._require(
-            math.isfinite(log_mass), "[lower, upper] holds no probability mass of the normal"
+            math.isfinite(self._log_mass), "[lower, upper] holds no probability mass of the normal"
         )
-        object.__setattr__(self, "_log_mass", log_mass)
-        object.__setattr__(self, "_log_norm", log_mass + math.log(self.sigma) + _LOG_SQRT_2PI)
+
+    # Computed once per instance (cached_property writes the instance's __dict__ directly,
+    # which a frozen dataclass allows); they are not fields, so not parameters of the spec.
+    @functools.cached_property
+    def _log_mass(self) -> float:
+        # log of the normal's mass on [lower, upper]
+        return _log_normal_mass(*self._standard_bounds())
+
+    @functools.cached_property
+    def _log_norm(self) -> float:
+        return self._log_mass + math.log(self.sigma) + _LOG_SQRT_2PI
 
     def _standard_bounds(self) -> tuple[float, float]:
         return (self.lower - self.mu) / self.sigma, (self.upper - self.mu) / self.sigma
 
     @property
     def support(self) -> tuple[float, float]:
+        """The closed interval (lower, upper)."""
         return self.lower, self.upper
 
     def _logpdf_inside(self, x: np.ndarray) -> np.ndarray:
         z = (x - self.mu) / self.sigma
         return -0.5 * z**2 - self._log_norm
 
-    def sample(self, rng: np.random.Generator, size=None):
+    def sample(
+        self, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+    ) -> np.ndarray | float:
+        """Draw from the truncated normal (shape `size`) with the generator `rng`."""
         # Imported here: scipy.stats takes about a second to import. Its sampler stays
         # accurate in the tails, where inverting Phi by hand would not.
         from scipy.stats import truncnorm

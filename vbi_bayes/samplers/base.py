@@ -43,10 +43,12 @@ class Target:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Parameter names, in the order of theta's columns (the priors')."""
         return self.priors.names
 
     @property
     def ndim(self) -> int:
+        """Number of free parameters (theta's columns)."""
         return self.priors.ndim
 
 
@@ -96,21 +98,34 @@ class Sampler(Protocol):
     ``options_table``: the ``[inference.<table>]`` of a model file that holds its options.
     """
 
-    name: str
-    library: tuple[str, str]
-    markov_chains: bool
-    options_table: str
+    # Read-only (properties): a sampler may set each as a class attribute or compute it.
+    @property
+    def name(self) -> str:
+        """The registry name (``sample --sampler``, ``[inference] sampler``)."""
+
+    @property
+    def library(self) -> tuple[str, str]:
+        """(name, version) of the library behind the sampler."""
+
+    @property
+    def markov_chains(self) -> bool:
+        """Whether its draws are Markov chains."""
+
+    @property
+    def options_table(self) -> str:
+        """The ``[inference.<table>]`` that holds its options."""
 
     def settings(self, options: Mapping[str, Any]) -> Any:
         """Validate sampler options (ConfigError naming the key) into a settings object."""
 
     def check(self, target: Target, settings: Any) -> None:
-        """Refuse a target or settings the sampler cannot handle (ConfigError), before any
-        work."""
+        """Refuse a target or settings the sampler cannot handle (ConfigError), before any work."""
 
     def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
-        """Settings and start points from the likelihood scan's modes: (settings, start),
-        start (n, ndim) or None. init is ``[inference] init`` ("fit" or "prior")."""
+        """Return the settings and start points from the likelihood scan's modes: (settings, start).
+
+        start is (n, ndim) or None. init is ``[inference] init`` ("fit" or "prior").
+        """
 
     def run(
         self,
@@ -123,20 +138,29 @@ class Sampler(Protocol):
         progress: bool = True,
         start: np.ndarray | None = None,
     ) -> SamplerResult:
-        """Sample target. checkpoint: the sampler's own file (a resume continues it to the
-        same end; a fingerprint mismatch is a ConfigError); start: optional initial positions
-        (n, ndim) for samplers that take them (walkers seeded in every mode)."""
+        """Sample target.
+
+        checkpoint: the sampler's own file (a resume continues it to the same end; a
+        fingerprint mismatch is a ConfigError); start: optional initial positions (n, ndim) for
+        samplers that take them (walkers seeded in every mode).
+        """
 
     def modes(self, result: SamplerResult) -> Any:
-        """The modes the sampler itself found (a list of `modes.Mode`), or None: then the
-        likelihood scan's modes are tabulated."""
+        """Return the modes the sampler itself found (a list of `modes.Mode`), or None.
+
+        None: then the likelihood scan's modes are tabulated.
+        """
 
 
 class SamplerDefaults:
-    """Defaults for a sampler that takes start points but no scan-informed moves (pt,
-    dynesty, grid): it draws what it needs from a pool of points seeded in every mode; its
-    options are in ``[inference.<name>]``."""
+    """Defaults for samplers that take start points but no scan-informed moves (pt, dynesty, grid).
 
+    Such a sampler draws what it needs from a pool of points seeded in every mode; its options
+    are in ``[inference.<name>]``.
+    """
+
+    #: The registry name: each sampler sets its own.
+    name: str
     markov_chains = False
     #: Whether its weights are exact (no Monte Carlo error on the mode masses): the grid's.
     exact_weights = False
@@ -145,9 +169,11 @@ class SamplerDefaults:
 
     @property
     def options_table(self) -> str:
+        """The sampler's name: its options are in ``[inference.<name>]``."""
         return self.name
 
     def check(self, target: Target, settings: Any) -> None:
+        """Accept every target and settings (a sampler with limits overrides this)."""
         return None
 
     def defaults_from(self, common: Any) -> dict[str, Any]:
@@ -155,6 +181,11 @@ class SamplerDefaults:
         return {}
 
     def prepare(self, settings: Any, scan: Any, priors: PriorSet, init: str, seed: int) -> Any:
+        """Return (settings, start): `START_POOL` points seeded in the scan's modes, or None.
+
+        The points are drawn when the scan found modes and init is "fit"; otherwise start is
+        None. The settings are returned as they are.
+        """
         from vbi_bayes.samplers.modes import mode_starts
 
         if scan.modes and init == "fit":
@@ -162,6 +193,7 @@ class SamplerDefaults:
         return settings, None
 
     def modes(self, result: SamplerResult) -> Any:
+        """Return None: the likelihood scan's modes are tabulated."""
         return None
 
 
