@@ -53,9 +53,6 @@ RUN_ATTRS = (
     "run_warnings",
     "evaluations",
     "wall_s",
-    "model_adequate",
-    "model_checks",
-    "model_warning",
 )
 
 
