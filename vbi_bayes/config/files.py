@@ -163,6 +163,8 @@ def _section_dict(obj: Any) -> dict[str, Any]:
             if not value:  # an undamaged model writes the TOML it always did
                 continue
             value = [dataclasses.asdict(zone) for zone in value]
+        if f.name in ("k_rot1", "k_rot2") and value == 0.0:
+            continue  # simply supported: the TOML it always was
         out[_TOML_NAME.get(f.name, f.name)] = list(value) if isinstance(value, tuple) else value
     return out
 

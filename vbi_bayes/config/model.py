@@ -117,7 +117,10 @@ class DamageZone:
 
 @dataclass(frozen=True)
 class BridgeConfig:
-    """Simply supported Euler-Bernoulli beam, per-element EI and rhoA (docs/model.md section 4).
+    """Euler-Bernoulli beam on two supports, per-element EI and rhoA (docs/model.md section 4).
+
+    The supports hold the deflection at x = 0 and x = L; ``k_rot1``, ``k_rot2`` are rotational
+    springs there (N m/rad; 0, the default: simply supported, a pin).
 
     ``EI_intact`` holds the file's key ``EI`` (per element, before damage); ``damage`` the
     zones of ``[bridge] damage``. Every consumer reads :attr:`EI`, the per-element EI of the
@@ -130,6 +133,8 @@ class BridgeConfig:
     rhoA: tuple[float, ...]  # kg/m, one per element
     damping_ratio: float  # Rayleigh damping ratio on modes 1 and 2
     damage: tuple[DamageZone, ...] = ()
+    k_rot1: float = 0.0  # N m/rad, rotational spring at the support x = 0
+    k_rot2: float = 0.0  # N m/rad, rotational spring at the support x = L
 
     @property
     def element_length(self) -> float:

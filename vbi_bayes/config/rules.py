@@ -95,6 +95,8 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "rhoA": _POS_LIST,
         "damping_ratio": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
         "damage": _Rule("zones"),
+        "k_rot1": _NONNEG,
+        "k_rot2": _NONNEG,
     },
     RoadConfig: {
         "road_class": _Rule("str", choices=ROAD_CLASSES),

@@ -1,9 +1,11 @@
 """Euler-Bernoulli bridge with Hermite finite elements (docs/model.md section 4).
 
-Two DOFs per node, deflection w (positive up) and rotation theta = dw/dx. The bridge is simply
-supported: the deflections at x = 0 and x = L are removed, so every matrix here is on the
-*free* DOFs. Every assembly function takes a leading batch axis of parameter sets, because the
-inverse problem evaluates many (EI, rhoA) at once.
+Two DOFs per node, deflection w (positive up) and rotation theta = dw/dx. The supports hold
+the deflection at x = 0 and x = L (those two DOFs are removed, so every matrix here is on the
+*free* DOFs); rotational springs k_rot1, k_rot2 there (default 0: simply supported) act on the
+rotation DOFs of nodes 0 and n_elements, which stay free. Every assembly function takes a
+leading batch axis of parameter sets, because the inverse problem evaluates many (EI, rhoA) at
+once.
 """
 
 from __future__ import annotations
@@ -44,18 +46,30 @@ def _element_scaling(h: float) -> np.ndarray:
 
 
 def free_dofs(n_elements: int) -> np.ndarray:
-    """Indices of the free DOFs of a simply supported beam (w at both ends removed)."""
+    """Indices of the free DOFs of the beam (w at both supports removed)."""
     n_full = 2 * (n_elements + 1)
     return np.setdiff1d(np.arange(n_full), [0, 2 * n_elements])
 
 
+def spring_dofs(n_elements: int) -> tuple[int, int]:
+    """Free-DOF indices of the support rotations theta(0) and theta(L), where k_rot1 and
+    k_rot2 act: the first and the last free DOF."""
+    return 0, 2 * n_elements - 1
+
+
 def assemble_matrices(
-    EI: np.ndarray, rhoA: np.ndarray, length: float
+    EI: np.ndarray,
+    rhoA: np.ndarray,
+    length: float,
+    k_rot1: np.ndarray | float = 0.0,
+    k_rot2: np.ndarray | float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stiffness and mass matrices on the free DOFs.
 
-    EI, rhoA: (..., n_elements) per-element values (N m^2, kg/m). Returns K, M of shape
-    (..., n_free, n_free) with n_free = 2 n_elements.
+    EI, rhoA: (..., n_elements) per-element values (N m^2, kg/m); k_rot1, k_rot2: rotational
+    springs at x = 0 and x = L (N m/rad), scalars or arrays of the batch shape (...), added to
+    K on the support rotations (`spring_dofs`). Returns K, M of shape (..., n_free, n_free)
+    with n_free = 2 n_elements.
     """
     EI = np.asarray(EI, dtype=float)
     rhoA = np.asarray(rhoA, dtype=float)
@@ -74,21 +88,48 @@ def assemble_matrices(
         K[..., sl, sl] += ke[..., e, :, :]
         M[..., sl, sl] += me[..., e, :, :]
     free = free_dofs(n_e)
-    return K[..., free[:, None], free], M[..., free[:, None], free]
+    K, M = K[..., free[:, None], free], M[..., free[:, None], free]
+    for dof, k in zip(spring_dofs(n_e), (k_rot1, k_rot2), strict=True):
+        k = np.asarray(k, dtype=float)
+        if np.any(k != 0.0):  # 0: simply supported, K untouched
+            K[..., dof, dof] += k
+    return K, M
 
 
-def modal_analysis(K: np.ndarray, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def modal_analysis(
+    K: np.ndarray, M: np.ndarray, factor: str = "mass"
+) -> tuple[np.ndarray, np.ndarray]:
     """Undamped modes of K phi = omega^2 M phi, batched.
 
     Returns omega (..., n) in rad/s, ascending, and Phi (..., n, n) with mass-normalised columns
     (Phi^T M Phi = I), each column's sign fixed so that its largest deflection is positive.
+
+    factor "mass": eigenvalues of L^-1 K L^-T with M = L L^T. factor "stiffness": eigenvalues
+    mu = 1 / omega^2 of L^-1 M L^-T with K = L L^T (K must be positive definite). The latter is
+    for a K with a few very stiff entries (rotational springs k_rot at the supports): through
+    M's factor the spring's rank-one term spreads over the whole matrix and the low modes lose
+    eps k_rot / (their stiffness) of relative accuracy (omega_1 is wrong by 4e-4 at
+    k_rot L / EI = 1e10 on 40 elements), whereas in K^-1 the spring only bounds a term.
     """
-    L = np.linalg.cholesky(M)
-    Linv = np.linalg.inv(L)
-    A = Linv @ K @ np.swapaxes(Linv, -1, -2)
-    A = 0.5 * (A + np.swapaxes(A, -1, -2))
-    lam, V = np.linalg.eigh(A)
-    Phi = np.swapaxes(Linv, -1, -2) @ V
+    if factor == "stiffness":
+        L = np.linalg.cholesky(K)
+        Linv = np.linalg.inv(L)
+        B = Linv @ M @ np.swapaxes(Linv, -1, -2)
+        mu, U = np.linalg.eigh(0.5 * (B + np.swapaxes(B, -1, -2)))
+        mu, U = mu[..., ::-1], U[..., ::-1]  # omega ascending
+        lam = 1.0 / mu
+        Phi = np.swapaxes(Linv, -1, -2) @ U
+        # Mass-normalise directly (the stiff modes' mu is too small to divide by accurately).
+        Phi = Phi / np.sqrt(np.einsum("...ij,...ik,...kj->...j", Phi, M, Phi))[..., None, :]
+    elif factor == "mass":
+        L = np.linalg.cholesky(M)
+        Linv = np.linalg.inv(L)
+        A = Linv @ K @ np.swapaxes(Linv, -1, -2)
+        A = 0.5 * (A + np.swapaxes(A, -1, -2))
+        lam, V = np.linalg.eigh(A)
+        Phi = np.swapaxes(Linv, -1, -2) @ V
+    else:
+        raise ValueError(f"factor must be 'mass' or 'stiffness', got {factor!r}")
     # A deterministic sign makes mode shapes comparable between parameter sets.
     idx = np.argmax(np.abs(Phi), axis=-2, keepdims=True)
     sign = np.sign(np.take_along_axis(Phi, idx, axis=-2))
@@ -176,7 +217,8 @@ def evaluate_shapes(x: np.ndarray, length: float, n_elements: int) -> ShapeEvalu
 
 
 class Bridge:
-    """A simply supported Hermite-element beam built from a `BridgeConfig`."""
+    """A Hermite-element beam on two supports (rotational springs k_rot1, k_rot2; 0: simply
+    supported) built from a `BridgeConfig`."""
 
     def __init__(self, config: BridgeConfig):
         self.config = config
@@ -185,6 +227,8 @@ class Bridge:
         self.EI = np.asarray(config.EI, dtype=float)
         self.rhoA = np.asarray(config.rhoA, dtype=float)
         self.damping_ratio = float(config.damping_ratio)
+        self.k_rot1 = float(config.k_rot1)
+        self.k_rot2 = float(config.k_rot2)
 
     @property
     def element_length(self) -> float:
@@ -197,7 +241,7 @@ class Bridge:
 
     @cached_property
     def _KM(self) -> tuple[np.ndarray, np.ndarray]:
-        return assemble_matrices(self.EI, self.rhoA, self.length)
+        return assemble_matrices(self.EI, self.rhoA, self.length, self.k_rot1, self.k_rot2)
 
     @property
     def K(self) -> np.ndarray:
@@ -209,7 +253,9 @@ class Bridge:
 
     @cached_property
     def _modes(self) -> tuple[np.ndarray, np.ndarray]:
-        return modal_analysis(self.K, self.M)
+        # With springs, factor K (see `modal_analysis`); without, the modes as they always were.
+        springs = self.k_rot1 != 0.0 or self.k_rot2 != 0.0
+        return modal_analysis(self.K, self.M, "stiffness" if springs else "mass")
 
     @property
     def omega(self) -> np.ndarray:

@@ -193,6 +193,15 @@ def test_overrides(paper: Model) -> None:
     assert restored == paper
 
 
+def test_support_springs_default_to_pins_and_round_trip(paper: Model) -> None:
+    assert (paper.bridge.k_rot1, paper.bridge.k_rot2) == (0.0, 0.0)
+    assert "k_rot1" not in model_to_toml(paper)  # a simply supported model writes what it did
+    model = load_model("paper2021", ["bridge.k_rot1=1e9", "bridge.k_rot2=2e9"])
+    assert (model.bridge.k_rot1, model.bridge.k_rot2) == (1e9, 2e9)
+    assert parse_model(model_to_toml(model)).bridge == model.bridge
+    assert dataclasses.replace(model.bridge, k_rot1=0.0, k_rot2=0.0) == paper.bridge
+
+
 def test_override_values_are_toml_or_bare_strings() -> None:
     raw = {"road": {"class": "A"}, "scenario": {"speed": 1.0}}
     out = apply_overrides(
@@ -248,7 +257,8 @@ def test_model_to_dict_shape(paper: Model) -> None:
     assert data["road"]["class"] == "A" and "road_class" not in data["road"]
     assert data["vehicle"]["type"] == "half_car"
     assert tuple(data["vehicle"])[1:] == VEHICLE_KEYS["half_car"]
-    assert tuple(data["bridge"]) == BRIDGE_KEYS[:-1]  # "damage" is written when there is some
+    # "damage" and the support springs k_rot1, k_rot2 are written when there are some
+    assert tuple(data["bridge"]) == BRIDGE_KEYS[:-3]
     assert data["bridge"]["EI"] == [1.56e11] * 6
     assert parse_model(data) == dataclasses.replace(paper, source="<string>")
 
@@ -294,6 +304,7 @@ BAD_OVERRIDES = {
     "bad noise kind": (["measurement.noise_kind=normal"], ["[measurement] noise_kind:"]),
     "duration below dt": (["scenario.duration=0.0005"], ["[scenario] duration:", "dt"]),
     "damping ratio 1": (["bridge.damping_ratio=1.0"], ["[bridge] damping_ratio:", "< 1"]),
+    "negative spring": (["bridge.k_rot2=-1e9"], ["[bridge] k_rot2:", ">= 0"]),
     "no iterations": (["scenario.max_iterations=0"], ["[scenario] max_iterations:", ">= 1"]),
     "zero frequency": (["engine.frequency=0"], ["[engine] frequency:", "> 0"]),
     "band reversed": (["road.n_max=0.005"], ["[road] n_max:", "n_min"]),
