@@ -8,7 +8,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from vbi_bayes.identify.moving_load import LoadTerms, MovingLoadCase, _prepare, valid_parameter_sets
+from vbi_bayes.identify.moving_load import (
+    LoadTerms,
+    MovingLoadCase,
+    _prepare,
+    _prepare_springs,
+    valid_parameter_sets,
+)
 from vbi_bayes.physics.bridge import assemble_matrices, rayleigh_coefficients
 
 
@@ -18,24 +24,26 @@ def bridge_profiles_reference(
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
+    k_rot: np.ndarray | None = None,
 ) -> np.ndarray:
     """Bridge profiles y~_i(t_k) by plain full-matrix Newmark, one set at a time (slow).
 
     loads: (n_axles, n_steps), (n_sets, n_axles, n_steps) or `LoadTerms`, downward contact
-    forces in N; EI,
-    rhoA: (n_sets, n_elements) in N m^2 and kg/m; zeta: (n_sets,). Returns (n_sets, n_axles,
-    n_steps) in m (positive up); NaN for non-physical sets.
+    forces in N; EI, rhoA: (n_sets, n_elements) in N m^2 and kg/m; zeta: (n_sets,); k_rot: the
+    support springs (k_rot1, k_rot2) in N m/rad, (2,) or (n_sets, 2), None for simply
+    supported. Returns (n_sets, n_axles, n_steps) in m (positive up); NaN for non-physical sets.
     """
     if isinstance(loads, LoadTerms):
         loads = loads.dense()
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
+    springs = _prepare_springs(k_rot, n_sets)
     dt = case.dt
     rows = case.interpolation_rows()
     out = np.full((n_sets, case.n_axles, case.n_steps), np.nan)
-    valid = valid_parameter_sets(EI, rhoA, zeta)
+    valid = valid_parameter_sets(EI, rhoA, zeta, springs)
     for s in np.flatnonzero(valid):
-        K, M = assemble_matrices(EI[s], rhoA[s], case.length)
+        K, M = assemble_matrices(EI[s], rhoA[s], case.length, *springs[s])
         with np.errstate(all="ignore"):
             try:
                 # Independent of the fast solver's modes: scipy's generalised symmetric eigensolver.

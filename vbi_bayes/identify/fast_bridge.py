@@ -30,8 +30,13 @@ Two implementations:
   reference to round-off, which grows with the conditioning of K: about 1e-13 relative for the
   6-element paper bridge, 1e-9 at 32 elements.
 
-Parameter sets that are not physical (EI or rhoA <= 0 or non-finite, zeta outside [0, 1)) give
-NaN profiles and residuals and J = +inf, without affecting the other sets of the batch.
+Parameter sets that are not physical (EI or rhoA <= 0 or non-finite, zeta outside [0, 1), a
+support spring k_rot < 0 or non-finite) give NaN profiles and residuals and J = +inf, without
+affecting the other sets of the batch.
+
+The supports' rotational springs (k_rot1, k_rot2, N m/rad; docs/model.md section 4) enter as
+`k_rot`, (2,) or (n_sets, 2), None for simply supported: K = sum_e EI_e K_e + k_rot1 E_1 +
+k_rot2 E_2 is assembled in the compiled kernel, where a zero spring adds exactly nothing.
 
 This module is the fast solver's entry points (input checks, lane packing, the driver); the parts
 live beside it: `moving_load` (MovingLoadCase, ResidualGrid, input checks), `bridge_reference`
@@ -59,6 +64,7 @@ from vbi_bayes.identify.moving_load import (
     ResidualGrid,
     _element_free_index,
     _prepare,
+    _prepare_springs,
     _prepare_terms,
     valid_parameter_sets,
 )
@@ -94,10 +100,12 @@ def _modal_groups(
     rhoA: np.ndarray,
     zeta: np.ndarray,
     valid: np.ndarray,
+    k_rot: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The fast solver's modal model of the valid sets, by groups (for tests and benchmarks).
 
-    EI, rhoA (n_sets, n_elements), zeta (n_sets,) as `_prepare` returns them. Returns blocks
+    EI, rhoA (n_sets, n_elements), zeta (n_sets,) as `_prepare` returns them, k_rot the support
+    springs as `_prepare_springs` takes them. Returns blocks
     (n_groups, n_elements + 1, 4, n_modes, LANES) (the cubics of the mode shapes times sqrt(b_n)
     on each element, see `_group_filters`), a1, a2 (n_groups, n_modes, LANES) and lane_set (the
     set of each lane, -1 for padding or for a set whose model is not finite); `valid` is cleared
@@ -113,8 +121,8 @@ def _modal_groups(
         Kb, Mb = _unit_element_matrices(n_e, case.length)
         _modal_model(
             np.ascontiguousarray(EI), np.ascontiguousarray(rhoA), np.ascontiguousarray(zeta),
-            lane_set, Kb, Mb, _element_free_index(n_e), case.length / n_e, case.dt, blocks, a1, a2,
-            ok,
+            _prepare_springs(k_rot, EI.shape[0]), lane_set, Kb, Mb, _element_free_index(n_e),
+            case.length / n_e, case.dt, blocks, a1, a2, ok,
         )  # fmt: skip
     bad = (ok == 0.0) & (lane_set >= 0)
     valid[lane_set[bad]] = False
@@ -130,6 +138,7 @@ def _run(
     rhoA: np.ndarray,
     zeta: np.ndarray,
     grid: ResidualGrid | None,
+    k_rot: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Shared driver of the fast entry points; returns (profiles, residual, J)."""
     if case.n_axles > 2:
@@ -141,6 +150,7 @@ def _run(
         )
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
+    springs = _prepare_springs(k_rot, n_sets)
     if isinstance(loads, LoadTerms):
         load_weight, load_signal = _prepare_terms(case, loads, n_sets)
         loads = np.zeros((1, case.n_axles, 0))
@@ -159,7 +169,7 @@ def _run(
     profiles = np.full((n_sets if mode == _PROFILES else 0, case.n_axles, case.n_steps), np.nan)
     residual = np.full((n_sets if mode == _RESIDUAL else 0, g_index.shape[1]), np.nan)
     J = np.full(n_sets, np.inf)
-    lane_set = _pack_lanes(valid_parameter_sets(EI, rhoA, zeta))
+    lane_set = _pack_lanes(valid_parameter_sets(EI, rhoA, zeta, springs))
     if lane_set.size:
         Kb, Mb = _unit_element_matrices(case.n_elements, case.length)
         _solve(
@@ -172,6 +182,7 @@ def _run(
             np.ascontiguousarray(EI),
             np.ascontiguousarray(rhoA),
             np.ascontiguousarray(zeta),
+            springs,
             lane_set,
             Kb,
             Mb,
@@ -196,15 +207,17 @@ def bridge_profiles(
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
+    k_rot: np.ndarray | None = None,
 ) -> np.ndarray:
     """Bridge profiles y~_i(t_k), fast (modal biquads); same contract as the reference.
 
     loads: (n_axles, n_steps) shared by all sets, or (n_sets, n_axles, n_steps), in N (downward),
     or a `LoadTerms` (formed per step in the kernel);
-    EI, rhoA: (n_sets, n_elements); zeta: (n_sets,). Returns (n_sets, n_axles, n_steps) float64 in
-    m, NaN for non-physical sets.
+    EI, rhoA: (n_sets, n_elements); zeta: (n_sets,); k_rot: the support springs (k_rot1, k_rot2)
+    in N m/rad, (2,) or (n_sets, 2), None for simply supported. Returns (n_sets, n_axles,
+    n_steps) float64 in m, NaN for non-physical sets.
     """
-    return _run(_PROFILES, case, loads, EI, rhoA, zeta, None)[0]
+    return _run(_PROFILES, case, loads, EI, rhoA, zeta, None, k_rot)[0]
 
 
 def mismatch_objective(
@@ -214,13 +227,14 @@ def mismatch_objective(
     rhoA: np.ndarray,
     zeta: np.ndarray,
     grid: ResidualGrid,
+    k_rot: np.ndarray | None = None,
 ) -> np.ndarray:
     """J = grid.offset + sum_j e_j^2 per set, (n_sets,); +inf for non-physical sets.
 
     The residual e is formed from the bridge profiles inside the compiled loop, group by group,
-    without materialising the profiles of the whole batch.
+    without materialising the profiles of the whole batch. k_rot as in `bridge_profiles`.
     """
-    return _run(_OBJECTIVE, case, loads, EI, rhoA, zeta, grid)[2]
+    return _run(_OBJECTIVE, case, loads, EI, rhoA, zeta, grid, k_rot)[2]
 
 
 def mismatch_residual(
@@ -230,7 +244,8 @@ def mismatch_residual(
     rhoA: np.ndarray,
     zeta: np.ndarray,
     grid: ResidualGrid,
+    k_rot: np.ndarray | None = None,
 ) -> np.ndarray:
     """Residual e (n_sets, n_grid) of `mismatch_objective` (same code path); NaN rows for
     non-physical sets."""
-    return _run(_RESIDUAL, case, loads, EI, rhoA, zeta, grid)[1]
+    return _run(_RESIDUAL, case, loads, EI, rhoA, zeta, grid, k_rot)[1]

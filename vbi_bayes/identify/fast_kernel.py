@@ -38,6 +38,7 @@ def _solve(
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
+    k_rot: np.ndarray,
     lane_set: np.ndarray,
     Kb: np.ndarray,
     Mb: np.ndarray,
@@ -56,9 +57,10 @@ def _solve(
     """Modes, filters and time loop of every group of LANES sets; writes the output of `mode`.
 
     lane_set (n_groups * LANES,): the set of each lane, -1 for padding (which computes set
-    lane_set[0]). One or two axles. The loads are `loads` (1 or n_sets, n_axles, n_steps), or,
-    when load_weight (n_sets, n_axles, n_terms) has terms, sum_t load_weight[s, i, t]
-    load_signal[i, t, k] formed per step (no (n_sets, n_axles, n_steps) array is read).
+    lane_set[0]); k_rot (n_sets, 2) the support springs (see `_group_modes`). One or two
+    axles. The loads are `loads` (1 or n_sets, n_axles, n_steps), or, when load_weight (n_sets,
+    n_axles, n_terms) has terms, sum_t load_weight[s, i, t] load_signal[i, t, k] formed per
+    step (no (n_sets, n_axles, n_steps) array is read).
     Outputs are written only for sets whose model is finite.
 
     Per step and mode, for all lanes at once: phi~_n at each axle (a cubic in its local
@@ -101,7 +103,9 @@ def _solve(
     prof = np.empty((n_axles, n_steps, LANES))  # every entry is written each group
     for grp in range(n_groups):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]
-        _group_model(EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok)
+        _group_model(
+            EI, rhoA, zeta, k_rot, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok
+        )  # fmt: skip
         for i in range(n_axles):
             for t in range(n_terms):
                 for v in range(LANES):

@@ -51,7 +51,9 @@ def _unit_element_matrices(n_elements: int, length: float) -> tuple[np.ndarray, 
     """K and M on the free DOFs for EI (resp. rhoA) = 1 on one element and 0 elsewhere.
 
     (n_elements, n_free, n_free) each. K and M are linear in the per-element EI and rhoA, so the
-    compiled solver assembles any set as sum_e EI_e K_e + ..., exactly as `assemble_matrices`.
+    compiled solver assembles any set as sum_e EI_e K_e + k_rot1 E_1 + k_rot2 E_2, exactly as
+    `assemble_matrices`; E_1, E_2 are the unit matrices of the support rotations, the first
+    and last free DOF (`spring_dofs`), which `_group_modes` adds in place.
     """
     eye = np.eye(n_elements)
     K, M = assemble_matrices(eye, eye, length)
@@ -72,6 +74,7 @@ def _packed(i: int, j: int) -> int:
 def _group_modes(
     EIg: np.ndarray,
     rhoAg: np.ndarray,
+    krg: np.ndarray,
     Kb: np.ndarray,
     Mb: np.ndarray,
     lam: np.ndarray,
@@ -80,7 +83,9 @@ def _group_modes(
 ) -> None:
     """Undamped modes K phi = lam M phi of the LANES sets of a group.
 
-    EIg, rhoAg: (n_elements, LANES); Kb, Mb: `_unit_element_matrices`. Writes lam (n, LANES),
+    EIg, rhoAg: (n_elements, LANES); krg: (2, LANES) the support springs k_rot1, k_rot2 (N m/rad,
+    on the first and last free DOF; 0 adds nothing: K is bit for bit the simply supported one);
+    Kb, Mb: `_unit_element_matrices`. Writes lam (n, LANES),
     Phi (n, n, LANES) with mass-normalised columns (in no particular order or sign) and ok
     (LANES,) = 1.0 where the lane's result is finite. Method: Cholesky M = L L^T, then cyclic
     Jacobi on L^-1 K L^-T, vectorised across the lanes; Jacobi, unlike LAPACK called per set, lets
@@ -103,6 +108,9 @@ def _group_modes(
                     for v in range(LANES):
                         K[i, j, v] += EIg[e, v] * kb
                         M[i, j, v] += rhoAg[e, v] * mb
+    for v in range(LANES):  # the support springs on theta(0) and theta(L) (`spring_dofs`)
+        K[0, 0, v] += krg[0, v]
+        K[n - 1, n - 1, v] += krg[1, v]
     # Cholesky factor L (lower) of M, then its inverse Li.
     L = np.zeros((n, n, LANES))
     for v in range(LANES):
@@ -306,6 +314,7 @@ def _group_model(
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
+    k_rot: np.ndarray,
     lanes: np.ndarray,
     fill: int,
     Kb: np.ndarray,
@@ -320,20 +329,24 @@ def _group_model(
     ok: np.ndarray,
 ) -> None:
     """Modal filters of one group: lanes (LANES,) are set indices, -1 for padding (which
-    computes set `fill`). Writes src (the set each lane computes), blocks, c1, c2, ok."""
+    computes set `fill`); k_rot (n_sets, 2) the support springs. Writes src (the set each lane
+    computes), blocks, c1, c2, ok."""
     n_e, n = Kb.shape[0], Kb.shape[1]
     zg = np.empty(LANES)
     EIg = np.empty((n_e, LANES))
     rhoAg = np.empty((n_e, LANES))
+    krg = np.empty((2, LANES))
     lam = np.empty((n, LANES))
     Phi = np.empty((n, n, LANES))
     for v in range(LANES):
         src[v] = lanes[v] if lanes[v] >= 0 else fill
         zg[v] = zeta[src[v]]
+        krg[0, v] = k_rot[src[v], 0]
+        krg[1, v] = k_rot[src[v], 1]
         for e in range(n_e):
             EIg[e, v] = EI[src[v], e]
             rhoAg[e, v] = rhoA[src[v], e]
-    _group_modes(EIg, rhoAg, Kb, Mb, lam, Phi, ok)
+    _group_modes(EIg, rhoAg, krg, Kb, Mb, lam, Phi, ok)
     _group_filters(lam, Phi, zg, dof, he, dt, blocks, c1, c2, ok)
 
 
@@ -342,6 +355,7 @@ def _modal_model(
     EI: np.ndarray,
     rhoA: np.ndarray,
     zeta: np.ndarray,
+    k_rot: np.ndarray,
     lane_set: np.ndarray,
     Kb: np.ndarray,
     Mb: np.ndarray,
@@ -359,6 +373,7 @@ def _modal_model(
     for grp in range(lane_set.shape[0] // LANES):
         lanes = lane_set[grp * LANES : (grp + 1) * LANES]
         _group_model(
-            EI, rhoA, zeta, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, blocks[grp], c1[grp],
+            EI, rhoA, zeta, k_rot, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, blocks[grp],
+            c1[grp],
             c2[grp], ok[grp * LANES : (grp + 1) * LANES],
         )  # fmt: skip

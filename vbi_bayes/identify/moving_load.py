@@ -19,7 +19,7 @@ from vbi_bayes.physics.bridge import evaluate_shapes, free_dofs, hermite_shape_f
 
 @dataclass(frozen=True)
 class MovingLoadCase:
-    """Where the axles are, step by step, on a simply supported Hermite-element bridge.
+    """Where the axles are, step by step, on a Hermite-element bridge on two supports.
 
     element: (n_axles, n_steps) int64, element under the axle or -1 off the bridge; shape:
     (n_axles, n_steps, 4) float64 Hermite shape values of that element's DOFs [w_e, theta_e,
@@ -172,11 +172,29 @@ def _element_free_index(n_elements: int) -> np.ndarray:
     return full_to_free[2 * np.arange(n_elements)[:, None] + np.arange(4)[None, :]]
 
 
-def valid_parameter_sets(EI: np.ndarray, rhoA: np.ndarray, zeta: np.ndarray) -> np.ndarray:
-    """(n_sets,) bool: EI, rhoA finite and > 0 on every element, 0 <= zeta < 1."""
+def valid_parameter_sets(
+    EI: np.ndarray, rhoA: np.ndarray, zeta: np.ndarray, k_rot: np.ndarray | None = None
+) -> np.ndarray:
+    """(n_sets,) bool: EI, rhoA finite and > 0 on every element, 0 <= zeta < 1, and the support
+    springs k_rot (n_sets, 2), when given, finite and >= 0."""
     ok_e = np.all(np.isfinite(EI) & (EI > 0), axis=-1)
     ok_m = np.all(np.isfinite(rhoA) & (rhoA > 0), axis=-1)
-    return ok_e & ok_m & np.isfinite(zeta) & (zeta >= 0) & (zeta < 1)
+    ok = ok_e & ok_m & np.isfinite(zeta) & (zeta >= 0) & (zeta < 1)
+    if k_rot is not None:
+        ok &= np.all(np.isfinite(k_rot) & (k_rot >= 0), axis=-1)
+    return ok
+
+
+def _prepare_springs(k_rot: np.ndarray | None, n_sets: int) -> np.ndarray:
+    """The support springs (k_rot1, k_rot2) in N m/rad as a contiguous (n_sets, 2) array:
+    None (simply supported: zeros), one pair (2,) shared by all sets, or (n_sets, 2)."""
+    if k_rot is None:
+        return np.zeros((n_sets, 2))
+    k = np.asarray(k_rot, dtype=np.float64)
+    try:
+        return np.ascontiguousarray(np.broadcast_to(k, (n_sets, 2)))
+    except ValueError as exc:
+        raise DataError(f"k_rot must be (2,) or ({n_sets}, 2), got {k.shape}") from exc
 
 
 @dataclass(frozen=True)

@@ -102,7 +102,10 @@ def test_engine_modes_match_numpy_eigensolver() -> None:
     Kb, Mb = be._unit_element_matrices(NE, L)
     n = 2 * NE
     lam, Phi, ok = np.empty((n, LANES)), np.empty((n, n, LANES)), np.empty(LANES)
-    be._group_modes(np.ascontiguousarray(EI.T), np.ascontiguousarray(rhoA.T), Kb, Mb, lam, Phi, ok)
+    be._group_modes(
+        np.ascontiguousarray(EI.T), np.ascontiguousarray(rhoA.T), np.zeros((2, LANES)), Kb, Mb, lam,
+        Phi, ok,
+    )  # fmt: skip
     assert np.all(ok == 1.0)
     K, M = assemble_matrices(EI, rhoA, L)
     omega, _ = modal_analysis(K, M)
@@ -261,6 +264,88 @@ def test_non_physical_sets_give_inf_and_leave_the_others(batch: dict[str, np.nda
     assert np.all(np.isnan(e[bad_rows])) and np.all(np.isfinite(e[good_rows]))
     assert np.all(np.isnan(y[bad_rows])) and np.all(np.isfinite(y[good_rows]))
     assert np.all(np.isnan(ref))
+
+
+# ------------------------------------------------------------------ support springs
+
+
+def test_engine_modes_with_springs_match_numpy_eigensolver() -> None:
+    """K = sum_e EI_e K_e + k_rot1 E_1 + k_rot2 E_2 in the kernel against `assemble_matrices`
+    with the springs and the beam's own modal analysis (which factors K for springs)."""
+    rng = np.random.default_rng(4)
+    EI = EI0 * rng.uniform(0.5, 1.5, (LANES, NE))
+    rhoA = RHOA0 * rng.uniform(0.5, 1.5, (LANES, NE))
+    k_rot = 10.0 ** rng.uniform(7.0, 12.0, (LANES, 2))  # k L / EI from 1e-3 to 200
+    k_rot[0] = 0.0
+    k_rot[1, 1] = 0.0
+    Kb, Mb = be._unit_element_matrices(NE, L)
+    n = 2 * NE
+    lam, Phi, ok = np.empty((n, LANES)), np.empty((n, n, LANES)), np.empty(LANES)
+    be._group_modes(
+        np.ascontiguousarray(EI.T), np.ascontiguousarray(rhoA.T), np.ascontiguousarray(k_rot.T),
+        Kb, Mb, lam, Phi, ok,
+    )  # fmt: skip
+    assert np.all(ok == 1.0)
+    K, M = assemble_matrices(EI, rhoA, L, k_rot[:, 0], k_rot[:, 1])
+    omega, _ = modal_analysis(K, M, "stiffness")
+    for s in range(LANES):
+        order = np.argsort(lam[:, s])
+        # measured: <= 1.4e-12 on the highest mode, 4e-13 on modes 1-3 (factoring K favours the
+        # low ones)
+        np.testing.assert_allclose(np.sqrt(lam[order, s]), omega[s], rtol=1e-11)
+        np.testing.assert_allclose(np.sqrt(lam[order[:3], s]), omega[s, :3], rtol=1e-12)
+        P = Phi[:, order, s]
+        assert np.max(np.abs(P.T @ M[s] @ P - np.eye(n))) < 1e-10
+        assert rel(K[s] @ P, M[s] @ P * lam[order, s]) < 1e-10
+    # The springs raise every frequency above the simply supported beam's.
+    omega0, _ = modal_analysis(*assemble_matrices(EI, rhoA, L))
+    assert np.all(omega[2:] > omega0[2:])
+
+
+def test_springs_match_the_reference_on_random_sets(batch: dict[str, np.ndarray]) -> None:
+    """Profiles, residual and J with per-set support springs (k L / EI from 0.002 to 20, one
+    set without) against the full-matrix reference: 1e-9 relative, like the plain beam."""
+    rng = np.random.default_rng(19)
+    n = 5
+    case = paper_case()
+    params = (batch["EI"][:n], batch["rhoA"][:n], batch["zeta"][:n])
+    loads = batch["loads"][:n]
+    k_rot = 10.0 ** rng.uniform(7.0, 11.0, (n, 2))
+    k_rot[2] = 0.0
+    ref = bridge_profiles_reference(case, loads, *params, k_rot=k_rot)
+    fast = bridge_profiles(case, loads, *params, k_rot=k_rot)
+    for s in range(n):
+        # measured: <= 5e-13 relative
+        assert rel(fast[s], ref[s]) < 1e-9
+    # The springs matter (the beam is stiffer: less deflection), and none is no spring at all.
+    plain = batch["ref"][:n]
+    assert np.all(np.max(np.abs(ref), axis=(1, 2))[[0, 1, 3, 4]]
+                  < np.max(np.abs(plain), axis=(1, 2))[[0, 1, 3, 4]])  # fmt: skip
+    np.testing.assert_array_equal(
+        fast[2], bridge_profiles(case, loads[2], *(p[2:3] for p in params))[0]
+    )
+    grid = make_grid(rng, None)
+    e_ref = numpy_residual(grid, ref)
+    e = mismatch_residual(case, loads, *params, grid, k_rot=k_rot)
+    J = mismatch_objective(case, loads, *params, grid, k_rot=k_rot)
+    assert rel(e, e_ref) < 1e-9
+    np.testing.assert_allclose(J, grid.offset + np.sum(e_ref**2, axis=-1), rtol=1e-9)
+    # One pair (2,) is shared by every set.
+    shared = bridge_profiles(case, loads, *params, k_rot=k_rot[0])
+    np.testing.assert_array_equal(shared[0], fast[0])
+
+
+def test_bad_springs_give_nan_and_leave_the_others(batch: dict[str, np.ndarray]) -> None:
+    case = paper_case(n_steps=1200, dt=2e-3)
+    loads = batch["loads"][0, :, :1200]
+    EI, rhoA, zeta = batch["EI"][:3], batch["rhoA"][:3], batch["zeta"][:3]
+    k_rot = np.array([[1e9, 1e9], [-1.0, 1e9], [1e9, np.nan]])
+    y = bridge_profiles(case, loads, EI, rhoA, zeta, k_rot=k_rot)
+    ref = bridge_profiles_reference(case, loads, EI, rhoA, zeta, k_rot=k_rot)
+    assert np.all(np.isfinite(y[0])) and np.all(np.isnan(y[1:])) and np.all(np.isnan(ref[1:]))
+    assert rel(y[0], ref[0]) < 1e-9
+    with pytest.raises(DataError, match="k_rot"):
+        bridge_profiles(case, loads, EI, rhoA, zeta, k_rot=np.zeros((2, 2)))
 
 
 # ------------------------------------------------------------------ static limit
