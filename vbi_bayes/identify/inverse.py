@@ -559,8 +559,9 @@ class InverseProblem:
         coef, P = self._road_terms(phys.vehicle)
         e0, _ = road_difference(coef, self._bridge_signals, self._all_bridge, False)
         e = mismatch_residual(
-            self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, self._grid(e0)
-        )
+            self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, self._grid(e0),
+            k_rot=self.k_rot,
+        )  # fmt: skip
         e[~phys.valid] = np.nan
         return phys, e, coef
 
@@ -597,6 +598,13 @@ class InverseProblem:
 
     # ---------------------------------------------------------------- objective
 
+    @cached_property
+    def k_rot(self) -> np.ndarray | None:
+        """The model's support springs (k_rot1, k_rot2) in N m/rad for the bridge solvers;
+        None for a simply supported bridge (the solvers' own default)."""
+        b = self.model.bridge
+        return None if b.k_rot1 == 0.0 and b.k_rot2 == 0.0 else np.array([b.k_rot1, b.k_rot2])
+
     def _split(self, theta: np.ndarray, full: bool = True):
         """Physical values of theta and the vehicle part of the map (see bridge_inputs); e0 on
         the whole grid (full) or at the bridge points."""
@@ -629,7 +637,7 @@ class InverseProblem:
         if self.solver == "fast":
             grid = self._grid(e[:, pts] if phys.vehicle else self._nominal_e0_bridge[0])
             e[:, pts] = mismatch_residual(
-                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, grid
+                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, grid, k_rot=self.k_rot
             )
         else:
             e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
@@ -646,7 +654,7 @@ class InverseProblem:
         phys, e0_bridge, _, P = self._split(theta, full=False)
         e = mismatch_residual(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
-            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self.k_rot,
         )  # fmt: skip
         e[~phys.valid] = np.nan
         return e
@@ -654,7 +662,9 @@ class InverseProblem:
     def _profiles(self, phys, P_window: np.ndarray) -> np.ndarray:
         """Bridge profiles y~_i over the on-bridge window with the chosen solver."""
         solve = bridge_profiles if self.solver == "fast" else bridge_profiles_reference
-        return solve(self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio)
+        return solve(
+            self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio, k_rot=self.k_rot
+        )
 
     def _finish_residual(self, e: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """NaN rows for non-physical sets, then the optional high-pass filter."""
@@ -678,7 +688,7 @@ class InverseProblem:
         phys, e0_bridge, off, P = self._split(theta, full=False)
         J = off + mismatch_objective(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
-            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]),
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self.k_rot,
         )  # fmt: skip
         return np.where(phys.valid & np.isfinite(J), J, np.inf)
 

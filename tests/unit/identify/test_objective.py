@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from vbi_bayes.config import load_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.simulation import simulate
@@ -58,6 +59,32 @@ def test_truth_is_zero_with_iterative_coupling(model):
     # measured: J(1) = 2.4e-29, ratios 1.8e-19 and 2.0e-20
     assert J[0] < 1e-16 * J[1]
     assert J[0] < 1e-16 * J[2]
+
+
+@pytest.fixture(scope="module")
+def springs():
+    """The paper model with partly fixed supports (k_rot1 = k_rot2 = 1e9 N m/rad, issue 19) and
+    its noise-free simulation."""
+    sprung = load_model("paper2021", ["bridge.k_rot1=1e9", "bridge.k_rot2=1e9"])
+    return sprung, simulate(sprung).to_dataset()
+
+
+@pytest.mark.parametrize("solver", ["fast", "reference"])
+def test_truth_is_zero_with_support_springs(springs, solver):
+    sprung, ds = springs
+    J = problem(ds, sprung, ["EI"], solver=solver)(at([1.0], [1.01], [0.99]))
+    # measured: J(1) = 5.1e-29 (fast), 5.1e-29 (reference); J(1.01) = 3.3e-10: ratio 1.6e-19
+    assert J[0] < 1e-17 * J[1]
+    assert J[0] < 1e-17 * J[2]
+
+
+def test_springs_left_out_of_the_model_read_as_a_stiffer_beam(springs, model):
+    """The same records identified as simply supported: J(truth) is no longer round-off and
+    J falls towards a stiffer EI (measured: J(1) = 2.0e-8, J(1.08) = 2.5e-10)."""
+    _, ds = springs
+    J = problem(ds, model, ["EI"])(at([1.0], [1.08]))
+    assert J[1] < 0.05 * J[0]
+    assert J[0] > 1e9 * 5.1e-29
 
 
 # --------------------------------------------------------------------------- bridge solvers
