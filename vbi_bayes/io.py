@@ -15,13 +15,10 @@ the target, so a failure never leaves a half-written file behind.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import errno
 import os
-import stat
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from os import PathLike
 from pathlib import Path
 
@@ -29,7 +26,13 @@ import numpy as np
 import xarray as xr
 
 from vbi_bayes.config import Model, parse_model
-from vbi_bayes.errors import ConfigError, DataError, OutputError
+from vbi_bayes.errors import ConfigError, DataError
+from vbi_bayes.outputs import (
+    atomic_path,
+    check_output_file,
+    check_output_folder,
+    is_symlink_loop,
+)
 
 __all__ = [
     "NETCDF_ENGINE",
@@ -60,107 +63,7 @@ def _one_line(text: object) -> str:
     return lines[0] if lines else ""
 
 
-# --------------------------------------------------------------------------- atomic writes
-
-
-def _new_file_mode(target: Path) -> int:
-    """The mode of the existing target, else 0666 less the umask."""
-    with contextlib.suppress(OSError):
-        return stat.S_IMODE(target.stat().st_mode)
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success rename it to ``path``.
-
-    On any failure (an exception, Ctrl-C) the temporary file is removed and ``path`` is left as
-    it was. The temporary name keeps the suffix of ``path`` so that writers that look at it
-    (matplotlib) pick the right format.
-    """
-    target = Path(path)
-    folder = target.parent
-    if not folder.is_dir():
-        raise FileNotFoundError(
-            errno.ENOENT, f"output folder {str(folder)!r} does not exist", str(target)
-        )
-    if target.is_dir():
-        raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(target))
-    try:
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder
-        )
-    except OSError as exc:  # name the target, not the temporary file
-        raise type(exc)(exc.errno, exc.strerror, str(target)) from None
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        # mkstemp makes the file private (0600): give it the mode a plain open() would.
-        os.chmod(tmp, _new_file_mode(target))
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-
-
-def _probe_folder(folder: Path, target: Path) -> None:
-    """Create and remove a file in ``folder``: the one sure test that a write will work."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=folder)
-    except OSError as exc:
-        raise OutputError(
-            f"{target}: cannot write in folder '{folder}': {exc.strerror or exc}"
-        ) from None
-    os.close(fd)
-    os.unlink(name)
-
-
-def check_output_file(
-    path: str | PathLike[str], what: str = "output file", suffixes: Sequence[str] = ()
-) -> Path:
-    """Refuse, before any work is done, an output file that cannot be written.
-
-    The folder must exist (nothing creates folders silently) and accept a new file; ``path``
-    must not be a folder nor a read-only file; with ``suffixes``, its suffix must be one of
-    them (a figure format). Raises OutputError naming the path.
-    """
-    target = Path(path)
-    if target.is_dir():
-        raise OutputError(f"{target}: {what} is a folder; give a file name")
-    if suffixes and target.suffix.lower().lstrip(".") not in suffixes:
-        raise OutputError(
-            f"{target}: {what} needs a suffix that names its format "
-            f"({', '.join('.' + s for s in suffixes)})"
-        )
-    folder = target.parent
-    if not folder.exists():
-        raise OutputError(f"{target}: folder '{folder}' does not exist (create it first)")
-    if not folder.is_dir():
-        raise OutputError(f"{target}: '{folder}' is not a folder")
-    if target.exists() and not os.access(target, os.W_OK):
-        raise OutputError(f"{target}: {what} exists and is read-only")
-    _probe_folder(folder, target)
-    return target
-
-
-def check_output_folder(path: str | PathLike[str], what: str = "output folder") -> Path:
-    """Refuse an output folder that cannot be written: a file in the way, a missing parent
-    (only the folder itself may be created) or no permission. Raises OutputError."""
-    target = Path(path)
-    if target.exists() and not target.is_dir():
-        raise OutputError(f"{target}: {what} exists and is not a folder")
-    if target.is_dir():
-        _probe_folder(target, target / "probe")
-        return target
-    parent = target.parent
-    if not parent.is_dir():
-        raise OutputError(f"{target}: folder '{parent}' does not exist (create it first)")
-    _probe_folder(parent, target)
-    return target
+# --------------------------------------------------------------------------- writing
 
 
 def write_dataset(ds: xr.Dataset, path: str | PathLike[str]) -> Path:
@@ -195,6 +98,8 @@ def read_dataset(path: str | PathLike[str]) -> xr.Dataset:
     :func:`validate_measurement`.
     """
     p = Path(path)
+    if is_symlink_loop(p):
+        raise DataError(f"{p}: dataset file is a loop of symbolic links")
     if not p.exists():
         raise DataError(f"{p}: dataset file not found")
     if p.is_dir():
@@ -360,6 +265,8 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
         with open(path, encoding="utf-8", newline="") as fh:
             rows = list(csv.reader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        if isinstance(exc, OSError) and exc.errno == errno.ELOOP:
+            raise DataError(f"{src}: CSV file is a loop of symbolic links") from None
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else _one_line(exc)
         raise DataError(f"{src}: cannot read CSV ({reason})") from None
     numbered = [(i, row) for i, row in enumerate(rows, start=1) if any(c.strip() for c in row)]

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,118 +27,21 @@ from vbi_bayes.physics.kinematics import front_axle_motion, road_start
 from vbi_bayes.physics.newmark import period_elongation
 from vbi_bayes.physics.road import RoadProfile
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle, engine_force
+
+# the estimate before a run lives where a preflight reaches it without numerical libraries
+from vbi_bayes.resources import LONG_RUN_S as LONG_RUN_S
+from vbi_bayes.resources import MAX_RUN_S as MAX_RUN_S
+from vbi_bayes.resources import MEMORY_SHARE as MEMORY_SHARE
+from vbi_bayes.resources import SimulationCost as SimulationCost
+from vbi_bayes.resources import available_memory as available_memory
+from vbi_bayes.resources import check_cost
+from vbi_bayes.resources import estimate_cost as estimate_cost
 from vbi_bayes.version import __version__
 
 #: Largest period elongation of the Newmark scheme tolerated without a warning.
 MAX_PERIOD_ELONGATION = 0.05
 #: Bridge modes checked by the time-step warning (a fine mesh has high modes no dt resolves).
 CHECKED_BRIDGE_MODES = 3
-
-
-#: A run estimated to take longer than this (s) is announced with a warning.
-LONG_RUN_S = 30.0
-#: A run estimated to take longer than this (s) is refused: it would not end in a working day.
-MAX_RUN_S = 12 * 3600.0
-#: Share of the available memory that one simulation may plan to use.
-MEMORY_SHARE = 0.8
-#: Measured per-step costs (2-CPU x86_64 VM): a step's fixed cost, the monolithic dense solve
-#: per n^3 (n = vehicle + bridge DOFs) and the iterative coupling's products per n^2.
-_STEP_S, _MONOLITHIC_S_PER_N3, _ITERATIVE_S_PER_N2 = 1.3e-5, 7.0e-11, 5.2e-8
-
-
-@dataclass(frozen=True)
-class SimulationCost:
-    """What a simulation will need, estimated from the model before anything is allocated."""
-
-    n_steps: int
-    n_dof: int  # vehicle + bridge free DOFs
-    memory_bytes: float
-    seconds: float
-
-    def describe(self) -> str:
-        return (
-            f"{self.n_steps} steps x {self.n_dof} DOFs: about {_bytes(self.memory_bytes)} "
-            f"and {_duration(self.seconds)}"
-        )
-
-
-def _bytes(n: float) -> str:
-    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
-        if n >= size:
-            return f"{n / size:.3g} {unit}"
-    return f"{n / 2**10:.3g} KiB"
-
-
-def _duration(seconds: float) -> str:
-    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
-        if seconds >= size:
-            return f"{seconds / size:.3g} {unit}"
-    return f"{seconds:.2g} s"
-
-
-def estimate_cost(model: Model) -> SimulationCost:
-    """Memory and time of `simulate(model)`, from the sizes of its arrays and measured rates.
-
-    Per step: the dense shape rows N and N_x of every axle (and one temporary), the response
-    histories, the road evaluation; once: the bridge matrices and their modal analysis and,
-    for the monolithic coupling, the coupled matrices. Good to a factor of about two.
-    """
-    sc = model.scenario
-    n_steps = int(round(sc.duration / sc.dt))
-    vehicle_dofs = {"half_car": 4, "quarter_car": 2, "sprung_mass": 1, "moving_force": 0}
-    axles = 2 if model.vehicle.type == "half_car" else 1
-    nv = vehicle_dofs[model.vehicle.type]
-    nb = 2 * model.bridge.n_elements
-    n = nv + nb
-    per_step = 8.0 * (3 * axles * (nb + 1) + 6 * n + 120) + axles * model.road.n_harmonics * 0.75
-    fixed = 8.0 * (16 * (nb + 2) ** 2 + (8 * n * n if sc.coupling == "monolithic" else 0))
-    fixed += model.road.n_harmonics * (2 * 64 * 16 + 64)  # the road's per-harmonic rotations
-    solve = (
-        _MONOLITHIC_S_PER_N3 * n**3 if sc.coupling == "monolithic" else _ITERATIVE_S_PER_N2 * n**2
-    )
-    seconds = n_steps * (_STEP_S + solve) + 1e-9 * nb**3
-    return SimulationCost(n_steps, n, n_steps * per_step + fixed, seconds)
-
-
-def available_memory() -> float:
-    """Bytes of memory available to a new allocation (MemAvailable on Linux, else physical)."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return float("inf")
-
-
-def check_cost(model: Model) -> SimulationCost:
-    """Refuse a simulation that cannot fit in memory or end in a working day (ConfigError
-    naming the keys that set its size); warn about one that takes more than LONG_RUN_S."""
-    cost = estimate_cost(model)
-    keys = "[scenario] duration / dt and [bridge] n_elements"
-    memory = available_memory()
-    if cost.memory_bytes > MEMORY_SHARE * memory:
-        raise ConfigError(
-            f"{model.source}: {keys}: the simulation needs {cost.describe()}, more than the "
-            f"{_bytes(memory)} of memory available; shorten the run or use fewer elements"
-        )
-    hint = (
-        "; coupling = 'iterative' is faster on fine meshes"
-        if (model.scenario.coupling == "monolithic" and model.bridge.n_elements > 50)
-        else ""
-    )
-    if cost.seconds > MAX_RUN_S:
-        raise ConfigError(
-            f"{model.source}: {keys}: the simulation would take {cost.describe()}, more than "
-            f"the limit of {_duration(MAX_RUN_S)}; shorten the run or use fewer elements{hint}"
-        )
-    if cost.seconds > LONG_RUN_S:
-        warnings.warn(f"a long simulation: {cost.describe()}{hint}", stacklevel=3)
-    return cost
 
 
 def singular_system_error(model: Model, reason: str) -> ConfigError:

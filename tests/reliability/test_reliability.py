@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 import random
 import signal
@@ -89,8 +90,27 @@ def workspace(tmp_path_factory):
         "inf": rows[:5] + ["0.004,0.1,inf,0.3,0.4"] + rows[6:],
         "headeronly": rows[:1],
     }
+    csvs["huge"] = rows[:5] + ["0.004,0.1,1e300,0.3,0.4"] + rows[6:]
+    csvs["latetime"] = rows[:5] + ["1e12,0.1,0.2,0.3,0.4"] + rows[6:]
     for name, lines in csvs.items():
         (folder / f"{name}.csv").write_text("".join(line + "\n" for line in lines))
+    # a CSV saved with a byte-order mark (as spreadsheet programs do)
+    (folder / "bom.csv").write_text("".join(line + "\n" for line in rows), encoding="utf-8-sig")
+    # a dataset whose record holds a value no accelerometer reports
+    with xr.open_dataset(data, engine="h5netcdf") as ds:
+        huge = ds.load()
+    huge["acceleration"][5, 1] = 1e300
+    huge.to_netcdf(folder / "huge.nc", engine="h5netcdf")
+    # loops of symbolic links
+    for a, b in (("loop_a.nc", "loop_b.nc"), ("loop_a.toml", "loop_b.toml"),
+                 ("loop_a.csv", "loop_b.csv")):  # fmt: skip
+        os.symlink(folder / a, folder / b)
+        os.symlink(folder / b, folder / a)
+    # a campaign whose second pass is wrong
+    (folder / "camp.toml").write_text("[[campaign.pass]]\nspeed = 10.0\n"
+                                      "[[campaign.pass]]\nspeed = -1.0\n")  # fmt: skip
+    (folder / "campseed.toml").write_text("[[campaign.pass]]\nseed = 4\n"
+                                          "[[campaign.pass]]\nseed = 4\n")  # fmt: skip
     return folder
 
 
@@ -101,6 +121,8 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
     sim = ["simulate", "paper2021", "-o", out]
     smp = ["sample", d, "-o", out]
     csv = ["import-csv", "-o", out, "--speed", "10", "--x0", "0"]
+    study = ["study", "paper2021", "-o", w / "st.nc", "--set", "scenario.duration=4.0",
+             "--workers", "1", "--no-progress"]  # fmt: skip
     return {
         # model files and overrides
         "missing model file": (["simulate", w / "nope.toml", "-o", out], ["nope.toml"]),
@@ -198,6 +220,36 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
             ["scan", d, "--param", "EI", "--range", "1:2", "-o", w / "s.nc"],
             ["--range"],
         ),  # fmt: skip
+        # issue 21, item 1: the preflight of resources (before any work, nothing left behind)
+        "study scheduler file missing": (
+            [*study, "--scheduler-file", w / "nosuch.json"],
+            ["--scheduler-file", "nosuch.json"],
+        ),  # fmt: skip
+        "study scheduler unreachable": (
+            [*study, "--scheduler", "tcp://127.0.0.1:9"],
+            ["--scheduler tcp://127.0.0.1:9", "cannot reach"],
+        ),  # fmt: skip
+        "study scheduler file of no scheduler": (
+            [*study, "--scheduler-file", w / "old.h5"],
+            ["--scheduler-file", "old.h5"],
+        ),  # fmt: skip
+        "study absurd level": ([*study, "--levels", "1e9"], ["--levels 1e9", "0 .. 100"]),
+        "study 1e12 replicates": (
+            [*study, "--replicates", "1000000000000"],
+            ["--replicates 1000000000000", "memory"],
+        ),  # fmt: skip
+        "study 1e5 replicates": ([*study, "--replicates", "100000"], ["--replicates", "limit"]),
+        "study keep folder missing": (
+            [*study, "--keep-posteriors", w / "no" / "keep"],
+            ["--keep-posteriors", "exist"],
+        ),  # fmt: skip
+        "scan 1e12 points": (
+            ["scan", d, "--param", "EI", "--range", "0.5:1.5:1000000000000", "-o", w / "s.nc"],
+            ["--range 0.5:1.5:1000000000000", "TiB", "memory"],
+        ),  # fmt: skip
+        "sample 1e9 walkers": ([*smp, "--walkers", "1000000000"], ["--walkers 1000000000", "PiB"]),
+        "sample 1e12 steps": ([*smp, "--steps", "1000000000000"], ["--steps 1000000000000"]),
+        "sample missing dataset": (["sample", w / "gone.nc", "-o", out], ["gone.nc", "not found"]),
     }
 
 
@@ -416,3 +468,182 @@ def test_simulation_cost_is_estimated_before_anything_runs():
     assert ratio > 1e4  # (2004 / 16)^3 per step for the dense monolithic solve
     with pytest.warns(UserWarning, match=r"long simulation: 8000 steps x 2004 DOFs.*'iterative'"):
         check_cost(fine)
+
+
+# --------------------------------------------------------------------------- preflight (issue 21)
+
+#: What a preflight must not have imported when it refuses a command.
+HEAVY = ("xarray", "scipy", "numba", "matplotlib", "emcee", "dask", "distributed", "arviz")
+
+
+def _refused(w: Path) -> dict[str, list]:
+    d, out = w / "d.nc", w / "new.nc"
+    study = ["study", "paper2021", "-o", w / "st.nc", "--workers", "1"]
+    return {
+        "sample into a folder": ["sample", d, "-o", w / "adir"],
+        "sample 1e9 walkers": ["sample", d, "-o", out, "--walkers", "1000000000"],
+        "sample checkpoint exists": ["sample", d, "-o", out, "--checkpoint", w / "old.h5"],
+        "scan 1e12 points": ["scan", d, "--param", "EI", "--range", "0.5:1.5:1000000000000",
+                             "-o", w / "s.nc"],  # fmt: skip
+        "study 1e12 replicates": [*study, "--replicates", "1000000000000"],
+        "study scheduler file": [*study, "--scheduler-file", w / "nosuch.json"],
+        "study scheduler": [*study, "--scheduler", "tcp://127.0.0.1:9"],
+        "simulate 1e9 s": ["simulate", "paper2021", "-o", out, "--set", "scenario.duration=1e9"],
+        "import-csv into a folder": ["import-csv", w / "good.csv", "-o", w / "adir"],
+        "objective symlink loop": ["objective", w / "loop_a.nc"],
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(_refused(Path("."))))
+def test_the_preflight_refuses_before_any_heavy_import(workspace, name):
+    """Issue 21, item 1: outputs, inputs, the scheduler and the run's cost are checked before
+    the numerical libraries are imported (so in a fraction of a second: the time itself is
+    measured by benchmarks/bench_startup.py), and a refusal leaves nothing behind."""
+    argv = [str(a) for a in _refused(workspace)[name]]
+    script = (
+        "import json, sys\n"
+        "from vbi_bayes import cli\n"
+        f"code = cli.main({argv!r})\n"
+        f"print(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))\n"
+        "sys.exit(code)\n"
+    )
+    before = listing(workspace)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith("error: ") and len(done.stderr.splitlines()) == 1, done.stderr
+    assert json.loads(done.stdout.splitlines()[-1]) == [], done.stdout
+    assert listing(workspace) == before
+
+
+def test_a_long_run_is_announced_before_it_starts(workspace):
+    """A sampling run estimated beyond LONG_SAMPLING_S warns with its estimate before any
+    work (here a later flag error stops it: the warning came first)."""
+    argv = ["sample", workspace / "d.nc", "-o", workspace / "new.nc", "--walkers", "8",
+            "--steps", "100000", "--prior", "EI=unifrom:0:1"]  # fmt: skip
+    code, _, err = run(argv)
+    assert code == 2
+    lines = err.splitlines()
+    assert lines[0].startswith("warning: a long run: 8 walkers x 100000 steps"), err
+    assert "(--walkers 8 --steps 100000)" in lines[0], err
+    assert lines[1].startswith("error: --prior EI") and len(lines) == 2, err
+
+
+def test_the_sampling_defaults_of_the_preflight_are_the_samplers():
+    from vbi_bayes.cli.sample import GRID_DEFAULTS, SAMPLER_DEFAULTS
+    from vbi_bayes.outputs import FIGURE_FORMATS
+    from vbi_bayes.samplers.emcee.sampler import SamplerSettings
+    from vbi_bayes.samplers.grid import GridSettings
+
+    emcee, grid = SamplerSettings(), GridSettings()
+    assert SAMPLER_DEFAULTS == {k: getattr(emcee, k) for k in SAMPLER_DEFAULTS}
+    assert GRID_DEFAULTS == {k: getattr(grid, k) for k in GRID_DEFAULTS}
+    from matplotlib.figure import Figure
+
+    assert set(FIGURE_FORMATS) <= set(Figure().canvas.get_supported_filetypes())
+
+
+def test_the_scan_estimate_bounds_its_memory(workspace):
+    """The preflight's scan estimate bounds what the scan allocates, within a factor of 10."""
+    import tracemalloc
+
+    from vbi_bayes.identify.inverse import InverseProblem, Measurement
+    from vbi_bayes.identify.scan import scan_1d
+    from vbi_bayes.io import dataset_model, read_dataset
+    from vbi_bayes.resources import scan_cost
+
+    ds = read_dataset(workspace / "d.nc")
+    meas = Measurement.from_dataset(ds, CHANNELS)
+    problem = InverseProblem(meas, dataset_model(ds), ["EI"])
+    scan_1d(problem, "EI", np.linspace(0.5, 1.5, 5), data=ds)  # compile outside the count
+    for n in (300, 30000):
+        tracemalloc.start()
+        scan_1d(problem, "EI", np.linspace(0.5, 1.5, n), data=ds, progress=False)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        estimate = scan_cost(n, 1, ds.sizes["time"]).memory_bytes
+        assert peak <= estimate <= 10 * peak, (n, peak, estimate)
+
+
+def test_a_study_that_fails_before_its_first_replicate_leaves_nothing(tmp_path, monkeypatch):
+    """Wherever it fails: no parts folder, no STUDY.nc, no --keep-posteriors folder."""
+    from vbi_bayes.study import execution
+    from vbi_bayes.study.design import StudyDesign
+
+    def fail(*args, **kwargs):
+        raise VBIError("the workers are gone")
+
+    monkeypatch.setattr(execution, "_inline", fail)
+    design = StudyDesign(load_model("paper2021", ["scenario.duration=2.0"]), levels=(0.01,),
+                         replicates=1)  # fmt: skip
+    with pytest.raises(VBIError, match="workers are gone"):
+        execution.run_study(design, tmp_path / "st.nc", workers=1, progress=False,
+                            keep_posteriors=tmp_path / "keep")  # fmt: skip
+    assert listing(tmp_path) == {}
+
+
+# --------------------------------------------------------------------------- writers' locks
+
+_HOLD = """
+import sys, time
+from vbi_bayes.outputs import OutputLock
+locks = [OutputLock(p) for p in sys.argv[1:]]
+for lock in locks:
+    lock.acquire()
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+@contextlib.contextmanager
+def _held(*paths: Path, clean: bool = True):
+    """A second process that holds the writer's lock of ``paths`` (killed at the end, which
+    leaves its lock files stale; ``clean``: remove them)."""
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD, *map(str, paths)],
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        yield proc.pid
+    finally:
+        proc.kill()
+        proc.wait()
+        for path in paths if clean else ():
+            path.with_name(f".{path.name}.lock").unlink(missing_ok=True)
+
+
+def test_a_second_writer_of_an_output_is_refused_naming_the_first(workspace):
+    """Issue 21, item 2: two commands writing one file: the second gets one error line naming
+    the first (its pid) before any work, and leaves nothing behind."""
+    out = workspace / "locked.nc"
+    cases = [
+        (["sample", workspace / "d.nc", "-o", out, "--no-progress"], out),
+        (["import-csv", workspace / "good.csv", "-o", out, "--speed", "10", "--x0", "0"], out),
+        (["simulate", "paper2021", "-o", out], out),
+        (["sample", workspace / "d.nc", "-o", workspace / "free.nc", "--checkpoint",
+          workspace / "locked.h5"], workspace / "locked.h5"),
+    ]  # fmt: skip
+    for argv, target in cases:
+        with _held(target) as pid:
+            before = listing(workspace)
+            code, out_text, err = run(argv)
+            assert code == 2, (out_text, err)
+            assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+            assert f"{target}: " in err and f"pid {pid}" in err, err
+            assert "being written by another process" in err
+            assert listing(workspace) == before
+    assert not out.exists() and not (workspace / ".locked.nc.lock").exists()
+
+
+def test_a_stale_lock_of_a_killed_writer_is_taken_over(workspace, tmp_path):
+    """A writer killed with -9 leaves its lock file; the next writer sees that its process is
+    gone (the lock is not held), takes it over with a warning, and removes it at its end."""
+    out = tmp_path / "x.nc"
+    with _held(out, clean=False) as pid:
+        pass  # killed: the lock file stays, its flock is released by the kernel
+    lock_file = tmp_path / ".x.nc.lock"
+    assert json.loads(lock_file.read_text())["pid"] == pid
+    code, _, err = run(["import-csv", workspace / "good.csv", "-o", out, "--speed", "10",
+                        "--x0", "0"])  # fmt: skip
+    assert code == 0, err
+    assert f"warning: {out}: took over the lock of a writer that is gone (pid {pid}" in err
+    assert out.exists() and not lock_file.exists()

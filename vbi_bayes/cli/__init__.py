@@ -4,9 +4,11 @@ Each subcommand is one function registered with :func:`command`, which also decl
 arguments; :func:`main` builds the parser from the registry. A command returns its exit code.
 Every user error (:class:`~vbi_bayes.errors.VBIError`, or an OSError on an output file) becomes
 one line ``error: ...`` on stderr and exit code 2; warnings print as ``warning: ...``. Every
-command checks all of its inputs and output paths before it does any work, creates no folder
-but the one it is asked to write (``report -o DIR``, ``demo -o DIR``, whose parent must exist)
-and writes atomically, so a failed command leaves no output file behind.
+command first runs its preflight (`vbi_bayes.cli.preflight`): its inputs, output paths (locked
+against a second writer until the command ends), Dask scheduler and the memory, disk and time
+its run will need are checked before any heavy import or computation. It creates no folder but
+the one it is asked to write (``report -o DIR``, ``demo -o DIR``, whose parent must exist) and
+writes atomically, so a failed command leaves nothing behind.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from vbi_bayes.cli import identify, report, sample, simulate, study
+from vbi_bayes.cli import identify, preflight, report, sample, simulate, study
 from vbi_bayes.cli.base import (
     COMMANDS,
     EXIT_ERROR,
@@ -80,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, usage errors
         return exc.code if isinstance(exc.code, int) else EXIT_ERROR
     try:
-        return int(args.func(args))
+        with preflight.session():  # the outputs' locks, held until the command ends
+            return int(args.func(args))
     except VBIError as exc:
         return _error(exc)
     except OSError as exc:

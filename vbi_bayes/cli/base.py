@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
+import vbi_bayes.cli.preflight as preflight
 from vbi_bayes.errors import VBIError
 
 #: Exit code of every user error (bad input, unreadable data, failed output).
@@ -203,17 +204,9 @@ def model_from_args(args: argparse.Namespace):
 
 
 def check_output(path: Path | None, what: str, figure: bool = False) -> None:
-    """Refuse an output path that cannot be written, before the command does any work."""
-    from vbi_bayes.io import check_output_file
-
-    if path is not None:
-        check_output_file(path, what, _figure_formats() if figure else ())
-
-
-def _figure_formats() -> tuple[str, ...]:
-    from matplotlib.figure import Figure
-
-    return tuple(Figure().canvas.get_supported_filetypes())
+    """Refuse an output path that cannot be written, before the command does any work, and
+    lock it against a second writer until the command ends (`preflight.output`)."""
+    preflight.output(path, what, figure=figure)
 
 
 # --------------------------------------------------------------------------- identification

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 from pathlib import Path
 
+import vbi_bayes.cli.preflight as preflight
 from vbi_bayes.cli.base import (
     DATA_ARGS,
     WINDOW_ARG,
@@ -37,7 +38,9 @@ def _objective(args: argparse.Namespace) -> int:
     """J(theta) = sum_x (R_1(x) - R_2(x))^2 with the given multipliers (others nominal)."""
     import numpy as np
 
-    params = name_values(args.param, "--param") or {"EI": "1.0"}
+    preflight.input_file(args.data)
+    given = name_values(args.param, "--param")
+    params = given or {"EI": "1.0"}
     _, _, problem = inverse_problem(args, list(params))
     theta = np.array([[parse_multiplier(v, f"--param {k}") for k, v in params.items()]])
     J = float(problem.objective(theta)[0])
@@ -56,9 +59,8 @@ def _objective(args: argparse.Namespace) -> int:
     return 0
 
 
-def _range(text: str, what: str):
-    import numpy as np
-
+def _range(text: str, what: str) -> tuple[float, float, int]:
+    """START:STOP:N of a scan, checked (the grid itself is made once the scan's cost is)."""
     parts = text.split(":")
     if len(parts) != 3:
         raise VBIError(f"{what}: expected START:STOP:N, got {text!r}")
@@ -69,7 +71,13 @@ def _range(text: str, what: str):
         raise VBIError(f"{what}: N must be an integer, got {parts[2]!r}") from None
     if n < 2:
         raise VBIError(f"{what}: N must be >= 2, got {n}")
-    return np.linspace(start, stop, n)
+    return start, stop, n
+
+
+def _grid(spec: tuple[float, float, int]):
+    import numpy as np
+
+    return np.linspace(*spec)
 
 
 @command(
@@ -87,18 +95,27 @@ def _range(text: str, what: str):
 )
 def _scan(args: argparse.Namespace) -> int:
     """Evaluate J on a grid of multipliers; list the local minima; mark truth and minimum."""
+    from vbi_bayes.resources import scan_cost
+
+    if (args.param2 is None) != (args.range2 is None):
+        raise VBIError("--param2 and --range2 go together")
+    if preflight.same_file(args.plot, args.output):
+        raise VBIError(f"--plot {args.plot}: the same file as -o")
+    check_output(args.output, "scan file")
+    check_output(args.plot, "figure", figure=True)
+    preflight.input_file(args.data)
+    spec = _range(args.range, "--range")
+    spec2 = _range(args.range2, "--range2") if args.param2 else None
+    n_sets = spec[2] * (spec2[2] if spec2 else 1)
+    n_free = 2 if args.param2 else 1
+    culprit = f"--range {args.range}" + (f" x --range2 {args.range2}" if spec2 else "")
+    cost = scan_cost(n_sets, n_free, preflight.record_size(args.data) or 0)
+    preflight.check_run(cost, culprit, "scan fewer points (N)")
     from vbi_bayes.identify.scan import scan_1d, scan_2d, scan_minima, write_scan
     from vbi_bayes.io import atomic_path
     from vbi_bayes.reporting.scan_plots import plot_scan
 
-    if (args.param2 is None) != (args.range2 is None):
-        raise VBIError("--param2 and --range2 go together")
-    check_output(args.output, "scan file")
-    check_output(args.plot, "figure", figure=True)
-    if args.plot is not None and Path(args.plot).resolve() == Path(args.output).resolve():
-        raise VBIError(f"--plot {args.plot}: the same file as -o")
-    grid = _range(args.range, "--range")
-    grid2 = _range(args.range2, "--range2") if args.param2 else None
+    grid, grid2 = _grid(spec), (_grid(spec2) if spec2 else None)
     free = [args.param] + ([args.param2] if args.param2 else [])
     ds, _, problem = inverse_problem(args, free)
     if args.param2:
@@ -141,6 +158,7 @@ def _fit(args: argparse.Namespace) -> int:
     """Estimate the free parameters; report the estimate, J and the evaluations used."""
     from vbi_bayes.identify.fit import fit
 
+    preflight.input_file(args.data)
     free = free_names(args.free)
     bounds = {}
     for name, text in name_values(args.bounds, "--bounds").items():
@@ -183,11 +201,12 @@ def _fit(args: argparse.Namespace) -> int:
 )  # fmt: skip
 def _import_csv(args: argparse.Namespace) -> int:
     """Validate a CSV measurement (NaN, inf, time order, channels) and write it as NetCDF."""
+    check_output(args.output, "dataset")
+    preflight.input_file(args.csv, "CSV file")
     from vbi_bayes.config import load_model, model_to_toml
     from vbi_bayes.io import is_lane, read_csv_measurement, write_dataset
     from vbi_bayes.physics.vehicle import build_vehicle
 
-    check_output(args.output, "dataset")
     if not is_lane(args.lane):
         raise ConfigError(f"--lane {args.lane}: must be an integer >= 1")
     model = load_model(args.model)

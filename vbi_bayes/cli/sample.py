@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import vbi_bayes.cli.preflight as preflight
 from vbi_bayes.cli.base import (
     DATA_ARGS,
     NOISE_MODEL_CHOICES,
@@ -196,6 +197,75 @@ def posterior_warnings(tree) -> list[str]:
     return diagnostic_warnings(summarize(tree), posterior_correlation(tree))
 
 
+#: The sampler's sizes when neither a flag nor the model sets them: `SamplerSettings`'
+#: nwalkers, max_steps and n_ensembles, and the grid's `GridSettings` (coarse_1d, fine_1d,
+#: coarse_2d, fine_2d), as numbers here so that the preflight imports no sampler (a test keeps
+#: them equal).
+SAMPLER_DEFAULTS = {"nwalkers": 32, "max_steps": 5000, "n_ensembles": 4}
+GRID_DEFAULTS = {"coarse_1d": 2000, "fine_1d": 401, "coarse_2d": 200, "fine_2d": 81}
+
+
+def _setting(table: dict, key: str, default: int) -> int | None:
+    value = table.get(key, default) if isinstance(table, dict) else default
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def grid_evaluations(inference: dict, n_free: int, coarse: int | None = None) -> int | None:
+    """The grid sampler's evaluations: its coarse grid and its refinement (None beyond 2
+    free parameters, which it refuses)."""
+    if n_free not in (1, 2):
+        return None
+    grid = inference.get("grid", {})
+    d = f"{n_free}d"
+    c = coarse or _setting(grid, f"coarse_{d}", GRID_DEFAULTS[f"coarse_{d}"])
+    f = _setting(grid, f"fine_{d}", GRID_DEFAULTS[f"fine_{d}"])
+    return None if c is None or f is None else c**n_free + f**n_free
+
+
+def run_sizes(
+    inference: dict, walkers: int | None, steps: int | None, ensembles: int | None
+) -> tuple[int | None, int | None, int | None]:
+    """walkers, most steps and ensembles of a run: the flags, else the model's
+    [inference.sampler] (or [inference.emcee]), else the defaults."""
+    table = {}
+    for name in ("emcee", "sampler"):
+        if isinstance(inference.get(name), dict):
+            table.update(inference[name])
+    flags = {"nwalkers": walkers, "max_steps": steps, "n_ensembles": ensembles}
+    return tuple(
+        value if value is not None else _setting(table, key, SAMPLER_DEFAULTS[key])
+        for key, value in flags.items()
+    )  # type: ignore[return-value]
+
+
+def check_sampling_cost(args: argparse.Namespace, paths: list[Path]) -> None:
+    """The preflight's estimate of a sampling run (`resources.sample_cost`): walkers x steps x
+    ensembles x the data's size, the checkpoint's and the posterior's size; refused when it
+    cannot fit, announced when long. Needs only the datasets' headers and the model's TOML."""
+    from vbi_bayes.resources import sample_cost
+
+    inference = preflight.model_inference(args.model, args.overrides, paths)
+    walkers, steps, ensembles = run_sizes(inference, args.walkers, args.steps, args.ensembles)
+    if None in (walkers, steps, ensembles) or min(walkers, steps, ensembles) < 1:
+        return  # a bad setting: the settings' own check names it
+    free = free_names(args.free) if args.free else inference.get("free", ("EI", "rhoA"))
+    n_free = len(free) if isinstance(free, list | tuple) else 2
+    sampler = args.sampler or inference.get("sampler") or inference.get("engine") or "auto"
+    grid = grid_evaluations(inference, n_free) if sampler == "grid" else None
+    n_samples = sum(preflight.record_size(p) or 0 for p in paths)
+    cost = sample_cost(walkers=walkers, steps=steps, ensembles=ensembles, n_free=n_free,
+                       n_samples=n_samples, grid_evaluations=grid, output=args.output,
+                       checkpoint=args.checkpoint)  # fmt: skip
+    flags = (("--walkers", args.walkers), ("--steps", args.steps),
+             ("--ensembles", args.ensembles))  # fmt: skip
+    given = [f"{flag} {value}" for flag, value in flags if value is not None]
+    culprit = " ".join(given) if given else (
+        f"[inference] sampler {sampler}: nwalkers {walkers} x max_steps {steps} x "
+        f"n_ensembles {ensembles}")  # fmt: skip
+    preflight.check_run(cost, culprit, "use fewer --walkers, --steps or --ensembles, or "
+                        "a shorter record")  # fmt: skip
+
+
 #: `sample` takes one or more datasets (passes over one bridge) where the others take one.
 PASSES_ARG = arg(
     "data",
@@ -252,17 +322,20 @@ def _sample(args: argparse.Namespace) -> int:
     Every diagnostic warning is printed on stderr; checkpoints with --checkpoint. Several
     datasets: one posterior of all passes (bridge parameters shared, each pass's sigma
     marginalised, its free vehicle parameters NAME@k its own)."""
+    if preflight.same_file(args.checkpoint, args.output):
+        raise VBIError(f"--checkpoint {args.checkpoint}: the same file as -o")
     check_output(args.output, "posterior file")
     check_output(args.checkpoint, "checkpoint")
-    if args.checkpoint is not None and Path(args.checkpoint).resolve() == args.output.resolve():
-        raise VBIError(f"--checkpoint {args.checkpoint}: the same file as -o")
     if args.checkpoint is not None and args.checkpoint.exists() and not args.resume:
         raise VBIError(
             f"checkpoint file '{args.checkpoint}' exists: pass --resume to continue it, "
             "or delete it"
         )
+    if args.resume and args.checkpoint is None:
+        raise VBIError("--resume: needs --checkpoint FILE (the run to continue)")
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
+    check_sampling_cost(args, [preflight.input_file(p) for p in args.data])
     paths, datasets, models = _passes_and_models(args)
     plan = sampling_plan(args, models[0])
     if len(datasets) == 1:  # one pass: the single-dataset path, unchanged

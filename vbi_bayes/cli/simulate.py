@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import vbi_bayes.cli.preflight as preflight
 from vbi_bayes.cli.base import (
     MEASUREMENT_ARGS,
     MODEL_ARGS,
@@ -19,6 +20,7 @@ from vbi_bayes.cli.base import (
 )
 from vbi_bayes.cli.sample import run_plan, sampling_plan
 from vbi_bayes.errors import VBIError
+from vbi_bayes.resources import check_cost
 
 
 def _simulate_dataset(model):
@@ -79,8 +81,6 @@ def _simulate(args: argparse.Namespace) -> int:
     """Simulate the crossing of MODEL and write the measured accelerations, the true
     responses and the model to DATA.nc (schema in the README). With --passes or --campaign,
     simulate a campaign of passes over one bridge and road, one dataset per pass."""
-    from vbi_bayes.io import write_dataset
-
     if args.passes is not None or args.campaign is not None:
         return _simulate_campaign(args)
     if args.speeds is not None or args.dx is not None:
@@ -89,7 +89,11 @@ def _simulate(args: argparse.Namespace) -> int:
         flag = "--speeds" if args.speeds is not None else "--dx"
         raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
     check_output(args.output, "dataset")
-    ds = _simulate_dataset(model_from_args(args))
+    model = model_from_args(args)
+    check_cost(model, warn=False)  # refused before the simulator is imported (it warns itself)
+    from vbi_bayes.io import write_dataset
+
+    ds = _simulate_dataset(model)
     write_dataset(ds, args.output)
     say(f"wrote {args.output}")
     return 0
@@ -151,10 +155,11 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
 def _plot_sim(args: argparse.Namespace) -> int:
     """Draw what the paper's figures 3 and 4 show (vehicle displacements with the input
     profile, bridge midspan displacement) and the contact forces."""
+    check_output(args.output, "figure", figure=True)
+    preflight.input_file(args.data)
     from vbi_bayes.io import read_dataset
     from vbi_bayes.reporting.simulation_plots import plot_simulation
 
-    check_output(args.output, "figure", figure=True)
     plot_simulation(read_dataset(args.data), args.output)
     say(f"wrote {args.output}")
     return 0

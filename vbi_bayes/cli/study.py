@@ -5,22 +5,85 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import vbi_bayes.cli.preflight as preflight
 from vbi_bayes.cli.base import (
     MODEL_ARGS,
     arg,
+    check_output,
     command,
     model_from_args,
     name_values,
     sampler_args,
     say,
 )
-from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS
+from vbi_bayes.errors import OutputError
+from vbi_bayes.outputs import check_output_folder
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS, parse_levels
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _done_parts(output: Path) -> int:
+    """Replicates an earlier run of this study already stored (its part files)."""
+    folder = output.with_name(output.name + ".parts")
+    try:
+        return sum(1 for p in folder.iterdir() if p.name.startswith("L") and p.suffix == ".json")
+    except OSError:
+        return 0
+
+
+def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
+    """Outputs, scheduler, sizes and the study's cost, before anything is imported or made:
+    levels x replicates x one replicate's cost (its simulation, point estimate and one
+    posterior per likelihood), against the memory, the disk and MAX_STUDY_S."""
+    from vbi_bayes.cli.sample import grid_evaluations, run_sizes
+    from vbi_bayes.resources import (
+        LONG_STUDY_S,
+        START_EVALUATIONS,
+        replicate_seconds,
+        study_cost,
+    )
+    from vbi_bayes.resources import MAX_STUDY_S as limit
+
+    check_output(args.output, "study file")
+    levels = parse_levels(args.levels)
+    preflight.positive_int(args.replicates, "--replicates")
+    preflight.positive_int(args.workers, "--workers")
+    preflight.positive_int(args.walkers, "--walkers", 4)
+    preflight.positive_int(args.steps, "--steps")
+    preflight.positive_int(args.grid_points, "--grid-points", 5)
+    if args.keep_posteriors is not None:
+        try:
+            check_output_folder(args.keep_posteriors, "folder of the posteriors")
+        except OutputError as exc:
+            raise OutputError(f"--keep-posteriors {exc}") from None
+    preflight.scheduler(args.scheduler, args.scheduler_file)
+    free, likelihoods = _names(args.free), _names(args.likelihood)
+    inference = dict(model.inference or {})
+    sampler = args.sampler or ("grid" if len(free) <= 2 else "auto")
+    per_posterior = grid_evaluations(inference, len(free), args.grid_points)
+    if sampler != "grid" or per_posterior is None:
+        walkers, steps, ensembles = run_sizes(inference, args.walkers, args.steps, None)
+        per_posterior = (walkers or 0) * (steps or 0) * (ensembles or 0) + START_EVALUATIONS
+    total = len(levels) * args.replicates
+    dask = bool(args.scheduler or args.scheduler_file)
+    workers = 1 if dask else preflight.env_workers(args.workers)
+    cost = study_cost(
+        todo=max(0, total - _done_parts(args.output)), total=total, workers=workers,
+        replicate_s=replicate_seconds(model, len(free), per_posterior * len(likelihoods)),
+        entries=len(free) * len(likelihoods), output=args.output,
+    )  # fmt: skip
+    given = args.levels != DEFAULT_LEVELS_TEXT
+    culprit = (f"--levels {args.levels}" if given else f"{len(levels)} levels") + \
+        f" x --replicates {args.replicates}"  # fmt: skip
+    preflight.check_run(cost, culprit, "run fewer levels or replicates (a study grows when "
+                        "rerun with more)", long_s=LONG_STUDY_S,
+                        max_s=float("inf") if dask else limit)  # fmt: skip
+    return levels
 
 
 @command(
@@ -58,15 +121,16 @@ def _study(args: argparse.Namespace) -> int:
     --seed), estimate the parameters by the minimum of J (the paper) and summarise the
     posterior of each likelihood. Rerunning the same command resumes an interrupted study;
     more --replicates or --levels make it grow. Report: vbi-bayes report STUDY.nc -o DIR."""
+    model = model_from_args(args)
+    levels = _preflight(args, model)
     from vbi_bayes.posterior.settings import InferenceSettings
-    from vbi_bayes.study.design import StudyDesign, parse_levels
+    from vbi_bayes.study.design import StudyDesign
     from vbi_bayes.study.execution import run_study
 
-    model = model_from_args(args)
     settings = InferenceSettings.from_model(model)
     settings.priors.update(name_values(args.prior, "--prior"))
     design = StudyDesign(
-        model, levels=parse_levels(args.levels), replicates=args.replicates,
+        model, levels=levels, replicates=args.replicates,
         free=_names(args.free), likelihoods=_names(args.likelihood), sampler=args.sampler,
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +22,8 @@ from vbi_bayes.likelihood.registry import LIKELIHOODS
 from vbi_bayes.posterior.sampling import SamplerSettings
 from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.samplers.registry import sampler_names
-from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, MAX_LEVEL, NOISE_KINDS
+from vbi_bayes.study.defaults import parse_levels as parse_levels
 
 __all__ = [
     "DEFAULT_LEVELS",
@@ -98,8 +98,10 @@ class StudyDesign:
         if not levels:
             raise ConfigError("study --levels: at least one noise level")
         for v in levels:
-            if not math.isfinite(v) or v < 0:
-                raise ConfigError(f"study --levels: a level must be a number >= 0, got {v}")
+            if not math.isfinite(v) or v < 0 or v > MAX_LEVEL:
+                raise ConfigError(
+                    f"study --levels: a level is a noise in percent, 0 .. {MAX_LEVEL:g}, got {v:g}"
+                )
         if len({level_key(v) for v in levels}) != len(levels):
             raise ConfigError(f"study --levels: a level is listed twice ({levels})")
         object.__setattr__(self, "levels", levels)
@@ -195,19 +197,3 @@ class StudyDesign:
             "engine_options": json.loads(json.dumps(s.sampler_options, default=str)),
             "fit_method": self.fit_method,
         }
-
-
-def parse_levels(text: str | Sequence[float]) -> tuple[float, ...]:
-    """Levels from "0,0.001,0.01" (percent) or a sequence."""
-    if not isinstance(text, str):
-        return tuple(float(v) for v in text)
-    out = []
-    for item in text.split(","):
-        item = item.strip().rstrip("%")
-        if not item:
-            continue
-        try:
-            out.append(float(item))
-        except ValueError:
-            raise ConfigError(f"study --levels: not a number: {item!r}") from None
-    return tuple(out)

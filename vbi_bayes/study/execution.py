@@ -32,8 +32,9 @@ from vbi_bayes.study.store import PartStore, merge_parts, write_study
 
 __all__ = ["run_study", "warm_up"]
 
-#: How long to try to reach a Dask scheduler.
-CONNECT_TIMEOUT = "30s"
+#: How long to try to reach a Dask scheduler (the command's preflight has found it reachable
+#: within `vbi_bayes.cli.preflight.SCHEDULER_TIMEOUT_S` already).
+CONNECT_TIMEOUT = "10s"
 #: Seconds between rewrites of STUDY.nc from the parts while a study runs.
 MERGE_INTERVAL_S = 300.0
 
@@ -199,13 +200,22 @@ def run_study(
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ConfigError(f"study --workers: must be >= 1, got {workers}")
-    keep = None
-    if keep_posteriors is not None:
+    keep, made = None, False
+    if keep_posteriors is not None:  # its parent must exist: only the folder itself is made
         keep = Path(keep_posteriors).resolve()
-        keep.mkdir(parents=True, exist_ok=True)
-    store = PartStore(output, design)
+        if not keep.parent.is_dir():
+            raise ConfigError(f"study --keep-posteriors {keep_posteriors}: folder "
+                              f"'{keep.parent}' does not exist (create it first)")  # fmt: skip
+        made = not keep.exists()
+        keep.mkdir(exist_ok=True)
+    try:
+        store = PartStore(output, design)
+    except BaseException:
+        _remove_if_empty(keep, made)
+        raise
     keys = [key for key in design.keys() if not store.is_done(*key)]
     total = len(design.keys())
+    recorded = [0]  # replicates this run stored
 
     with tqdm(total=total, initial=total - len(keys), unit="replicate", desc="study",
               disable=not progress, smoothing=0.1) as bar:  # fmt: skip
@@ -213,6 +223,7 @@ def run_study(
 
         def finished(result: dict[str, Any]) -> None:
             store.write(result)
+            recorded[0] += 1
             bar.update(1)
             if on_result is not None:
                 on_result(result)
@@ -230,9 +241,21 @@ def run_study(
                 _inline(design, keys, keep, finished)
             else:
                 _pool(design, keys, keep, finished, min(workers, len(keys)))
-        finally:
-            # Also after Ctrl-C or a failure: STUDY.nc shows what is done so far (and a run
-            # that failed before its first replicate writes nothing).
-            if not store.discard_if_unused():
+        except BaseException:
+            # Ctrl-C or a failure: STUDY.nc shows what is done so far; a run that failed
+            # before its first replicate leaves nothing behind (no parts folder, no STUDY.nc,
+            # no empty --keep-posteriors folder).
+            if not store.discard_if_unused() and recorded[0]:
                 write_study(merge_parts(store), output)
+            if not recorded[0]:
+                _remove_if_empty(keep, made)
+            raise
+        write_study(merge_parts(store), output)
     return merge_parts(store)
+
+
+def _remove_if_empty(folder: Path | None, made: bool) -> None:
+    """Remove a folder this run made, if nothing was put in it."""
+    if folder is not None and made:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
