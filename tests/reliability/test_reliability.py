@@ -130,7 +130,7 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "TOML syntax": (["simulate", w / "syntax.toml", "-o", out], ["syntax.toml", "syntax"]),
         "unknown section": (["simulate", w / "section.toml", "-o", out], ["[brige]", "bridge"]),
         "misspelled key": ([*sim, "--set", "vehicle.m_ss=1"], ["--set vehicle.m_ss=1", "m_s"]),
-        "malformed override": ([*sim, "--set", "bridge"], ["override 'bridge'", "malformed"]),
+        "malformed override": ([*sim, "--set", "bridge"], ["--set 'bridge'", "malformed"]),
         "one-sample run": ([*sim, "--set", "scenario.dt=8"], ["--set scenario.dt=8", "2 dt"]),
         "10000 elements": ([*sim, "--set", "bridge.n_elements=10000"], ["n_elements", "GiB"]),
         "1e9 s": ([*sim, "--set", "scenario.duration=1e9"], ["duration", "memory"]),
@@ -250,6 +250,20 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "sample 1e9 walkers": ([*smp, "--walkers", "1000000000"], ["--walkers 1000000000", "PiB"]),
         "sample 1e12 steps": ([*smp, "--steps", "1000000000000"], ["--steps 1000000000000"]),
         "sample missing dataset": (["sample", w / "gone.nc", "-o", out], ["gone.nc", "not found"]),
+        # item 3: one --set, one value
+        "override with a newline": (
+            [*sim, "--set", "bridge.EI=1e11\nrhoA=1"],
+            ["--set 'bridge.EI=1e11\\nrhoA=1'", "line"],
+        ),  # fmt: skip
+        "override with a second key": (
+            [*sim, "--set", "bridge.EI=1e11 bridge.rhoA=1"],
+            ["--set 'bridge.EI=1e11 bridge.rhoA"],
+        ),  # fmt: skip
+        "override with a table header": (
+            [*sim, "--set", "bridge.EI=1e11 [road]"],
+            ["--set 'bridge.EI=1e11 [road]'", "one TOML"],
+        ),  # fmt: skip
+        "override with a comment": ([*sim, "--set", "road.seed=3 # x"], ["--set", "comment"]),
     }
 
 

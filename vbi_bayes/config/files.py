@@ -80,8 +80,9 @@ def parse_with_overrides(
     """
     if isinstance(overrides, str):
         overrides = (overrides,)
+    applied = apply_overrides(raw, overrides)  # its errors name their --set flag already
     try:
-        return parse_model(apply_overrides(raw, overrides), source=source)
+        return parse_model(applied, source=source)
     except ConfigError as exc:
         culprit = _override_culprit(exc, overrides)
         if culprit is None and overrides and _parses(raw, source):
@@ -116,12 +117,47 @@ def _override_culprit(exc: ConfigError, overrides: Sequence[str]) -> str | None:
     return None
 
 
-def _parse_override_value(text: str) -> Any:
-    """A TOML value (number, bool, list, quoted string, ...), else the text as a bare string."""
+#: A bare (unquoted) string value: printable, no quote, no "=", no table or array bracket, no
+#: comment (e.g. road.class=B, inference.priors.EI=uniform:0.5:1.5).
+_BARE_VALUE = re.compile(r"[^\s\"'=\[\]{}#]+(?: [^\s\"'=\[\]{}#]+)*")
+
+
+def _parses_as(text: str, parsed: dict[str, Any]) -> bool:
     try:
-        return tomllib.loads("v = " + text)["v"]
+        return tomllib.loads("v = " + text) == parsed
     except tomllib.TOMLDecodeError:
-        return text.strip()
+        return False
+
+
+def _parse_override_value(text: str, item: str = "") -> Any:
+    """Exactly one TOML value (number, bool, list, inline table, quoted string, ...), else
+    the text as a bare string. Anything after the value (a newline, a second key, a table
+    header, a comment) is a ConfigError naming the ``--set`` flag: one flag sets one key."""
+    where = f"--set {item!r}" if item else f"value {text!r}"
+    if any(c in text for c in "\n\r\x00") or any(ord(c) < 32 and c != "\t" for c in text):
+        raise ConfigError(
+            f"{where}: one value expected after '=', found a line break or control character "
+            "after it (one --set per key)"
+        )
+    try:
+        parsed = tomllib.loads("v = " + text)
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+        if not _BARE_VALUE.fullmatch(value):
+            raise ConfigError(
+                f"{where}: expected one TOML value after '=' (a number, true/false, a quoted "
+                f'string, a list or an inline table), got {value!r}; quote a string ("...")'
+            ) from None
+        return value
+    if "#" in text and _parses_as(text.split("#")[0], parsed):
+        raise ConfigError(f"{where}: one value expected after '=', found a comment after it")
+    if set(parsed) != {"v"}:
+        extra = ", ".join(sorted(set(parsed) - {"v"}))
+        raise ConfigError(
+            f"{where}: one value expected after '=', found more after it ({extra}): one --set "
+            "per key"
+        )
+    return parsed["v"]
 
 
 def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
@@ -137,7 +173,8 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[st
         path = [p.strip() for p in name.split(".")]
         if not eq or len(path) < 2 or not all(path):
             raise ConfigError(
-                f"override {item!r}: malformed, expected SECTION.KEY=VALUE (e.g. road.class=B)"
+                f"--set {item!r}: malformed override, expected SECTION.KEY=VALUE (e.g. "
+                "road.class=B)"
             )
         table = result
         for depth, part in enumerate(path[:-1]):
@@ -145,10 +182,11 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[st
             if not isinstance(child, dict):
                 where = ".".join(path[: depth + 1])
                 raise ConfigError(
-                    f"override {item!r}: {where} is a {_type_name(child)}, not a table"
+                    f"--set {item!r}: malformed override: {where} is a {_type_name(child)}, not a "
+                    "table"
                 )
             table = child
-        table[path[-1]] = _parse_override_value(value)
+        table[path[-1]] = _parse_override_value(value, str(item))
     return result
 
 
