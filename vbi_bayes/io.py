@@ -6,7 +6,11 @@ file or, later, an imported CSV) is checked by :func:`validate_measurement`:
 
 - a 1-D coordinate ``time`` (s), finite, strictly increasing and uniformly spaced;
 - a variable ``acceleration`` with dims ``(time, channel)`` and a ``channel`` coordinate of
-  unique names, holding finite numbers only.
+  unique names, holding finite numbers of at most `MAX_ABS_ACCELERATION` (1e6 m/s^2) in size.
+
+A CSV measurement (`read_csv_measurement`) is checked cell by cell as well: every value finite
+and plausible (`MAX_ABS_ACCELERATION`, `MAX_ABS_TIME`, `MAX_ABS_POSITION`, `MAX_SPEED`), with
+the line and column of the first that is not; a UTF-8 byte-order mark is accepted.
 
 Every problem is one :class:`~vbi_bayes.errors.DataError` line ``<source>: <problem>``. Every
 write is atomic: the file is written to a temporary file in the same folder and renamed over
@@ -203,6 +207,14 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
             f"variable 'acceleration' holds {int(bad.sum())} non-finite value(s), first "
             f"{kind} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
         )
+    big = np.abs(a) > MAX_ABS_ACCELERATION
+    if big.any():
+        k, j = np.unravel_index(int(np.argmax(big)), a.shape)
+        raise fail(
+            f"variable 'acceleration' holds {int(big.sum())} value(s) beyond "
+            f"{MAX_ABS_ACCELERATION:g} m/s^2 in size (no accelerometer reports more), first "
+            f"{float(a[k, j]):g} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
+        )
     return ds
 
 
@@ -262,7 +274,8 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
     the file, the line and the column."""
     src = str(path)
     try:
-        with open(path, encoding="utf-8", newline="") as fh:
+        # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the header
+        with open(path, encoding="utf-8-sig", newline="") as fh:
             rows = list(csv.reader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         if isinstance(exc, OSError) and exc.errno == errno.ELOOP:
@@ -296,7 +309,7 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
                 f"{src}: line {line}: {len(row)} values, the header has {len(cols)} columns"
             )
     try:
-        return cols, np.array([row for _, row in data], dtype=float)
+        table = np.array([row for _, row in data], dtype=float)
     except ValueError:  # find the first cell that is not a number, to name it
         for line, row in data:
             for c, cell in enumerate(row):
@@ -307,6 +320,54 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
                         f"{src}: line {line}, column {cols[c]!r}: not a number: {cell.strip()!r}"
                     ) from None
         raise DataError(f"{src}: cannot read the table as numbers") from None
+    _check_plausible(src, cols, table, [line for line, _ in data], channels)
+    return cols, table
+
+
+#: What a measurement can hold (`read_csv_measurement` refuses anything beyond, naming the line
+#: and column): an acceleration of at most 1e6 m/s^2 in size (about 1e5 g, the range of the
+#: largest shock accelerometers: no accelerometer reports more, and a vehicle's vibration is
+#: a few g; more is a unit, export or logger fault); a time of at most 1e10 s in size (Unix
+#: time stamps fit); a position (x0, x_front) of at most 1e7 m (10 000 km); a speed of at most
+#: 1e3 m/s (3600 km/h: no road vehicle). NaN and inf are no measurement either.
+MAX_ABS_ACCELERATION = 1e6
+MAX_ABS_TIME = 1e10
+MAX_ABS_POSITION = 1e7
+MAX_SPEED = 1e3
+
+
+def _limit(column: str, channels: Sequence[str]) -> tuple[float, str]:
+    """The largest plausible size of a column's values, and its rule in words."""
+    if column in channels:
+        return MAX_ABS_ACCELERATION, f"{MAX_ABS_ACCELERATION:g} m/s^2 (1e5 g: the range of the "\
+            "largest shock accelerometers)"  # fmt: skip
+    if column == "time":
+        return MAX_ABS_TIME, f"{MAX_ABS_TIME:g} s"
+    if column == "speed":
+        return MAX_SPEED, f"{MAX_SPEED:g} m/s (no road vehicle is faster)"
+    return MAX_ABS_POSITION, f"{MAX_ABS_POSITION:g} m"
+
+
+def _check_plausible(src: str, cols: Sequence[str], table: np.ndarray, lines: Sequence[int],
+                     channels: Sequence[str]) -> None:  # fmt: skip
+    """Refuse a value that cannot be a measurement, naming its line and column: the first
+    non-finite value, else the first beyond its column's limit (`MAX_ABS_ACCELERATION` ...)."""
+    bad = ~np.isfinite(table)
+    if bad.any():
+        k, c = np.unravel_index(int(np.argmax(bad)), table.shape)
+        kind = "NaN" if np.isnan(table[k, c]) else f"{float(table[k, c])!r}"
+        raise DataError(
+            f"{src}: column {cols[c]!r} holds {int(bad[:, c].sum())} non-finite value(s), first "
+            f"{kind} at line {lines[k]}: NaN and inf cannot be a measurement"
+        )
+    limits = np.array([_limit(c, channels)[0] for c in cols])
+    beyond = np.abs(table) > limits
+    if beyond.any():
+        k, c = np.unravel_index(int(np.argmax(beyond)), table.shape)
+        raise DataError(
+            f"{src}: line {lines[k]}, column {cols[c]!r}: {float(table[k, c]):g} cannot be a "
+            f"measurement: beyond {_limit(cols[c], channels)[1]} in size"
+        )
 
 
 def read_csv_measurement(
@@ -331,6 +392,7 @@ def read_csv_measurement(
     """
     src = str(path)
     cols, table = _csv_table(path, channels)
+    flags = {n for n, v in (("speed", speed), ("x0", x0)) if v is not None}  # for messages
     x_front = None
     if CSV_POSITION_COLUMN in cols:
         clash = [c for c in CSV_CONSTANT_COLUMNS if c in cols] + [
@@ -365,11 +427,16 @@ def read_csv_measurement(
             value = float(values[0])
         else:
             raise DataError(f"{src}: no '{name}' column: give --{name}")
+        column = CSV_POSITION_COLUMN if x_front is not None else name
+        where = f"--{name} {value!r}" if name in flags else f"{src}: column {column!r}"
         if not np.isfinite(value) or (name == "speed" and value <= 0):
             raise DataError(
-                f"{src}: {name} must be finite{' and > 0' if name == 'speed' else ''}, "
+                f"{where}: {name} must be finite{' and > 0' if name == 'speed' else ''}, "
                 f"got {value!r}"
             )
+        limit, rule = _limit(name, ())
+        if abs(value) > limit:
+            raise DataError(f"{where}: {value:g} cannot be a measurement: beyond {rule} in size")
         return value
 
     ds = xr.Dataset(

@@ -264,6 +264,14 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
             ["--set 'bridge.EI=1e11 [road]'", "one TOML"],
         ),  # fmt: skip
         "override with a comment": ([*sim, "--set", "road.seed=3 # x"], ["--set", "comment"]),
+        # item 4: data that cannot be a measurement
+        "CSV 1e300": ([*csv[:1], w / "huge.csv", *csv[1:]], ["line 6", "'z_s2'", "1e+300"]),
+        "CSV absurd time": ([*csv[:1], w / "latetime.csv", *csv[1:]], ["line 6", "'time'"]),
+        "CSV absurd speed": (
+            ["import-csv", w / "good.csv", "-o", out, "--speed", "1e5", "--x0", "0"],
+            ["--speed"],
+        ),  # fmt: skip
+        "dataset 1e300": (["objective", w / "huge.nc"], ["huge.nc", "'acceleration'", "1e+300"]),
     }
 
 
@@ -661,3 +669,17 @@ def test_a_stale_lock_of_a_killed_writer_is_taken_over(workspace, tmp_path):
     assert code == 0, err
     assert f"warning: {out}: took over the lock of a writer that is gone (pid {pid}" in err
     assert out.exists() and not lock_file.exists()
+
+
+# --------------------------------------------------------------------------- data and scenarios
+
+
+def test_a_csv_with_a_byte_order_mark_imports(workspace, tmp_path):
+    """Issue 21, item 4: a UTF-8 byte-order mark (spreadsheet programs write one) is no part
+    of the first column's name."""
+    out = tmp_path / "bom.nc"
+    code, _, err = run(["import-csv", workspace / "bom.csv", "-o", out, "--speed", "10",
+                        "--x0", "0"])  # fmt: skip
+    assert code == 0, err
+    with xr.open_dataset(out, engine="h5netcdf") as ds:
+        assert ds.sizes["time"] == 50 and float(ds["time"][1]) == pytest.approx(0.001)

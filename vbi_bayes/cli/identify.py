@@ -43,12 +43,18 @@ def _objective(args: argparse.Namespace) -> int:
     params = given or {"EI": "1.0"}
     _, _, problem = inverse_problem(args, list(params))
     theta = np.array([[parse_multiplier(v, f"--param {k}") for k, v in params.items()]])
-    J = float(problem.objective(theta)[0])
-    if not np.isfinite(J):
-        given = " ".join(f"{k}={v}" for k, v in params.items())
+    with np.errstate(all="ignore"):  # a non-finite J is the error below, not a warning
+        J = float(problem.objective(theta)[0])
+    if not np.isfinite(J) and given:
+        text = " ".join(f"{k}={v}" for k, v in params.items())
         raise VBIError(
-            f"--param {given}: J is not finite: the parameters make the model non-physical "
+            f"--param {text}: J is not finite: the parameters make the model non-physical "
             "(every value must stay > 0 and damping_ratio < 1)"
+        )
+    if not np.isfinite(J):  # at the nominal model: the data (or the model) are at fault
+        raise VBIError(
+            f"{args.data}: J is not finite at the nominal parameters: the record's values or "
+            "the model (--model / --set) give a non-finite road"
         )
     if args.json:
         values = {k: float(v) for k, v in zip(params, theta[0], strict=True)}
