@@ -283,7 +283,63 @@ def simulate(model: Model, *, warn: bool = True) -> Simulation:
         raise singular_system_error(model, str(exc)) from None
     if not np.all(np.isfinite(sim.acceleration_clean)):
         raise singular_system_error(model, "the response is not finite")
+    if warn:
+        for msg in scenario_warnings(sim):
+            warnings.warn(msg, stacklevel=2)
     return sim
+
+
+#: A bridge crossing sampled fewer times than this measures next to nothing of the bridge.
+MIN_CROSSING_SAMPLES = 10
+
+
+def road_extent(model: Model) -> float:
+    """The stretch of road (m) that the profile's harmonics describe: 1 / (their spacing) =
+    n_harmonics / (n_max - n_min); beyond it the sum of harmonics repeats its pattern (it holds
+    no longer wavelength), so a longer travel is no longer one ISO 8608 road (inf for a smooth
+    road)."""
+    r = model.road
+    if r.road_class == "smooth" or r.n_max <= r.n_min:
+        return float("inf")
+    return r.n_harmonics / (r.n_max - r.n_min)
+
+
+def scenario_warnings(sim: Simulation) -> list[str]:
+    """Warnings for a record that measures (next to) nothing of the bridge: no axle on it at
+    any sample, a crossing of fewer than MIN_CROSSING_SAMPLES samples, or a travel beyond the
+    road profile (`road_extent`)."""
+    sc = sim.model.scenario
+    x = sim.axle_position
+    length = sim.bridge.length
+    on = ((x >= 0.0) & (x <= length)).any(axis=1)
+    n_on = int(on.sum())
+    keys = "[scenario] speed, x0, duration and dt"
+    out = []
+    if n_on == 0:
+        out.append(
+            f"{keys}: no axle is on the bridge (0 .. {length:g} m) at any sample of the record "
+            f"(the axles are between {float(x.min()):.4g} and {float(x.max()):.4g} m, speed "
+            f"{sc.speed:g} m/s): the record measures no bridge"
+        )
+    elif n_on < MIN_CROSSING_SAMPLES:
+        out.append(
+            f"{keys}: the bridge crossing lasts only {n_on} sample(s) (fewer than "
+            f"{MIN_CROSSING_SAMPLES}) at speed {sc.speed:g} m/s and dt = {sc.dt:g} s: the "
+            f"record measures next to nothing of the bridge; dt <= "
+            f"{length / (MIN_CROSSING_SAMPLES * max(abs(sc.speed), 1e-300)):.3g} s is needed"
+        )
+    extent = road_extent(sim.model)
+    start = road_start(sc)
+    travel = float(np.max(np.abs(x - start)))
+    if travel > extent:
+        r = sim.model.road
+        out.append(
+            f"[road] n_harmonics, n_min, n_max: the vehicle leaves the road profile: it travels "
+            f"{travel:.4g} m from the profile's start, the profile spans {extent:.4g} m "
+            f"(n_harmonics / (n_max - n_min) = {r.n_harmonics} / ({r.n_max:g} - {r.n_min:g})), "
+            "beyond which its harmonics repeat themselves; shorten the travel or add harmonics"
+        )
+    return out
 
 
 def damage_mesh_warnings(model: Model) -> list[str]:

@@ -683,3 +683,48 @@ def test_a_csv_with_a_byte_order_mark_imports(workspace, tmp_path):
     assert code == 0, err
     with xr.open_dataset(out, engine="h5netcdf") as ds:
         assert ds.sizes["time"] == 50 and float(ds["time"][1]) == pytest.approx(0.001)
+
+
+SCENARIOS = {
+    "never on the bridge, too fast": (
+        ["--set", "scenario.speed=1e6", "--set", "scenario.duration=1.0"],
+        ["no axle is on the bridge (0 .. 30 m) at any sample", "leaves the road profile"],
+    ),
+    "never on the bridge, too slow": (
+        ["--set", "scenario.speed=1e-9", "--set", "scenario.duration=1.0"],
+        ["no axle is on the bridge (0 .. 30 m) at any sample"],
+    ),
+    "a crossing of a few samples": (
+        [
+            "--set",
+            "scenario.speed=100.0",
+            "--set",
+            "scenario.dt=0.05",
+            "--set",
+            "scenario.duration=0.6",
+        ],
+        ["the bridge crossing lasts only 7 sample(s)", "dt <= 0.03 s"],
+    ),  # fmt: skip
+    "off the road profile": (
+        ["--set", "scenario.speed=100.0", "--set", "scenario.duration=6.0"],
+        ["leaves the road profile: it travels 599.9 m", "spans 502.5 m"],
+    ),
+    "the paper's crossing": (["--set", "scenario.duration=4.0"], []),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_a_scenario_that_measures_nothing_is_warned_about(tmp_path, name):
+    """Issue 21, item 5: simulate warns (exit 0, the dataset written) when no axle is on the
+    bridge at any sample, when the crossing is shorter than MIN_CROSSING_SAMPLES samples, or
+    when the vehicle leaves the road profile; the paper's scenario gets none of them."""
+    flags, fragments = SCENARIOS[name]
+    out = tmp_path / "s.nc"
+    code, _, err = run(["simulate", "paper2021", "-o", out, *flags])
+    assert code == 0, err
+    assert out.exists()
+    warned = [line for line in err.splitlines() if line.startswith("warning: ")]
+    for fragment in fragments:
+        assert any(fragment in line for line in warned), (fragment, err)
+    if not fragments:
+        assert not any(k in err for k in ("bridge (0", "crossing", "road profile")), err
