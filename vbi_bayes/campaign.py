@@ -30,6 +30,7 @@ Campaign files (TOML)::
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import tomllib
 from collections.abc import Sequence
@@ -129,7 +130,11 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
         raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{source}: campaign file not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ConfigError(f"{source}: campaign file is a loop of symbolic links") from None
+        raise ConfigError(f"{source}: cannot read the campaign file: {exc.strerror}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{source}: cannot read the campaign file: {exc}") from None
     extra = set(raw) - {"campaign"}
     if extra or "campaign" not in raw or not isinstance(raw["campaign"], dict):
@@ -147,8 +152,8 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
     if not isinstance(passes, list) or not passes:
         raise ConfigError(f"{source}: [campaign] needs at least one [[campaign.pass]]")
     specs = []
-    for i, item in enumerate(passes):
-        where = f"{source}: [campaign] pass[{i}]"
+    for i, item in enumerate(passes, start=1):  # 1-based, as every message and file counts
+        where = f"{source}: [campaign] pass {i}"
         if not isinstance(item, dict):
             raise ConfigError(f"{where}: must be a table")
         unknown = set(item) - {"speed", "set", "seed", "lane", "direction"}
@@ -163,21 +168,21 @@ def read_campaign(path: str | PathLike[str]) -> tuple[int | None, list[PassSpec]
             or not isinstance(speed, int | float)
             or not (np.isfinite(speed) and speed > 0)
         ):
-            raise ConfigError(f"{where}.speed: must be a number > 0 (m/s), got {speed!r}")
+            raise ConfigError(f"{where}: speed: must be a number > 0 (m/s), got {speed!r}")
         overrides = item.get("set", [])
         if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
             raise ConfigError(
-                f'{where}.set: must be a list of "SECTION.KEY=VALUE" strings, got {overrides!r}'
+                f'{where}: set: must be a list of "SECTION.KEY=VALUE" strings, got {overrides!r}'
             )
         pass_seed = item.get("seed")
         if pass_seed is not None and not _is_seed(pass_seed):
-            raise ConfigError(f"{where}.seed: must be an integer >= 0, got {pass_seed!r}")
+            raise ConfigError(f"{where}: seed: must be an integer >= 0, got {pass_seed!r}")
         lane = item.get("lane", 1)
         if not is_lane(lane):
-            raise ConfigError(f"{where}.lane: must be an integer >= 1, got {lane!r}")
+            raise ConfigError(f"{where}: lane: must be an integer >= 1, got {lane!r}")
         direction = item.get("direction")
         if direction is not None and (isinstance(direction, bool) or direction not in (1, -1)):
-            raise ConfigError(f"{where}.direction: 1 or -1, got {direction!r}")
+            raise ConfigError(f"{where}: direction: 1 or -1, got {direction!r}")
         specs.append(PassSpec(None if speed is None else float(speed), tuple(overrides),
                               pass_seed, lane, direction))  # fmt: skip
     return seed, specs

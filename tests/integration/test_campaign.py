@@ -127,7 +127,7 @@ def _bad(tmp_path, argv, *fragments):
         (["--passes", 2, "--speeds", "8:x"], ["--speeds 8:x: expected V0:V1"]),
         (["--passes", 2, "--speeds", "0:9"], ["every speed must be a finite number > 0"]),
         (["--passes", 0], ["--passes 0: must be >= 1"]),
-        (["--speeds", "8:9"], ["--speeds needs --passes"]),
+        (["--speeds", "8:9"], ["--speeds 8:9: needs --passes"]),
         (
             ["--passes", 2, "--set", "scenario.dt=-1"],
             ["--set scenario.dt=-1", "[scenario] dt: must be > 0"],
@@ -145,9 +145,9 @@ def test_bad_campaign_files(tmp_path):
         ('[[campaign.pass]]\nset = ["road.seed=3"]\n', "the bridge, its road and the time grid"),
         ("[[campaign.pass]]\nseed = 4\n[[campaign.pass]]\nseed = 4\n",
          "pass 2: noise seed 4 is also the seed of pass 1"),
-        ("[[campaign.pass]]\nspeed = -1\n", "[campaign] pass[0].speed: must be a number > 0"),
-        ("[[campaign.pass]]\nspeeed = 1\n", "pass[0]: unknown key 'speeed'"),
-        ("[[campaign.pass]]\nlane = 0\n", "[campaign] pass[0].lane: must be an integer >= 1"),
+        ("[[campaign.pass]]\nspeed = -1\n", "[campaign] pass 1: speed: must be a number > 0"),
+        ("[[campaign.pass]]\nspeeed = 1\n", "pass 1: unknown key 'speeed'"),
+        ("[[campaign.pass]]\nlane = 0\n", "[campaign] pass 1: lane: must be an integer >= 1"),
         ("[campaign]\nseed = 1\n", "needs at least one [[campaign.pass]]"),
         ('[[campaign.pass]]\nset = ["vehicle.m_s=-1"]\n', "pass 1: --set vehicle.m_s=-1"),
     ]  # fmt: skip

@@ -18,6 +18,7 @@ import io
 import json
 import os
 import random
+import re
 import signal
 import string
 import subprocess
@@ -272,6 +273,22 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
             ["--speed"],
         ),  # fmt: skip
         "dataset 1e300": (["objective", w / "huge.nc"], ["huge.nc", "'acceleration'", "1e+300"]),
+        # item 6: messages that name what is wrong
+        "dataset symlink loop": (["objective", w / "loop_a.nc"], ["loop_a.nc", "loop of symbolic"]),
+        "model symlink loop": (
+            ["simulate", w / "loop_a.toml", "-o", out],
+            ["loop_a.toml", "loop of symbolic"],
+        ),  # fmt: skip
+        "CSV symlink loop": ([*csv[:1], w / "loop_a.csv", *csv[1:]], ["loop_a.csv", "loop of"]),
+        "output symlink loop": (["simulate", "paper2021", "-o", w / "loop_a.nc"], ["loop of"]),
+        "campaign pass 2": (
+            ["simulate", "paper2021", "--campaign", w / "camp.toml", "-o", w / "c"],
+            ["camp.toml", "pass 2", "speed"],
+        ),  # fmt: skip
+        "campaign seeds of pass 2": (
+            ["simulate", "paper2021", "--campaign", w / "campseed.toml", "-o", w / "c"],
+            ["pass 2", "pass 1"],
+        ),  # fmt: skip
     }
 
 
@@ -294,6 +311,32 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(workspace, name):
     for fragment in fragments:
         assert fragment in errors[0], (fragment, errors[0])
     assert listing(workspace) == before
+
+
+#: Where an error names its culprit besides the files and flags of its command line: a model
+#: key ([section] key, section.key) or a column ('name').
+_CULPRIT = re.compile(r"\[\w+\]|\b[a-z]+\.[a-z_]+\b|column '")
+
+
+def _flags(argv) -> set[str]:
+    return {str(a).partition("=")[0] for a in argv if str(a).startswith("--")}
+
+
+@pytest.mark.parametrize("name", BAD)
+def test_every_error_names_its_culprit_and_blames_no_flag_not_given(workspace, name):
+    """The walk of the error messages (issue 21, item 6): each names the file, key, flag or
+    column at fault (one of the command line's files or flags, a model key or a column), and
+    the flags an error leads with (before its first ': ') are flags the user gave. Passes are
+    counted from 1 everywhere, as the files are (no 0-based ``pass[i]``)."""
+    argv, _ = _bad_inputs(workspace)[name]
+    _, _, err = run(argv)
+    line = err.strip()[len("error: ") :]
+    given = [str(a) for a in argv[1:]]
+    names = {Path(a).name for a in given if not a.startswith("-") and len(a) > 2} | _flags(argv)
+    assert any(n in line for n in names) or _CULPRIT.search(line), line
+    for flag in re.findall(r"--[a-z][a-z0-9-]*", line.split(": ")[0]):
+        assert flag in _flags(argv), (flag, line)
+    assert "pass[" not in line
 
 
 # --------------------------------------------------------------------------- kill -9, resume

@@ -86,8 +86,8 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.speeds is not None or args.dx is not None:
         from vbi_bayes.errors import ConfigError
 
-        flag = "--speeds" if args.speeds is not None else "--dx"
-        raise ConfigError(f"{flag} needs --passes N (or a --campaign file)")
+        flag = f"--speeds {args.speeds}" if args.speeds is not None else f"--dx {args.dx:g}"
+        raise ConfigError(f"{flag}: needs --passes N (or a --campaign file)")
     check_output(args.output, "dataset")
     model = model_from_args(args)
     check_cost(model, warn=False)  # refused before the simulator is imported (it warns itself)
@@ -130,7 +130,12 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
     paths = output_paths(args.output, len(specs))
     for path in paths:
         check_output(path, "dataset")
-    plan = plan_campaign(model, specs, seed, dx=args.dx)
+    try:
+        plan = plan_campaign(model, specs, seed, dx=args.dx)
+    except ConfigError as exc:  # a pass of a campaign file: name the file
+        if args.campaign is None or str(exc).startswith(str(args.campaign)):
+            raise
+        raise ConfigError(f"{args.campaign}: {exc}") from None
     datasets = []
     for p in plan:
         sc = p.model.scenario

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import errno
 import importlib.resources
 import json
 import numbers
@@ -60,6 +61,8 @@ def load_model(path_or_preset: str | PathLike[str], overrides: Sequence[str] = (
     except FileNotFoundError:
         raise ConfigError(f"{path}: model file not found") from None
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ConfigError(f"{path}: model file is a loop of symbolic links") from None
         raise ConfigError(f"{path}: cannot read model file: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: model file is not UTF-8 text: {exc}") from None
