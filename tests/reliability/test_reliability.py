@@ -19,6 +19,7 @@ import json
 import os
 import random
 import re
+import shutil
 import signal
 import string
 import subprocess
@@ -771,3 +772,47 @@ def test_a_scenario_that_measures_nothing_is_warned_about(tmp_path, name):
         assert any(fragment in line for line in warned), (fragment, err)
     if not fragments:
         assert not any(k in err for k in ("bridge (0", "crossing", "road profile")), err
+
+
+# --------------------------------------------------------------------------- the report
+
+
+def test_the_report_leads_with_the_answer(workspace, tmp_path):
+    """Issue 21, item 7: at the top of index.html, before any table of settings, one line per
+    parameter (physical value with units, 90 % interval, the truth of simulated data), the
+    sampler's verdict and the model's; then the figures; the run's settings folded at the
+    bottom."""
+    out = tmp_path / "rep"
+    code, _, err = run(["report", workspace / "p.nc", "-o", out])
+    assert code == 0, err
+    page = (out / "index.html").read_text(encoding="utf-8")
+    top = page[: page.index("<h2>Figures</h2>")]
+    assert '<ul class="answer">' in top and "<table" not in top
+    assert re.search(r"<b>rhoA</b> [\d.]+ kg/m, 90% interval [\d.]+ \.\. [\d.]+ kg/m; truth 3000 "
+                     r"kg/m \((inside|outside) the interval\)", top), top  # fmt: skip
+    assert "<b>sampler (" in top and "<b>model</b>" in top
+    assert page.index("<h2>Figures</h2>") < page.index("<h2>Summary</h2>")
+    settings = page.index('<details class="settings"><summary>Run settings</summary>')
+    assert settings > page.index("<h2>Posterior correlation</h2>")
+    assert page.index('<table class="facts">') > settings
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs headless Chromium")
+def test_the_report_fits_a_1280_px_window(workspace, tmp_path):
+    """Headless Chromium at 1280 x 800: the page is no wider than the window (no horizontal
+    scrolling)."""
+    out = tmp_path / "rep"
+    assert run(["report", workspace / "p.nc", "-o", out])[0] == 0
+    page = (out / "index.html").read_text(encoding="utf-8")
+    probe = out / "probe.html"
+    script = "<script>document.title = 'W=' + document.documentElement.scrollWidth;</script>"
+    probe.write_text(page.replace("</body>", script + "</body>"))
+    done = subprocess.run(
+        ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         f"--user-data-dir={tmp_path / 'chromium'}", "--window-size=1280,800",
+         "--virtual-time-budget=3000", "--dump-dom", probe.as_uri()],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    width = int(re.search(r"<title>W=(\d+)</title>", done.stdout).group(1))
+    assert width <= 1280, width

@@ -236,7 +236,7 @@ def _write_all(
     (folder / "summary.md").write_text(markdown, encoding="utf-8")
     (folder / "warnings.txt").write_text("".join(w + "\n" for w in warnings), encoding="utf-8")
     page = _html_page(
-        source, info, summary, table, correlation, warnings, burn_in_extra, values, fmt
+        source, info, summary, table, correlation, warnings, burn_in_extra, values, fmt, scales
     )
     if modes is not None:
         section = (
@@ -249,7 +249,9 @@ def _write_all(
     if "scan" in plotters:
         fig = (f'<figure><img src="scan.{fmt}" alt="likelihood scan"><figcaption>Likelihood '
                "scan along each parameter through the MAP (line, right axis) beside the "
-               "posterior (histogram); modes found marked</figcaption></figure>")  # fmt: skip
+               "posterior (histogram); modes found marked. Below: the posterior's "
+               "neighbourhood (shaded above), zoomed (the scan holds the others at the MAP)"
+               "</figcaption></figure>")  # fmt: skip
         page = page.replace("<h2>Figures</h2>", "<h2>Figures</h2>" + fig, 1)
     section = _damage_section(samples, info, damage_threshold, folder, fmt)
     if section:
@@ -317,6 +319,66 @@ def physical_values(summary: pd.DataFrame, scales: dict[str, tuple[float, str]])
     return lines
 
 
+def _unit_of(name: str, scales: dict[str, tuple[float, str]]) -> tuple[float, str]:
+    """(scale, unit) that turn a parameter's draws into its physical value: the nominal value
+    for a multiplier; 1 and m/s^2 for a sensor noise sd; 1 and no unit otherwise."""
+    if name in scales:
+        nominal, unit = scales[name]
+        return nominal, "" if unit in ("", "1") else unit
+    if name.partition("@")[0].startswith("sigma_"):
+        return 1.0, "m/s^2"
+    return 1.0, "" if name.partition("@")[0].startswith("phi_") else "x nominal"
+
+
+def headline(
+    summary: pd.DataFrame,
+    info: RunInfo,
+    scales: dict[str, tuple[float, str]],
+    warnings: Sequence[str],
+) -> list[tuple[str, str, str]]:
+    """The report's answer, one line each: every parameter's physical value (posterior mean)
+    with its units and 90 % interval, and the truth when the data carry it; then the
+    sampler's verdict and the model's. (label, text, state: "ok", "bad" or "" (neutral))."""
+    lb, ub = ci_columns(CI_PROB)
+    lines = []
+    for name in info.free_parameters:
+        row = summary.loc[name]
+        k, unit = _unit_of(name, scales)
+        u = f" {unit}" if unit else ""
+        text = (f"{k * row['mean']:.4g}{u}, {CI_PROB:.0%} interval {k * row[lb]:.4g} .. "
+                f"{k * row[ub]:.4g}{u}")  # fmt: skip
+        state = ""
+        truth = (info.truths or {}).get(name)
+        if truth is not None and np.isfinite(truth):
+            inside = row[lb] <= truth <= row[ub]
+            text += (f"; truth {k * truth:.4g}{u} ({'inside' if inside else 'outside'} the "
+                     "interval)")  # fmt: skip
+            state = "ok" if inside else "bad"
+        lines.append((name, text, state))
+    run_lines = [w for w in warnings if w != info.model_warning]
+    if info.converged is False:
+        failed = [k for k, ok in info.checks.items() if not ok]
+        sampler = ("not converged" + (f" (failed: {', '.join(failed)})" if failed else "")
+                   + "; do not trust this posterior")  # fmt: skip
+        state = "bad"
+    elif run_lines:
+        sampler = (f"{'converged, but ' if info.converged else ''}{len(run_lines)} diagnostic "
+                   f"warning{'s' if len(run_lines) != 1 else ''} (see Diagnostics)")  # fmt: skip
+        state = "bad"
+    else:
+        sampler = ("converged: every check passed" if info.converged else
+                   "every diagnostic passed")  # fmt: skip
+        state = "ok"
+    lines.append((f"sampler ({info.sampler})", sampler, state))
+    if info.model_adequate is None:
+        lines.append(("model", "not checked (this likelihood has no innovations to test)", ""))
+    elif info.model_adequate:
+        lines.append(("model", "adequate: the residuals are white, with the sensor's sd", "ok"))
+    else:
+        lines.append(("model", f"misfit: {info.model_warning or 'see Diagnostics'}", "bad"))
+    return lines
+
+
 def _axis_name(name: str) -> str:
     """A marginal's axis: ``EI multiplier``; the noise parameters are no multipliers:
     ``sigma_z_s1 (m/s^2)`` (a sensor noise sd), ``phi_z_s1 (AR(1) coefficient)``."""
@@ -368,19 +430,35 @@ def _mode_marks(tree: xr.DataTree, name: str) -> list[tuple[float, float]]:
                   if np.isfinite(x) and m >= 0.01)  # fmt: skip
 
 
+#: The zoomed panel of the scan figure: the posterior's 0.1 .. 99.9 % range, widened by this
+#: share of it on each side.
+ZOOM_PAD = 0.5
+
+
+def _zoom_range(draws: np.ndarray) -> tuple[float, float]:
+    lo, hi = (float(v) for v in np.quantile(draws, [0.001, 0.999]))
+    width = hi - lo if hi > lo else max(abs(lo), 1.0) * 1e-6
+    return lo - ZOOM_PAD * width, hi + ZOOM_PAD * width
+
+
 def _scan_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInfo) -> Figure:
+    """Per parameter: the likelihood scan over the prior's range beside the posterior (top),
+    and the posterior's neighbourhood (bottom: the same, zoomed to the draws' 0.1 .. 99.9 %
+    range), where a narrow posterior is more than a spike on the prior's axis."""
     names = list(info.free_parameters)
     scan = tree["scan"].to_dataset()
-    fig = Figure(figsize=(5.0 * len(names), 3.4), layout="constrained")
-    axes = fig.subplots(1, len(names), squeeze=False).ravel()
-    for ax, name in zip(axes, names, strict=True):
+    fig = Figure(figsize=(5.0 * len(names), 6.4), layout="constrained")
+    grid = fig.subplots(2, len(names), squeeze=False)
+    for column, name in enumerate(names):
+        ax, zoom = grid[0, column], grid[1, column]
         x = scan[f"{name}_value"].values
         lp = scan[f"{name}_log_posterior"].values
         rel = np.where(np.isfinite(lp), lp - np.nanmax(np.where(np.isfinite(lp), lp, np.nan)),
                        np.nan)  # fmt: skip
-        ax.hist(samples[name].ravel(), bins=120, range=(x[0], x[-1]), density=True,
+        draws = samples[name].ravel()
+        ax.hist(draws, bins=120, range=(x[0], x[-1]), density=True,
                 color="tab:blue", alpha=0.5, label="posterior")  # fmt: skip
-        ax.set_xlabel(name)
+        ax.set_xlabel(f"{name} (prior's range)")
         ax.set_yticks([])
         twin = ax.twinx()
         twin.plot(x, np.maximum(rel, -60), color="k", lw=1, label="scan")
@@ -391,6 +469,27 @@ def _scan_figure(tree: xr.DataTree, samples: dict[str, np.ndarray], info: RunInf
             # staggered so that the labels of close modes do not overlap
             twin.annotate(f"{100 * mass:.1f} %", (loc, 2 - 7 * (i % 3)), fontsize=7,
                           color="tab:red", ha="center")  # fmt: skip
+        lo, hi = _zoom_range(draws)
+        ax.axvspan(lo, hi, color="tab:orange", alpha=0.25, lw=0)
+        zoom.hist(draws, bins=60, range=(lo, hi), density=True, color="tab:blue", alpha=0.5)
+        zoom.set_xlim(lo, hi)
+        zoom.set_xlabel(f"{name} (posterior's neighbourhood, shaded above)")
+        zoom.set_yticks([])
+        ztwin = zoom.twinx()
+        inside = (x >= lo) & (x <= hi) & np.isfinite(rel)
+        if inside.sum() >= 2:
+            ztwin.plot(x[inside], rel[inside], color="k", lw=1, marker="." if inside.sum() < 30
+                       else None)  # fmt: skip
+        else:
+            ztwin.annotate("the scan's grid is coarser than the posterior", (0.5, 0.9),
+                           xycoords="axes fraction", ha="center", fontsize=8)  # fmt: skip
+        ztwin.set_ylabel("log posterior - max (scan)")
+        if inside.sum() >= 2:
+            ztwin.set_ylim(max(float(np.min(rel[inside])), -30.0) - 1.0, 2.0)
+        truth = (info.truths or {}).get(name)
+        if truth is not None and lo <= truth <= hi:
+            zoom.axvline(truth, color="tab:green", lw=1.5, label="truth")
+            zoom.legend(loc="upper left", fontsize=8)
     return fig
 
 
@@ -667,16 +766,31 @@ def _run_facts(
 
 
 CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1300px; color: #222; }
-table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
-th, td { padding: 0.25em 0.7em; border-bottom: 1px solid #ddd; text-align: right; }
+body { font-family: system-ui, sans-serif; margin: 1em auto; max-width: 1200px; color: #222;
+       padding: 0 1em; }
+h1 { font-size: 1.5em; margin: 0.3em 0; }
+ul.answer { list-style: none; padding: 0.5em 1em; margin: 0.5em 0 1em; font-size: 1.1em;
+            background: #f4f6fa; border: 1px solid #ccd3e0; }
+ul.answer li { margin: 0.25em 0; padding-left: 0.6em; border-left: 5px solid #ccd3e0; }
+ul.answer li.ok { border-left-color: #28a745; } ul.answer li.bad { border-left-color: #d9534f; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.82em; }
+th, td { padding: 0.2em 0.45em; border-bottom: 1px solid #ddd; text-align: right; }
+table.summary th { white-space: normal; word-break: break-word; }
+div.table { max-width: 100%; }
 table.facts td, table.facts th { text-align: left; }
 .warnings { background: #fff3cd; border: 2px solid #d39e00; padding: 0.6em 1.2em; }
 .warnings li { margin: 0.3em 0; }
 .passed { background: #d4edda; border: 2px solid #28a745; padding: 0.6em 1.2em; }
 figure { margin: 1em 0 2em; } figure img { max-width: 100%; border: 1px solid #eee; }
-pre { background: #f6f6f6; padding: 0.6em; }
+pre { background: #f6f6f6; padding: 0.6em; white-space: pre-wrap; }
+details.settings { margin: 2em 0; } details.settings summary { font-weight: bold; }
 """
+
+
+def wide_table(table_html: str) -> str:
+    """A table that must fit the page (1280 px windows): no horizontal scrolling; its column
+    heads wrap (underscores become breakable)."""
+    return f'<div class="table">{table_html.replace("_", "_<wbr>")}</div>'
 
 
 def _html_page(
@@ -689,6 +803,7 @@ def _html_page(
     burn_in_extra: int,
     values: Sequence[str] = (),
     fmt: str = "png",
+    scales: dict[str, tuple[float, str]] | None = None,
 ) -> str:
     esc = html.escape
     facts = _run_facts(source, info, int(summary.attrs["draws"]), burn_in_extra)
@@ -716,20 +831,33 @@ def _html_page(
         else ""
     )
     title = f"Posterior report: {source.name}"
+    answer = "".join(
+        f'<li class="{state}"><b>{esc(label)}</b> {esc(text)}</li>'
+        for label, text, state in headline(summary, info, scales or {}, warnings)
+    )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<meta name="viewport" content="width=device-width, initial-scale=1">
 <style>{CSS}</style></head><body>
 <h1>{esc(title)}</h1>
-<h2>Run</h2><table class="facts">{facts_rows}</table>{model}
+<ul class="answer">{answer}</ul>
+<h2>Figures</h2>{figures}
 <h2>Diagnostics</h2>{verdict}
 <h2>Summary</h2>
 <p>{lb}/{ub}: equal-tailed {CI_PROB:.0%} credible interval. R-hat is computed across {basis};
 ESS and MCSE from arviz-stats; chain_over_tau = min(steps) / tau. Also in
 <a href="summary.csv">summary.csv</a> and <a href="summary.md">summary.md</a>.</p>
-{table.to_html(classes="summary", border=0, index_names=False)}
+{wide_table(table.to_html(classes="summary", border=0, index_names=False))}
 {physical}
 <h2>Posterior correlation</h2>
-{correlation.map(lambda v: f"{v:+.3f}").to_html(classes="correlation", border=0, index_names=False)}
-<h2>Figures</h2>{figures}
+{
+        wide_table(
+            correlation.map(lambda v: f"{v:+.3f}").to_html(
+                classes="correlation", border=0, index_names=False
+            )
+        )
+    }
+<details class="settings"><summary>Run settings</summary>
+<table class="facts">{facts_rows}</table>{model}</details>
 </body></html>
 """

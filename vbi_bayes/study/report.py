@@ -343,8 +343,39 @@ def _markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+def study_headline(table: pd.DataFrame) -> list[tuple[str, str, str]]:
+    """The study's answer, one line per estimate (the point estimate, each likelihood's
+    posterior): per parameter the median absolute error at the lowest and the highest level
+    and, for a posterior, the 90 % coverage over all levels (nominal 0.9) and its failed or
+    unconverged runs. (label, text, state: "ok", "bad" or "")."""
+    lines = []
+    if table.empty:
+        return [("study", "no replicate done yet", "bad")]
+    lo, hi = table["level"].min(), table["level"].max()
+    for estimate, rows in table.groupby("estimate", sort=False):
+        parts, state = [], ""
+        for parameter, g in rows.groupby("parameter", sort=False):
+            g = g.sort_values("level")
+            part = f"{parameter}: median |error| {g['mae'].iloc[0]:.3g} .. {g['mae'].iloc[-1]:.3g}"
+            if "coverage_90" in g and estimate != POINT and g["n"].sum() > 0:
+                cover = float((g["coverage_90"] * g["n"]).sum() / g["n"].sum())
+                part += f", 90 % coverage {cover:.2f}"
+                ok = abs(cover - 0.9) <= max(0.1, 3 * math.sqrt(0.09 / g["n"].sum()))
+                state = "bad" if not ok or state == "bad" else "ok"
+            parts.append(part)
+        text = f"at {lo:g} .. {hi:g} % noise: " + "; ".join(parts)
+        if estimate != POINT:
+            failed = int(rows.drop_duplicates("level")["failed"].sum())
+            unconverged = int(rows.drop_duplicates("level")["not_converged"].sum())
+            if failed or unconverged:
+                text += f"; {failed} failed, {unconverged} not converged"
+                state = "bad"
+        lines.append((str(estimate), text, state))
+    return lines
+
+
 def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
-    from vbi_bayes.reporting.posterior_report import CSS
+    from vbi_bayes.reporting.posterior_report import CSS, wide_table
 
     esc = html.escape
     design = json.loads(ds.attrs.get("design", "{}"))
@@ -369,21 +400,30 @@ def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
     )
     shown = table.astype(object).map(_fmt)
     title = f"Noise study: {source.name}"
+    done = f"{int(ds['done'].sum())} of {ds['done'].size} replicates done"
+    answer = f"<li><b>study</b> {esc(done)}</li>" + "".join(
+        f'<li class="{state}"><b>{esc(label)}</b> {esc(text)}</li>'
+        for label, text, state in study_headline(table)
+    )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<meta name="viewport" content="width=device-width, initial-scale=1">
 <style>{CSS}</style></head><body>
 <h1>{esc(title)}</h1>
-<h2>Study</h2><table class="facts">{rows}</table>
-<details><summary>model TOML</summary><pre>{esc(ds.attrs.get("model_toml", ""))}</pre></details>
-<details><summary>design</summary><pre>{esc(json.dumps(design, indent=1))}</pre></details>
+<ul class="answer">{answer}</ul>
+<h2>Figures</h2>{figures}
 <h2>Summary</h2>
 <p>Per level, estimate and parameter over the finished replicates: median error (bias), median
 absolute error, RMSE; for each posterior the median sd, the coverage of the 50 % and 90 %
 central intervals, the mean number of marginal modes and mass outside the main one, failed and
 not converged runs. Also in <a href="summary.csv">summary.csv</a> and
 <a href="summary.md">summary.md</a>.</p>
-{shown.to_html(classes="summary", border=0, index=False)}
-<h2>Figures</h2>{figures}
+{wide_table(shown.to_html(classes="summary", border=0, index=False))}
+<details class="settings"><summary>Study settings</summary>
+<table class="facts">{rows}</table>
+<details><summary>model TOML</summary><pre>{esc(ds.attrs.get("model_toml", ""))}</pre></details>
+<details><summary>design</summary><pre>{esc(json.dumps(design, indent=1))}</pre></details>
+</details>
 </body></html>
 """
 
