@@ -582,17 +582,26 @@ def test_the_preflight_refuses_before_any_heavy_import(workspace, name):
     assert listing(workspace) == before
 
 
-def test_a_long_run_is_announced_before_it_starts(workspace):
-    """A sampling run estimated beyond LONG_SAMPLING_S warns with its estimate before any
-    work (here a later flag error stops it: the warning came first)."""
+def test_a_long_run_is_announced_before_it_starts(workspace, monkeypatch):
+    """A sampling run estimated beyond LONG_SAMPLING_S warns with its estimate once every
+    check has passed, before the work starts; a run that another check refuses prints the
+    error alone."""
+    from vbi_bayes.cli import sample
+
+    def stop(*args, **kwargs):
+        raise VBIError("the work starts here")
+
+    monkeypatch.setattr(sample, "run_plan", stop)
     argv = ["sample", workspace / "d.nc", "-o", workspace / "new.nc", "--walkers", "8",
-            "--steps", "100000", "--prior", "EI=unifrom:0:1"]  # fmt: skip
+            "--steps", "100000"]  # fmt: skip
     code, _, err = run(argv)
     assert code == 2
     lines = err.splitlines()
     assert lines[0].startswith("warning: a long run: 8 walkers x 100000 steps"), err
     assert "(--walkers 8 --steps 100000)" in lines[0], err
-    assert lines[1].startswith("error: --prior EI") and len(lines) == 2, err
+    assert lines[1] == "error: the work starts here" and len(lines) == 2, err
+    code, _, err = run([*argv, "--prior", "EI=unifrom:0:1"])
+    assert code == 2 and err.startswith("error: --prior EI") and len(err.splitlines()) == 1
 
 
 def test_the_sampling_defaults_of_the_preflight_are_the_samplers():

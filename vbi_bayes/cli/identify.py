@@ -124,6 +124,7 @@ def _scan(args: argparse.Namespace) -> int:
     grid, grid2 = _grid(spec), (_grid(spec2) if spec2 else None)
     free = [args.param] + ([args.param2] if args.param2 else [])
     ds, _, problem = inverse_problem(args, free)
+    preflight.announce()  # every check passed: the work starts
     if args.param2:
         scan = scan_2d(problem, args.param, grid, args.param2, grid2, data=ds)
     else:

@@ -5,7 +5,8 @@ outputs (writable, not a folder) and takes their writer's lock (`vbi_bayes.outpu
 a second writer of the same file is refused, naming the first), then its resources: a Dask
 scheduler must answer within `SCHEDULER_TIMEOUT_S`, and a scan, a sampling run or a study must
 fit in memory, on disk and in time (`vbi_bayes.resources`: refused with the estimate, or
-announced with a warning when long), as a simulation already is. All of it with the standard
+announced with a warning when long, once the command's other checks have passed and its work
+starts: `announce`), as a simulation already is. All of it with the standard
 library, the model files (`vbi_bayes.config`) and h5py (to read a dataset's size), no
 numerical library besides numpy, so that a refusal takes a fraction of a second
 (`benchmarks/bench_startup.py` measures it).
@@ -37,6 +38,8 @@ from vbi_bayes.outputs import FIGURE_FORMATS, OutputLock, check_output_file, is_
 SCHEDULER_TIMEOUT_S = 5.0
 
 _LOCKS: list[contextlib.ExitStack] = []
+#: Warnings of the run's estimate, printed by `announce` when the work starts.
+_PENDING: list[str] = []
 
 
 @contextlib.contextmanager
@@ -48,6 +51,7 @@ def session() -> Iterator[None]:
             yield
         finally:
             _LOCKS.remove(stack)
+            _PENDING.clear()  # a command that failed before its work: no announcement
 
 
 def _warn(message: str) -> None:
@@ -244,14 +248,24 @@ def scheduler(address: str | None, scheduler_file: str | None) -> None:
 
 
 def check_run(cost, culprit: str, advice: str, **limits: float) -> None:
-    """`resources.check_run`, its warning printed as ``warning: ...``."""
+    """`resources.check_run`: a run that cannot fit is refused now; the warning of a long one
+    waits for `announce` (the command's other checks may still refuse it: then it is never
+    printed)."""
     from vbi_bayes.resources import check_run as check
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check(cost, culprit, advice, **limits)
-    for w in caught:
-        _warn(str(w.message))
+    _PENDING.extend(str(w.message) for w in caught)
+    if not _LOCKS:  # no session to wait in (a command function called on its own)
+        announce()
+
+
+def announce() -> None:
+    """Print the warnings of the run's estimate, once every check has passed and just before
+    the work starts."""
+    while _PENDING:
+        _warn(_PENDING.pop(0))
 
 
 def positive_int(value: int | None, flag: str, minimum: int = 1) -> None:

@@ -338,6 +338,7 @@ def _sample(args: argparse.Namespace) -> int:
     check_sampling_cost(args, [preflight.input_file(p) for p in args.data])
     paths, datasets, models = _passes_and_models(args)
     plan = sampling_plan(args, models[0])
+    preflight.announce()  # every check passed: the work starts
     if len(datasets) == 1:  # one pass: the single-dataset path, unchanged
         run_plan(plan, datasets[0], models[0], args.output, str(paths[0]))
     else:

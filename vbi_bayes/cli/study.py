@@ -135,6 +135,7 @@ def _study(args: argparse.Namespace) -> int:
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
     )  # fmt: skip
+    preflight.announce()  # every check passed: the work starts
     ds = run_study(
         design, args.output, workers=args.workers, scheduler=args.scheduler,
         scheduler_file=args.scheduler_file, keep_posteriors=args.keep_posteriors,
