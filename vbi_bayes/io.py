@@ -6,7 +6,11 @@ file or, later, an imported CSV) is checked by :func:`validate_measurement`:
 
 - a 1-D coordinate ``time`` (s), finite, strictly increasing and uniformly spaced;
 - a variable ``acceleration`` with dims ``(time, channel)`` and a ``channel`` coordinate of
-  unique names, holding finite numbers only.
+  unique names, holding finite numbers of at most `MAX_ABS_ACCELERATION` (1e6 m/s^2) in size.
+
+A CSV measurement (`read_csv_measurement`) is checked cell by cell as well: every value finite
+and plausible (`MAX_ABS_ACCELERATION`, `MAX_ABS_TIME`, `MAX_ABS_POSITION`, `MAX_SPEED`), with
+the line and column of the first that is not; a UTF-8 byte-order mark is accepted.
 
 Every problem is one :class:`~vbi_bayes.errors.DataError` line ``<source>: <problem>``. Every
 write is atomic: the file is written to a temporary file in the same folder and renamed over
@@ -15,13 +19,10 @@ the target, so a failure never leaves a half-written file behind.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import errno
 import os
-import stat
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from os import PathLike
 from pathlib import Path
 
@@ -29,7 +30,13 @@ import numpy as np
 import xarray as xr
 
 from vbi_bayes.config import Model, parse_model
-from vbi_bayes.errors import ConfigError, DataError, OutputError
+from vbi_bayes.errors import ConfigError, DataError
+from vbi_bayes.outputs import (
+    atomic_path,
+    check_output_file,
+    check_output_folder,
+    is_symlink_loop,
+)
 
 __all__ = [
     "NETCDF_ENGINE",
@@ -60,107 +67,7 @@ def _one_line(text: object) -> str:
     return lines[0] if lines else ""
 
 
-# --------------------------------------------------------------------------- atomic writes
-
-
-def _new_file_mode(target: Path) -> int:
-    """The mode of the existing target, else 0666 less the umask."""
-    with contextlib.suppress(OSError):
-        return stat.S_IMODE(target.stat().st_mode)
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success rename it to ``path``.
-
-    On any failure (an exception, Ctrl-C) the temporary file is removed and ``path`` is left as
-    it was. The temporary name keeps the suffix of ``path`` so that writers that look at it
-    (matplotlib) pick the right format.
-    """
-    target = Path(path)
-    folder = target.parent
-    if not folder.is_dir():
-        raise FileNotFoundError(
-            errno.ENOENT, f"output folder {str(folder)!r} does not exist", str(target)
-        )
-    if target.is_dir():
-        raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(target))
-    try:
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder
-        )
-    except OSError as exc:  # name the target, not the temporary file
-        raise type(exc)(exc.errno, exc.strerror, str(target)) from None
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        # mkstemp makes the file private (0600): give it the mode a plain open() would.
-        os.chmod(tmp, _new_file_mode(target))
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-
-
-def _probe_folder(folder: Path, target: Path) -> None:
-    """Create and remove a file in ``folder``: the one sure test that a write will work."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=folder)
-    except OSError as exc:
-        raise OutputError(
-            f"{target}: cannot write in folder '{folder}': {exc.strerror or exc}"
-        ) from None
-    os.close(fd)
-    os.unlink(name)
-
-
-def check_output_file(
-    path: str | PathLike[str], what: str = "output file", suffixes: Sequence[str] = ()
-) -> Path:
-    """Refuse, before any work is done, an output file that cannot be written.
-
-    The folder must exist (nothing creates folders silently) and accept a new file; ``path``
-    must not be a folder nor a read-only file; with ``suffixes``, its suffix must be one of
-    them (a figure format). Raises OutputError naming the path.
-    """
-    target = Path(path)
-    if target.is_dir():
-        raise OutputError(f"{target}: {what} is a folder; give a file name")
-    if suffixes and target.suffix.lower().lstrip(".") not in suffixes:
-        raise OutputError(
-            f"{target}: {what} needs a suffix that names its format "
-            f"({', '.join('.' + s for s in suffixes)})"
-        )
-    folder = target.parent
-    if not folder.exists():
-        raise OutputError(f"{target}: folder '{folder}' does not exist (create it first)")
-    if not folder.is_dir():
-        raise OutputError(f"{target}: '{folder}' is not a folder")
-    if target.exists() and not os.access(target, os.W_OK):
-        raise OutputError(f"{target}: {what} exists and is read-only")
-    _probe_folder(folder, target)
-    return target
-
-
-def check_output_folder(path: str | PathLike[str], what: str = "output folder") -> Path:
-    """Refuse an output folder that cannot be written: a file in the way, a missing parent
-    (only the folder itself may be created) or no permission. Raises OutputError."""
-    target = Path(path)
-    if target.exists() and not target.is_dir():
-        raise OutputError(f"{target}: {what} exists and is not a folder")
-    if target.is_dir():
-        _probe_folder(target, target / "probe")
-        return target
-    parent = target.parent
-    if not parent.is_dir():
-        raise OutputError(f"{target}: folder '{parent}' does not exist (create it first)")
-    _probe_folder(parent, target)
-    return target
+# --------------------------------------------------------------------------- writing
 
 
 def write_dataset(ds: xr.Dataset, path: str | PathLike[str]) -> Path:
@@ -195,6 +102,8 @@ def read_dataset(path: str | PathLike[str]) -> xr.Dataset:
     :func:`validate_measurement`.
     """
     p = Path(path)
+    if is_symlink_loop(p):
+        raise DataError(f"{p}: dataset file is a loop of symbolic links")
     if not p.exists():
         raise DataError(f"{p}: dataset file not found")
     if p.is_dir():
@@ -298,6 +207,14 @@ def validate_measurement(ds: xr.Dataset, source: str | None = None) -> xr.Datase
             f"variable 'acceleration' holds {int(bad.sum())} non-finite value(s), first "
             f"{kind} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
         )
+    big = np.abs(a) > MAX_ABS_ACCELERATION
+    if big.any():
+        k, j = np.unravel_index(int(np.argmax(big)), a.shape)
+        raise fail(
+            f"variable 'acceleration' holds {int(big.sum())} value(s) beyond "
+            f"{MAX_ABS_ACCELERATION:g} m/s^2 in size (no accelerometer reports more), first "
+            f"{float(a[k, j]):g} at time {t[k]:.6g} s (index {k}), channel {names[j]!r}"
+        )
     return ds
 
 
@@ -357,9 +274,12 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
     the file, the line and the column."""
     src = str(path)
     try:
-        with open(path, encoding="utf-8", newline="") as fh:
+        # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the header
+        with open(path, encoding="utf-8-sig", newline="") as fh:
             rows = list(csv.reader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        if isinstance(exc, OSError) and exc.errno == errno.ELOOP:
+            raise DataError(f"{src}: CSV file is a loop of symbolic links") from None
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else _one_line(exc)
         raise DataError(f"{src}: cannot read CSV ({reason})") from None
     numbered = [(i, row) for i, row in enumerate(rows, start=1) if any(c.strip() for c in row)]
@@ -389,7 +309,7 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
                 f"{src}: line {line}: {len(row)} values, the header has {len(cols)} columns"
             )
     try:
-        return cols, np.array([row for _, row in data], dtype=float)
+        table = np.array([row for _, row in data], dtype=float)
     except ValueError:  # find the first cell that is not a number, to name it
         for line, row in data:
             for c, cell in enumerate(row):
@@ -400,6 +320,54 @@ def _csv_table(path: str | PathLike[str], channels: Sequence[str]) -> tuple[list
                         f"{src}: line {line}, column {cols[c]!r}: not a number: {cell.strip()!r}"
                     ) from None
         raise DataError(f"{src}: cannot read the table as numbers") from None
+    _check_plausible(src, cols, table, [line for line, _ in data], channels)
+    return cols, table
+
+
+#: What a measurement can hold (`read_csv_measurement` refuses anything beyond, naming the line
+#: and column): an acceleration of at most 1e6 m/s^2 in size (about 1e5 g, the range of the
+#: largest shock accelerometers: no accelerometer reports more, and a vehicle's vibration is
+#: a few g; more is a unit, export or logger fault); a time of at most 1e10 s in size (Unix
+#: time stamps fit); a position (x0, x_front) of at most 1e7 m (10 000 km); a speed of at most
+#: 1e3 m/s (3600 km/h: no road vehicle). NaN and inf are no measurement either.
+MAX_ABS_ACCELERATION = 1e6
+MAX_ABS_TIME = 1e10
+MAX_ABS_POSITION = 1e7
+MAX_SPEED = 1e3
+
+
+def _limit(column: str, channels: Sequence[str]) -> tuple[float, str]:
+    """The largest plausible size of a column's values, and its rule in words."""
+    if column in channels:
+        return MAX_ABS_ACCELERATION, f"{MAX_ABS_ACCELERATION:g} m/s^2 (1e5 g: the range of the "\
+            "largest shock accelerometers)"  # fmt: skip
+    if column == "time":
+        return MAX_ABS_TIME, f"{MAX_ABS_TIME:g} s"
+    if column == "speed":
+        return MAX_SPEED, f"{MAX_SPEED:g} m/s (no road vehicle is faster)"
+    return MAX_ABS_POSITION, f"{MAX_ABS_POSITION:g} m"
+
+
+def _check_plausible(src: str, cols: Sequence[str], table: np.ndarray, lines: Sequence[int],
+                     channels: Sequence[str]) -> None:  # fmt: skip
+    """Refuse a value that cannot be a measurement, naming its line and column: the first
+    non-finite value, else the first beyond its column's limit (`MAX_ABS_ACCELERATION` ...)."""
+    bad = ~np.isfinite(table)
+    if bad.any():
+        k, c = np.unravel_index(int(np.argmax(bad)), table.shape)
+        kind = "NaN" if np.isnan(table[k, c]) else f"{float(table[k, c])!r}"
+        raise DataError(
+            f"{src}: column {cols[c]!r} holds {int(bad[:, c].sum())} non-finite value(s), first "
+            f"{kind} at line {lines[k]}: NaN and inf cannot be a measurement"
+        )
+    limits = np.array([_limit(c, channels)[0] for c in cols])
+    beyond = np.abs(table) > limits
+    if beyond.any():
+        k, c = np.unravel_index(int(np.argmax(beyond)), table.shape)
+        raise DataError(
+            f"{src}: line {lines[k]}, column {cols[c]!r}: {float(table[k, c]):g} cannot be a "
+            f"measurement: beyond {_limit(cols[c], channels)[1]} in size"
+        )
 
 
 def read_csv_measurement(
@@ -424,6 +392,7 @@ def read_csv_measurement(
     """
     src = str(path)
     cols, table = _csv_table(path, channels)
+    flags = {n for n, v in (("speed", speed), ("x0", x0)) if v is not None}  # for messages
     x_front = None
     if CSV_POSITION_COLUMN in cols:
         clash = [c for c in CSV_CONSTANT_COLUMNS if c in cols] + [
@@ -458,11 +427,16 @@ def read_csv_measurement(
             value = float(values[0])
         else:
             raise DataError(f"{src}: no '{name}' column: give --{name}")
+        column = CSV_POSITION_COLUMN if x_front is not None else name
+        where = f"--{name} {value!r}" if name in flags else f"{src}: column {column!r}"
         if not np.isfinite(value) or (name == "speed" and value <= 0):
             raise DataError(
-                f"{src}: {name} must be finite{' and > 0' if name == 'speed' else ''}, "
+                f"{where}: {name} must be finite{' and > 0' if name == 'speed' else ''}, "
                 f"got {value!r}"
             )
+        limit, rule = _limit(name, ())
+        if abs(value) > limit:
+            raise DataError(f"{where}: {value:g} cannot be a measurement: beyond {rule} in size")
         return value
 
     ds = xr.Dataset(
