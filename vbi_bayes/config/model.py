@@ -71,6 +71,8 @@ class HalfCarConfig:
     d1: float  # m, centre of gravity to front axle
     d2: float  # m, centre of gravity to rear axle
     d3: float  # m, engine force ahead of the centre of gravity
+    c_u1: float = 0.0  # N s/m, front tyre damping (0: a spring-only tyre)
+    c_u2: float = 0.0  # N s/m, rear tyre damping
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,7 @@ class QuarterCarConfig:
     c_s: float  # N s/m
     k_s: float  # N/m
     k_u: float  # N/m
+    c_u: float = 0.0  # N s/m, tyre damping (0: a spring-only tyre)
 
 
 @dataclass(frozen=True)

@@ -84,8 +84,17 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "d1": _POS,
         "d2": _POS,
         "d3": _FINITE,
+        "c_u1": _NONNEG,
+        "c_u2": _NONNEG,
     },
-    QuarterCarConfig: {"m_s": _POS, "m_u": _POS, "c_s": _NONNEG, "k_s": _POS, "k_u": _POS},
+    QuarterCarConfig: {
+        "m_s": _POS,
+        "m_u": _POS,
+        "c_s": _NONNEG,
+        "k_s": _POS,
+        "k_u": _POS,
+        "c_u": _NONNEG,
+    },
     SprungMassConfig: {"m": _POS, "k": _POS, "c": _NONNEG},
     MovingForceConfig: {"P": _POS},
     BridgeConfig: {

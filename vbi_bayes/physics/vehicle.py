@@ -2,7 +2,8 @@
 
 Every vehicle is a linear system M z'' + C z' + K z = e f(t) + sum_i b_i (k_i u_i + c_i u_i')
 about its static equilibrium, with displacements positive up. Axle i rides on the road through
-a contact spring k_i (and, for the sprung mass only, a damper c_i) attached to DOF
+a contact spring k_i and a damper c_i (the tyre damping c_u of the half and quarter car, 0 by
+default; the sprung mass's own damper) attached to DOF
 `contact_dof[i]`, whose own k_i and c_i are already on the diagonal of K and C. The downward
 force that axle i puts on the road or bridge is
 
@@ -103,7 +104,9 @@ def half_car_matrices(p: HalfCarConfig) -> tuple[np.ndarray, np.ndarray, np.ndar
             ]
         )
 
-    C = suspension(p.c_s1, p.c_s2)
+    # The tyre dampers sit on the diagonal like the tyre springs; `+ diag(0, ...)` leaves the
+    # undamped tyre's matrix bit for bit as it was.
+    C = suspension(p.c_s1, p.c_s2) + np.diag([0.0, 0.0, p.c_u1, p.c_u2])
     K = suspension(p.k_s1, p.k_s2) + np.diag([0.0, 0.0, p.k_u1, p.k_u2])
     return M, C, K
 
@@ -124,7 +127,7 @@ def build_vehicle(config: VehicleConfig) -> VehicleModel:
             axle_offsets=np.array([0.0, l]),
             contact_dof=np.array([2, 3]),
             contact_k=np.array([config.k_u1, config.k_u2]),
-            contact_c=np.zeros(2),
+            contact_c=np.array([config.c_u1, config.c_u2], dtype=float),
             static_loads=np.array(
                 [
                     (config.m_u1 + config.m_s * config.d2 / l) * g,
@@ -134,18 +137,18 @@ def build_vehicle(config: VehicleConfig) -> VehicleModel:
             engine_vector=np.array([1.0, config.d3, 0.0, 0.0]),
         )
     if isinstance(config, QuarterCarConfig):
-        ks, cs = config.k_s, config.c_s
+        ks, cs, cu = config.k_s, config.c_s, config.c_u
         return VehicleModel(
             kind="quarter_car",
             dof_names=("z_s", "z_u"),
             M=np.diag([config.m_s, config.m_u]),
-            C=np.array([[cs, -cs], [-cs, cs]]),
+            C=np.array([[cs, -cs], [-cs, cs + cu]]),
             K=np.array([[ks, -ks], [-ks, ks + config.k_u]]),
             axle_names=("front",),
             axle_offsets=np.zeros(1),
             contact_dof=np.array([1]),
             contact_k=np.array([config.k_u]),
-            contact_c=np.zeros(1),
+            contact_c=np.array([config.c_u], dtype=float),
             static_loads=np.array([(config.m_s + config.m_u) * g]),
             engine_vector=np.array([1.0, 0.0]),
         )
