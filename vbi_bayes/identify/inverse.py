@@ -3,9 +3,12 @@
 From measured vehicle accelerations and a parameter set theta:
 
 1. integrate the accelerations to z', z (Newmark update, from rest; once per data set);
-2. input profile under each axle u_i = row_ci(M z'' + C z' + K z) / k_i (the contact DOF's
-   equation of motion: its tyre term k_i u_i is the only road input);
-3. contact force P_i = W_i + k_i (u_i - z_ci) (independent of k_i and of the bridge);
+2. input profile under each axle from g_i = row_ci(M z'' + C z' + K z) (the contact DOF's
+   equation of motion: its tyre term k_i u_i + c_i u_i' is the only road input): u_i = g_i / k_i
+   for a spring-only tyre, else the trapezoidal filter of k_i u_i + c_i u_i' = g_i from the
+   static start (`physics.newmark.tyre_filter`);
+3. contact force P_i = W_i + k_i (u_i - z_ci) + c_i (u_i' - z_ci') = W_i + g_i - k_i z_ci -
+   c_i z_ci' (independent of the tyre and of the bridge);
 4. bridge response to F = -sum_i N(x_i) P_i, bridge profile y~_i = N(x_i)^T y;
 5. road under each axle r_i = u_i - y~_i, R_i(x_i(t)) = r_i(t);
 6. both on one spatial grid: the front axle's sample positions over the window both axles
@@ -46,7 +49,7 @@ from vbi_bayes.identify.fast_bridge import (
 from vbi_bayes.identify.parameters import ParameterSpace
 from vbi_bayes.identify.vehicle_batch import VehicleRows, road_difference
 from vbi_bayes.io import dataset_direction
-from vbi_bayes.physics.newmark import integrate_acceleration
+from vbi_bayes.physics.newmark import integrate_acceleration, tyre_filter
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle
 
 #: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
@@ -125,6 +128,27 @@ def interpolate_taps(signal: np.ndarray, index: np.ndarray, weight: np.ndarray) 
         if np.any(weight[..., t]):
             out = out + weight[..., t] * signal[..., axes, np.minimum(index + t, n - 1)]
     return out
+
+
+def tyre_time_constants(vehicle: VehicleModel) -> np.ndarray:
+    """tau_i = c_i / k_i (s) of each axle's tyre filter, 0 for a spring-only tyre."""
+    k = np.asarray(vehicle.contact_k, dtype=float)
+    return np.divide(vehicle.contact_c, k, out=np.zeros_like(k), where=k != 0.0)
+
+
+def tyre_filter_varies(space: ParameterSpace) -> bool:
+    """True when a free vehicle parameter changes a tyre filter's time constant (c_u free, or
+    k_u free with c_u > 0): then the vehicle's part of the map is no longer linear in them."""
+    names = space.vehicle_names
+    if not names:
+        return False
+    tau0 = tyre_time_constants(build_vehicle(space.model.vehicle))
+    for name in names:
+        value = getattr(space.model.vehicle, name)
+        tau = tyre_time_constants(build_vehicle(space.vehicle_config({name: 1.5 * value + 1.0})))
+        if not np.array_equal(tau, tau0):
+            return True
+    return False
 
 
 @dataclass(frozen=True)
@@ -249,6 +273,8 @@ class InverseProblem:
             raise DataError(f"high-pass cut-off must be > 0 cycles/m, got {highpass}")
         self.solver = solver
         self.highpass = highpass
+        self.tyre_tau = tyre_time_constants(self.vehicle)
+        self.tyre_varies = tyre_filter_varies(self.space)
         self._setup_kinematics()
         self._setup_grid(window)
 
@@ -425,20 +451,27 @@ class InverseProblem:
         coef = self._contact_coefficients(vehicles, np.r_[rows, 0])
         lhs = (coef.reshape(-1, coef.shape[-1]) @ self._motion).reshape(coef.shape[:2] + (-1,))
         k = np.stack([v.contact_k for v in vehicles])[:, :, None]
+        c = np.stack([v.contact_c for v in vehicles])[:, :, None]
         W = np.stack([v.static_loads for v in vehicles])[:, :, None]
-        u = lhs[:, :-1] / k
+        u = tyre_filter(lhs[:, :-1] / k, c[..., 0] / k[..., 0], self.measurement.dt)
         P = W + lhs[:, :-1] - k * self.z[:, rows].T[None]
+        if np.any(c):
+            P = P - c * self.z_dot[:, rows].T[None]
         f = lhs[:, -1] / np.array([v.engine_vector[0] for v in vehicles])[:, None]
         return u, P, f
 
     @cached_property
     def _motion_on_grid(self) -> np.ndarray:
-        """The motion resampled at each axle's grid samples, (n_axles, 3 n_dof, n_grid)."""
+        """The motion resampled at each axle's grid samples, (n_axles, 3 n_dof, n_grid); through
+        each axle's tyre filter (nominal tyre) where it damps: the filter is linear, so the
+        contact row of the filtered motion is the filtered contact row."""
         motion = self._motion
         shape = (motion.shape[0], self.vehicle.n_axles, motion.shape[1])
-        return np.ascontiguousarray(
-            self.resample(np.broadcast_to(motion[:, None], shape)).swapaxes(0, 1)
-        )
+        per_axle = np.broadcast_to(motion[:, None], shape)
+        if np.any(self.tyre_tau):
+            per_axle = tyre_filter(per_axle, np.broadcast_to(self.tyre_tau, shape[:2]),
+                                   self.measurement.dt)  # fmt: skip
+        return np.ascontiguousarray(self.resample(per_axle).swapaxes(0, 1))
 
     @cached_property
     def _motion_window(self) -> np.ndarray:
@@ -455,17 +488,26 @@ class InverseProblem:
         rows = np.asarray(vehicles[0].contact_dof)
         coef = self._contact_coefficients(vehicles, rows)  # (n_v, n_axles, 3 n_dof)
         k = np.stack([v.contact_k for v in vehicles])
+        c = np.stack([v.contact_c for v in vehicles])
         W = np.stack([v.static_loads for v in vehicles])
-        mg = self._motion_on_grid
-        u_grid = [coef[:, i] @ mg[i] / k[:, i, None] for i in range(rows.size)]
+        if np.all(c / k == self.tyre_tau):
+            mg = self._motion_on_grid
+            u_grid = [coef[:, i] @ mg[i] / k[:, i, None] for i in range(rows.size)]
+        else:  # tyre filters of their own: filter each vehicle's contact rows in time
+            g = (coef.reshape(-1, coef.shape[-1]) @ self._motion).reshape(coef.shape[:2] + (-1,))
+            u = self.resample(tyre_filter(g / k[..., None], c / k, self.measurement.dt))
+            u_grid = [u[:, i] for i in range(rows.size)]
         e0 = u_grid[0] - u_grid[1]
         # Summed over the off-bridge points themselves: the difference of the whole sum and the
         # bridge part cancels to the rounding of the whole sum (2^-70 where J(truth) is 1e-29).
         off = np.sum(e0[:, ~self._bridge_mask] ** 2, axis=-1)
         mw = self._motion_window
         lhs = (coef.reshape(-1, coef.shape[-1]) @ mw).reshape(coef.shape[:2] + (-1,))
-        # The tyre term k z_c, where z_c is row 2 n_dof + c of the stacked motion.
+        # The tyre terms k z_c + c z_c', z_c and z_c' rows 2 n_dof + c and n_dof + c of the
+        # stacked motion.
         P = W[:, :, None] + lhs - k[:, :, None] * mw[2 * self.vehicle.n_dof + rows][None]
+        if np.any(c):
+            P = P - c[:, :, None] * mw[self.vehicle.n_dof + rows][None]
         return e0, off, np.ascontiguousarray(P)
 
     @cached_property
@@ -489,6 +531,9 @@ class InverseProblem:
         rows = self._vehicle_rows
         mg, mw = self._motion_on_grid, self._motion_window
         n_dof = self.vehicle.n_dof
+        if self.tyre_varies:
+            raise DataError("the batch path of the vehicle parameters needs fixed tyre filters "
+                            "(c_u and its k_u held): use InverseProblem.residual")  # fmt: skip
         out = []
         for i, dof in enumerate(self.vehicle.contact_dof):
             z_c = mw[2 * n_dof + dof]
@@ -497,6 +542,9 @@ class InverseProblem:
                 return coef[i] @ mg[i], W[i] + coef[i] @ mw - k[i] * z_c
 
             base = signals(*rows.base)
+            c_i = float(self.vehicle.contact_c[i])
+            if c_i:  # the tyre damper's c z_c' (the damping is held: the same in every set)
+                base = (base[0], base[1] - c_i * mw[n_dof + dof])
             names = [n for n in rows.names if np.any(rows.slopes[n][0][i] != 0.0)
                      or rows.slopes[n][2][i] != 0.0]  # fmt: skip
             slopes = [signals(*rows.slopes[n]) for n in names]
@@ -601,10 +649,20 @@ class InverseProblem:
         """Physical values of theta and the vehicle part of the map (see bridge_inputs); e0 on
         the whole grid (full) or at the bridge points."""
         phys = self.space.physical(theta)
+        if phys.vehicle and self.tyre_varies:
+            return phys, *self._per_vehicle_inputs(phys, full)
         if phys.vehicle:
             return phys, *self.batch_inputs(phys.vehicle, full)
         e0, off, P = self._nominal_bridge_inputs
         return phys, (e0 if full else self._nominal_e0_bridge), off, P
+
+    def _per_vehicle_inputs(self, phys, full: bool):
+        """`bridge_inputs` of one vehicle per set (tyre filters that change from set to set);
+        non-physical sets take the nominal vehicle (their rows are NaN later)."""
+        values = {name: np.where(phys.valid, v, getattr(self.model.vehicle, name))
+                  for name, v in phys.vehicle.items()}  # fmt: skip
+        e0, off, P = self.bridge_inputs(self._vehicles(values, phys.valid.size))
+        return (e0 if full else np.ascontiguousarray(e0[:, self.bridge_points])), off, P
 
     @cached_property
     def _nominal_e0_bridge(self) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 GAMMA = 0.5
 BETA = 0.25
@@ -32,6 +33,40 @@ def integrate_acceleration(
     vel = trapezoid(a)
     disp = trapezoid(vel)
     return np.moveaxis(vel, -1, axis), np.moveaxis(disp, -1, axis)
+
+
+def tyre_filter_coefficients(tau: float, dt: float) -> tuple[float, float]:
+    """(b, a) of the trapezoidal tyre filter u_k = b (x_k + x_{k-1}) - a u_{k-1}.
+
+    From k u + c u' = g with x = g / k and tau = c / k, the trapezoidal rule u_k - u_{k-1} =
+    dt/2 (u'_k + u'_{k-1}) gives (tau + dt/2) u_k = (tau - dt/2) u_{k-1} + dt/2 (x_k + x_{k-1})
+    (docs/model.md section 9): b = (dt/2) / (tau + dt/2), a = -(tau - dt/2) / (tau + dt/2).
+    """
+    den = tau + 0.5 * dt
+    return 0.5 * dt / den, -(tau - 0.5 * dt) / den
+
+
+def tyre_filter(x: np.ndarray, tau: np.ndarray | float, dt: float) -> np.ndarray:
+    """The input profile u through a damped tyre: k u + c u' = g, from x = g / k.
+
+    x: (..., n_steps); tau: c / k (s), one per row of x (broadcast to x.shape[:-1]). The
+    trapezoidal rule of `tyre_filter_coefficients` from the static start (the vehicle at rest
+    before t = 0: u_{-1} = x_{-1} = x_0, hence u_0 = x_0). Rows with tau = 0 are x itself (a
+    spring-only tyre, u = g / k, bit for bit).
+    """
+    x = np.asarray(x, dtype=float)
+    n = x.shape[-1]
+    taus = np.broadcast_to(np.asarray(tau, dtype=float), x.shape[:-1]).reshape(-1)
+    out = x.copy()
+    flat_x, flat_out = x.reshape(-1, n), out.reshape(-1, n)
+    for t in np.unique(taus[taus > 0.0]):
+        rows = taus == t
+        b, a = tyre_filter_coefficients(float(t), dt)
+        xs = flat_x[rows]
+        # DF2T state s_{-1} = b x_{-1} - a u_{-1} = (b - a) x_0 = (1 - b) x_0 (b + b = 1 + a).
+        flat_out[rows] = scipy.signal.lfilter([b, b], [1.0, a], xs, axis=-1,
+                                              zi=(1.0 - b) * xs[:, :1])[0]  # fmt: skip
+    return out
 
 
 def newmark_linear(

@@ -1,0 +1,91 @@
+"""The inverse map through a damped tyre (docs/model.md section 9, step 2).
+
+- The trapezoidal tyre filter is exact for an input profile quadratic in time (the rule is
+  exact there) and is the identity for a spring-only tyre.
+- On noise-free data of our own simulator with c_u1 = c_u2 = 1000 N s/m, the back-calculated
+  input profiles match the simulator's and J at the truth is below 1e-4 of J at a 1 % error of
+  EI (what the trapezoidal rule leaves against the simulator's exact road rate), where the
+  undamped map leaves J(truth) above J(EI + 1 %).
+- The per-vehicle path (c_u free) equals the nominal path at the nominal values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from vbi_bayes.config import load_model
+from vbi_bayes.errors import DataError
+from vbi_bayes.identify.inverse import InverseProblem, Measurement
+from vbi_bayes.physics.newmark import tyre_filter
+from vbi_bayes.simulation import simulate
+
+CU = 1000.0
+
+
+def with_tyres(model, c1, c2):
+    return dataclasses.replace(model, vehicle=dataclasses.replace(model.vehicle, c_u1=c1, c_u2=c2))
+
+
+@pytest.fixture(scope="module")
+def damped():
+    m = with_tyres(load_model("paper2021"), CU, CU)
+    sim = simulate(m, warn=False)
+    sc = m.scenario
+    return m, sim, Measurement(sim.acceleration_clean, sc.dt, sc.speed, sc.x0)
+
+
+def test_tyre_filter_is_the_trapezoidal_rule():
+    dt, tau = 1e-3, 1000.0 / 6e4
+    t = np.arange(500) * dt
+    u = 3.0 * t**2  # u(0) = u'(0) = 0: the static start
+    x = u + tau * 6.0 * t  # g / k = u + tau u'
+    np.testing.assert_allclose(tyre_filter(x, tau, dt), u, rtol=0, atol=1e-15)
+    # Two rows, two time constants; tau = 0 returns the input bit for bit.
+    both = tyre_filter(np.stack([x, x]), np.array([tau, 0.0]), dt)
+    np.testing.assert_allclose(both[0], u, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(both[1], x)
+
+
+def test_damped_map_recovers_the_simulated_profiles(damped):
+    m, sim, meas = damped
+    problem = InverseProblem(meas, m, ["EI", "rhoA"])
+    u, P, _ = problem.vehicle_terms([problem.vehicle])
+    scale = np.max(np.abs(sim.input_profile))
+    err_u = np.max(np.abs(u[0].T - sim.input_profile)) / scale
+    err_P = np.max(np.abs(P[0].T - sim.contact_force)) / np.max(np.abs(sim.contact_force))
+    J = problem.objective(np.array([[1.0, 1.0], [1.01, 1.0]]))
+    undamped = InverseProblem(meas, with_tyres(m, 0.0, 0.0), ["EI", "rhoA"])
+    J0 = undamped.objective(np.array([[1.0, 1.0], [1.01, 1.0]]))
+    print(f"\n[tyre inverse] u error {err_u:.1e} of the peak, P {err_P:.1e}; J(truth) "
+          f"{J[0]:.3e}, J(EI + 1 %) {J[1]:.3e} (ratio {J[0] / J[1]:.1e}); undamped map "
+          f"{J0[0]:.3e}, {J0[1]:.3e}")  # fmt: skip
+    assert err_u < 1e-4
+    assert err_P < 1e-9
+    assert J[0] < 1e-4 * J[1]
+    assert J0[0] > J0[1]  # the spring-only map prefers a wrong EI
+    ref = InverseProblem(meas, m, ["EI", "rhoA"], solver="reference")
+    np.testing.assert_allclose(ref.objective(np.array([[1.0, 1.0], [1.01, 1.0]])), J, rtol=1e-6)
+
+
+def test_free_tyre_damping_path_equals_the_nominal_path(damped):
+    m, _, meas = damped
+    held = InverseProblem(meas, m, ["EI", "rhoA"])
+    free = InverseProblem(meas, m, ["EI", "rhoA", "c_u1", "k_u2"])
+    assert free.tyre_varies and not held.tyre_varies
+    theta = np.array([[1.0, 1.0], [1.02, 0.99]])
+    nominal = np.c_[theta, np.ones((2, 2))]
+    # To the rounding of the profiles (~1e-2 m): the filter runs on other sums of the rows.
+    np.testing.assert_allclose(free.residual(nominal), held.residual(theta), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(free.objective(nominal), held.objective(theta), rtol=1e-9)
+    np.testing.assert_allclose(free.bridge_residual(nominal), held.bridge_residual(theta),
+                               rtol=0, atol=1e-15)  # fmt: skip
+    # Another c_u1 and k_u2: the same as a model file with those values held.
+    other = InverseProblem(meas, dataclasses.replace(m, vehicle=dataclasses.replace(
+        m.vehicle, c_u1=1.3 * CU, k_u2=0.9 * m.vehicle.k_u2)), ["EI", "rhoA"])  # fmt: skip
+    np.testing.assert_allclose(free.objective(np.array([[1.02, 0.99, 1.3, 0.9]])),
+                               other.objective(theta[1:]), rtol=1e-9)  # fmt: skip
+    with pytest.raises(DataError, match="fixed tyre filters"):
+        free.batch_inputs({"c_u1": np.array([CU])})
