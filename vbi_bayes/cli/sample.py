@@ -126,7 +126,7 @@ class SamplingPlan:
 def sampling_plan(args: argparse.Namespace, model) -> SamplingPlan:
     """Check every sampling flag (and build the priors) before any work is done."""
     from vbi_bayes.errors import ConfigError
-    from vbi_bayes.posterior.settings import DEFAULT_PRIOR, sampler_settings
+    from vbi_bayes.posterior.settings import default_prior, sampler_settings
     from vbi_bayes.priors.prior_set import PriorSet
 
     st = _inference_settings(args, model)
@@ -150,7 +150,7 @@ def sampling_plan(args: argparse.Namespace, model) -> SamplingPlan:
     given = name_values(args.prior, "--prior")
     for name in st.free:  # a bad spec fails now, naming the flag that gave it
         try:
-            PriorSet({name: st.priors.get(name, DEFAULT_PRIOR)})
+            PriorSet({name: st.priors.get(name, default_prior(model, name))})
         except ConfigError as exc:
             if name not in given:
                 raise

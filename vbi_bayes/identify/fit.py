@@ -46,6 +46,7 @@ import numpy as np
 import scipy.optimize
 
 from vbi_bayes.errors import ConfigError
+from vbi_bayes.identify.parameters import own_unit_range
 
 __all__ = ["DEFAULT_BOUNDS", "METHODS", "FitResult", "fit"]
 
@@ -176,17 +177,19 @@ def _resolve(problem, names: Sequence[str] | str | None) -> np.ndarray:
     return np.asarray(out)
 
 
-def _bounds(names: Sequence[str], bounds) -> np.ndarray:
+def _bounds(names: Sequence[str], bounds, defaults: Mapping[str, tuple] | None = None):
+    """(n, 2) bounds; `defaults`: a name's own default pair (a parameter in its own unit)."""
     n = len(names)
+    own = dict(defaults or {})
     if bounds is None:
-        b = np.tile(np.asarray(DEFAULT_BOUNDS, dtype=float), (n, 1))
+        b = np.array([own.get(k, DEFAULT_BOUNDS) for k in names], dtype=float)
     elif isinstance(bounds, Mapping):
         unknown = [k for k in bounds if k not in names]
         if unknown:
             raise ConfigError(
                 f"bounds given for {', '.join(unknown)}, which are not fitted ({', '.join(names)})"
             )
-        b = np.array([bounds.get(k, DEFAULT_BOUNDS) for k in names], dtype=float)
+        b = np.array([bounds.get(k, own.get(k, DEFAULT_BOUNDS)) for k in names], dtype=float)
     else:
         b = np.asarray(bounds, dtype=float)
         if b.shape == (2,):
@@ -518,7 +521,8 @@ def fit(
     method: one of METHODS (see the module docstring); bounds: {name: (low, high)}, a list of
     pairs, or one pair for all (default DEFAULT_BOUNDS); x0: start (secant, local; default the
     middle of the bounds; the global methods ignore it except "global", which puts it into its
-    first population); base: values of the free parameters that are not fitted (default 1.0);
+    first population); base: values of the free parameters that are not fitted (default the
+    nominal: 1.0, 0 for one in its own unit; its bounds then default to its unit's range);
     seed: the random seed of "global" and "pso"; options: method-specific settings (an unknown
     key is a ConfigError listing the valid ones); objective: replaces `problem` as the
     function of the full batch (n_sets, n_free) -> J (for tests and wrappers).
@@ -528,12 +532,15 @@ def fit(
     free = tuple(problem.space.names)
     index = _resolve(problem, names)
     fit_names = tuple(free[i] for i in index)
-    full = np.ones(len(free))
+    # A parameter free in its own unit (nominal 0) starts there, its bounds its unit's range.
+    own_unit = getattr(problem.space, "own_unit", (False,) * len(free))
+    full = np.where(own_unit, 0.0, 1.0)
     for k, v in (base or {}).items():
         if k not in free:
             raise ConfigError(f"base value for '{k}', not a free parameter ({', '.join(free)})")
         full[free.index(k)] = float(v)
-    b = _bounds(fit_names, bounds)
+    own = {n: own_unit_range(n) for n, o in zip(free, own_unit, strict=True) if o}
+    b = _bounds(fit_names, bounds, own)
     opts = _options(method, options)
     if method in ("secant-paper", "secant") and len(fit_names) != 1:
         raise ConfigError(

@@ -4,7 +4,13 @@ A parameter set is a vector of *multipliers* of the model file's nominal values,
 parameter, so that 1.0 is the nominal (and, for simulated data, usually the true) value.
 Names: `EI` (one multiplier on every element), `EI_1`..`EI_n` (per element, 1-based),
 `rhoA`, `rhoA_1`..`rhoA_n`, `damping_ratio`, and the vehicle's own keys (`k_s1`, `c_s2`,
-`m_u1`, ...). The axle geometry (d1, d2) is fixed: it defines the spatial grid of the data.
+`m_u1`, `c_u1`, ...). The axle geometry (d1, d2) is fixed: it defines the spatial grid of the
+data.
+
+A parameter whose nominal value is 0 (the tyre damping `c_u1` of a spring-only tyre, a zero
+damping ratio), where a multiplier means nothing, is free *in its own unit*: its value is the
+physical one (N s/m, ...), 0 at the nominal model, with a default range per unit
+(`OWN_UNIT_RANGES`: its default prior is uniform over it).
 """
 
 from __future__ import annotations
@@ -25,6 +31,14 @@ FIXED_VEHICLE_KEYS = ("d1", "d2")
 #: Unit of a parameter's physical value, by name or by the prefix of a vehicle key.
 _UNITS = {"EI": "N m^2", "rhoA": "kg/m", "damping_ratio": "1", "I_s": "kg m^2", "d3": "m",
           "P": "N", "m": "kg", "k": "N/m", "c": "N s/m"}  # fmt: skip
+
+
+#: Default range of a parameter free in its own unit (nominal 0), by its unit: the default
+#: prior is uniform over it (docs/model.md section 9). Dampers: 0..5000 N s/m, 46 % of the
+#: critical damping 2 sqrt(k_u m_u) = 11 kN s/m of the paper's wheel hop (real tyres damp a
+#: few to ~20 % of it, c_u ~ 0.3..2 kN s/m for a heavy vehicle's tyre); a damping ratio:
+#: 0..0.1 (bridges: 0.5..5 %).
+OWN_UNIT_RANGES: dict[str, tuple[float, float]] = {"N s/m": (0.0, 5000.0), "1": (0.0, 0.1)}
 
 
 def parameter_unit(name: str) -> str:
@@ -49,6 +63,20 @@ def nominal_value(model: Model, name: str) -> float | None:
         return float(b.damping_ratio)
     value = getattr(model.vehicle, name, None)
     return float(value) if isinstance(value, int | float) else None
+
+
+def in_own_unit(model: Model, name: str) -> bool:
+    """True when ``name`` is free in its own unit: its nominal value is 0 (see the module)."""
+    return nominal_value(model, name) == 0.0
+
+
+def own_unit_range(name: str) -> tuple[float, float]:
+    """The default range of a parameter free in its own unit (`OWN_UNIT_RANGES`)."""
+    unit = parameter_unit(name)
+    if unit not in OWN_UNIT_RANGES:
+        raise ConfigError(f"{name}: its nominal value is 0 and it has no default range in its "
+                          f"unit ({unit or 'none'}): give it a prior")  # fmt: skip
+    return OWN_UNIT_RANGES[unit]
 
 
 def valid_parameter_names(model: Model) -> tuple[str, ...]:
@@ -91,7 +119,8 @@ def parameter_batch(theta: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
 
 
 class ParameterSpace:
-    """Maps named multipliers to physical bridge and vehicle parameters."""
+    """Maps named multipliers (or values in their own unit, `own_unit`) to physical bridge and
+    vehicle parameters."""
 
     def __init__(self, model: Model, names: Sequence[str]):
         names = tuple(names)
@@ -111,6 +140,8 @@ class ParameterSpace:
                 )
         self.model = model
         self.names = names
+        #: Per name: True where it is free in its own unit (its nominal value is 0).
+        self.own_unit = tuple(in_own_unit(model, n) for n in names)
 
     @property
     def ndim(self) -> int:
@@ -137,8 +168,13 @@ class ParameterSpace:
         rhoA = np.tile(np.asarray(b.rhoA, dtype=float), (n_sets, 1))
         zeta = np.full(n_sets, float(b.damping_ratio))
         vehicle = {}
-        for col, name in zip(theta.T, self.names, strict=True):
-            if name in ("EI", "rhoA"):
+        for col, name, own in zip(theta.T, self.names, self.own_unit, strict=True):
+            if own:  # the value itself (the nominal is 0)
+                if name == "damping_ratio":
+                    zeta = np.array(col, dtype=float)
+                else:
+                    vehicle[name] = np.array(col, dtype=float)
+            elif name in ("EI", "rhoA"):
                 (EI if name == "EI" else rhoA)[:] *= col[:, None]
             elif name.startswith(("EI_", "rhoA_")):
                 group, index = name.split("_")
@@ -159,5 +195,6 @@ class ParameterSpace:
         return dataclasses.replace(self.model.vehicle, **values)
 
     def nominal(self) -> np.ndarray:
-        """The all-ones parameter set (the model file's values)."""
-        return np.ones(self.ndim)
+        """The parameter set of the model file's values: 1 for a multiplier, 0 for a value in
+        its own unit."""
+        return np.where(self.own_unit, 0.0, 1.0)

@@ -35,7 +35,7 @@ import xarray as xr
 
 from vbi_bayes.config import Model, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.identify.parameters import ParameterSpace
+from vbi_bayes.identify.parameters import ParameterSpace, in_own_unit, nominal_value
 from vbi_bayes.io import NETCDF_ENGINE, atomic_path
 from vbi_bayes.version import __version__
 
@@ -185,7 +185,8 @@ def true_multipliers(data: xr.Dataset | None, model: Model, names: Sequence[str]
 
     A data set with attribute ``simulated = 1`` carries the model file that made it
     (``model_toml``); the truth of each free parameter is its true physical value over the
-    nominal one of `model` (1.0 when both model files agree). A name whose truth is not one
+    nominal one of `model` (1.0 when both model files agree; the true value itself for a
+    parameter free in its own unit). A name whose truth is not one
     number (``EI`` when the true elements differ by different factors) is left out.
     """
     if data is None or int(data.attrs.get("simulated", 0)) != 1:
@@ -202,6 +203,12 @@ def true_multipliers(data: xr.Dataset | None, model: Model, names: Sequence[str]
         return {}
     out = {}
     for name in names:
+        if in_own_unit(model, name):  # free in its own unit: the true value itself
+            ParameterSpace(model, [name])  # a ConfigError for an unknown name
+            value = nominal_value(true_model, name)
+            if value is not None:
+                out[name] = value
+            continue
         if name in ("EI", "rhoA", "damping_ratio") or name.startswith(("EI_", "rhoA_")):
             # Bridge parameters: physical values of both models at multiplier 1, elementwise.
             one = np.ones((1, 1))

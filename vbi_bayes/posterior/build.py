@@ -31,7 +31,7 @@ from vbi_bayes.likelihood.registry import make_likelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.noise import NOISE_MODELS
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.posterior.settings import DEFAULT_PRIOR, InferenceSettings
+from vbi_bayes.posterior.settings import InferenceSettings, default_prior
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.laplace import ascend
 from vbi_bayes.samplers.modes import search_box
@@ -122,7 +122,7 @@ def build_posterior(
         _inverse_problem(ds, model, settings, source, solver), settings, model.source
     )
     priors = PriorSet({
-        name: settings.priors.get(name, defaults.get(name, DEFAULT_PRIOR))
+        name: settings.priors.get(name, defaults.get(name, default_prior(model, name)))
         for name in likelihood.names
     })  # fmt: skip
     truths: dict[str, float] = {}
@@ -229,6 +229,8 @@ def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
         true, nominal = nominal_value(dataset_model(ds), name), nominal_value(model, name)
     except VBIError:
         return 1.0
+    if nominal == 0.0 and true is not None:  # free in its own unit: the true value itself
+        return float(true)
     return 1.0 if true is None or not nominal else float(true / nominal)
 
 
@@ -293,7 +295,7 @@ def _build_multipass(
     likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
     priors = PriorSet({
-        name: settings.priors.get(name.partition("@")[0], DEFAULT_PRIOR)
+        name: settings.priors.get(name.partition("@")[0], default_prior(models[0], name))
         for name in likelihood.names
     })  # fmt: skip
     simulated = [bool(int(d.attrs.get("simulated", 0))) for d in datasets]

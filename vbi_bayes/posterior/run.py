@@ -11,6 +11,7 @@ from pathlib import Path
 import xarray as xr
 
 from vbi_bayes.config import Model, model_to_toml
+from vbi_bayes.identify.parameters import in_own_unit, parameter_unit, valid_parameter_names
 from vbi_bayes.posterior.build import PosteriorProblem
 from vbi_bayes.posterior.sampling import SamplerSettings, check_attrs
 from vbi_bayes.posterior.tree import build_tree
@@ -56,6 +57,7 @@ def sample_posterior(
         "data_file": data_file,
         "data_sha256": _sha256(data_file),
         "init_mode": post.settings.init,
+        "parameter_units": json.dumps(parameter_units(model, post.names)),
         **_pass_attrs(post),
     })  # fmt: skip
     target = Target(
@@ -86,6 +88,19 @@ def sample_posterior(
                         resume=run.resume, progress=run.progress, start=start)  # fmt: skip
     return build_tree(result, post.priors, seed=run.seed, attrs=attrs,
                       observed=observed, scan=scan, modes=chosen.modes(result))  # fmt: skip
+
+
+def parameter_units(model: Model, names) -> dict[str, str]:
+    """What each free parameter's draws are: "multiplier" (of the model's nominal value), or
+    the unit of a parameter free in its own unit (nominal 0: the draws are physical values,
+    e.g. "N s/m" for the tyre damping c_u1); noise parameters are left out."""
+    valid = set(valid_parameter_names(model))
+    out = {}
+    for name in names:
+        base = name.partition("@")[0]
+        if base in valid:
+            out[name] = parameter_unit(base) if in_own_unit(model, base) else "multiplier"
+    return out
 
 
 def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:

@@ -92,6 +92,16 @@ CONSTANT_LIKELIHOOD = {
 DEFAULT_PRIOR = Uniform(0.5, 1.5)
 
 
+def default_prior(model: Model, name: str) -> Uniform:
+    """The default prior of a free parameter: `DEFAULT_PRIOR` for a multiplier; uniform over
+    its default range for one free in its own unit (nominal 0, e.g. the tyre damping c_u1
+    of a spring-only tyre: 0..5000 N s/m, `identify.parameters.OWN_UNIT_RANGES`)."""
+    from vbi_bayes.identify.parameters import in_own_unit, own_unit_range
+
+    base = name.partition("@")[0]
+    return Uniform(*own_unit_range(base)) if in_own_unit(model, base) else DEFAULT_PRIOR
+
+
 @dataclass
 class InferenceSettings:
     """What to infer and how; from `[inference]`, overridable from the CLI."""

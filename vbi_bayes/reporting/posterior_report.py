@@ -309,6 +309,12 @@ def physical_values(summary: pd.DataFrame, scales: dict[str, tuple[float, str]])
     for name, (nominal, unit) in scales.items():
         row = summary.loc[name]
         u = f" {unit}" if unit and unit != "1" else ""
+        if nominal == 0.0:  # free in its own unit: the values are physical already
+            lines.append(
+                f"{name} = {row['mean']:.5g}{u} (sd {row['sd']:.3g}{u}; "
+                f"{CI_PROB:.0%}: {row[lb]:.5g} .. {row[ub]:.5g}{u}; in its own unit)"
+            )
+            continue
         lines.append(
             f"{name} = {nominal:.4g}{u} x {row['mean']:.5g} = {nominal * row['mean']:.5g}{u} "
             f"(sd {nominal * row['sd']:.3g}{u}; {CI_PROB:.0%}: {nominal * row[lb]:.5g} .. "
@@ -332,6 +338,8 @@ def _label(name: str, scales: dict[str, tuple[float, str]]) -> str:
     if name not in scales:
         return name
     nominal, unit = scales[name]
+    if nominal == 0.0:  # free in its own unit
+        return f"{name} ({unit})" if unit and unit != "1" else name
     return f"{name} (x {nominal:.4g}{' ' + unit if unit and unit != '1' else ''})"
 
 
