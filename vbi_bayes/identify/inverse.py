@@ -130,22 +130,16 @@ def interpolate_taps(signal: np.ndarray, index: np.ndarray, weight: np.ndarray) 
     return out
 
 
-def tyre_time_constants(vehicle: VehicleModel) -> np.ndarray:
-    """tau_i = c_i / k_i (s) of each axle's tyre filter, 0 for a spring-only tyre."""
-    k = np.asarray(vehicle.contact_k, dtype=float)
-    return np.divide(vehicle.contact_c, k, out=np.zeros_like(k), where=k != 0.0)
-
-
 def tyre_filter_varies(space: ParameterSpace) -> bool:
     """True when a free vehicle parameter changes a tyre filter's time constant (c_u free, or
     k_u free with c_u > 0): then the vehicle's part of the map is no longer linear in them."""
     names = space.vehicle_names
     if not names:
         return False
-    tau0 = tyre_time_constants(build_vehicle(space.model.vehicle))
+    tau0 = build_vehicle(space.model.vehicle).tyre_time_constants
     for name in names:
         value = getattr(space.model.vehicle, name)
-        tau = tyre_time_constants(build_vehicle(space.vehicle_config({name: 1.5 * value + 1.0})))
+        tau = build_vehicle(space.vehicle_config({name: 1.5 * value + 1.0})).tyre_time_constants
         if not np.array_equal(tau, tau0):
             return True
     return False
@@ -273,7 +267,7 @@ class InverseProblem:
             raise DataError(f"high-pass cut-off must be > 0 cycles/m, got {highpass}")
         self.solver = solver
         self.highpass = highpass
-        self.tyre_tau = tyre_time_constants(self.vehicle)
+        self.tyre_tau = self.vehicle.tyre_time_constants
         self.tyre_varies = tyre_filter_varies(self.space)
         self._setup_kinematics()
         self._setup_grid(window)

@@ -10,8 +10,13 @@ logdet = sum_g log s_g. `noise.banded` evaluates it as a banded recursion on the
 difference of e (a few multiply-adds per grid point, sets side by side); `noise.kalman` is
 the plain filter. At a varying speed the rear axle's samples and weights change along the
 grid, and `noise.varying` runs the same filter with a transition and an observation per grid
-point. The covariance depends on the vehicle only: the bridge's share of the noise (noise in
-the contact force through the bridge response) is neglected;
+point. Through a damped tyre (c_u > 0) the input profile is an IIR filter of the contact row
+(docs/model.md section 9), which the banded recursion (finite support) cannot carry: the
+likelihood then runs the time-varying filter of `noise.varying` on the whole residual, with
+the tyre filter's state in the noise state space (`noise.kalman`), exact, at any speed, and
+per vehicle when vehicle parameters are free. The covariance depends on the vehicle only:
+the bridge's share of the noise (noise in the contact force through the bridge response) is
+neglected;
 `tests/unit/likelihood/test_likelihood.py` checks that it is below 1e-6 of the total. Other
 noise models (an sd per channel, AR(1) noise, ...) are `likelihood.noise_hyper`'s.
 """
@@ -64,9 +69,11 @@ class WhitenedLikelihood(Likelihood):
             )
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
-        # At a varying speed the layout changes along the grid: the time-varying Kalman filter
-        # (exact; vehicle parameters free take the per-vehicle path below).
-        self.varying = problem.measurement.x_front is not None
+        # At a varying speed the layout changes along the grid, and through a damped tyre the
+        # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
+        # parameters free take the per-vehicle path below).
+        self.damped_tyres = bool(np.any(problem.tyre_tau > 0.0) or problem.tyre_varies)
+        self.varying = problem.measurement.x_front is not None or self.damped_tyres
         self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
         self.exact_vehicle_noise = exact_vehicle_noise or self.varying
         if channel_scales is not None and (

@@ -451,6 +451,9 @@ class BandedNoiseModel:
     """
 
     def __init__(self, problem, vehicle):
+        if np.any(vehicle.tyre_time_constants > 0.0):
+            raise DataError("the banded recursion needs finite support: a damped tyre's filter "
+                            "is IIR (use noise.varying.VaryingKalmanNoiseModel)")  # fmt: skip
         kalman = KalmanNoiseModel(problem, vehicle)
         self.layout = kalman.layout
         if self.layout.bandwidth > _MAX_BAND:

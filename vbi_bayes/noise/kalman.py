@@ -10,6 +10,14 @@ linear state-space model driven by white noise, X_{g+1} = F X_g + G w_{g+1}, e_g
           + [rear channels' (a, v, z) at sample r0 + g + T - 1 (the newest tap)]
           + [rear input profile u_2 at samples r0 + g .. r0 + g + T - 2 (the older taps)].
 
+Through a damped tyre (c_u > 0) the input profile is the trapezoidal filter of
+k_u u + c_u u' = g (docs/model.md section 9): u_k = b (x_k + x_{k-1}) - a u_{k-1} with
+x = h . (a, v, z). In direct form II transposed u_k = b x_k + s_{k-1}, s_k = b (1 - a) x_k
+- a s_{k-1}: each axle's chains take one more state s_{k-1} (`_tyre_chains`), u reads
+(b h, 1) from them, and the static start gives s_{-1} = (1 - b) x_0. An IIR filter: the
+banded recursion (`noise.banded`), which needs finite support, does not apply, and the
+whitened likelihood runs the time-varying filter of `noise.varying` instead.
+
 Coloured noise takes each channel's state-space form from its noise model
 (`noise.base.ChannelNoise`: a = c . s with s_k = A s_{k-1} + b w_k): the channel's chain is
 then (s, v, z), and a = c . s where white noise has a itself (`_channel_transition`).
@@ -31,6 +39,7 @@ from numba import njit
 from vbi_bayes.errors import DataError
 from vbi_bayes.noise.base import UNIT_WHITE, ChannelNoise, first_order_channels
 from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
+from vbi_bayes.physics.newmark import tyre_filter_coefficients
 
 
 @dataclass(frozen=True)
@@ -122,12 +131,34 @@ def _observation(h: np.ndarray, noises: Sequence[ChannelNoise]) -> np.ndarray:
     return np.concatenate([np.r_[hc[0] * cn.c, hc[1:]] for hc, cn in zip(h, noises, strict=True)])
 
 
-def _chain_cov(n_ch: int, steps: int, dt: float, noise: Noise | None = None):
+def _tyre_chains(Fb, Gb, P, h, tau: float, dt: float):
+    """An axle's chains (Fb, Gb, their covariance P at k = 0, observation h of x = g / k)
+    through its tyre filter (module docstring): one more state s_{k-1}, whose next value is
+    b (1 - a) h . X_k - a s_{k-1}; the observation of u is (b h, 1); at k = 0 s_{-1} =
+    (1 - b) h . X_0 (the static start). tau = 0 returns them as they are."""
+    if tau == 0.0:
+        return Fb, Gb, P, h
+    b, a = tyre_filter_coefficients(tau, dt)
+    n = h.size
+    F = np.zeros((n + 1, n + 1))
+    F[:n, :n] = Fb
+    F[n, :n] = b * (1.0 - a) * h
+    F[n, n] = -a
+    T = np.vstack([np.eye(n), (1.0 - b) * h[None, :]])
+    return F, np.vstack([Gb, np.zeros((1, Gb.shape[1]))]), T @ P @ T.T, np.r_[b * h, 1.0]
+
+
+def _chain_cov(
+    n_ch: int, steps: int, dt: float, noise: Noise | None = None,
+    h: np.ndarray | None = None, tau: float = 0.0,
+):  # fmt: skip
     """Covariance of n_ch integration chains `steps` samples after k = 0 (the noise
-    stationary)."""
+    stationary), with the tyre filter's state when tau > 0 (h: the observation of x)."""
     noises = channel_noises(noise, n_ch)
     Fb, Gb = _chain_blocks(dt, noises)
     P = _chain_start(noises)
+    if tau > 0.0:
+        Fb, Gb, P, _ = _tyre_chains(Fb, Gb, P, h, tau, dt)
     # P_k = F^k P_0 F^kT + S_k, S_k = sum_{j<k} F^j W F^jT, by doubling over k's binary digits
     # (S_{a+b} = S_b + F^b S_a F^bT): log2(steps) products instead of `steps`.
     Fk, Sk = np.eye(Fb.shape[0]), np.zeros_like(Fb)
@@ -153,9 +184,11 @@ def noise_state_space(
 
     noise: one `ChannelNoise` per vehicle channel (n_dof), what a noise model gives
     (`NoiseModel.channel_noise`); or scales, phi: per vehicle channel (n_dof,), the noise's
-    sd and AR(1) coefficient. Default: white unit noise on every channel.
+    sd and AR(1) coefficient. Default: white unit noise on every channel. A damped tyre
+    (vehicle.contact_c > 0) adds its filter's state to that axle's chains (`_tyre_chains`).
     """
     ch_f, hf, ch_r, hr = axle_coefficients(vehicle)
+    tau_f, tau_r = (float(t) for t in vehicle.tyre_time_constants[:2])
     n_dof = vehicle.n_dof
     if noise is None:
         scales = np.ones(n_dof) if scales is None else np.asarray(scales, dtype=float)
@@ -163,16 +196,20 @@ def noise_state_space(
         noise = first_order_channels(scales, phi)
     noise = channel_noises(noise, n_dof)
     front_noise, rear_noise = [noise[c] for c in ch_f], [noise[c] for c in ch_r]
-    h_f, h_r = _observation(hf, front_noise), _observation(hr, rear_noise)
+    x_f, x_r = _observation(hf, front_noise), _observation(hr, rear_noise)  # of x = g / k
     n_cf, n_cr = hf.shape[0], hr.shape[0]
+    dt = layout.dt
+    front = _tyre_chains(*_chain_blocks(dt, front_noise), _chain_start(front_noise), x_f, tau_f, dt)
+    rear = _tyre_chains(*_chain_blocks(dt, rear_noise), _chain_start(rear_noise), x_r, tau_r, dt)
+    h_f, h_r = front[3], rear[3]  # the observations of u
     taps = layout.rear_taps
     n_old = taps.size - 1  # older rear taps held as values
     nf, nr = h_f.size, h_r.size
     n = nf + nr + n_old
     F = np.zeros((n, n))
     G = np.zeros((n, n_cf + n_cr))
-    F[:nf, :nf], G[:nf, :n_cf] = _chain_blocks(layout.dt, front_noise)
-    F[nf : nf + nr, nf : nf + nr], G[nf : nf + nr, n_cf:] = _chain_blocks(layout.dt, rear_noise)
+    F[:nf, :nf], G[:nf, :n_cf] = front[:2]
+    F[nf : nf + nr, nf : nf + nr], G[nf : nf + nr, n_cf:] = rear[:2]
     old = nf + nr
     for t in range(n_old - 1):  # the tap values shift by one sample per grid point
         F[old + t, old + t + 1] = 1.0
@@ -183,9 +220,9 @@ def noise_state_space(
     H[nf:old] = -taps[-1] * h_r
     H[old:] = -taps[:-1]
     P0 = np.zeros((n, n))
-    P0[:nf, :nf] = _chain_cov(n_cf, layout.front_start, layout.dt, front_noise)[0]
+    P0[:nf, :nf] = _chain_cov(n_cf, layout.front_start, dt, front_noise, x_f, tau_f)[0]
     # Rear: the chain at the first tap, then n_old steps that append each tap's value.
-    P, Fb, Gb = _chain_cov(n_cr, layout.rear_start, layout.dt, rear_noise)
+    P, Fb, Gb = _chain_cov(n_cr, layout.rear_start, dt, rear_noise, x_r, tau_r)
     for m in range(n_old):
         A = np.zeros((nr + m + 1, nr + m))
         A[:nr, :nr] = Fb

@@ -66,6 +66,13 @@ class VehicleModel:
     def total_weight(self) -> float:
         return float(self.static_loads.sum())
 
+    @property
+    def tyre_time_constants(self) -> np.ndarray:
+        """tau_i = c_i / k_i (s) of each axle's tyre filter (docs/model.md section 9), 0 for a
+        spring-only tyre (and for an axle without a contact spring)."""
+        k = np.asarray(self.contact_k, dtype=float)
+        return np.divide(self.contact_c, k, out=np.zeros_like(k), where=k != 0.0)
+
     def contact_input_matrix(self) -> np.ndarray:
         """B (n_dof, n_axles) with B[contact_dof[i], i] = 1: where the road inputs enter."""
         B = np.zeros((self.n_dof, self.n_axles))

@@ -1,0 +1,128 @@
+"""The whitened likelihood through a damped tyre (docs/model.md section 9): exact.
+
+The sensor noise reaches each input profile through the tyre filter (IIR), whose state joins
+the Kalman state space of the residual's noise (`noise.kalman`); the likelihood runs the
+time-varying filter of `noise.varying`. The reference is brute force: unit noise on each
+channel and sample pushed through the inverse map's own steps (Newmark integration, contact
+rows, tyre filter, resampling onto the grid) numerically, one impulse at a time, gives the
+matrix L of the residual's noise, and the log-density under L L^T must match to 1e-8 (relative).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from vbi_bayes.config import load_model, model_to_dict, parse_model
+from vbi_bayes.errors import DataError
+from vbi_bayes.identify.inverse import InverseProblem, Measurement
+from vbi_bayes.likelihood import make_likelihood
+from vbi_bayes.noise.banded import BandedNoiseModel
+from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
+from vbi_bayes.physics.newmark import integrate_acceleration, tyre_filter
+from vbi_bayes.simulation import simulate
+
+
+def damped_model(speed=10.0, c1=1000.0, c2=1500.0, dt=0.01, duration=6.0, noise=0.0):
+    d = model_to_dict(load_model("paper2021"))
+    d["scenario"].update(dt=dt, duration=duration, speed=speed)
+    d["vehicle"].update(c_u1=c1, c_u2=c2)
+    d["measurement"]["noise_percent"] = noise
+    return parse_model(d)
+
+
+@pytest.fixture(scope="module", params=[10.0, 9.7], ids=["whole-wheelbase", "fractional"])
+def short_problem(request):
+    """dt = 10 ms (tau = 16.7 and 25 ms: filter poles 0.54 and 0.67), small enough for a dense
+    covariance; at 9.7 m/s the rear axle's road is interpolated."""
+    m = damped_model(speed=request.param)
+    sim = simulate(m, warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    return m, meas, InverseProblem(meas, m, ["EI", "rhoA"])
+
+
+def brute_force_noise_map(problem: InverseProblem) -> np.ndarray:
+    """L (n_grid, n_ch n_steps): column c n_steps + m is the grid residual's response to unit
+    noise on channel c at sample m, through the inverse map's steps."""
+    meas, veh = problem.measurement, problem.vehicle
+    nt, dt = meas.n_steps, meas.dt
+    tau = veh.tyre_time_constants
+    L = np.zeros((problem.x.size, veh.n_dof * nt))
+    for c in range(veh.n_dof):
+        a = np.eye(nt)  # row m: unit noise at sample m
+        v, z = integrate_acceleration(a, dt, axis=-1)
+        u = np.stack([
+            tyre_filter((veh.M[j, c] * a + veh.C[j, c] * v + veh.K[j, c] * z) / k, t, dt)
+            for j, k, t in zip(veh.contact_dof, veh.contact_k, tau, strict=True)
+        ], axis=1)  # fmt: skip
+        grid = problem.resample(u)  # (impulse, axle, grid)
+        L[:, c * nt : (c + 1) * nt] = (grid[:, 0] - grid[:, 1]).T
+    return L
+
+
+def test_brute_force_map_is_the_inverse_maps_own(short_problem):
+    """A few columns of L against the whole InverseProblem run on impulse data."""
+    m, meas, problem = short_problem
+    L = brute_force_noise_map(problem)
+    nt = meas.n_steps
+    for c, k in ((0, 5), (2, 40), (3, 333)):
+        acc = np.zeros_like(meas.acceleration)
+        acc[k, c] = 1.0
+        impulse = InverseProblem(Measurement(acc, meas.dt, meas.speed, meas.x0), m, ["EI"])
+        e0 = impulse.bridge_inputs([impulse.vehicle])[0][0]
+        np.testing.assert_allclose(L[:, c * nt + k], e0, rtol=0, atol=1e-12 * np.abs(e0).max())
+
+
+def dense_log_density(L: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """log N(e; 0, L L^T) from the QR factor of L^T (L L^T = R^T R): through the tyre filter,
+    whose trapezoidal rule has a zero at the Nyquist frequency, L L^T has a condition number of
+    3e12, and its own Cholesky factor would lose the digits that R (condition 2e6) keeps."""
+    R = scipy.linalg.qr(L.T, mode="economic")[1]
+    w = scipy.linalg.solve_triangular(R, e.T, trans="T")
+    logdet = 2.0 * np.sum(np.log(np.abs(np.diag(R))))
+    return -0.5 * np.sum(w * w, axis=0) - 0.5 * logdet - 0.5 * e.shape[1] * np.log(2 * np.pi)
+
+
+def test_kalman_with_tyre_state_equals_dense_gaussian(short_problem):
+    _, _, problem = short_problem
+    L = brute_force_noise_map(problem)
+    n = L.shape[0]
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(3, L.shape[1])) @ L.T  # noise realisations through the map
+    model = VaryingKalmanNoiseModel(problem, problem.vehicle)
+    mine = -0.5 * model.mahalanobis(e) - 0.5 * model.logdet - 0.5 * n * np.log(2 * np.pi)
+    ref = dense_log_density(L, e)
+    print(f"\n[tyre likelihood] Kalman vs dense: {np.max(np.abs(mine / ref - 1)):.1e} (relative)")
+    np.testing.assert_allclose(mine, ref, rtol=1e-8)
+    # Without the tyre's state the noise model is wrong by far more than that.
+    undamped = InverseProblem(problem.measurement, damped_model(problem.measurement.speed, 0, 0),
+                              ["EI"])  # fmt: skip
+    wrong = VaryingKalmanNoiseModel(undamped, undamped.vehicle)
+    assert abs(wrong.logdet - model.logdet) > 1e-3 * abs(model.logdet)
+    with pytest.raises(DataError, match="finite support"):
+        BandedNoiseModel(problem, problem.vehicle)
+
+
+def test_whitened_likelihood_routes_to_the_time_varying_filter(short_problem):
+    _, _, problem = short_problem
+    lik = make_likelihood("whitened", problem, sigma=2e-5)
+    assert lik.damped_tyres and lik.varying
+    theta = 1.0 + 0.01 * np.random.default_rng(4).standard_normal((6, 2))
+    theta[2] = [-1.0, 1.0]
+    ref = VaryingKalmanNoiseModel(problem, problem.vehicle)
+    e = problem.residual(theta)
+    n = problem.x.size
+    q = ref.mahalanobis(np.nan_to_num(e))
+    sigma = 2e-5
+    expected = -0.5 * q / sigma**2 - n * np.log(sigma) - 0.5 * (ref.logdet + n * np.log(2 * np.pi))
+    got = lik(theta)
+    assert got[2] == -np.inf
+    ok = np.arange(6) != 2
+    np.testing.assert_allclose(got[ok], expected[ok], rtol=1e-12)
+    # Tyre damping free (in its own unit at 0 nominal, or a multiplier here): one filter per
+    # vehicle; at the nominal values the same as held.
+    free = InverseProblem(problem.measurement, problem.model, ["EI", "rhoA", "c_u1", "c_u2"])
+    lik_free = make_likelihood("whitened", free, sigma=2e-5)
+    # (to the rounding of the profiles: the per-vehicle filter sums the rows in another order)
+    np.testing.assert_allclose(lik_free(np.c_[theta[ok], np.ones((5, 2))]), got[ok], rtol=1e-10)
