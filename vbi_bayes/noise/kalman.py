@@ -10,13 +10,13 @@ linear state-space model driven by white noise, X_{g+1} = F X_g + G w_{g+1}, e_g
           + [rear channels' (a, v, z) at sample r0 + g + T - 1 (the newest tap)]
           + [rear input profile u_2 at samples r0 + g .. r0 + g + T - 2 (the older taps)].
 
-Through a damped tyre (c_u > 0) the input profile is the trapezoidal filter of
-k_u u + c_u u' = g (docs/model.md section 9): u_k = b (x_k + x_{k-1}) - a u_{k-1} with
-x = h . (a, v, z). In direct form II transposed u_k = b x_k + s_{k-1}, s_k = b (1 - a) x_k
-- a s_{k-1}: each axle's chains take one more state s_{k-1} (`_tyre_chains`), u reads
-(b h, 1) from them, and the static start gives s_{-1} = (1 - b) x_0. An IIR filter: the
-banded recursion (`noise.banded`), which needs finite support, does not apply, and the
-whitened likelihood runs the time-varying filter of `noise.varying` instead.
+Through a damped tyre (c_u > 0) the input profile is the Adams-Moulton filter of
+k_u u + c_u u' = g (docs/model.md section 9): sum_j a_j u_{k-j} = sum_j b_j x_{k-j} with
+x = h . (a, v, z), of order p (3). In direct form II transposed u_k = b_0 x_k + s_1 (the
+state s at k - 1): each axle's chains take p more states (`_tyre_chains`), u reads
+(b_0 h, 1, 0, ...) from them, and the static start gives s_{-1} its rest value. An IIR
+filter: the banded recursion (`noise.banded`), which needs finite support, does not apply,
+and the whitened likelihood runs the time-varying filter of `noise.varying` instead.
 
 Coloured noise takes each channel's state-space form from its noise model
 (`noise.base.ChannelNoise`: a = c . s with s_k = A s_{k-1} + b w_k): the channel's chain is
@@ -39,7 +39,7 @@ from numba import njit
 from vbi_bayes.errors import DataError
 from vbi_bayes.noise.base import UNIT_WHITE, ChannelNoise, first_order_channels
 from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
-from vbi_bayes.physics.newmark import tyre_filter_coefficients
+from vbi_bayes.physics.newmark import tyre_filter_coefficients, tyre_static_state
 
 
 @dataclass(frozen=True)
@@ -133,19 +133,22 @@ def _observation(h: np.ndarray, noises: Sequence[ChannelNoise]) -> np.ndarray:
 
 def _tyre_chains(Fb, Gb, P, h, tau: float, dt: float):
     """An axle's chains (Fb, Gb, their covariance P at k = 0, observation h of x = g / k)
-    through its tyre filter (module docstring): one more state s_{k-1}, whose next value is
-    b (1 - a) h . X_k - a s_{k-1}; the observation of u is (b h, 1); at k = 0 s_{-1} =
-    (1 - b) h . X_0 (the static start). tau = 0 returns them as they are."""
+    through its tyre filter (module docstring): p more states, the filter's DF2T state
+    s_{k-1}, whose next value is (b_i - a_i b_0) h . X_k - a_i s_1 + s_{i+1}; the observation
+    of u is (b_0 h, 1, 0, ...); at k = 0 s_{-1} = z (h . X_0), z the static state per unit
+    input (the static start). tau = 0 returns them as they are."""
     if tau == 0.0:
         return Fb, Gb, P, h
     b, a = tyre_filter_coefficients(tau, dt)
-    n = h.size
-    F = np.zeros((n + 1, n + 1))
+    n, p = h.size, b.size - 1
+    F = np.zeros((n + p, n + p))
     F[:n, :n] = Fb
-    F[n, :n] = b * (1.0 - a) * h
-    F[n, n] = -a
-    T = np.vstack([np.eye(n), (1.0 - b) * h[None, :]])
-    return F, np.vstack([Gb, np.zeros((1, Gb.shape[1]))]), T @ P @ T.T, np.r_[b * h, 1.0]
+    F[n:, :n] = np.outer(b[1:] - a[1:] * b[0], h)
+    F[n:, n] = -a[1:]
+    F[n + np.arange(p - 1), n + 1 + np.arange(p - 1)] += 1.0  # s_{i+1} moves up
+    T = np.vstack([np.eye(n), np.outer(tyre_static_state(b, a), h)])
+    G = np.vstack([Gb, np.zeros((p, Gb.shape[1]))])
+    return F, G, T @ P @ T.T, np.r_[b[0] * h, 1.0, np.zeros(p - 1)]
 
 
 def _chain_cov(

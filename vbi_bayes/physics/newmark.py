@@ -35,24 +35,52 @@ def integrate_acceleration(
     return np.moveaxis(vel, -1, axis), np.moveaxis(disp, -1, axis)
 
 
-def tyre_filter_coefficients(tau: float, dt: float) -> tuple[float, float]:
-    """(b, a) of the trapezoidal tyre filter u_k = b (x_k + x_{k-1}) - a u_{k-1}.
+#: Adams-Moulton weights of f_k, f_{k-1}, ... in u_k - u_{k-1} = dt sum_j w_j f_{k-j}, by the
+#: number of steps: 1 is the trapezoidal rule (the Newmark integrals' own), 3 the fourth-order
+#: rule that the tyre filter uses (`TYRE_FILTER_STEPS`, docs/model.md section 9).
+ADAMS_MOULTON = {
+    1: np.array([1.0, 1.0]) / 2.0,
+    2: np.array([5.0, 8.0, -1.0]) / 12.0,
+    3: np.array([9.0, 19.0, -5.0, 1.0]) / 24.0,
+    4: np.array([251.0, 646.0, -264.0, 106.0, -19.0]) / 720.0,
+}
+#: Steps of the tyre filter's Adams-Moulton rule. The trapezoidal rule (1) leaves a model error
+#: that the whitened likelihood weighs like twice the 0.01 % noise (EI and rhoA 6.5 % high
+#: along their ridge on clean records with c_u = 1000 N s/m); the fourth-order rule (3) cuts
+#: the input profile's error 70-fold.
+TYRE_FILTER_STEPS = 3
 
-    From k u + c u' = g with x = g / k and tau = c / k, the trapezoidal rule u_k - u_{k-1} =
-    dt/2 (u'_k + u'_{k-1}) gives (tau + dt/2) u_k = (tau - dt/2) u_{k-1} + dt/2 (x_k + x_{k-1})
-    (docs/model.md section 9): b = (dt/2) / (tau + dt/2), a = -(tau - dt/2) / (tau + dt/2).
+
+def tyre_filter_coefficients(tau: float, dt: float, steps: int = TYRE_FILTER_STEPS):
+    """(b, a) with a[0] = 1 of the tyre filter sum_j a_j u_{k-j} = sum_j b_j x_{k-j}.
+
+    From k u + c u' = g with x = g / k and tau = c / k: u' = f = (x - u) / tau, integrated by
+    the Adams-Moulton rule of `steps` steps, u_k - u_{k-1} = dt sum_j w_j f_{k-j}
+    (docs/model.md section 9): with r = dt / tau, a = e_0 - e_1 + r w and b = r w, scaled by
+    1 / a_0. Its gain at zero frequency is 1 (sum b = sum a).
     """
-    den = tau + 0.5 * dt
-    return 0.5 * dt / den, -(tau - 0.5 * dt) / den
+    r = dt / tau
+    w = ADAMS_MOULTON[steps]
+    a = r * w
+    a[0] += 1.0
+    a[1] -= 1.0
+    return r * w / a[0], a / a[0]
+
+
+def tyre_static_state(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The filter's DF2T state s_{-1} per unit input at rest (u = x = 1 at every k < 0), the
+    static start: s_i = sum_{j > i} (b_j - a_j) (scipy's lfilter convention, 1-based i)."""
+    d = b - a
+    return np.array([d[i + 1 :].sum() for i in range(b.size - 1)])
 
 
 def tyre_filter(x: np.ndarray, tau: np.ndarray | float, dt: float) -> np.ndarray:
     """The input profile u through a damped tyre: k u + c u' = g, from x = g / k.
 
     x: (..., n_steps); tau: c / k (s), one per row of x (broadcast to x.shape[:-1]). The
-    trapezoidal rule of `tyre_filter_coefficients` from the static start (the vehicle at rest
-    before t = 0: u_{-1} = x_{-1} = x_0, hence u_0 = x_0). Rows with tau = 0 are x itself (a
-    spring-only tyre, u = g / k, bit for bit).
+    Adams-Moulton rule of `tyre_filter_coefficients` from the static start (the vehicle at
+    rest before t = 0: u_j = x_j = x_0 for j < 0, hence u_0 = x_0). Rows with tau = 0 are x
+    itself (a spring-only tyre, u = g / k, bit for bit).
     """
     x = np.asarray(x, dtype=float)
     n = x.shape[-1]
@@ -63,9 +91,8 @@ def tyre_filter(x: np.ndarray, tau: np.ndarray | float, dt: float) -> np.ndarray
         rows = taus == t
         b, a = tyre_filter_coefficients(float(t), dt)
         xs = flat_x[rows]
-        # DF2T state s_{-1} = b x_{-1} - a u_{-1} = (b - a) x_0 = (1 - b) x_0 (b + b = 1 + a).
-        flat_out[rows] = scipy.signal.lfilter([b, b], [1.0, a], xs, axis=-1,
-                                              zi=(1.0 - b) * xs[:, :1])[0]  # fmt: skip
+        zi = tyre_static_state(b, a)[None, :] * xs[:, :1]
+        flat_out[rows] = scipy.signal.lfilter(b, a, xs, axis=-1, zi=zi)[0]
     return out
 
 

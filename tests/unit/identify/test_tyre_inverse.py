@@ -1,10 +1,10 @@
 """The inverse map through a damped tyre (docs/model.md section 9, step 2).
 
-- The trapezoidal tyre filter is exact for an input profile quadratic in time (the rule is
-  exact there) and is the identity for a spring-only tyre.
+- The tyre filter (three-step Adams-Moulton) is of fourth order, and the identity for a
+  spring-only tyre.
 - On noise-free data of our own simulator with c_u1 = c_u2 = 1000 N s/m, the back-calculated
   input profiles match the simulator's and J at the truth is below 1e-4 of J at a 1 % error of
-  EI (what the trapezoidal rule leaves against the simulator's exact road rate), where the
+  EI (what the discretisation leaves against the simulator's exact road rate), where the
   undamped map leaves J(truth) above J(EI + 1 %).
 - The per-vehicle path (c_u free) equals the nominal path at the nominal values.
 """
@@ -15,11 +15,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+import scipy.signal
 
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.physics.newmark import tyre_filter
+from vbi_bayes.physics.newmark import tyre_filter, tyre_filter_coefficients, tyre_static_state
 from vbi_bayes.simulation import simulate
 
 CU = 1000.0
@@ -37,15 +38,34 @@ def damped():
     return m, sim, Measurement(sim.acceleration_clean, sc.dt, sc.speed, sc.x0)
 
 
-def test_tyre_filter_is_the_trapezoidal_rule():
-    dt, tau = 1e-3, 1000.0 / 6e4
-    t = np.arange(500) * dt
-    u = 3.0 * t**2  # u(0) = u'(0) = 0: the static start
-    x = u + tau * 6.0 * t  # g / k = u + tau u'
-    np.testing.assert_allclose(tyre_filter(x, tau, dt), u, rtol=0, atol=1e-15)
+def test_tyre_filter_is_a_fourth_order_rule():
+    """u = sin^4(w t) (at rest before t = 0 to its third derivative): the filter of
+    x = u + tau u' returns u with an error that falls 16-fold per halving of dt (the
+    three-step Adams-Moulton rule is of order 4); the trapezoidal rule's falls 4-fold."""
+    tau, w, T = 1000.0 / 6e4, 2 * np.pi * 12.0, 0.5
+    errors = {}
+    for steps in (1, 3):
+        for dt in (1e-3, 5e-4):
+            t = np.arange(int(round(T / dt)) + 1) * dt
+            u = np.sin(w * t) ** 4
+            x = u + tau * 4 * w * np.sin(w * t) ** 3 * np.cos(w * t)
+            if steps == 3:
+                got = tyre_filter(x, tau, dt)
+            else:
+                b, a = tyre_filter_coefficients(tau, dt, steps=1)
+                got = scipy.signal.lfilter(b, a, x, zi=tyre_static_state(b, a) * x[0])[0]
+            errors[steps, dt] = np.max(np.abs(got - u))
+    order4 = errors[3, 1e-3] / errors[3, 5e-4]
+    order2 = errors[1, 1e-3] / errors[1, 5e-4]
+    print(
+        f"\n[tyre filter] max error at dt = 1 ms: {errors[3, 1e-3]:.1e} (trapezoidal "
+        f"{errors[1, 1e-3]:.1e}); ratio per halving {order4:.1f} ({order2:.1f})"
+    )
+    assert 14.0 < order4 < 18.0 and 3.5 < order2 < 4.5
+    assert errors[3, 1e-3] < errors[1, 1e-3] / 30.0
     # Two rows, two time constants; tau = 0 returns the input bit for bit.
-    both = tyre_filter(np.stack([x, x]), np.array([tau, 0.0]), dt)
-    np.testing.assert_allclose(both[0], u, rtol=0, atol=1e-15)
+    both = tyre_filter(np.stack([x, x]), np.array([tau, 0.0]), 5e-4)
+    np.testing.assert_array_equal(both[0], tyre_filter(x, tau, 5e-4))
     np.testing.assert_array_equal(both[1], x)
 
 

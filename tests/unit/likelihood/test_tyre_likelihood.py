@@ -34,8 +34,8 @@ def damped_model(speed=10.0, c1=1000.0, c2=1500.0, dt=0.01, duration=6.0, noise=
 
 @pytest.fixture(scope="module", params=[10.0, 9.7], ids=["whole-wheelbase", "fractional"])
 def short_problem(request):
-    """dt = 10 ms (tau = 16.7 and 25 ms: filter poles 0.54 and 0.67), small enough for a dense
-    covariance; at 9.7 m/s the rear axle's road is interpolated."""
+    """dt = 10 ms (tau = 16.7 and 25 ms: the tyre filters' largest poles 0.55 and 0.67), small
+    enough for a dense covariance; at 9.7 m/s the rear axle's road is interpolated."""
     m = damped_model(speed=request.param)
     sim = simulate(m, warn=False)
     meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
@@ -75,9 +75,9 @@ def test_brute_force_map_is_the_inverse_maps_own(short_problem):
 
 
 def dense_log_density(L: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """log N(e; 0, L L^T) from the QR factor of L^T (L L^T = R^T R): through the tyre filter,
-    whose trapezoidal rule has a zero at the Nyquist frequency, L L^T has a condition number of
-    3e12, and its own Cholesky factor would lose the digits that R (condition 2e6) keeps."""
+    """log N(e; 0, L L^T) from the QR factor of L^T (L L^T = R^T R): L L^T has a condition
+    number of 9e7 here (the tyre filter damps the noise's high frequencies), R of its square
+    root, whose digits its own Cholesky factor would not keep as well."""
     R = scipy.linalg.qr(L.T, mode="economic")[1]
     w = scipy.linalg.solve_triangular(R, e.T, trans="T")
     logdet = 2.0 * np.sum(np.log(np.abs(np.diag(R))))
