@@ -36,6 +36,7 @@ from vbi_bayes.noise.banded import (
 )
 from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
+from vbi_bayes.physics.newmark import tyre_filter_gain
 from vbi_bayes.physics.vehicle import VehicleModel
 
 __all__ = ["WhitenedLikelihood", "WhitenedNoiseModel"]
@@ -168,9 +169,29 @@ class WhitenedLikelihood(Likelihood):
                 continue
             model = self._model_for(veh)
             Q[b] = model.mahalanobis(e[b : b + 1])[0]
-            logdet[b] = model.logdet
+            logdet[b] = model.logdet - self._tyre_jacobian(veh)
         Q[~np.all(np.isfinite(e), axis=1)] = np.inf
         return Q, logdet, self._nominal.n
+
+    def _tyre_jacobian(self, vehicle: VehicleModel) -> float:
+        """2 log|det| of the tyre filters' change from the nominal vehicle, with the tyre free
+        (0 otherwise): n sum_i log(b0_i / b0_i,nominal), b0 the filter's newest-sample weight
+        (`physics.newmark.tyre_filter_gain`).
+
+        The residual's noise passes each axle's filter, so its log-determinant falls by about
+        2 n log b0 as c_u grows (measured: 1,979 of 1,980 from c_u = 1000 to 1300 N s/m on the
+        paper grid); that is the volume the map x -> u (square, lower-triangular, diagonal b0)
+        takes from the data, not information about c_u, and the likelihood of the data
+        themselves carries its Jacobian, which cancels it. Without it the posterior of c_u
+        runs towards the prior's upper bound on our own data (log L +1,150 at 1300 against the
+        true 1000, where Q alone is least at the truth). Exact where c_u1 = c_u2 (both axles'
+        innovations scale alike), the mean of the two logs otherwise."""
+        if not self.problem.tyre_varies:
+            return 0.0
+        dt, n = self.problem.measurement.dt, self._nominal.n
+        taus = zip(vehicle.tyre_time_constants, self.problem.tyre_tau, strict=True)
+        return n * sum(np.log(tyre_filter_gain(float(t), dt) / tyre_filter_gain(float(t0), dt))
+                       for t, t0 in taus)  # fmt: skip
 
     def _stretch(self, theta) -> np.ndarray:
         """The residual over the conditioned stretch [g0, g1), (n_sets, g1 - g0)."""

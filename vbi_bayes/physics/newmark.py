@@ -67,6 +67,13 @@ def tyre_filter_coefficients(tau: float, dt: float, steps: int = TYRE_FILTER_STE
     return r * w / a[0], a / a[0]
 
 
+def tyre_filter_gain(tau: float, dt: float) -> float:
+    """b_0, the weight of the newest sample of the tyre filter (1 for a spring-only tyre): the
+    noise of x reaches u_k first through it, so the filter scales the innovation variance of
+    the residual's noise by b_0^2 (Kolmogorov-Szego: the filter is minimum-phase)."""
+    return 1.0 if tau == 0.0 else float(tyre_filter_coefficients(tau, dt)[0][0])
+
+
 def tyre_static_state(b: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The filter's DF2T state s_{-1} per unit input at rest (u = x = 1 at every k < 0), the
     static start: s_i = sum_{j > i} (b_j - a_j) (scipy's lfilter convention, 1-based i)."""

@@ -126,3 +126,34 @@ def test_whitened_likelihood_routes_to_the_time_varying_filter(short_problem):
     lik_free = make_likelihood("whitened", free, sigma=2e-5)
     # (to the rounding of the profiles: the per-vehicle filter sums the rows in another order)
     np.testing.assert_allclose(lik_free(np.c_[theta[ok], np.ones((5, 2))]), got[ok], rtol=1e-10)
+
+
+@pytest.mark.slow
+def test_free_tyre_damping_carries_the_filters_jacobian(monkeypatch):
+    """c_u1, c_u2 free (in their own unit, the paper's spring-only nominal) on our own record
+    with c_u = 1000 N s/m at 0.01 % noise: along c_u1 = c_u2 the whitened log-likelihood peaks
+    within 2 % of the truth. Its log-determinant alone falls by 2 n log b0 as c_u grows (the
+    map's volume, which the data's own likelihood cancels): without the Jacobian the peak runs
+    past 1300."""
+    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+
+    d = model_to_dict(load_model("paper2021"))
+    d["engine"]["amplitude"] = 0.0
+    nominal = parse_model(d)
+    d["vehicle"].update(c_u1=1000.0, c_u2=1000.0)
+    d["measurement"].update(noise_percent=0.01, seed=11)
+    sim = simulate(parse_model(d), warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    problem = InverseProblem(meas, nominal, ["EI", "rhoA", "c_u1", "c_u2"])
+    assert problem.space.own_unit == (False, False, True, True)
+    lik = WhitenedLikelihood(problem)
+    c = np.linspace(800.0, 1300.0, 21)
+    theta = np.c_[np.ones((c.size, 2)), c, c]
+    with_jacobian = lik(theta)
+    monkeypatch.setattr(WhitenedLikelihood, "_tyre_jacobian", lambda self, vehicle: 0.0)
+    without = lik(theta)
+    peak, runaway = c[np.argmax(with_jacobian)], c[np.argmax(without)]
+    print(f"\n[tyre likelihood] c_u free: log L peaks at {peak:.0f} N s/m (truth 1000), without "
+          f"the Jacobian at {runaway:.0f}")  # fmt: skip
+    assert abs(peak - 1000.0) <= 20.0
+    assert runaway >= 1300.0
