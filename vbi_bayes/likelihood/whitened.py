@@ -10,8 +10,13 @@ logdet = sum_g log s_g. `noise.banded` evaluates it as a banded recursion on the
 difference of e (a few multiply-adds per grid point, sets side by side); `noise.kalman` is
 the plain filter. At a varying speed the rear axle's samples and weights change along the
 grid, and `noise.varying` runs the same filter with a transition and an observation per grid
-point. The covariance depends on the vehicle only: the bridge's share of the noise (noise in
-the contact force through the bridge response) is neglected;
+point. Through a damped tyre (c_u > 0) the input profile is an IIR filter of the contact row
+(docs/model.md section 9), which the banded recursion (finite support) cannot carry: the
+likelihood then runs the time-varying filter of `noise.varying` on the whole residual, with
+the tyre filter's state in the noise state space (`noise.kalman`), exact, at any speed, and
+per vehicle when vehicle parameters are free. The covariance depends on the vehicle only:
+the bridge's share of the noise (noise in the contact force through the bridge response) is
+neglected;
 `tests/unit/likelihood/test_likelihood.py` checks that it is below 1e-6 of the total. Other
 noise models (an sd per channel, AR(1) noise, ...) are `likelihood.noise_hyper`'s.
 """
@@ -31,6 +36,7 @@ from vbi_bayes.noise.banded import (
 )
 from vbi_bayes.noise.layout import axle_coefficients
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
+from vbi_bayes.physics.newmark import tyre_filter_gain
 from vbi_bayes.physics.vehicle import VehicleModel
 
 __all__ = ["WhitenedLikelihood", "WhitenedNoiseModel"]
@@ -64,9 +70,11 @@ class WhitenedLikelihood(Likelihood):
             )
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
-        # At a varying speed the layout changes along the grid: the time-varying Kalman filter
-        # (exact; vehicle parameters free take the per-vehicle path below).
-        self.varying = problem.measurement.x_front is not None
+        # At a varying speed the layout changes along the grid, and through a damped tyre the
+        # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
+        # parameters free take the per-vehicle path below).
+        self.damped_tyres = bool(np.any(problem.tyre_tau > 0.0) or problem.tyre_varies)
+        self.varying = problem.measurement.x_front is not None or self.damped_tyres
         self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
         self.exact_vehicle_noise = exact_vehicle_noise or self.varying
         if channel_scales is not None and (
@@ -161,9 +169,29 @@ class WhitenedLikelihood(Likelihood):
                 continue
             model = self._model_for(veh)
             Q[b] = model.mahalanobis(e[b : b + 1])[0]
-            logdet[b] = model.logdet
+            logdet[b] = model.logdet - self._tyre_jacobian(veh)
         Q[~np.all(np.isfinite(e), axis=1)] = np.inf
         return Q, logdet, self._nominal.n
+
+    def _tyre_jacobian(self, vehicle: VehicleModel) -> float:
+        """2 log|det| of the tyre filters' change from the nominal vehicle, with the tyre free
+        (0 otherwise): n sum_i log(b0_i / b0_i,nominal), b0 the filter's newest-sample weight
+        (`physics.newmark.tyre_filter_gain`).
+
+        The residual's noise passes each axle's filter, so its log-determinant falls by about
+        2 n log b0 as c_u grows (measured: 1,979 of 1,980 from c_u = 1000 to 1300 N s/m on the
+        paper grid); that is the volume the map x -> u (square, lower-triangular, diagonal b0)
+        takes from the data, not information about c_u, and the likelihood of the data
+        themselves carries its Jacobian, which cancels it. Without it the posterior of c_u
+        runs towards the prior's upper bound on our own data (log L +1,150 at 1300 against the
+        true 1000, where Q alone is least at the truth). Exact where c_u1 = c_u2 (both axles'
+        innovations scale alike), the mean of the two logs otherwise."""
+        if not self.problem.tyre_varies:
+            return 0.0
+        dt, n = self.problem.measurement.dt, self._nominal.n
+        taus = zip(vehicle.tyre_time_constants, self.problem.tyre_tau, strict=True)
+        return n * sum(np.log(tyre_filter_gain(float(t), dt) / tyre_filter_gain(float(t0), dt))
+                       for t, t0 in taus)  # fmt: skip
 
     def _stretch(self, theta) -> np.ndarray:
         """The residual over the conditioned stretch [g0, g1), (n_sets, g1 - g0)."""
