@@ -99,7 +99,7 @@ def test_a_campaign_pass_the_other_way_covers_the_same_stretch(tmp_path):
     assert [p.model.scenario.direction for p in plan] == [-1, 1]
     assert plan[1].model.scenario.x0 == -20.0  # where the model's travel ends
     spec.write_text("[[campaign.pass]]\ndirection = 0\n")
-    with pytest.raises(ConfigError, match=r"pass\[0\].direction: 1 or -1"):
+    with pytest.raises(ConfigError, match=r"\[campaign\] pass 1: direction: 1 or -1"):
         read_campaign(spec)
 
 
