@@ -67,6 +67,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--checkpoint-interval", type=float, metavar="S",
         help="emcee: write the checkpoint's steps at least every S seconds (default 1.0: a "
         "kill -9 loses at most that much)"),
+    arg("--threads", type=int, metavar="N",
+        help="threads for the likelihood's batches and the emcee ensembles side by side "
+        "(default: every core; 1: one core); the posterior is the same whatever N"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
@@ -132,7 +135,8 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
              "min_steps": ("--min-steps", args.min_steps),
              "checkpoint_interval": ("--checkpoint-interval", args.checkpoint_interval),
              "n_ensembles": ("--ensembles", args.ensembles),
-             "seed": ("--sample-seed", args.sample_seed)}  # fmt: skip
+             "seed": ("--sample-seed", args.sample_seed),
+             "threads": ("--threads", args.threads)}  # fmt: skip
     try:
         sampler = sampler_settings(
             st, **{key: value for key, (_, value) in flags.items()}, moves=args.moves,

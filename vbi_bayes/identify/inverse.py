@@ -48,6 +48,7 @@ from vbi_bayes.identify.vehicle_batch import VehicleRows, road_difference
 from vbi_bayes.io import dataset_direction
 from vbi_bayes.physics.newmark import integrate_acceleration
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle
+from vbi_bayes.threads import map_batch
 
 #: Order of the zero-phase Butterworth high-pass (applied forwards and backwards).
 HIGHPASS_ORDER = 2
@@ -669,7 +670,12 @@ class InverseProblem:
         return vals[:, 0] - vals[:, 1]
 
     def objective(self, theta: np.ndarray) -> np.ndarray:
-        """J(theta) for a batch (n_sets, n_free) -> (n_sets,); +inf for non-physical sets."""
+        """J(theta) for a batch (n_sets, n_free) -> (n_sets,); +inf for non-physical sets.
+        The batch's sets run on every core (`vbi_bayes.threads`: the same J whatever the
+        thread count)."""
+        return map_batch(self._objective, np.atleast_2d(np.asarray(theta, dtype=float)))
+
+    def _objective(self, theta: np.ndarray) -> np.ndarray:
         if self.highpass is not None or self.solver != "fast":
             e = self.residual(theta)
             J = np.sum(e * e, axis=-1)

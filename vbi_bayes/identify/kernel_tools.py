@@ -67,4 +67,4 @@ def _fma(typingctx, a, b, c):  # numba intrinsic: typing context and three float
 
 
 # No fastmath: results must not depend on how LLVM inlines (see _fma).
-_JIT = dict(cache=True, error_model="numpy")
+_JIT = dict(cache=True, error_model="numpy", nogil=True)

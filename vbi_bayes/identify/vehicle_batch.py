@@ -71,7 +71,7 @@ class VehicleRows:
         return tuple(out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _road_difference(c, basis, off_weight, keep, e0_out, off_out):
     """e0 = c^T basis^T per set; off_out = sum of off_weight e0^2; e0_out = e0 at `keep`.
 

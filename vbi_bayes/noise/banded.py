@@ -145,7 +145,7 @@ class NoiseGram:
 # ------------------------------------------------------------------ compiled kernels
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _band_factor(head, gamma, n, Lrow, d):
     """LDL^T of the banded covariance of t: Lrow[g, j] = L[g, g - 1 - j], d[g] = D[g]."""
     p = gamma.size - 1
@@ -163,7 +163,7 @@ def _band_factor(head, gamma, n, Lrow, d):
         d[g] = a
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _whiten(e, Lrow, inv_d, g0, state, nu_out):
     """sum nu_g^2 / d_g over grid points g0 .. g0 + m - 1 for residuals e (n_sets, m).
 
@@ -230,7 +230,7 @@ def _whiten(e, Lrow, inv_d, g0, state, nu_out):
     return Q
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lane_residuals(e, column, cl, basis, n_terms, rows, buf):
     """buf[g, v] = the residual of lane v at grid point g (see `_whiten_batch`)."""
     for g in range(column.size):
@@ -248,7 +248,7 @@ def _lane_residuals(e, column, cl, basis, n_terms, rows, buf):
                     buf[g, v] += cl[m, v] * b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _whiten_batch(e, column, terms, basis, heads, gammas, tol, Q, logdet):
     """Factorise and filter per set (vehicle parameters free). The residual at grid point g is
     e[:, column[g]] where column[g] >= 0, else sum_t terms[t, :] basis[g, t] (the vehicle-only

@@ -34,7 +34,7 @@ STEADY_TOLERANCE = 1e-8
 _LANES = 8
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _filter_sets(e, ptr, col, val, Ws, P0, H, steps, g_stat, tol, Q, logdet):
     """Per set b: Kalman filter of e[b] (n_grid,) under its transitions, noise covariances
     Ws[b] (D + 1, n, n) and start covariance P0[b] (n, n); fills Q and logdet.

@@ -138,7 +138,7 @@ def noise_state_space(
     return NoiseStateSpace(F, G, H, P0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _kalman_gains(F, GGt, M, P0, n_grid):
     """Gains K (n_grid, m, n) and innovation variances s (n_grid, m) of the filter
     (data-independent) that observes the m rows of M at every grid point, one row after the
@@ -161,7 +161,7 @@ def _kalman_gains(F, GGt, M, P0, n_grid):
     return K, s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def update_lanes(x, gain, nu, inv_s, Q):
     """One scalar observation's update of sets side by side (innermost): Q += nu^2 / s and
     x += gain nu, for the states x (n, n_sets), the innovations nu (n_sets,) and gain (n,)."""
@@ -174,7 +174,7 @@ def update_lanes(x, gain, nu, inv_s, Q):
                 x[j, b] += c * nu[b]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _filter(e, f_ptr, f_col, f_val, H, K, s, x_prior, g0, g1):
     """Run the filter over grid points g0..g1-1 for a batch of residuals e (n_sets, n_grid).
 

@@ -22,7 +22,7 @@ from vbi_bayes.noise.kalman import update_lanes
 from vbi_bayes.noise.varying import stacked_sparse_rows
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _advance_matrix(Fs, Hbar, steps, k, g, a, m):
     """The block transition of chain k from grid point g - 1 to g: its states, then its held
     values (shifted by one, the newest being its mean road at g - 1)."""
@@ -35,7 +35,7 @@ def _advance_matrix(Fs, Hbar, steps, k, g, a, m):
     return A
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _event_gains(S0, off, nx, nm, Fs, W_root, steps, Hbar, ev_chain, ev_g, r_ptr, r_col, r_val):
     """Gains K (n_events, n) and innovation variances s (n_events,) of the schedule.
 
@@ -90,7 +90,7 @@ def _root(P: np.ndarray) -> np.ndarray:
     return vecs[:, keep] * np.sqrt(vals[keep])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _event_mahalanobis(obs, obs_index, ev_chain, ev_g, off, nx, nm, steps, f_ptr, f_col, f_val,
                        Hbar, r_ptr, r_col, r_val, K, s):  # fmt: skip
     """sum over the events of nu^2 / s for the observations obs (n_obs, n_sets), sets

@@ -78,7 +78,7 @@ def stationary_from(H: np.ndarray, steps: np.ndarray) -> int:
     return int(changes[-1]) if changes.size else 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gains(Fs, Ws, H, steps, P0, g_stat, tol):
     """Gains K (n_grid, n) and innovation variances s (n_grid,) of the time-varying filter.
 
@@ -125,7 +125,7 @@ def stacked_sparse_rows(Fs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return ptr, col, val
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mahalanobis(e, f_ptr, f_col, f_val, H, steps, K, s):
     """sum_g nu_g^2 / s_g for residuals e (n_grid, n_sets): the sets side by side, innermost
     (the loops over them vectorise); F(D) in CSR form (mostly zeros)."""

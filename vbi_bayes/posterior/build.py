@@ -81,6 +81,7 @@ from vbi_bayes.samplers.base import Target
 from vbi_bayes.samplers.checkpoint import load_prelude, require_resumable, save_prelude
 from vbi_bayes.samplers.laplace import ascend
 from vbi_bayes.samplers.modes import Scan, scan_modes, search_box
+from vbi_bayes.threads import map_batch, threaded, using_threads
 
 DEFAULT_FREE = ("EI", "rhoA")
 #: The keys of [inference] besides the samplers' option tables (`inference_keys`).
@@ -280,7 +281,7 @@ class PosteriorProblem:
         out = np.full(theta.shape[0], -np.inf)
         ok = np.isfinite(lp)
         if ok.any():
-            out[ok] = lp[ok] + self.likelihood(theta[ok])
+            out[ok] = lp[ok] + map_batch(self.likelihood, theta[ok])  # on every core
         return out
 
     def fit(self, seed: int = 0, maxiter: int = 60) -> np.ndarray:
@@ -610,7 +611,13 @@ def sample_posterior(
 
     `run` holds the emcee settings and, for every sampler, the seed, checkpoint, resume and
     progress; another sampler's own options come from its ``[inference.<name>]`` table.
+    The likelihood's batches run on `run.threads` threads (`vbi_bayes.threads`).
     """
+    with using_threads(run.threads):
+        return _sample_posterior(post, run, model, data_file, observed, sampler)
+
+
+def _sample_posterior(post, run, model, data_file, observed, sampler) -> xr.DataTree:
     chosen = get_sampler(sampler or post.settings.sampler)
     attrs = check_attrs({
         "model_toml": model_to_toml(model),
@@ -622,7 +629,7 @@ def sample_posterior(
         **_pass_attrs(post),
     })  # fmt: skip
     target = Target(
-        post.likelihood,
+        threaded(post.likelihood),
         post.priors,
         {
             "data_sha256": attrs["data_sha256"],

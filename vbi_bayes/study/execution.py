@@ -118,8 +118,10 @@ def _inline(design, keys, keep, on_result) -> None:
 
 #: Thread pools of the numerical libraries, one thread per worker process: each worker runs one
 #: replicate at a time, and BLAS threads of several processes would oversubscribe the cores
-#: (Dask's nanny sets the same for its workers).
-SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: (Dask's nanny sets the same for its workers); VBI_BAYES_THREADS: this package's own
+#: (`vbi_bayes.threads`: the likelihood's batches, the emcee ensembles side by side).
+SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                     "VBI_BAYES_THREADS")  # fmt: skip
 
 
 @contextlib.contextmanager

@@ -9,7 +9,9 @@ target's fingerprint) and the running totals ``vbi_bayes_evaluations`` and ``vbi
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,9 @@ EVALUATIONS_ATTR = "vbi_bayes_evaluations"
 
 WALL_ATTR = "vbi_bayes_wall_s"
 
+#: Held while the checkpoint file is open (reentrant: a read first writes the waiting steps).
+_FILE_LOCK = threading.RLock()
+
 
 class _SafeHDFBackend(emcee.backends.HDFBackend):
     """emcee's HDF5 backend, buffered, whose writes cannot be split by Ctrl-C.
@@ -52,9 +57,13 @@ class _SafeHDFBackend(emcee.backends.HDFBackend):
         self._checked = False
         self._written_at = time.monotonic()
 
+    @contextlib.contextmanager
     def open(self, mode="r"):  # noqa: ANN001, ANN201, D102  (emcee's signature)
-        self.flush()
-        return super().open(mode)
+        # One thread at a time in the file: ensembles may run side by side on threads.
+        with _FILE_LOCK:
+            self.flush()
+            with super().open(mode) as f:
+                yield f
 
     def grow(self, ngrow, blobs):  # noqa: ANN001, D102
         with deferred_interrupt():
@@ -77,7 +86,7 @@ class _SafeHDFBackend(emcee.backends.HDFBackend):
         if not self._pending:
             return
         coords, log_prob, blobs, accepted, states = zip(*self._pending, strict=True)
-        with deferred_interrupt(), super().open("a") as f:
+        with _FILE_LOCK, deferred_interrupt(), super().open("a") as f:
             g = f[self.name]
             i, n = int(g.attrs["iteration"]), len(coords)
             g["chain"][i : i + n] = np.stack(coords)
@@ -135,6 +144,6 @@ class EmceeCheckpoint:
         sessions included."""
         for backend in self._backends:
             backend.flush()
-        with deferred_interrupt(), h5py.File(self.path, "a") as f:
+        with _FILE_LOCK, deferred_interrupt(), h5py.File(self.path, "a") as f:
             f.attrs[EVALUATIONS_ATTR] = evaluations
             f.attrs[WALL_ATTR] = wall_s

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import threading
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -34,6 +35,7 @@ from vbi_bayes.samplers.convergence import (
 )
 from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint
 from vbi_bayes.samplers.emcee.moves import MOVE_SETS, GaussianMixture, mode_mixture, move_set
+from vbi_bayes.threads import check_threads, run_tasks, threads, using_threads
 
 INITS = ("prior", "ball")
 
@@ -87,6 +89,9 @@ class SamplerSettings:
     checkpoint: Path | None = None
     resume: bool = False
     checkpoint_interval: float = 1.0  # s: the most steps a kill -9 loses (writes are batched)
+    #: Threads for the likelihood's batches and the ensembles side by side (None: every core;
+    #: 1: one core). The draws are the same whatever the count (`vbi_bayes.threads`).
+    threads: int | None = None
     jump: GaussianMixture | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -129,6 +134,7 @@ class SamplerSettings:
         self.thin = _check_int("thin", self.thin, 1)
         self.checkpoint_interval = _check_positive("checkpoint_interval",
                                                    self.checkpoint_interval)  # fmt: skip
+        self.threads = check_threads(self.threads, "sampler.threads")
         if self.checkpoint is not None:
             self.checkpoint = Path(self.checkpoint)
         if self.resume and self.checkpoint is None:
@@ -248,7 +254,11 @@ def _open_ensemble(
 
 
 def _advance(ensembles: list[_Ensemble], target: int, bar: tqdm) -> None:
-    """Run every ensemble up to `target` steps, one step each in turn."""
+    """Run every ensemble up to `target` steps, one step each in turn; the ensembles are
+    independent, so with several threads they run side by side, each thread stepping its
+    share of them in turn (ensemble k on thread k mod threads). Each ensemble's chain is the
+    same either way: it draws from its own random state and its likelihood values do not
+    depend on what else runs."""
     runs = [
         (
             ens,
@@ -269,12 +279,33 @@ def _advance(ensembles: list[_Ensemble], target: int, bar: tqdm) -> None:
         warnings.filterwarnings(
             "ignore", "invalid value encountered", RuntimeWarning, r"emcee\.moves\."
         )
-        while runs:
-            for ens, run in runs:
-                ens.state = next(run)
-                ens.steps += 1
-            runs = [(ens, run) for ens, run in runs if ens.steps < target]
+        lanes = min(threads(), len(runs))
+        if lanes <= 1:
+            _step_in_turn(runs, ensembles, target, bar, None, None)
+            return
+        stop, lock = threading.Event(), threading.Lock()
+        run_tasks(
+            [lambda j=j: _step_in_turn(runs[j::lanes], ensembles, target, bar, stop, lock)
+             for j in range(lanes)],
+            on_error=stop.set,
+        )  # fmt: skip
+
+
+def _step_in_turn(runs, ensembles, target, bar, stop, lock) -> None:
+    """Step the ensembles of `runs` (pairs of ensemble and emcee generator) in turn up to
+    `target`; `stop` (set when another thread failed) ends it early; `lock` guards the bar."""
+    while runs:
+        for ens, run in runs:
+            ens.state = next(run)
+            ens.steps += 1
+        runs = [(ens, run) for ens, run in runs if ens.steps < target]
+        if lock is None:
             bar.update(min(ens.steps for ens in ensembles) - bar.n)
+        else:
+            with lock:
+                bar.update(min(ens.steps for ens in ensembles) - bar.n)
+            if stop.is_set():
+                return
 
 
 class _StopRule:
@@ -469,13 +500,16 @@ class EmceeSampler:
 
         rule = _StopRule(ensembles, settings, target.ndim)
         steps = rule.first_check(max(ens.steps for ens in ensembles))
-        with tqdm(
-            total=settings.max_steps,
-            initial=min(ens.steps for ens in ensembles),
-            unit="step",
-            desc="sampling",
-            disable=not progress,
-        ) as bar:
+        with (
+            using_threads(settings.threads),
+            tqdm(
+                total=settings.max_steps,
+                initial=min(ens.steps for ens in ensembles),
+                unit="step",
+                desc="sampling",
+                disable=not progress,
+            ) as bar,
+        ):
             try:
                 while True:
                     _advance(ensembles, steps, bar)
