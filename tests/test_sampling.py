@@ -127,6 +127,7 @@ def test_early_stop_on_easy_target():
             check_interval=100,
             burn_in=None,
             n_ensembles=2,
+            stop="tau",
         ),
     )
     steps = json.loads(tree.attrs["steps"])[0]
@@ -141,7 +142,9 @@ def test_early_stop_on_easy_target():
 
 
 def test_max_steps_without_convergence():
-    tree = run_sampler(gaussian, WIDE, settings(max_steps=300, min_steps=100, tau_factor=1e6))
+    tree = run_sampler(
+        gaussian, WIDE, settings(max_steps=300, min_steps=100, tau_factor=1e6, stop="tau")
+    )
     assert tree.attrs["converged"] == 0
     assert json.loads(tree.attrs["steps"]) == [300]
 

@@ -83,3 +83,85 @@ def test_ensembles_side_by_side_give_the_same_chains():
     np.testing.assert_array_equal(draws[1][0], draws[2][0])
     np.testing.assert_array_equal(draws[1][1], draws[2][1])
     assert draws[1][2] == draws[2][2]
+
+
+# A correlated 3-D Gaussian: its 5 % and 95 % quantiles are mean -+ 1.645 sd exactly.
+MEAN3 = np.array([1.0, -2.0, 0.5])
+SD3 = np.array([1.0, 0.5, 2.0])
+CORR3 = np.array([[1.0, 0.6, -0.3], [0.6, 1.0, 0.2], [-0.3, 0.2, 1.0]])
+COV3 = CORR3 * np.outer(SD3, SD3)
+PREC3 = np.linalg.inv(COV3)
+BOX3 = PriorSet({"a": "uniform:-15:15", "b": "uniform:-15:15", "c": "uniform:-25:25"})
+
+
+def gaussian3(theta: np.ndarray) -> np.ndarray:
+    d = theta - MEAN3
+    return -0.5 * np.einsum("ni,ij,nj->n", d, PREC3, d)
+
+
+def _emcee(log_likelihood, priors, **kw):
+    base = dict(nwalkers=16, n_ensembles=4, max_steps=5000, progress=False, seed=1)
+    s = SamplerSettings(**{**base, **kw})
+    return SAMPLERS["emcee"].run(Target(log_likelihood, priors), s, seed=s.seed, progress=False,
+                                 checkpoint=s.checkpoint, resume=s.resume)  # fmt: skip
+
+
+def test_ess_rule_stops_on_a_gaussian_and_its_quantiles_agree_within_their_mc_error():
+    import arviz_stats as azs
+
+    from vbi_bayes.samplers.convergence import pooled_chains
+
+    result = _emcee(gaussian3, BOX3)
+    facts = result.facts
+    steps = facts["steps"][0]
+    assert result.converged and all(result.checks.values()), result.checks
+    assert {"ess_bulk", "ess_tail", "quantile_mcse", "rhat", "no_stuck_walkers"} <= set(
+        result.checks
+    )
+    assert facts["stop_rule"] == "ess" and steps < 5000
+    assert facts["stopped_by"].startswith("precision"), facts["stopped_by"]
+    for key in ("ess_bulk", "ess_tail"):
+        assert min(facts["precision"][key].values()) >= 2000
+    assert max(facts["precision"]["quantile_mcse_sd"].values()) <= 0.05
+    # the precision asked for, and no more than a few times it (the stop is not late)
+    assert min(facts["precision"]["ess_bulk"].values()) < 3 * 2000
+    for i in range(3):
+        along = pooled_chains(result.draws[..., i], 4, 16, interleave=False)
+        for p, z in ((0.05, -1.6448536), (0.95, 1.6448536)):
+            exact = MEAN3[i] + z * SD3[i]
+            estimate = float(np.quantile(result.draws[..., i], p))
+            mcse = float(azs.mcse(along, method="quantile", prob=p))
+            assert abs(estimate - exact) < 4 * mcse, (i, p, estimate, exact, mcse)
+
+
+def test_a_tighter_target_costs_proportionally_more():
+    loose = _emcee(gaussian3, BOX3, nwalkers=8, n_ensembles=2, ess=1000.0)
+    tight = _emcee(gaussian3, BOX3, nwalkers=8, n_ensembles=2, ess=4000.0)
+    assert loose.converged and tight.converged
+    ratio = tight.evaluations / loose.evaluations
+    assert 2.0 < ratio < 8.0, ratio  # ESS grows about in proportion to the draws
+    assert min(tight.facts["precision"]["ess_tail"].values()) >= 4000
+
+
+def test_ess_rule_resumes_and_stops_where_an_uninterrupted_run_stops(tmp_path):
+    class Killer:
+        def __init__(self, calls: int) -> None:
+            self.calls = calls
+
+        def __call__(self, theta):
+            self.calls -= 1
+            if self.calls < 0:
+                raise KeyboardInterrupt
+            return gaussian3(theta)
+
+    run = dict(nwalkers=8, n_ensembles=2, ess=800.0, check_interval=50)
+    reference = _emcee(gaussian3, BOX3, **run, checkpoint=tmp_path / "ref.h5")
+    steps = reference.facts["steps"][0]
+    assert steps > 150  # several checks before the stop
+    path = tmp_path / "run.h5"
+    with pytest.raises(KeyboardInterrupt):
+        _emcee(Killer(2 * steps), BOX3, **run, checkpoint=path)  # about half way
+    resumed = _emcee(gaussian3, BOX3, **run, checkpoint=path, resume=True)
+    assert resumed.facts["steps"] == reference.facts["steps"]
+    np.testing.assert_array_equal(resumed.draws, reference.draws)
+    assert resumed.facts["stopped_by"] == reference.facts["stopped_by"]

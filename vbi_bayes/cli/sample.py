@@ -67,6 +67,10 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--checkpoint-interval", type=float, metavar="S",
         help="emcee: write the checkpoint's steps at least every S seconds (default 1.0: a "
         "kill -9 loses at most that much)"),
+    arg("--ess", type=float, metavar="N",
+        help="MCMC: stop once every parameter's bulk and tail effective sample size reaches N "
+        "(default 2000; the 5/95 %% quantiles' Monte Carlo error must also be below 0.05 sd); "
+        "a tighter interval costs about proportionally more evaluations"),
     arg("--threads", type=int, metavar="N",
         help="threads for the likelihood's batches and the emcee ensembles side by side "
         "(default: every core; 1: one core); the posterior is the same whatever N"),
@@ -136,7 +140,7 @@ def _sampling_plan(args: argparse.Namespace, model) -> _SamplingPlan:
              "checkpoint_interval": ("--checkpoint-interval", args.checkpoint_interval),
              "n_ensembles": ("--ensembles", args.ensembles),
              "seed": ("--sample-seed", args.sample_seed),
-             "threads": ("--threads", args.threads)}  # fmt: skip
+             "threads": ("--threads", args.threads), "ess": ("--ess", args.ess)}  # fmt: skip
     try:
         sampler = sampler_settings(
             st, **{key: value for key, (_, value) in flags.items()}, moves=args.moves,

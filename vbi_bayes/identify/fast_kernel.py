@@ -1,6 +1,8 @@
 """The fast solver's time loop: every group's modal filters driven by the moving loads.
 
-One compiled kernel, three outputs (profiles, residual, J); see `_solve`.
+One compiled kernel, three outputs (profiles, residual, J); see `_solve`. It releases the GIL
+(`_JIT`: nogil), so that threads run different sets of a batch side by side
+(`vbi_bayes.threads`).
 """
 
 from __future__ import annotations

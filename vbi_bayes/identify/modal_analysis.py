@@ -4,7 +4,8 @@ Rayleigh damping is diagonal in the undamped modes, so the bridge decouples into
 oscillators; average-acceleration Newmark on one oscillator is the bilinear transform, a
 second-order IIR filter (`newmark_biquad_coefficients`). The compiled part computes, for a
 group of LANES parameter sets side by side, the modes (Cholesky of M, cyclic Jacobi on
-L^-1 K L^-T) and each mode's filter coefficients and mode-shape cubics per element.
+L^-1 K L^-T) and each mode's filter coefficients and mode-shape cubics per element. Its
+kernels release the GIL (`_JIT`: nogil), as the time loop's do.
 """
 
 from __future__ import annotations

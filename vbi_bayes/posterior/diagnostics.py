@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import arviz_stats as azs
@@ -35,6 +35,7 @@ import xarray as xr
 from vbi_bayes.errors import DataError
 from vbi_bayes.samplers.convergence import pooled_chains
 from vbi_bayes.samplers.registry import is_markov
+from vbi_bayes.samplers.stopping import ESS_TAU_FLOOR
 
 REQUIRED_GROUPS = ("posterior", "sample_stats", "prior")
 TAIL_PROBS = (0.05, 0.95)
@@ -74,6 +75,9 @@ class RunInfo:
     log_z_err: float | None = None
     checks: dict[str, bool] = field(default_factory=dict)
     run_warnings: tuple[str, ...] = ()
+    #: the MCMC stop rule ("ess" or "tau"; None: a file written before there was a choice,
+    #: under the tau rule)
+    stop_rule: str | None = None
 
     @property
     def is_mcmc(self) -> bool:
@@ -119,6 +123,7 @@ class RunInfo:
             log_z_err=None if "log_z_err" not in attrs else float(attrs["log_z_err"]),
             checks={str(k): bool(v) for k, v in (_json_attr(attrs, "checks") or {}).items()},
             run_warnings=tuple(str(w) for w in _json_attr(attrs, "run_warnings") or []),
+            stop_rule=_str_attr(attrs, "stop_rule"),
         )
 
 
@@ -258,6 +263,7 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
         is_mcmc=info.is_mcmc,
         checks=info.checks,
         run_warnings=info.run_warnings,
+        stop_rule=info.stop_rule,
     )
     return summary
 
@@ -279,6 +285,8 @@ class Thresholds:
     """Limits beyond which `diagnostic_warnings` warns."""
 
     max_r_hat: float = 1.01
+    #: under the tau stop rule; a run stopped by precision (the ess rule) needs only
+    #: `stopping.ESS_TAU_FLOOR` autocorrelation times, its ESS being checked instead
     min_chain_over_tau: float = 50.0
     min_ess: float = 400.0
     acceptance: tuple[float, float] = (0.1, 0.9)
@@ -300,6 +308,8 @@ def diagnostic_warnings(
     thresholds = thresholds or Thresholds()
     lines: list[str] = []
     mcmc = summary.attrs.get("is_mcmc", True)
+    if summary.attrs.get("stop_rule") == "ess":
+        thresholds = replace(thresholds, min_chain_over_tau=ESS_TAU_FLOOR)
     for name, row in summary.iterrows():
         lines.extend(_parameter_warnings(str(name), row, thresholds, mcmc))
     lines.extend(_run_warnings(summary.attrs, thresholds))

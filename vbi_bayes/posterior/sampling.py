@@ -48,6 +48,8 @@ RUN_ATTRS = (
     "acceptance_fraction",
     "rhat_ensembles",
     "stuck_walkers",
+    "stop_rule",
+    "stopped_by",
     "checks",
     "converged",
     "run_warnings",
@@ -56,10 +58,14 @@ RUN_ATTRS = (
 )
 
 
+# Root attributes of an emcee run under the precision stop rule ("ess") only.
+PRECISION_ATTRS = ("ess_target", "quantile_mcse_target", "precision")
+
+
 def check_attrs(attrs: Mapping[str, object]) -> dict[str, object]:
     """The caller's extra root attributes: plain str/int/float, no run attribute redefined."""
     extra = dict(attrs or {})
-    clash = sorted(set(extra) & set(RUN_ATTRS))
+    clash = sorted(set(extra) & {*RUN_ATTRS, *PRECISION_ATTRS})
     if clash:
         raise ValueError(f"attrs may not redefine the run attributes {clash}")
     for key, value in extra.items():

@@ -1,8 +1,11 @@
 """The emcee engine: K independent affine-invariant ensembles run in lockstep.
 
-Convergence is checked every ``check_interval`` steps (`samplers.convergence`): the run stops
-once every ensemble is longer than ``tau_factor`` autocorrelation times with tau settled, the
-R-hat across ensembles is below 1.01 and no walker is stuck. Every step is checkpointed to
+The run stops by precision (`samplers.stopping`, ``stop = "ess"``, the default): once every
+parameter's bulk and tail ESS across the ensembles reach ``ess`` (2,000) and its 5/95 %
+quantiles' Monte Carlo error is below ``quantile_mcse`` (0.05) of its sd, with the R-hat across
+ensembles below 1.01 and no walker stuck (`samplers.convergence`). ``stop = "tau"`` is the rule
+before it: every ensemble longer than ``tau_factor`` autocorrelation times with tau settled,
+checked every ``check_interval`` steps. Every step is checkpointed to
 HDF5 (`samplers.emcee.checkpoint.EmceeCheckpoint`, written at least once a second) and a resume
 continues bit for bit, since the random state is stored with the steps.
 """
@@ -35,6 +38,15 @@ from vbi_bayes.samplers.convergence import (
 )
 from vbi_bayes.samplers.emcee.checkpoint import EmceeCheckpoint
 from vbi_bayes.samplers.emcee.moves import MOVE_SETS, GaussianMixture, mode_mixture, move_set
+from vbi_bayes.samplers.stopping import (
+    ESS_TAU_FLOOR,
+    STOP_RULES,
+    Precision,
+    PrecisionTargets,
+    next_precision_check,
+    precision,
+    stopped_by,
+)
 from vbi_bayes.threads import check_threads, run_tasks, threads, using_threads
 
 INITS = ("prior", "ball")
@@ -73,7 +85,7 @@ class SamplerSettings:
 
     nwalkers: int = 32
     max_steps: int = 5000
-    min_steps: int = 500
+    min_steps: int = 100
     moves: str = "de-snooker"
     seed: int = 0
     n_ensembles: int = 4
@@ -81,6 +93,12 @@ class SamplerSettings:
     init_center: Sequence[float] | None = None
     init_scale: float = 1e-3
     check_interval: int = 100
+    #: The stop rule (`samplers.stopping`): "ess" (precision) or "tau" (chain length).
+    stop: str = "ess"
+    #: The "ess" rule's targets: bulk and tail ESS of every parameter, and the 5/95 %
+    #: quantiles' Monte Carlo error as a fraction of the posterior sd.
+    ess: float = 2000.0
+    quantile_mcse: float = 0.05
     tau_factor: float = 50.0
     tau_rtol: float = 0.05
     burn_in: int | None = None
@@ -122,6 +140,9 @@ class SamplerSettings:
             raise ConfigError("sampler.init_center: only used with init = 'ball'")
         self.init_scale = _check_positive("init_scale", self.init_scale)
         self.check_interval = _check_int("check_interval", self.check_interval, 1)
+        self.stop = _check_choice("stop", self.stop, STOP_RULES)
+        self.ess = _check_positive("ess", self.ess)
+        self.quantile_mcse = _check_positive("quantile_mcse", self.quantile_mcse)
         self.tau_factor = _check_positive("tau_factor", self.tau_factor)
         self.tau_rtol = _check_positive("tau_rtol", self.tau_rtol)
         if self.burn_in is not None:
@@ -309,13 +330,21 @@ def _step_in_turn(runs, ensembles, target, bar, stop, lock) -> None:
 
 
 class _StopRule:
-    """Convergence checks on the grid check_interval, 2 check_interval, ..., max_steps."""
+    """The ``tau`` rule: convergence checks on the grid check_interval, 2 check_interval, ...,
+    max_steps (see `samplers.stopping`)."""
 
-    def __init__(self, ensembles: list[_Ensemble], settings: SamplerSettings, ndim: int) -> None:
+    name = "tau"
+
+    def __init__(
+        self, ensembles: list[_Ensemble], settings: SamplerSettings, names: Sequence[str]
+    ) -> None:
         self.ensembles = ensembles
         self.settings = settings
-        self.ndim = ndim
+        self.names = tuple(names)
+        self.ndim = len(self.names)
         self._tau: dict[tuple[int, int], np.ndarray] = {}
+        #: steps -> the checks that failed there, in the order of the checks
+        self.failed: dict[int, list[str]] = {}
 
     def first_check(self, steps: int) -> int:
         """The first check at or after `steps` (a resumed run redoes the interrupted one)."""
@@ -366,12 +395,30 @@ class _StopRule:
         stuck = stuck_walkers(lp, self.ndim)
         checks = {
             "min_steps": steps >= self.settings.min_steps,
-            "chain_over_tau": all(self.long_enough(k, steps) for k in range(len(self.ensembles))),
-            "tau_stable": all(self.settled(k, steps) for k in range(len(self.ensembles))),
+            **self._length_checks(steps, theta),
             "rhat": bool(np.all(rhat < MAX_R_HAT)),
             "no_stuck_walkers": stuck.size == 0,
         }
+        self.failed[steps] = [k for k, ok in checks.items() if not ok]
         return checks, rhat, stuck
+
+    def _length_checks(self, steps: int, theta: np.ndarray) -> dict[str, bool]:
+        n = len(self.ensembles)
+        return {
+            "chain_over_tau": all(self.long_enough(k, steps) for k in range(n)),
+            "tau_stable": all(self.settled(k, steps) for k in range(n)),
+        }
+
+    def stopped_by(self, steps: int, converged: bool) -> str:
+        """Which target stopped the run at `steps` (`stopping.stopped_by`)."""
+        before = [s for s in self.failed if s < steps]
+        return stopped_by(
+            self.name, converged, steps, self.settings.max_steps,
+            self.failed[max(before)] if before else [], self.failed.get(steps, []),
+        )  # fmt: skip
+
+    def facts(self, steps: int) -> dict[str, Any]:
+        return {"stop_rule": self.name}
 
     def stop(self, checks: dict[str, bool]) -> bool:
         # One ensemble cannot have an R-hat across ensembles: stop on the rest, and let the
@@ -384,13 +431,88 @@ class _StopRule:
         return float(np.nanmax(taus)) if np.any(np.isfinite(taus)) else math.nan
 
 
+class _PrecisionRule(_StopRule):
+    """The ``ess`` rule (`samplers.stopping`): bulk and tail ESS, the quantiles' Monte Carlo
+    error, a chain of at least ESS_TAU_FLOOR tau, R-hat and stuck walkers; checks where the
+    precision so far predicts the targets are met."""
+
+    name = "ess"
+
+    def __init__(
+        self, ensembles: list[_Ensemble], settings: SamplerSettings, names: Sequence[str]
+    ) -> None:
+        super().__init__(ensembles, settings, names)
+        self.targets = PrecisionTargets(settings.ess, settings.quantile_mcse)
+        self._precision: dict[int, Precision] = {}
+
+    def first_check(self, steps: int) -> int:
+        """The first check at or after `steps`: the schedule replayed from min_steps, so that
+        a resumed run checks (and stops) where an uninterrupted one does."""
+        s = self.settings
+        check = min(s.max_steps, s.min_steps)
+        while check < min(steps, s.max_steps):
+            checks, _, _ = self.checks(check)
+            if self.stop(checks):
+                return check
+            check = self.next_check(check)
+        return check
+
+    def next_check(self, steps: int) -> int:
+        s = self.settings
+        shortfall = self.precision(steps).shortfall(self.targets)
+        return next_precision_check(steps, self.burn_in(steps), shortfall, s.check_interval,
+                                    s.max_steps)  # fmt: skip
+
+    def precision(self, steps: int, theta: np.ndarray | None = None) -> Precision:
+        """The precision of the draws kept at `steps` (cached)."""
+        if steps not in self._precision:
+            if theta is None:
+                theta = chains(self.ensembles, steps, self.burn_in(steps), self.settings.thin)[0]
+            self._precision[steps] = precision(theta, len(self.ensembles), self.names)
+        return self._precision[steps]
+
+    def long_enough(self, k: int, steps: int) -> bool:
+        tau = self.tau(k, steps)
+        return bool(np.all(np.isfinite(tau)) and steps > ESS_TAU_FLOOR * tau.max())
+
+    def _length_checks(self, steps: int, theta: np.ndarray) -> dict[str, bool]:
+        n = len(self.ensembles)
+        return {
+            **self.precision(steps, theta).checks(self.targets),
+            "chain_over_tau": all(self.long_enough(k, steps) for k in range(n)),
+        }
+
+    def stopped_by(self, steps: int, converged: bool) -> str:
+        before = [s for s in self.failed if s < steps]
+        return stopped_by(
+            self.name, converged, steps, self.settings.max_steps,
+            self.failed[max(before)] if before else [], self.failed.get(steps, []),
+            self.targets, self.precision(steps),
+        )  # fmt: skip
+
+    def facts(self, steps: int) -> dict[str, Any]:
+        return {
+            "stop_rule": self.name,
+            "ess_target": self.targets.ess,
+            "quantile_mcse_target": self.targets.quantile_mcse,
+            "precision": self.precision(steps).to_json(),
+        }
+
+
 def _progress_postfix(
     rule: _StopRule, steps: int, checks: dict[str, bool], rhat: np.ndarray
 ) -> dict[str, str]:
-    """Progress toward the stop rule: chain length in tau (of tau_factor), the worst R-hat
-    across ensembles, and how many of the checks pass."""
-    tau = rule.max_tau(steps)
-    postfix = {"chain/tau": f"{steps / tau:.0f}/{rule.settings.tau_factor:g}" if tau > 0 else "-"}
+    """Progress toward the stop rule: the smallest ESS (of the target) or the chain length in
+    tau (of tau_factor), the worst R-hat across ensembles, and how many of the checks pass."""
+    if isinstance(rule, _PrecisionRule):
+        p = rule.precision(steps)
+        least = np.nanmin(np.concatenate([p.ess_bulk, p.ess_tail, [np.inf]]))
+        postfix = {"ESS": f"{least:.0f}/{rule.targets.ess:g}" if np.isfinite(least) else "-"}
+    else:
+        tau = rule.max_tau(steps)
+        postfix = {
+            "chain/tau": f"{steps / tau:.0f}/{rule.settings.tau_factor:g}" if tau > 0 else "-"
+        }
     if rhat.size and np.all(np.isfinite(rhat)):
         postfix["R-hat"] = f"{float(np.max(rhat)):.3f}"
     postfix["checks"] = f"{sum(checks.values())}/{len(checks)}"
@@ -498,7 +620,9 @@ class EmceeSampler:
                 previous[1] + time.perf_counter() - start_time,
             )
 
-        rule = _StopRule(ensembles, settings, target.ndim)
+        rule = (_PrecisionRule if settings.stop == "ess" else _StopRule)(
+            ensembles, settings, target.names
+        )
         steps = rule.first_check(max(ens.steps for ens in ensembles))
         with (
             using_threads(settings.threads),
@@ -581,6 +705,8 @@ class EmceeSampler:
                 ).tolist(),
                 "rhat_ensembles": _per_name(names, rhat),
                 "stuck_walkers": stuck.tolist(),
+                **rule.facts(steps),
+                "stopped_by": rule.stopped_by(steps, all(checks.values())),
             },
             evaluations=evaluations,
             wall_s=wall_s,
