@@ -260,7 +260,8 @@ def test_auto_reproduces_the_grid_posterior_at_03(model, noisy_03):
         grid["modes"]["rhoA_location"].values[:-1], [m["location"][0] for m in found]
     )
     run = dict(nwalkers=16, n_ensembles=2, max_steps=500, min_steps=500, progress=False)
-    auto = sample_posterior(post, sampler_settings(st, **run), model=model)
+    # the scan-informed emcee that auto was (auto now takes the grid for one parameter)
+    auto = sample_posterior(post, sampler_settings(st, **run), model=model, sampler="mcmc")
     rows = compare_with_grid(grid, auto)
     assert all(r.ok for r in rows), [r for r in rows if not r.ok]
     assert len(rows) >= 7 and rows[0].mcse > 0  # four modes and three quantiles at least

@@ -37,6 +37,7 @@ def test_sampler_matches_grid_posterior(noisy_paper, free):
         sampler_settings(settings, nwalkers=16, max_steps=1250, min_steps=1250, progress=False,
                          burn_in=300, n_ensembles=2),
         model=model,
+        sampler="mcmc",  # the scan-informed emcee (auto would take the grid or importance)
     )  # fmt: skip
     names, draws = posterior_samples(tree)
     assert tuple(names) == free

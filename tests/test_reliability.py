@@ -226,8 +226,10 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(workspace, name):
 
 # Steps reach the file at least every 0.1 s, so a kill a few tenths of a second into the
 # sampling leaves a mid-run checkpoint on any machine.
+# --sampler mcmc: the scan-informed emcee and its HDF5 checkpoint (auto takes the grid here)
 KILL_ARGS = ["--free", "rhoA", "--walkers", "8", "--steps", "500", "--min-steps", "500",
-             "--init", "prior", "--no-progress", "--checkpoint-interval", "0.1"]  # fmt: skip
+             "--init", "prior", "--no-progress", "--checkpoint-interval", "0.1",
+             "--sampler", "mcmc"]  # fmt: skip
 
 
 def _sample_command(data: Path, output: Path, checkpoint: Path, resume: bool) -> list[str]:

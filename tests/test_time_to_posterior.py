@@ -165,3 +165,78 @@ def test_ess_rule_resumes_and_stops_where_an_uninterrupted_run_stops(tmp_path):
     assert resumed.facts["steps"] == reference.facts["steps"]
     np.testing.assert_array_equal(resumed.draws, reference.draws)
     assert resumed.facts["stopped_by"] == reference.facts["stopped_by"]
+
+
+def _auto(log_likelihood, priors, center, **run):
+    """auto on a target after the MAP fit's work (Newton from `center`) and the scan."""
+    from vbi_bayes.posterior.tree import build_tree
+    from vbi_bayes.samplers.laplace import ascend
+    from vbi_bayes.samplers.modes import scan_modes, search_box
+
+    def log_post(theta):
+        theta = np.atleast_2d(theta)
+        lp = priors.logpdf(theta)
+        out = np.full(len(theta), -np.inf)
+        ok = np.isfinite(lp)
+        out[ok] = lp[ok] + log_likelihood(theta[ok])
+        return out
+
+    auto = SAMPLERS["auto"]
+    settings = auto.settings(SamplerSettings(progress=False, **run))
+    scan = scan_modes(log_post, priors, ascend(log_post, np.asarray(center, float),
+                                               search_box(priors)))  # fmt: skip
+    settings, start = auto.prepare(settings, scan, priors, "fit", 0)
+    result = auto.run(Target(log_likelihood, priors), settings, seed=0, progress=False,
+                      start=start)  # fmt: skip
+    return build_tree(result, priors, seed=0, scan=scan, modes=auto.modes(result))
+
+
+def test_auto_chooses_the_grid_for_one_parameter():
+    priors = PriorSet({"x": "uniform:-5:5"})
+    tree = _auto(lambda t: -0.5 * ((t[:, 0] - 0.3) / 0.2) ** 2, priors, [0.0])
+    assert tree.attrs["auto_choice"] == "grid" and tree.attrs["sampler"] == "grid"
+    assert "1 free parameter" in tree.attrs["auto_reason"]
+    assert "exact" in tree.attrs["auto_reason"]
+    assert tree.attrs["converged"] == 1
+    draws = tree.posterior.x.values.ravel()
+    assert abs(draws.mean() - 0.3) < 0.02 and abs(draws.std() - 0.2) < 0.02
+
+
+def test_auto_chooses_importance_for_a_gaussian_and_records_k():
+    import json
+
+    tree = _auto(gaussian3, BOX3, MEAN3 + 0.1)
+    a = tree.attrs
+    assert a["auto_choice"] == "importance" and a["sampler"] == "importance"
+    assert a["pareto_k"] < 0.7 and "Pareto k" in a["auto_reason"]
+    assert a["importance_ess"] >= 2000 and a["converged"] == 1
+    assert json.loads(a["checks"])["pareto_k"]
+    # the weighted draws give the exact quantiles within their Monte Carlo error
+    w = tree["weighted"]
+    weights = w["weight"].values
+    from vbi_bayes.samplers.importance import quantile_mcse, weighted_quantile
+
+    for i, name in enumerate(("a", "b", "c")):
+        x = w[name].values
+        for p, z in ((0.05, -1.6448536), (0.95, 1.6448536)):
+            err = quantile_mcse(x[weights > 0], weights[weights > 0], p)
+            exact = MEAN3[i] + z * SD3[i]
+            assert abs(weighted_quantile(x, weights, p) - exact) < 4 * err
+
+
+def _banana3(theta: np.ndarray) -> np.ndarray:
+    x, y, z = theta[:, 0], theta[:, 1], theta[:, 2]
+    return -0.5 * x**2 - 0.5 * ((y - x**2) / 0.3) ** 2 - 0.5 * z**2
+
+
+def test_auto_falls_back_to_mcmc_on_a_banana_and_says_why():
+    priors = PriorSet({"x": "uniform:-6:6", "y": "uniform:-3:30", "z": "uniform:-6:6"})
+    tree = _auto(_banana3, priors, [0.1, 0.1, 0.1], nwalkers=16, n_ensembles=2, ess=400.0)
+    a = tree.attrs
+    assert a["auto_choice"] == "mcmc" and a["sampler"] == "emcee"
+    assert "Pareto k" in a["auto_reason"] and "MCMC" in a["auto_reason"]
+    assert a["stop_rule"] == "ess"
+    tried = __import__("json").loads(a["auto_importance"])
+    assert tried["pareto_k"] >= 0.7
+    # the failed attempt's evaluations count in the run's
+    assert a["evaluations"] > tried["evaluations"] > 0

@@ -51,10 +51,11 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
              "default uniform:0.5:1.5)"),
     arg("--walkers", type=int, help="walkers per ensemble, >= 4 (default 32)"),
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
-    arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
+    arg("--min-steps", type=int, help="fewest steps before stopping early (default 100)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
-    *sampler_args("sampler (default auto: emcee with the modes of a likelihood scan and "
-                  "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
+    *sampler_args("sampler (default auto: the cheapest exact enough, chosen after the "
+                  "likelihood scan: grid, importance or mcmc; mcmc: emcee with the modes of the "
+                  "scan and mode-jump moves; grid: exact, 1 or 2 free parameters)"),
     arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 4)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
     arg("--init", choices=("fit", "prior"),
@@ -186,6 +187,12 @@ def _run_sampling(plan: _SamplingPlan, ds, model, output: Path, source: str):
     facts += [f"{k} {a[k]}" for k in ("steps", "tau") if k in a]  # none for the grid
     facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
     _say(f"wrote {output}: {', '.join(facts)}")
+    for key, say in (
+        ("auto_reason", f"auto chose {a.get('auto_choice')}: "),
+        ("stopped_by", "stopped by "),
+    ):
+        if key in a:
+            _say(say + str(a[key]))
     for line in posterior_warnings(tree):
         _warn(line)
     return tree

@@ -9,7 +9,7 @@ The `[inference]` section of a model file (all keys optional):
     highpass = 0.05                # cycles/m, for likelihood = "highpass"
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
-    sampler = "auto"               # auto (default), emcee, pt, dynesty or grid (`samplers`)
+    sampler = "auto"               # auto (default), emcee, mcmc, pt, dynesty, grid, importance
     noise_model = "white"          # "white" (default), "channels", "ar1" (`noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
@@ -26,8 +26,9 @@ The `[inference]` section of a model file (all keys optional):
     [inference.grid]               # GridSettings of the grid sampler (likewise pt, dynesty)
     coarse_1d = 2000
 
-Samplers (`vbi_bayes.samplers`, one registry): ``auto`` is emcee with the modes of a
-likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
+Samplers (`vbi_bayes.samplers`, one registry): ``auto`` runs the cheapest sampler that is
+exact enough after the scan (grid, importance or mcmc: `samplers.auto`). ``mcmc`` is emcee
+with the modes of a likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
 the walkers of every ensemble start in the modes found (in proportion to their Laplace masses)
 and a fifth of the moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between
 modes and the mode masses come out right. ``emcee`` is the plain ensemble sampler (no

@@ -58,8 +58,10 @@ RUN_ATTRS = (
 )
 
 
-# Root attributes of an emcee run under the precision stop rule ("ess") only.
-PRECISION_ATTRS = ("ess_target", "quantile_mcse_target", "precision")
+# Root attributes of an emcee run under the precision stop rule ("ess") only, and of the
+# auto sampler's choice (`samplers.auto`).
+PRECISION_ATTRS = ("ess_target", "quantile_mcse_target", "precision", "auto_choice",
+                   "auto_reason", "auto_grid_cost", "auto_importance")  # fmt: skip
 
 
 def check_attrs(attrs: Mapping[str, object]) -> dict[str, object]:

@@ -84,7 +84,7 @@ def mode_table(result: SamplerResult, names: Sequence[str], modes: Sequence[Mode
             mcse = np.zeros(k + 1)
         else:
             n_eff = weights.sum() ** 2 / np.sum(weights**2)
-            mcse = np.sqrt(mass * (1 - mass) / n_eff)
+            mcse = np.sqrt(np.clip(mass * (1 - mass), 0.0, None) / n_eff)  # mass 1 + 1e-16
         return modes_dataset(names, modes, mass, mcse)
     n_chain, n_draw, d = result.draws.shape
     labels = assign(result.draws.reshape(-1, d), modes).reshape(n_chain, n_draw)

@@ -1,12 +1,13 @@
 """Samplers behind one interface (`base.Sampler`), registered here by name.
 
-auto (emcee with the modes of a likelihood scan and mode-jump moves), emcee, pt (parallel
-tempering, eryn), dynesty (nested sampling) and grid (the exact grid posterior of one or two
-parameters). eryn and dynesty are plain dependencies of the package, so every sampler is
-always offered.
+auto (the cheapest exact-enough sampler, chosen after the likelihood scan: `auto`), emcee,
+mcmc (emcee with the modes of a likelihood scan and mode-jump moves), pt (parallel
+tempering, eryn), dynesty (nested sampling), grid (the exact grid posterior of one or two
+parameters) and importance (PSIS-corrected importance sampling from the modes' Gaussian fits).
+eryn and dynesty are plain dependencies of the package, so every sampler is always offered.
 """
 
-from vbi_bayes.samplers import dynesty, grid, pt
+from vbi_bayes.samplers import auto, dynesty, grid, importance, pt
 from vbi_bayes.samplers.base import SamplerResult, Target
 from vbi_bayes.samplers.emcee import sampler as emcee_sampler
 from vbi_bayes.samplers.registry import (
@@ -19,7 +20,8 @@ from vbi_bayes.samplers.registry import (
 )
 
 # Each module's one instance, in the order `sample --help` lists them.
-_BUILT_IN = (emcee_sampler.AUTO, emcee_sampler.SAMPLER, pt.SAMPLER, dynesty.SAMPLER, grid.SAMPLER)
+_BUILT_IN = (auto.SAMPLER, emcee_sampler.SAMPLER, emcee_sampler.MCMC, pt.SAMPLER,
+             dynesty.SAMPLER, grid.SAMPLER, importance.SAMPLER)  # fmt: skip
 for _sampler in _BUILT_IN:
     register(_sampler)
 

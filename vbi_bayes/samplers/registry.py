@@ -47,5 +47,5 @@ def is_markov(name: str) -> bool:
     read from an old file: emcee and pt were the Markov-chain samplers)."""
     sampler = SAMPLERS.get(name)
     if sampler is None:
-        return name in ("emcee", "pt", "auto")
+        return name in ("emcee", "pt", "auto", "mcmc")
     return bool(sampler.markov_chains)

@@ -713,13 +713,14 @@ class EmceeSampler:
         )
 
 
-class AutoSampler(EmceeSampler):
+class ModeJumpSampler(EmceeSampler):
     """emcee informed by the likelihood scan: the walkers of every ensemble start in the modes
     found (in proportion to their Laplace masses, with init "fit") and a fifth of the moves
     are exact mode jumps (`moves.ModeJumpMove`), so walkers move between modes and the mode
-    masses come out right. Its result names emcee, the library that ran it."""
+    masses come out right. Its result names emcee, the library that ran it. It is the MCMC
+    that `auto` (`samplers.auto`) falls back to, and was auto itself before auto chose."""
 
-    name = "auto"
+    name = "mcmc"
 
     def prepare(
         self, settings: SamplerSettings, scan: Any, priors: PriorSet, init: str, seed: int
@@ -737,9 +738,9 @@ class AutoSampler(EmceeSampler):
     def run(self, target: Target, settings: SamplerSettings, **run: Any) -> SamplerResult:
         result = super().run(target, settings, **run)
         result.sampler = "emcee"
-        result.facts["strategy"] = "auto: modes from a likelihood scan, mode-jump moves"
+        result.facts["strategy"] = "mcmc: modes from a likelihood scan, mode-jump moves"
         return result
 
 
 SAMPLER = EmceeSampler()
-AUTO = AutoSampler()
+MCMC = ModeJumpSampler()
