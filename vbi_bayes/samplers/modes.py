@@ -120,6 +120,11 @@ def _slice_maxima(lp: np.ndarray) -> np.ndarray:
     return np.flatnonzero(peak & (lp > np.max(lp) - DEPTH))
 
 
+def _within_2sd(x: np.ndarray, location: np.ndarray, covariance: np.ndarray) -> bool:
+    d = x - location
+    return bool(d @ np.linalg.solve(covariance, d) < 4.0)
+
+
 def distinct(modes: Sequence[Mode], candidate: Mode) -> bool:
     """Whether `candidate` is a different maximum from every one of `modes` (more than 2 sd
     of either mode's fit apart)."""
@@ -133,9 +138,20 @@ def distinct(modes: Sequence[Mode], candidate: Mode) -> bool:
 
 def climb(log_post: LogDensity, starts: np.ndarray, box, keep_depth: float = DEPTH) -> list[Mode]:
     """Distinct regular maxima reached from `starts` (k, d), best first, within keep_depth nats
-    of the best."""
+    of the best. The starts are climbed best first, and one within 2 sd of a maximum already
+    reached is not climbed again (it would give that maximum: `distinct` takes two maxima that
+    close for one). A climb costs a few Newton steps of 2 d^2 + 1 points, a few thousand
+    evaluations in 16 dimensions, and the scan's starts along each axis through the MAP mostly
+    lie at the MAP itself."""
     found: list[Mode] = []
-    fits = [laplace_fit(log_post, s, box) for s in starts]
+    starts = np.atleast_2d(np.asarray(starts, float))
+    order = np.argsort(-np.nan_to_num(log_post(starts), nan=-np.inf), kind="stable")
+    fits: list[Laplace | None] = []
+    for s in starts[order]:
+        reached = [f for f in fits if f is not None]
+        if any(_within_2sd(s, f.location, f.covariance) for f in reached):
+            continue
+        fits.append(laplace_fit(log_post, s, box))
     for fit in sorted((f for f in fits if f is not None), key=lambda f: -f.log_density):
         mode = Mode.from_laplace(fit)
         if distinct(found, mode):
