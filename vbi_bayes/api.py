@@ -154,8 +154,9 @@ def sample(
     consistency, `likelihood.cross_pass`) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
-    ``min_steps``, ``seed``, ``n_ensembles``, ``checkpoint``, ``resume``, ``progress``, ...);
-    ``sampler`` picks the sampler (auto, emcee, pt, dynesty, grid or a registered one;
+    ``min_steps``, ``seed``, ``n_ensembles``, ``ess``, ``threads``, ``checkpoint``, ``resume``,
+    ``progress``, ...); ``sampler`` picks the sampler (auto: the cheapest exact enough, grid,
+    importance or mcmc; emcee, mcmc, pt, dynesty, grid, importance or a registered one;
     ``engine`` is its older name). ``output`` also writes the posterior file.
     """
     from vbi_bayes.io import check_output_file, dataset_model, dataset_source

@@ -28,8 +28,9 @@ The `[inference]` section of a model file (all keys optional):
 
 Samplers (`vbi_bayes.samplers`, one registry): ``auto`` runs the cheapest sampler that is
 exact enough after the scan (grid, importance or mcmc: `samplers.auto`). ``mcmc`` is emcee
-with the modes of a likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
-the walkers of every ensemble start in the modes found (in proportion to their Laplace masses)
+with the modes of a likelihood scan: the scan (`modes.scan_modes`) runs along each free
+parameter through the MAP, the walkers of every ensemble start in the modes found (in
+proportion to their Laplace masses)
 and a fifth of the moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between
 modes and the mode masses come out right. ``emcee`` is the plain ensemble sampler (no
 scan-informed moves); the scan still runs, for the modes table and the check that no mode was
