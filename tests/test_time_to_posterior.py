@@ -240,3 +240,26 @@ def test_auto_falls_back_to_mcmc_on_a_banana_and_says_why():
     assert tried["pareto_k"] >= 0.7
     # the failed attempt's evaluations count in the run's
     assert a["evaluations"] > tried["evaluations"] > 0
+
+
+def test_scaled_steps_see_the_width_of_a_maximum_at_a_small_jump():
+    # A Gaussian of sd 0.01 whose density drops by 0.6 % at its peak (the damage prior's slab
+    # ends at an intact multiplier of 1, where such a MAP sits): differences of 1e-5 across
+    # the jump see an sd far too small; steps at the density's own scale see its width.
+    from vbi_bayes.samplers.laplace import laplace_fit
+
+    def log_density(theta):
+        x = np.atleast_2d(theta)[:, 0]
+        return -0.5 * ((x - 1.0) / 0.01) ** 2 + np.where(x < 1.0, np.log(1.006), 0.0)
+
+    box = (np.array([0.9]), np.array([1.1]))
+    at_the_jump = np.array([1.0 - 1e-6])
+    plain = laplace_fit(log_density, at_the_jump, box, polish=False)
+    scaled = laplace_fit(log_density, at_the_jump, box, polish=False, scaled_steps=True)
+    assert plain is None or float(np.sqrt(plain.covariance[0, 0])) < 0.1 * 0.01
+    assert 0.8 < float(np.sqrt(scaled.covariance[0, 0])) / 0.01 < 1.25
+    # a smooth maximum: the same fit either way
+    smooth = lambda t: -0.5 * ((np.atleast_2d(t)[:, 0] - 0.3) / 0.02) ** 2  # noqa: E731
+    one = laplace_fit(smooth, np.array([0.25]))
+    two = laplace_fit(smooth, np.array([0.25]), scaled_steps=True)
+    np.testing.assert_allclose(two.covariance, one.covariance, rtol=1e-4)

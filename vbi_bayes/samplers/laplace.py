@@ -150,20 +150,57 @@ def ascend(
     return x
 
 
+#: Scaled steps (`laplace_fit`): the difference steps of the Hessian are this fraction of each
+#: parameter's conditional sd, found by iterating from the default steps, at most
+#: SCALED_ITERATIONS times, until no step grows by more than SCALED_SETTLED.
+SCALED_SD = 0.25
+SCALED_ITERATIONS = 8
+SCALED_SETTLED = 1.2
+
+
+def _scaled_hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
+    """(value, Hessian) of `neg` at x with steps a SCALED_SD fraction of each parameter's
+    conditional sd 1 / sqrt(H_ii), iterated from the default steps (each at most half the
+    distance to a bound). Where the density has a small jump or kink at x (the damage prior's
+    slab ends at an intact multiplier of 1), steps of 1e-5 see the jump as an enormous
+    curvature (0.006 nats over 1e-5: an sd 77 times too small); steps at the posterior's own
+    scale see its width. For a smooth maximum it is one Hessian more."""
+    h = _steps(x)
+    room = np.full(x.size, np.inf)
+    if bounds is not None:
+        room = 0.5 * np.minimum(x - bounds[0], bounds[1] - x)
+    for _ in range(SCALED_ITERATIONS):
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
+            f0, _, H = derivatives(neg, x, h)
+        diag = np.diag(H)
+        if not (np.all(np.isfinite(H)) and np.all(diag > 0)):
+            break
+        grown = np.minimum(np.maximum(h, SCALED_SD / np.sqrt(diag)), np.maximum(room, h))
+        if np.all(grown <= SCALED_SETTLED * h):
+            break
+        h = grown
+    return f0, H
+
+
 def laplace_fit(
     log_density: LogDensity,
     start: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     polish: bool = True,
+    scaled_steps: bool = False,
 ) -> Laplace | None:
     """The local maximum near `start` (`ascend`, unless polish is False) and its Gaussian fit;
     None where the maximum is not a regular interior one (a non-positive Hessian: a bound or
-    a plateau)."""
+    a plateau). scaled_steps: the Hessian by differences at the posterior's own scale
+    (`_scaled_hessian`), not at 1e-5."""
 
     neg = _negated(log_density)
     x = ascend(log_density, start, bounds) if polish else np.asarray(start, float)
-    with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-        f0, _, H = derivatives(neg, x, _steps(x))
+    if scaled_steps:
+        f0, H = _scaled_hessian(neg, x, bounds)
+    else:
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
+            f0, _, H = derivatives(neg, x, _steps(x))
     if not np.all(np.isfinite(H)):
         return None
     w, V = np.linalg.eigh(0.5 * (H + H.T))

@@ -4,8 +4,9 @@
 over the prior's finite box (quantiles 1e-6 .. 1 - 1e-6), takes every local maximum of those
 slices within `DEPTH` nats of the best as a candidate, climbs to the maximum of the full
 posterior from each (`laplace_fit`: Newton steps, Nelder-Mead where they stop) and keeps the
-distinct regular maxima with their Laplace (Gaussian) fits. In one dimension the slice is the
-posterior itself, so no mode is missed.
+distinct regular maxima with their Laplace (Gaussian) fits (the Hessian by differences at
+the posterior's own scale: `laplace.laplace_fit`'s scaled steps). In one dimension the slice
+is the posterior itself, so no mode is missed.
 
 Mode membership (`assign`): a point belongs to mode k when it lies within BOX sd of it along
 every principal axis of k's Gaussian fit and, among the modes that qualify, k's quadratic
@@ -151,7 +152,7 @@ def climb(log_post: LogDensity, starts: np.ndarray, box, keep_depth: float = DEP
         reached = [f for f in fits if f is not None]
         if any(_within_2sd(s, f.location, f.covariance) for f in reached):
             continue
-        fits.append(laplace_fit(log_post, s, box))
+        fits.append(laplace_fit(log_post, s, box, scaled_steps=True))
     for fit in sorted((f for f in fits if f is not None), key=lambda f: -f.log_density):
         mode = Mode.from_laplace(fit)
         if distinct(found, mode):
