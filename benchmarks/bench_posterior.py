@@ -31,8 +31,10 @@ def main() -> None:
     ds = simulate(model, warn=False).to_dataset(noisy)
     settings = InferenceSettings(free=FREE, priors={n: "uniform:0.5:1.5" for n in FREE})
     post = build_posterior(ds, model, settings)
+    # stop = "tau": the rule this benchmark measures (the default is now the precision rule;
+    # benchmarks/bench_time_to_posterior.py times the new defaults)
     sampler = sampler_settings(settings, nwalkers=32, max_steps=20000, min_steps=1000,
-                               check_interval=250, progress=False)  # fmt: skip
+                               check_interval=250, progress=False, stop="tau")  # fmt: skip
     # the plain ensemble sampler (K = 4 ensembles by default): this posterior is unimodal
     tree = sample_posterior(post, sampler, model=model, sampler="emcee")
     wall = time.perf_counter() - t0

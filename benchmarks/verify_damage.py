@@ -299,7 +299,7 @@ def part_headline(args) -> dict:
 
     priors = PriorSet({f"EI_{j}": prior for j in range(1, n + 1)})
     sampler = SamplerSettings(nwalkers=args.walkers, n_ensembles=2, max_steps=args.steps,
-                              min_steps=min(1000, args.steps), check_interval=250,
+                              min_steps=min(1000, args.steps), check_interval=250, stop="tau",
                               progress=True, seed=args.seed)  # fmt: skip
     start = sur.raw[rng.choice(len(sur.raw), 2 * args.walkers, replace=False)]
     t0 = time.perf_counter()

@@ -1,4 +1,7 @@
-"""Verification: the default engine (auto) against the exact grid posterior (issue 7).
+"""Verification: the scan-informed MCMC (sampler mcmc: emcee with the likelihood scan's modes
+and mode-jump moves, what the default sampler auto was until issue 22, and what auto now falls
+back to) against the exact grid posterior (issue 7). (auto itself takes the exact grid in
+1-D, so it would compare the grid with itself.)
 
 Cases (paper preset, uniform noise, priors uniform:0.5:3): 1-D rhoA at 0.1 % noise with
 --init prior, 1-D rhoA at 0.3 % and at 1 % noise, and 2-D EI & rhoA at 0.3 % noise. For each,
@@ -43,7 +46,8 @@ def run_case(label: str, noise: float, free: tuple[str, ...], init: str) -> dict
     grid = sample_posterior(post, sampler_settings(st, progress=False), model=model, sampler="grid")
     t_grid = time.perf_counter() - t0
     t0 = time.perf_counter()
-    auto = sample_posterior(post, sampler_settings(st, progress=False), model=model)
+    auto = sample_posterior(post, sampler_settings(st, progress=False), model=model,
+                            sampler="mcmc")  # fmt: skip
     t_auto = time.perf_counter() - t0
     rows = compare_with_grid(grid, auto)
     ok = all(r.ok for r in rows)

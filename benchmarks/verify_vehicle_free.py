@@ -176,7 +176,7 @@ def main() -> None:
         args.replicates, args.min_steps, args.max_steps = min(args.replicates, 2), 250, 250
     settings = SamplerSettings(
         nwalkers=args.walkers, n_ensembles=args.ensembles, min_steps=args.min_steps,
-        max_steps=args.max_steps, check_interval=250, tau_factor=args.tau_factor,
+        max_steps=args.max_steps, check_interval=250, tau_factor=args.tau_factor, stop="tau",
         init="ball", init_center=tuple(np.ones(len(FREE))), init_scale=1e-4, progress=False,
     )  # fmt: skip
     lo_q, hi_q = (1 - PROB) / 2, (1 + PROB) / 2
