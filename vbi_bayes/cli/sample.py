@@ -69,9 +69,10 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="emcee: write the checkpoint's steps at least every S seconds (default 1.0: a "
         "kill -9 loses at most that much)"),
     arg("--ess", type=float, metavar="N",
-        help="MCMC: stop once every parameter's bulk and tail effective sample size reaches N "
-        "(default 2000; the 5/95 %% quantiles' Monte Carlo error must also be below 0.05 sd); "
-        "a tighter interval costs about proportionally more evaluations"),
+        help="the precision asked: MCMC (and importance sampling) stops once every "
+        "parameter's bulk and tail effective sample size reaches N (default 2000; the 5/95 %% "
+        "quantiles' Monte Carlo error must also be below 0.05 sd); the evaluations grow about "
+        "in proportion to N"),
     arg("--threads", type=int, metavar="N",
         help="threads for the likelihood's batches and the emcee ensembles side by side "
         "(default: every core; 1: one core); the posterior is the same whatever N"),
