@@ -54,10 +54,11 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
              "default uniform:0.5:1.5)"),
     arg("--walkers", type=int, help="walkers per ensemble, >= 4 (default 32)"),
     arg("--steps", type=int, help="most steps per ensemble (default 5000)"),
-    arg("--min-steps", type=int, help="fewest steps before stopping early (default 500)"),
+    arg("--min-steps", type=int, help="fewest steps before stopping early (default 100)"),
     arg("--moves", choices=("de-snooker", "stretch"), help="default: de-snooker"),
-    *sampler_args("sampler (default auto: emcee with the modes of a likelihood scan and "
-                  "mode-jump moves; grid: exact, 1 or 2 free parameters)"),
+    *sampler_args("sampler (default auto: the cheapest exact enough, chosen after the "
+                  "likelihood scan: grid, importance or mcmc; mcmc: emcee with the modes of the "
+                  "scan and mode-jump moves; grid: exact, 1 or 2 free parameters)"),
     arg("--ensembles", type=int, help="independent ensembles, for R-hat (default 4)"),
     arg("--sample-seed", type=int, help="sampler seed (default 0)"),
     arg("--init", choices=("fit", "prior"),
@@ -70,6 +71,14 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
     arg("--checkpoint-interval", type=float, metavar="S",
         help="emcee: write the checkpoint's steps at least every S seconds (default 1.0: a "
         "kill -9 loses at most that much)"),
+    arg("--ess", type=float, metavar="N",
+        help="the precision asked: MCMC (and importance sampling) stops once every "
+        "parameter's bulk and tail effective sample size reaches N (default 2000; the 5/95 %% "
+        "quantiles' Monte Carlo error must also be below 0.05 sd); the evaluations grow about "
+        "in proportion to N"),
+    arg("--threads", type=int, metavar="N",
+        help="threads for the likelihood's batches and the emcee ensembles side by side "
+        "(default: every core; 1: one core); the posterior is the same whatever N"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 
@@ -135,7 +144,8 @@ def sampling_plan(args: argparse.Namespace, model) -> SamplingPlan:
              "min_steps": ("--min-steps", args.min_steps),
              "checkpoint_interval": ("--checkpoint-interval", args.checkpoint_interval),
              "n_ensembles": ("--ensembles", args.ensembles),
-             "seed": ("--sample-seed", args.sample_seed)}  # fmt: skip
+             "seed": ("--sample-seed", args.sample_seed),
+             "threads": ("--threads", args.threads), "ess": ("--ess", args.ess)}  # fmt: skip
     try:
         sampler = sampler_settings(
             st, **{key: value for key, (_, value) in flags.items()}, moves=args.moves,
@@ -183,6 +193,12 @@ def run_plan(plan: SamplingPlan, ds, model, output: Path, source: str):
         facts.append("model adequate" if int(a["model_adequate"]) else "model misfit")
     facts += [f"evaluations {a['evaluations']}", f"{float(a['wall_s']):.1f} s"]
     say(f"wrote {output}: {', '.join(facts)}")
+    for key, lead in (
+        ("auto_reason", f"auto chose {a.get('auto_choice')}: "),
+        ("stopped_by", "stopped by "),
+    ):
+        if key in a:
+            say(lead + str(a[key]))
     for line in posterior_warnings(tree):
         warn(line)
     return tree

@@ -35,6 +35,7 @@ from vbi_bayes.posterior.settings import InferenceSettings, default_prior
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.laplace import ascend
 from vbi_bayes.samplers.modes import search_box
+from vbi_bayes.threads import map_batch
 
 
 @dataclass
@@ -62,7 +63,7 @@ class PosteriorProblem:
         out = np.full(theta.shape[0], -np.inf)
         ok = np.isfinite(lp)
         if ok.any():
-            out[ok] = lp[ok] + self.likelihood(theta[ok])
+            out[ok] = lp[ok] + map_batch(self.likelihood, theta[ok])  # on every core
         return out
 
     def fit(self, seed: int = 0, maxiter: int = 60) -> np.ndarray:

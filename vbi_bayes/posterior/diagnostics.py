@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import arviz_stats as azs
@@ -35,6 +35,7 @@ import xarray as xr
 from vbi_bayes.errors import DataError
 from vbi_bayes.samplers.convergence import pooled_chains
 from vbi_bayes.samplers.registry import is_markov
+from vbi_bayes.samplers.stopping import ESS_TAU_FLOOR
 
 REQUIRED_GROUPS = ("posterior", "sample_stats", "prior")
 TAIL_PROBS = (0.05, 0.95)
@@ -77,6 +78,9 @@ class RunInfo:
     #: the verdict on the model (`posterior.adequacy`): 1, 0, or None where not checked
     model_adequate: bool | None = None
     model_warning: str | None = None
+    #: the MCMC stop rule ("ess" or "tau"; None: a file written before there was a choice,
+    #: under the tau rule)
+    stop_rule: str | None = None
 
     @property
     def is_mcmc(self) -> bool:
@@ -126,6 +130,7 @@ class RunInfo:
                 None if "model_adequate" not in attrs else bool(_int_attr(attrs, "model_adequate"))
             ),
             model_warning=_str_attr(attrs, "model_warning"),
+            stop_rule=_str_attr(attrs, "stop_rule"),
         )
 
 
@@ -267,6 +272,7 @@ def summarize(tree: xr.DataTree, ci_prob: float = 0.9) -> pd.DataFrame:
         run_warnings=info.run_warnings,
         model_adequate=info.model_adequate,
         model_warning=info.model_warning,
+        stop_rule=info.stop_rule,
     )
     return summary
 
@@ -288,6 +294,8 @@ class Thresholds:
     """Limits beyond which `diagnostic_warnings` warns."""
 
     max_r_hat: float = 1.01
+    #: under the tau stop rule; a run stopped by precision (the ess rule) needs only
+    #: `stopping.ESS_TAU_FLOOR` autocorrelation times, its ESS being checked instead
     min_chain_over_tau: float = 50.0
     min_ess: float = 400.0
     acceptance: tuple[float, float] = (0.1, 0.9)
@@ -309,6 +317,8 @@ def diagnostic_warnings(
     thresholds = thresholds or Thresholds()
     lines: list[str] = []
     mcmc = summary.attrs.get("is_mcmc", True)
+    if summary.attrs.get("stop_rule") == "ess":
+        thresholds = replace(thresholds, min_chain_over_tau=ESS_TAU_FLOOR)
     for name, row in summary.iterrows():
         lines.extend(_parameter_warnings(str(name), row, thresholds, mcmc))
     lines.extend(_run_warnings(summary.attrs, thresholds))

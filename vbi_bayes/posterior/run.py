@@ -19,6 +19,7 @@ from vbi_bayes.samplers import get_sampler
 from vbi_bayes.samplers.base import Target
 from vbi_bayes.samplers.checkpoint import load_prelude, require_resumable, save_prelude
 from vbi_bayes.samplers.modes import Scan, scan_modes
+from vbi_bayes.threads import threaded, using_threads
 
 
 def prelude(post: PosteriorProblem, seed: int, checkpoint, resume: bool, fingerprint) -> Scan:
@@ -48,7 +49,20 @@ def sample_posterior(
 
     `run` holds the emcee settings and, for every sampler, the seed, checkpoint, resume and
     progress; another sampler's own options come from its ``[inference.<name>]`` table.
+    The likelihood's batches run on `run.threads` threads (`vbi_bayes.threads`).
     """
+    with using_threads(run.threads):
+        return _sample_posterior(post, run, model, data_file, observed, sampler)
+
+
+def _sample_posterior(
+    post: PosteriorProblem,
+    run: SamplerSettings,
+    model: Model,
+    data_file: str,
+    observed: xr.Dataset | None,
+    sampler: str | None,
+) -> xr.DataTree:
     chosen = get_sampler(sampler or post.settings.sampler)
     attrs = check_attrs({
         "model_toml": model_to_toml(model),
@@ -61,7 +75,7 @@ def sample_posterior(
         **_pass_attrs(post),
     })  # fmt: skip
     target = Target(
-        post.likelihood,
+        threaded(post.likelihood),
         post.priors,
         {
             "data_sha256": attrs["data_sha256"],

@@ -9,7 +9,7 @@ The `[inference]` section of a model file (all keys optional):
     highpass = 0.05                # cycles/m, for likelihood = "highpass"
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
-    sampler = "auto"               # auto (default), emcee, pt, dynesty or grid (`samplers`)
+    sampler = "auto"               # auto (default), emcee, mcmc, pt, dynesty, grid, importance
     noise_model = "white"          # "white" (default), "channels", "ar1" or a registered one
                                    # (`vbi_bayes.noise`, `noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
@@ -27,13 +27,15 @@ The `[inference]` section of a model file (all keys optional):
     [inference.grid]               # GridSettings of the grid sampler (likewise pt, dynesty)
     coarse_1d = 2000
 
-Samplers (`vbi_bayes.samplers`, one registry): ``auto`` is emcee with the modes of a
-likelihood scan: the scan (`modes.scan_modes`) runs along each free parameter through the MAP,
-the walkers of every ensemble start in the modes found (in proportion to their Laplace masses)
-and a fifth of the moves are exact mode jumps (`moves.ModeJumpMove`), so walkers move between
-modes and the mode masses come out right. ``emcee`` is the plain ensemble sampler (no
-scan-informed moves); the scan still runs, for the modes table and the check that no mode was
-missed. ``engine = ...`` is the older spelling of ``sampler = ...``.
+Samplers (`vbi_bayes.samplers`, one registry): ``auto`` runs the cheapest sampler that is
+exact enough after the scan (grid, importance or mcmc: `samplers.auto`). ``mcmc`` is emcee
+with the modes of a likelihood scan: the scan (`modes.scan_modes`) runs along each free
+parameter through the MAP, the walkers of every ensemble start in the modes found (in
+proportion to their Laplace masses) and a fifth of the moves are exact mode jumps
+(`moves.ModeJumpMove`), so walkers move between modes and the mode masses come out right.
+``emcee`` is the plain ensemble sampler (no scan-informed moves); the scan still runs, for the
+modes table and the check that no mode was missed. ``engine = ...`` is the older spelling of
+``sampler = ...``.
 """
 
 from __future__ import annotations
@@ -93,9 +95,12 @@ DEFAULT_PRIOR = Uniform(0.5, 1.5)
 
 
 def default_prior(model: Model, name: str) -> Uniform:
-    """The default prior of a free parameter: `DEFAULT_PRIOR` for a multiplier; uniform over
-    its default range for one free in its own unit (nominal 0, e.g. the tyre damping c_u1
-    of a spring-only tyre: 0..5000 N s/m, `identify.parameters.OWN_UNIT_RANGES`)."""
+    """Give the default prior of a free parameter.
+
+    `DEFAULT_PRIOR` for a multiplier; uniform over its default range for one free in its own
+    unit (nominal 0, e.g. the tyre damping c_u1 of a spring-only tyre: 0..5000 N s/m,
+    `identify.parameters.OWN_UNIT_RANGES`).
+    """
     from vbi_bayes.identify.parameters import in_own_unit, own_unit_range
 
     base = name.partition("@")[0]

@@ -54,5 +54,5 @@ def is_markov(name: str) -> bool:
     """
     sampler = SAMPLERS.get(name)
     if sampler is None:
-        return name in ("emcee", "pt", "auto")
+        return name in ("emcee", "pt", "auto", "mcmc")
     return bool(sampler.markov_chains)
