@@ -290,7 +290,7 @@ def test_a_usage_error_needs_no_numerical_library_either():
 def test_sample_help_lists_the_registered_samplers():
     """The lazy choices are read when the help is shown."""
     out = _run(_cli(["sample", "--help"])).stdout
-    assert "one of: auto, emcee, pt, dynesty, grid" in " ".join(out.split())
+    assert "one of: auto, emcee, mcmc, pt, dynesty, grid, importance" in " ".join(out.split())
 
 
 def test_import_vbi_bayes_loads_no_numerical_library():
@@ -300,3 +300,34 @@ def test_import_vbi_bayes_loads_no_numerical_library():
     code += "import types\nassert all(isinstance(getattr(vb, n), types.FunctionType)"
     code += " for n in vb.__all__ if n != '__version__')\n"
     assert _loaded_after(code) == []
+
+
+def test_the_cli_knows_the_built_in_names_without_importing_the_registries():
+    """`--sampler` and `--noise-model` are checked against built-in names while no registry is
+    imported (a flag's check must not load numpy); those names are the registries' own, and a
+    name registered by the user's code (which imported the registry) is offered too."""
+    from vbi_bayes.cli import base
+    from vbi_bayes.noise import NOISE_MODELS
+    from vbi_bayes.samplers import SAMPLERS, register, unregister
+
+    assert base.BUILT_IN_SAMPLERS == tuple(SAMPLERS)
+    assert base.BUILT_IN_NOISE_MODELS == tuple(NOISE_MODELS)
+
+    class Toy:
+        name = "toy-cli-check"
+
+    register(Toy())  # type: ignore[arg-type]
+    try:
+        assert "toy-cli-check" in base.SAMPLER_CHOICES
+    finally:
+        unregister("toy-cli-check")
+    code = (
+        "import sys\n"
+        "from vbi_bayes.cli.base import SAMPLER_CHOICES, NOISE_MODEL_CHOICES\n"
+        "assert 'grid' in SAMPLER_CHOICES and 'ar1' in NOISE_MODEL_CHOICES\n"
+        "assert 'bogus' not in SAMPLER_CHOICES\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'numba') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)  # fmt: skip
+    assert out.stdout.strip() == "[]"

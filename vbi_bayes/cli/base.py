@@ -44,10 +44,22 @@ class LazyChoices:
         return iter(tuple(self._names()))
 
 
-def _sampler_names() -> tuple[str, ...]:
-    from vbi_bayes.samplers import sampler_names
+#: The built-in samplers and noise models (`tests/reliability/test_imports.py` checks them
+#: against the registries): the choices a command checks without importing a registry. A
+#: name registered by the user's code is there too, once that code imported the registry.
+BUILT_IN_SAMPLERS = ("auto", "emcee", "mcmc", "pt", "dynesty", "grid", "importance")
+BUILT_IN_NOISE_MODELS = ("white", "channels", "ar1")
 
-    return sampler_names()
+
+def _registered(module: str, attribute: str, built_in: tuple[str, ...]) -> tuple[str, ...]:
+    """The names of a registry if its module was imported (by a user's extension), else the
+    built-in ones: checking a flag must not import the numerical libraries."""
+    loaded = sys.modules.get(module)
+    return tuple(getattr(loaded, attribute)) if loaded is not None else built_in
+
+
+def _sampler_names() -> tuple[str, ...]:
+    return _registered("vbi_bayes.samplers.registry", "SAMPLERS", BUILT_IN_SAMPLERS)
 
 
 #: The registered samplers' names (`vbi_bayes.samplers`).
@@ -55,9 +67,7 @@ SAMPLER_CHOICES = LazyChoices(_sampler_names)
 
 
 def _noise_model_names() -> tuple[str, ...]:
-    from vbi_bayes.noise import noise_model_names
-
-    return noise_model_names()
+    return _registered("vbi_bayes.noise.registry", "NOISE_MODELS", BUILT_IN_NOISE_MODELS)
 
 
 #: The registered noise models' names (`vbi_bayes.noise`).

@@ -35,11 +35,12 @@ from typing import Any
 
 import numpy as np
 
-import vbi_bayes
+import vbi_bayes.samplers.grid as grid
+import vbi_bayes.samplers.importance as importance
 from vbi_bayes.priors.prior_set import PriorSet
-from vbi_bayes.samplers import grid, importance
 from vbi_bayes.samplers.base import SamplerResult, Target
 from vbi_bayes.samplers.emcee.sampler import MCMC, SamplerSettings
+from vbi_bayes.version import __version__
 
 #: The grid is chosen first when it costs at most this many times importance sampling's first
 #: round: exactness is worth that many evaluations.
@@ -89,7 +90,7 @@ class AutoSampler:
 
     @property
     def library(self) -> tuple[str, str]:
-        return "vbi_bayes", vbi_bayes.__version__
+        return "vbi_bayes", __version__
 
     def settings(self, options: Mapping[str, Any] | SamplerSettings) -> AutoSettings:
         if isinstance(options, AutoSettings):
