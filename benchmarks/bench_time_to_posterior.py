@@ -72,11 +72,11 @@ QUANTILES = (0.05, 0.5, 0.95)
 def _prepare(folder: Path) -> None:
     """Write the cases' data files and models into `folder` (child process)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from vbi_bayes.simulate import simulate
     from verify_damage import bridge_models, campaign
 
     from vbi_bayes.config import load_model, model_to_toml
     from vbi_bayes.io import write_dataset
+    from vbi_bayes.simulation import simulate
 
     model = load_model("paper2021")
     noisy = dataclasses.replace(model.measurement, noise_percent=0.01)
@@ -112,7 +112,8 @@ class _Counted:
 def _posterior(case: str, folder: Path, sampler: str | None):
     from vbi_bayes.config import load_model
     from vbi_bayes.io import read_dataset
-    from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
 
     free = FREE[case]
     chosen = {"sampler": sampler} if sampler else {}
@@ -175,8 +176,9 @@ def _mcmc_quantile_errors(tree, names) -> dict:
 def _child(case: str, config: str, folder: Path, quick: bool) -> dict:
     """One configuration on one case, as `sample` runs it; returns its figures."""
     t0 = time.perf_counter()
-    from vbi_bayes.posterior.build import sample_posterior, sampler_settings
     from vbi_bayes.posterior.files import save_posterior
+    from vbi_bayes.posterior.run import sample_posterior
+    from vbi_bayes.posterior.settings import sampler_settings
 
     if config == "emcee":
         return _plain_emcee(case, folder, quick, t0)
@@ -214,7 +216,7 @@ def _threads(case: str, folder: Path) -> dict:
     sampler's CPU / wall on each, and whether the draws are the same bit for bit."""
     import numpy as np
 
-    from vbi_bayes.posterior.build import _prelude
+    from vbi_bayes.posterior.run import prelude as _prelude
     from vbi_bayes.samplers import SAMPLERS
     from vbi_bayes.samplers.base import Target
     from vbi_bayes.samplers.emcee.sampler import SamplerSettings

@@ -7,15 +7,16 @@ import dataclasses
 
 import numpy as np
 import pytest
-from vbi_bayes.simulate import simulate
 
 from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.physics.vehicle import build_vehicle
-from vbi_bayes.posterior.build import InferenceSettings, build_posterior
+from vbi_bayes.posterior.build import build_posterior
+from vbi_bayes.posterior.settings import InferenceSettings
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings
+from vbi_bayes.simulation import simulate
 from vbi_bayes.threads import ALIGN, chunk_bounds, threaded, using_threads
 
 
