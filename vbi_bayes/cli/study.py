@@ -113,7 +113,7 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     arg("--walkers", type=int, metavar="N", help="emcee walkers (default [inference.sampler])"),
     arg("--steps", type=int, metavar="N", help="emcee most steps (default [inference.sampler])"),
     arg("--grid-points", type=int, metavar="N",
-        help="grid engine coarse points per axis (default [inference.grid])"),
+        help="grid sampler coarse points per axis (default [inference.grid])"),
     arg("--data-set", dest="data_overrides", action="append", default=[],
         metavar="SECTION.KEY=VALUE",
         help="override a key of the model for the data only (repeatable): the records are "

@@ -1,9 +1,9 @@
 """Ensemble MCMC (emcee) of a posterior = PriorSet x vectorised log-likelihood: the library
-entry point `run_sampler`, kept for callers of the engine-less API.
+entry point `run_sampler`, kept for callers of the API before the samplers had a registry.
 
-The pieces live in their own modules: the emcee engine (`engines.emcee`: settings, the K
+The pieces live in their own modules: the emcee sampler (`samplers.emcee`: settings, the K
 lockstep ensembles, the stop rule), moves (`moves`), the checkpoint file (`checkpoint`), the
-convergence checks (`convergence`) and the DataTree builder shared by every engine (`tree`).
+convergence checks (`convergence`) and the DataTree builder shared by every sampler (`tree`).
 """
 
 from __future__ import annotations

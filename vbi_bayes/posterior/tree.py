@@ -72,7 +72,7 @@ def _indicator_mcse(indicator: np.ndarray, n_ensembles: int) -> float:
 
 def mode_table(result: SamplerResult, names: Sequence[str], modes: Sequence[Mode]) -> xr.Dataset:
     """Masses of `modes` (and `other`) in the result: from the weighted originals when the
-    engine has them (the grid: exact, MC error 0; else binomial with Kish's ESS), else from
+    sampler has them (the grid: exact, MC error 0; else binomial with Kish's ESS), else from
     the draws with an MC error from the ESS of each mode's indicator."""
     k = len(modes)
     if result.weighted is not None:
@@ -113,7 +113,7 @@ def _json(value):
 
 
 def _chain_checks(result: SamplerResult, names: Sequence[str], lines: list[str]) -> dict:
-    """The MCMC criteria an engine did not judge itself: R-hat across its independent
+    """The MCMC criteria a sampler did not judge itself: R-hat across its independent
     ensembles and stuck walkers (`convergence`), so that every MCMC verdict needs them."""
     checks = {}
     if "rhat" not in result.checks:
@@ -163,8 +163,8 @@ def verdict_warnings(
             lines.append(
                 f"modes: the mode at {where} holds {mass[j]:.2%} of the draws, but the "
                 f"likelihood scan's Laplace estimate of its mass is {share[j]:.2%}: the "
-                "walkers do not move between modes (not converged); use the default engine "
-                "(auto) or --engine pt"
+                "walkers do not move between modes (not converged); use the default sampler "
+                "(auto) or --sampler pt"
             )
         n_held = int(np.sum(mass[: len(share)] > 0.01))
         if n_held > 1:

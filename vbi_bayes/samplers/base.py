@@ -1,12 +1,12 @@
-"""The interface every posterior engine implements (emcee, pt, dynesty, grid).
+"""The interface every sampler implements (emcee, pt, dynesty, grid).
 
-An engine turns a `Target` (prior x vectorised log-likelihood) into an `SamplerResult`:
-equally weighted draws arranged as chains, plus what the engine knows about its own
+A sampler turns a `Target` (prior x vectorised log-likelihood) into a `SamplerResult`:
+equally weighted draws arranged as chains, plus what the sampler knows about its own
 reliability. Everything after that (the DataTree, the modes table, the verdict, the report) is
-shared code and treats every engine alike.
+shared code and treats every sampler alike.
 
 Chains: ``draws`` is (n_chain, n_draw, ndim) with n_chain = n_ensembles * chains_per_ensemble.
-An MCMC engine maps walkers to chains (ensemble-major); a weighted engine (dynesty, grid)
+A Markov-chain sampler maps walkers to chains (ensemble-major); a weighted sampler (dynesty, grid)
 resamples its weighted points into equally weighted draws, one chain per independent run (or
 a single chain), and keeps the weighted originals in ``weighted``.
 """
@@ -58,7 +58,7 @@ class SamplerResult:
 
     draws (n_chain, n_draw, ndim), log_likelihood and log_prior (n_chain, n_draw): equally
     weighted posterior draws (burn-in removed). n_ensembles: independent groups of chains
-    (R-hat is computed across them). checks: each criterion of the engine's own verdict
+    (R-hat is computed across them). checks: each criterion of the sampler's own verdict
     (name -> passed); converged is their conjunction as the sampler judged it. facts:
     sampler-specific JSON-able numbers (tau, swap acceptance, ladder, log_z, log_z_err, ...).
     weighted: the weighted originals (dynesty's dead points, the grid's points): dims

@@ -1,6 +1,6 @@
 """Convergence of MCMC runs: autocorrelation times, R-hat across ensembles, stuck walkers.
 
-The verdict of an MCMC engine rests on checks a stuck walker cannot hide from:
+The verdict of an MCMC sampler rests on checks a stuck walker cannot hide from:
 
 * ``chain_over_tau``, ``tau_stable``: every ensemble is longer than `tau_factor` (50) integrated
   autocorrelation times and tau has settled (changed by less than `tau_rtol` since the last

@@ -1,10 +1,10 @@
-"""Nested sampling (engine ``dynesty``): the evidence log Z and a posterior that needs no start.
+"""Nested sampling (sampler ``dynesty``): the evidence log Z and a posterior that needs no start.
 
 dynesty's static sampler shrinks ``nlive`` live points from the whole prior (through the prior
 transform, `PriorSet.ppf`) towards the peaks, so every mode the live points see gets its
 share of the mass without walkers that must cross between modes. Its stopping criterion is
 dynesty's own: the evidence still in the live points, ln(Z + Z_live) - ln(Z), below ``dlogz``;
-that is the engine's check ``dlogz``. The weighted dead (and final live) points are kept in
+that is the sampler's check ``dlogz``. The weighted dead (and final live) points are kept in
 `SamplerResult.weighted`; ``draws`` are their systematic resampling (dynesty's
 ``resample_equal``, seeded) into equally weighted draws, one chain per independent run.
 
@@ -47,7 +47,7 @@ SAMPLES = ("auto", "unif", "rwalk", "slice", "rslice")
 
 @dataclasses.dataclass
 class DynestySettings:
-    """Options of the dynesty engine (validated on construction; ConfigError names the key).
+    """Options of the dynesty sampler (validated on construction; ConfigError names the key).
 
     nlive live points; dlogz the stopping criterion; bound and sample dynesty's bounding and
     sampling methods ('auto': uniform within ellipsoids below 10 dimensions); queue_size the
@@ -345,7 +345,7 @@ class DynestySampler(SamplerDefaults):
 
     @property
     def library(self) -> tuple[str, str]:
-        """(name, version) of the library behind the engine."""
+        """(name, version) of the library behind the sampler."""
         import dynesty
 
         return "dynesty", dynesty.__version__

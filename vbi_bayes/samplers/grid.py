@@ -1,4 +1,4 @@
-"""The exact grid posterior for one or two free parameters: the reference engine.
+"""The exact grid posterior for one or two free parameters: the reference sampler.
 
 1. A coarse cell-centred grid over the prior's finite box (quantiles 1e-6 .. 1 - 1e-6):
    2000 points in 1-D, 200 x 200 in 2-D. Its local maxima within 30 nats of the best are
@@ -252,5 +252,5 @@ SAMPLER = GridSampler()
 
 
 def grid_modes(result: SamplerResult) -> list[Mode]:
-    """The modes the grid engine found (from its facts)."""
+    """The modes the grid sampler found (from its facts)."""
     return [Mode.from_json(m) for m in result.facts["modes_found"]]

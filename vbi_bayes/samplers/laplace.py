@@ -1,7 +1,7 @@
 """Local Gaussian (Laplace) approximations of a log density and grids along its axes.
 
-Shared by the likelihood scan that finds modes (`modes`), the exact grid engine
-(`engines.grid`) and the calibration study (`calibration`).
+Shared by the likelihood scan that finds modes (`modes`), the exact grid sampler
+(`samplers.grid`) and the calibration study (`calibration`).
 """
 
 from __future__ import annotations

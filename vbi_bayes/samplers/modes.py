@@ -11,7 +11,7 @@ is the posterior itself, so no mode is missed.
 Mode membership (`assign`): a point belongs to mode k when it lies within BOX sd of it along
 every principal axis of k's Gaussian fit and, among the modes that qualify, k's quadratic
 approximation of log p is the highest there: score_k(x) = log p(m_k) - |t_k(x)|^2 / 2. Points
-near no mode are ``other`` (label -1). The grid engine partitions space the same way, so
+near no mode are ``other`` (label -1). The grid sampler partitions space the same way, so
 masses from draws and from the grid are comparable.
 """
 

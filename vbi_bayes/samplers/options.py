@@ -1,6 +1,6 @@
-"""Validation of engine options: one-line ConfigErrors that name ``<engine>.<key>``.
+"""Validation of sampler options: one-line ConfigErrors that name ``<sampler>.<key>``.
 
-Every engine's settings are a dataclass; `settings_from_options` builds one from a mapping
+Every sampler's settings are a dataclass; `settings_from_options` builds one from a mapping
 (TOML table or CLI overrides), refusing unknown keys, and the checks below validate fields.
 """
 
@@ -16,25 +16,25 @@ import numpy as np
 from vbi_bayes.errors import ConfigError
 
 
-def settings_from_options[T](cls: type[T], engine: str, options: Mapping[str, Any]) -> T:
+def settings_from_options[T](cls: type[T], sampler: str, options: Mapping[str, Any]) -> T:
     """``cls(**options)`` after refusing keys that are not fields of `cls`."""
     if not isinstance(options, Mapping):
-        raise ConfigError(f"{engine}: options must be a table of keys (got {options!r})")
+        raise ConfigError(f"{sampler}: options must be a table of keys (got {options!r})")
     valid = [field.name for field in dataclasses.fields(cls)]  # type: ignore[arg-type]
     for key in options:
         if key not in valid:
-            raise ConfigError(f"{engine}.{key}: unknown option (valid: {', '.join(valid)})")
+            raise ConfigError(f"{sampler}.{key}: unknown option (valid: {', '.join(valid)})")
     return cls(**options)
 
 
-def check_int(engine: str, key: str, value: Any, minimum: int) -> int:
+def check_int(sampler: str, key: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ConfigError(f"{engine}.{key}: must be an integer >= {minimum} (got {value!r})")
+        raise ConfigError(f"{sampler}.{key}: must be an integer >= {minimum} (got {value!r})")
     return int(value)
 
 
 def check_number(
-    engine: str, key: str, value: Any, *, low: float = 0.0, high: float = math.inf
+    sampler: str, key: str, value: Any, *, low: float = 0.0, high: float = math.inf
 ) -> float:
     """A finite number in the open interval (low, high)."""
     if (
@@ -44,17 +44,17 @@ def check_number(
         or not low < value < high
     ):
         where = f"> {low:g}" if high == math.inf else f"in ({low:g}, {high:g})"
-        raise ConfigError(f"{engine}.{key}: must be a number {where} (got {value!r})")
+        raise ConfigError(f"{sampler}.{key}: must be a number {where} (got {value!r})")
     return float(value)
 
 
-def check_bool(engine: str, key: str, value: Any) -> bool:
+def check_bool(sampler: str, key: str, value: Any) -> bool:
     if not isinstance(value, (bool, np.bool_)):
-        raise ConfigError(f"{engine}.{key}: must be true or false (got {value!r})")
+        raise ConfigError(f"{sampler}.{key}: must be true or false (got {value!r})")
     return bool(value)
 
 
-def check_choice(engine: str, key: str, value: Any, valid: tuple[str, ...]) -> str:
+def check_choice(sampler: str, key: str, value: Any, valid: tuple[str, ...]) -> str:
     if value not in valid:
-        raise ConfigError(f"{engine}.{key}: unknown value {value!r} (valid: {', '.join(valid)})")
+        raise ConfigError(f"{sampler}.{key}: unknown value {value!r} (valid: {', '.join(valid)})")
     return value

@@ -1,4 +1,4 @@
-"""Parallel tempering (engine ``pt``): eryn's tempered affine-invariant ensemble.
+"""Parallel tempering (sampler ``pt``): eryn's tempered affine-invariant ensemble.
 
 Each ensemble runs ``ntemps`` copies of ``nwalkers`` walkers, copy i sampling
 prior x likelihood^beta_i (beta_0 = 1, the posterior; by default the hottest beta is 0, the
@@ -51,7 +51,7 @@ _TOTALS_ATTR = "vbi_bayes_totals"  # JSON [evaluations, wall_s] of all sessions 
 
 @dataclasses.dataclass
 class PTSettings:
-    """Options of the pt engine (validated on construction; ConfigError names the key).
+    """Options of the pt sampler (validated on construction; ConfigError names the key).
 
     ladder: explicit temperatures (1 first, increasing, ``inf`` allowed last), instead of
     ntemps and Tmax (a geometric ladder of ntemps, eryn's spacing for the dimension, with
@@ -454,7 +454,7 @@ class PTSampler(SamplerDefaults):
 
     @property
     def library(self) -> tuple[str, str]:
-        """(name, version) of the library behind the engine."""
+        """(name, version) of the library behind the sampler."""
         import eryn
 
         return "eryn", eryn.__version__
@@ -612,7 +612,7 @@ def _result(
     n = settings.nwalkers
     accepted = np.concatenate([e.sampler.moves[0].accepted[0] for e in ensembles])
     facts = {
-        "steps": [steps] * len(ensembles),  # per ensemble, as every MCMC engine reports it
+        "steps": [steps] * len(ensembles),  # per ensemble, as every MCMC sampler reports it
         "burn_in": burn,
         "thin": thin,
         "nwalkers": n,

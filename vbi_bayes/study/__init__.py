@@ -6,7 +6,7 @@ likelihood, and keeps a compact summary per replicate in one NetCDF file (``STUD
 
 - `design`: the study's settings, levels, replicates and per-replicate seeds
 - `replicate`: one replicate: simulate, point estimate, posterior summaries
-- `modes`: a simple per-parameter mode count (placeholder for the engines' modes machinery)
+- `modes`: a simple per-parameter mode count (placeholder for the samplers' modes machinery)
 - `execution`: in-process, local process pool or Dask, with atomic per-replicate results
 - `store`: the per-replicate part files and their merge into ``STUDY.nc``
 - `report`: the study report (figures, tables, index.html)

@@ -1,4 +1,4 @@
-"""What a noise study computes: levels, replicates, likelihoods, engine and seeds.
+"""What a noise study computes: levels, replicates, likelihoods, sampler and seeds.
 
 Every replicate's seeds come from the study seed alone, keyed by the noise level's value and
 the replicate number (`numpy.random.SeedSequence` with ``spawn_key = (level key, replicate)``):
@@ -47,7 +47,7 @@ def level_key(level: float) -> int:
 
 @dataclass(frozen=True)
 class ReplicateSeeds:
-    """The seeds of one replicate: road phases, sensor noise, posterior engine and fit."""
+    """The seeds of one replicate: road phases, sensor noise, sampler and fit."""
 
     road: int
     noise: int
@@ -71,11 +71,11 @@ class StudyDesign:
 
     model: the base model (its own road and noise seeds are replaced per replicate);
     levels: noise levels in percent; replicates: replicates per level; free: free parameters;
-    likelihoods: posteriors computed per replicate; engine: any engine of `vbi-bayes sample`
+    likelihoods: posteriors computed per replicate; sampler: any sampler of `vbi-bayes sample`
     (default: "grid", exact, for up to two free parameters, else "auto"); noise_kind:
     "uniform" (the paper) or "gaussian"; seed: the study seed; settings: priors, sigma and
     sampler settings ([inference] of the model); walkers, steps: emcee overrides;
-    grid_points: the grid engine's coarse points per axis (default: [inference.grid]);
+    grid_points: the grid sampler's coarse points per axis (default: [inference.grid]);
     fit_method: the `identify.fit` method of the point estimate; data_overrides:
     ``SECTION.KEY=VALUE`` overrides applied to the data only (the records are simulated with
     them, the identification keeps the model): a study of coverage under model error.

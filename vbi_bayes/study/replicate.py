@@ -1,7 +1,7 @@
 """One replicate of a noise study: simulate, point estimate, posterior summary per likelihood.
 
-`posterior_summary` is the one place that calls a posterior engine: `sample_posterior`, the
-engine layer behind `vbi-bayes sample`, so a study's posterior is what `sample` computes.
+`posterior_summary` is the one place that calls a sampler: `sample_posterior`, the
+sampler layer behind `vbi-bayes sample`, so a study's posterior is what `sample` computes.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def _mode_summary(modes: xr.Dataset | None, n_free: int) -> tuple[np.ndarray, np
 
 
 def _modes_table(tree: xr.DataTree, names) -> xr.Dataset | None:
-    """The tree's `modes` table; for the grid engine, the modes the grid itself found (its
+    """The tree's `modes` table; for the grid sampler, the modes the grid itself found (its
     `modes_found`, which the tree tabulates too) with their masses from the weighted grid
     points rather than from the equally weighted draws (no Monte Carlo error)."""
     if "modes_found" in tree.attrs and "weighted" in tree.children:

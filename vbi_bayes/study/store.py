@@ -177,7 +177,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "done": (lr, done, {"long_name": "replicate finished (1) or not yet (0)"}),
         "road_seed": (lr, seeds["road"], {}),
         "noise_seed": (lr, seeds["noise"], {}),
-        "sampler_seed": (lr, seeds["sampler"], {"long_name": "seed of the fit and the engine"}),
+        "sampler_seed": (lr, seeds["sampler"], {"long_name": "seed of the fit and the sampler"}),
         "noise_amplitude": (lr, amplitude, {"units": "m/s^2"}),
         "replicate_wall_s": (lr, rep_wall, {"units": "s"}),
         "truth": (("parameter",), np.ones(P), {"long_name": "true multiplier"}),

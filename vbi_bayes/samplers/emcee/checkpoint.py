@@ -102,7 +102,7 @@ class _SafeHDFBackend(emcee.backends.HDFBackend):
 
 
 class EmceeCheckpoint:
-    """The HDF5 checkpoint file of the emcee engine: one group per ensemble plus metadata."""
+    """The HDF5 checkpoint file of the emcee sampler: one group per ensemble plus metadata."""
 
     def __init__(
         self, path: Path, fingerprint: dict[str, Any], resume: bool, flush_s: float = 1.0

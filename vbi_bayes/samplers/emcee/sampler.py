@@ -1,4 +1,4 @@
-"""The emcee engine: K independent affine-invariant ensembles run in lockstep.
+"""The emcee sampler: K independent affine-invariant ensembles run in lockstep.
 
 The run stops by precision (`samplers.stopping`, ``stop = "ess"``, the default): once every
 parameter's bulk and tail ESS across the ensembles reach ``ess`` (2,000) and its 5/95 %
@@ -77,7 +77,7 @@ def _check_choice(name: str, value: Any, valid: Sequence[str]) -> str:
 
 @dataclasses.dataclass
 class SamplerSettings:
-    """Settings of the emcee engine; validated on construction (ConfigError).
+    """Settings of the emcee sampler; validated on construction (ConfigError).
 
     ``jump`` (not a user setting: the posterior driver sets it from the modes a likelihood
     scan found) adds exact mode-jump moves (`moves.ModeJumpMove`) to the move set.
