@@ -85,6 +85,14 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
 
 def _inference_settings(args: argparse.Namespace, model):
     """The model's [inference] settings with the flags applied; a bad flag names itself."""
+    if args.free is not None:  # a misspelled name is refused before the inference imports
+        from vbi_bayes.identify.parameters import valid_parameter_names
+
+        valid = valid_parameter_names(model)
+        unknown = [n for n in free_names(args.free) if n not in valid]
+        if unknown:
+            raise VBIError(f"--free {args.free}: unknown parameter {unknown[0]!r} (valid: "
+                           f"{', '.join(valid)})")  # fmt: skip
     from vbi_bayes.posterior.settings import InferenceSettings
 
     st = InferenceSettings.from_model(model)  # the model's own settings, checked on their own
