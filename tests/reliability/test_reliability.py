@@ -253,6 +253,7 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "sample 1e12 steps": ([*smp, "--steps", "1000000000000"], ["--steps 1000000000000"]),
         "sample missing dataset": (["sample", w / "gone.nc", "-o", out], ["gone.nc", "not found"]),
         "sample misspelled --free": ([*smp, "--free", "EI,rhoX"], ["--free EI,rhoX", "'rhoX'"]),
+        "sample unparsable --prior": ([*smp, "--prior", "EI=bogus:1"], ["--prior EI=bogus:1"]),
         # item 3: one --set, one value
         "override with a newline": (
             [*sim, "--set", "bridge.EI=1e11\nrhoA=1"],

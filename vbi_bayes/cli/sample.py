@@ -330,6 +330,19 @@ def _passes_and_models(args: argparse.Namespace):
     return paths, datasets, [own_model(ds, args.overrides) for ds in datasets]
 
 
+def _check_prior_specs(items: list[str]) -> None:
+    """Refuse a --prior whose spec does not parse, before the data are read (the priors
+    package alone; whether the name is free is checked once the model is known)."""
+    from vbi_bayes.errors import ConfigError
+    from vbi_bayes.priors import prior_from_spec
+
+    for name, spec in name_values(items, "--prior").items():
+        try:
+            prior_from_spec(name, spec)
+        except ConfigError as exc:
+            raise ConfigError(f"--prior {name}={spec}: {exc}") from None
+
+
 @command(
     "sample",
     "sample the posterior of the free parameters of one or more passes (samplers auto, emcee, "
@@ -362,6 +375,7 @@ def _sample(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.resume and not args.checkpoint.exists():
         raise VBIError(f"checkpoint file '{args.checkpoint}' does not exist: nothing to resume")
     check_sampling_cost(args, [preflight.input_file(p) for p in args.data])
+    _check_prior_specs(args.prior)
     paths, datasets, models = _passes_and_models(args)
     plan = sampling_plan(args, models[0])
     preflight.announce()  # every check passed: the work starts
