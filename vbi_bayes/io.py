@@ -35,7 +35,7 @@ from vbi_bayes.outputs import (
     atomic_path,
     check_output_file,
     check_output_folder,
-    is_symlink_loop,
+    input_file,
 )
 
 __all__ = [
@@ -101,13 +101,7 @@ def read_dataset(path: str | PathLike[str]) -> xr.Dataset:
     Raises DataError, naming the file, if it is missing, not a NetCDF file, or fails
     :func:`validate_measurement`.
     """
-    p = Path(path)
-    if is_symlink_loop(p):
-        raise DataError(f"{p}: dataset file is a loop of symbolic links")
-    if not p.exists():
-        raise DataError(f"{p}: dataset file not found")
-    if p.is_dir():
-        raise DataError(f"{p}: is a folder, not a dataset file")
+    p = input_file(path)
     try:
         with open(p, "rb") as fh:
             head = fh.read(8)

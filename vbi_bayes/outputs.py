@@ -1,4 +1,5 @@
-"""Output files: the checks before any work, atomic writes and the writer's lock.
+"""Output files: the checks before any work, atomic writes and the writer's lock (and the one
+check of an input file, `input_file`, which the preflight and the readers share).
 
 Nothing here imports a numerical library, so that a command checks its outputs first, in a
 fraction of a second (`vbi_bayes.cli.preflight`).
@@ -31,7 +32,7 @@ from collections.abc import Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 
-from vbi_bayes.errors import OutputError
+from vbi_bayes.errors import DataError, OutputError
 
 try:  # POSIX; elsewhere the pid alone decides
     import fcntl
@@ -44,6 +45,7 @@ __all__ = [
     "atomic_path",
     "check_output_file",
     "check_output_folder",
+    "input_file",
     "is_symlink_loop",
     "lock_path",
 ]
@@ -125,6 +127,18 @@ def is_symlink_loop(path: str | PathLike[str]) -> bool:
     except OSError as exc:
         return exc.errno == errno.ELOOP
     return False
+
+
+def input_file(path: str | PathLike[str], what: str = "dataset file") -> Path:
+    """An input file must exist and be a file; a loop of symbolic links is named as such."""
+    p = Path(path)
+    if is_symlink_loop(p):
+        raise DataError(f"{p}: {what} is a loop of symbolic links")
+    if not p.exists():
+        raise DataError(f"{p}: {what} not found")
+    if p.is_dir():
+        raise DataError(f"{p}: is a folder, not a {what}")
+    return p
 
 
 def check_output_file(

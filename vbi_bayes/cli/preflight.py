@@ -31,8 +31,14 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from vbi_bayes.errors import ConfigError, DataError
-from vbi_bayes.outputs import FIGURE_FORMATS, OutputLock, check_output_file, is_symlink_loop
+from vbi_bayes.errors import ConfigError
+from vbi_bayes.outputs import (
+    FIGURE_FORMATS,
+    OutputLock,
+    check_output_file,
+    is_symlink_loop,
+)
+from vbi_bayes.outputs import input_file as input_file  # the commands' input check, here too
 
 #: How long a Dask scheduler has to answer (s), for --scheduler and --scheduler-file.
 SCHEDULER_TIMEOUT_S = 5.0
@@ -82,18 +88,6 @@ def output(path: str | PathLike[str] | None, what: str, *, figure: bool = False)
 
 def same_file(a: str | PathLike[str] | None, b: str | PathLike[str] | None) -> bool:
     return a is not None and b is not None and Path(a).resolve() == Path(b).resolve()
-
-
-def input_file(path: str | PathLike[str], what: str = "dataset file") -> Path:
-    """An input file must exist and be a file; a loop of symbolic links is named as such."""
-    p = Path(path)
-    if is_symlink_loop(p):
-        raise DataError(f"{p}: {what} is a loop of symbolic links")
-    if not p.exists():
-        raise DataError(f"{p}: {what} not found")
-    if p.is_dir():
-        raise DataError(f"{p}: is a folder, not a {what}")
-    return p
 
 
 # --------------------------------------------------------------------------- dataset headers
