@@ -5,7 +5,7 @@ From measured vehicle accelerations and a parameter set theta:
 1. integrate the accelerations to z', z (Newmark update, from rest; once per data set);
 2. input profile under each axle from g_i = row_ci(M z'' + C z' + K z) (the contact DOF's
    equation of motion: its tyre term k_i u_i + c_i u_i' is the only road input): u_i = g_i / k_i
-   for a spring-only tyre, else the Adams-Moulton filter of k_i u_i + c_i u_i' = g_i from the
+   for a spring-only tyre, else the exponential-rule filter of k_i u_i + c_i u_i' = g_i from the
    static start (`physics.newmark.tyre_filter`);
 3. contact force P_i = W_i + k_i (u_i - z_ci) + c_i (u_i' - z_ci') = W_i + g_i - k_i z_ci -
    c_i z_ci' (independent of the tyre and of the bridge);

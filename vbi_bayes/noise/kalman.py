@@ -10,7 +10,7 @@ linear state-space model driven by white noise, X_{g+1} = F X_g + G w_{g+1}, e_g
           + [rear channels' (a, v, z) at sample r0 + g + T - 1 (the newest tap)]
           + [rear input profile u_2 at samples r0 + g .. r0 + g + T - 2 (the older taps)].
 
-Through a damped tyre (c_u > 0) the input profile is the Adams-Moulton filter of
+Through a damped tyre (c_u > 0) the input profile is the exponential-rule filter of
 k_u u + c_u u' = g (docs/model.md section 9): sum_j a_j u_{k-j} = sum_j b_j x_{k-j} with
 x = h . (a, v, z), of order p (3). In direct form II transposed u_k = b_0 x_k + s_1 (the
 state s at k - 1): each axle's chains take p more states (`_tyre_chains`), u reads

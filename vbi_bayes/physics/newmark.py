@@ -7,6 +7,8 @@ same update integrates measured accelerations in the inverse map (`integrate_acc
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg
 import scipy.signal
@@ -44,27 +46,72 @@ ADAMS_MOULTON = {
     3: np.array([9.0, 19.0, -5.0, 1.0]) / 24.0,
     4: np.array([251.0, 646.0, -264.0, 106.0, -19.0]) / 720.0,
 }
-#: Steps of the tyre filter's Adams-Moulton rule. The trapezoidal rule (1) leaves a model error
-#: that the whitened likelihood weighs like twice the 0.01 % noise (EI and rhoA 6.5 % high
-#: along their ridge on clean records with c_u = 1000 N s/m); the fourth-order rule (3) cuts
-#: the input profile's error 70-fold.
+#: Samples before the newest one that the tyre filter's interpolant of x takes (its order in dt
+#: is one more). The trapezoidal rule (the Newmark integrals' own, `adams_moulton_coefficients`
+#: with 1 step) leaves a model error that the whitened likelihood weighs like twice the 0.01 %
+#: noise (EI and rhoA 6.5 % high along their ridge on clean records with c_u = 1000 N s/m); a
+#: fourth-order rule (3) cuts the input profile's error 70-fold.
 TYRE_FILTER_STEPS = 3
 
 
-def tyre_filter_coefficients(tau: float, dt: float, steps: int = TYRE_FILTER_STEPS):
-    """(b, a) with a[0] = 1 of the tyre filter sum_j a_j u_{k-j} = sum_j b_j x_{k-j}.
-
-    From k u + c u' = g with x = g / k and tau = c / k: u' = f = (x - u) / tau, integrated by
-    the Adams-Moulton rule of `steps` steps, u_k - u_{k-1} = dt sum_j w_j f_{k-j}
-    (docs/model.md section 9): with r = dt / tau, a = e_0 - e_1 + r w and b = r w, scaled by
-    1 / a_0. Its gain at zero frequency is 1 (sum b = sum a).
-    """
+def adams_moulton_coefficients(tau: float, dt: float, steps: int):
+    """(b, a) with a[0] = 1 of the Adams-Moulton rule of `steps` steps on u' = (x - u) / tau,
+    u_k - u_{k-1} = dt sum_j w_j f_{k-j}: with r = dt / tau, a = e_0 - e_1 + r w and b = r w,
+    scaled by 1 / a_0. Kept as the comparison of the tests: for steps >= 3 the rule is not
+    A-stable and diverges when r > 3 (c_u < k_u dt / 3, 20 N s/m for the paper's tyre at 1 ms),
+    which the exponential rule of `tyre_filter_coefficients` does not."""
     r = dt / tau
     w = ADAMS_MOULTON[steps]
     a = r * w
     a[0] += 1.0
     a[1] -= 1.0
     return r * w / a[0], a / a[0]
+
+
+def _exponential_moments(r: float, n_max: int) -> np.ndarray:
+    """m_n = int_0^1 r exp(-r (1 - s)) s^n ds for n = 0..n_max: by the series
+    r sum_k (-r)^k n! / (n + k + 1)! for r < 1 (no cancellation), else by the recurrence
+    m_n = 1 - n m_{n-1} / r from m_0 = 1 - exp(-r) (each step amplifies errors by n / r <= 3)."""
+    if r < 1.0:
+        out = np.empty(n_max + 1)
+        for n in range(n_max + 1):
+            total, k = 0.0, 0
+            term = math.factorial(n) / math.factorial(n + 1)
+            while abs(term) > 1e-18 * abs(total) or k == 0:
+                total += term
+                k += 1
+                term *= -r / (n + k + 1)
+            out[n] = r * total
+        return out
+    m = [-math.expm1(-r)]
+    for n in range(1, n_max + 1):
+        m.append(1.0 - n * m[-1] / r)
+    return np.array(m)
+
+
+def tyre_filter_coefficients(tau: float, dt: float, steps: int = TYRE_FILTER_STEPS):
+    """(b, a) with a[0] = 1 of the tyre filter sum_j a_j u_{k-j} = sum_j b_j x_{k-j}.
+
+    From k u + c u' = g with x = g / k and tau = c / k: u' = (x - u) / tau, solved exactly over
+    each step with x interpolated by the polynomial through x_k .. x_{k-steps} (an exponential
+    integrator, docs/model.md section 9): u_k = exp(-r) u_{k-1} + sum_j b_j x_{k-j}, r = dt / tau,
+    b_j = int_0^1 r exp(-r (1 - s)) L_j(s) ds with L_j the Lagrange basis on the nodes
+    s = 1, 0, -1, ... (x_{k-j} at s = 1 - j). Of order steps + 1 in dt, stable for every tau
+    (its pole exp(-r) lies in (0, 1)), and u -> x as tau -> 0 (b -> e_0) where the
+    Adams-Moulton rule of the same order diverges (`adams_moulton_coefficients`). Its gain
+    at zero frequency is 1 (sum b = 1 - exp(-r) = sum a).
+    """
+    r = dt / tau
+    moments = _exponential_moments(r, steps)
+    nodes = 1.0 - np.arange(steps + 1.0)
+    b = np.empty(steps + 1)
+    for j in range(steps + 1):
+        others = np.delete(nodes, j)
+        basis = np.poly(others) / np.prod(nodes[j] - others)  # highest power first
+        b[j] = basis[::-1] @ moments
+    a = np.zeros(steps + 1)
+    a[0], a[1] = 1.0, -math.exp(-r)
+    return b, a
 
 
 def tyre_filter_gain(tau: float, dt: float) -> float:

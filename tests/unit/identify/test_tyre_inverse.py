@@ -1,6 +1,7 @@
 """The inverse map through a damped tyre (docs/model.md section 9, step 2).
 
-- The tyre filter (three-step Adams-Moulton) is of fourth order, and the identity for a
+- The tyre filter (the exponential rule on a cubic interpolant) is of fourth order, stable
+  for every damping (where Adams-Moulton of that order diverges), and the identity for a
   spring-only tyre.
 - On noise-free data of our own simulator with c_u1 = c_u2 = 1000 N s/m, the back-calculated
   input profiles match the simulator's and J at the truth is below 1e-4 of J at a 1 % error of
@@ -20,7 +21,12 @@ import scipy.signal
 from vbi_bayes.config import load_model
 from vbi_bayes.errors import DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.physics.newmark import tyre_filter, tyre_filter_coefficients, tyre_static_state
+from vbi_bayes.physics.newmark import (
+    adams_moulton_coefficients,
+    tyre_filter,
+    tyre_filter_coefficients,
+    tyre_static_state,
+)
 from vbi_bayes.simulation import simulate
 
 CU = 1000.0
@@ -41,7 +47,8 @@ def damped():
 def test_tyre_filter_is_a_fourth_order_rule():
     """u = sin^4(w t) (at rest before t = 0 to its third derivative): the filter of
     x = u + tau u' returns u with an error that falls 16-fold per halving of dt (the
-    three-step Adams-Moulton rule is of order 4); the trapezoidal rule's falls 4-fold."""
+    exponential rule on a cubic interpolant is of order 4); the trapezoidal rule's falls
+    4-fold."""
     tau, w, T = 1000.0 / 6e4, 2 * np.pi * 12.0, 0.5
     errors = {}
     for steps in (1, 3):
@@ -52,7 +59,7 @@ def test_tyre_filter_is_a_fourth_order_rule():
             if steps == 3:
                 got = tyre_filter(x, tau, dt)
             else:
-                b, a = tyre_filter_coefficients(tau, dt, steps=1)
+                b, a = adams_moulton_coefficients(tau, dt, steps=1)
                 got = scipy.signal.lfilter(b, a, x, zi=tyre_static_state(b, a) * x[0])[0]
             errors[steps, dt] = np.max(np.abs(got - u))
     order4 = errors[3, 1e-3] / errors[3, 5e-4]
@@ -67,6 +74,27 @@ def test_tyre_filter_is_a_fourth_order_rule():
     both = tyre_filter(np.stack([x, x]), np.array([tau, 0.0]), 5e-4)
     np.testing.assert_array_equal(both[0], tyre_filter(x, tau, 5e-4))
     np.testing.assert_array_equal(both[1], x)
+
+
+def test_tyre_filter_is_stable_for_every_damping():
+    """Stiff tyres (tau << dt): the exponential rule stays within 5e-5 of the exact u (peak 1) for
+    c_u = 1..20 N s/m (dt k_u / c_u = 3..60), where the three-step Adams-Moulton rule of the
+    same order diverges (its stability ends at dt / tau = 3), and c_u -> 0 gives u = x."""
+    w, dt = 2 * np.pi * 12.0, 1e-3
+    t = np.arange(501) * dt
+    u = np.sin(w * t) ** 4
+    du = 4 * w * np.sin(w * t) ** 3 * np.cos(w * t)
+    for c in (1.0, 5.0, 20.0):
+        tau = c / 6e4
+        x = u + tau * du
+        assert np.max(np.abs(tyre_filter(x, tau, dt) - u)) < 5e-5
+        b, a = adams_moulton_coefficients(tau, dt, steps=3)
+        if c < 20.0:
+            am = scipy.signal.lfilter(b, a, x, zi=tyre_static_state(b, a) * x[0])[0]
+            assert not np.all(np.abs(am - u) < 1.0)  # diverges
+    b, a = tyre_filter_coefficients(1e-12, dt)  # b - e_0 = O(tau / dt)
+    np.testing.assert_allclose(b, [1.0, 0.0, 0.0, 0.0], atol=1e-8)
+    np.testing.assert_allclose(a, [1.0, 0.0, 0.0, 0.0], atol=1e-12)
 
 
 def test_damped_map_recovers_the_simulated_profiles(damped):
