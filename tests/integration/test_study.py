@@ -375,3 +375,9 @@ def test_data_overrides_make_the_records_and_leave_the_identification():
     # a 5 % stiffer suspension in the data only moves the estimate of EI by many sds
     shift = abs(wrong["median"][0] - right["median"][0])
     assert shift > 5 * right["sd"][0]
+    # the replicate keeps the model checks' verdict: adequate on the right model, a misfit
+    # on the stiffer suspension (whitened: the iid likelihood has no innovations to check)
+    white = {"likelihoods": ("whitened",)}
+    right = run_replicate(dataclasses.replace(base, **white), 0.01, 0)["posterior"]["whitened"]
+    wrong = run_replicate(dataclasses.replace(design, **white), 0.01, 0)["posterior"]["whitened"]
+    assert right["model_adequate"] == 1.0 and wrong["model_adequate"] == 0.0

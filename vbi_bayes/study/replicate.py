@@ -139,6 +139,8 @@ def posterior_summary(
     out.update(n_modes=n_modes.tolist(), mass_outside_main=outside.tolist(),
                verdict=_verdict(tree), evaluations=int(tree.attrs["evaluations"]),
                wall_s=time.perf_counter() - start)  # fmt: skip
+    # The verdict on the model (posterior.model_checks): 1 adequate, 0 misfit, NaN unchecked.
+    out["model_adequate"] = float(tree.attrs.get("model_adequate", np.nan))
     return out
 
 

@@ -292,7 +292,23 @@ def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dic
         "not_converged": sum(v.startswith("not converged") for v in verdicts),
         "median_wall_s": float(ds["posterior_wall_s"].sel(at).where(done).median()),
         "median_evaluations": float(ds["posterior_evaluations"].sel(at).where(done).median()),
+        **_adequacy_columns(ds, at, one, done),
     }
+
+
+def _adequacy_columns(ds: xr.Dataset, at: dict, one: dict, done: xr.DataArray) -> dict:
+    """adequate (replicates the model checks passed) and adequate_wrong (of those, the ones
+    whose posterior is wrong: |median - truth| > 3 sd or the 90 % interval misses the truth),
+    NaN for a study made before the model checks entered it."""
+    if "model_adequate" not in ds:
+        return {"adequate": math.nan, "adequate_wrong": math.nan}
+    ok = ds["model_adequate"].sel(at).where(done)
+    if not bool(ok.notnull().any()):
+        return {"adequate": math.nan, "adequate_wrong": math.nan}
+    truth = ds["truth"].sel(parameter=one["parameter"])
+    z = (ds["posterior_median"].sel(one) - truth) / ds["posterior_sd"].sel(one)
+    wrong = (np.abs(z) > 3) | (ds["posterior_covers_90"].sel(one) == 0)
+    return {"adequate": float((ok == 1).sum()), "adequate_wrong": float(((ok == 1) & wrong).sum())}
 
 
 def study_table(ds: xr.Dataset) -> pd.DataFrame:
@@ -300,7 +316,8 @@ def study_table(ds: xr.Dataset) -> pd.DataFrame:
 
     Columns: n (replicates done), median_error, mae (median absolute error), rmse; for the
     posteriors also median_sd, coverage_50, coverage_90, mean_modes, mean_mass_outside,
-    failed and not_converged (replicates); median_wall_s and median_evaluations.
+    failed and not_converged (replicates); median_wall_s and median_evaluations; adequate and
+    adequate_wrong (replicates the model checks passed, and of those the wrong ones).
     """
     done = _done(ds)
     rows = []

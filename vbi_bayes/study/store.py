@@ -147,7 +147,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
     point_est = full(L, R, P)
     post = {k: full(L, R, K, P) for k in SUMMARY_KEYS}
     quant = full(L, R, K, P, Q)
-    post_eval, post_wall = full(L, R, K), full(L, R, K)
+    post_eval, post_wall, adequate = full(L, R, K), full(L, R, K), full(L, R, K)
     verdict = np.full((L, R, K), "", dtype=object)
     part_json = np.full((L, R), "", dtype=object)
     for i, level in enumerate(levels):
@@ -171,6 +171,8 @@ def merge_parts(store: PartStore) -> xr.Dataset:
                 quant[i, r, j] = summary["quantiles"]
                 post_eval[i, r, j], post_wall[i, r, j] = summary["evaluations"], summary["wall_s"]
                 verdict[i, r, j] = summary["verdict"]
+                # Parts written before the model checks entered the study have none.
+                adequate[i, r, j] = summary.get("model_adequate", nan)
     lr, lrk, lrkp = ("level", "replicate"), ("level", "replicate", "likelihood"), (
         "level", "replicate", "likelihood", "parameter")  # fmt: skip
     data = {
@@ -194,6 +196,11 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "verdict": (lrk, verdict.astype(str), {}),
         "posterior_evaluations": (lrk, post_eval, {}),
         "posterior_wall_s": (lrk, post_wall, {"units": "s"}),
+        "model_adequate": (
+            lrk,
+            adequate,
+            {"long_name": "the model checks' verdict: 1 adequate, 0 misfit, NaN not checked"},
+        ),
         "part_json": (lr, part_json.astype(str), {"long_name": "the replicate's part file"}),
     }
     for k in SUMMARY_KEYS:
