@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vbi_bayes.errors import ConfigError
+from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem
 from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.noise.banded import (
@@ -167,7 +167,11 @@ class WhitenedLikelihood(Likelihood):
             if not phys.valid[b]:
                 Q[b], logdet[b] = np.inf, 0.0
                 continue
-            model = self._model_for(veh)
+            try:
+                model = self._model_for(veh)
+            except DataError:  # a set whose noise covariance is singular: outside the model
+                Q[b], logdet[b] = np.inf, 0.0
+                continue
             Q[b] = model.mahalanobis(e[b : b + 1])[0]
             logdet[b] = model.logdet - self._tyre_jacobian(veh)
         Q[~np.all(np.isfinite(e), axis=1)] = np.inf
