@@ -1,0 +1,153 @@
+"""The committed study under model error (issue 19 item 6): error types x settings x levels.
+
+Each error type is something the records have and the identification model (paper2021) does
+not, given to `vbi-bayes study` as `--data-set` overrides (the records only); each setting is
+what the identification does about it:
+
+- ``default``: `--free EI,rhoA` (the grid sampler, exact);
+- ``freed``: EI, rhoA and the matching parameters free (the sampler `auto`);
+- ``discrepancy``: EI, rhoA with the model-discrepancy term on (its hyper-parameters sampled).
+
+Every (error type, setting) is one study file, `docs/study/model_error/<error>-<setting>/
+STUDY.nc`, resumable: rerunning this script computes only what is missing. At the end the
+coverage table (per error type, setting and level: replicates, the median z of EI and rhoA,
+the 90 % coverage of each, the replicates the model checks judged adequate and the wrong ones
+among them) is printed as Markdown and written to `docs/study/model_error/table.json`.
+
+    python benchmarks/study_model_error.py [--replicates 20] [--levels 0.01,0.1]
+        [--errors all] [--settings default,freed,discrepancy] [--workers 1] [--table-only]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "study" / "model_error"
+
+#: Error type -> (the records' overrides, the parameters that model it; None: none does).
+ERRORS: dict[str, tuple[list[str], list[str] | None]] = {
+    "tyre": (["vehicle.c_u1=1000.0", "vehicle.c_u2=1000.0"], ["c_u1", "c_u2"]),
+    "vehicle": (
+        ["vehicle.k_s1=4725.0", "vehicle.c_s2=1800.0", "vehicle.m_s=9270.0"],
+        ["k_s1", "c_s2", "m_s"],
+    ),
+    "gain": (["measurement.gain_z_s1=1.02"], ["gain_z_s1"]),
+    "speed": (["measurement.speed_scale=1.01"], ["speed_scale"]),
+    "delay": (["measurement.delay_body=0.005"], ["delay_body"]),
+    "supports": (["bridge.k_rot1=1e9", "bridge.k_rot2=1e9"], ["k_rot1", "k_rot2"]),
+    "mesh": (["bridge.n_elements=24", "bridge.EI=1.56e11", "bridge.rhoA=3000.0"], None),
+    "damping": (["bridge.damping_ratio=0.025"], ["damping_ratio"]),
+}
+
+#: Setting -> the study's extra arguments, given the matching parameters.
+SETTINGS = {
+    "default": lambda free: ["--free", "EI,rhoA"],
+    "freed": lambda free: ["--free", ",".join(["EI", "rhoA", *free]), "--sampler", "auto"],
+    "discrepancy": lambda free: [
+        "--free",
+        "EI,rhoA",
+        "--discrepancy",
+        "matern32",
+        "--sampler",
+        "auto",
+    ],  # fmt: skip
+}
+
+
+def study_command(error: str, setting: str, levels: str, replicates: int, workers: int):
+    """The `vbi-bayes study` command of one (error type, setting), or None where the
+    setting does not apply (no parameter models a finer mesh)."""
+    overrides, free = ERRORS[error]
+    if setting == "freed" and free is None:
+        return None
+    path = OUT / f"{error}-{setting}" / "STUDY.nc"
+    data = [a for o in overrides for a in ("--data-set", o)]
+    return [sys.executable, "-m", "vbi_bayes.cli", "study", "paper2021", "-o", str(path),
+            "--levels", levels, "--replicates", str(replicates), "--likelihood", "whitened",
+            *data, *SETTINGS[setting](free or []), "--workers", str(workers),
+            "--no-progress"]  # fmt: skip
+
+
+def summary_rows(error: str, setting: str) -> list[dict]:
+    """Per level of one study file: n, median z and 90 % coverage of EI and rhoA, the
+    replicates judged adequate and the wrong ones among them."""
+    from vbi_bayes.study.store import read_study
+
+    path = OUT / f"{error}-{setting}" / "STUDY.nc"
+    if not path.exists():
+        return []
+    ds = read_study(path).sel(likelihood="whitened")
+    rows = []
+    for level in ds["level"].values:
+        d = ds.sel(level=level)
+        done = d["done"].values == 1
+        if not done.any():
+            continue
+        row = {"error": error, "setting": setting, "level": float(level), "n": int(done.sum())}
+        wrong = np.zeros(done.sum(), dtype=bool)
+        for p in ("EI", "rhoA"):
+            q = d.sel(parameter=p)
+            z = ((q["posterior_median"] - 1.0) / q["posterior_sd"]).values[done]
+            cover = q["posterior_covers_90"].values[done]
+            wrong |= (np.abs(z) > 3) | (cover == 0)
+            row[f"z_{p}"] = float(np.median(z))
+            row[f"cover90_{p}"] = int(cover.sum())
+        adequate = d["model_adequate"].values[done] == 1 if "model_adequate" in d else wrong * 0
+        row["adequate"] = int(adequate.sum())
+        row["adequate_wrong"] = int((adequate & wrong).sum())
+        row["not_converged"] = int(sum(not str(v).startswith("converged")
+                                       for v in d["verdict"].values[done]))  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| error | setting | level % | n | median z EI | median z rhoA | 90 % covers EI "
+            "| 90 % covers rhoA | adequate | adequate and wrong | not converged |")  # fmt: skip
+    lines = [head, "|" + "---|" * 11]
+    for r in rows:
+        lines.append(
+            f"| {r['error']} | {r['setting']} | {r['level']:g} | {r['n']} | {r['z_EI']:+.1f} | "
+            f"{r['z_rhoA']:+.1f} | {r['cover90_EI']}/{r['n']} | {r['cover90_rhoA']}/{r['n']} | "
+            f"{r['adequate']} | {r['adequate_wrong']} | {r['not_converged']} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--replicates", type=int, default=20)
+    ap.add_argument("--levels", default="0.01,0.1")
+    ap.add_argument("--errors", default="all")
+    ap.add_argument("--settings", default="default,freed,discrepancy")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--table-only", action="store_true")
+    args = ap.parse_args()
+    errors = list(ERRORS) if args.errors == "all" else args.errors.split(",")
+    settings = args.settings.split(",")
+    if not args.table_only:
+        for error in errors:
+            for setting in settings:
+                cmd = study_command(error, setting, args.levels, args.replicates, args.workers)
+                if cmd is None:
+                    continue
+                (OUT / f"{error}-{setting}").mkdir(parents=True, exist_ok=True)
+                print("$", shlex.join(cmd[1:]), flush=True)
+                done = subprocess.run(cmd, cwd=ROOT)
+                if done.returncode != 0:
+                    print(f"  ({error}, {setting}) stopped with exit {done.returncode}", flush=True)
+    rows = [r for e in ERRORS for s in SETTINGS for r in summary_rows(e, s)]
+    (OUT / "table.json").write_text(json.dumps(rows, indent=1) + "\n")
+    print(markdown(rows))
+
+
+if __name__ == "__main__":
+    main()
