@@ -118,6 +118,9 @@ class Simulation:
     bridge_profile: np.ndarray  # y~_i(t), (n_steps, n_axles)
     engine_force: np.ndarray  # f(t), (n_steps,)
     response: CoupledResponse
+    # Time (s, on the drive's clock from x0) of the record's first sample; time itself starts
+    # at 0 there (`record_window`).
+    record_start_time: float = 0.0
 
     @property
     def input_profile(self) -> np.ndarray:
@@ -218,6 +221,11 @@ class Simulation:
                 "simulated": 1,
             }
         )
+        if sc.record_start is not None:  # a record that starts mid-drive (section 8a)
+            ds.attrs["x0"] = float(self.axle_position[0, 0] + self.vehicle.axle_offsets[0])
+            ds.attrs["record_start"] = float(sc.record_start)
+            ds.attrs["record_start_time"] = float(self.record_start_time)
+            ds.attrs["initial_state"] = "unknown"
         return ds
 
 
@@ -356,12 +364,54 @@ def damage_mesh_warnings(model: Model) -> list[str]:
     ]
 
 
+def record_window(model: Model, x_front: np.ndarray) -> int:
+    """The first sample of a record that starts mid-drive: where the front axle has passed
+    `[scenario] record_start` (0 without the key). docs/model.md section 8a: the vehicle must
+    be on the full road by then (past x0 and the road's taper), and the bridge still at rest
+    (the front axle, which reaches it first, before it); one-line ConfigError otherwise."""
+    sc = model.scenario
+    if sc.record_start is None:
+        return 0
+    where = f"{model.source}: [scenario] record_start = {sc.record_start!r}"
+    if sc.direction != 1:
+        raise ConfigError(f"{where}: needs direction = 1 (the road's taper is at x0)")
+    ramp_end = sc.x0 + model.road.taper_length
+    if sc.record_start < ramp_end:
+        raise ConfigError(f"{where}: must be at or past x0 + [road] taper_length = "
+                          f"{ramp_end:g} m (the vehicle on the full road by then)")  # fmt: skip
+    if sc.record_start >= 0.0:
+        raise ConfigError(f"{where}: must be before the bridge (< 0 m): the bridge must be at "
+                          "rest when the record starts")  # fmt: skip
+    k0 = int(np.searchsorted(x_front, sc.record_start - 1e-9))
+    if k0 > x_front.size - 2:
+        raise ConfigError(f"{where}: the front axle reaches it only at {x_front[-1]:.6g} m, at "
+                          "the end of [scenario] duration (two samples needed)")  # fmt: skip
+    return k0
+
+
+def _crop(sim: Simulation, k0: int) -> Simulation:
+    """The simulation from sample k0 on, its time restarted at 0 (`record_window`)."""
+    if k0 == 0 and sim.model.scenario.record_start is None:
+        return sim
+    r = sim.response
+    response = dataclasses.replace(r, **{f.name: getattr(r, f.name)[k0:]
+                                         for f in dataclasses.fields(r)})  # fmt: skip
+    return dataclasses.replace(
+        sim, time=np.arange(sim.time.size - k0) * sim.model.scenario.dt,
+        axle_position=sim.axle_position[k0:],
+        road_profile=sim.road_profile[k0:], bridge_profile=sim.bridge_profile[k0:],
+        engine_force=sim.engine_force[k0:], response=response,
+        record_start_time=float(sim.time[k0]),
+    )  # fmt: skip
+
+
 def _simulate(model: Model, warn: bool) -> Simulation:
     sc = model.scenario
     vehicle = build_vehicle(model.vehicle)
     bridge = Bridge(model.bridge)
     time = sc.time
     x_front, speed = front_axle_motion(sc)
+    k0 = record_window(model, x_front)
     positions = x_front[:, None] - sc.direction * vehicle.axle_offsets[None, :]
     road = build_road(model)
     if sc.constant_speed:
@@ -389,4 +439,5 @@ def _simulate(model: Model, warn: bool) -> Simulation:
     if warn and np.all(np.isfinite(response.z_ddot)):  # after the solve: a singular system is
         for msg in time_step_warnings(vehicle, bridge, sc.dt):  # an error, not a warning
             warnings.warn(msg, stacklevel=3)
-    return Simulation(model, vehicle, bridge, time, positions, r, bridge_profile, f, response)
+    sim = Simulation(model, vehicle, bridge, time, positions, r, bridge_profile, f, response)
+    return _crop(sim, k0)

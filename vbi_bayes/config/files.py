@@ -206,6 +206,8 @@ def _section_dict(obj: Any) -> dict[str, Any]:
             value = [dataclasses.asdict(zone) for zone in value]
         if f.name in ("k_rot1", "k_rot2") and value == 0.0:
             continue  # simply supported: the TOML it always was
+        if value is None:  # an optional key left out (record_start): TOML has no null
+            continue
         out[_TOML_NAME.get(f.name, f.name)] = list(value) if isinstance(value, tuple) else value
     return out
 

@@ -36,6 +36,9 @@ class ScenarioConfig:
     profile: tuple[tuple[float, float], ...] = ()
     # Direction of travel: 1 towards +x, -1 towards -x (x0 - speed t); the speed stays > 0.
     direction: int = 1
+    # A record that starts mid-drive (docs/model.md section 8a): the vehicle drives from x0,
+    # the record starts when the front axle passes record_start (m); None: from x0, at rest.
+    record_start: float | None = None
 
     @property
     def constant_speed(self) -> bool:

@@ -69,6 +69,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "acceleration": _FINITE,
         "profile": _Rule("pairs"),
         "direction": _Rule("int"),
+        "record_start": _FINITE,
     },
     HalfCarConfig: {
         "m_s": _POS,

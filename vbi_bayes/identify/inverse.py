@@ -27,6 +27,7 @@ only the samples at which an axle is on the bridge enter the bridge-dependent pa
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -64,6 +65,8 @@ INTERPOLATION_TAPS = 6
 #: point to the next. Nine-degree: with the speed varying by +-20 % about 10 m/s, J(truth) over
 #: the road past its start ramp is 1e-29 against 5e-21 with the quintic (J(10 % off) ~ 1e-10).
 VARYING_INTERPOLATION_TAPS = 10
+#: What a record says of the vehicle's state at its first sample (`Measurement.initial_state`).
+INITIAL_STATES = ("rest", "unknown")
 
 
 def lagrange_weights(frac: float, n_taps: int) -> np.ndarray:
@@ -163,6 +166,12 @@ class Measurement:
     source: str = "<array>"
     x_front: np.ndarray | None = None
     direction: int = 1
+    # "rest": the vehicle at rest at the first sample (the integrals start from 0); "unknown":
+    # a record that starts mid-drive (docs/model.md section 9a), its initial velocities and
+    # displacements marginalised by the likelihood. initial_motion: (v0, z0) per channel
+    # (n_dof each) added to the integrals (z' + v0, z + z0 + v0 t: exact for Newmark).
+    initial_state: str = "rest"
+    initial_motion: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def from_positions(
@@ -190,13 +199,18 @@ class Measurement:
         time = np.asarray(ds["time"].values, dtype=float)
         acc = np.asarray(ds["acceleration"].sel(channel=list(channels)).values, dtype=float)
         dt = float(time[1] - time[0])
+        state = str(ds.attrs.get("initial_state", "rest"))
+        if state not in INITIAL_STATES:
+            raise DataError(f"{source}: attribute initial_state = {state!r} (valid: "
+                            f"{', '.join(INITIAL_STATES)})")  # fmt: skip
         if "x_front" in ds.data_vars:
-            return cls.from_positions(acc, dt, np.asarray(ds["x_front"].values), source)
+            out = cls.from_positions(acc, dt, np.asarray(ds["x_front"].values), source)
+            return dataclasses.replace(out, initial_state=state)
         for key in ("speed", "x0"):
             if key not in ds.attrs:
                 raise DataError(f"{source}: attribute '{key}' missing (speed and start position)")
         return cls(acc, dt, float(ds.attrs["speed"]), float(ds.attrs["x0"]), source, None,
-                   dataset_direction(ds, source))  # fmt: skip
+                   dataset_direction(ds, source), state)  # fmt: skip
 
     def front_position(self) -> np.ndarray:
         """The front axle's position at every sample (m), (n_steps,)."""
@@ -270,6 +284,14 @@ class InverseProblem:
         self.highpass = highpass
         self.tyre_tau = self.vehicle.tyre_time_constants
         self.tyre_varies = tyre_filter_varies(self.space)
+        self._options = {"window": window, "highpass": highpass, "solver": solver}
+        if measurement.initial_state not in INITIAL_STATES:
+            raise DataError(f"{measurement.source}: initial_state {measurement.initial_state!r} "
+                            f"(valid: {', '.join(INITIAL_STATES)})")  # fmt: skip
+        if self.initial_state_unknown and (np.any(self.tyre_tau > 0.0) or self.tyre_varies):
+            raise DataError(f"{measurement.source}: a record that starts mid-drive (initial "
+                            "state unknown) needs spring-only tyres (c_u = 0, held): the tyre "
+                            "filter's own initial state is not modelled")  # fmt: skip
         self._setup_kinematics()
         self._setup_grid(window)
 
@@ -280,6 +302,10 @@ class InverseProblem:
         self.time = np.arange(m.n_steps) * m.dt
         self.z_ddot = m.acceleration
         self.z_dot, self.z = integrate_acceleration(m.acceleration, m.dt, axis=0)
+        if m.initial_motion is not None:  # Newmark carries (z0, v0) as z0 + v0 t exactly
+            v0, z0 = (np.asarray(a, dtype=float) for a in m.initial_motion)
+            self.z_dot = self.z_dot + v0[None, :]
+            self.z = self.z + z0[None, :] + self.time[:, None] * v0[None, :]
         self.front = m.front_position()  # (n_steps,)
         # The axles follow the front one in the direction of travel; `travel` is the distance
         # along it (increasing), in which the grid is set up whichever way the vehicle goes.
@@ -638,6 +664,51 @@ class InverseProblem:
         mask = np.zeros(self.x.size, dtype=np.bool_)
         mask[self.bridge_points] = True
         return mask
+
+    # ---------------------------------------------------------------- unknown initial state
+
+    @property
+    def initial_state_unknown(self) -> bool:
+        """True for a record that starts mid-drive (docs/model.md section 9a)."""
+        return self.measurement.initial_state == "unknown"
+
+    @cached_property
+    def initial_state_basis(self) -> np.ndarray:
+        """(2 n_dof, r) the initial states (v0; z0 per channel, m/s and m) whose effect on the
+        residual the likelihood marginalises: a fixed basis of the complement of the rigid-body
+        states that leave R_1 - R_2 unchanged for every theta (docs/model.md section 9a): the
+        vehicle lifted as a whole (both roads shift alike), and at a constant speed the vehicle
+        on a tilted road (z0 = -s x_c, v0 = s v for each DOF c at x_c behind the front axle).
+        Orthonormal in (v0 T, z0), T the record's duration, so that both carry one scale."""
+        import scipy.linalg
+
+        m, n_dof = self.measurement, self.vehicle.n_dof
+        T = max(m.dt * (m.n_steps - 1), m.dt)
+        # the half car's DOFs z_s1, z_s2, z_u1, z_u2 lie at the front, rear, front, rear axle
+        behind = self.vehicle.axle_offsets[[0, 1, 0, 1]]
+        null = [np.r_[np.zeros(n_dof), np.ones(n_dof)]]
+        if m.x_front is None:
+            null.append(np.r_[m.speed * T * np.ones(n_dof), -behind])
+        scale = np.r_[np.full(n_dof, 1.0 / T), np.ones(n_dof)]
+        return scipy.linalg.null_space(np.array(null)) * scale[:, None]
+
+    @cached_property
+    def _initial_state_problems(self) -> list[InverseProblem]:
+        """One problem per basis state: the data's map with that initial state added."""
+        n_dof = self.vehicle.n_dof
+        out = []
+        for b in self.initial_state_basis.T:
+            m = dataclasses.replace(self.measurement, initial_state="rest",
+                                    initial_motion=(b[:n_dof], b[n_dof:]))  # fmt: skip
+            out.append(InverseProblem(m, self.model, self.space.names, **self._options))
+        return out
+
+    def initial_state_columns(self, theta: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """(n_sets, n_grid, r) the change of the residual per unit of each basis initial
+        state (`initial_state_basis`), given e = residual(theta): the map is affine in the
+        motion, so each column is the residual with that state added, less e (exact)."""
+        cols = [p.residual(theta) - e for p in self._initial_state_problems]
+        return np.stack(cols, axis=-1)
 
     # ---------------------------------------------------------------- objective
 

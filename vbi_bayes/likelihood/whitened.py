@@ -23,6 +23,8 @@ noise models (an sd per channel, AR(1) noise, ...) are `likelihood.noise_hyper`'
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 from vbi_bayes.errors import ConfigError
@@ -76,7 +78,13 @@ class WhitenedLikelihood(Likelihood):
         self.damped_tyres = bool(np.any(problem.tyre_tau > 0.0) or problem.tyre_varies)
         self.varying = problem.measurement.x_front is not None or self.damped_tyres
         self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
-        self.exact_vehicle_noise = exact_vehicle_noise or self.varying
+        # A record that starts mid-drive: its initial states marginalised (`_marginal_terms`)
+        # on whitened vectors, per vehicle where vehicle parameters are free.
+        self.initial_state_unknown = problem.initial_state_unknown
+        if self.initial_state_unknown and channel_scales is not None:
+            raise ConfigError("channel_scales: not with a record that starts mid-drive "
+                              "(initial state unknown)")  # fmt: skip
+        self.exact_vehicle_noise = exact_vehicle_noise or self.varying or self.initial_state_unknown
         if channel_scales is not None and (
             self.exact_vehicle_noise or not problem.space.vehicle_names
         ):
@@ -92,7 +100,7 @@ class WhitenedLikelihood(Likelihood):
         self.channel_scales = scales
         self.noise_model = noise_model
         self._nominal = self._model_class(problem, problem.vehicle)
-        if self.varying:
+        if self.varying or self.initial_state_unknown:
             return
         # Vehicle parameters free: the noise factor of every set from the banded recursion
         # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
@@ -129,6 +137,8 @@ class WhitenedLikelihood(Likelihood):
         return self._models[key]
 
     def terms(self, theta):
+        if self.initial_state_unknown:
+            return self._marginal_terms(theta)
         problem = self.problem
         space = problem.space
         if not space.vehicle_names and self.varying:
@@ -172,6 +182,56 @@ class WhitenedLikelihood(Likelihood):
             logdet[b] = model.logdet - self._tyre_jacobian(veh)
         Q[~np.all(np.isfinite(e), axis=1)] = np.inf
         return Q, logdet, self._nominal.n
+
+    def _marginal_terms(self, theta):
+        """(Q, logdet, n - r) with the r basis initial states of the record
+        (`InverseProblem.initial_state_basis`) integrated out under a flat prior
+        (docs/model.md section 9a): e = e_0 + D gamma, so with whitened w = W e, W D = Qd R,
+
+            Q = |w - Qd Qd^T w|^2,   logdet = logdet_noise + 2 sum log|R_jj|,   n -> n - r,
+
+        which `Likelihood.__call__` turns into the exact marginal for any sigma (D^T S^-1 D
+        scales as 1/sigma^2: its r log sigma^2 is the n - r). The data's own initial state
+        makes e large against the noise: the states that fit best at the nominal parameters
+        are taken out first (the same marginal, a shift of gamma), so that w stays small."""
+        problem = self.problem
+        phys = problem.space.physical(theta)
+        e = problem.residual(theta)
+        D = problem.initial_state_columns(theta, e)  # (n_sets, n_grid, r)
+        good = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(D), axis=(1, 2)) & phys.valid
+        n_sets, r = e.shape[0], D.shape[-1]
+        Q = np.full(n_sets, np.inf)
+        logdet = np.zeros(n_sets)
+        if not np.any(good):
+            return Q, logdet, self._nominal.n - r
+        idx = np.flatnonzero(good)
+        e = e[idx] - np.einsum("sgr,r->sg", D[idx], self._initial_shift)
+        V = np.concatenate([e[:, None, :], np.moveaxis(D[idx], -1, 1)], axis=1)
+        if problem.space.vehicle_names:
+            vehicles = problem._vehicles({k: v[idx] for k, v in phys.vehicle.items()}, idx.size)
+            W = np.stack([self._model_for(v).innovations(V[b]) for b, v in enumerate(vehicles)])
+            base = np.array([self._model_for(v).logdet for v in vehicles])
+        else:
+            W = self._nominal.innovations(V.reshape(-1, V.shape[-1])).reshape(V.shape)
+            base = np.full(idx.size, self._nominal.logdet)
+        q, R = np.linalg.qr(np.swapaxes(W[:, 1:], 1, 2))  # stacked: (sets, n, r), (sets, r, r)
+        w = W[:, 0]
+        rest = w - np.einsum("sgr,sr->sg", q, np.einsum("sgr,sg->sr", q, w))
+        Q[idx] = np.einsum("sg,sg->s", rest, rest)
+        diag = np.abs(np.diagonal(R, axis1=1, axis2=2))
+        logdet[idx] = base + 2.0 * np.sum(np.log(diag), axis=1)
+        return Q, logdet, self._nominal.n - r
+
+    @cached_property
+    def _initial_shift(self) -> np.ndarray:
+        """The basis initial states that fit the data best at the nominal parameters (GLS),
+        taken out of e before whitening (`_marginal_terms`)."""
+        problem = self.problem
+        theta = problem.space.nominal()[None, :]
+        e = problem.residual(theta)
+        D = problem.initial_state_columns(theta, e)[0]
+        W = self._nominal.innovations(np.vstack([e, D.T]))
+        return np.linalg.lstsq(W[1:].T, W[0], rcond=None)[0]
 
     def _tyre_jacobian(self, vehicle: VehicleModel) -> float:
         """2 log|det| of the tyre filters' change from the nominal vehicle, with the tyre free

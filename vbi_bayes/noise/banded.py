@@ -504,6 +504,11 @@ class BandedNoiseModel:
         q, s, _ = self._run(e_stretch, g0, state)
         return q_before + q + c0 + 2.0 * s @ b + np.einsum("si,ij,sj->s", s, Qm, s)
 
+    def innovations(self, e: np.ndarray) -> np.ndarray:
+        """The whitened innovations nu_g / sqrt(d_g) of residuals e (n_sets, n_grid) over the
+        whole grid (whatever `condition_on` fixed): their sum of squares is Q."""
+        return self._run(e, 0, innovations=True)[2] * np.sqrt(self.inv_d)
+
     def mahalanobis(self, e: np.ndarray) -> np.ndarray:
         """sum_g nu_g^2 / d_g for residuals e (n_sets, n_grid)."""
         e = np.atleast_2d(e)

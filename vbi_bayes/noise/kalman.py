@@ -366,6 +366,20 @@ class KalmanNoiseModel:
             float(np.sum(nu0**2 * inv_s)), B.T @ (nu0 * inv_s), (B.T * inv_s) @ B,
         )  # fmt: skip
 
+    def innovations(self, e: np.ndarray) -> np.ndarray:
+        """The whitened innovations nu_g / sqrt(s_g) of residuals e (n_sets, n_grid) over the
+        whole grid from the filter's start (plain numpy, the reference)."""
+        e = np.atleast_2d(np.asarray(e, dtype=float))
+        F, H = self.ss.F, self.ss.H
+        x = np.zeros((H.size, e.shape[0]))
+        out = np.empty(e.shape)
+        for g in range(self.n):
+            x = F @ x  # the filter's prior at g (x = 0 at the start: F 0 = 0)
+            nu = e[:, g] - H @ x
+            x = x + np.outer(self.K[g], nu)
+            out[:, g] = nu / np.sqrt(self.s[g])
+        return out
+
     def mahalanobis(self, e: np.ndarray) -> np.ndarray:
         """sum_g nu_g^2 / s_g for residuals e (n_sets, n_grid)."""
         e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
