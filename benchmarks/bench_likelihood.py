@@ -11,7 +11,10 @@ machine may be shared). Two problems side by side:
   factor per set, frozen in its steady state), and the exact per-vehicle Kalman filter of
   the previous implementation (`exact_vehicle_noise=True`) as the baseline; and the
   log-likelihood `build_posterior` gives there (k_s1 enters the body: with the body
-  equation's residual, `likelihood.body_equation`).
+  equation's residual, `likelihood.body_equation`);
+- a record that starts mid-drive (`[scenario] record_start = -5`, bridge only): the whitened
+  log-likelihood with the 6 unknown initial states marginalised (docs/model.md section 9a),
+  against the bridge-only log L of the record from rest above (its baseline).
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -95,7 +98,14 @@ def main() -> None:
     exact_v = WhitenedLikelihood(vehicle, exact_vehicle_noise=True)
     # What `build_posterior` gives with k_s1 free: the body equation's residual added.
     body_v = WithBodyEquation(loglike_v, vehicle)
+    d["scenario"]["record_start"] = -5.0
+    mid_model = parse_model(d)
+    mid_ds = simulate(mid_model, warn=False).to_dataset()
+    mid = InverseProblem(Measurement.from_dataset(mid_ds, list(sim.vehicle.dof_names)),
+                         mid_model, ["EI", "rhoA"])  # fmt: skip
+    loglike_mid = make_likelihood("whitened", mid)
     for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
+                   (loglike_mid, theta),
                    (vehicle.objective, theta_v), (loglike_v, theta_v),
                    (body_v, theta_v)):  # fmt: skip
         fn(th)  # warm-up: compilation or cache load
@@ -115,6 +125,7 @@ def main() -> None:
         "log L, vehicle free": rate(lambda: loglike_v(fresh()), n, max(rep // 2, 3)),
         "log L, vehicle free, body equation": rate(lambda: body_v(fresh()), n, max(rep // 2, 3)),
         "exact per-vehicle log L (baseline)": rate(lambda: exact_v(fresh()), n, 2),
+        "log L, mid-drive (record_start -5)": rate(lambda: loglike_mid(theta), n, max(rep // 5, 3)),
     }
     print(f"paper2021, 0.01 % noise, batch {n}; {meas.n_steps} samples, {problem.x.size} grid "
           f"points, {problem.bridge_points.size} on the bridge")  # fmt: skip
@@ -140,6 +151,9 @@ def main() -> None:
         "exact_vehicle_free_evals_per_s": round(med["exact per-vehicle log L (baseline)"], 1),
         "vehicle_free_cost_vs_bridge_only": round(med["log L, bridge only"]
                                                   / med["log L, vehicle free"], 2),
+        "whitened_mid_drive_evals_per_s": round(med["log L, mid-drive (record_start -5)"], 1),
+        "mid_drive_cost_vs_bridge_only": round(med["log L, bridge only"]
+                                               / med["log L, mid-drive (record_start -5)"], 2),
         "max_abs_loglike_difference": diff,
         "max_abs_loglike_difference_vehicle_free": diff_v,
     }))  # fmt: skip

@@ -171,7 +171,17 @@ def _pass_likelihood(
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
     noise = settings.noise
     if noise.takes_sigma:
-        return with_body_equation(likelihood, problem, settings.body_equation), {}
+        out = with_body_equation(likelihood, problem, settings.body_equation)
+        plain = out is likelihood and isinstance(likelihood, WhitenedLikelihood)
+        if not problem.initial_state_unknown or plain:
+            return out, {}
+    if problem.initial_state_unknown:  # docs/model.md section 9a: only there marginalised
+        raise ConfigError(
+            f"{source}: a record that starts mid-drive (initial state unknown): only the "
+            "whitened likelihood with white noise and without the body equation marginalises "
+            f"it (likelihood {settings.likelihood}, noise model {settings.noise_model}, "
+            f"body_equation {settings.body_equation})"
+        )
     nominal = problem.space.nominal()
     white_sd = white_noise_sd(likelihood)
     if settings.noise_hyper == "plugin" and problem.space.vehicle_names:

@@ -158,3 +158,16 @@ def test_ignoring_the_initial_state_misfits_and_marginalising_it_whitens(record)
     # measured (seed 3): 1.02 and 1.5e5; chi^2_n / n with n ~ 1000 has sd 0.045
     assert abs(Q[0] / n / sd**2 - 1.0) < 0.2
     assert Q0[0] / n0 / sd**2 > 1e3
+
+
+def test_posterior_marginalises_by_default_and_refuses_what_does_not(record):
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
+
+    model, _, ds, _ = record
+    post = build_posterior(ds, model, InferenceSettings(free=("EI", "rhoA")))
+    assert post.likelihood.initial_state_unknown
+    for bad in ({"likelihood": "iid"}, {"noise_model": "channels"}):
+        with pytest.raises(ConfigError, match="starts mid-drive") as err:
+            build_posterior(ds, model, InferenceSettings(free=("EI", "rhoA"), **bad))
+        assert "\n" not in str(err.value)
