@@ -679,18 +679,41 @@ class InverseProblem:
         states that leave R_1 - R_2 unchanged for every theta (docs/model.md section 9a): the
         vehicle lifted as a whole (both roads shift alike), and at a constant speed the vehicle
         on a tilted road (z0 = -s x_c, v0 = s v for each DOF c at x_c behind the front axle).
-        Orthonormal in (v0 T, z0), T the record's duration, so that both carry one scale."""
+
+        Its first `n_unloaded_states` columns move each axle's body and wheel together (no
+        suspension force: they shift the roads, not the bridge's load, and their columns do not
+        depend on theta); the others are each axle's wheel alone (suspension deflection and
+        rate). Orthonormal in (v0 T, z0), T the record's duration, within each group."""
         import scipy.linalg
 
         m, n_dof = self.measurement, self.vehicle.n_dof
         T = max(m.dt * (m.n_steps - 1), m.dt)
+        scale = np.r_[np.full(n_dof, T), np.ones(n_dof)]  # (v0; z0) -> (v0 T; z0)
         # the half car's DOFs z_s1, z_s2, z_u1, z_u2 lie at the front, rear, front, rear axle
-        behind = self.vehicle.axle_offsets[[0, 1, 0, 1]]
+        axle = np.array([0, 1, 0, 1])
+        behind = self.vehicle.axle_offsets[axle]
+        rigid = np.zeros((2 * n_dof, 4))  # each axle's body and wheel together: z0, then v0
+        for i in range(2):
+            rigid[n_dof + np.flatnonzero(axle == i), i] = 1.0
+            rigid[np.flatnonzero(axle == i), 2 + i] = 1.0
         null = [np.r_[np.zeros(n_dof), np.ones(n_dof)]]
         if m.x_front is None:
-            null.append(np.r_[m.speed * T * np.ones(n_dof), -behind])
-        scale = np.r_[np.full(n_dof, 1.0 / T), np.ones(n_dof)]
-        return scipy.linalg.null_space(np.array(null)) * scale[:, None]
+            null.append(np.r_[m.speed * np.ones(n_dof), -behind])
+        N = np.array(null).T * scale[:, None]
+        R = rigid * scale[:, None]
+        # the rigid states' span less the null states, then the wheels alone (z0, v0 of z_u)
+        within = scipy.linalg.null_space(N.T @ R)  # coefficients of R orthogonal to N
+        unloaded = scipy.linalg.orth(R @ within)
+        wheels = np.zeros((2 * n_dof, 4))
+        for j, dof in enumerate(self.vehicle.contact_dof):
+            wheels[n_dof + dof, j] = 1.0
+            wheels[dof, 2 + j] = 1.0
+        return np.hstack([unloaded, wheels]) / scale[:, None]
+
+    @property
+    def n_unloaded_states(self) -> int:
+        """How many of `initial_state_basis`'s columns put no load on the bridge (first)."""
+        return self.initial_state_basis.shape[1] - 2 * self.vehicle.n_axles
 
     @cached_property
     def _initial_state_problems(self) -> list[InverseProblem]:
@@ -703,12 +726,29 @@ class InverseProblem:
             out.append(InverseProblem(m, self.model, self.space.names, **self._options))
         return out
 
-    def initial_state_columns(self, theta: np.ndarray, e: np.ndarray) -> np.ndarray:
+    @cached_property
+    def unloaded_state_columns(self) -> np.ndarray:
+        """(n_grid, n_unloaded_states) the residual's change per unit of each unloaded basis
+        state: the same for every theta (no bridge load, u = z on both axles for any vehicle)."""
+        nominal = self.space.nominal()[None, :]
+        e = self.residual(nominal)[0]
+        probs = self._initial_state_problems[: self.n_unloaded_states]
+        return np.stack([p.residual(nominal)[0] - e for p in probs], axis=-1)
+
+    def initial_state_columns(
+        self, theta: np.ndarray, e: np.ndarray, loaded_only: bool = False
+    ) -> np.ndarray:
         """(n_sets, n_grid, r) the change of the residual per unit of each basis initial
         state (`initial_state_basis`), given e = residual(theta): the map is affine in the
-        motion, so each column is the residual with that state added, less e (exact)."""
-        cols = [p.residual(theta) - e for p in self._initial_state_problems]
-        return np.stack(cols, axis=-1)
+        motion, so each column is the residual with that state added, less e (exact). The
+        unloaded columns are `unloaded_state_columns` (left out with loaded_only)."""
+        loaded = [p.residual(theta) - e
+                  for p in self._initial_state_problems[self.n_unloaded_states :]]  # fmt: skip
+        if not loaded_only:
+            fixed = self.unloaded_state_columns
+            fixed = np.broadcast_to(fixed, e.shape + fixed.shape[-1:])
+            return np.concatenate([fixed, np.stack(loaded, axis=-1)], axis=-1)
+        return np.stack(loaded, axis=-1)
 
     # ---------------------------------------------------------------- objective
 

@@ -197,22 +197,29 @@ class WhitenedLikelihood(Likelihood):
         problem = self.problem
         phys = problem.space.physical(theta)
         e = problem.residual(theta)
-        D = problem.initial_state_columns(theta, e)  # (n_sets, n_grid, r)
+        # the unloaded states' columns are the same for every theta: whitened once
+        D = problem.initial_state_columns(theta, e, loaded_only=True)  # (n_sets, n_grid, r_l)
+        fixed = problem.unloaded_state_columns  # (n_grid, r_u)
+        r_u = fixed.shape[1]
         good = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(D), axis=(1, 2)) & phys.valid
-        n_sets, r = e.shape[0], D.shape[-1]
+        n_sets, r = e.shape[0], r_u + D.shape[-1]
         Q = np.full(n_sets, np.inf)
         logdet = np.zeros(n_sets)
         if not np.any(good):
             return Q, logdet, self._nominal.n - r
         idx = np.flatnonzero(good)
-        e = e[idx] - np.einsum("sgr,r->sg", D[idx], self._initial_shift)
+        shift = self._initial_shift
+        e = e[idx] - fixed @ shift[:r_u] - np.einsum("sgr,r->sg", D[idx], shift[r_u:])
         V = np.concatenate([e[:, None, :], np.moveaxis(D[idx], -1, 1)], axis=1)
         if problem.space.vehicle_names:
             vehicles = problem._vehicles({k: v[idx] for k, v in phys.vehicle.items()}, idx.size)
-            W = np.stack([self._model_for(v).innovations(V[b]) for b, v in enumerate(vehicles)])
+            W = np.stack([self._model_for(v).innovations(np.vstack([V[b], fixed.T]))
+                          for b, v in enumerate(vehicles)])  # fmt: skip
             base = np.array([self._model_for(v).logdet for v in vehicles])
         else:
             W = self._nominal.innovations(V.reshape(-1, V.shape[-1])).reshape(V.shape)
+            white = self._white_unloaded
+            W = np.concatenate([W, np.broadcast_to(white, (idx.size,) + white.shape)], axis=1)
             base = np.full(idx.size, self._nominal.logdet)
         q, R = np.linalg.qr(np.swapaxes(W[:, 1:], 1, 2))  # stacked: (sets, n, r), (sets, r, r)
         w = W[:, 0]
@@ -221,6 +228,11 @@ class WhitenedLikelihood(Likelihood):
         diag = np.abs(np.diagonal(R, axis1=1, axis2=2))
         logdet[idx] = base + 2.0 * np.sum(np.log(diag), axis=1)
         return Q, logdet, self._nominal.n - r
+
+    @cached_property
+    def _white_unloaded(self) -> np.ndarray:
+        """The nominal noise model's whitened unloaded columns, (r_u, n_grid)."""
+        return self._nominal.innovations(self.problem.unloaded_state_columns.T)
 
     @cached_property
     def _initial_shift(self) -> np.ndarray:

@@ -88,7 +88,10 @@ def test_rigid_states_leave_the_residual_and_the_basis_is_their_complement(recor
         change = InverseProblem(m, model, ["EI", "rhoA"]).residual(theta) - e
         assert np.max(np.abs(change)) < 1e-12  # m, against columns of 1e-1..1e1 m
     D = p.initial_state_columns(theta, e)
-    assert D.shape == (2, p.x.size, 6)
+    assert D.shape == (2, p.x.size, 6) and p.n_unloaded_states == 2
+    # the states that move body and wheel of an axle together load no bridge: theta-free
+    for q in p._initial_state_problems[:2]:
+        assert np.max(np.abs(np.diff(q.residual(theta) - e, axis=0))) < 1e-12
     white = make_likelihood("whitened", p, sigma=float(sd))._nominal.innovations(D[0].T) / sd
     s = np.linalg.svd(white, compute_uv=False)
     assert s[-1] > 0.1, s  # measured: 4.3e6 .. 1.2 (the weakest: about its unit)
@@ -171,3 +174,21 @@ def test_posterior_marginalises_by_default_and_refuses_what_does_not(record):
         with pytest.raises(ConfigError, match="starts mid-drive") as err:
             build_posterior(ds, model, InferenceSettings(free=("EI", "rhoA"), **bad))
         assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow  # plain-numpy innovations of the time-varying filter: 10..45 s here
+def test_a_varying_speed_record_mid_drive_whitens_the_noise():
+    """12 -> 8 m/s, recorded from -5 m: the time-varying filter's innovations, 7 states (only
+    the lift leaves R_1 - R_2 alone), Q / (n sd^2) at the truth near 1."""
+    model = load_model("paper2021", [*COARSE, "scenario.speed=12", "scenario.acceleration=-0.5",
+                                     "scenario.record_start=-5.0"])  # fmt: skip
+    sim = simulate(model, warn=False)
+    m = dataclasses.replace(model.measurement, noise_percent=0.01, noise_kind="gaussian", seed=2)
+    ds = sim.to_dataset(m)
+    assert "x_front" in ds and float(ds["x_front"][0]) == ds.attrs["x0"] >= -5.0
+    sd = noise_amplitude(sim.acceleration_clean, sim.vehicle, 0.01)
+    p = problem(ds, model)
+    assert p.initial_state_basis.shape == (8, 7) and p.n_unloaded_states == 3
+    Q, _, n = make_likelihood("whitened", p, sigma=float(sd)).terms(np.ones((1, 2)))
+    # measured: 0.954 with n = 1084 (chi^2_n / n has sd 0.043)
+    assert abs(Q[0] / n / sd**2 - 1.0) < 0.2
