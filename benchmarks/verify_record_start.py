@@ -14,7 +14,7 @@ priors uniform 0.5..1.5, whitened likelihood, sigma marginalised, for
 
 Prints a table per replicate and case (mode, 90 % interval, covered), the coverage, the
 median interval widths and Q / n at the truth (the whitened misfit), then as the last line one
-JSON object. About 40 s per replicate on one core.
+JSON object. About a minute per replicate (its three cases) on the shared 2-core VM.
 
 With --explain, instead: on one record (noise seed 1, Gaussian 0.01 %) the Laplace sd of EI
 and rhoA at the truth with the initial state known, all six marginalised, and with the
