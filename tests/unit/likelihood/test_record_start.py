@@ -113,6 +113,7 @@ def _dense_marginal(p_ref, e, basis_problems, theta, cov):
     return -0.5 * (Q + logdet + (e.size - D.shape[1]) * np.log(2 * np.pi))
 
 
+@pytest.mark.slow  # the reference solver's 7 maps and a dense 1044 x 1044 Cholesky: ~6 s
 def test_marginal_likelihood_is_the_dense_gaussian_with_the_states_integrated_out(record):
     model, _, ds, _ = record
     p = problem(ds, model)
