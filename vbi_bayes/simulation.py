@@ -36,6 +36,15 @@ from vbi_bayes.resources import SimulationCost as SimulationCost
 from vbi_bayes.resources import available_memory as available_memory
 from vbi_bayes.resources import check_cost
 from vbi_bayes.resources import estimate_cost as estimate_cost
+from vbi_bayes.sensors import (
+    NOISE_STEPS,
+    SAMPLING_STEPS,
+    SensorChain,
+    has_sensor,
+    run_steps,
+    sensor_chain,
+    sensor_rng,
+)
 from vbi_bayes.version import __version__
 
 #: Largest period elongation of the Newmark scheme tolerated without a warning.
@@ -143,13 +152,30 @@ class Simulation:
     def midspan_displacement(self) -> np.ndarray:
         return self.bridge.deflection(self.response.y, np.array([0.5 * self.bridge.length]))[:, 0]
 
-    def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
-        """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible)."""
+    def sensor(self, measurement: MeasurementConfig | None = None) -> SensorChain:
+        """The sensor chain of a `[measurement]` section for this vehicle and time step."""
         m = measurement or self.model.measurement
-        return self.acceleration_clean + measurement_noise(
-            self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
+        return sensor_chain(m, self.vehicle.dof_names, self.model.scenario.dt)
+
+    def record_clean(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
+        """The accelerations as a noise-free sensor records them: low-passed and decimated to
+        the output rate when one is set (`sensors`), else `acceleration_clean` itself."""
+        m = measurement or self.model.measurement
+        return run_steps(self.acceleration_clean, self.sensor(m), SAMPLING_STEPS,
+                         sensor_rng(m.seed))  # fmt: skip
+
+    def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
+        """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible),
+        then the sensor chain's offset, drift, white noise and quantisation (section 10a)."""
+        m = measurement or self.model.measurement
+        clean = self.record_clean(m)
+        noisy = clean + measurement_noise(
+            clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
             m.channel_scales, m.ar_phi,
         )  # fmt: skip
+        if not has_sensor(m):
+            return noisy
+        return run_steps(noisy, self.sensor(m), NOISE_STEPS, sensor_rng(m.seed))
 
     def to_dataset(self, measurement: MeasurementConfig | None = None) -> xr.Dataset:
         """The dataset schema of `vbi-bayes simulate` (see the README)."""
@@ -158,24 +184,26 @@ class Simulation:
         channels = list(self.vehicle.dof_names)
         axles = list(self.vehicle.axle_names)
         tx = ("time", "axle")
+        chain = self.sensor(m)
+        at = slice(None, None, chain.factor)  # the record's samples (all: no output_rate)
         lost = self.loss_of_contact
         ds = xr.Dataset(
             {
                 "acceleration": (("time", "channel"), self.measure(m)),
-                "acceleration_clean": (("time", "channel"), self.acceleration_clean),
-                "displacement_clean": (("time", "channel"), self.response.z),
-                "axle_position": (tx, self.axle_position),
-                "contact_force": (tx, self.contact_force),
-                "road_profile": (tx, self.road_profile),
-                "bridge_profile": (tx, self.bridge_profile),
-                "bridge_midspan_displacement": ("time", self.midspan_displacement),
-                "engine_force": ("time", self.engine_force),
-                "coupling_iterations": ("time", self.response.iterations),
+                "acceleration_clean": (("time", "channel"), self.record_clean(m)),
+                "displacement_clean": (("time", "channel"), self.response.z[at]),
+                "axle_position": (tx, self.axle_position[at]),
+                "contact_force": (tx, self.contact_force[at]),
+                "road_profile": (tx, self.road_profile[at]),
+                "bridge_profile": (tx, self.bridge_profile[at]),
+                "bridge_midspan_displacement": ("time", self.midspan_displacement[at]),
+                "engine_force": ("time", self.engine_force[at]),
+                "coupling_iterations": ("time", self.response.iterations[at]),
             },
-            coords={"time": self.time, "channel": channels, "axle": axles},
+            coords={"time": self.time[at], "channel": channels, "axle": axles},
         )
         if not sc.constant_speed:  # the inverse map reads the travel from here
-            ds["x_front"] = ("time", self.axle_position[:, 0]
+            ds["x_front"] = ("time", self.axle_position[at, 0]
                              + sc.direction * self.vehicle.axle_offsets[0])  # fmt: skip
             ds["x_front"].attrs["units"] = "m"
         units = {
@@ -211,14 +239,34 @@ class Simulation:
                 "noise_percent": m.noise_percent,
                 "noise_kind": m.noise_kind,
                 "noise_amplitude": noise_amplitude(
-                    self.acceleration_clean, self.vehicle, m.noise_percent
+                    self.record_clean(m), self.vehicle, m.noise_percent
                 ),
                 "loss_of_contact_steps": int(lost.any(axis=1).sum()),
                 "max_coupling_iterations": int(self.response.iterations.max()),
                 "simulated": 1,
             }
         )
+        if has_sensor(m):
+            ds.attrs.update(sensor_attributes(chain))
         return ds
+
+
+def sensor_attributes(chain: SensorChain) -> dict[str, object]:
+    """The dataset attributes of a sensor chain (per-channel values as JSON lists): its step
+    ``dt`` (the record's), ``output_rate`` (Hz), ``noise_density`` (m/s^2/sqrt(Hz)),
+    ``noise_white_sd`` (m/s^2 per sample, with the quantisation's LSB/sqrt(12) folded in),
+    ``offset`` (m/s^2), ``drift`` (m/s^2/sqrt(s)), ``quantisation`` (m/s^2)."""
+    white = np.sqrt(chain.white_sd**2 + chain.quantisation_sd**2)
+    return {
+        "dt": chain.dt,
+        "simulation_dt": chain.dt / chain.factor,
+        "output_rate": chain.rate,
+        "noise_density": json.dumps(chain.density.tolist()),
+        "noise_white_sd": json.dumps(white.tolist()),
+        "offset": json.dumps(chain.offset.tolist()),
+        "drift": json.dumps(chain.drift.tolist()),
+        "quantisation": chain.quantisation,
+    }
 
 
 def noise_amplitude(acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent: float) -> float:

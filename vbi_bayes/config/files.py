@@ -206,8 +206,14 @@ def _section_dict(obj: Any) -> dict[str, Any]:
             value = [dataclasses.asdict(zone) for zone in value]
         if f.name in ("k_rot1", "k_rot2") and value == 0.0:
             continue  # simply supported: the TOML it always was
+        if f.name in _SENSOR_FIELDS and value == f.default:
+            continue  # no sensor chain: the TOML it always was
         out[_TOML_NAME.get(f.name, f.name)] = list(value) if isinstance(value, tuple) else value
     return out
+
+
+#: The [measurement] keys of a sensor in physical units, written only when set.
+_SENSOR_FIELDS = ("noise_density", "output_rate", "offset", "drift", "quantisation")
 
 
 def model_to_dict(model: Model) -> dict[str, Any]:

@@ -189,6 +189,16 @@ class MeasurementConfig:
     # The sensor's white-noise sd as its data sheet states it (m/s^2; 0: not stated): the
     # model checks compare the fitted noise sd with it (simulated data carry their own).
     noise_sd: float = 0.0
+    # A sensor in physical units (docs/sensors.md, docs/model.md section 10a), each off by
+    # default: white-noise density (m/s^2/sqrt(Hz); one value or one per channel; exclusive
+    # with noise_percent > 0), the record's output rate (Hz; 0: the simulation's own step),
+    # a constant offset (m/s^2, one or per channel), a random-walk drift density
+    # (m/s^2/sqrt(s), one or per channel) and the quantisation step (m/s^2 per LSB).
+    noise_density: tuple[float, ...] = ()
+    output_rate: float = 0.0
+    offset: tuple[float, ...] = ()
+    drift: tuple[float, ...] = ()
+    quantisation: float = 0.0
 
 
 @dataclass(frozen=True)

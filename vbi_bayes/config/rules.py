@@ -42,7 +42,7 @@ from vbi_bayes.errors import ConfigError
 class _Rule:
     """How to validate one key: its kind, and bounds (open or closed) or choices."""
 
-    kind: Literal["float", "int", "str", "floats", "zones", "pairs", "list"]
+    kind: Literal["float", "int", "str", "floats", "zones", "pairs", "list", "numbers"]
     lo: float | None = None
     lo_open: bool = True
     hi: float | None = None
@@ -123,6 +123,11 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "channel_scales": _Rule("list", lo=0.0),
         "ar_phi": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
         "noise_sd": _NONNEG,
+        "noise_density": _Rule("numbers", lo=0.0, lo_open=False),
+        "output_rate": _NONNEG,
+        "offset": _Rule("numbers"),
+        "drift": _Rule("numbers", lo=0.0, lo_open=False),
+        "quantisation": _NONNEG,
     },
 }
 
@@ -280,6 +285,15 @@ def _check_value(value: object, rule: _Rule, where: _Where, key: str, n: int) ->
         if not isinstance(value, list | tuple):
             raise where.error(f"must be a list of numbers, got {_type_name(value)} {value!r}", key)
         bound = dataclasses.replace(rule, kind="float")
+        return tuple(
+            float(_check_number(v, bound, where, f"{key}[{i}]")) for i, v in enumerate(value)
+        )
+    if rule.kind == "numbers":  # one number or one per channel (the simulator checks the count)
+        bound = dataclasses.replace(rule, kind="float")
+        if not isinstance(value, list | tuple):
+            return (float(_check_number(value, bound, where, key)),)
+        if not value:
+            raise where.error("must be a number or a non-empty list of numbers, got []", key)
         return tuple(
             float(_check_number(v, bound, where, f"{key}[{i}]")) for i, v in enumerate(value)
         )
@@ -456,10 +470,21 @@ def _check_damage_span(values: dict[str, Any], where: _Where) -> None:
                 )
 
 
+def _check_sensor(values: dict[str, Any], where: _Where) -> None:
+    # Two ways of stating the white noise: the paper's percent or the sensor's density.
+    if values["noise_density"] and values["noise_percent"] > 0:
+        raise where.error(
+            f"give either noise_percent ({values['noise_percent']!r}) or noise_density "
+            f"({list(values['noise_density'])!r}), not both (noise_percent = 0 with a density)",
+            culprits=("noise_percent", "noise_density"),
+        )
+
+
 _CROSS_CHECKS: dict[type, tuple[Callable[[dict[str, Any], _Where], None], ...]] = {
     ScenarioConfig: (_check_duration, _check_profile),
     RoadConfig: (_check_band,),
     BridgeConfig: (_check_damage_span,),
+    MeasurementConfig: (_check_sensor,),
 }
 
 

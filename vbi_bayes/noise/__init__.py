@@ -4,7 +4,8 @@ The models (`base.NoiseModel`) are registered here by name; the filters are `kal
 `varying`, `hyper_filter` and `multirate` (`banded` for white noise).
 
 Built-in models: white (one sd, the likelihood's sigma), channels (an sd per channel), ar1
-(an sd and an AR(1) coefficient per channel).
+(an sd and an AR(1) coefficient per channel), sensor (an sd and a random-walk drift per channel,
+the offsets marginalised).
 """
 
 from vbi_bayes.noise.ar1 import AR1NoiseModel
@@ -17,9 +18,10 @@ from vbi_bayes.noise.registry import (
     register_noise_model,
     unregister_noise_model,
 )
+from vbi_bayes.noise.sensor import SensorNoiseModel
 from vbi_bayes.noise.white import WhiteNoiseModel
 
-for _model in (WhiteNoiseModel(), ChannelsNoiseModel(), AR1NoiseModel()):
+for _model in (WhiteNoiseModel(), ChannelsNoiseModel(), AR1NoiseModel(), SensorNoiseModel()):
     register_noise_model(_model)
 
 __all__ = [

@@ -37,7 +37,9 @@ class ChannelNoise:
 
     a_k = c . s_k, s_k = A s_{k-1} + b w_k (w_k white, unit variance), s_0 ~ N(0, P) (P: the
     stationary covariance, so that the noise is stationary from the first sample). A (p, p),
-    b (p,), c (p,), P (p, p); p is the model's order.
+    b (p,), c (p,), P (p, p); p is the model's order. P may also be the covariance of a
+    non-stationary start (a constant offset or a random walk: A with eigenvalue 1, P its
+    prior at the record's first sample, `noise.sensor`); the filters only propagate it.
     """
 
     A: np.ndarray
@@ -60,7 +62,7 @@ class ChannelNoise:
 
     @property
     def sd(self) -> float:
-        """The stationary sd of a_k, sqrt(c P c)."""
+        """The sd of a_k at the first sample, sqrt(c P c) (stationary noise: its sd)."""
         return float(np.sqrt(self.c @ self.P @ self.c))
 
     @property
