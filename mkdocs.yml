@@ -71,6 +71,7 @@ nav:
   - Physics: model.md
   - Landscapes: landscapes.md
   - Likelihoods and noise models: likelihoods.md
+  - Real sensors: sensors.md
   - Samplers: samplers.md
   - Model error: model-error.md
   - Several passes and damage: multipass.md

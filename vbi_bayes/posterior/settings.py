@@ -10,8 +10,9 @@ The `[inference]` section of a model file (all keys optional):
     init = "fit"                   # "fit": walkers start at the modes found (auto) or in a
                                    # ball around the MAP (emcee); "prior": from the prior
     sampler = "auto"               # auto (default), emcee, mcmc, pt, dynesty, grid, importance
-    noise_model = "white"          # "white" (default), "channels", "ar1" or a registered one
-                                   # (`vbi_bayes.noise`, `noise_hyper`)
+    noise_model = "white"          # "white" (default), "channels", "ar1", "sensor" (the default
+                                   # when [measurement] states noise_density, offset or drift)
+                                   # or a registered one (`vbi_bayes.noise`, `noise_hyper`)
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
                                    # (on when a free parameter enters it), "on" or "off"
@@ -107,6 +108,11 @@ def default_prior(model: Model, name: str) -> Uniform:
     return Uniform(*own_unit_range(base)) if in_own_unit(model, base) else DEFAULT_PRIOR
 
 
+#: The default noise model of data whose model states a sensor in physical units
+#: (``[measurement] noise_density``, ``offset`` or ``drift``; docs/sensors.md).
+SENSOR_NOISE_MODEL = "sensor"
+
+
 @dataclass
 class InferenceSettings:
     """What to infer and how; from `[inference]`, overridable from the CLI."""
@@ -142,6 +148,9 @@ class InferenceSettings:
                 )
         raw = _sampler_keys(raw, model.source)
         s = cls()
+        m = model.measurement  # a sensor with an offset or a drift: the model that has them
+        if m.noise_density or m.offset or m.drift:
+            s.noise_model = SENSOR_NOISE_MODEL
         if "free" in raw:
             free = raw["free"]
             if isinstance(free, str):

@@ -146,3 +146,16 @@ def test_sensor_model_is_registered_with_priors_and_plugin_coordinates():
     # walk x sigma above the offsets' prior variance (about): outside the domain
     rows = np.array([[1e-3, 1e-3, 1e-6, 1e-6], [1e-3, 1e-3, 1e-6, 20.0]])
     np.testing.assert_array_equal(model.in_domain(rows, ch), [True, False])
+
+
+def test_a_model_that_states_a_sensor_defaults_to_the_sensor_noise_model():
+    from vbi_bayes.posterior.settings import InferenceSettings
+
+    plain = load_model("paper2021")
+    assert InferenceSettings.from_model(plain).noise_model == "white"
+    for key in ("noise_density=1e-5", "offset=1e-3", "drift=1e-5"):
+        m = load_model("paper2021", ["measurement.noise_percent=0", f"measurement.{key}"])
+        assert InferenceSettings.from_model(m).noise_model == "sensor"
+    m = load_model("paper2021", ["measurement.noise_percent=0", "measurement.offset=1e-3",
+                                 "inference.noise_model='white'"])  # fmt: skip
+    assert InferenceSettings.from_model(m).noise_model == "white"  # stated: kept
