@@ -148,3 +148,24 @@ def test_without_sensor_keys_the_record_is_what_it_was(decimated):
                                                           0.01, m.noise_kind, m.seed)  # fmt: skip
     np.testing.assert_array_equal(ds["acceleration"].values, expected)
     assert "noise_density" not in ds.attrs and ds.sizes["time"] == sim.time.size
+
+
+@pytest.mark.slow
+def test_a_decimated_record_survives_its_file_and_a_csv_import(decimated, tmp_path):
+    import json
+
+    from vbi_bayes.io import read_csv_measurement, read_dataset, write_dataset
+
+    _, _, ds = decimated
+    back = read_dataset(write_dataset(ds, tmp_path / "rec.nc"))
+    assert json.loads(back.attrs["offset"]) == [1e-3, 0.0, -2e-3, 0.0]
+    assert json.loads(back.attrs["noise_white_sd"])[0] == pytest.approx(
+        np.hypot(1e-5 * np.sqrt(250.0), 3.9e-5 / np.sqrt(12.0)), rel=1e-12
+    )
+    t, a = ds["time"].values, ds["acceleration"].values
+    rows = ["time,z_s1,z_s2,z_u1,z_u2,speed,x0"]
+    rows += [",".join(repr(float(v)) for v in [t[k], *a[k], 10.0, -20.0]) for k in range(t.size)]
+    (tmp_path / "rec.csv").write_text("\n".join(rows) + "\n")
+    imported = read_csv_measurement(tmp_path / "rec.csv", list(CH))
+    assert imported.attrs["dt"] == pytest.approx(2e-3, rel=1e-12)
+    np.testing.assert_array_equal(imported["acceleration"].values, a)
