@@ -20,6 +20,7 @@ Three parts, each printing its figures; the last line is one JSON object.
    model. --rate R records at R Hz from a simulation at --dt (default: 1 kHz from 1 ms).
 
     python benchmarks/verify_sensors.py --seeds 5 --white 1
+    python benchmarks/verify_sensors.py --parts coverage --seeds 5 --first 5 --white 0
     python benchmarks/verify_sensors.py --parts coverage --seeds 3 --dt 0.0005 --rate 1000
 """
 
@@ -86,9 +87,9 @@ def interval(tree, name: str) -> tuple[float, float, float, float]:
     return float(x.mean()), float(x.std()), float(lo), float(hi)
 
 
-def coverage_part(seeds: int, white: int, dt: float, rate: float) -> dict:
+def coverage_part(seeds: int, white: int, dt: float, rate: float, first: int = 0) -> dict:
     rows = []
-    for i in range(seeds):
+    for i in range(first, first + seeds):
         base = [
             f"scenario.dt={dt}", f"road.seed={100 + i}", f"measurement.seed={i}",
             "measurement.noise_percent=0", "measurement.noise_kind='gaussian'",
@@ -97,7 +98,7 @@ def coverage_part(seeds: int, white: int, dt: float, rate: float) -> dict:
         ]  # fmt: skip
         cases = [("plain", base, "white"), ("sensor", [*base, f"measurement.offset={OFFSET}",
                  f"measurement.drift={DRIFT}"], None)]  # fmt: skip
-        if i < white:
+        if i < first + white:
             cases.append(("white on offsets", cases[1][1], "white"))
         for label, keys, noise_model in cases:
             t0 = time.time()
@@ -131,6 +132,7 @@ def main() -> None:
     ap.add_argument("--parts", default="filter,map,coverage")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--white", type=int, default=1)
+    ap.add_argument("--first", type=int, default=0, help="the first seed i")
     ap.add_argument("--dt", type=float, default=0.001)
     ap.add_argument("--rate", type=float, default=1000.0)
     args = ap.parse_args()
@@ -142,7 +144,7 @@ def main() -> None:
     if "map" in parts:
         out["map"] = map_part()
     if "coverage" in parts:
-        out["coverage"] = coverage_part(args.seeds, args.white, args.dt, args.rate)
+        out["coverage"] = coverage_part(args.seeds, args.white, args.dt, args.rate, args.first)
     print(json.dumps(out))
 
 

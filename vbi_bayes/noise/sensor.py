@@ -29,7 +29,8 @@ likelihood is exact, not a steady-state approximation.
 Hyper-parameters per channel whose noise reaches the residual: sigma_<channel> (m/s^2) and
 walk_<channel> (the drift's step sd per record sample, m/s^2; the density is walk /
 sqrt(dt)). Default priors: sigma as in "channels"; walk log-uniform over
-`WALK_PRIOR_RANGE` x sigma's estimate.
+`WALK_PRIOR_RANGE` x sigma's estimate. Domain: sigma, walk > 0 and the drift's one-step share
+of the level, g sigma^2 / (1 - g) (about walk x sigma), within the offsets' prior variance.
 """
 
 from __future__ import annotations
