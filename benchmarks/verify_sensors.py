@@ -7,9 +7,9 @@ Three parts, each printing its figures; the last line is one JSON object.
    filter and decimated (what a sensor whose noise enters before its filter records), for
    output rates of 1/2, 1/5, 1/10 of the simulation's: its sd against density x sqrt(rate/2)
    and its correlation at lags 1..3 (the noise model takes it as white).
-2. map: the paper scenario (1 ms, engine on and off) recorded without noise at 1000, 500, 200
-   and 100 Hz: rms of the inverse map's residual R_1 - R_2 at the truth (the map's own error
-   on the record's step) against its change for EI x 1.01.
+2. map: the paper scenario (1 ms, engine on and off; 0.5 ms, engine on) recorded without
+   noise at 1000, 500, 200 and 100 Hz: rms of the inverse map's residual R_1 - R_2 at the
+   truth (the map's own error on the record's step) against its change for EI x 1.01.
 3. coverage (--seeds N): paper2021 with a sensor of 1 ug/sqrt(Hz) (9.81e-6 m/s^2/sqrt(Hz),
    sd 2.19e-4 m/s^2 at 1 kHz), Gaussian, quantisation 3.83e-5 m/s^2 (an ADXL355's LSB at
    +-2 g), road and noise seeds 100 + i and i; exact grid posteriors of (EI, rhoA) by
@@ -63,11 +63,13 @@ def filter_part() -> dict:
 
 def map_part() -> dict:
     out = {}
-    for engine in (1000.0, 0.0):
-        m = vb.load_model("paper2021", ["measurement.noise_percent=0",
+    for engine, dt, rates in ((1000.0, 1e-3, (1000.0, 500.0, 200.0, 100.0)),
+                              (0.0, 1e-3, (1000.0, 500.0, 200.0, 100.0)),
+                              (1000.0, 5e-4, (1000.0, 500.0))):  # fmt: skip
+        m = vb.load_model("paper2021", ["measurement.noise_percent=0", f"scenario.dt={dt}",
                                         f"engine.amplitude={engine}"])  # fmt: skip
         sim = simulate(m, warn=False)
-        for rate in (1000.0, 500.0, 200.0, 100.0):
+        for rate in rates:
             ds = sim.to_dataset(dataclasses.replace(m.measurement, output_rate=rate))
             ds["acceleration"] = ds["acceleration_clean"]
             p = InverseProblem(Measurement.from_dataset(ds, list(ds["channel"].values)), m,
@@ -75,8 +77,9 @@ def map_part() -> dict:
             e = p.residual(np.array([[1.0, 1.0], [1.01, 1.0]]))
             rms_truth = float(np.sqrt(np.mean(e[0] ** 2)))
             rms_signal = float(np.sqrt(np.mean((e[1] - e[0]) ** 2)))
-            out[f"engine {engine:g} N, {rate:g} Hz"] = [rms_truth, rms_signal]
-            print(f"map engine {engine:6g} N, {rate:6g} Hz: rms e(truth) = {rms_truth:.3g} m, "
+            out[f"engine {engine:g} N, dt {dt:g} s, {rate:g} Hz"] = [rms_truth, rms_signal]
+            print(f"map engine {engine:6g} N, dt {dt:g} s, {rate:6g} Hz: rms e(truth) = "
+                  f"{rms_truth:.3g} m, "
                   f"rms change for EI x 1.01 = {rms_signal:.3g} m")  # fmt: skip
     return out
 
