@@ -46,6 +46,7 @@ __all__ = [
     "noise_channels",
     "noise_parameter_names",
     "true_noise_parameters",
+    "true_sensor_parameters",
 ]
 
 #: How the hyper-parameters enter: estimated and held ("plugin") or sampled with priors.
@@ -301,4 +302,20 @@ def true_noise_parameters(model, noise_sd: float, likelihood: NoiseHyperLikeliho
     scales = m.channel_scales or (1.0,) * len(channels)
     sds = [noise_sd * float(scales[channels.index(c)]) for c in likelihood.channels]
     values = likelihood.noise.simulated_values(likelihood.channels, sds, float(m.ar_phi))
+    return {name: values[name] for name in likelihood.noise_names if name in values}
+
+
+def true_sensor_parameters(attrs, channels: Sequence[str], likelihood: NoiseHyperLikelihood
+                           ) -> dict[str, float]:  # fmt: skip
+    """The hyper-parameters a record of a simulated sensor had (`simulation.sensor_attributes`:
+    its ``noise_white_sd``, ``drift`` and ``dt``), where the likelihood's noise model has them:
+    sigma_<channel> = the white sd per sample with the rounding's, walk_<channel> = drift
+    density x sqrt(dt). channels: the dataset's channels, in its order."""
+    import json
+
+    sd = dict(zip(channels, json.loads(attrs["noise_white_sd"]), strict=True))
+    walk = dict(zip(channels, json.loads(attrs["drift"]), strict=True))
+    step = float(np.sqrt(float(attrs["dt"])))
+    values = {f"sigma_{c}": float(sd[c]) for c in likelihood.channels}
+    values.update({f"walk_{c}": float(walk[c]) * step for c in likelihood.channels})
     return {name: values[name] for name in likelihood.noise_names if name in values}

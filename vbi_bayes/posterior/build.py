@@ -26,6 +26,7 @@ from vbi_bayes.likelihood.noise_hyper import (
     estimate_noise,
     make_noise_likelihood,
     true_noise_parameters,
+    true_sensor_parameters,
 )
 from vbi_bayes.likelihood.registry import make_likelihood
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
@@ -154,6 +155,9 @@ def build_posterior(
             from vbi_bayes.io import dataset_model
 
             truths.update(true_noise_parameters(dataset_model(ds), std, likelihood))
+        if isinstance(likelihood, NoiseHyperLikelihood) and "noise_white_sd" in ds.attrs:
+            channels = [str(c) for c in ds["channel"].values]  # a simulated sensor's record
+            truths.update(true_sensor_parameters(ds.attrs, channels, likelihood))
     return PosteriorProblem(likelihood, priors, settings, truths,
                             sensor_sds=(sensor_noise_sd(ds, model),))  # fmt: skip
 

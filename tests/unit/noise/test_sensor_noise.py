@@ -159,3 +159,31 @@ def test_a_model_that_states_a_sensor_defaults_to_the_sensor_noise_model():
     m = load_model("paper2021", ["measurement.noise_percent=0", "measurement.offset=1e-3",
                                  "inference.noise_model='white'"])  # fmt: skip
     assert InferenceSettings.from_model(m).noise_model == "white"  # stated: kept
+
+
+@pytest.mark.slow
+def test_sampled_sensor_posterior_knows_the_true_hyper_parameters():
+    """A simulated sensor's record: sampled "sensor" hyper-parameters get their truths from the
+    dataset (sigma = the white sd with the rounding's, walk = drift density x sqrt(dt))."""
+    import dataclasses
+
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.posterior.settings import InferenceSettings
+
+    keys = [
+        "scenario.duration=4.0",
+        "scenario.dt=0.002",
+        "measurement.noise_percent=0",
+        "measurement.noise_density=1e-5",
+        "measurement.output_rate=250",
+        "measurement.drift=[1e-5, 2e-5, 3e-5, 4e-5]",
+        "measurement.quantisation=3.9e-5",
+    ]
+    model = load_model("paper2021", keys)  # fmt: skip
+    ds = simulate(model, warn=False).to_dataset()
+    settings = dataclasses.replace(InferenceSettings.from_model(model), noise_hyper="sample")
+    post = build_posterior(ds, model, settings)
+    sigma = np.hypot(1e-5 * np.sqrt(125.0), 3.9e-5 / np.sqrt(12.0))
+    assert post.truths["sigma_z_u1"] == pytest.approx(sigma, rel=1e-12)
+    assert post.truths["walk_z_u2"] == pytest.approx(4e-5 * np.sqrt(4e-3), rel=1e-12)
+    assert post.truths["EI"] == 1.0
