@@ -50,6 +50,12 @@ def _simulate_dataset(model):
         f"noise: {m.noise_kind} {m.noise_percent:g} % "
         f"(A = {ds.attrs['noise_amplitude']:.3g} m/s^2, seed {m.seed})"
     )
+    if "output_rate" in ds.attrs:  # a sensor in physical units (docs/sensors.md)
+        say(
+            f"sensor: {ds.attrs['output_rate']:g} Hz ({ds.sizes['time']} samples), density "
+            f"{ds.attrs['noise_density']} m/s^2/sqrt(Hz), offset {ds.attrs['offset']} m/s^2, "
+            f"drift {ds.attrs['drift']} m/s^2/sqrt(s), LSB {ds.attrs['quantisation']:g} m/s^2"
+        )
     return ds
 
 
