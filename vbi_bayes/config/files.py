@@ -208,8 +208,14 @@ def _section_dict(obj: Any) -> dict[str, Any]:
             continue  # simply supported: the TOML it always was
         if value is None:  # an optional key left out (record_start): TOML has no null
             continue
+        if f.name in _SENSOR_FIELDS and value == f.default:
+            continue  # no sensor chain: the TOML it always was
         out[_TOML_NAME.get(f.name, f.name)] = list(value) if isinstance(value, tuple) else value
     return out
+
+
+#: The [measurement] keys of a sensor in physical units, written only when set.
+_SENSOR_FIELDS = ("noise_density", "output_rate", "offset", "drift", "quantisation")
 
 
 def model_to_dict(model: Model) -> dict[str, Any]:
