@@ -18,7 +18,7 @@ from vbi_bayes.cli.base import (
 )
 from vbi_bayes.errors import OutputError
 from vbi_bayes.outputs import check_output_folder
-from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS, parse_levels
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS, TRUTHS, parse_levels
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
@@ -101,6 +101,9 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     *sampler_args("sampler, as in sample (default: grid for <= 2 free parameters, exact and "
                   "cheap; else auto)"),
     arg("--noise-kind", default="uniform", choices=NOISE_KINDS, help="default uniform"),
+    arg("--truth", default="nominal", choices=TRUTHS,
+        help="each replicate's true parameters: the model's (nominal, default) or drawn from "
+        "the prior of the free parameters (prior: simulation-based calibration, ranks)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
     arg("--seed", dest="study_seed", type=int, default=0, metavar="S",
@@ -138,7 +141,7 @@ def _study(args: argparse.Namespace) -> int:
         free=_names(args.free), likelihoods=_names(args.likelihood), sampler=args.sampler,
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
-        data_overrides=tuple(args.data_overrides),
+        data_overrides=tuple(args.data_overrides), truth=args.truth,
     )  # fmt: skip
     preflight.announce()  # every check passed: the work starts
     ds = run_study(

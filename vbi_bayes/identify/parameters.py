@@ -198,3 +198,22 @@ class ParameterSpace:
         """The parameter set of the model file's values: 1 for a multiplier, 0 for a value in
         its own unit."""
         return np.where(self.own_unit, 0.0, 1.0)
+
+
+def model_at(model: Model, names: Sequence[str], theta: Sequence[float]) -> Model:
+    """The model whose nominal values are the physical values of one parameter set `theta`
+    of `names` (the mapping of `ParameterSpace.physical`, as the inverse map applies it):
+    e.g. the true model of a simulation-based calibration replicate. ConfigError naming the
+    set where it is non-physical (a negative stiffness, a damping ratio >= 1, ...)."""
+    from vbi_bayes.config import model_to_dict, parse_model
+
+    space = ParameterSpace(model, names)
+    phys = space.physical(np.asarray(theta, dtype=float)[None, :])
+    if not phys.valid[0]:
+        values = ", ".join(f"{n}={v:g}" for n, v in zip(space.names, theta, strict=True))
+        raise ConfigError(f"parameter set {values}: not a physical model")
+    d = model_to_dict(model)
+    d["bridge"].update(EI=phys.EI[0].tolist(), rhoA=phys.rhoA[0].tolist(),
+                       damping_ratio=float(phys.damping_ratio[0]))  # fmt: skip
+    d["vehicle"].update({k: float(v[0]) for k, v in phys.vehicle.items()})
+    return parse_model(d, model.source)

@@ -12,6 +12,9 @@ from vbi_bayes.errors import ConfigError
 DEFAULT_LEVELS: tuple[float, ...] = (0.0, 0.001, 0.01, 0.03, 0.1, 0.3, 1.0)
 #: The sensor noise's distributions (as [measurement] noise_kind).
 NOISE_KINDS: tuple[str, ...] = ("uniform", "gaussian")
+#: Where a replicate's true parameters come from: the model's nominal values, or a draw from
+#: the prior of the free parameters (simulation-based calibration).
+TRUTHS: tuple[str, ...] = ("nominal", "prior")
 #: The largest noise level (percent of the largest unsprung acceleration): noise as large as
 #: the signal's peak; beyond it a record holds no measurement, only noise.
 MAX_LEVEL = 100.0

@@ -1,9 +1,14 @@
-"""What a noise study computes: levels, replicates, likelihoods, sampler and seeds.
+"""What a noise study computes: levels, replicates, likelihoods, sampler, seeds and truths.
 
 Every replicate's seeds come from the study seed alone, keyed by the noise level's value and
 the replicate number (`numpy.random.SeedSequence` with ``spawn_key = (level key, replicate)``):
 results do not depend on which worker ran what, on the order of the levels, or on how many
 replicates or levels a run asks for, so a study can grow by rerunning it with more.
+
+A replicate's true parameter set (`StudyDesign.true_parameters`) is the model's nominal one
+(``truth = "nominal"``), or, for simulation-based calibration (``truth = "prior"``, Talts et
+al. 2018), a draw from the prior of the free parameters seeded the same way (``spawn_key =
+(level key, replicate, TRUTH_STREAM)``): a resumed or grown study draws the same truths.
 """
 
 from __future__ import annotations
@@ -18,26 +23,33 @@ import numpy as np
 
 from vbi_bayes.config import Model, model_to_dict, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError
+from vbi_bayes.identify.parameters import ParameterSpace, model_at
 from vbi_bayes.likelihood.registry import LIKELIHOODS
 from vbi_bayes.posterior.sampling import SamplerSettings
-from vbi_bayes.posterior.settings import InferenceSettings
+from vbi_bayes.posterior.settings import InferenceSettings, default_prior
+from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.registry import sampler_names
-from vbi_bayes.study.defaults import DEFAULT_LEVELS, MAX_LEVEL, NOISE_KINDS
+from vbi_bayes.study.defaults import DEFAULT_LEVELS, MAX_LEVEL, NOISE_KINDS, TRUTHS
 from vbi_bayes.study.defaults import parse_levels as parse_levels
 
 __all__ = [
     "DEFAULT_LEVELS",
     "QUANTILES",
+    "TRUTHS",
     "ReplicateSeeds",
     "StudyDesign",
     "level_key",
     "replicate_seeds",
+    "truth_rng",
 ]
 
 #: Posterior quantiles kept per replicate; 25-75 % is the 50 % interval, 5-95 % the 90 % one.
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 #: Resolution of a level in the seed key: levels closer than 1e-6 % share their seeds.
 LEVEL_RESOLUTION = 1e-6
+#: Third spawn-key entry of the truth's random stream: apart from the road, noise and sampler
+#: seeds (whose key has two entries), which stay as they were.
+TRUTH_STREAM = 1
 
 
 def level_key(level: float) -> int:
@@ -65,6 +77,12 @@ def replicate_seeds(seed: int, level: float, replicate: int) -> ReplicateSeeds:
     return ReplicateSeeds(road, noise, sampler)
 
 
+def truth_rng(seed: int, level: float, replicate: int) -> np.random.Generator:
+    """The random stream of replicate `replicate`'s true parameters (``truth = "prior"``)."""
+    ss = np.random.SeedSequence(seed, spawn_key=(level_key(level), replicate, TRUTH_STREAM))
+    return np.random.default_rng(ss)
+
+
 @dataclass(frozen=True)
 class StudyDesign:
     """A noise study: the base model, what varies, and how each replicate is analysed.
@@ -78,7 +96,9 @@ class StudyDesign:
     grid_points: the grid sampler's coarse points per axis (default: [inference.grid]);
     fit_method: the `identify.fit` method of the point estimate; data_overrides:
     ``SECTION.KEY=VALUE`` overrides applied to the data only (the records are simulated with
-    them, the identification keeps the model): a study of coverage under model error.
+    them, the identification keeps the model): a study of coverage under model error;
+    truth: "nominal" (every replicate's true set is the model's) or "prior" (drawn from the
+    prior of the free parameters per replicate: simulation-based calibration).
     """
 
     model: Model
@@ -95,6 +115,7 @@ class StudyDesign:
     grid_points: int | None = None
     fit_method: str = "global"
     data_overrides: tuple[str, ...] = ()
+    truth: str = "nominal"
 
     def __post_init__(self) -> None:
         levels = tuple(float(v) for v in self.levels)
@@ -141,6 +162,10 @@ class StudyDesign:
             raise ConfigError("study: sigma = 'sample' is not supported (use 'marginal')")
         for lik in self.likelihoods:
             self.settings_for(lik).validate(self.model.source)
+        if self.truth not in TRUTHS:
+            raise ConfigError(f"study --truth: '{self.truth}' (valid: {', '.join(TRUTHS)})")
+        if self.truth == "prior":
+            self.priors()  # a prior that cannot be drawn from is refused before any work
         object.__setattr__(self, "data_overrides", tuple(str(o) for o in self.data_overrides))
         if self.data_overrides:
             self.data_model(self.model)  # a bad override is refused before any work
@@ -177,8 +202,24 @@ class StudyDesign:
         d["measurement"]["noise_kind"] = self.noise_kind
         return parse_model(d, self.model.source)
 
-    def data_model(self, model: Model) -> Model:
-        """The model the records are made with: `model` with the data-only overrides."""
+    def priors(self) -> PriorSet:
+        """The prior of the free parameters, as the posteriors have it (`--prior`, else the
+        default of `posterior.settings.default_prior`)."""
+        return PriorSet({n: self.settings.priors.get(n, default_prior(self.model, n))
+                         for n in self.free})  # fmt: skip
+
+    def true_parameters(self, level: float, replicate: int) -> np.ndarray:
+        """The true parameter set of one replicate (multipliers, or values in their own unit):
+        the nominal one, or a draw from the prior (``truth = "prior"``)."""
+        if self.truth == "prior":
+            return self.priors().sample(truth_rng(self.seed, level, replicate), 1)[0]
+        return ParameterSpace(self.model, self.free).nominal()
+
+    def data_model(self, model: Model, truth: np.ndarray | None = None) -> Model:
+        """The model the records are made with: `model` at the true parameter set `truth`
+        (`identify.parameters.model_at`; None: as it is), with the data-only overrides."""
+        if truth is not None and self.truth != "nominal":
+            model = model_at(model, self.free, truth)
         if not self.data_overrides:
             return model
         from vbi_bayes.config import parse_with_overrides
@@ -215,4 +256,5 @@ class StudyDesign:
             "fit_method": self.fit_method,
             # only when given: the fingerprints of studies without it stay as they were
             **({"data_overrides": list(self.data_overrides)} if self.data_overrides else {}),
+            **({"truth": self.truth} if self.truth != "nominal" else {}),
         }

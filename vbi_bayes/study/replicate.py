@@ -2,6 +2,12 @@
 
 `posterior_summary` is the one place that calls a sampler: `sample_posterior`, the
 sampler layer behind `vbi-bayes sample`, so a study's posterior is what `sample` computes.
+
+The rank statistic of simulation-based calibration (Talts et al. 2018; `rank_statistic`): the
+number of L roughly independent posterior draws below the truth, 0..L, uniform over replicates
+whose truths are drawn from the prior when the posterior is calibrated. The L draws
+(`RANK_DRAWS`) are spread evenly over the tree's draws after thinning each chain by its
+autocorrelation time (the grid sampler's draws are independent already: no thinning).
 """
 
 from __future__ import annotations
@@ -35,7 +41,40 @@ from vbi_bayes.study.design import QUANTILES, StudyDesign, level_key, replicate_
 SUMMARY_KEYS = ("mean", "median", "sd", "covers_50", "covers_90", "truth_cdf", "n_modes",
                 "mass_outside_main")  # fmt: skip
 
-__all__ = ["point_estimate", "posterior_summary", "run_replicate", "weighted_summary"]
+#: Per-parameter entries of a summary added later (absent from older studies' parts: NaN).
+RANK_KEYS = ("rank",)
+#: Thinned posterior draws the truth is ranked among (L): ranks 0..L, L + 1 values.
+RANK_DRAWS = 99
+
+__all__ = ["RANK_DRAWS", "point_estimate", "posterior_summary", "rank_statistic",
+           "run_replicate", "weighted_summary"]  # fmt: skip
+
+
+def rank_statistic(
+    draws: np.ndarray, truth: np.ndarray, n_draws: int = RANK_DRAWS, stride: int = 1
+) -> tuple[np.ndarray, int]:
+    """(rank per parameter, L): how many of L thinned draws lie below the truth (0..L).
+
+    draws: (chain, draw, parameter); stride: keep every stride-th draw of each chain (about
+    the autocorrelation time, so the kept draws are roughly independent); of those, L =
+    min(n_draws, kept) are taken evenly spread, step-major (the chains' draws at one step side
+    by side)."""
+    draws = np.asarray(draws, dtype=float)
+    kept = draws[:, :: max(int(stride), 1)].transpose(1, 0, 2).reshape(-1, draws.shape[-1])
+    n = min(int(n_draws), len(kept))
+    picks = kept[np.unique(np.linspace(0, len(kept) - 1, n).round().astype(int))]
+    return np.sum(picks < np.asarray(truth, dtype=float), axis=0), len(picks)
+
+
+def _thinning(tree: xr.DataTree) -> int:
+    """Stride of the tree's stored draws that is about one autocorrelation time (the longest
+    of the parameters'; 1 where the tree has none: independent draws, e.g. the grid's)."""
+    tau = json.loads(str(tree.attrs.get("tau", "{}")) or "{}")
+    values = [float(v) for v in tau.values() if v is not None and np.isfinite(float(v))]
+    if not values:
+        return 1
+    thin = max(int(json.loads(str(tree.attrs.get("thin", 1)))), 1)  # draws stored thinned so
+    return max(int(np.ceil(max(values) / thin)), 1)
 
 
 def weighted_summary(values: np.ndarray, weights: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
@@ -103,15 +142,17 @@ def posterior_summary(
     run_options: Mapping[str, Any] | None = None,
     grid_points: int | None = None,
     keep: Path | None = None,
+    truth: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The posterior of `settings` on one dataset, summarised (see `weighted_summary`), with
-    its verdict, wall time and likelihood evaluations.
+    the rank of the truth (`rank_statistic`), its verdict, wall time and likelihood evaluations.
 
     sampler: any sampler `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
     `posterior.run.sample_posterior` with the settings `sample` uses (`run_options`:
     SamplerSettings overrides; grid_points: the grid sampler's coarse points per axis, else
     `[inference.grid]`). The summary is of the tree's equally weighted draws, the modes of
     its `modes` table, the verdict of its checks. keep: a file for the posterior DataTree.
+    truth: the true parameter set (default: the one the simulated dataset records).
     """
     from vbi_bayes.posterior.files import save_posterior
 
@@ -131,9 +172,15 @@ def posterior_summary(
         tree = sample_posterior(post, run, model=model, sampler=sampler)
     if keep is not None:
         save_posterior(tree, keep)
-    draws = np.stack([tree["posterior"][name].values.reshape(-1) for name in post.names], -1)
-    truth = np.array([post.truths.get(n, 1.0) for n in post.names])
+    chains = np.stack([tree["posterior"][name].values for name in post.names], -1)
+    draws = chains.reshape(-1, len(post.names))
+    if truth is None:
+        truth = np.array([post.truths.get(n, 1.0) for n in post.names])
+    truth = np.asarray(truth, dtype=float)
     out = weighted_summary(draws, np.ones(len(draws)), truth)
+    rank, n_rank = rank_statistic(chains.reshape(-1, *chains.shape[-2:]), truth,
+                                  stride=_thinning(tree))  # fmt: skip
+    out.update(rank=rank.astype(float).tolist(), rank_draws=n_rank)
     modes = _modes_table(tree, post.names)
     n_modes, outside = _mode_summary(modes, len(post.names))
     out.update(n_modes=n_modes.tolist(), mass_outside_main=outside.tolist(),
@@ -147,6 +194,7 @@ def failed_summary(n_free: int, verdict: str) -> dict[str, Any]:
     nan = [float("nan")] * n_free
     out: dict[str, Any] = {k: list(nan) for k in SUMMARY_KEYS}
     out["quantiles"] = [[float("nan")] * len(QUANTILES) for _ in range(n_free)]
+    out.update({k: list(nan) for k in RANK_KEYS}, rank_draws=0)
     out.update(verdict=" ".join(verdict.split()), evaluations=0, wall_s=float("nan"))
     return out
 
@@ -178,7 +226,11 @@ def run_replicate(
     start = time.perf_counter()
     seeds = replicate_seeds(design.seed, level, replicate)
     model = design.replicate_model(level, replicate)
-    ds = simulate(design.data_model(model), warn=False).to_dataset()
+    truth = design.true_parameters(level, replicate)
+    ds = simulate(design.data_model(model, truth), warn=False).to_dataset()
+    # Nominal truths: the one the record states, as before (a --data-set of a free parameter
+    # moves it); drawn truths: the exact draw (the record's is its ratio, to round-off).
+    given = truth if design.truth == "prior" else None
     sampler = design.sampler_overrides()
     posteriors = {}
     for lik in design.likelihoods:
@@ -188,7 +240,7 @@ def run_replicate(
         try:
             posteriors[lik] = posterior_summary(
                 ds, model, design.settings_for(lik), design.sampler, seed=seeds.sampler,
-                run_options=sampler, grid_points=design.grid_points, keep=keep,
+                run_options=sampler, grid_points=design.grid_points, keep=keep, truth=given,
             )  # fmt: skip
         except (VBIError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # One failed posterior (e.g. no finite mode at zero noise) must not stop a study
@@ -199,6 +251,7 @@ def run_replicate(
         "level": float(level),
         "replicate": int(replicate),
         "seeds": seeds.to_dict(),
+        "truth": truth.tolist(),
         "noise_amplitude": float(ds.attrs.get("noise_amplitude", 0.0)),
         "point": point,
         "posterior": posteriors,

@@ -11,6 +11,10 @@
     pp.png         P-P plot: the posterior mass below the truth, sorted over the replicates
                    of each level, with the binomial 95 % band (as bilby's make_pp_plot)
     modes.png      mean number of modes and mean mass outside the main mode vs noise
+    ranks.png      simulation-based calibration (when the study has ranks): histogram of the
+                   rank of the truth among L thinned draws per parameter, level and likelihood,
+                   with the binomial 99 % band of uniform ranks
+    ranks_ecdf.png the ranks' ECDF minus the uniform CDF, with the pointwise 99 % band
     summary.csv    one row per level, likelihood (or "point") and parameter, full precision
     summary.md     the same, rounded
     index.html     settings, the table and the figures
@@ -37,6 +41,9 @@ __all__ = ["study_table", "write_study_report"]
 
 DPI = 110
 BAND = 0.95  # binomial band of a calibrated interval / P-P curve
+RANK_BAND = 0.99  # binomial band of a rank histogram's bin / of the ranks' ECDF
+#: Expected replicates per bin of a rank histogram at least (fewer bins for fewer replicates).
+RANK_PER_BIN = 5
 FIGURES = {
     "bias.png": "Bias against the noise level: median error over replicates (band: 25-75 % "
     "of the replicates); below, the median absolute error",
@@ -47,6 +54,14 @@ FIGURES = {
     "pp.png": "P-P plot per level: the posterior mass below the truth over the replicates; "
     f"grey: the {BAND:.0%} band of a calibrated posterior",
     "modes.png": "Multimodality: mean number of marginal modes and mean mass outside the main mode",
+}
+RANK_FIGURES = {
+    "ranks.png": "Simulation-based calibration: rank of the truth among L thinned posterior "
+    "draws, per level and likelihood (rows) and parameter (columns); grey: the binomial "
+    f"{RANK_BAND:.0%} band of a bin's count for uniform ranks (a calibrated posterior); a U "
+    "shape: too narrow, a hump: too wide, a slope: biased",
+    "ranks_ecdf.png": "The ranks' ECDF minus the uniform CDF (normalised rank (r + 0.5) / "
+    f"(L + 1)); grey: the pointwise {RANK_BAND:.0%} band of uniform ranks",
 }
 POINT = "point (min J)"
 
@@ -257,6 +272,100 @@ def _modes_figure(ds: xr.Dataset) -> Figure:
     return fig
 
 
+def normalised_ranks(ds: xr.Dataset) -> xr.DataArray:
+    """(rank + 0.5) / (L + 1) in (0, 1), NaN where there is no rank (not done, failed, or a
+    study written before the ranks were kept): uniform for a calibrated posterior whose
+    truths are drawn from its prior."""
+    if "posterior_rank" not in ds:
+        return xr.full_like(ds["posterior_truth_cdf"], np.nan)
+    L = ds["posterior_rank_draws"].where(ds["posterior_rank_draws"] > 0)
+    return ((ds["posterior_rank"] + 0.5) / (L + 1)).where(_done(ds))
+
+
+def has_ranks(ds: xr.Dataset) -> bool:
+    """Whether the study has at least one rank (then the report draws the rank figures)."""
+    return bool(np.isfinite(normalised_ranks(ds).values).any())
+
+
+def rank_bins(n: int, draws: int) -> int:
+    """Bins of a rank histogram of n replicates with ranks 0..draws: a divisor of the draws + 1
+    rank values (every bin holds as many), as many as keep RANK_PER_BIN replicates per bin."""
+    divisors = [b for b in range(1, draws + 2) if (draws + 1) % b == 0]
+    return max([b for b in divisors if b * RANK_PER_BIN <= max(n, 1)] or [1])
+
+
+def rank_uniformity(u: np.ndarray, bins: int) -> float:
+    """Chi-square p-value of normalised ranks `u` (finite ones) being uniform over `bins`."""
+    u = u[np.isfinite(u)]
+    if u.size == 0 or bins < 2:
+        return float("nan")
+    counts = np.histogram(u, bins=bins, range=(0.0, 1.0))[0]
+    return float(scipy.stats.chisquare(counts).pvalue)
+
+
+def _rank_draws(ds: xr.Dataset) -> int:
+    L = ds["posterior_rank_draws"].where(_done(ds)).max()
+    return int(L) if np.isfinite(L) else 0
+
+
+def _ranks_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    _, labels = _levels(ds)
+    u_all, draws = normalised_ranks(ds), _rank_draws(ds)
+    rows = [(k, lik) for k in range(len(labels)) for lik in liks]
+    fig, axes = _axes_grid(len(rows), len(params), width=4.2, height=2.6)
+    for i, (k, lik) in enumerate(rows):
+        for j, p in enumerate(params):
+            ax = axes[i, j]
+            u = u_all.sel(likelihood=lik, parameter=p).isel(level=k).values
+            u = u[np.isfinite(u)]
+            bins = rank_bins(u.size, draws)
+            lo, hi = binomial_band(max(u.size, 1), 1.0 / bins, RANK_BAND)
+            ax.axhspan(lo * u.size, hi * u.size, color="0.85", zorder=0)
+            ax.axhline(u.size / bins, color="k", lw=0.8)
+            ax.hist(u * (draws + 1), bins=bins, range=(0, draws + 1), color="C0",
+                    edgecolor="white")  # fmt: skip
+            p_value = rank_uniformity(u, bins)
+            ax.set_title(f"{p}, {lik}, {labels[k]} (n {u.size}, chi2 p {p_value:.2g})",
+                         fontsize="small")  # fmt: skip
+            ax.set_xlim(0, draws + 1)
+            ax.set_xlabel(f"rank of the truth among L = {draws} draws")
+            ax.set_ylabel("replicates")
+    return fig
+
+
+def _ranks_ecdf_figure(ds: xr.Dataset) -> Figure:
+    params = [str(p) for p in ds["parameter"].values]
+    liks = [str(v) for v in ds["likelihood"].values]
+    fig, axes = _axes_grid(len(params), len(liks), width=4.2, height=3.2)
+    grid = np.linspace(0, 1, 201)
+    _, labels = _levels(ds)
+    colors = _colors(ds.sizes["level"])
+    u_all = normalised_ranks(ds)
+    for i, p in enumerate(params):
+        for j, lik in enumerate(liks):
+            ax = axes[i, j]
+            n_max = 1
+            for k, label in enumerate(labels):
+                u = u_all.sel(likelihood=lik, parameter=p).isel(level=k).values
+                u = np.sort(u[np.isfinite(u)])
+                if u.size == 0:
+                    continue
+                n_max = max(n_max, u.size)
+                ecdf = np.searchsorted(u, grid, side="right") / u.size
+                ax.plot(grid, ecdf - grid, color=colors[k], lw=1.3, label=label)
+            lo, hi = binomial_band(n_max, grid, RANK_BAND)
+            ax.fill_between(grid, lo - grid, hi - grid, color="0.85", zorder=0)
+            ax.axhline(0, color="k", lw=0.8)
+            ax.set_xlim(0, 1)
+            ax.set_xlabel("normalised rank")
+            ax.set_ylabel("ECDF - uniform")
+            ax.set_title(f"{p}, {lik}")
+    axes[0, -1].legend(fontsize="x-small", title="noise", loc="lower right")
+    return fig
+
+
 class _quiet:
     """Silence numpy's all-NaN warnings (levels with no finished replicate yet)."""
 
@@ -281,12 +390,18 @@ def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dic
         return float(ds[var].sel(one).where(done).mean())
 
     verdicts = [str(v) for v in ds["verdict"].sel(at).values[done.values]]
+    # z against each replicate's own truth: sd 1 over the replicates when calibrated
+    z = ((ds["posterior_mean"].sel(one) - ds["truth"].sel(level=level, parameter=parameter))
+         / ds["posterior_sd"].sel(one)).where(done).values  # fmt: skip
+    u = normalised_ranks(ds).sel(one).values
     return {
         "median_sd": float(ds["posterior_sd"].sel(one).where(done).median()),
         "coverage_50": mean("posterior_covers_50"),
         "coverage_90": mean("posterior_covers_90"),
         "mean_modes": mean("posterior_n_modes"),
         "mean_mass_outside": mean("posterior_mass_outside_main"),
+        "z_sd": float(np.nanstd(z)) if np.isfinite(z).any() else float("nan"),
+        "rank_chi2_p": rank_uniformity(u, rank_bins(int(np.isfinite(u).sum()), _rank_draws(ds))),
         "failed": sum(v.startswith("failed") for v in verdicts),
         # a verdict names the failed checks: "not converged (rhat, mode_masses)"
         "not_converged": sum(v.startswith("not converged") for v in verdicts),
@@ -300,7 +415,9 @@ def study_table(ds: xr.Dataset) -> pd.DataFrame:
 
     Columns: n (replicates done), median_error, mae (median absolute error), rmse; for the
     posteriors also median_sd, coverage_50, coverage_90, mean_modes, mean_mass_outside,
-    failed and not_converged (replicates); median_wall_s and median_evaluations.
+    z_sd (sd of (mean - truth) / sd over the replicates: 1 when calibrated), rank_chi2_p (the
+    chi-square p-value of uniform ranks, `rank_bins` bins; NaN without ranks), failed and
+    not_converged (replicates); median_wall_s and median_evaluations.
     """
     done = _done(ds)
     rows = []
@@ -389,14 +506,17 @@ def _html(source: Path, ds: xr.Dataset, table: pd.DataFrame) -> str:
         "sampler": ds.attrs.get("sampler", ds.attrs.get("engine", "")),
         "noise kind": ds.attrs.get("noise_kind", ""),
         "study seed": ds.attrs.get("seed", ""),
+        "truth": ds.attrs.get("truth", "nominal")
+        + (f" (ranks among L = {_rank_draws(ds)} thinned draws)" if has_ranks(ds) else ""),
         "point estimate": f"identify.fit, method {design.get('fit_method', '')}",
         "version": ds.attrs.get("vbi_bayes_version", ""),
     }
     rows = "".join(f"<tr><th>{esc(k)}</th><td>{esc(str(v))}</td></tr>" for k, v in facts.items())
+    shown_figures = {**FIGURES, **(RANK_FIGURES if has_ranks(ds) else {})}
     figures = "".join(
         f'<figure><img src="{name}" alt="{esc(name)}"><figcaption>{esc(caption)}</figcaption>'
         "</figure>"
-        for name, caption in FIGURES.items()
+        for name, caption in shown_figures.items()
     )
     shown = table.astype(object).map(_fmt)
     title = f"Noise study: {source.name}"
@@ -441,6 +561,8 @@ def write_study_report(study_path: str | Path, out_dir: str | Path) -> Path:
         "bias.png": _bias_figure, "width.png": _width_figure, "coverage.png": _coverage_figure,
         "pp.png": _pp_figure, "modes.png": _modes_figure,
     }  # fmt: skip
+    if has_ranks(ds):
+        makers |= {"ranks.png": _ranks_figure, "ranks_ecdf.png": _ranks_ecdf_figure}
     for name, make in makers.items():
         with atomic_path(out_dir / name) as tmp:
             make(ds).savefig(tmp)

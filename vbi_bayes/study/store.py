@@ -31,7 +31,7 @@ from vbi_bayes.config import model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import atomic_path
 from vbi_bayes.study.design import QUANTILES, StudyDesign, replicate_seeds
-from vbi_bayes.study.replicate import SUMMARY_KEYS, replicate_name
+from vbi_bayes.study.replicate import RANK_KEYS, SUMMARY_KEYS, replicate_name
 from vbi_bayes.version import __version__
 
 __all__ = ["STUDY_KIND", "PartStore", "is_study_file", "merge_parts", "read_study", "write_study"]
@@ -145,7 +145,9 @@ def merge_parts(store: PartStore) -> xr.Dataset:
     amplitude, rep_wall = full(L, R), full(L, R)
     point = {k: full(L, R) for k in ("objective", "evaluations", "converged", "wall_s")}
     point_est = full(L, R, P)
-    post = {k: full(L, R, K, P) for k in SUMMARY_KEYS}
+    post = {k: full(L, R, K, P) for k in SUMMARY_KEYS + RANK_KEYS}
+    rank_draws = np.zeros((L, R, K), dtype=np.int64)
+    truth = full(L, R, P)
     quant = full(L, R, K, P, Q)
     post_eval, post_wall = full(L, R, K), full(L, R, K)
     verdict = np.full((L, R, K), "", dtype=object)
@@ -155,6 +157,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
             s = replicate_seeds(d.seed, level, r)
             for k in seeds:
                 seeds[k][i, r] = getattr(s, k)
+            truth[i, r] = d.true_parameters(level, r)  # known before the replicate is run
             if not store.is_done(level, r):
                 continue
             res = store.read(level, r)
@@ -168,6 +171,9 @@ def merge_parts(store: PartStore) -> xr.Dataset:
                 summary = res["posterior"][lik]
                 for k in SUMMARY_KEYS:
                     post[k][i, r, j] = summary[k]
+                for k in RANK_KEYS:  # parts written before the ranks were kept: NaN
+                    post[k][i, r, j] = summary.get(k, nan)
+                rank_draws[i, r, j] = summary.get("rank_draws", 0)
                 quant[i, r, j] = summary["quantiles"]
                 post_eval[i, r, j], post_wall[i, r, j] = summary["evaluations"], summary["wall_s"]
                 verdict[i, r, j] = summary["verdict"]
@@ -180,7 +186,11 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "sampler_seed": (lr, seeds["sampler"], {"long_name": "seed of the fit and the sampler"}),
         "noise_amplitude": (lr, amplitude, {"units": "m/s^2"}),
         "replicate_wall_s": (lr, rep_wall, {"units": "s"}),
-        "truth": (("parameter",), np.ones(P), {"long_name": "true multiplier"}),
+        "truth": (
+            (*lr, "parameter"),
+            truth,
+            {"long_name": "true parameter set (multiplier, or own unit)", "drawn_from": d.truth},
+        ),
         "point_estimate": (
             (*lr, "parameter"),
             point_est,
@@ -196,9 +206,11 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "posterior_wall_s": (lrk, post_wall, {"units": "s"}),
         "part_json": (lr, part_json.astype(str), {"long_name": "the replicate's part file"}),
     }
-    for k in SUMMARY_KEYS:
+    for k in SUMMARY_KEYS + RANK_KEYS:
         data[f"posterior_{k}"] = (lrkp, post[k], {})
     data["posterior_truth_cdf"][2]["long_name"] = "posterior mass below the truth"
+    data["posterior_rank"][2]["long_name"] = "thinned posterior draws below the truth (0..L)"
+    data["posterior_rank_draws"] = (lrk, rank_draws, {"long_name": "L of the rank (0: none)"})
     ds = xr.Dataset(
         {name: xr.Variable(dims, values, attrs) for name, (dims, values, attrs) in data.items()},
         coords={
@@ -217,6 +229,7 @@ def merge_parts(store: PartStore) -> xr.Dataset:
         "design": json.dumps(fp, sort_keys=True),
         "sampler": d.sampler,
         "noise_kind": d.noise_kind,
+        "truth": d.truth,
         "seed": d.seed,
         "seed_rule": "SeedSequence(seed, spawn_key=(round(level / 1e-6 %), replicate))"
         ".generate_state(3) >> 1 -> road, noise, sampler seeds",
