@@ -56,6 +56,7 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     preflight.positive_int(args.walkers, "--walkers", 4)
     preflight.positive_int(args.steps, "--steps")
     preflight.positive_int(args.grid_points, "--grid-points", 5)
+    preflight.positive_int(args.passes, "--passes")
     if args.keep_posteriors is not None:
         try:
             check_output_folder(args.keep_posteriors, "folder of the posteriors")
@@ -74,7 +75,9 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     workers = 1 if dask else preflight.env_workers(args.workers)
     cost = study_cost(
         todo=max(0, total - _done_parts(args.output)), total=total, workers=workers,
-        replicate_s=replicate_seconds(model, len(free), per_posterior * len(likelihoods)),
+        # a pass's simulation and likelihood each: about passes times one pass's cost
+        replicate_s=args.passes
+        * replicate_seconds(model, len(free), per_posterior * len(likelihoods)),
         entries=len(free) * len(likelihoods), output=args.output,
     )  # fmt: skip
     given = args.levels != DEFAULT_LEVELS_TEXT
@@ -104,6 +107,9 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     arg("--truth", default="nominal", choices=TRUTHS,
         help="each replicate's true parameters: the model's (nominal, default) or drawn from "
         "the prior of the free parameters (prior: simulation-based calibration, ranks)"),
+    arg("--passes", type=int, default=1, metavar="N",
+        help="passes per replicate (default 1): a campaign at 8..14 m/s, each pass its own "
+        "noise, one posterior of all"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior, e.g. EI=uniform:0.5:1.5 (repeatable; default uniform 0.5..1.5)"),
     arg("--seed", dest="study_seed", type=int, default=0, metavar="S",
@@ -142,6 +148,7 @@ def _study(args: argparse.Namespace) -> int:
         noise_kind=args.noise_kind, seed=args.study_seed, settings=settings, walkers=args.walkers,
         steps=args.steps, grid_points=args.grid_points,
         data_overrides=tuple(args.data_overrides), truth=args.truth,
+        passes=args.passes,
     )  # fmt: skip
     preflight.announce()  # every check passed: the work starts
     ds = run_study(

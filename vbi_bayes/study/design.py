@@ -34,6 +34,8 @@ from vbi_bayes.study.defaults import parse_levels as parse_levels
 
 __all__ = [
     "DEFAULT_LEVELS",
+    "OPTIONAL_SETTINGS",
+    "PASS_SPEEDS",
     "QUANTILES",
     "TRUTHS",
     "ReplicateSeeds",
@@ -50,6 +52,12 @@ LEVEL_RESOLUTION = 1e-6
 #: Third spawn-key entry of the truth's random stream: apart from the road, noise and sampler
 #: seeds (whose key has two entries), which stay as they were.
 TRUTH_STREAM = 1
+#: Fingerprint keys present only when not at their default (older studies' fingerprints lack
+#: them): a stored one that the current design omits differs from it.
+OPTIONAL_SETTINGS = ("data_overrides", "truth", "passes")
+#: Speeds of a replicate's passes (m/s), spread evenly from the first to the last, ends
+#: included (``study --passes N``, N > 1).
+PASS_SPEEDS = (8.0, 14.0)
 
 
 def level_key(level: float) -> int:
@@ -98,7 +106,10 @@ class StudyDesign:
     ``SECTION.KEY=VALUE`` overrides applied to the data only (the records are simulated with
     them, the identification keeps the model): a study of coverage under model error;
     truth: "nominal" (every replicate's true set is the model's) or "prior" (drawn from the
-    prior of the free parameters per replicate: simulation-based calibration).
+    prior of the free parameters per replicate: simulation-based calibration); passes: passes
+    per replicate (a campaign over the replicate's bridge and road at PASS_SPEEDS, each pass
+    its own noise seed, spawned from the replicate's; one posterior of all of them; the point
+    estimate is the first pass's).
     """
 
     model: Model
@@ -116,6 +127,7 @@ class StudyDesign:
     fit_method: str = "global"
     data_overrides: tuple[str, ...] = ()
     truth: str = "nominal"
+    passes: int = 1
 
     def __post_init__(self) -> None:
         levels = tuple(float(v) for v in self.levels)
@@ -166,6 +178,15 @@ class StudyDesign:
             raise ConfigError(f"study --truth: '{self.truth}' (valid: {', '.join(TRUTHS)})")
         if self.truth == "prior":
             self.priors()  # a prior that cannot be drawn from is refused before any work
+        if isinstance(self.passes, bool) or not isinstance(self.passes, int) or self.passes < 1:
+            raise ConfigError(f"study --passes: an integer >= 1, got {self.passes!r}")
+        if self.passes > 1:
+            space = ParameterSpace(self.model, self.free)
+            if space.vehicle_names:  # each pass would have its own (NAME@k): no one truth
+                raise ConfigError(
+                    f"study --passes {self.passes}: bridge parameters only (free vehicle "
+                    f"parameter {space.vehicle_names[0]} is every pass's own)"
+                )
         object.__setattr__(self, "data_overrides", tuple(str(o) for o in self.data_overrides))
         if self.data_overrides:
             self.data_model(self.model)  # a bad override is refused before any work
@@ -215,6 +236,17 @@ class StudyDesign:
             return self.priors().sample(truth_rng(self.seed, level, replicate), 1)[0]
         return ParameterSpace(self.model, self.free).nominal()
 
+    def pass_models(self, model: Model, noise_seed: int) -> list[Model]:
+        """The models of a replicate's passes: `model` itself for one pass; else a campaign
+        (`campaign.plan_campaign`) at PASS_SPEEDS, the noise seeds spawned from noise_seed."""
+        if self.passes == 1:
+            return [model]
+        from vbi_bayes.campaign import plan_campaign, uniform_passes
+
+        speeds = np.linspace(*PASS_SPEEDS, self.passes).tolist()
+        plan = plan_campaign(model, uniform_passes(self.passes, speeds), seed=noise_seed)
+        return [p.model for p in plan]
+
     def data_model(self, model: Model, truth: np.ndarray | None = None) -> Model:
         """The model the records are made with: `model` at the true parameter set `truth`
         (`identify.parameters.model_at`; None: as it is), with the data-only overrides."""
@@ -257,4 +289,7 @@ class StudyDesign:
             # only when given: the fingerprints of studies without it stay as they were
             **({"data_overrides": list(self.data_overrides)} if self.data_overrides else {}),
             **({"truth": self.truth} if self.truth != "nominal" else {}),
+            **(
+                {"passes": self.passes, "pass_speeds": list(PASS_SPEEDS)} if self.passes > 1 else {}
+            ),
         }

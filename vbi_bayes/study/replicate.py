@@ -133,8 +133,8 @@ def _verdict(tree: xr.DataTree) -> str:
 
 
 def posterior_summary(
-    ds: xr.Dataset,
-    model: Model,
+    ds: xr.Dataset | list[xr.Dataset],
+    model: Model | list[Model],
     settings: InferenceSettings,
     sampler: str,
     *,
@@ -144,7 +144,8 @@ def posterior_summary(
     keep: Path | None = None,
     truth: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The posterior of `settings` on one dataset, summarised (see `weighted_summary`), with
+    """The posterior of `settings` on one dataset (or several passes, a model each),
+    summarised (see `weighted_summary`), with
     the rank of the truth (`rank_statistic`), its verdict, wall time and likelihood evaluations.
 
     sampler: any sampler `vbi-bayes sample` accepts (auto, emcee, pt, dynesty, grid), run by
@@ -169,7 +170,8 @@ def posterior_summary(
     # matters (a failed posterior) is in the verdict.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        tree = sample_posterior(post, run, model=model, sampler=sampler)
+        tree = sample_posterior(post, run, model=post.models[0] if post.models else model,
+                                sampler=sampler)  # fmt: skip
     if keep is not None:
         save_posterior(tree, keep)
     chains = np.stack([tree["posterior"][name].values for name in post.names], -1)
@@ -227,7 +229,16 @@ def run_replicate(
     seeds = replicate_seeds(design.seed, level, replicate)
     model = design.replicate_model(level, replicate)
     truth = design.true_parameters(level, replicate)
-    ds = simulate(design.data_model(model, truth), warn=False).to_dataset()
+    # One pass, or a campaign: the passes of the data at the truth, their models for the
+    # identification at the nominal values (the same speeds and seeds).
+    datasets = [
+        simulate(m, warn=False).to_dataset()
+        for m in design.pass_models(design.data_model(model, truth), seeds.noise)
+    ]
+    models = design.pass_models(model, seeds.noise)
+    ds, data, models_arg = datasets[0], datasets, models
+    if design.passes == 1:
+        data, models_arg = ds, model
     # Nominal truths: the one the record states, as before (a --data-set of a free parameter
     # moves it); drawn truths: the exact draw (the record's is its ratio, to round-off).
     given = truth if design.truth == "prior" else None
@@ -239,19 +250,20 @@ def run_replicate(
             keep = Path(keep_posteriors) / f"{replicate_name(level, replicate)}_{lik}.nc"
         try:
             posteriors[lik] = posterior_summary(
-                ds, model, design.settings_for(lik), design.sampler, seed=seeds.sampler,
+                data, models_arg, design.settings_for(lik), design.sampler, seed=seeds.sampler,
                 run_options=sampler, grid_points=design.grid_points, keep=keep, truth=given,
             )  # fmt: skip
         except (VBIError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # One failed posterior (e.g. no finite mode at zero noise) must not stop a study
             # of thousands: it is recorded, with NaN summaries, and the report counts it.
             posteriors[lik] = failed_summary(len(design.free), f"failed: {exc}")
-    point = point_estimate(ds, model, design.free, design.fit_method, seeds.sampler)
+    point = point_estimate(ds, models[0], design.free, design.fit_method, seeds.sampler)
     return {
         "level": float(level),
         "replicate": int(replicate),
         "seeds": seeds.to_dict(),
         "truth": truth.tolist(),
+        **({"passes": design.passes} if design.passes > 1 else {}),
         "noise_amplitude": float(ds.attrs.get("noise_amplitude", 0.0)),
         "point": point,
         "posterior": posteriors,

@@ -30,7 +30,7 @@ import xarray as xr
 from vbi_bayes.config import model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import atomic_path
-from vbi_bayes.study.design import QUANTILES, StudyDesign, replicate_seeds
+from vbi_bayes.study.design import OPTIONAL_SETTINGS, QUANTILES, StudyDesign, replicate_seeds
 from vbi_bayes.study.replicate import RANK_KEYS, SUMMARY_KEYS, replicate_name
 from vbi_bayes.version import __version__
 
@@ -60,7 +60,10 @@ class PartStore:
                 saved = json.loads(design_file.read_text())
             except ValueError as exc:
                 raise DataError(f"{design_file}: not a study design file ({exc})") from None
-            for key, value in fingerprint.items():
+            # A setting kept only when not at its default (data_overrides, truth) is absent
+            # from the current fingerprint at the default: compare it too.
+            optional = {k: None for k in OPTIONAL_SETTINGS if k in saved and k not in fingerprint}
+            for key, value in {**fingerprint, **optional}.items():
                 if not _same_setting(key, saved.get(key), value):
                     raise ConfigError(
                         f"{self.folder}: the done replicates were computed with {key} = "
