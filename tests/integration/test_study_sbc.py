@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 import scipy.stats
 
@@ -24,7 +25,7 @@ from vbi_bayes.study.design import StudyDesign, replicate_seeds
 from vbi_bayes.study.execution import run_study
 from vbi_bayes.study.replicate import RANK_DRAWS, rank_statistic, run_replicate
 from vbi_bayes.study.report import rank_bins, rank_uniformity, write_study_report
-from vbi_bayes.study.store import read_study
+from vbi_bayes.study.store import read_study, write_study
 
 SHORT = ["scenario.dt=0.004", "scenario.duration=6.0"]
 
@@ -173,6 +174,14 @@ def test_prior_truth_study_file_resume_and_report(tmp_path):
     assert (tmp_path / "report" / "ranks_ecdf.png").exists()
     assert "ranks among L = 99" in index.read_text()
     assert read_study(out)["posterior_rank"].dims[-1] == "parameter"
+    # a file of the format before (truth per parameter, no ranks) still gets its report
+    old = read_study(out).drop_vars(["posterior_rank", "posterior_rank_draws"])
+    old["truth"] = ("parameter", np.ones(2))
+    write_study(old, tmp_path / "old.nc")
+    write_study_report(tmp_path / "old.nc", tmp_path / "old")
+    assert not (tmp_path / "old" / "ranks.png").exists()
+    table = pd.read_csv(tmp_path / "old" / "summary.csv")
+    assert table["rank_chi2_p"].isna().all() and table["z_sd"].notna().any()
 
 
 # ------------------------------------------------------------------ several passes per replicate

@@ -304,6 +304,9 @@ def rank_uniformity(u: np.ndarray, bins: int) -> float:
 
 
 def _rank_draws(ds: xr.Dataset) -> int:
+    """The study's L (0 for a file written before the ranks were kept)."""
+    if "posterior_rank_draws" not in ds:
+        return 0
     L = ds["posterior_rank_draws"].where(_done(ds)).max()
     return int(L) if np.isfinite(L) else 0
 
@@ -391,8 +394,9 @@ def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dic
 
     verdicts = [str(v) for v in ds["verdict"].sel(at).values[done.values]]
     # z against each replicate's own truth: sd 1 over the replicates when calibrated
-    z = ((ds["posterior_mean"].sel(one) - ds["truth"].sel(level=level, parameter=parameter))
-         / ds["posterior_sd"].sel(one)).where(done).values  # fmt: skip
+    # (files written before the truth was per replicate have it per parameter only)
+    truth = ds["truth"].sel({k: v for k, v in one.items() if k in ds["truth"].dims})
+    z = ((ds["posterior_mean"].sel(one) - truth) / ds["posterior_sd"].sel(one)).where(done).values
     u = normalised_ranks(ds).sel(one).values
     return {
         "median_sd": float(ds["posterior_sd"].sel(one).where(done).median()),
