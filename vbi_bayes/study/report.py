@@ -483,6 +483,8 @@ def study_headline(table: pd.DataFrame) -> list[tuple[str, str, str]]:
                 part += f", 90 % coverage {cover:.2f}"
                 ok = abs(cover - 0.9) <= max(0.1, 3 * math.sqrt(0.09 / g["n"].sum()))
                 state = "bad" if not ok or state == "bad" else "ok"
+            if "rank_chi2_p" in g and g["rank_chi2_p"].notna().any():  # an SBC study
+                part += f", ranks' chi-square p >= {g['rank_chi2_p'].min():.2g}"
             parts.append(part)
         text = f"at {lo:g} .. {hi:g} % noise: " + "; ".join(parts)
         if estimate != POINT:
