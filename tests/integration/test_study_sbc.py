@@ -167,7 +167,7 @@ def test_prior_truth_study_file_resume_and_report(tmp_path):
     again = run_study(d, out, workers=1, progress=False)
     np.testing.assert_array_equal(again["truth"].values, truth)
     np.testing.assert_array_equal(again["posterior_rank"].values, ds["posterior_rank"].values)
-    with pytest.raises(ConfigError, match="truth"):
+    with pytest.raises(ConfigError, match='truth = "prior", not its default'):
         run_study(dataclasses.replace(d, truth="nominal"), out, workers=1, progress=False)
     index = write_study_report(out, tmp_path / "report")
     assert (tmp_path / "report" / "ranks.png").stat().st_size > 0

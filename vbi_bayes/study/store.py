@@ -67,7 +67,8 @@ class PartStore:
                 if not _same_setting(key, saved.get(key), value):
                     raise ConfigError(
                         f"{self.folder}: the done replicates were computed with {key} = "
-                        f"{json.dumps(saved.get(key))[:80]}, not {json.dumps(value)[:80]}: "
+                        f"{json.dumps(saved.get(key))[:80]}, not "
+                        f"{json.dumps(value)[:80] if key in fingerprint else 'its default'}: "
                         "restore the setting, or choose another output file"
                     )
         else:
