@@ -7,9 +7,15 @@ The paper case: 2 axles 3 m apart at 10 m/s, dt = 1 ms, 3300 steps with an axle 
 cache load) it times `mismatch_objective` (median of `--repeat` batches) and its modal part
 alone (`_modal_groups`: modal analysis and filter coefficients of the 64 sets), then the plain
 reference (`bridge_profiles_reference` + the residual in NumPy) on `--ref-sets` sets, and checks
-that both give the same J. Prints a table and, as the last line, one JSON object.
+that both give the same J. Then the mesh table: the same case on 6, 16, 32, 64, 128 elements
+(`--meshes`), time per set and evaluations/s of `bridge_profiles` on 64 sets (median of
+`--mesh-repeat`), on the path chosen automatically and, up to MODAL_MAX_ELEMENTS, on the other
+path too (`fast_bridge.uses_banded_path` forced), against the reference on 2 sets in the same run,
+with the largest profile difference from the reference relative to its peak. Prints tables and,
+as the last line, one JSON object.
 
     python benchmarks/bench_fast_bridge.py [--repeat 50] [--ref-sets 4] [--ref-repeat 3]
+        [--meshes 6,16,32,64,128] [--mesh-repeat 3]
 """
 
 from __future__ import annotations
@@ -77,11 +83,60 @@ def reference_objective(case, loads, EI, rhoA, zeta, grid) -> np.ndarray:  # noq
     return grid.offset + np.sum(e * e, axis=-1)
 
 
+def mesh_row(n_e: int, repeat: int, n_ref: int = 2) -> dict:
+    """Timings and agreement of the fast paths and the reference on the paper case's load on
+    n_e elements (per-element EI as in `paper_problem`)."""
+    rng = np.random.default_rng(1)
+    t = np.arange(N_STEPS) * DT
+    case = be.MovingLoadCase.from_positions(np.stack([SPEED * t, SPEED * t - SPACING]), L, n_e, DT)
+    loads = 5e4 + 2e3 * rng.standard_normal((2, N_STEPS))
+    EI = 1.56e11 * rng.uniform(0.5, 1.5, (N_SETS, n_e))
+    rhoA = np.full((N_SETS, n_e), 3000.0)
+    zeta = np.full(N_SETS, 0.02)
+    auto = be.uses_banded_path(n_e)
+    paths = [auto] if n_e > be.MODAL_MAX_ELEMENTS else [False, True]
+    row = {"elements": n_e, "auto_path": "banded" if auto else "modal"}
+    chosen = be.uses_banded_path
+    try:
+        for banded in paths:
+            be.uses_banded_path = lambda n, b=banded: b  # the other path, for comparison
+            be.bridge_profiles(case, loads, EI[:1], rhoA[:1], zeta[:1])  # compile / cache load
+            y = be.bridge_profiles(case, loads, EI, rhoA, zeta)
+            med, _ = median_time(lambda: be.bridge_profiles(case, loads, EI, rhoA, zeta), repeat)
+            row["banded_s_per_set" if banded else "modal_s_per_set"] = med / N_SETS
+            if banded == auto:
+                fast_y = y
+    finally:
+        be.uses_banded_path = chosen
+    t0 = time.perf_counter()
+    ref = be.bridge_profiles_reference(case, loads, EI[:n_ref], rhoA[:n_ref], zeta[:n_ref])
+    row["reference_s_per_set"] = (time.perf_counter() - t0) / n_ref
+    row["max_rel_diff"] = float(np.max(np.abs(fast_y[:n_ref] - ref)) / np.max(np.abs(ref)))
+    return row
+
+
+def print_mesh_table(rows: list[dict]) -> None:
+    print(f"\nmesh table: {N_STEPS} steps, {N_SETS} sets a batch (profiles), reference on 2 sets")
+    print(f"{'elements':>8} {'path':>6} {'fast ms/set':>11} {'evals/s':>8} {'modal ms':>9} "
+          f"{'banded ms':>9} {'ref ms/set':>10} {'ref evals/s':>11} {'ratio':>6} "
+          f"{'max rel diff':>12}")  # fmt: skip
+    for r in rows:
+        fast = r[f"{r['auto_path']}_s_per_set"]
+        other = {k: f"{1e3 * r[k]:9.2f}" if k in r else f"{'-':>9}"
+                 for k in ("modal_s_per_set", "banded_s_per_set")}  # fmt: skip
+        ref = r["reference_s_per_set"]
+        print(f"{r['elements']:8d} {r['auto_path']:>6} {1e3 * fast:11.2f} {1 / fast:8.0f} "
+              f"{other['modal_s_per_set']} {other['banded_s_per_set']} {1e3 * ref:10.0f} "
+              f"{1 / ref:11.2f} {ref / fast:6.0f} {r['max_rel_diff']:12.1e}")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=50, help="timed fast batches")
     parser.add_argument("--ref-sets", type=int, default=4, help="sets timed on the reference")
     parser.add_argument("--ref-repeat", type=int, default=3, help="timed reference batches")
+    parser.add_argument("--meshes", default="6,16,32,64,128", help="elements of the mesh table")
+    parser.add_argument("--mesh-repeat", type=int, default=3, help="timed batches per mesh")
     args = parser.parse_args()
 
     case, loads, EI, rhoA, zeta, grid = paper_problem()
@@ -131,6 +186,10 @@ def main() -> None:
         "fast_evals_per_s": round(fast_rate, 1),
         "ratio": round(fast_rate / ref_rate, 1),
     }
+    meshes = [mesh_row(int(n), args.mesh_repeat) for n in args.meshes.split(",") if n]
+    if meshes:
+        print_mesh_table(meshes)
+        result["meshes"] = meshes
     print(json.dumps(result))
 
 

@@ -30,6 +30,12 @@ Two implementations:
   reference to round-off, which grows with the conditioning of K: about 1e-13 relative for the
   6-element paper bridge, 1e-9 at 32 elements.
 
+* The banded path (`banded_kernel`), taken above MODAL_MAX_ELEMENTS elements
+  (`uses_banded_path`): Newmark in the physical DOFs with banded K, M and effective matrix
+  (half-bandwidth 3), factored once per set, a banded solve per step; O(n) per step and set
+  where the modal path's modes cost O(n^3) and stop at MAX_MODES / 2 elements. Equal to the
+  reference to 2e-10 of the peak deflection at 64 elements, 3e-9 at 128 (docs/benchmarks.md).
+
 Parameter sets that are not physical (EI or rhoA <= 0 or non-finite, zeta outside [0, 1), a
 support spring k_rot < 0 or non-finite) give NaN profiles and residuals and J = +inf, without
 affecting the other sets of the batch.
@@ -49,6 +55,7 @@ from __future__ import annotations
 import numpy as np
 
 from vbi_bayes.errors import DataError
+from vbi_bayes.identify.banded_kernel import _solve_banded, banded_model_inputs
 from vbi_bayes.identify.bridge_reference import bridge_profiles_reference
 from vbi_bayes.identify.fast_kernel import _OBJECTIVE, _PROFILES, _RESIDUAL, _solve
 from vbi_bayes.identify.kernel_tools import LANES, MAX_MODES, stack_f64
@@ -72,7 +79,9 @@ from vbi_bayes.identify.moving_load import (
 __all__ = [
     "LANES",
     "LoadTerms",
+    "MAX_ELEMENTS",
     "MAX_MODES",
+    "MODAL_MAX_ELEMENTS",
     "MovingLoadCase",
     "ResidualGrid",
     "bridge_profiles",
@@ -80,10 +89,23 @@ __all__ = [
     "mismatch_objective",
     "mismatch_residual",
     "newmark_biquad_coefficients",
+    "uses_banded_path",
     "valid_parameter_sets",
 ]
+# The modal path (O(n^3) modes per set, then O(n) per step) up to this many elements, the banded
+# path (O(n) per step and set) above; measured crossover in docs/benchmarks.md.
+MODAL_MAX_ELEMENTS = 30
+# The banded path's bound: none in the method; this keeps a mistyped mesh from running for hours.
+MAX_ELEMENTS = 512
 # Names of the parts that tests and benchmarks reach through this module.
 _REEXPORTED = (_group_modes, stack_f64, _unit_element_matrices)
+
+
+def uses_banded_path(n_elements: int) -> bool:
+    """Whether the fast solver takes the banded path (`banded_kernel`) for this mesh: above
+    MODAL_MAX_ELEMENTS elements, where it is the faster (docs/benchmarks.md), and always above
+    the modal path's bound MAX_MODES / 2."""
+    return n_elements > min(MODAL_MAX_ELEMENTS, MAX_MODES // 2)
 
 
 def _pack_lanes(valid: np.ndarray) -> np.ndarray:
@@ -143,10 +165,10 @@ def _run(
     """Shared driver of the fast entry points; returns (profiles, residual, J)."""
     if case.n_axles > 2:
         raise DataError(f"the fast solver handles 1 or 2 axles, the case has {case.n_axles}")
-    if case.n_free > MAX_MODES:
+    if case.n_elements > MAX_ELEMENTS:
         raise DataError(
-            f"[bridge] n_elements: the fast solver handles up to {MAX_MODES // 2} elements, "
-            f"the model has {case.n_free // 2}"
+            f"[bridge] n_elements: the fast solver handles up to {MAX_ELEMENTS} elements, "
+            f"the model has {case.n_elements}"
         )
     loads, EI, rhoA, zeta = _prepare(case, loads, EI, rhoA, zeta)
     n_sets = EI.shape[0]
@@ -170,7 +192,15 @@ def _run(
     residual = np.full((n_sets if mode == _RESIDUAL else 0, g_index.shape[1]), np.nan)
     J = np.full(n_sets, np.inf)
     lane_set = _pack_lanes(valid_parameter_sets(EI, rhoA, zeta, springs))
-    if lane_set.size:
+    if lane_set.size and uses_banded_path(case.n_elements):
+        ke, me, dof, start = banded_model_inputs(case.n_elements, case.length)
+        _solve_banded(
+            mode, case.element, case.shape, loads, load_weight, load_signal,
+            np.ascontiguousarray(EI), np.ascontiguousarray(rhoA), np.ascontiguousarray(zeta),
+            springs, lane_set, ke, me, dof, start, case.dt, e0, g_index, g_weight, g_sign, offset,
+            profiles, residual, J,
+        )  # fmt: skip
+    elif lane_set.size:
         Kb, Mb = _unit_element_matrices(case.n_elements, case.length)
         _solve(
             mode,

@@ -29,6 +29,113 @@ _LOAD_TERMS_SIZE = 2 * MAX_LOAD_TERMS * LANES
 _PROFILES, _OBJECTIVE, _RESIDUAL = 0, 1, 2
 
 
+@njit(inline="always")
+def _gather_load_weights(load_weight: np.ndarray, src: np.ndarray, lw: np.ndarray) -> None:
+    """lw[i, t, v] = load_weight[src[v], i, t]: the load-term weights of a group's lanes."""
+    for i in range(load_weight.shape[1]):
+        for t in range(load_weight.shape[2]):
+            for v in range(LANES):
+                lw[i, t, v] = load_weight[src[v], i, t]
+
+
+@njit(inline="always")
+def _axle_loads(
+    k: int,
+    two: bool,
+    loads: np.ndarray,
+    lw: np.ndarray,
+    load_signal: np.ndarray,
+    n_terms: int,
+    src: np.ndarray,
+    p0: np.ndarray,
+    p1: np.ndarray,
+) -> None:
+    """p0, p1 (LANES,) = -P_1, -P_2 at step k (upward; p1 = 0 with one axle): from the load
+    terms when n_terms > 0, else from loads (1 or n_sets, n_axles, n_steps)."""
+    if n_terms > 0:
+        s0 = load_signal[0, 0, k]
+        for v in range(LANES):
+            p0[v] = lw[0, 0, v] * s0
+        for t in range(1, n_terms):
+            s0 = load_signal[0, t, k]
+            for v in range(LANES):
+                p0[v] += lw[0, t, v] * s0
+        for v in range(LANES):
+            p0[v] = -p0[v]
+            p1[v] = 0.0
+        if two:
+            for t in range(n_terms):
+                s1t = load_signal[1, t, k]
+                for v in range(LANES):
+                    p1[v] -= lw[1, t, v] * s1t
+    elif loads.shape[0] == 1:
+        for v in range(LANES):
+            p0[v] = -loads[0, 0, k]
+            p1[v] = -loads[0, 1, k] if two else 0.0
+    else:
+        for v in range(LANES):
+            p0[v] = -loads[src[v], 0, k]
+            p1[v] = -loads[src[v], 1, k] if two else 0.0
+
+
+@njit(**_JIT)
+def _group_output(
+    mode: int,
+    prof: np.ndarray,
+    lanes: np.ndarray,
+    src: np.ndarray,
+    ok: np.ndarray,
+    e0: np.ndarray,
+    g_index: np.ndarray,
+    g_weight: np.ndarray,
+    g_sign: np.ndarray,
+    offset: float,
+    out_profiles: np.ndarray,
+    out_residual: np.ndarray,
+    out_J: np.ndarray,
+) -> None:
+    """A group's output from its profiles prof (n_axles, n_steps, LANES): the profiles, or the
+    residual on the grid and J, for the lanes that hold a set with a finite model."""
+    n_axles, n_steps = prof.shape[0], prof.shape[1]
+    if mode == _PROFILES:
+        for i in range(n_axles):
+            for k in range(n_steps):
+                for v in range(LANES):
+                    if lanes[v] >= 0 and ok[v] != 0.0:
+                        out_profiles[lanes[v], i, k] = prof[i, k, v]
+        return
+    shared_e0 = e0.shape[0] == 1
+    n_grid = g_index.shape[1]
+    n_taps = g_weight.shape[2]
+    acc = carray(stack_f64(LANES), (LANES,))
+    res = carray(stack_f64(LANES), (LANES,))
+    for v in range(LANES):
+        acc[v] = 0.0
+    for j in range(n_grid):
+        if shared_e0:
+            for v in range(LANES):
+                res[v] = e0[0, j]
+        else:
+            for v in range(LANES):
+                res[v] = e0[src[v], j]
+        for i in range(n_axles):
+            idx = g_index[i, j]
+            for t in range(n_taps):
+                w = g_sign[i] * g_weight[i, j, t]
+                if w != 0.0:
+                    for v in range(LANES):
+                        res[v] = _fma(-w, prof[i, idx + t, v], res[v])
+        for v in range(LANES):
+            acc[v] = _fma(res[v], res[v], acc[v])
+        if mode == _RESIDUAL:
+            for v in range(LANES):
+                if lanes[v] >= 0 and ok[v] != 0.0:
+                    out_residual[lanes[v], j] = res[v]
+    for v in range(LANES):
+        if lanes[v] >= 0 and ok[v] != 0.0:
+            out_J[lanes[v]] = offset + acc[v]
+
+
 @njit(**_JIT)
 def _solve(
     mode: int,
@@ -81,12 +188,7 @@ def _solve(
     off = n_e  # the all-zero element: an axle off the bridge
     inv_h = 1.0 / he
     two = n_axles == 2
-    shared_loads = loads.shape[0] == 1
     n_terms = load_weight.shape[2]
-    term_loads = n_terms > 0
-    shared_e0 = e0.shape[0] == 1
-    n_grid = g_index.shape[1]
-    n_taps = g_weight.shape[2]
     # Filter state and coefficients of one group, lanes innermost, on the stack (stack_f64).
     s1 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
     s2 = carray(stack_f64(_STATE_SIZE), (MAX_MODES, LANES))
@@ -96,8 +198,6 @@ def _solve(
     y1 = carray(stack_f64(LANES), (LANES,))
     p0 = carray(stack_f64(LANES), (LANES,))
     p1 = carray(stack_f64(LANES), (LANES,))
-    acc = carray(stack_f64(LANES), (LANES,))
-    res = carray(stack_f64(LANES), (LANES,))
     ok = np.empty(LANES)
     lw = carray(stack_f64(_LOAD_TERMS_SIZE), (2, MAX_LOAD_TERMS, LANES))
     src = np.empty(LANES, dtype=np.int64)
@@ -108,10 +208,7 @@ def _solve(
         _group_model(
             EI, rhoA, zeta, k_rot, lanes, lane_set[0], Kb, Mb, dof, he, dt, src, B, c1, c2, ok
         )  # fmt: skip
-        for i in range(n_axles):
-            for t in range(n_terms):
-                for v in range(LANES):
-                    lw[i, t, v] = load_weight[src[v], i, t]
+        _gather_load_weights(load_weight, src, lw)
         for n in range(n_modes):
             for v in range(LANES):
                 s1[n, v] = 0.0
@@ -127,30 +224,7 @@ def _solve(
                 eb = element[1, k]
                 eb = off if eb < 0 else eb
                 xb = shape[1, k, 2] + (shape[1, k, 1] + shape[1, k, 3]) * inv_h
-            if term_loads:
-                s0 = load_signal[0, 0, k]
-                for v in range(LANES):
-                    p0[v] = lw[0, 0, v] * s0
-                for t in range(1, n_terms):
-                    s0 = load_signal[0, t, k]
-                    for v in range(LANES):
-                        p0[v] += lw[0, t, v] * s0
-                for v in range(LANES):
-                    p0[v] = -p0[v]
-                    p1[v] = 0.0
-                if two:
-                    for t in range(n_terms):
-                        s1t = load_signal[1, t, k]
-                        for v in range(LANES):
-                            p1[v] -= lw[1, t, v] * s1t
-            elif shared_loads:
-                for v in range(LANES):
-                    p0[v] = -loads[0, 0, k]
-                    p1[v] = -loads[0, 1, k] if two else 0.0
-            else:
-                for v in range(LANES):
-                    p0[v] = -loads[src[v], 0, k]
-                    p1[v] = -loads[src[v], 1, k] if two else 0.0
+            _axle_loads(k, two, loads, lw, load_signal, n_terms, src, p0, p1)
             alpha = 0.0 if k == 0 else 1.0
             beta = 1.0 if k == 0 else 2.0
             for v in range(LANES):
@@ -174,36 +248,7 @@ def _solve(
             if two:
                 for v in range(LANES):
                     prof[1, k, v] = y1[v]
-        # Output of the group.
-        if mode == _PROFILES:
-            for i in range(n_axles):
-                for k in range(n_steps):
-                    for v in range(LANES):
-                        if lanes[v] >= 0 and ok[v] != 0.0:
-                            out_profiles[lanes[v], i, k] = prof[i, k, v]
-            continue
-        for v in range(LANES):
-            acc[v] = 0.0
-        for j in range(n_grid):
-            if shared_e0:
-                for v in range(LANES):
-                    res[v] = e0[0, j]
-            else:
-                for v in range(LANES):
-                    res[v] = e0[src[v], j]
-            for i in range(n_axles):
-                idx = g_index[i, j]
-                for t in range(n_taps):
-                    w = g_sign[i] * g_weight[i, j, t]
-                    if w != 0.0:
-                        for v in range(LANES):
-                            res[v] = _fma(-w, prof[i, idx + t, v], res[v])
-            for v in range(LANES):
-                acc[v] = _fma(res[v], res[v], acc[v])
-            if mode == _RESIDUAL:
-                for v in range(LANES):
-                    if lanes[v] >= 0 and ok[v] != 0.0:
-                        out_residual[lanes[v], j] = res[v]
-        for v in range(LANES):
-            if lanes[v] >= 0 and ok[v] != 0.0:
-                out_J[lanes[v]] = offset + acc[v]
+        _group_output(
+            mode, prof, lanes, src, ok, e0, g_index, g_weight, g_sign, offset,
+            out_profiles, out_residual, out_J,
+        )  # fmt: skip

@@ -412,11 +412,6 @@ def test_invalid_inputs_raise() -> None:
     three = MovingLoadCase.from_positions(np.zeros((3, 50)) + 5.0, L, NE, DT)
     with pytest.raises(DataError):  # the fast solver takes one or two axles
         bridge_profiles(three, np.ones((3, 50)), EI, rhoA, zeta)
-    fine = MovingLoadCase.from_positions(np.full((1, 50), 5.0), L, be.MAX_MODES // 2 + 1, DT)
-    n_fine = fine.n_elements
-    with pytest.raises(DataError):  # more modes than the engine's stack buffers hold
-        bridge_profiles(fine, np.ones((1, 50)), np.full((1, n_fine), EI0),
-                        np.full((1, n_fine), RHOA0), zeta)  # fmt: skip
     bad = ResidualGrid(e0=np.zeros(2), index=np.array([[0, 49], [0, 49]]),
                        weight=np.ones((2, 2, 2)), sign=np.array([1.0, -1.0]))  # fmt: skip
     with pytest.raises(DataError):  # index + 1 = n_steps with a non-zero weight
