@@ -7,6 +7,9 @@ Names: `EI` (one multiplier on every element), `EI_1`..`EI_n` (per element, 1-ba
 `m_u1`, `c_u1`, ...). The axle geometry (d1, d2) is fixed: it defines the spatial grid of the
 data.
 
+With `[inference] EI_zones` (`ei_zones`) the identification mesh is not the parameter grid:
+`EI_1`..`EI_k` are then zone multipliers, each scaling the EI of every element of its zone.
+
 A parameter whose nominal value is 0 (the tyre damping `c_u1` of a spring-only tyre, a zero
 damping ratio), where a multiplier means nothing, is free *in its own unit*: its value is the
 physical one (N s/m, ...), 0 at the nominal model, with a default range per unit
@@ -47,15 +50,65 @@ def parameter_unit(name: str) -> str:
     return _UNITS.get(base) or _UNITS.get(name.split("_")[0], "")
 
 
-def nominal_value(model: Model, name: str) -> float | None:
+def ei_zones(model: Model) -> np.ndarray | None:
+    """Zone (0-based) of each element under ``[inference] EI_zones``; None without the key.
+
+    The key is a number k of equal zones (n_elements must split into k equal parts), or the
+    zone edges in m, [0, x_1, ..., L], strictly increasing and each on a node of the mesh.
+    Bad values get a ConfigError naming the key and the value.
+    """
+    spec = (model.inference or {}).get("EI_zones")
+    if spec is None:
+        return None
+    b = model.bridge
+    n, where = b.n_elements, f"{model.source}: [inference] EI_zones = {spec!r}"
+    if isinstance(spec, int) and not isinstance(spec, bool):
+        if not 1 <= spec <= n or n % spec:
+            raise ConfigError(f"{where}: {n} elements do not split into {spec} equal zones "
+                              f"(give a divisor of {n}, or the zone edges in m)")  # fmt: skip
+        return np.repeat(np.arange(spec), n // spec)
+    numbers = isinstance(spec, list | tuple) and all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in spec
+    )
+    if not numbers or len(spec) < 2:
+        raise ConfigError(f"{where}: a number of equal zones or a list of zone edges in m")
+    nodes = np.asarray(spec, dtype=float) / b.element_length
+    node = np.round(nodes).astype(int)
+    if np.any(np.abs(nodes - node) > 1e-6) or node[0] != 0 or node[-1] != n:
+        raise ConfigError(f"{where}: the edges must start at 0, end at L = {b.length:g} m and "
+                          f"fall on nodes (every {b.element_length:g} m)")  # fmt: skip
+    if np.any(np.diff(node) <= 0):
+        raise ConfigError(f"{where}: the edges must increase strictly")
+    return np.repeat(np.arange(node.size - 1), np.diff(node))
+
+
+def ei_zone_edges(model: Model) -> np.ndarray | None:
+    """The edges (k + 1,) in m of the EI zones (`ei_zones`), None without them."""
+    zones = ei_zones(model)
+    if zones is None:
+        return None
+    first = np.flatnonzero(np.diff(zones, prepend=-1))
+    return np.append(first, zones.size) * model.bridge.element_length
+
+
+def nominal_value(model: Model, name: str, zones: np.ndarray | None = None) -> float | None:
     """The model's value that a multiplier ``name`` scales (None where it is not one number,
-    e.g. ``EI`` of elements with different rigidities, or not a multiplier, e.g. sigma)."""
+    e.g. ``EI`` of elements with different rigidities, or not a multiplier, e.g. sigma).
+    ``zones``: the EI zones to read EI_j by (default: the model's own, `ei_zones`), e.g. an
+    identification model's zones applied to the model a dataset was simulated with."""
     b = model.bridge
     if name in ("EI", "rhoA"):
         values = set(getattr(b, name))
         return float(values.pop()) if len(values) == 1 else None
     if name.startswith(("EI_", "rhoA_")):
         group, _, index = name.partition("_")
+        if group == "EI" and zones is None:
+            zones = ei_zones(model)
+        if group == "EI" and zones is not None:
+            if len(zones) != b.n_elements or not index.isdigit():
+                return None  # zones of another mesh: no value
+            values = set(np.asarray(b.EI)[zones == int(index) - 1])
+            return float(values.pop()) if len(values) == 1 else None
         if index.isdigit() and 1 <= int(index) <= b.n_elements:
             return float(getattr(b, group)[int(index) - 1])
         return None
@@ -82,9 +135,11 @@ def own_unit_range(name: str) -> tuple[float, float]:
 def valid_parameter_names(model: Model) -> tuple[str, ...]:
     """Every name a free parameter of this model may have."""
     n = model.bridge.n_elements
+    zones = ei_zones(model)
+    n_ei = n if zones is None else int(zones.max()) + 1
     vehicle = tuple(k for k in VEHICLE_KEYS[model.vehicle.type] if k not in FIXED_VEHICLE_KEYS)
     return (
-        ("EI", *(f"EI_{i}" for i in range(1, n + 1)))
+        ("EI", *(f"EI_{i}" for i in range(1, n_ei + 1)))
         + ("rhoA", *(f"rhoA_{i}" for i in range(1, n + 1)))
         + ("damping_ratio",)
         + vehicle
@@ -140,6 +195,8 @@ class ParameterSpace:
                 )
         self.model = model
         self.names = names
+        #: Zone of each element when EI_j are zone multipliers (`ei_zones`), else None.
+        self.EI_zones = ei_zones(model)
         #: Per name: True where it is free in its own unit (its nominal value is 0).
         self.own_unit = tuple(in_own_unit(model, n) for n in names)
 
@@ -176,6 +233,8 @@ class ParameterSpace:
                     vehicle[name] = np.array(col, dtype=float)
             elif name in ("EI", "rhoA"):
                 (EI if name == "EI" else rhoA)[:] *= col[:, None]
+            elif name.startswith("EI_") and self.EI_zones is not None:
+                EI[:, self.EI_zones == int(name[3:]) - 1] *= col[:, None]
             elif name.startswith(("EI_", "rhoA_")):
                 group, index = name.split("_")
                 (EI if group == "EI" else rhoA)[:, int(index) - 1] *= col

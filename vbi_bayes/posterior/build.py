@@ -242,11 +242,14 @@ def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
     when the data were simulated with the nominal model; e.g. 0.8 for EI_j of a damaged
     bridge sampled against the intact one (1.0 where either value is not one number)."""
     from vbi_bayes.errors import VBIError
-    from vbi_bayes.identify.parameters import nominal_value
+    from vbi_bayes.identify.parameters import ei_zones, nominal_value
     from vbi_bayes.io import dataset_model
 
     try:
-        true, nominal = nominal_value(dataset_model(ds), name), nominal_value(model, name)
+        # EI_j of EI zones: the data's EI over the identification model's zone j.
+        zones = ei_zones(model)
+        true = nominal_value(dataset_model(ds), name, zones)
+        nominal = nominal_value(model, name)
     except VBIError:
         return 1.0
     if nominal == 0.0 and true is not None:  # free in its own unit: the true value itself

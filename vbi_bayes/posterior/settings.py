@@ -65,6 +65,7 @@ DEFAULT_FREE = ("EI", "rhoA")
 SETTING_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "sampler", "engine", "priors",
     "noise_model", "noise_hyper", "body_equation", "cross_pass", "data",
+    "EI_zones",  # read by identify.parameters (`ei_zones`): EI_1..EI_k are zone multipliers
 )  # fmt: skip
 
 

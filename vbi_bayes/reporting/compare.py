@@ -37,10 +37,17 @@ def _campaign(path: Path):
             f"{path}: no per-element EI free (free: {', '.join(info.free_parameters)}); "
             "compare needs EI_1..EI_n, e.g. sample --free EI_1,EI_2,..."
         )
+    from vbi_bayes.identify.parameters import ei_zones
+
     try:
-        bridge = parse_model(info.model_toml or "", f"{path} [model_toml]").bridge
+        model = parse_model(info.model_toml or "", f"{path} [model_toml]")
+        zones = ei_zones(model)
     except VBIError as exc:
         raise DataError(f"{path}: no usable model in the posterior ({exc})") from None
+    if zones is not None:
+        raise DataError(f"{path}: its EI_j are zone multipliers ([inference] EI_zones); "
+                        "compare needs per-element EI_1..EI_n")  # fmt: skip
+    bridge = model.bridge
     factor = np.asarray(bridge.EI) / np.asarray(bridge.EI_intact)
     index = [int(n.split("_")[1]) - 1 for n in names]
     post = tree["posterior"]

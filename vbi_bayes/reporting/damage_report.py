@@ -5,7 +5,9 @@ draw gives the reduction of element j against the healthy reference, the nominal
 EI_j before damage (`BridgeConfig.EI_intact`): delta_j = 1 - h_j EI_j,nominal / EI_j,intact
 (1 - h_j for a nominal model without damage). Per element: P(delta_j > d), i.e.
 P(EI_j < (1 - d) EI_j,ref), and the reduction's median and 90 % interval
-(`priors.damage.summarize_damage`), plotted along the span; for simulated data the true
+(`priors.damage.summarize_damage`), plotted along the span; with `[inference] EI_zones`
+(`identify.parameters.ei_zones`) EI_j are zone multipliers and the map shows one bar per zone
+(its probability spans the zone's elements); for simulated data the true
 reduction (the truths of the multipliers against the same reference) is marked. `compare`
 uses the same table and figure for the change between two campaigns (`change_between`).
 """
@@ -20,6 +22,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from vbi_bayes.errors import DataError
 from vbi_bayes.posterior.damage_map import DamageSummary, summarize_damage
 
 #: The probabilities a damage map is read against: detected above, clear below.
@@ -38,6 +41,7 @@ class DamageMap:
     length: float
     summary: DamageSummary
     truth: np.ndarray | None
+    zones: bool = False  # EI_j are zone multipliers (``elements`` holds zone numbers)
 
 
 def element_names(names: Sequence[str]) -> list[str]:
@@ -47,11 +51,22 @@ def element_names(names: Sequence[str]) -> list[str]:
     return [n for _, n in found] if len(found) >= 2 else []
 
 
-def reference_factors(bridge, names: Sequence[str]) -> np.ndarray:
-    """EI_j,nominal / EI_j,intact of the named elements: what turns a multiplier of the
-    nominal EI into one of the healthy reference."""
+def reference_factors(bridge, names: Sequence[str], zones: np.ndarray | None = None) -> np.ndarray:
+    """EI_j,nominal / EI_j,intact of the named elements (or zones, `zones` the zone of each
+    element): what turns a multiplier of the nominal EI into one of the healthy reference.
+    A zone must have one ratio (a DataError otherwise)."""
     index = [int(_ELEMENT.match(n).group(1)) - 1 for n in names]
-    return np.asarray(bridge.EI)[index] / np.asarray(bridge.EI_intact)[index]
+    ratio = np.asarray(bridge.EI) / np.asarray(bridge.EI_intact)
+    if zones is None:
+        return ratio[index]
+    out = []
+    for j in index:
+        r = ratio[zones == j]
+        if np.ptp(r) > 1e-12 * np.max(r):
+            raise DataError(f"[inference] EI_zones: zone {j + 1} holds elements of different "
+                            f"nominal damage; its multiplier has no single reference")  # fmt: skip
+        out.append(r[0])
+    return np.array(out)
 
 
 def damage_map(
@@ -59,23 +74,32 @@ def damage_map(
     bridge,
     d: float,
     truths: Mapping[str, float] | None = None,
+    zones: np.ndarray | None = None,
 ) -> DamageMap:
     """The damage map of posterior draws (name -> multipliers, any shape) of the per-element
-    EI of ``bridge`` (the posterior's nominal `BridgeConfig`)."""
+    (or, given ``zones``, the zone of each element, per-zone) EI of ``bridge`` (the
+    posterior's nominal `BridgeConfig`)."""
     names = element_names(list(draws))
-    factor = reference_factors(bridge, names)
+    factor = reference_factors(bridge, names, zones)
     h = np.column_stack([np.ravel(draws[n]) for n in names]) * factor
     truth = None
     if truths and all(n in truths for n in names):
         truth = 1.0 - np.array([truths[n] for n in names]) * factor
-    return make_map(names, bridge, summarize_damage(h, d), truth)
+    return make_map(names, bridge, summarize_damage(h, d), truth, zones)
 
 
-def make_map(names: Sequence[str], bridge, summary: DamageSummary, truth) -> DamageMap:
+def make_map(
+    names: Sequence[str], bridge, summary: DamageSummary, truth, zones: np.ndarray | None = None
+) -> DamageMap:
     elements = np.array([int(_ELEMENT.match(n).group(1)) for n in names])
     h = bridge.length / bridge.n_elements
-    return DamageMap(elements, (elements - 1) * h, elements * h, float(bridge.length), summary,
-                     truth)  # fmt: skip
+    if zones is None:
+        return DamageMap(elements, (elements - 1) * h, elements * h, float(bridge.length),
+                         summary, truth)  # fmt: skip
+    first = np.array([np.flatnonzero(zones == j - 1)[0] for j in elements])
+    last = np.array([np.flatnonzero(zones == j - 1)[-1] for j in elements])
+    return DamageMap(elements, first * h, (last + 1) * h, float(bridge.length), summary, truth,
+                     zones=True)  # fmt: skip
 
 
 def damage_table(m: DamageMap, what: str = "reduction") -> pd.DataFrame:
@@ -93,7 +117,7 @@ def damage_table(m: DamageMap, what: str = "reduction") -> pd.DataFrame:
             f"{what}_{pct}_lower": s.lower,
             f"{what}_{pct}_upper": s.upper,
         },
-        index=pd.Index([f"EI_{j}" for j in m.elements], name="element"),
+        index=pd.Index([f"EI_{j}" for j in m.elements], name="zone" if m.zones else "element"),
     )
     if m.truth is not None:
         table[f"true_{what}"] = m.truth

@@ -270,11 +270,15 @@ def _damage_section(
     names = damage_report.element_names(info.free_parameters)
     if not names or not info.model_toml:
         return ""
+    from vbi_bayes.identify.parameters import ei_zones
+
     try:
-        bridge = parse_model(info.model_toml, "posterior model_toml").bridge
+        model = parse_model(info.model_toml, "posterior model_toml")
+        zones = ei_zones(model)  # EI_j of zones: one bar per zone
+        m = damage_report.damage_map({n: samples[n] for n in names}, model.bridge, d,
+                                     info.truths, zones)  # fmt: skip
     except VBIError:
         return ""
-    m = damage_report.damage_map({n: samples[n] for n in names}, bridge, d, info.truths)
     table = damage_report.damage_table(m)
     table.to_csv(folder / "damage.csv")
     fig = damage_report.damage_figure(m, f"Damage map: P(EI_j < (1 - {d:g}) EI_j,ref)")
