@@ -40,6 +40,7 @@ import argparse
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 
 import numpy as np
 import scipy.optimize
@@ -111,9 +112,29 @@ def print_map(title: str, fig: dict, truth: np.ndarray, h: float) -> None:
 CHUNK = 128
 
 
+@dataclasses.dataclass(frozen=True)
+class Coordinates:
+    """The surrogate's coordinates u of a multiplier h: to_h, from_h and log |dh/du|."""
+
+    name: str
+    to_h: Callable[[np.ndarray], np.ndarray]
+    from_h: Callable[[np.ndarray], np.ndarray]
+    log_jac: Callable[[np.ndarray], np.ndarray]
+
+
+#: u = log h (the default), and the flexibility v = 1 - 1/h: a beam's deflection is an integral
+#: of M m / EI, linear in the flexibilities 1/EI_j, so the residual is nearly linear in v and the
+#: quadratic model of log L holds farther out (a damaged element's slab spans 0..50 %).
+LOG = Coordinates("log", np.exp, np.log, lambda u: u)
+FLEXIBILITY = Coordinates("flexibility", lambda v: 1.0 / (1.0 - v), lambda h: 1.0 - 1.0 / h,
+                          lambda v: -2.0 * np.log1p(-v))  # fmt: skip
+#: The coordinates every function below works in (a script may set FLEXIBILITY).
+COORDS = LOG
+
+
 def loglike_u(loglike: MultiPassLikelihood, u: np.ndarray) -> np.ndarray:
     """The exact log-likelihood at multipliers h = exp(u), in batches of CHUNK sets."""
-    h = np.exp(np.atleast_2d(u))
+    h = COORDS.to_h(np.atleast_2d(u))
     return np.concatenate([loglike(h[i : i + CHUNK]) for i in range(0, len(h), CHUNK)])
 
 
@@ -147,7 +168,7 @@ def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100,
     support (the prior density is bounded, so the conditional's mass lies there), a cell
     drawn by its mass and the point uniformly inside it."""
     n = u0.size
-    lo, hi = np.log(prior.support[0]), np.log(prior.support[1])
+    lo, hi = COORDS.from_h(prior.support[0]), COORDS.from_h(prior.support[1])
     # Start near the expansion point, the posterior mode (a Gibbs chain moves by conditional
     # sds, far less than the marginal ones where the elements trade stiffness).
     u = np.clip(u0 + 0.005 * rng.standard_normal((n_chains, n)), lo + 1e-9, hi - 1e-9)
@@ -161,7 +182,11 @@ def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100,
             left = np.clip(mu - 6 * sd[j], lo, max(lo, hi - 12 * sd[j]))
             right = np.minimum(left + 12 * sd[j], hi)
             t = left[:, None] + frac[None, :] * (right - left)[:, None]
-            logp = -0.5 * ((t - mu[:, None]) / sd[j]) ** 2 + prior.logpdf(np.exp(t)) + t
+            logp = (
+                -0.5 * ((t - mu[:, None]) / sd[j]) ** 2
+                + prior.logpdf(COORDS.to_h(t))
+                + COORDS.log_jac(t)
+            )
             p = np.exp(logp - logp.max(axis=1, keepdims=True))
             c = np.cumsum(p, axis=1)
             k = np.argmax(c >= rng.random(n_chains)[:, None] * c[:, -1:], axis=1)
@@ -183,25 +208,27 @@ class Surrogate:
 
 def log_prior_u(prior: MostlyIntact, u: np.ndarray) -> np.ndarray:
     """log prior density of u = log h (rows), the Jacobian e^u included."""
-    return np.sum(prior.logpdf(np.exp(u)) + u, axis=-1)
+    return np.sum(prior.logpdf(COORDS.to_h(u)) + COORDS.log_jac(u), axis=-1)
 
 
 #: Start of the mode search: h = 0.998 for every element (inside the intact spike).
 START_U = float(np.log(0.998))
 
 
-def posterior_mode(loglike, prior: MostlyIntact, n: int, step: float, max_iter: int = 25):
+def posterior_mode(loglike, prior: MostlyIntact, n: int, step: float, max_iter: int = 25,
+                   quadratic=quadratic_model):  # fmt: skip
     """The posterior mode in u by a trust-region Newton method: at u the quadratic model of
     log L (`quadratic_model`) plus the exact log prior is maximised within a box of radius r
     (L-BFGS-B, no likelihood evaluations); the step is taken where the exact log posterior
     rises by at least a quarter of the predicted rise (r doubled when the prediction held
     to 3/4 at the box edge), else r is quartered. Starts at h = 0.998 (`START_U`).
+    ``quadratic``: the local model (`quadratic_model`, or one with its signature).
     Returns (u, f0, g, P at u, evaluations, iterations)."""
-    lo, hi = np.log(prior.support[0]) + 1e-6, np.log(prior.support[1]) - 1e-6
+    lo, hi = COORDS.from_h(prior.support[0]) + 1e-6, COORDS.from_h(prior.support[1]) - 1e-6
     # Not at h = 1 exactly: the slab's density ends there, and a finite-difference gradient
     # of the prior across that step stalls L-BFGS-B at its start.
-    u, r = np.full(n, START_U), 0.05
-    f0, g, P, evaluations = quadratic_model(loglike, u, step)
+    u, r = np.full(n, START_U if COORDS is LOG else COORDS.from_h(0.998)), 0.05
+    f0, g, P, evaluations = quadratic(loglike, u, step)
     current = f0 + log_prior_u(prior, u)
     iterations = 0
     while iterations < max_iter:
@@ -222,7 +249,7 @@ def posterior_mode(loglike, prior: MostlyIntact, n: int, step: float, max_iter: 
             if new - current > 0.75 * predicted and np.max(np.abs(v - u)) > 0.99 * r:
                 r *= 2
             u, current = v, new
-            f0, g, P, used = quadratic_model(loglike, u, step)
+            f0, g, P, used = quadratic(loglike, u, step)
             evaluations += used
         else:
             r /= 4
@@ -235,11 +262,13 @@ SWEEP_GIBBS = (32, 150, 50, 64)
 
 
 def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float = 5e-4,
-                        n_weighted: int = 800, run=HEADLINE_GIBBS) -> Surrogate:  # fmt: skip
+                        n_weighted: int = 800, run=HEADLINE_GIBBS,
+                        quadratic=quadratic_model) -> Surrogate:  # fmt: skip
     """The cheap posterior of EI_1..EI_n (see the module docstring): the quadratic model at
     the posterior mode (`posterior_mode`) times the exact prior, sampled by Gibbs, then
-    importance-corrected with the exact likelihood."""
-    u0, f0, g, P, evaluations, moves = posterior_mode(loglike, prior, n, step)
+    importance-corrected with the exact likelihood. ``quadratic``: see `posterior_mode`."""
+    u0, f0, g, P, evaluations, moves = posterior_mode(loglike, prior, n, step,
+                                                      quadratic=quadratic)  # fmt: skip
     chains, sweeps, burn, cells = run
     U = gibbs(u0, g, P, prior, rng, n_chains=chains, sweeps=sweeps, burn=burn, cells=cells)
     V = U[rng.choice(len(U), n_weighted, replace=False)]
@@ -250,7 +279,7 @@ def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float =
     w = np.exp(logw - logw.max())
     w /= w.sum()
     pick = rng.choice(n_weighted, size=4000, p=w)
-    return Surrogate(np.exp(V[pick]), np.exp(U), float(1.0 / np.sum(w**2)), n_weighted,
+    return Surrogate(COORDS.to_h(V[pick]), COORDS.to_h(U), float(1.0 / np.sum(w**2)), n_weighted,
                      evaluations, moves)  # fmt: skip
 
 

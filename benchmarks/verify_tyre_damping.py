@@ -43,13 +43,13 @@ CHANNELS = ["z_s1", "z_s2", "z_u1", "z_u2"]
 PRIORS = {"EI": "uniform:0.5:1.5", "rhoA": "uniform:0.5:1.5"}
 
 
-def read_record(path: Path = RECORD):
-    """The clean record as a dataset (speed 10 m/s, x0 = -20 m), through `import-csv`'s reader."""
+def read_record(path: Path = RECORD, speed: float = 10.0):
+    """The clean record as a dataset (x0 = -20 m), through `import-csv`'s reader."""
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / path.name.removesuffix(".gz")
         with gzip.open(path, "rb") as src, open(csv, "wb") as dst:
             shutil.copyfileobj(src, dst)
-        return read_csv_measurement(csv, CHANNELS, speed=10.0, x0=-20.0)
+        return read_csv_measurement(csv, CHANNELS, speed=speed, x0=-20.0)
 
 
 def with_noise(clean, seed: int, percent: float = 0.01):
