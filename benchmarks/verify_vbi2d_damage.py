@@ -7,23 +7,38 @@ each element is either intact or lost exactly 20 % / 10 % (a 30 x 1 m mesh would
 at 6.5, 8.5, 14.5 and 15.5 m and smear their losses over half-damaged elements). The fast
 solver's banded path runs it (docs/benchmarks.md).
 
-Per seed: add_noise.py's uniform noise (A = ``--noise`` % of the largest unsprung acceleration,
-the record's one clean pass), the whitened likelihood with its sigma marginalised
-(`MultiPassLikelihood` of the one pass), free EI_1..EI_60 as multipliers of the intact EI
-(rhoA, damping and the vehicle held at VBI-2D's values, the engine force 0), prior of every
-EI_j `MostlyIntact` ``--prior`` (weight:sigma:max_reduction:upper; default 0.1:0.01:0.5:1.2).
-The posterior: `benchmarks/verify_damage.py`'s surrogate (a quadratic model of log L in
-u = log h at the posterior mode, found by trust-region Newton, times the exact prior, sampled by
+Per seed: add_noise.py's uniform noise (A = ``--noise`` % of the largest unsprung acceleration)
+on each pass (the record's one clean 10 m/s pass, and any ``--extra``), the whitened likelihood
+with each pass's sigma marginalised (`MultiPassLikelihood`), free EI_1..EI_60 as multipliers of
+the intact EI (rhoA, damping and the vehicle held at VBI-2D's values, the engine force 0),
+prior of every EI_j `MostlyIntact` ``--prior`` (weight:sigma:max_reduction:upper; default
+0.1:0.01:0.5:1.2). The posterior: `benchmarks/verify_damage.py`'s surrogate (a quadratic model
+of log L at the posterior mode, found by trust-region Newton, times the exact prior, sampled by
 a griddy Gibbs sampler, importance-corrected with the exact likelihood on ``--weighted``
-draws, whose effective sample size is printed). "Damaged" = P(EI_j < 0.95 EI_j,intact).
+draws, whose effective sample size is printed), here in the flexibility coordinates
+v_j = 1 - 1/h_j (``--coords``; the residual is nearly linear in them, so the correction keeps
+most of its draws: ESS 1200-2000 of 2000, against 3-38 in u = log h) and with a Gauss-Newton
+model of log L (``--model``, `gauss_newton_model`: 121 bridge solves a model instead of 1891).
+The Gibbs chains' R-hat (before the correction) is printed. "Damaged" = P(EI_j < 0.95
+EI_j,intact); a zone as a whole: P(its flexibility-weighted reduction > 5 %).
 
 Must hold (issue 19 item 5): the 90 % intervals of the reduction cover the truth in >= 90 % of
 the elements, both zones found (P > 0.9 on every element of each zone) and no false alarm
 (P > 0.5 on an intact element). Prints a table per seed and, as the last line, one JSON object
 (``--json FILE`` also writes it); ``--plot PNG`` draws the damage maps of the seeds.
 
-    python benchmarks/verify_vbi2d_damage.py --seeds 1,2,3 --json docs/damage/vbi2d_case3.json \
-        --plot docs/figures/vbi2d_damage.png
+    python benchmarks/verify_vbi2d_damage.py --seeds 1,2,3 --noise 0.001 \
+        --json docs/damage/vbi2d_case3_0.001pct.json --plot docs/figures/vbi2d_damage_0.001pct.png
+    python benchmarks/verify_vbi2d_damage.py --seeds 1 --noise 0.01 \
+        --extra 8:docs/damage/vbi2d/case3_damage_v8.csv.gz \
+        --extra 12:docs/damage/vbi2d/case3_damage_v12.csv.gz --json seed1.json   # (and 2, 3)
+    python benchmarks/verify_vbi2d_damage.py --merge seed1.json seed2.json seed3.json \
+        --json docs/damage/vbi2d_case3_0.01pct_3passes.json --plot docs/figures/...png
+
+More passes: ``--extra SPEED:FILE`` (VBI-2D records of the same case at other speeds, made
+with the README's Octave driver: ``DAMAGE=1 NELE=60 DISTANCE=56 ROAD=A ROAD_SEED=2021 CU=0
+SPEED=8`` (and 12); the driver's 10 m/s run reproduces case3_damage_v10 bit for bit). Pass k
+(0-based, the 10 m/s record first) gets the noise seed 1000 k + seed.
 """
 
 from __future__ import annotations
@@ -211,7 +226,23 @@ def main() -> None:
                         help="another pass: a VBI-2D record (csv.gz) at SPEED m/s")  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path)
+    parser.add_argument("--merge", nargs="+", type=Path, metavar="JSON",
+                        help="only join these runs' JSON (one seed each, run side by side) "
+                        "into --json and --plot")  # fmt: skip
     args = parser.parse_args()
+    if args.merge:
+        runs = [json.loads(f.read_text()) for f in args.merge]
+        out = {**runs[0], "seeds": [s for r in runs for s in r["seeds"]]}
+        for r in out["seeds"]:
+            print(f"seed {r['seed']}: coverage {r['coverage']:.3f}, zone P {r['zone_P']}, "
+                  f"min P damaged {r['min_P_damaged']:.3f}, max P intact "
+                  f"{r['max_P_intact']:.3f}, ESS {r['ess']:.0f}: per element "
+                  f"{'PASS' if r['passes'] else 'FAIL'}")  # fmt: skip
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=1) + "\n")
+        if args.plot:
+            plot(out["seeds"], args.plot)
+        return
     prior = damage.parse_prior(args.prior)
     records = [tyre.read_record(RECORD)]
     for extra in args.extra:  # more passes: SPEED:FILE, VBI-2D records made as its README says
