@@ -160,13 +160,17 @@ def quadratic_model(loglike, u0: np.ndarray, step: float):
     return float(f0), g, (V * w) @ V.T, len(points)
 
 
-def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100, cells=96):
+def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100, cells=96,
+          swaps=False):  # fmt: skip
     """Draws (n_chains * (sweeps - burn), n) of u from exp(quadratic) x prior(e^u) e^u.
 
     Each coordinate is drawn from its exact conditional: Gaussian from the quadratic (mean
     mu, sd s) times the prior, tabulated on ``cells`` cells over mu +- 6 s within the
     support (the prior density is bounded, so the conditional's mass lies there), a cell
-    drawn by its mass and the point uniformly inside it."""
+    drawn by its mass and the point uniformly inside it. ``swaps``: after each sweep, a
+    Metropolis swap of each pair of neighbours' values (the prior is the same on every
+    element, so only the quadratic changes): it moves a loss from one element to the next,
+    which single-coordinate draws cannot where neighbours trade stiffness."""
     n = u0.size
     lo, hi = COORDS.from_h(prior.support[0]), COORDS.from_h(prior.support[1])
     # Start near the expansion point, the posterior mode (a Gibbs chain moves by conditional
@@ -191,6 +195,15 @@ def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100,
             c = np.cumsum(p, axis=1)
             k = np.argmax(c >= rng.random(n_chains)[:, None] * c[:, -1:], axis=1)
             u[:, j] = left + (k + rng.random(n_chains)) * (right - left) / cells
+        if swaps:
+            Pd = (u - u0) @ P
+            for j in range(n - 1):
+                dj = u[:, j + 1] - u[:, j]  # u_j += dj, u_j+1 -= dj
+                curv = P[j, j] - 2 * P[j, j + 1] + P[j + 1, j + 1]
+                dq = (g[j] - g[j + 1] - Pd[:, j] + Pd[:, j + 1]) * dj - 0.5 * curv * dj**2
+                ok = np.log(rng.random(n_chains)) < dq
+                u[ok, j], u[ok, j + 1] = u[ok, j + 1], u[ok, j]
+                Pd[ok] += dj[ok, None] * (P[j] - P[j + 1])
         if sweep >= burn:
             out.append(u.copy())
     return np.concatenate(out)
@@ -263,14 +276,16 @@ SWEEP_GIBBS = (32, 150, 50, 64)
 
 def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float = 5e-4,
                         n_weighted: int = 800, run=HEADLINE_GIBBS,
-                        quadratic=quadratic_model) -> Surrogate:  # fmt: skip
+                        quadratic=quadratic_model, swaps=False) -> Surrogate:  # fmt: skip
     """The cheap posterior of EI_1..EI_n (see the module docstring): the quadratic model at
     the posterior mode (`posterior_mode`) times the exact prior, sampled by Gibbs, then
-    importance-corrected with the exact likelihood. ``quadratic``: see `posterior_mode`."""
+    importance-corrected with the exact likelihood. ``quadratic``: see `posterior_mode`;
+    ``swaps``: see `gibbs`."""
     u0, f0, g, P, evaluations, moves = posterior_mode(loglike, prior, n, step,
                                                       quadratic=quadratic)  # fmt: skip
     chains, sweeps, burn, cells = run
-    U = gibbs(u0, g, P, prior, rng, n_chains=chains, sweeps=sweeps, burn=burn, cells=cells)
+    U = gibbs(u0, g, P, prior, rng, n_chains=chains, sweeps=sweeps, burn=burn, cells=cells,
+              swaps=swaps)  # fmt: skip
     V = U[rng.choice(len(U), n_weighted, replace=False)]
     d = V - u0
     quad = f0 + d @ g - 0.5 * np.einsum("ij,jk,ik->i", d, P, d)

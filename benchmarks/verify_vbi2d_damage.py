@@ -150,7 +150,7 @@ def one_seed(records: list, seed: int, args, prior) -> dict:
     damage.COORDS = damage.FLEXIBILITY if args.coords == "flexibility" else damage.LOG
     quadratic = gauss_newton_model if args.model == "gauss-newton" else damage.quadratic_model
     sur = damage.surrogate_posterior(loglike, prior, N_ELEMENTS, rng, n_weighted=args.weighted,
-                                     quadratic=quadratic)  # fmt: skip
+                                     quadratic=quadratic, swaps=not args.no_swaps)  # fmt: skip
     wall = time.perf_counter() - t0
     truth = true_reduction()
     fig = damage.damage_figures(sur.draws, truth)
@@ -224,6 +224,8 @@ def main() -> None:
                         help="the surrogate's coordinates (verify_damage.Coordinates)")  # fmt: skip
     parser.add_argument("--extra", action="append", default=[], metavar="SPEED:FILE",
                         help="another pass: a VBI-2D record (csv.gz) at SPEED m/s")  # fmt: skip
+    parser.add_argument("--no-swaps", action="store_true",
+                        help="Gibbs without the neighbour swaps (verify_damage.gibbs)")  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path)
     parser.add_argument("--merge", nargs="+", type=Path, metavar="JSON",
