@@ -13,7 +13,7 @@ Per seed (uniform noise, A = 0.01 % of the largest unsprung acceleration, as add
    kept): posterior mean and sd of EI and of c_u1, c_u2.
 
 The identification model: paper2021 with engine.amplitude = 0 (VBI-2D has no engine force) and
-bridge.n_elements = 30 (the record's beam has 60; the fast solver takes up to 32). Prints a
+bridge.n_elements = 30 (the record's beam has 60; the fast solver took up to 32 then). Prints a
 table, then as the last line one JSON object. About 5 minutes per seed with --free-seeds.
 
     python benchmarks/verify_tyre_damping.py [--seeds 1,2,3,4,5] [--free-seeds 1] [--steps 300]
