@@ -13,7 +13,7 @@ Per seed (uniform noise, A = 0.01 % of the largest unsprung acceleration, as add
    kept): posterior mean and sd of EI and of c_u1, c_u2.
 
 The identification model: paper2021 with engine.amplitude = 0 (VBI-2D has no engine force) and
-bridge.n_elements = 30 (the record's beam has 60; the fast solver takes up to 32). Prints a
+bridge.n_elements = 30 (the record's beam has 60; the fast solver took up to 32 then). Prints a
 table, then as the last line one JSON object. About 5 minutes per seed with --free-seeds.
 
     python benchmarks/verify_tyre_damping.py [--seeds 1,2,3,4,5] [--free-seeds 1] [--steps 300]
@@ -43,13 +43,13 @@ CHANNELS = ["z_s1", "z_s2", "z_u1", "z_u2"]
 PRIORS = {"EI": "uniform:0.5:1.5", "rhoA": "uniform:0.5:1.5"}
 
 
-def read_record(path: Path = RECORD):
-    """The clean record as a dataset (speed 10 m/s, x0 = -20 m), through `import-csv`'s reader."""
+def read_record(path: Path = RECORD, speed: float = 10.0):
+    """The clean record as a dataset (x0 = -20 m), through `import-csv`'s reader."""
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / path.name.removesuffix(".gz")
         with gzip.open(path, "rb") as src, open(csv, "wb") as dst:
             shutil.copyfileobj(src, dst)
-        return read_csv_measurement(csv, CHANNELS, speed=10.0, x0=-20.0)
+        return read_csv_measurement(csv, CHANNELS, speed=speed, x0=-20.0)
 
 
 def with_noise(clean, seed: int, percent: float = 0.01):
