@@ -325,10 +325,12 @@ class KalmanNoiseModel:
     leaving it.
     """
 
-    def __init__(self, problem, vehicle):
+    def __init__(self, problem, vehicle, state_space: NoiseStateSpace | None = None):
+        """state_space: the residual's model when it is not the sensor noise's alone (the
+        discrepancy's states appended, `noise.discrepancy`); default `noise_state_space`."""
         layout = NoiseLayout.from_problem(problem)
         self.layout = layout
-        self.ss = noise_state_space(vehicle, layout)
+        self.ss = noise_state_space(vehicle, layout) if state_space is None else state_space
         ss = self.ss
         K, s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H[None, :], ss.P0, layout.n_grid)
         self.K, self.s = np.ascontiguousarray(K[:, 0]), np.ascontiguousarray(s[:, 0])
