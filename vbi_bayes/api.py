@@ -99,6 +99,7 @@ def inference_settings(
     noise_hyper: str | None = None,
     body_equation: str | None = None,
     cross_pass: bool | None = None,
+    discrepancy: str | None = None,
 ) -> InferenceSettings:
     """Return the model's ``[inference]`` settings with the given ones replacing them, validated."""
     from vbi_bayes.errors import ConfigError
@@ -113,7 +114,7 @@ def inference_settings(
     for key, value in (("likelihood", likelihood), ("sigma", sigma), ("init", init),
                        ("highpass", highpass), ("noise_model", noise_model),
                        ("noise_hyper", noise_hyper), ("body_equation", body_equation),
-                       ("cross_pass", cross_pass)):  # fmt: skip
+                       ("cross_pass", cross_pass), ("discrepancy", discrepancy)):  # fmt: skip
         if value is not None:
             setattr(settings, key, value)
     if priors:
@@ -136,6 +137,7 @@ def sample(
     noise_hyper: str | None = None,
     body_equation: str | None = None,
     cross_pass: bool | None = None,
+    discrepancy: str | None = None,
     sampler: str | None = None,
     output: PathLike | None = None,
     engine: str | None = None,
@@ -152,7 +154,8 @@ def sample(
     ``noise_model`` ("white", "channels", "ar1" or a noise model registered with
     `vbi_bayes.noise.register_noise_model`), ``noise_hyper`` ("plugin", "sample") and
     ``body_equation`` ("auto", "on", "off") and ``cross_pass`` (True: add the passes' road
-    consistency, `likelihood.cross_pass`) replace the model's ``[inference]`` settings
+    consistency, `likelihood.cross_pass`) and ``discrepancy`` ("none", "matern32",
+    "matern52": `likelihood.discrepancy`) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``ess``, ``threads``, ``checkpoint``, ``resume``,
@@ -186,7 +189,8 @@ def sample(
     settings = inference_settings(models[0], free=free, priors=priors, likelihood=likelihood,
                                   sigma=sigma, init=init, highpass=highpass,
                                   noise_model=noise_model, noise_hyper=noise_hyper,
-                                  body_equation=body_equation, cross_pass=cross_pass)  # fmt: skip
+                                  body_equation=body_equation, cross_pass=cross_pass,
+                                  discrepancy=discrepancy)  # fmt: skip
     run = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call

@@ -48,6 +48,9 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="several passes: add the road consistency between the passes of each lane and "
         "direction (a pass's mean road must match the densest pass's at its positions) to "
         "the likelihood"),
+    arg("--discrepancy", choices=("none", "matern32", "matern52"),
+        help="a model-discrepancy Gaussian process in position on the road mismatch, its "
+        "amplitude and length scale marginalised (default: none)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
@@ -121,6 +124,8 @@ def _inference_settings(args: argparse.Namespace, model):
         st.body_equation = args.body_equation
     if getattr(args, "cross_pass", None):
         st.cross_pass = True
+    if getattr(args, "discrepancy", None):
+        st.discrepancy = args.discrepancy
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in name_values(args.prior, "--prior").items():
         if name not in free and not st.is_noise_name(name):

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.noise.kalman import KalmanNoiseModel, NoiseStateSpace, noise_state_space
@@ -134,12 +135,56 @@ def grid_step(problem) -> float:
     return float(dx[0])
 
 
+@njit(cache=True, nogil=True)
+def _filter_lanes(e, f_ptr, f_col, f_val, H, K, s, x_prior, g0, g1):
+    """`kalman._filter` with the sets side by side (innermost: vectorised), the same Q and
+    posterior state: e (n_grid, n_sets) transposed, x_prior (n, n_sets)."""
+    n, n_sets = x_prior.shape
+    Q = np.zeros(n_sets)
+    x = x_prior.copy()
+    xp = np.empty((n, n_sets))
+    nu = np.empty(n_sets)
+    for g in range(g0, g1):
+        if g > 0:
+            for i in range(n):
+                for b in range(n_sets):
+                    xp[i, b] = 0.0
+                for p in range(f_ptr[i], f_ptr[i + 1]):
+                    c, j = f_val[p], f_col[p]
+                    for b in range(n_sets):
+                        xp[i, b] += c * x[j, b]
+        else:
+            xp[:, :] = x
+        for b in range(n_sets):
+            nu[b] = e[g, b]
+        for i in range(n):
+            h = H[i]
+            if h != 0.0:
+                for b in range(n_sets):
+                    nu[b] -= h * xp[i, b]
+        inv = 1.0 / s[g]
+        for b in range(n_sets):
+            Q[b] += nu[b] * nu[b] * inv
+        for i in range(n):
+            k = K[g, i]
+            for b in range(n_sets):
+                x[i, b] = xp[i, b] + k * nu[b]
+    return Q, x
+
+
 class DiscrepancyKalmanModel(KalmanNoiseModel):
     """`KalmanNoiseModel` of unit white sensor noise plus a Matern discrepancy of sd `sd`
-    (m per unit of sensor-noise sd, i.e. s_d / sigma) and length scale `length` (m)."""
+    (m per unit of sensor-noise sd, i.e. s_d / sigma) and length scale `length` (m); its data
+    pass runs the sets side by side (`_filter_lanes`, the same numbers)."""
 
     def __init__(self, problem, vehicle, kernel: str, sd: float, length: float):
         ss = noise_state_space(vehicle, NoiseLayout.from_problem(problem))
         ss = with_discrepancy(ss, kernel, sd, length, grid_step(problem))
         super().__init__(problem, vehicle, state_space=ss)
         self.kernel, self.sd, self.length = kernel, float(sd), float(length)
+
+    def _run(self, e, x_prior, g0, g1):
+        eT = np.ascontiguousarray(e[:, :g1].T)
+        Q, x = _filter_lanes(eT, *self._csr, self.ss.H, self.K, self.s,
+                             np.ascontiguousarray(x_prior.T), g0, g1)  # fmt: skip
+        return Q, x.T

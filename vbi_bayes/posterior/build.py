@@ -168,6 +168,10 @@ def _pass_likelihood(
     sqrt(Q/n) at the nominal parameters, starts the plug-in's search and centres the sampled
     sds' default priors."""
     sigma = None if settings.sigma == "marginal" else settings.sigma
+    if settings.discrepancy != "none":
+        from vbi_bayes.likelihood.discrepancy import DiscrepancyLikelihood
+
+        return DiscrepancyLikelihood(problem, sigma, settings.discrepancy), {}
     likelihood = make_likelihood(settings.likelihood, problem, sigma)
     noise = settings.noise
     if noise.takes_sigma:

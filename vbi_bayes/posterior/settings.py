@@ -15,6 +15,8 @@ The `[inference]` section of a model file (all keys optional):
     noise_hyper = "plugin"         # their hyper-parameters: "plugin" (default) or "sample"
     body_equation = "auto"         # the half car's body residual (`body_equation`): "auto"
                                    # (on when a free parameter enters it), "on" or "off"
+    discrepancy = "none"           # a model-discrepancy GP on the road mismatch: "none"
+                                   # (default), "matern32" or "matern52"
     data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
                                    # `vb.sample(model=FILE)` read when given no data
                                    # (paths relative to the model file)
@@ -64,7 +66,7 @@ DEFAULT_FREE = ("EI", "rhoA")
 #: The keys of [inference] besides the samplers' option tables (`inference_keys`).
 SETTING_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "sampler", "engine", "priors",
-    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data",
+    "noise_model", "noise_hyper", "body_equation", "cross_pass", "data", "discrepancy",
 )  # fmt: skip
 
 
@@ -126,6 +128,9 @@ class InferenceSettings:
     noise_hyper: str = "plugin"  # the noise model's hyper-parameters: "plugin" or "sample"
     body_equation: str = "auto"  # see likelihood.body_equation: "auto", "on", "off"
     cross_pass: bool = False  # the passes' road consistency (likelihood.cross_pass)
+    #: A model-discrepancy term on the road mismatch (likelihood.discrepancy): "none",
+    #: "matern32" or "matern52"
+    discrepancy: str = "none"
     #: The data files of the passes, as written in the file (see `inference_data_files`).
     data: tuple[str, ...] = ()
 
@@ -148,7 +153,7 @@ class InferenceSettings:
                 free = [f.strip() for f in free.split(",") if f.strip()]
             s.free = tuple(free)
         for key in ("likelihood", "sigma", "highpass", "init", "sampler", "noise_model",
-                    "noise_hyper", "body_equation", "cross_pass"):  # fmt: skip
+                    "noise_hyper", "body_equation", "cross_pass", "discrepancy"):  # fmt: skip
             if key in raw:
                 setattr(s, key, raw[key])
         if "data" in raw:
@@ -169,6 +174,23 @@ class InferenceSettings:
         s.validate(model.source)
         return s
 
+    def _validate_discrepancy(self, where: str, noise) -> None:
+        """The discrepancy term: a known kernel, on the whitened likelihood of the white
+        noise model with sigma marginal or given, one pass (`likelihood.discrepancy`)."""
+        from vbi_bayes.likelihood.discrepancy import DISCREPANCY
+
+        if self.discrepancy not in DISCREPANCY:
+            raise ConfigError(f"{where} discrepancy: unknown {self.discrepancy!r} (valid: "
+                              f"{', '.join(DISCREPANCY)})")  # fmt: skip
+        if self.discrepancy != "none" and (
+            self.likelihood != "whitened" or not noise.takes_sigma or self.sigma == "sample"
+            or self.cross_pass
+        ):  # fmt: skip
+            raise ConfigError(
+                f"{where} discrepancy = {self.discrepancy!r} needs the whitened likelihood "
+                "with the white noise model, sigma 'marginal' or a number, no cross_pass"
+            )
+
     def validate(self, source: str = "<settings>") -> None:
         """Refuse invalid or inconsistent settings: a ConfigError naming `source` and the key."""
         where = f"{source}: [inference]"
@@ -186,6 +208,7 @@ class InferenceSettings:
                 f"{where} body_equation = 'on' needs the whitened likelihood with the white "
                 "noise model"
             )
+        self._validate_discrepancy(where, noise)
         if not isinstance(self.cross_pass, bool):
             raise ConfigError(f"{where} cross_pass: true or false, got {self.cross_pass!r}")
         if self.cross_pass and (
