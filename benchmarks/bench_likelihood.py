@@ -11,7 +11,9 @@ machine may be shared). Two problems side by side:
   factor per set, frozen in its steady state), and the exact per-vehicle Kalman filter of
   the previous implementation (`exact_vehicle_noise=True`) as the baseline; and the
   log-likelihood `build_posterior` gives there (k_s1 enters the body: with the body
-  equation's residual, `likelihood.body_equation`).
+  equation's residual, `likelihood.body_equation`);
+- the whitened log-likelihood with the discrepancy term (`likelihood.discrepancy`, Matern 3/2
+  and 5/2), bridge only, against the whitened one of the same run (goal: at least half).
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -39,6 +41,7 @@ from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E40
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.likelihood import WhitenedLikelihood, make_likelihood  # noqa: E402
 from vbi_bayes.likelihood.body_equation import WithBodyEquation  # noqa: E402
+from vbi_bayes.likelihood.discrepancy import DiscrepancyLikelihood  # noqa: E402
 from vbi_bayes.noise.kalman import KalmanNoiseModel  # noqa: E402
 from vbi_bayes.simulation import simulate  # noqa: E402
 
@@ -95,9 +98,12 @@ def main() -> None:
     exact_v = WhitenedLikelihood(vehicle, exact_vehicle_noise=True)
     # What `build_posterior` gives with k_s1 free: the body equation's residual added.
     body_v = WithBodyEquation(loglike_v, vehicle)
+    # The discrepancy term (likelihood.discrepancy), its hyper-parameters marginalised over
+    # the nodes kept at the mixture's maximum (their number printed below).
+    disc = {k: DiscrepancyLikelihood(problem, None, k) for k in ("matern32", "matern52")}
     for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
                    (vehicle.objective, theta_v), (loglike_v, theta_v),
-                   (body_v, theta_v)):  # fmt: skip
+                   (body_v, theta_v), *((d, theta) for d in disc.values())):  # fmt: skip
         fn(th)  # warm-up: compilation or cache load
     diff = float(np.max(np.abs(loglike(theta) - previous(theta))))
     diff_v = float(np.max(np.abs(loglike_v(theta_v) - exact_v(theta_v))))
@@ -115,6 +121,10 @@ def main() -> None:
         "log L, vehicle free": rate(lambda: loglike_v(fresh()), n, max(rep // 2, 3)),
         "log L, vehicle free, body equation": rate(lambda: body_v(fresh()), n, max(rep // 2, 3)),
         "exact per-vehicle log L (baseline)": rate(lambda: exact_v(fresh()), n, 2),
+        **{
+            f"log L + discrepancy {k}, bridge only": rate(lambda d=d: d(theta), n, rep)
+            for k, d in disc.items()
+        },
     }
     print(f"paper2021, 0.01 % noise, batch {n}; {meas.n_steps} samples, {problem.x.size} grid "
           f"points, {problem.bridge_points.size} on the bridge")  # fmt: skip
@@ -125,6 +135,8 @@ def main() -> None:
     print(f"bridge only: log L new vs previous, max |difference| {diff:.1e}; vehicle free: "
           f"banded vs exact Kalman per vehicle {diff_v:.1e} (log L about "
           f"{np.median(loglike(theta)):.6g})")  # fmt: skip
+    for k, d in disc.items():
+        print(f"discrepancy {k}: {d.kept.size} of {len(d.nodes)} nodes kept; {d.describe()}")
     med = {k: v[0] for k, v in rows.items()}
     print(json.dumps({
         "batch": n,
@@ -142,6 +154,11 @@ def main() -> None:
                                                   / med["log L, vehicle free"], 2),
         "max_abs_loglike_difference": diff,
         "max_abs_loglike_difference_vehicle_free": diff_v,
+        **{f"discrepancy_{k}_evals_per_s": round(med[f"log L + discrepancy {k}, bridge only"], 1)
+           for k in disc},
+        **{f"discrepancy_{k}_vs_whitened": round(med[f"log L + discrepancy {k}, bridge only"]
+                                                 / med["log L, bridge only"], 3)
+           for k in disc},
     }))  # fmt: skip
 
 

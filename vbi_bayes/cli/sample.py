@@ -48,9 +48,10 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="several passes: add the road consistency between the passes of each lane and "
         "direction (a pass's mean road must match the densest pass's at its positions) to "
         "the likelihood"),
-    arg("--discrepancy", choices=("none", "matern32", "matern52"),
+    arg("--discrepancy", choices=("none", "matern32", "matern52", "matern32+none", "matern52+none"),
         help="a model-discrepancy Gaussian process in position on the road mismatch, its "
-        "amplitude and length scale marginalised (default: none)"),
+        "amplitude and length scale marginalised; <kernel>+none: the evidence chooses between "
+        "it and none (default: none)"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "

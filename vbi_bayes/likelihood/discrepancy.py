@@ -44,8 +44,9 @@ __all__ = [
     "DiscrepancyLikelihood",
 ]
 
-#: What ``[inference] discrepancy`` and ``--discrepancy`` accept ("none": the likelihood as is).
-DISCREPANCY = ("none", *DISCREPANCY_KERNELS)
+#: What ``[inference] discrepancy`` and ``--discrepancy`` accept ("none": the likelihood as
+#: is; "<kernel>+none": the evidence chooses between none and the kernel).
+DISCREPANCY = ("none", *DISCREPANCY_KERNELS, *(f"{k}+none" for k in DISCREPANCY_KERNELS))
 #: Nodes of r = s_d / (sigma s_1): 1 .. 1e8, two per decade. Below 1 the discrepancy's step
 #: from one grid point to the next is far below the noise's (invisible: the same as none);
 #: 1e8 is beyond the largest mismatch of the model-error cases (docs/model-error.md).
@@ -54,12 +55,18 @@ DEFAULT_RATIOS = tuple(10.0 ** (k / 2) for k in range(17))
 DEFAULT_LENGTHS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 #: Nodes more than this many log units below the best at the reference are dropped.
 KEEP_LOG = 30.0
+#: The prior weight of no discrepancy in a "<kernel>+none" mixture.
+NONE_WEIGHT = 0.5
 
 
 class DiscrepancyLikelihood(WhitenedLikelihood):
     """The whitened likelihood of the bridge parameters with a Matern discrepancy on the
     residual, its amplitude and length scale marginalised over log-spaced nodes (module
-    docstring). Bridge parameters only, at a constant speed, spring-only tyres."""
+    docstring). Bridge parameters only, at a constant speed, spring-only tyres.
+
+    kernel: "matern32" or "matern52", or either with "+none": the no-discrepancy likelihood
+    joins the mixture with prior weight `NONE_WEIGHT` (the nodes share the rest), so that the
+    evidence chooses between the whitened likelihood as it is and one with a discrepancy."""
 
     kind = "whitened"
     sigma_units = "m/s^2"
@@ -72,10 +79,13 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         ratios: tuple[float, ...] = DEFAULT_RATIOS,
         lengths: tuple[float, ...] = DEFAULT_LENGTHS,
         reference: np.ndarray | None = None,
+        keep_log: float = KEEP_LOG,
     ):
         """reference: the parameter set at which the nodes are pruned (default: the maximum of
-        the full mixture, searched from the nominal parameters)."""
-        if kernel not in DISCREPANCY_KERNELS:
+        the full mixture, searched from the nominal parameters); keep_log: how far below the
+        best (in log posterior weight) a node is kept there (inf: every node)."""
+        base, plus, none = kernel.partition("+")
+        if base not in DISCREPANCY_KERNELS or (plus and none != "none"):
             raise ConfigError(f"discrepancy: unknown {kernel!r} (valid: {', '.join(DISCREPANCY)})")
         super().__init__(problem, sigma)
         if problem.space.vehicle_names or self.varying:
@@ -85,7 +95,8 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
             )
         if not (min(ratios) > 0 and min(lengths) > 0):
             raise ConfigError("discrepancy: nodes of disc_ratio and disc_length must be > 0")
-        self.discrepancy = kernel
+        self.discrepancy, self.kernel, self.keep_log = kernel, base, float(keep_log)
+        self.with_none = bool(plus)
         pts = problem.bridge_points
         self._window = (int(pts[0]), int(pts[-1]) + 1)
         self._fixed = problem.residual(problem.space.nominal()[None, :])[0]
@@ -94,18 +105,19 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         self.unit_sd = float(np.sqrt(noise.s[-1]))
         self.ratios, self.lengths = tuple(map(float, ratios)), tuple(map(float, lengths))
         self.nodes = np.array([(r, ln) for r in ratios for ln in lengths], dtype=float)
-        self._log_prior = -np.log(len(self.nodes))
+        w_none = NONE_WEIGHT if self.with_none else 0.0
+        self._log_prior_node = np.log((1.0 - w_none) / len(self.nodes))
+        self._log_prior_none = np.log(w_none) if self.with_none else -np.inf
         self._models: dict[int, DiscrepancyKalmanModel] = {}
         self.kept = np.arange(len(self.nodes))
-        self.reference = self._search() if reference is None else np.asarray(reference, float)
-        if reference is not None:
+        self.none_kept = self.with_none
+        if reference is None:
+            self.reference = self._search()
+        else:
+            self.reference = np.asarray(reference, dtype=float)
             self._prune(self.reference, self.kept)
-        ll = self.node_loglik(self.reference[None, :])[0]
-        if not np.any(np.isfinite(ll)):
-            raise DataError("discrepancy: the likelihood is not finite at the reference")
-        keep = ll >= np.max(ll) - KEEP_LOG
-        self.kept = self.kept[keep]
-        self.reference_weights = np.exp(ll[keep] - logsumexp(ll[keep]))
+        w = self._log_weights(self.reference)
+        self.reference_weights = np.exp(w - logsumexp(w))
         for j in set(self._models) - set(self.kept.tolist()):
             del self._models[j]  # free the filters of dropped nodes
 
@@ -114,22 +126,11 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         if j not in self._models:
             r, length = self.nodes[j]
             model = DiscrepancyKalmanModel(
-                self.problem, self.problem.vehicle, self.discrepancy, r * self.unit_sd, length
+                self.problem, self.problem.vehicle, self.kernel, r * self.unit_sd, length
             )
             model.condition_on(self._fixed, *self._window)
             self._models[j] = model
         return self._models[j]
-
-    def _residual(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The residual up to the end of the bridge stretch (n_sets, g1), what the
-        conditioned filters read (their columns before g0 are not read), with non-finite
-        rows (non-physical sets) zeroed, and which rows those were."""
-        g0, g1 = self._window
-        stretch = self._stretch(params)
-        bad = ~np.all(np.isfinite(stretch), axis=1)
-        e = np.zeros((stretch.shape[0], g1))
-        e[:, g0:] = np.where(bad[:, None], 0.0, stretch)
-        return e, bad
 
     def _split_sigma(self, theta: np.ndarray):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
@@ -137,31 +138,52 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
             return theta[:, :-1], theta[:, -1]
         return theta, self.sigma
 
-    def node_loglik(self, theta: np.ndarray) -> np.ndarray:
-        """log L_j(theta) of every kept node j, (n_sets, n_kept), the prior weights left out;
-        theta with the sigma column when sigma is sampled."""
-        params, sigma = self._split_sigma(theta)
-        e, bad = self._residual(params)
+    def _loglik(self, Q: np.ndarray, logdet: float, sigma) -> np.ndarray:
+        """log L of the Mahalanobis terms Q under a covariance of log-determinant logdet."""
         n = self._nominal.n
-        out = np.empty((params.shape[0], self.kept.size))
         with np.errstate(divide="ignore", invalid="ignore"):
-            for i, j in enumerate(self.kept):
-                model = self._model(int(j))
-                Q = model.mahalanobis(e)
-                Q[bad] = np.inf
-                if sigma is None:
-                    ll = -0.5 * n * np.log(Q) - 0.5 * model.logdet
-                else:
-                    s = np.asarray(sigma, dtype=float)
-                    ll = -0.5 * Q / s**2 - n * np.log(s) - 0.5 * model.logdet
-                out[:, i] = ll - 0.5 * n * np.log(2 * np.pi)
+            if sigma is None:
+                ll = -0.5 * n * np.log(Q) - 0.5 * logdet
+            else:
+                s = np.asarray(sigma, dtype=float)
+                ll = -0.5 * Q / s**2 - n * np.log(s) - 0.5 * logdet
+        return ll - 0.5 * n * np.log(2 * np.pi)
+
+    def node_loglik(self, theta: np.ndarray) -> np.ndarray:
+        """log L of each kept column (n_sets, n_kept (+ 1)): the kept nodes, then the
+        no-discrepancy likelihood where it is kept; prior weights left out; theta with the
+        sigma column when sigma is sampled."""
+        params, sigma = self._split_sigma(theta)
+        g0, g1 = self._window
+        stretch = self._stretch(params)
+        bad = ~np.all(np.isfinite(stretch), axis=1)
+        stretch = np.where(bad[:, None], 0.0, stretch)
+        e = np.zeros((stretch.shape[0], g1))  # what the conditioned filters read (from g0)
+        e[:, g0:] = stretch
+        cols = []
+        for j in self.kept:
+            model = self._model(int(j))
+            cols.append(self._loglik(model.mahalanobis(e), model.logdet, sigma))
+        if self.none_kept:
+            Q = self._nominal.stretch_mahalanobis(stretch)
+            cols.append(self._loglik(Q, self._nominal.logdet, sigma))
+        out = np.stack(cols, axis=1) if cols else np.empty((params.shape[0], 0))
+        out[bad] = -np.inf
         return np.where(np.isfinite(out), out, -np.inf)
 
+    def _column_priors(self) -> np.ndarray:
+        return np.r_[np.full(self.kept.size, self._log_prior_node),
+                     [self._log_prior_none] if self.none_kept else []]  # fmt: skip
+
+    def _log_weights(self, x: np.ndarray) -> np.ndarray:
+        """log prior + log L of each kept column at one parameter set x."""
+        return self.node_loglik(x[None, :])[0] + self._column_priors()
+
     def __call__(self, theta: np.ndarray) -> np.ndarray:
-        """log sum_j w_j L_j(theta) over the kept nodes (module docstring)."""
-        ll = self.node_loglik(theta)
+        """log sum_j w_j L_j(theta) over the kept columns (module docstring)."""
+        ll = self.node_loglik(theta) + self._column_priors()
         with np.errstate(invalid="ignore"):
-            out = logsumexp(ll, axis=1) + self._log_prior
+            out = logsumexp(ll, axis=1)
         return np.where(np.isfinite(out), out, -np.inf)
 
     def terms(self, theta):
@@ -170,26 +192,32 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
     def _neighbours(self, nodes: np.ndarray) -> np.ndarray:
         """These nodes and their neighbours on the (ratio, length) grid (3 x 3 blocks)."""
         shape = (len(self.ratios), len(self.lengths))
-        i, k = np.unravel_index(nodes, shape)
+        i, k = np.unravel_index(np.asarray(nodes, dtype=np.int64), shape)
         di, dk = np.meshgrid([-1, 0, 1], [-1, 0, 1], indexing="ij")
         i = np.clip(i[:, None] + di.ravel(), 0, shape[0] - 1)
         k = np.clip(k[:, None] + dk.ravel(), 0, shape[1] - 1)
         return np.unique(np.ravel_multi_index((i.ravel(), k.ravel()), shape))
 
     def _prune(self, x: np.ndarray, candidates: np.ndarray) -> int:
-        """Keep the candidates within KEEP_LOG of the best at x; return the best node."""
-        self.kept = np.asarray(candidates)
-        ll = self.node_loglik(x[None, :])[0]
-        self.kept = self.kept[ll >= np.max(ll) - KEEP_LOG]
-        return int(self.kept[np.argmax(ll[ll >= np.max(ll) - KEEP_LOG])])
+        """Keep the candidates (and the no-discrepancy column, where the mixture has it) whose
+        posterior weight at x is within keep_log of the best; return the best node."""
+        self.kept, self.none_kept = np.asarray(candidates, dtype=np.int64), self.with_none
+        w = self._log_weights(x)
+        if not np.any(np.isfinite(w)):
+            raise DataError("discrepancy: the likelihood is not finite at the reference")
+        keep = w >= np.max(w) - self.keep_log
+        best = int(self.kept[np.argmax(w[: self.kept.size])])
+        self.kept = self.kept[keep[: self.kept.size]]
+        self.none_kept = self.with_none and bool(keep[-1])
+        return best
 
     def _search(self) -> np.ndarray:
         """The maximum of the mixture over the free parameters (the reference of the
         pruning), without building every node's filter: every other node of the grid at the
-        nominal parameters, the fine nodes around those within KEEP_LOG of the best, then
-        Nelder-Mead over theta with the kept nodes, their neighbours added and pruned again
+        nominal parameters, the fine nodes around the kept ones and the best, then
+        Nelder-Mead over theta with the kept columns, the neighbours added and pruned again
         there, until the best node stays (at most 3 rounds). Nodes never built are those
-        whose coarse neighbours were all below exp(-KEEP_LOG) of the best."""
+        whose coarse neighbours were all below exp(-keep_log) of the best."""
         if self.sigma == "sample":
             raise ConfigError("discrepancy with sigma = 'sample': give the reference parameters")
         x = self.problem.space.nominal()
@@ -199,8 +227,8 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
             np.meshgrid(np.arange(0, shape[0], 2), np.arange(0, shape[1], 2), indexing="ij"),
             shape,
         ).ravel()
-        self._prune(x, coarse)
-        best = self._prune(x, self._neighbours(self.kept))
+        best = self._prune(x, coarse)
+        best = self._prune(x, self._neighbours(np.r_[self.kept, best]))
 
         def neg(t: np.ndarray) -> float:
             v = self(t[None, :])[0]
@@ -213,34 +241,44 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
                          "xatol": 1e-6, "fatol": 1e-4, "maxfev": 400},
             )  # fmt: skip
             x, scale = np.asarray(res.x, dtype=float), scale / 4
-            previous, best = best, self._prune(x, self._neighbours(self.kept))
+            previous = best
+            best = self._prune(x, self._neighbours(np.r_[self.kept, best]))
             if best == previous:
                 break
         return x
 
     def hyper_summary(self) -> dict[str, float]:
-        """The kept nodes' posterior at the reference: its mean log10 disc_ratio, disc_length
-        (m) and s_d (m, at the plug-in sigma of the best node when sigma is marginalised)."""
+        """The mixture's posterior at the reference: the weight of no discrepancy, and given
+        a discrepancy its mean log10 disc_ratio, geometric-mean disc_length (m) and s_d (m, at
+        the plug-in sigma of the best node when sigma is marginalised)."""
         w = self.reference_weights
+        w_nodes = w[: self.kept.size]
+        out = {"p_none": float(w[-1]) if self.none_kept else 0.0,
+               "nodes_kept": int(self.kept.size)}  # fmt: skip
+        if not self.kept.size:
+            return out
+        w_nodes = w_nodes / w_nodes.sum()
         r, length = self.nodes[self.kept].T
-        best = int(self.kept[np.argmax(w)])
         params, sigma = self._split_sigma(self.reference[None, :])
         if sigma is None:
-            model = self._model(best)
-            sigma = float(np.sqrt(model.mahalanobis(self._residual(params)[0])[0] / model.n))
+            model = self._model(int(self.kept[np.argmax(w_nodes)]))
+            Q = self._nominal.stretch_mahalanobis(self._stretch(params))  # white noise alone
+            sigma = float(np.sqrt(Q[0] / model.n))
         sd = float(np.ravel(sigma)[0])
-        return {
-            "log10_disc_ratio": float(w @ np.log10(r)),
-            "disc_length": float(np.exp(w @ np.log(length))),
-            "disc_sd_m": float(np.exp(w @ np.log(r))) * self.unit_sd * sd,
-            "nodes_kept": int(self.kept.size),
-        }
+        out.update({
+            "log10_disc_ratio": float(w_nodes @ np.log10(r)),
+            "disc_length": float(np.exp(w_nodes @ np.log(length))),
+            "disc_sd_m": float(np.exp(w_nodes @ np.log(r))) * self.unit_sd * sd,
+        })  # fmt: skip
+        return out
 
     def describe(self) -> str:
         h = self.hyper_summary()
         s = "marginalised (Jeffreys)" if self.sigma is None else str(self.sigma)
-        return (
-            f"whitened + discrepancy {self.discrepancy} (sigma: {s} m/s^2; disc_ratio ~ "
-            f"10^{h['log10_disc_ratio']:.2f}, disc_length ~ {h['disc_length']:.3g} m, s_d ~ "
-            f"{h['disc_sd_m']:.3g} m; {h['nodes_kept']} of {len(self.nodes)} nodes kept)"
-        )
+        text = f"whitened + discrepancy {self.discrepancy} (sigma: {s} m/s^2"
+        if self.with_none:
+            text += f"; P(no discrepancy) = {h['p_none']:.3g}"
+        if h["nodes_kept"]:
+            text += (f"; disc_ratio ~ 10^{h['log10_disc_ratio']:.2f}, disc_length ~ "
+                     f"{h['disc_length']:.3g} m, s_d ~ {h['disc_sd_m']:.3g} m")  # fmt: skip
+        return text + f"; {h['nodes_kept']} of {len(self.nodes)} nodes kept)"
