@@ -209,6 +209,10 @@ def _bad_inputs(w: Path) -> dict[str, tuple[list, list[str]]]:
         "prior not free": ([*smp, "--prior", "k_s1=uniform:0:1"], ["--prior k_s1", "not free"]),
         "negative sigma": ([*smp, "--sigma", "-1"], ["--sigma -1", "> 0"]),
         "cross-pass of one pass": ([*smp, "--cross-pass"], ["cross_pass", "two or more passes"]),
+        "discrepancy on iid": (
+            [*smp, "--discrepancy", "matern32", "--likelihood", "iid"],
+            ["discrepancy = 'matern32'", "whitened likelihood"],
+        ),  # fmt: skip
         "--dx without passes": (
             ["simulate", "paper2021", "--dx", "0.01", "-o", w / "x.nc"],
             ["--dx", "--passes"],
