@@ -13,7 +13,8 @@ machine may be shared). Two problems side by side:
   log-likelihood `build_posterior` gives there (k_s1 enters the body: with the body
   equation's residual, `likelihood.body_equation`);
 - the whitened log-likelihood with the discrepancy term (`likelihood.discrepancy`, Matern 3/2
-  and 5/2), bridge only, against the whitened one of the same run (goal: at least half).
+  alone and with no discrepancy in the mixture), bridge only, against the whitened one of the
+  same run (goal: at least half its evaluations/s).
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -100,7 +101,7 @@ def main() -> None:
     body_v = WithBodyEquation(loglike_v, vehicle)
     # The discrepancy term (likelihood.discrepancy), its hyper-parameters marginalised over
     # the nodes kept at the mixture's maximum (their number printed below).
-    disc = {k: DiscrepancyLikelihood(problem, None, k) for k in ("matern32", "matern52")}
+    disc = {k: DiscrepancyLikelihood(problem, None, k) for k in ("matern32", "matern32+none")}
     for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
                    (vehicle.objective, theta_v), (loglike_v, theta_v),
                    (body_v, theta_v), *((d, theta) for d in disc.values())):  # fmt: skip
