@@ -21,8 +21,10 @@ the grid off the bridge like the whitened likelihood's reference filter). With t
 grid points the nodes' posterior is sharp, so the nodes whose weight at the reference theta
 (the maximum of the full mixture, found once by Nelder-Mead from the nominal parameters) is
 below exp(-`KEEP_LOG`) of the best are dropped: each evaluation then filters only the kept
-nodes (usually one or two). The dropped nodes' weights are below 1e-13 of the best at that
-theta; the posterior of theta lies within a few sd of it, where they stay negligible.
+nodes (one to four on the cases of docs/model-error.md). The dropped nodes' weights are
+below 1e-13 of the best at that theta; that they stay negligible over the posterior of theta
+(a few sd around it) is assumed, not checked. "<kernel>+none" adds the whitened likelihood
+itself to the mixture (prior weight `NONE_WEIGHT`), pruned by the same rule.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ __all__ = [
 DISCREPANCY = ("none", *DISCREPANCY_KERNELS, *(f"{k}+none" for k in DISCREPANCY_KERNELS))
 #: Nodes of r = s_d / (sigma s_1): 1 .. 1e8, two per decade. Below 1 the discrepancy's step
 #: from one grid point to the next is far below the noise's (invisible: the same as none);
-#: 1e8 is beyond the largest mismatch of the model-error cases (docs/model-error.md).
+#: 1e8 is far beyond the largest the model-error cases chose (1e3, docs/model-error.md).
 DEFAULT_RATIOS = tuple(10.0 ** (k / 2) for k in range(17))
 #: Nodes of l_d (m): 0.25 .. 16 m, doubling (from 25 grid steps of 1 cm to half the span).
 DEFAULT_LENGTHS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
