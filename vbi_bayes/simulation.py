@@ -26,6 +26,7 @@ from vbi_bayes.physics.coupling import AxleInputs, CoupledResponse, solve_couple
 from vbi_bayes.physics.kinematics import front_axle_motion, road_start
 from vbi_bayes.physics.newmark import period_elongation
 from vbi_bayes.physics.road import RoadProfile
+from vbi_bayes.physics.sensor_errors import body_channels, channel_gains, record_accelerations
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle, engine_force
 
 # the estimate before a run lives where a preflight reaches it without numerical libraries
@@ -134,6 +135,19 @@ class Simulation:
         """The vehicle DOF accelerations (n_steps, n_dof), as a noise-free sensor records them."""
         return self.response.z_ddot
 
+    @cached_property
+    def acceleration_sensor(self) -> np.ndarray:
+        """The noise-free record (n_steps, n_dof): the true accelerations through the sensor
+        errors of ``[measurement]`` (gains, body delay; `physics.sensor_errors`), before the
+        noise is added. The true accelerations where the sensors are exact."""
+        m = self.model.measurement
+        gains = channel_gains(m, self.vehicle.dof_names)
+        if m.delay_body == 0.0 and np.all(gains == 1.0):
+            return self.acceleration_clean
+        body = body_channels(self.vehicle.contact_dof, self.vehicle.n_dof)
+        return record_accelerations(self.acceleration_clean, self.model.scenario.dt, gains,
+                                    m.delay_body, body)  # fmt: skip
+
     @property
     def loss_of_contact(self) -> np.ndarray:
         """(n_steps, n_axles) True where the contact force is negative (the wheel lifts off)."""
@@ -146,7 +160,9 @@ class Simulation:
     def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
         """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible)."""
         m = measurement or self.model.measurement
-        return self.acceleration_clean + measurement_noise(
+        # The noise (its amplitude from the true accelerations) is added after the sensor
+        # errors: it is the sensor's own, whatever its gain.
+        return self.acceleration_sensor + measurement_noise(
             self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
             m.channel_scales, m.ar_phi,
         )  # fmt: skip
@@ -162,7 +178,7 @@ class Simulation:
         ds = xr.Dataset(
             {
                 "acceleration": (("time", "channel"), self.measure(m)),
-                "acceleration_clean": (("time", "channel"), self.acceleration_clean),
+                "acceleration_clean": (("time", "channel"), self.acceleration_sensor),
                 "displacement_clean": (("time", "channel"), self.response.z),
                 "axle_position": (tx, self.axle_position),
                 "contact_force": (tx, self.contact_force),
@@ -175,8 +191,9 @@ class Simulation:
             coords={"time": self.time, "channel": channels, "axle": axles},
         )
         if not sc.constant_speed:  # the inverse map reads the travel from here
-            ds["x_front"] = ("time", self.axle_position[:, 0]
-                             + sc.direction * self.vehicle.axle_offsets[0])  # fmt: skip
+            x_front = self.axle_position[:, 0] + sc.direction * self.vehicle.axle_offsets[0]
+            # The recorded travel is the true one / speed_scale (section 10).
+            ds["x_front"] = ("time", sc.x0 + (x_front - sc.x0) / m.speed_scale)
             ds["x_front"].attrs["units"] = "m"
         units = {
             "time": "s",
@@ -200,7 +217,7 @@ class Simulation:
                 "vbi_bayes_version": __version__,
                 "model_toml": model_to_toml(self.model),
                 "vehicle_type": self.vehicle.kind,
-                "speed": sc.speed,
+                "speed": sc.speed / m.speed_scale,
                 "x0": sc.x0,
                 "direction": sc.direction,
                 "dt": sc.dt,

@@ -189,6 +189,19 @@ class MeasurementConfig:
     # The sensor's white-noise sd as its data sheet states it (m/s^2; 0: not stated): the
     # model checks compare the fitted noise sd with it (simulated data carry their own).
     noise_sd: float = 0.0
+    # Sensor errors (docs/model.md section 10; `vbi_bayes.physics.sensor_errors`): the gain of
+    # each accelerometer (recorded = gain x true acceleration, 1 = exact; one key per channel
+    # name, `gain_<channel>`, those of other vehicle kinds must stay 1), the ratio of the true
+    # speed to the recorded one, and the lag (s) of the body channels behind the unsprung ones.
+    gain_z_s1: float = 1.0
+    gain_z_s2: float = 1.0
+    gain_z_u1: float = 1.0
+    gain_z_u2: float = 1.0
+    gain_z_s: float = 1.0
+    gain_z_u: float = 1.0
+    gain_z: float = 1.0
+    speed_scale: float = 1.0
+    delay_body: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -123,6 +123,9 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "channel_scales": _Rule("list", lo=0.0),
         "ar_phi": _Rule("float", lo=0.0, lo_open=False, hi=1.0),
         "noise_sd": _NONNEG,
+        **{f"gain_{c}": _POS for c in ("z_s1", "z_s2", "z_u1", "z_u2", "z_s", "z_u", "z")},
+        "speed_scale": _POS,
+        "delay_body": _FINITE,
     },
 }
 
@@ -478,6 +481,30 @@ def _build_vehicle(table: Mapping[str, Any], where: _Where) -> VehicleConfig:
     return _build(VEHICLE_CLASSES[kind], table, where, vehicle_type=kind)
 
 
+#: Vehicle type -> its acceleration channels (`physics.vehicle` dof_names): the gains
+#: ``[measurement] gain_<channel>`` it has.
+VEHICLE_CHANNELS: dict[str, tuple[str, ...]] = {
+    "half_car": ("z_s1", "z_s2", "z_u1", "z_u2"),
+    "quarter_car": ("z_s", "z_u"),
+    "sprung_mass": ("z",),
+    "moving_force": (),
+}
+#: Every ``[measurement]`` gain key.
+GAIN_KEYS: tuple[str, ...] = tuple(k for k in MEASUREMENT_KEYS if k.startswith("gain_"))
+
+
+def _check_gains(measurement: MeasurementConfig, vehicle: VehicleConfig, where: _Where) -> None:
+    # A gain of a channel this vehicle does not have would silently do nothing.
+    own = {f"gain_{c}" for c in VEHICLE_CHANNELS[vehicle.type]}
+    for key in GAIN_KEYS:
+        if key not in own and getattr(measurement, key) != 1.0:
+            raise where.error(
+                f"the {vehicle.type} has no channel {key[5:]} (gains: "
+                f"{', '.join(sorted(own)) or 'none'})",
+                key,
+            )
+
+
 def parse_model(data: Mapping[str, Any] | str, source: str = "<string>") -> Model:
     """Validate a model given as a TOML-shaped mapping or as TOML text."""
     if isinstance(data, str):
@@ -506,5 +533,6 @@ def parse_model(data: Mapping[str, Any] | str, source: str = "<string>") -> Mode
             parts[name] = _build_vehicle(table, where)
         else:
             parts[name] = _build(_SECTION_CLASSES[name], table, where)
+    _check_gains(parts["measurement"], parts["vehicle"], _Where(source, "measurement"))
     inference = _check_table(data.get("inference", {}), _Where(source, "inference"))
     return Model(**parts, inference=copy.deepcopy(dict(inference)), source=source)

@@ -27,6 +27,7 @@ only the samples at which an axle is on the bridge enter the bridge-dependent pa
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -46,10 +47,11 @@ from vbi_bayes.identify.fast_bridge import (
     mismatch_objective,
     mismatch_residual,
 )
-from vbi_bayes.identify.parameters import ParameterSpace
+from vbi_bayes.identify.parameters import SPEED_SCALE_RANGE, ParameterSpace
 from vbi_bayes.identify.vehicle_batch import VehicleRows, road_difference
 from vbi_bayes.io import dataset_direction
 from vbi_bayes.physics.newmark import integrate_acceleration, tyre_filter
+from vbi_bayes.physics.sensor_errors import body_channels, channel_gains
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle
 from vbi_bayes.threads import map_batch
 
@@ -91,6 +93,55 @@ def lagrange_weights_batch(frac: np.ndarray, n_taps: int) -> np.ndarray:
         for xj in np.delete(nodes, i):
             w[:, i] *= (np.asarray(frac) - xj) / (xi - xj)
     return w
+
+
+#: Taps of the Lagrange shift that undoes a fractional body-channel delay (quintic, as above).
+DELAY_TAPS = INTERPOLATION_TAPS
+
+
+def sensor_corrected(measurement: Measurement, sensor, vehicle: VehicleModel):
+    """The record as the true accelerations and travel under the sensor errors of ``sensor``
+    (a `MeasurementConfig`; docs/model.md section 10), and each channel's noise sd relative
+    to the recorded one (n_dof,): every channel divided by its gain, the body channels read
+    delay_body later (Lagrange taps, `DELAY_TAPS`; zeros before the record, where the vehicle
+    is at rest, the last sample after it), the travel at speed_scale x the recorded speed.
+
+    The shift's noise is the taps' sum: its variance is sum w^2 of the white noise's (the
+    scale returned); its correlation from sample to sample (fractional delays only) is not
+    modelled."""
+    gains = channel_gains(sensor, vehicle.dof_names)
+    scale = 1.0 / gains
+    delay, speed_scale = float(sensor.delay_body), float(sensor.speed_scale)
+    if np.all(gains == 1.0) and delay == 0.0 and speed_scale == 1.0:
+        return measurement, scale
+    acc = measurement.acceleration / gains[None, :]
+    body = body_channels(vehicle.contact_dof, vehicle.n_dof)
+    if delay != 0.0 and body.size:
+        shift = delay / measurement.dt
+        base = int(np.floor(shift + 1e-9))
+        frac = max(shift - base, 0.0) if abs(shift - round(shift)) > 1e-9 else 0.0
+        base = base if frac else int(round(shift))
+        w = lagrange_weights(frac, DELAY_TAPS)
+        first = base - (DELAY_TAPS // 2 - 1) if frac else base
+        n = acc.shape[0]
+        rec = acc[:, body]
+        out = np.zeros_like(rec)
+        k = np.arange(n)
+        for t, wt in enumerate(w):
+            if wt == 0.0:
+                continue
+            j = k + first + t
+            out += wt * np.where((j >= 0)[:, None], rec[np.clip(j, 0, n - 1)], 0.0)
+        acc[:, body] = out
+        scale[body] *= np.sqrt(np.sum(w * w))
+    x_front = measurement.x_front
+    if x_front is not None:
+        x_front = measurement.x0 + speed_scale * (np.asarray(x_front) - measurement.x0)
+    return (
+        Measurement(acc, measurement.dt, measurement.speed * speed_scale, measurement.x0,
+                    measurement.source, x_front, measurement.direction),
+        scale,
+    )  # fmt: skip
 
 
 def _fractional_taps(
@@ -246,7 +297,6 @@ class InverseProblem:
         highpass: float | None = None,
         solver: str = "fast",
     ):
-        self.measurement = measurement
         self.model = model
         self.space = ParameterSpace(model, free)
         self.vehicle: VehicleModel = build_vehicle(model.vehicle)
@@ -262,6 +312,16 @@ class InverseProblem:
             )
         if not np.all(np.isfinite(measurement.acceleration)):
             raise DataError(f"{measurement.source}: acceleration holds NaN or inf")
+        #: The record as read, before the model's sensor errors are undone (`sensor_problem`).
+        self.recorded = measurement
+        self._options = {"window": window, "highpass": highpass, "solver": solver}
+        #: Per channel, the noise sd the map sees relative to the recorded one (1 / gain, the
+        #: delay's taps): the noise models scale their channels by it.
+        measurement, self.channel_noise_scale = sensor_corrected(
+            measurement, model.measurement, self.vehicle
+        )
+        self.measurement = measurement
+        self._sensor_problems: dict[tuple, InverseProblem] = {}
         if solver not in ("fast", "reference"):
             raise DataError(f"unknown bridge solver {solver!r} (fast, reference)")
         if highpass is not None and not highpass > 0:
@@ -603,7 +663,7 @@ class InverseProblem:
         e0, _ = road_difference(coef, self._bridge_signals, self._all_bridge, False)
         e = mismatch_residual(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, self._grid(e0),
-            k_rot=self.k_rot,
+            k_rot=self._k_rot_of(phys),
         )  # fmt: skip
         e[~phys.valid] = np.nan
         return phys, e, coef
@@ -648,6 +708,72 @@ class InverseProblem:
         b = self.model.bridge
         return None if b.k_rot1 == 0.0 and b.k_rot2 == 0.0 else np.array([b.k_rot1, b.k_rot2])
 
+    def _k_rot_of(self, phys) -> np.ndarray | None:
+        """The support springs of a batch: per set where one is free, else the model's."""
+        return self.k_rot if phys.k_rot is None else phys.k_rot
+
+    # ---------------------------------------------------------------- free sensor parameters
+
+    def sensor_problem(self, values: dict[str, float]) -> InverseProblem:
+        """The map of the record under given sensor values (gains, speed_scale, delay_body;
+        physical), the other parameters free as here; cached (samplers revisit values).
+
+        At a free speed_scale the grid is the front axle's samples that both axles cover at
+        any speed in `SPEED_SCALE_RANGE` (a fixed window in samples), so that every set has
+        the same number of grid points."""
+        key = tuple(sorted(values.items()))
+        if key not in self._sensor_problems:
+            if len(self._sensor_problems) > 64:
+                self._sensor_problems.clear()
+            sensor = dataclasses.replace(self.model.measurement, **values)
+            model = dataclasses.replace(self.model, measurement=sensor)
+            rest = [n for n in self.space.names if n not in self.space.sensor_names]
+            options = dict(self._options)
+            if "speed_scale" in values:
+                options["window"] = self._speed_window(values["speed_scale"])
+            self._sensor_problems[key] = InverseProblem(self.recorded, model, rest, **options)
+        return self._sensor_problems[key]
+
+    def _speed_window(self, speed_scale: float) -> tuple[float, float]:
+        """The window of a free speed_scale: the grid samples j0..j1 that both axles cover at
+        the slowest speed of the range (its rear axle reaches the farthest sample), as
+        positions at this speed_scale (mid-way between samples: no rounding at the ends)."""
+        if self._options["window"] is not None or self.recorded.x_front is not None:
+            raise DataError("speed_scale free: for a constant speed without a window")
+        m = self.recorded
+        dx = m.speed * m.dt * SPEED_SCALE_RANGE[0] * float(self.model.measurement.speed_scale)
+        rear = int(np.ceil(self.vehicle.axle_offsets[-1] / dx)) + INTERPOLATION_TAPS
+        j0, j1 = INTERPOLATION_TAPS, m.n_steps - 1 - rear
+        if j1 <= j0:
+            raise DataError(f"{m.source}: the record is too short for speed_scale free")
+        step = m.speed * speed_scale * m.dt
+        lo, hi = (m.x0 + m.direction * step * (j + 0.5) for j in (j0 - 1, j1))
+        return (min(lo, hi), max(lo, hi))
+
+    def sensor_sets(self, theta: np.ndarray):
+        """Per set: its sensor problem and the set of the other parameters, (n_rest,)."""
+        theta = self.space.as_batch(theta)
+        names = self.space.sensor_names
+        cols = [self.space.names.index(n) for n in names]
+        rest = [i for i in range(len(self.space.names)) if i not in cols]
+        phys = self.space.physical(theta)
+        for b in range(theta.shape[0]):
+            if not phys.valid[b]:
+                yield b, None, theta[b, rest]
+                continue
+            values = {n: float(phys.sensor[n][b]) for n in names}
+            yield b, self.sensor_problem(values), theta[b, rest]
+
+    def _by_sensor_set(self, theta: np.ndarray, method: str, bad: float) -> np.ndarray:
+        """`method` of each set's sensor problem, stacked; rows of `bad` for invalid sets."""
+        rows = [(b, None if sub is None else getattr(sub, method)(t[None, :])[0])
+                for b, sub, t in self.sensor_sets(theta)]  # fmt: skip
+        shapes = {np.shape(r) for _, r in rows if r is not None}
+        if len(shapes) > 1:
+            raise DataError(f"{method}: the grid changes with speed_scale: use objective")
+        shape = shapes.pop() if shapes else ()
+        return np.stack([np.full(shape, bad) if r is None else r for _, r in rows])
+
     def _split(self, theta: np.ndarray, full: bool = True):
         """Physical values of theta and the vehicle part of the map (see bridge_inputs); e0 on
         the whole grid (full) or at the bridge points."""
@@ -682,6 +808,8 @@ class InverseProblem:
 
         Non-physical parameter sets give rows of NaN.
         """
+        if self.space.sensor_names:
+            return self._by_sensor_set(theta, "residual", np.nan)
         phys, e0, _, P = self._split(theta)
         n_sets = phys.EI.shape[0]
         # With free vehicle values e0 is a new (n_sets, n_grid) array: fill it in place.
@@ -690,7 +818,13 @@ class InverseProblem:
         if self.solver == "fast":
             grid = self._grid(e[:, pts] if phys.vehicle else self._nominal_e0_bridge[0])
             e[:, pts] = mismatch_residual(
-                self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio, grid, k_rot=self.k_rot
+                self.load_case,
+                P,
+                phys.EI,
+                phys.rhoA,
+                phys.damping_ratio,
+                grid,
+                k_rot=self._k_rot_of(phys),
             )
         else:
             e[:, pts] -= self._grid_contribution(self._profiles(phys, P))
@@ -702,12 +836,14 @@ class InverseProblem:
         The lean path of `residual` for the whitened likelihood (no high-pass filter): the rest
         of the grid does not move with the bridge parameters. NaN rows for non-physical sets.
         """
+        if self.space.sensor_names:
+            return self._by_sensor_set(theta, "bridge_residual", np.nan)
         if self.highpass is not None or self.solver != "fast":
             return self.residual(theta)[:, self.bridge_points]
         phys, e0_bridge, _, P = self._split(theta, full=False)
         e = mismatch_residual(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
-            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self.k_rot,
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self._k_rot_of(phys),
         )  # fmt: skip
         e[~phys.valid] = np.nan
         return e
@@ -716,7 +852,12 @@ class InverseProblem:
         """Bridge profiles y~_i over the on-bridge window with the chosen solver."""
         solve = bridge_profiles if self.solver == "fast" else bridge_profiles_reference
         return solve(
-            self.load_case, P_window, phys.EI, phys.rhoA, phys.damping_ratio, k_rot=self.k_rot
+            self.load_case,
+            P_window,
+            phys.EI,
+            phys.rhoA,
+            phys.damping_ratio,
+            k_rot=self._k_rot_of(phys),
         )
 
     def _finish_residual(self, e: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -738,6 +879,8 @@ class InverseProblem:
         return map_batch(self._objective, np.atleast_2d(np.asarray(theta, dtype=float)))
 
     def _objective(self, theta: np.ndarray) -> np.ndarray:
+        if self.space.sensor_names:
+            return self._by_sensor_set(theta, "_objective", np.inf)
         if self.highpass is not None or self.solver != "fast":
             e = self.residual(theta)
             J = np.sum(e * e, axis=-1)
@@ -746,7 +889,7 @@ class InverseProblem:
         phys, e0_bridge, off, P = self._split(theta, full=False)
         J = off + mismatch_objective(
             self.load_case, P, phys.EI, phys.rhoA, phys.damping_ratio,
-            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self.k_rot,
+            self._grid(e0_bridge if phys.vehicle else e0_bridge[0]), k_rot=self._k_rot_of(phys),
         )  # fmt: skip
         return np.where(phys.valid & np.isfinite(J), J, np.inf)
 
@@ -757,6 +900,8 @@ class InverseProblem:
 
     def roads(self, theta: np.ndarray) -> RoadEstimate:
         """Back-calculated roads, residual, J and engine force for a batch of sets."""
+        if self.space.sensor_names:
+            raise DataError("roads: one sensor value at a time (`sensor_problem(values)`)")
         phys = self.space.physical(theta)
         n_sets = phys.EI.shape[0]
         vehicles = self._vehicles(phys.vehicle, n_sets)

@@ -4,13 +4,17 @@ A parameter set is a vector of *multipliers* of the model file's nominal values,
 parameter, so that 1.0 is the nominal (and, for simulated data, usually the true) value.
 Names: `EI` (one multiplier on every element), `EI_1`..`EI_n` (per element, 1-based),
 `rhoA`, `rhoA_1`..`rhoA_n`, `damping_ratio`, and the vehicle's own keys (`k_s1`, `c_s2`,
-`m_u1`, `c_u1`, ...). The axle geometry (d1, d2) is fixed: it defines the spatial grid of the
-data.
+`m_u1`, `c_u1`, ...), the support springs `k_rot1`, `k_rot2`, and the sensor's parameters
+(`[measurement]`, docs/model.md section 10): a gain per channel `gain_<channel>` (`gain_z_s1`
+.. `gain_z_u2`; a quarter car's `gain_z_s`, `gain_z_u`), `speed_scale`, `delay_body`. The axle
+geometry (d1, d2) is fixed: it defines the spatial grid of the data.
 
 A parameter whose nominal value is 0 (the tyre damping `c_u1` of a spring-only tyre, a zero
 damping ratio), where a multiplier means nothing, is free *in its own unit*: its value is the
 physical one (N s/m, ...), 0 at the nominal model, with a default range per unit
-(`OWN_UNIT_RANGES`: its default prior is uniform over it).
+(`OWN_UNIT_RANGES`: its default prior is uniform over it): the springs of a simply supported
+model (N m/rad), a zero delay_body (s). Gains and speed_scale are multipliers with default
+ranges of their own (`MULTIPLIER_RANGES`).
 """
 
 from __future__ import annotations
@@ -21,8 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vbi_bayes.config import VEHICLE_KEYS, Model
+from vbi_bayes.config import VEHICLE_CHANNELS, VEHICLE_KEYS, Model
 from vbi_bayes.errors import ConfigError
+
+#: Support springs (N m/rad, docs/model.md section 4), free like the bridge parameters.
+SUPPORT_NAMES = ("k_rot1", "k_rot2")
+#: The sensor's own parameters (`[measurement]`, docs/model.md section 10) besides the gains
+#: `gain_<channel>`: they change the record the map reads, not the vehicle or the bridge.
+SENSOR_NAMES = ("speed_scale", "delay_body")
 
 #: Vehicle keys that cannot be free: they fix where each axle is at each sample.
 FIXED_VEHICLE_KEYS = ("d1", "d2")
@@ -30,7 +40,8 @@ FIXED_VEHICLE_KEYS = ("d1", "d2")
 
 #: Unit of a parameter's physical value, by name or by the prefix of a vehicle key.
 _UNITS = {"EI": "N m^2", "rhoA": "kg/m", "damping_ratio": "1", "I_s": "kg m^2", "d3": "m",
-          "P": "N", "m": "kg", "k": "N/m", "c": "N s/m"}  # fmt: skip
+          "P": "N", "m": "kg", "k": "N/m", "c": "N s/m", "k_rot1": "N m/rad",
+          "k_rot2": "N m/rad", "delay_body": "s", "speed_scale": "1", "gain": "1"}  # fmt: skip
 
 
 #: Default range of a parameter free in its own unit (nominal 0), by its unit: the default
@@ -38,12 +49,34 @@ _UNITS = {"EI": "N m^2", "rhoA": "kg/m", "damping_ratio": "1", "I_s": "kg m^2", 
 #: critical damping 2 sqrt(k_u m_u) = 11 kN s/m of the paper's wheel hop (real tyres damp a
 #: few to ~20 % of it, c_u ~ 0.3..2 kN s/m for a heavy vehicle's tyre); a damping ratio:
 #: 0..0.1 (bridges: 0.5..5 %).
-OWN_UNIT_RANGES: dict[str, tuple[float, float]] = {"N s/m": (0.0, 5000.0), "1": (0.0, 0.1)}
+#: A support spring: 0..1e10 N m/rad, 0..1.9 EI/L of the paper's beam (EI/L = 5.2e9 N m): on it
+#: both springs at 1e10 raise the first frequency by 29 % (1e9: +3.8 %, 1e8: +0.4 %; clamped
+#: ends: +127 %), as far as the EI prior's 0.5..1.5 moves it (-29 %..+22 %); uniform, so that
+#: 0 (a pin) is in it. A body-channel lag: -0.02..0.02 s (20 samples at 1 ms; a logger's
+#: channel skew is of the order of a sample or an anti-alias filter's group delay, a few ms).
+OWN_UNIT_RANGES: dict[str, tuple[float, float]] = {
+    "N s/m": (0.0, 5000.0), "1": (0.0, 0.1), "N m/rad": (0.0, 1.0e10), "s": (-0.02, 0.02),
+}  # fmt: skip
+#: Default range of a multiplier other than `DEFAULT_PRIOR`'s 0.5..1.5, by name prefix: an
+#: accelerometer's gain 0.8..1.2 (calibration errors of a few %), the speed 0.9..1.1 (a
+#: speedometer's or GPS speed's error). The map of speed_scale free holds its grid for any
+#: value in that range (`SPEED_SCALE_RANGE`).
+MULTIPLIER_RANGES: dict[str, tuple[float, float]] = {"gain_": (0.8, 1.2),
+                                                     "speed_scale": (0.9, 1.1)}  # fmt: skip
+SPEED_SCALE_RANGE = MULTIPLIER_RANGES["speed_scale"]
+
+
+def multiplier_range(name: str) -> tuple[float, float] | None:
+    """The default range of a multiplier with one of its own (`MULTIPLIER_RANGES`), else None."""
+    for prefix, rng in MULTIPLIER_RANGES.items():
+        if name.startswith(prefix):
+            return rng
+    return None
 
 
 def parameter_unit(name: str) -> str:
     """The SI unit of the physical value behind a multiplier name (``EI_3`` -> ``N m^2``)."""
-    base = name.split("_")[0] if name.startswith(("EI_", "rhoA_")) else name
+    base = name.split("_")[0] if name.startswith(("EI_", "rhoA_", "gain_")) else name
     return _UNITS.get(base) or _UNITS.get(name.split("_")[0], "")
 
 
@@ -61,6 +94,11 @@ def nominal_value(model: Model, name: str) -> float | None:
         return None
     if name == "damping_ratio":
         return float(b.damping_ratio)
+    if name in SUPPORT_NAMES:
+        return float(getattr(b, name))
+    if name in SENSOR_NAMES or name.startswith("gain_"):
+        value = getattr(model.measurement, name, None)
+        return float(value) if value is not None else None
     value = getattr(model.vehicle, name, None)
     return float(value) if isinstance(value, int | float) else None
 
@@ -88,7 +126,14 @@ def valid_parameter_names(model: Model) -> tuple[str, ...]:
         + ("rhoA", *(f"rhoA_{i}" for i in range(1, n + 1)))
         + ("damping_ratio",)
         + vehicle
+        + SUPPORT_NAMES
+        + sensor_names(model)
     )
+
+
+def sensor_names(model: Model) -> tuple[str, ...]:
+    """The sensor parameters of a model's vehicle: a gain per channel, speed_scale, delay_body."""
+    return (*(f"gain_{c}" for c in VEHICLE_CHANNELS[model.vehicle.type]), *SENSOR_NAMES)
 
 
 @dataclass(frozen=True)
@@ -104,6 +149,10 @@ class PhysicalBatch:
     damping_ratio: np.ndarray
     vehicle: dict[str, np.ndarray]
     valid: np.ndarray
+    #: (n_sets, 2) support springs (N m/rad) where one is free, else None (the model's).
+    k_rot: np.ndarray | None = None
+    #: Per free sensor parameter (`sensor_names`), (n_sets,) physical values.
+    sensor: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 def parameter_batch(theta: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
@@ -153,7 +202,14 @@ class ParameterSpace:
 
     @property
     def bridge_names(self) -> tuple[str, ...]:
-        return tuple(n for n in self.names if n not in self.vehicle_names)
+        sensor = set(self.sensor_names)
+        return tuple(n for n in self.names if n not in self.vehicle_names and n not in sensor)
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        """The free sensor parameters (gains, speed_scale, delay_body): they change the
+        record the map reads (`InverseProblem.sensor_problem`)."""
+        return tuple(n for n in self.names if n in SENSOR_NAMES or n.startswith("gain_"))
 
     def as_batch(self, theta: np.ndarray) -> np.ndarray:
         """theta as a float (n_sets, n_free) array; a single set (n_free,) is accepted."""
@@ -168,8 +224,18 @@ class ParameterSpace:
         rhoA = np.tile(np.asarray(b.rhoA, dtype=float), (n_sets, 1))
         zeta = np.full(n_sets, float(b.damping_ratio))
         vehicle = {}
+        sensor = {}
+        k_rot = None
+        if any(n in SUPPORT_NAMES for n in self.names):
+            k_rot = np.tile([float(b.k_rot1), float(b.k_rot2)], (n_sets, 1))
         for col, name, own in zip(theta.T, self.names, self.own_unit, strict=True):
-            if own:  # the value itself (the nominal is 0)
+            if name in SUPPORT_NAMES:
+                j = SUPPORT_NAMES.index(name)
+                k_rot[:, j] = col if own else k_rot[:, j] * col
+            elif name in SENSOR_NAMES or name.startswith("gain_"):
+                sensor[name] = np.array(col, dtype=float) if own else nominal_value(
+                    self.model, name) * col  # fmt: skip
+            elif own:  # the value itself (the nominal is 0)
                 if name == "damping_ratio":
                     zeta = np.array(col, dtype=float)
                 else:
@@ -188,7 +254,17 @@ class ParameterSpace:
         for name, values in vehicle.items():
             # Dampings may be zero; every other vehicle quantity must stay positive.
             ok &= values >= 0 if name.startswith("c_") else values > 0
-        return PhysicalBatch(EI, rhoA, zeta, vehicle, ok)
+        if k_rot is not None:
+            ok &= np.all(k_rot >= 0, axis=1)
+        for name, values in sensor.items():
+            # A gain or the speed must stay positive; the speed within the map's grid range.
+            if name == "speed_scale":
+                lo, hi = SPEED_SCALE_RANGE
+                ok &= (values >= lo * self.model.measurement.speed_scale) & (
+                    values <= hi * self.model.measurement.speed_scale)  # fmt: skip
+            elif name.startswith("gain_"):
+                ok &= values > 0
+        return PhysicalBatch(EI, rhoA, zeta, vehicle, ok, k_rot, sensor)
 
     def vehicle_config(self, values: dict[str, float]):
         """The model's vehicle section with some keys replaced by physical values."""

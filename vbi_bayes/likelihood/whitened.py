@@ -70,6 +70,17 @@ class WhitenedLikelihood(Likelihood):
             )
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
+        self._sensor_likelihoods: dict[int, WhitenedLikelihood] = {}
+        self._options = {"exact_vehicle_noise": exact_vehicle_noise,
+                         "channel_scales": channel_scales, "noise_model": noise_model}  # fmt: skip
+        if problem.space.sensor_names:  # each set's own map (`_sensor_terms`)
+            self.damped_tyres = self.varying = False
+            self.exact_vehicle_noise, self.channel_scales = exact_vehicle_noise, channel_scales
+            self.noise_model = noise_model
+            self._nominal = self._sensor_likelihood(problem.sensor_problem(
+                {n: float(problem.space.physical(problem.space.nominal()).sensor[n][0])
+                 for n in problem.space.sensor_names}))._nominal  # fmt: skip
+            return
         # At a varying speed the layout changes along the grid, and through a damped tyre the
         # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
         # parameters free take the per-vehicle path below).
@@ -102,7 +113,8 @@ class WhitenedLikelihood(Likelihood):
         self._h_columns = [
             np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
         ]
-        self._axle_scales = [self.channel_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
+        map_scales = self.channel_scales * problem.channel_noise_scale  # sensor gains, ...
+        self._axle_scales = [map_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
@@ -128,9 +140,37 @@ class WhitenedLikelihood(Likelihood):
             self._models[key] = self._model_class(self.problem, vehicle)
         return self._models[key]
 
+    def _sensor_likelihood(self, sub: InverseProblem) -> WhitenedLikelihood:
+        """The likelihood of one sensor problem (cached with it)."""
+        key = id(sub)
+        if key not in self._sensor_likelihoods:
+            if len(self._sensor_likelihoods) > 64:
+                self._sensor_likelihoods.clear()
+            self._sensor_likelihoods[key] = WhitenedLikelihood(sub, self.sigma, **self._options)
+        return self._sensor_likelihoods[key]
+
+    def _sensor_terms(self, theta):
+        """Sensor parameters free: Q and logdet of each set's own map. The correction's change
+        of the noise (1/gain, the delay's taps, the rear axle's taps at another speed) is a
+        change of the data's coordinates whose Jacobian cancels its change of the residual's
+        log-determinant (exactly where it scales every channel alike): the log-determinant is
+        held at the nominal sensor values' (with the other parameters' own change)."""
+        n_sets = self.problem.space.as_batch(theta).shape[0]
+        Q, logdet = np.full(n_sets, np.inf), np.zeros(n_sets)
+        for b, sub, rest in self.problem.sensor_sets(theta):
+            if sub is None:
+                continue
+            lik = self._sensor_likelihood(sub)
+            q, ld, _ = lik.terms(rest[None, :])
+            Q[b] = q[0]
+            logdet[b] = ld[0] - lik._nominal.logdet + self._nominal.logdet
+        return Q, logdet, self._nominal.n
+
     def terms(self, theta):
         problem = self.problem
         space = problem.space
+        if space.sensor_names:
+            return self._sensor_terms(theta)
         if not space.vehicle_names and self.varying:
             e = problem.residual(theta)
             bad = ~np.all(np.isfinite(e), axis=1)  # non-physical sets give NaN residuals

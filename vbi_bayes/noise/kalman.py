@@ -328,7 +328,8 @@ class KalmanNoiseModel:
     def __init__(self, problem, vehicle):
         layout = NoiseLayout.from_problem(problem)
         self.layout = layout
-        self.ss = noise_state_space(vehicle, layout)
+        # The map's channel scales: its noise sd relative to the recorded one (sensor gains).
+        self.ss = noise_state_space(vehicle, layout, getattr(problem, "channel_noise_scale", None))
         ss = self.ss
         K, s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H[None, :], ss.P0, layout.n_grid)
         self.K, self.s = np.ascontiguousarray(K[:, 0]), np.ascontiguousarray(s[:, 0])

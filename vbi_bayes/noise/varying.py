@@ -176,6 +176,8 @@ def grid_state_space(problem, vehicle, scales=None, phi=None, noise=None) -> Gri
     noise (one `ChannelNoise` per vehicle channel) or scales, phi as in `noise_state_space`
     (default: white unit noise on every channel)."""
     layout, steps, weights = varying_layout(problem)
+    if scales is None and noise is None:  # the map's own channel scales (sensor gains, ...)
+        scales = getattr(problem, "channel_noise_scale", None)
     ss = noise_state_space(vehicle, layout, scales, phi, noise)
     n_front, n_rear = ss.n_front, ss.h_rear.size
     Fs, Ws = _transitions(ss.F, ss.G, n_front, ss.n_front_inputs, int(steps.max()))

@@ -139,17 +139,25 @@ def channel_noise_sds(likelihood, theta: np.ndarray, start_sd: float) -> dict[st
 def _culprits(model, free: Sequence[str]) -> tuple[str, ...]:
     """Name what to free when the checks fail.
 
-    The vehicle's parameters and the bridge damping ratio that are not free yet, and the
-    physics the model leaves out.
+    The vehicle's parameters and the bridge damping ratio that are not free yet, the
+    sensor's (gains, speed_scale, delay_body: docs/model-error.md names their symptoms), the
+    support springs, and the physics the model leaves out.
     """
-    from vbi_bayes.identify.parameters import valid_parameter_names
+    from vbi_bayes.identify.parameters import SUPPORT_NAMES, sensor_names, valid_parameter_names
     from vbi_bayes.posterior.settings import CONSTANT_LIKELIHOOD
 
+    sensor = set(sensor_names(model))
     names = [
         n for n in valid_parameter_names(model)
         if not n.startswith(("EI", "rhoA")) and n not in free and n not in CONSTANT_LIKELIHOOD
     ]  # fmt: skip
-    out = [f"free the vehicle or damping parameters ({', '.join(names)})"] if names else []
+    groups = (
+        ("the vehicle or damping parameters", [n for n in names
+                                               if n not in sensor and n not in SUPPORT_NAMES]),
+        ("the sensor's", [n for n in names if n in sensor]),
+        ("the support springs", [n for n in names if n in SUPPORT_NAMES]),
+    )  # fmt: skip
+    out = [f"free {what} ({', '.join(group)})" for what, group in groups if group]
     return (*out, "or physics the model leaves out (docs: model error)")
 
 

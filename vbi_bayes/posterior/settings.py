@@ -99,12 +99,17 @@ def default_prior(model: Model, name: str) -> Uniform:
 
     `DEFAULT_PRIOR` for a multiplier; uniform over its default range for one free in its own
     unit (nominal 0, e.g. the tyre damping c_u1 of a spring-only tyre: 0..5000 N s/m,
-    `identify.parameters.OWN_UNIT_RANGES`).
+    `identify.parameters.OWN_UNIT_RANGES`); a gain 0.8..1.2, speed_scale 0.9..1.1
+    (`identify.parameters.MULTIPLIER_RANGES`).
     """
-    from vbi_bayes.identify.parameters import in_own_unit, own_unit_range
+    from vbi_bayes.identify.parameters import in_own_unit, multiplier_range, own_unit_range
 
     base = name.partition("@")[0]
-    return Uniform(*own_unit_range(base)) if in_own_unit(model, base) else DEFAULT_PRIOR
+    if in_own_unit(model, base):
+        return Uniform(*own_unit_range(base))
+    # A sensor gain or the speed: a range of its own (`MULTIPLIER_RANGES`).
+    rng = multiplier_range(base)
+    return Uniform(*rng) if rng else DEFAULT_PRIOR
 
 
 @dataclass
