@@ -227,10 +227,11 @@ def true_multipliers(data: xr.Dataset | None, model: Model, names: Sequence[str]
                 if np.allclose(ratio, ratio[0], rtol=1e-12):
                     out[name] = float(ratio[0])
         else:
+            # A vehicle key, a support spring or a sensor parameter (gain, speed_scale).
             ParameterSpace(model, [name])  # a ConfigError for an unknown name
-            nom = float(getattr(model.vehicle, name))
-            if nom != 0 and hasattr(true_model.vehicle, name):
-                out[name] = float(getattr(true_model.vehicle, name)) / nom
+            nom, tru = nominal_value(model, name), nominal_value(true_model, name)
+            if nom and tru is not None:
+                out[name] = tru / nom
     return out
 
 

@@ -199,3 +199,38 @@ def test_free_gain_likelihood_is_the_assumed_one(gained):
     np.testing.assert_allclose(Q, Qa, rtol=1e-12)
     np.testing.assert_allclose(logdet, ldn[0], rtol=1e-12)
     assert n == na
+
+
+def _quadratic_mode(lik, centre: float, h: float) -> tuple[float, float]:
+    """Mode and sd of a 1-D log-likelihood from a parabola through centre - h, centre, centre
+    + h (exact for a Gaussian posterior)."""
+    lp = lik(np.array([[centre - h], [centre], [centre + h]]))
+    curv = (lp[0] - 2 * lp[1] + lp[2]) / h**2
+    assert curv < 0
+    return centre - (lp[2] - lp[0]) / (2 * h * curv), float(np.sqrt(-1.0 / curv))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name, value, key",
+    [("gain_z_s1", 1.02, "measurement"), ("gain_z_u1", 0.97, "measurement"),
+     ("speed_scale", 1.01, "measurement"), ("delay_body", 0.005, "measurement"),
+     ("k_rot1", 1e9, "bridge")],
+)  # fmt: skip
+def test_free_parameter_recovered_on_noisy_data(nominal, name, value, key):
+    """0.01 % uniform noise (seed 3): the whitened likelihood's mode of the one free parameter
+    (the rest at the truth) is within 3 sd of the truth, its sd far inside the default prior.
+    The mode from a parabola about a first estimate, refined once about its own mode."""
+    d = model_to_dict(nominal)
+    d[key][name] = value
+    d["measurement"].update(noise_percent=0.01, seed=3)
+    sim = simulate(parse_model(d), warn=False)
+    ds = sim.to_dataset()
+    meas = Measurement.from_dataset(ds, list(sim.vehicle.dof_names))
+    sigma = float(ds.attrs["noise_amplitude"]) / np.sqrt(3.0)
+    lik = WhitenedLikelihood(InverseProblem(meas, nominal, [name]), sigma)
+    prior = default_prior(nominal, name)
+    mode, sd = _quadratic_mode(lik, value, 1e-3 * (prior.upper - prior.lower))
+    mode, sd = _quadratic_mode(lik, mode, 2 * sd)
+    print(f"{name}: mode {mode:.6g} sd {sd:.3g} z {(mode - value) / sd:+.2f}")
+    assert abs(mode - value) < 3 * sd and sd < 0.01 * (prior.upper - prior.lower)
