@@ -118,18 +118,16 @@ def sensor_corrected(measurement: Measurement, sensor, vehicle: VehicleModel):
     body = body_channels(vehicle.contact_dof, vehicle.n_dof)
     if delay != 0.0 and body.size:
         shift = delay / measurement.dt
-        base = int(np.floor(shift + 1e-9))
-        frac = max(shift - base, 0.0) if abs(shift - round(shift)) > 1e-9 else 0.0
-        base = base if frac else int(round(shift))
-        w = lagrange_weights(frac, DELAY_TAPS)
-        first = base - (DELAY_TAPS // 2 - 1) if frac else base
+        if abs(shift - round(shift)) <= 1e-9:  # whole samples: the sample itself, exact
+            first, w = int(round(shift)), np.ones(1)
+        else:
+            base = int(np.floor(shift))
+            first, w = base - (DELAY_TAPS // 2 - 1), lagrange_weights(shift - base, DELAY_TAPS)
         n = acc.shape[0]
         rec = acc[:, body]
         out = np.zeros_like(rec)
         k = np.arange(n)
         for t, wt in enumerate(w):
-            if wt == 0.0:
-                continue
             j = k + first + t
             out += wt * np.where((j >= 0)[:, None], rec[np.clip(j, 0, n - 1)], 0.0)
         acc[:, body] = out
