@@ -70,16 +70,17 @@ class WhitenedLikelihood(Likelihood):
             )
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
-        self._sensor_likelihoods: dict[int, WhitenedLikelihood] = {}
+        self._sensor_likelihoods: dict[int, tuple[InverseProblem, WhitenedLikelihood]] = {}
         self._options = {"exact_vehicle_noise": exact_vehicle_noise,
                          "channel_scales": channel_scales, "noise_model": noise_model}  # fmt: skip
         if problem.space.sensor_names:  # each set's own map (`_sensor_terms`)
-            self.damped_tyres = self.varying = False
-            self.exact_vehicle_noise, self.channel_scales = exact_vehicle_noise, channel_scales
-            self.noise_model = noise_model
-            self._nominal = self._sensor_likelihood(problem.sensor_problem(
+            nominal = self._sensor_likelihood(problem.sensor_problem(
                 {n: float(problem.space.physical(problem.space.nominal()).sensor[n][0])
-                 for n in problem.space.sensor_names}))._nominal  # fmt: skip
+                 for n in problem.space.sensor_names}))  # fmt: skip
+            self.damped_tyres, self.varying = nominal.damped_tyres, nominal.varying
+            self.exact_vehicle_noise = nominal.exact_vehicle_noise
+            self.channel_scales, self.noise_model = nominal.channel_scales, noise_model
+            self._nominal = nominal._nominal
             return
         # At a varying speed the layout changes along the grid, and through a damped tyre the
         # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
@@ -142,12 +143,13 @@ class WhitenedLikelihood(Likelihood):
 
     def _sensor_likelihood(self, sub: InverseProblem) -> WhitenedLikelihood:
         """The likelihood of one sensor problem (cached with it)."""
-        key = id(sub)
-        if key not in self._sensor_likelihoods:
+        key = id(sub)  # the entry holds sub: its id is not reused while it is cached
+        if key not in self._sensor_likelihoods or self._sensor_likelihoods[key][0] is not sub:
             if len(self._sensor_likelihoods) > 64:
                 self._sensor_likelihoods.clear()
-            self._sensor_likelihoods[key] = WhitenedLikelihood(sub, self.sigma, **self._options)
-        return self._sensor_likelihoods[key]
+            lik = WhitenedLikelihood(sub, self.sigma, **self._options)
+            self._sensor_likelihoods[key] = (sub, lik)
+        return self._sensor_likelihoods[key][1]
 
     def _sensor_terms(self, theta):
         """Sensor parameters free: Q and logdet of each set's own map. The correction's change
