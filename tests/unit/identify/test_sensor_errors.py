@@ -107,6 +107,27 @@ def test_speed_scale_records_the_slower_speed_and_is_undone(nominal):
     assert j_true < 1e-26 and j_free < 1e-26 and j_off > 1e-9 and j_nominal > 1e-7
 
 
+@pytest.mark.slow
+def test_speed_scale_at_a_varying_speed():
+    """Accelerating at 0.3 m/s^2: the recorded positions are x0 + (x - x0) / speed_scale, and
+    the map that assumes speed_scale = 1.01 gives the J of the same crossing recorded without
+    the error (8.5e-18: the varying-speed stencil's at dt = 2.5 ms), 3e-13 of the nominal's."""
+    d = model_to_dict(short_model(speed_scale=1.01))
+    d["scenario"]["acceleration"] = 0.3
+    true = parse_model(d)
+    sim, ds, meas = clean_record(true)
+    x_true = sim.axle_position[:, 0] + sim.vehicle.axle_offsets[0]
+    np.testing.assert_allclose(ds["x_front"].values, -20.0 + (x_true + 20.0) / 1.01, rtol=1e-14)
+    d["measurement"]["speed_scale"] = 1.0
+    j_true, j_nominal = J(meas, true), J(meas, parse_model(d))
+    exact = parse_model(d)  # the same crossing recorded without the speed error
+    _, _, meas_exact = clean_record(exact)
+    j_exact = J(meas_exact, exact)  # the varying-speed stencil's own error at dt = 2.5 ms
+    print(f"varying speed: J(true) {j_true:.3g} (no speed error: {j_exact:.3g}), nominal "
+          f"{j_nominal:.3g}")  # fmt: skip
+    assert j_true == pytest.approx(j_exact, rel=1e-6) and j_nominal > 1e6 * j_true
+
+
 @pytest.mark.parametrize("delay, bound", [(0.005, 1e-26), (0.0056, 1e-4)],
                          ids=["whole-samples", "fractional"])  # fmt: skip
 def test_delay_body_is_undone(nominal, delay, bound):
