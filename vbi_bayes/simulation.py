@@ -140,7 +140,10 @@ class Simulation:
         """The noise-free record (n_steps, n_dof): the true accelerations through the sensor
         errors of ``[measurement]`` (gains, body delay; `physics.sensor_errors`), before the
         noise is added. The true accelerations where the sensors are exact."""
-        m = self.model.measurement
+        return self.sensor_record(self.model.measurement)
+
+    def sensor_record(self, m: MeasurementConfig) -> np.ndarray:
+        """`acceleration_sensor` under the sensor errors of another measurement section."""
         gains = channel_gains(m, self.vehicle.dof_names)
         if m.delay_body == 0.0 and np.all(gains == 1.0):
             return self.acceleration_clean
@@ -162,7 +165,7 @@ class Simulation:
         m = measurement or self.model.measurement
         # The noise (its amplitude from the true accelerations) is added after the sensor
         # errors: it is the sensor's own, whatever its gain.
-        return self.acceleration_sensor + measurement_noise(
+        return self.sensor_record(m) + measurement_noise(
             self.acceleration_clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
             m.channel_scales, m.ar_phi,
         )  # fmt: skip
@@ -178,7 +181,7 @@ class Simulation:
         ds = xr.Dataset(
             {
                 "acceleration": (("time", "channel"), self.measure(m)),
-                "acceleration_clean": (("time", "channel"), self.acceleration_sensor),
+                "acceleration_clean": (("time", "channel"), self.sensor_record(m)),
                 "displacement_clean": (("time", "channel"), self.response.z),
                 "axle_position": (tx, self.axle_position),
                 "contact_force": (tx, self.contact_force),
