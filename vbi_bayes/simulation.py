@@ -26,6 +26,7 @@ from vbi_bayes.physics.coupling import AxleInputs, CoupledResponse, solve_couple
 from vbi_bayes.physics.kinematics import front_axle_motion, road_start
 from vbi_bayes.physics.newmark import period_elongation
 from vbi_bayes.physics.road import RoadProfile
+from vbi_bayes.physics.sensor_errors import body_channels, channel_gains, record_accelerations
 from vbi_bayes.physics.vehicle import VehicleModel, build_vehicle, engine_force
 
 # the estimate before a run lives where a preflight reaches it without numerical libraries
@@ -146,6 +147,22 @@ class Simulation:
         """The vehicle DOF accelerations (n_steps, n_dof), as a noise-free sensor records them."""
         return self.response.z_ddot
 
+    @cached_property
+    def acceleration_sensor(self) -> np.ndarray:
+        """The noise-free record (n_steps, n_dof): the true accelerations through the sensor
+        errors of ``[measurement]`` (gains, body delay; `physics.sensor_errors`), before the
+        noise is added. The true accelerations where the sensors are exact."""
+        return self.sensor_record(self.model.measurement)
+
+    def sensor_record(self, m: MeasurementConfig) -> np.ndarray:
+        """`acceleration_sensor` under the sensor errors of another measurement section."""
+        gains = channel_gains(m, self.vehicle.dof_names)
+        if m.delay_body == 0.0 and np.all(gains == 1.0):
+            return self.acceleration_clean
+        body = body_channels(self.vehicle.contact_dof, self.vehicle.n_dof)
+        return record_accelerations(self.acceleration_clean, self.model.scenario.dt, gains,
+                                    m.delay_body, body)  # fmt: skip
+
     @property
     def loss_of_contact(self) -> np.ndarray:
         """(n_steps, n_axles) True where the contact force is negative (the wheel lifts off)."""
@@ -161,19 +178,26 @@ class Simulation:
         return sensor_chain(m, self.vehicle.dof_names, self.model.scenario.dt)
 
     def record_clean(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
-        """The accelerations as a noise-free sensor records them: low-passed and decimated to
-        the output rate when one is set (`sensors`), else `acceleration_clean` itself."""
+        """The accelerations as a noise-free sensor records them: through the sensor errors
+        (gains, body delay; `sensor_record`), then low-passed and decimated to the output rate
+        when one is set (`sensors`)."""
         m = measurement or self.model.measurement
-        return run_steps(self.acceleration_clean, self.sensor(m), SAMPLING_STEPS,
-                         sensor_rng(m.seed))  # fmt: skip
+        return self._sampled(self.sensor_record(m), m)
+
+    def _sampled(self, acc: np.ndarray, m: MeasurementConfig) -> np.ndarray:
+        """acc low-passed and decimated to the record's rate (itself without output_rate)."""
+        return run_steps(acc, self.sensor(m), SAMPLING_STEPS, sensor_rng(m.seed))
 
     def measure(self, measurement: MeasurementConfig | None = None) -> np.ndarray:
         """Accelerations with sensor noise per docs/model.md section 10 (seeded, reproducible),
-        then the sensor chain's offset, drift, white noise and quantisation (section 10a)."""
+        then the sensor chain's offset, drift, white noise and quantisation (section 10a). The
+        noise (its amplitude from the true accelerations) is added after the sensor errors: it
+        is the sensor's own, whatever its gain."""
         m = measurement or self.model.measurement
         clean = self.record_clean(m)
         noisy = clean + measurement_noise(
-            clean, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
+            self._sampled(self.acceleration_clean, m), self.vehicle, m.noise_percent,
+            m.noise_kind, m.seed,
             m.channel_scales, m.ar_phi,
         )  # fmt: skip
         if not has_sensor(m):
@@ -206,8 +230,9 @@ class Simulation:
             coords={"time": self.time[at], "channel": channels, "axle": axles},
         )
         if not sc.constant_speed:  # the inverse map reads the travel from here
-            ds["x_front"] = ("time", self.axle_position[at, 0]
-                             + sc.direction * self.vehicle.axle_offsets[0])  # fmt: skip
+            x_front = self.axle_position[at, 0] + sc.direction * self.vehicle.axle_offsets[0]
+            # The recorded travel is the true one / speed_scale (section 10).
+            ds["x_front"] = ("time", sc.x0 + (x_front - sc.x0) / m.speed_scale)
             ds["x_front"].attrs["units"] = "m"
         units = {
             "time": "s",
@@ -231,7 +256,7 @@ class Simulation:
                 "vbi_bayes_version": __version__,
                 "model_toml": model_to_toml(self.model),
                 "vehicle_type": self.vehicle.kind,
-                "speed": sc.speed,
+                "speed": sc.speed / m.speed_scale,
                 "x0": sc.x0,
                 "direction": sc.direction,
                 "dt": sc.dt,
@@ -242,7 +267,7 @@ class Simulation:
                 "noise_percent": m.noise_percent,
                 "noise_kind": m.noise_kind,
                 "noise_amplitude": noise_amplitude(
-                    self.record_clean(m), self.vehicle, m.noise_percent
+                    self._sampled(self.acceleration_clean, m), self.vehicle, m.noise_percent
                 ),
                 "loss_of_contact_steps": int(lost.any(axis=1).sum()),
                 "max_coupling_iterations": int(self.response.iterations.max()),

@@ -202,6 +202,19 @@ class MeasurementConfig:
     offset: tuple[float, ...] = ()
     drift: tuple[float, ...] = ()
     quantisation: float = 0.0
+    # Sensor errors (docs/model.md section 10; `vbi_bayes.physics.sensor_errors`): the gain of
+    # each accelerometer (recorded = gain x true acceleration, 1 = exact; one key per channel
+    # name, `gain_<channel>`, those of other vehicle kinds must stay 1), the ratio of the true
+    # speed to the recorded one, and the lag (s) of the body channels behind the unsprung ones.
+    gain_z_s1: float = 1.0
+    gain_z_s2: float = 1.0
+    gain_z_u1: float = 1.0
+    gain_z_u2: float = 1.0
+    gain_z_s: float = 1.0
+    gain_z_u: float = 1.0
+    gain_z: float = 1.0
+    speed_scale: float = 1.0
+    delay_body: float = 0.0
 
 
 @dataclass(frozen=True)

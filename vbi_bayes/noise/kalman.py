@@ -330,7 +330,9 @@ class KalmanNoiseModel:
         discrepancy's states appended, `noise.discrepancy`); default `noise_state_space`."""
         layout = NoiseLayout.from_problem(problem)
         self.layout = layout
-        self.ss = noise_state_space(vehicle, layout) if state_space is None else state_space
+        # The map's channel scales: its noise sd relative to the recorded one (sensor gains).
+        scales = getattr(problem, "channel_noise_scale", None)
+        self.ss = noise_state_space(vehicle, layout, scales) if state_space is None else state_space
         ss = self.ss
         K, s = _kalman_gains(ss.F, ss.G @ ss.G.T, ss.H[None, :], ss.P0, layout.n_grid)
         self.K, self.s = np.ascontiguousarray(K[:, 0]), np.ascontiguousarray(s[:, 0])
