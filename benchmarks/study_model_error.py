@@ -6,7 +6,8 @@ what the identification does about it:
 
 - ``default``: `--free EI,rhoA` (the grid sampler, exact);
 - ``freed``: EI, rhoA and the matching parameters free (the sampler `auto`);
-- ``discrepancy``: EI, rhoA with the model-discrepancy term on (its hyper-parameters sampled).
+- ``discrepancy``: EI, rhoA with the model-discrepancy term on, `matern32+none` (its
+  hyper-parameters marginalised; the grid sampler).
 
 Every (error type, setting) is one study file, `docs/study/model_error/<error>-<setting>/
 STUDY.nc`, resumable: rerunning this script computes only what is missing. At the end the
@@ -51,14 +52,13 @@ ERRORS: dict[str, tuple[list[str], list[str] | None]] = {
 SETTINGS = {
     "default": lambda free: ["--free", "EI,rhoA"],
     "freed": lambda free: ["--free", ",".join(["EI", "rhoA", *free]), "--sampler", "auto"],
+    # the evidence chooses between a Matern 3/2 discrepancy and none (docs/model-error.md)
     "discrepancy": lambda free: [
         "--free",
         "EI,rhoA",
-        "--discrepancy",
-        "matern32",
-        "--sampler",
-        "auto",
-    ],  # fmt: skip
+        "--set",
+        'inference.discrepancy="matern32+none"',
+    ],
 }
 
 
