@@ -75,7 +75,15 @@ class WhitenedLikelihood(Likelihood):
         self._sensor_likelihoods: dict[int, tuple[InverseProblem, WhitenedLikelihood]] = {}
         self._options = {"exact_vehicle_noise": exact_vehicle_noise,
                          "channel_scales": channel_scales, "noise_model": noise_model}  # fmt: skip
+        # A record that starts mid-drive: its initial states marginalised (`_marginal_terms`)
+        # on whitened vectors, per vehicle where vehicle parameters are free.
+        self.initial_state_unknown = problem.initial_state_unknown
         if problem.space.sensor_names:  # each set's own map (`_sensor_terms`)
+            if self.initial_state_unknown:
+                raise ConfigError(
+                    f"free {', '.join(problem.space.sensor_names)}: not with a record that "
+                    "starts mid-drive (initial state unknown)"
+                )
             nominal = self._sensor_likelihood(problem.sensor_problem(
                 {n: float(problem.space.physical(problem.space.nominal()).sensor[n][0])
                  for n in problem.space.sensor_names}))  # fmt: skip
@@ -90,9 +98,6 @@ class WhitenedLikelihood(Likelihood):
         self.damped_tyres = bool(np.any(problem.tyre_tau > 0.0) or problem.tyre_varies)
         self.varying = problem.measurement.x_front is not None or self.damped_tyres
         self._model_class = VaryingKalmanNoiseModel if self.varying else WhitenedNoiseModel
-        # A record that starts mid-drive: its initial states marginalised (`_marginal_terms`)
-        # on whitened vectors, per vehicle where vehicle parameters are free.
-        self.initial_state_unknown = problem.initial_state_unknown
         if self.initial_state_unknown and channel_scales is not None:
             raise ConfigError("channel_scales: not with a record that starts mid-drive "
                               "(initial state unknown)")  # fmt: skip
