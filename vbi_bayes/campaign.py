@@ -95,18 +95,30 @@ class CampaignPass:
         return self.model.measurement.seed
 
 
-def parse_speeds(text: str, n_passes: int, what: str = "--speeds") -> tuple[float, ...]:
-    """``V0:V1`` (n_passes speeds spread uniformly from V0 to V1, ends included) or a list
+def parse_speeds(
+    text: str, n_passes: int, what: str = "--speeds", seed: int = 0
+) -> tuple[float, ...]:
+    """``V0:V1`` (n_passes speeds spread uniformly from V0 to V1, ends included),
+    ``random:V0:V1`` (n_passes speeds drawn uniformly in [V0, V1) by a generator seeded with
+    ``seed``, the campaign's root seed: the same campaign every time) or a list
     ``V1,V2,...`` of exactly n_passes speeds (m/s)."""
+    drawn = text.startswith("random:")
     try:
         if ":" in text:
-            lo, hi = (float(v) for v in text.split(":"))
-            speeds = tuple(float(v) for v in np.linspace(lo, hi, n_passes))
+            lo, hi = (float(v) for v in text.removeprefix("random:").split(":"))
+            if drawn:
+                if not lo <= hi:
+                    raise ValueError
+                rng = np.random.default_rng(seed)
+                speeds = tuple(float(v) for v in rng.uniform(lo, hi, n_passes))
+            else:
+                speeds = tuple(float(v) for v in np.linspace(lo, hi, n_passes))
         else:
             speeds = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise ConfigError(
-            f"{what} {text}: expected V0:V1 or a list V1,V2,... of speeds in m/s"
+            f"{what} {text}: expected V0:V1, random:V0:V1 (V0 <= V1) or a list V1,V2,... of "
+            "speeds in m/s"
         ) from None
     if len(speeds) != n_passes:
         raise ConfigError(f"{what} {text}: {len(speeds)} speeds for {n_passes} passes")

@@ -229,6 +229,28 @@ def noise_amplitude(acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent:
     return float(noise_percent / 100.0 * np.max(np.abs(acc_clean[:, ref])))
 
 
+#: ADXL355's noise density (22.5 ug/sqrt(Hz), its data sheet's figure), in m/s^2/sqrt(Hz).
+ADXL355_NOISE_DENSITY = 22.5e-6 * 9.80665
+
+
+def noise_percent_for_density(
+    density: float, dt: float, peak: float, kind: str = "uniform"
+) -> float:
+    """The noise level p (%) whose noise has the sd of a sensor of noise density `density`
+    (m/s^2/sqrt(Hz)) sampled every dt s: sd = density sqrt(1 / (2 dt)) (white noise over
+    the Nyquist band 0..1/(2 dt)), A = sd sqrt(3) for "uniform" noise on [-A, A], A = sd for
+    "gaussian", p = 100 A / peak, with peak the largest absolute unsprung acceleration of
+    the clean record (`noise_amplitude(acc_clean, vehicle, 100.0)`). Until the model file
+    takes the density itself, this is the one place the two are converted."""
+    if not (np.isfinite(density) and density >= 0 and dt > 0 and peak > 0):
+        raise ConfigError(f"noise density {density!r}, dt {dt!r}, peak {peak!r}: need "
+                          "density >= 0, dt > 0 and peak > 0")  # fmt: skip
+    factors = {"uniform": np.sqrt(3.0), "gaussian": 1.0}
+    if kind not in factors:
+        raise ConfigError(f"noise kind {kind!r}: 'uniform' or 'gaussian'")
+    return float(100.0 * factors[kind] * density * np.sqrt(0.5 / dt) / peak)
+
+
 def measurement_noise(
     acc_clean: np.ndarray,
     vehicle: VehicleModel,

@@ -180,6 +180,27 @@ def test_output_names_and_speed_spreads(tmp_path):
         parse_speeds("8,9", 1)
 
 
+def test_random_speeds_are_uniform_draws_fixed_by_the_seed():
+    drawn = parse_speeds("random:8:14", 2000, seed=5)
+    assert drawn == parse_speeds("random:8:14", 2000, seed=5)  # the same campaign again
+    assert drawn != parse_speeds("random:8:14", 2000, seed=6)
+    assert 8.0 <= min(drawn) and max(drawn) < 14.0
+    # U(8, 14): mean 11, sd 6 / sqrt(12) = 1.732; 2000 draws: the mean's sd is 0.039
+    assert abs(np.mean(drawn) - 11.0) < 0.16 and abs(np.std(drawn) - 1.732) < 0.08
+    with pytest.raises(ConfigError, match=r"--speeds random:14:8: expected"):
+        parse_speeds("random:14:8", 3)
+
+
+def test_simulate_random_speeds_cli(tmp_path):
+    code, out, _ = run(["simulate", "paper2021", *SHORT, "--set", "scenario.dt=0.004",
+                        "--passes", "3", "--speeds", "random:8:14", "--seed", "4",
+                        "-o", tmp_path])  # fmt: skip
+    assert code == 0, out
+    speeds = [dataset_model(read_dataset(tmp_path / f"pass_0{k}.nc")).scenario.speed
+              for k in (1, 2, 3)]  # fmt: skip
+    assert speeds == list(parse_speeds("random:8:14", 3, seed=4))
+
+
 def test_write_all_writes_all_or_none(tmp_path):
     import xarray as xr
 

@@ -67,9 +67,10 @@ def _simulate_dataset(model):
     arg("--passes", type=int, metavar="N",
         help="a campaign of N passes over the same bridge and road, each with its own noise "
         "seed (spawned from --seed) and file"),
-    arg("--speeds", metavar="V0:V1|V1,V2,...",
-        help="speeds of the passes (m/s): V0:V1 spread uniformly, or one per pass "
-        "(default: the model's)"),
+    arg("--speeds", metavar="V0:V1|random:V0:V1|V1,V2,...",
+        help="speeds of the passes (m/s): V0:V1 spread uniformly, random:V0:V1 drawn "
+        "uniformly (seeded by the campaign's root seed), or one per pass (default: the "
+        "model's)"),
     arg("--campaign", type=Path, metavar="CAMPAIGN.toml",
         help="the passes from a campaign file ([[campaign.pass]] speed, set, seed)"),
     arg("--dx", type=float, metavar="M",
@@ -115,6 +116,7 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
     if args.passes is not None and args.passes < 1:
         raise ConfigError(f"--passes {args.passes}: must be >= 1")
     seed = None
+    model = model_from_args(args)
     if args.campaign is not None:
         if args.speeds is not None:
             raise ConfigError("--speeds and --campaign: give the speeds in one place")
@@ -122,11 +124,12 @@ def _simulate_campaign(args: argparse.Namespace) -> int:
         if args.passes is not None and args.passes != len(specs):
             raise ConfigError(f"--passes {args.passes}: {args.campaign} has {len(specs)} passes")
     else:
-        speeds = None if args.speeds is None else parse_speeds(args.speeds, args.passes)
+        root = model.measurement.seed  # --seed is the model's seed, the campaign's root
+        speeds = None if args.speeds is None else parse_speeds(args.speeds, args.passes,
+                                                               seed=root)  # fmt: skip
         specs = uniform_passes(args.passes, speeds)
     if seed is not None and args.seed is not None:
         raise ConfigError(f"--seed {args.seed}: {args.campaign} sets the campaign's seed itself")
-    model = model_from_args(args)
     paths = output_paths(args.output, len(specs))
     for path in paths:
         check_output(path, "dataset")

@@ -22,6 +22,7 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import parameter_batch
 from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.likelihood.registry import make_likelihood
+from vbi_bayes.threads import run_tasks, threads
 
 __all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
 
@@ -118,8 +119,18 @@ class MultiPassLikelihood:
     def per_pass(self, theta: np.ndarray) -> np.ndarray:
         """(n_passes, n_sets) log-likelihood of each pass."""
         theta = self._as_batch(theta)
-        return np.stack([lik(theta[:, cols]) for lik, cols in zip(self.passes, self._columns,
-                                                                  strict=True)])  # fmt: skip
+        pairs = list(zip(self.passes, self._columns, strict=True))
+        # The passes side by side on the threads (their kernels release the GIL): emcee's
+        # batches of a few dozen sets are too short for `threads.map_batch` to cut, while 100
+        # passes are 100 independent pieces. Each pass is evaluated alone whatever the
+        # grouping, so the numbers do not depend on the thread count.
+        groups = np.array_split(np.arange(len(pairs)), min(threads(), len(pairs)))
+
+        def run(group: np.ndarray) -> list[np.ndarray]:
+            return [pairs[k][0](theta[:, pairs[k][1]]) for k in group]
+
+        parts = run_tasks([lambda g=g: run(g) for g in groups])
+        return np.stack([ll for part in parts for ll in part])
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         """(n_sets,) sum over the passes (and the cross-pass term); -inf where any is."""

@@ -83,3 +83,21 @@ def test_passes_must_share_the_bridge(passes):
     other = problems_from_datasets(passes[1:2], ["EI"], model=model)[0]
     with pytest.raises(ConfigError, match="pass 2: its nominal \\[bridge\\] differs"):
         MultiPassLikelihood.from_problems([a, other])
+
+
+def test_passes_side_by_side_give_the_same_numbers_bit_for_bit(passes):
+    """The passes run on the threads (`per_pass`): whatever the thread count, every pass is
+    evaluated alone, so 1, 2 and 5 threads agree to the last bit, and each pass equals its
+    own likelihood called outside the multi-pass one."""
+    from vbi_bayes.threads import using_threads
+
+    problems = problems_from_datasets(passes, ["EI", "rhoA"])
+    mp = MultiPassLikelihood.from_problems(problems)
+    theta = np.random.default_rng(1).uniform(0.99, 1.01, (24, 2))
+    with using_threads(1):
+        one = mp.per_pass(theta)
+    for n in (2, 5):
+        with using_threads(n):
+            np.testing.assert_array_equal(mp.per_pass(theta), one)
+    for k, lik in enumerate(mp.passes):
+        np.testing.assert_array_equal(one[k], lik(theta))

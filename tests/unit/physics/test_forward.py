@@ -18,8 +18,16 @@ import numpy as np
 import pytest
 
 from vbi_bayes.config import MeasurementConfig, load_model, model_to_dict, parse_model
+from vbi_bayes.errors import ConfigError
 from vbi_bayes.physics.vehicle import GRAVITY, build_vehicle
-from vbi_bayes.simulation import measurement_noise, noise_amplitude, simulate, time_step_warnings
+from vbi_bayes.simulation import (
+    ADXL355_NOISE_DENSITY,
+    measurement_noise,
+    noise_amplitude,
+    noise_percent_for_density,
+    simulate,
+    time_step_warnings,
+)
 
 PAPER = model_to_dict(load_model("paper2021"))
 L, EI, RHOA = 30.0, 1.56e11, 3000.0
@@ -254,6 +262,21 @@ def _bridge(model):
 
 
 # --------------------------------------------------------------------------- noise
+
+
+@pytest.mark.parametrize("kind", ["uniform", "gaussian"])
+def test_noise_percent_for_a_density_gives_its_sd(paper_pair, kind):
+    """ADXL355 (2.2e-4 m/s^2/sqrt(Hz)) at 1 kHz: white over 0..500 Hz, sd = density x
+    sqrt(500) = 4.93e-3 m/s^2, the sd of the noise the percent level makes."""
+    sim = paper_pair[0]
+    peak = noise_amplitude(sim.acceleration_clean, sim.vehicle, 100.0)
+    p = noise_percent_for_density(ADXL355_NOISE_DENSITY, 1e-3, peak, kind)
+    assert ADXL355_NOISE_DENSITY == pytest.approx(2.2065e-4, rel=1e-4)
+    noise = sim.measure(MeasurementConfig(p, kind, 5)) - sim.acceleration_clean
+    # 4 x 8000 samples: the sample sd within 1.5 % (its own sd is 0.4-0.6 % of the sd)
+    assert np.std(noise) == pytest.approx(2.2065e-4 * np.sqrt(500.0), rel=0.015)
+    with pytest.raises(ConfigError, match="noise kind 'ar1'"):
+        noise_percent_for_density(2e-4, 1e-3, peak, "ar1")
 
 
 def test_uniform_noise_bounded_by_A(paper_pair):
