@@ -182,17 +182,66 @@ def _scaled_hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
     return f0, H
 
 
+def _principal_hessian(
+    neg, x: np.ndarray, H: np.ndarray, bounds
+) -> tuple[float, np.ndarray] | None:
+    """The Hessian of `neg` at x re-measured along the principal axes of an estimate H: steps
+    a SCALED_SD fraction of each axis's sd (1 / sqrt(eigenvalue)), iterated until no step
+    changes by more than SCALED_SETTLED (at most SCALED_ITERATIONS times); None where H is not
+    positive definite.
+
+    Coordinate differences cannot resolve a direction far flatter than the others: with the
+    tyre dampings c_u1, c_u2 free the residual pins c_u1 - c_u2 (curvature ~2e7 per (N s/m)^2)
+    and hardly their common value (~0.02): H's (c_u1, c_u2) block is a +- b with a ~ 1e7 and
+    a + b ~ 0.02, which differences of 1e-5 relative error cannot give (the common sd came out
+    0.13-0.3 N s/m against emcee's 4.3). Along the axes every curvature is measured at its own
+    scale, the Hessian there is about SCALED_SD^-2 times the identity (well conditioned), and
+    the rotation back is exact."""
+    room = np.inf
+    if bounds is not None:
+        room = 0.35 * float(np.min(np.minimum(x - bounds[0], bounds[1] - x)))
+    h = None
+    f0 = float("nan")
+    for _ in range(SCALED_ITERATIONS):
+        w, V = np.linalg.eigh(0.5 * (H + H.T))
+        if not np.all(w > 0) or not np.all(np.isfinite(w)):
+            return None
+        new = np.minimum(SCALED_SD / np.sqrt(w), room)
+        if (
+            h is not None
+            and np.all(new <= SCALED_SETTLED * h)
+            and np.all(h <= SCALED_SETTLED * new)
+        ):
+            break
+        h = new
+        B = V * h  # columns: the axes' steps
+
+        def along(T: np.ndarray, B=B) -> np.ndarray:
+            return neg(x + np.atleast_2d(T) @ B.T)
+
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
+            f0, _, Ht = derivatives(along, np.zeros(x.size), np.ones(x.size))
+        if not np.all(np.isfinite(Ht)):
+            return None
+        Binv = np.linalg.inv(B)
+        H = Binv.T @ Ht @ Binv
+    return f0, H
+
+
 def laplace_fit(
     log_density: LogDensity,
     start: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     polish: bool = True,
     scaled_steps: bool = False,
+    principal: bool = True,
 ) -> Laplace | None:
     """The local maximum near `start` (`ascend`, unless polish is False) and its Gaussian fit;
     None where the maximum is not a regular interior one (a non-positive Hessian: a bound or
     a plateau). scaled_steps: the Hessian by differences at the posterior's own scale
-    (`_scaled_hessian`), not at 1e-5."""
+    (`_scaled_hessian`), not at 1e-5. principal: then re-measured along its principal axes,
+    each at its own scale (`_principal_hessian`: exact where one direction is far flatter
+    than the others, as the common tyre damping is)."""
 
     neg = _negated(log_density)
     x = ascend(log_density, start, bounds) if polish else np.asarray(start, float)
@@ -203,6 +252,10 @@ def laplace_fit(
             f0, _, H = derivatives(neg, x, _steps(x))
     if not np.all(np.isfinite(H)):
         return None
+    if principal and x.size > 1 and f0 < 1e300:
+        refined = _principal_hessian(neg, x, H, bounds)
+        if refined is not None:
+            H = refined[1]
     w, V = np.linalg.eigh(0.5 * (H + H.T))
     if not np.all(w > 0) or f0 >= 1e300:
         return None

@@ -157,3 +157,33 @@ def test_free_tyre_damping_carries_the_filters_jacobian(monkeypatch):
           f"the Jacobian at {runaway:.0f}")  # fmt: skip
     assert abs(peak - 1000.0) <= 20.0
     assert runaway >= 1300.0
+
+
+@pytest.mark.slow
+def test_laplace_fit_with_the_tyre_damping_free_measures_the_common_damping():
+    """c_u1, c_u2 free (the record of the test above): the residual pins c_u1 - c_u2 and
+    hardly their common value. The Laplace fit's conditional sd of the common shift (EI, rhoA
+    and the difference held) against log L measured along that shift (a quadratic over +-15
+    N s/m, 31 evaluations, 6.75 N s/m): within 2 %, where coordinate differences alone gave
+    0.28 (`laplace._principal_hessian`)."""
+    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+    from vbi_bayes.samplers.laplace import laplace_fit
+
+    d = model_to_dict(load_model("paper2021"))
+    d["engine"]["amplitude"] = 0.0
+    nominal = parse_model(d)
+    d["vehicle"].update(c_u1=1000.0, c_u2=1000.0)
+    d["measurement"].update(noise_percent=0.01, seed=11)
+    sim = simulate(parse_model(d), warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    lik = WhitenedLikelihood(InverseProblem(meas, nominal, ["EI", "rhoA", "c_u1", "c_u2"]))
+    x = np.array([1.0, 1.0, 1000.0, 1000.0])
+    t = np.linspace(-15.0, 15.0, 31)
+    curvature = np.polyfit(t, lik(x + np.outer(t, [0.0, 0.0, 1.0, 1.0])), 2)[0]
+    measured = np.sqrt(-0.5 / curvature)
+    fit = laplace_fit(lik, x, polish=False)
+    v = np.array([0.0, 0.0, 1.0, 1.0])
+    conditional = 1.0 / np.sqrt(v @ np.linalg.inv(fit.covariance) @ v)
+    print(f"\n[tyre laplace] common c_u: conditional sd {conditional:.3f} (measured "
+          f"{measured:.3f}) N s/m; marginal sd {np.sqrt(fit.covariance[2, 2]):.2f}")  # fmt: skip
+    assert conditional == pytest.approx(measured, rel=0.02)

@@ -312,6 +312,38 @@ def test_laplace_fit_newton_on_a_correlated_gaussian(d):
     assert abs(fit.log_density - 5e4) < 1e-8
 
 
+def test_laplace_fit_resolves_a_direction_far_flatter_than_the_others():
+    """The tyre dampings' shape (closed form): EI, rhoA (multipliers, sd 2e-3) and c_u1,
+    c_u2 ~ 1000 N s/m whose difference has sd 2.2e-4 N s/m and common value 4.3 N s/m, the
+    log density offset by 6.4e4 (a record's log-likelihood) and rough at 1e-4 nats (the
+    Kalman filters' roundoff over 10^4 steps: 1.6e-9 of it). Coordinate differences of
+    1e-5 relative (0.01 N s/m) see the roughness as curvature and give the common sd a
+    fraction of 4.3 N s/m (0.13-0.3 on the real record); re-measured along the principal
+    axes, each at its own scale, it is right to 1 %."""
+    rot = np.sqrt(0.5) * np.array([[1.0, 1.0], [1.0, -1.0]])  # (common, difference) axes
+    cov = np.zeros((4, 4))
+    cov[:2, :2] = [[4e-6, 3e-6], [3e-6, 4e-6]]
+    cov[2:, 2:] = rot @ np.diag([2 * 4.3**2, 2 * 2.2e-4**2]) @ rot.T
+    cov[0, 2] = cov[2, 0] = cov[0, 3] = cov[3, 0] = 0.5 * 2e-3 * 4.3  # EI with the common c_u
+    precision, m = np.linalg.inv(cov), np.array([1.0, 1.0, 996.0, 996.0])
+
+    def log_density(X):
+        r = np.atleast_2d(X) - m
+        rough = 1e-4 * np.sin(1e6 * (np.atleast_2d(X) @ [1.3, 1.7, 0.9e-3, 1.1e-3]))
+        return 6.4e4 - 0.5 * np.einsum("ni,ij,nj->n", r, precision, r) + rough
+
+    old = laplace_fit(log_density, m, polish=False, principal=False)
+    new = laplace_fit(log_density, m, polish=False)
+    sd_old, sd_new = np.sqrt(np.diag(old.covariance)), np.sqrt(np.diag(new.covariance))
+    print(
+        f"\n[laplace] common c_u sd: coordinate differences {sd_old[2]:.3g}, principal axes "
+        f"{sd_new[2]:.4g} (truth 4.3)"
+    )
+    assert sd_old[2] < 0.5 * 4.3  # the failure: a fraction of the sd
+    np.testing.assert_allclose(sd_new, np.sqrt(np.diag(cov)), rtol=0.01)
+    np.testing.assert_allclose(new.covariance[0, 2], cov[0, 2], rtol=0.02)
+
+
 def test_laplace_fit_falls_back_where_newton_cannot_work():
     """Where Newton cannot go on, Nelder-Mead does, as before: from the convex flank of a bump
     (log p = exp(-(x - 1)^2 / 0.02), at x = 1.3 the Hessian of -log p is negative) the fit
