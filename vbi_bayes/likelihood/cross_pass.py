@@ -248,6 +248,17 @@ class CrossPassTerm:
     ):
         if len(problems) < 2:
             raise ConfigError("cross_pass: needs at least two passes")
+        for k, p in enumerate(problems, 1):
+            if p.tyre_varies:
+                # The contrasts' noise passes each set's tyre filters while the joint filter
+                # holds the nominal one: the volume the filters take (n log b0, the single
+                # pass's `WhitenedLikelihood._tyre_jacobian`) would be missing from log p(d|e).
+                tyre = [n for n in p.space.vehicle_names if n.startswith(("c_u", "k_u"))]
+                raise ConfigError(
+                    f"cross_pass: pass {k}: the tyre filter changes with {', '.join(tyre)} "
+                    "free; the cross-pass term has no Jacobian for it (hold the tyre, or "
+                    "sample without cross_pass)"
+                )
         self.problems = tuple(problems)
         if (sds is None) == (noises is None):
             raise ConfigError("cross_pass: give each pass's noise as sds (and phis) or noises")

@@ -15,7 +15,7 @@ import pytest
 import scipy.linalg
 
 from vbi_bayes.config import load_model, model_to_dict, parse_model
-from vbi_bayes.errors import DataError
+from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood import make_likelihood
 from vbi_bayes.noise.banded import BandedNoiseModel
@@ -187,3 +187,44 @@ def test_laplace_fit_with_the_tyre_damping_free_measures_the_common_damping():
     print(f"\n[tyre laplace] common c_u: conditional sd {conditional:.3f} (measured "
           f"{measured:.3f}) N s/m; marginal sd {np.sqrt(fit.covariance[2, 2]):.2f}")  # fmt: skip
     assert conditional == pytest.approx(measured, rel=0.02)
+
+
+def test_multipass_carries_each_pass_tyre_jacobian_and_cross_pass_refuses(monkeypatch):
+    """Two short passes (dt 10 ms) with c_u1, c_u2 free per pass: the multi-pass sum is each
+    pass's whitened likelihood, its tyre filters' Jacobian included (dropping the Jacobian
+    moves the sum by half the two passes' n sum_i log(b0_i / b0_i,nominal), n = 570 grid
+    points: tens of nats); the cross-pass term, which has no such Jacobian, refuses."""
+    from vbi_bayes.likelihood.cross_pass import CrossPassTerm
+    from vbi_bayes.likelihood.multipass import MultiPassLikelihood
+    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+    from vbi_bayes.physics.newmark import tyre_filter_gain
+
+    problems = []
+    for speed in (10.0, 12.0):
+        m = damped_model(speed=speed, c1=1000.0, c2=1000.0, noise=0.01)
+        sim = simulate(m, warn=False)
+        meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+        problems.append(InverseProblem(meas, m, ["EI", "rhoA", "c_u1", "c_u2"]))
+    mp = MultiPassLikelihood.from_problems(problems)
+    assert mp.names == ("EI", "rhoA", "c_u1@1", "c_u2@1", "c_u1@2", "c_u2@2")
+    # c_u1, c_u2 are multipliers here (their nominal is 1000 N s/m, not 0)
+    theta = np.array([[1.0, 1.0, 1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.2, 1.1, 0.9, 1.3]])
+    alone = [WhitenedLikelihood(p)(theta[:, [0, 1, 2 + 2 * k, 3 + 2 * k]])
+             for k, p in enumerate(problems)]  # fmt: skip
+    np.testing.assert_allclose(mp(theta), alone[0] + alone[1], rtol=1e-12)
+    with_jacobian = mp(theta)
+    monkeypatch.setattr(WhitenedLikelihood, "_tyre_jacobian", lambda self, vehicle: 0.0)
+    without = mp(theta)
+    expected = 0.0
+    for k, p in enumerate(problems):  # each pass's n sum_i log(b0_i / b0_i,nominal), halved
+        n, dt = p.x.size, p.measurement.dt
+        tau0 = 1000.0 / p.model.vehicle.k_u1  # k_u1 = k_u2
+        for h in theta[1, 2 + 2 * k : 4 + 2 * k]:
+            gain = tyre_filter_gain(h * tau0, dt) / tyre_filter_gain(tau0, dt)
+            expected += 0.5 * n * np.log(gain)
+    assert with_jacobian[0] == pytest.approx(without[0], abs=1e-9)  # at the nominal tyre: 0
+    assert with_jacobian[1] - without[1] == pytest.approx(expected, rel=1e-9)
+    assert abs(expected) > 20.0
+    with pytest.raises(ConfigError, match=r"cross_pass: pass 1: the tyre filter changes with "
+                       r"c_u1, c_u2 free; the cross-pass term has no Jacobian"):  # fmt: skip
+        CrossPassTerm(problems, [1e-4, 1e-4])
