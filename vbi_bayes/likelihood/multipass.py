@@ -24,7 +24,7 @@ from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.likelihood.registry import make_likelihood
 from vbi_bayes.threads import run_tasks, threads
 
-__all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
+__all__ = ["HyperColumns", "MultiPassLikelihood", "pass_name", "problems_from_datasets"]
 
 
 def problems_from_datasets(
@@ -146,3 +146,26 @@ class MultiPassLikelihood:
     def describe(self) -> str:
         cross = "" if self.cross_pass is None else f" + {self.cross_pass.describe()}"
         return f"{self.n_passes} passes, each {self.passes[0].describe()}{cross}"
+
+
+class HyperColumns:
+    """A likelihood over its own columns followed by columns it does not depend on (a
+    population prior's hyper-parameters, `priors.hierarchical`): theta's first
+    ``likelihood.ndim`` columns are passed on, the rest dropped."""
+
+    def __init__(self, likelihood: MultiPassLikelihood, hyper: Sequence[str]):
+        self.likelihood = likelihood
+        self.names: tuple[str, ...] = (*likelihood.names, *hyper)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.names)
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        theta = parameter_batch(theta, self.names)
+        return self.likelihood(theta[:, : self.likelihood.ndim])
+
+    def describe(self) -> str:
+        return f"{self.likelihood.describe()}, population hyper-parameters " + ", ".join(
+            self.names[self.likelihood.ndim :]
+        )
