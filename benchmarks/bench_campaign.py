@@ -15,8 +15,9 @@ For each N of `--passes` (default 1 10 50 100 200), EI and rhoA free (uniform 0.
 whitened likelihood, each pass's sigma marginalised:
 
 * the time per evaluation: `MultiPassLikelihood` on batches of `--sets` sets (emcee's half
-  ensemble), median of `--repeat` calls, on one thread (the passes one after the other, as
-  before issue 20) and on every core (the passes side by side); per set and per set and pass;
+  ensemble), median of `--repeat` calls: CPU time on one thread (the cost, which a loaded
+  machine leaves alone), wall time on one thread (the passes one after the other, as before
+  issue 20) and on every core (the passes side by side); per set and per set and pass;
   the resident memory after the N passes' likelihoods are built;
 * the posterior sd of EI and rhoA from the Laplace fit of the log posterior at its maximum
   (`laplace.laplace_fit`: Newton steps, the Hessian along its principal axes; a few hundred
@@ -96,13 +97,13 @@ def campaign(n: int, density: float, seed: int, cache: Path | None) -> list:
     return out
 
 
-def median_time(fn, repeat: int) -> float:
+def median_time(fn, repeat: int, clock=time.perf_counter) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times)
 
 
@@ -189,6 +190,48 @@ def plot(rows: list[dict], path: Path, density: float) -> None:
     fig.savefig(path, dpi=120)
 
 
+def extras(row: dict, n: int, data: list, args, theta: np.ndarray, problems, lik) -> None:
+    """The cross-pass Laplace fit and the sampled posterior of the first n passes, as asked."""
+    from vbi_bayes.likelihood.multipass import MultiPassLikelihood
+
+    if n in args.cross_pass and n > 1:
+        from vbi_bayes.likelihood.base import white_noise_sd
+        from vbi_bayes.likelihood.cross_pass import CrossPassTerm
+
+        t0 = time.perf_counter()
+        term = CrossPassTerm(problems, [white_noise_sd(p) for p in lik.passes])
+        row["cross_pass_setup_s"] = time.perf_counter() - t0
+        joint = MultiPassLikelihood(lik.passes, cross_pass=term)
+        row["cross_pass_s"] = median_time(lambda: joint(theta), 1)  # noqa: B023
+        row["laplace_cross_pass"] = r = laplace_sd(joint)
+        print(f"      with the cross-pass term: set-up {row['cross_pass_setup_s']:.1f} s, "
+              f"per set {row['cross_pass_s'] / args.sets * 1e3:.2f} ms; Laplace EI "
+              f"{r.get('EI_mean', np.nan):.4f} +- {r.get('EI_sd', np.nan):.4f}, rhoA "
+              f"{r.get('rhoA_mean', np.nan):.4f} +- {r.get('rhoA_sd', np.nan):.4f} "
+              f"({r['wall_s']:.0f} s)", flush=True)  # fmt: skip
+    if n in args.sample:
+        row["posterior"] = r = posterior(data[:n], False)
+        print(f"      posterior: {r['wall_s']:6.0f} s wall, {r['cpu_s']:6.0f} s CPU, "
+              f"{r['sampler']}, converged {r['converged']}, {r['evaluations']} "
+              f"evaluations; EI {r['EI_mean']:.4f} +- {r['EI_sd']:.4f}, rhoA "
+              f"{r['rhoA_mean']:.4f} +- {r['rhoA_sd']:.4f}", flush=True)  # fmt: skip
+
+
+def finish(rows: list[dict], args, speeds: list[float], partial: bool) -> str:
+    """The JSON of the rows so far (written to --json) and the figure (--plot)."""
+    rows = sorted(rows, key=lambda r: r["passes"])
+    result = {"bench_campaign": {"density": args.density, "seed": args.seed, "sets": args.sets,
+                                 "threads": threads(), "speeds": speeds, "partial": partial,
+                                 "rows": rows}}  # fmt: skip
+    if args.plot is not None and any("EI_sd" in r.get("laplace", {}) for r in rows):
+        plot(rows, args.plot, args.density)
+    text = json.dumps(result)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    return text
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--passes", type=int, nargs="+", default=[1, 10, 50, 100, 200])
@@ -226,49 +269,45 @@ def main() -> None:
           f"{max(d.attrs['noise_percent'] for d in data):.3f} % Gaussian), {threads()} threads, "
           f"load {os.getloadavg()[0]:.2f}")  # fmt: skip
     theta = np.random.default_rng(0).uniform(0.99, 1.01, (args.sets, len(FREE)))
-    rows = []
-    for n in sorted(set(args.passes) | set(args.cross_pass) | set(args.sample)):
-        row: dict = {"passes": n}
+    # Every N's cost and Laplace fit first, then the extras (the cross-pass term, sampled
+    # posteriors), the JSON and figure rewritten after each, so that a run stopped early
+    # keeps what it measured.
+    every = sorted(set(args.passes) | set(args.cross_pass) | set(args.sample))
+    steps = [(False, n) for n in every]
+    steps += [(True, n) for n in every if n in args.cross_pass or n in args.sample]
+    by_n: dict[int, dict] = {}
+    for extra, n in steps:
+        row: dict = by_n.setdefault(n, {"passes": n})
         problems = problems_from_datasets(data[:n], FREE)
+        if extra:
+            lik = MultiPassLikelihood.from_problems(problems)
+            extras(row, n, data, args, theta, problems, lik)
+            finish(list(by_n.values()), args, speeds, partial=True)
+            continue
         t0 = time.perf_counter()
         lik = MultiPassLikelihood.from_problems(problems)
         row["build_s"] = time.perf_counter() - t0
         row["rss_mb"] = rss_mb()
         with using_threads(1):
             row["one_thread_s"] = median_time(lambda: lik(theta), args.repeat)  # noqa: B023
+            # CPU time on one thread: the cost itself, what a loaded machine leaves alone
+            row["one_thread_cpu_s"] = median_time(lambda: lik(theta), args.repeat,  # noqa: B023
+                                                  clock=time.process_time)  # fmt: skip
         row["threads_s"] = median_time(lambda: lik(theta), args.repeat)  # noqa: B023
         per = row["threads_s"] / args.sets
+        cpu = row["one_thread_cpu_s"] / args.sets
         row["laplace"] = r = laplace_sd(lik)
         print(f"{n:4d} passes: build {row['build_s']:6.1f} s, RSS {row['rss_mb']:6.0f} MB; "
-              f"per set {per * 1e3:7.3f} ms ({per / n * 1e6:5.1f} us per pass), one thread "
+              f"CPU per set {cpu * 1e3:7.3f} ms ({cpu / n * 1e6:5.1f} us per pass); wall per "
+              f"set {per * 1e3:7.3f} ms, one thread "
               f"{row['one_thread_s'] / args.sets * 1e3:7.3f} ms "
               f"(x{row['one_thread_s'] / row['threads_s']:.2f}); Laplace EI "
               f"{r.get('EI_mean', np.nan):.4f} +- {r.get('EI_sd', np.nan):.4f}, rhoA "
               f"{r.get('rhoA_mean', np.nan):.4f} +- {r.get('rhoA_sd', np.nan):.4f} "
               f"({r['evaluations']} evaluations, {r['wall_s']:.1f} s), load "
               f"{os.getloadavg()[0]:.1f}", flush=True)  # fmt: skip
-        if n in args.cross_pass and n > 1:
-            from vbi_bayes.likelihood.base import white_noise_sd
-            from vbi_bayes.likelihood.cross_pass import CrossPassTerm
-
-            t0 = time.perf_counter()
-            term = CrossPassTerm(problems, [white_noise_sd(p) for p in lik.passes])
-            row["cross_pass_setup_s"] = time.perf_counter() - t0
-            joint = MultiPassLikelihood(lik.passes, cross_pass=term)
-            row["cross_pass_s"] = median_time(lambda: joint(theta), 1)  # noqa: B023
-            row["laplace_cross_pass"] = r = laplace_sd(joint)
-            print(f"      with the cross-pass term: set-up {row['cross_pass_setup_s']:.1f} s, "
-                  f"per set {row['cross_pass_s'] / args.sets * 1e3:.2f} ms; Laplace EI "
-                  f"{r.get('EI_mean', np.nan):.4f} +- {r.get('EI_sd', np.nan):.4f}, rhoA "
-                  f"{r.get('rhoA_mean', np.nan):.4f} +- {r.get('rhoA_sd', np.nan):.4f} "
-                  f"({r['wall_s']:.0f} s)", flush=True)  # fmt: skip
-        if n in args.sample:
-            row["posterior"] = r = posterior(data[:n], False)
-            print(f"      posterior: {r['wall_s']:6.0f} s wall, {r['cpu_s']:6.0f} s CPU, "
-                  f"{r['sampler']}, converged {r['converged']}, {r['evaluations']} "
-                  f"evaluations; EI {r['EI_mean']:.4f} +- {r['EI_sd']:.4f}, rhoA "
-                  f"{r['rhoA_mean']:.4f} +- {r['rhoA_sd']:.4f}", flush=True)  # fmt: skip
-        rows.append(row)
+        finish(list(by_n.values()), args, speeds, partial=True)
+    rows = [by_n[n] for n in sorted(by_n)]
     sampled = [r for r in rows if "posterior" in r]
     if sampled:  # the others' time to a posterior, estimated from the largest sampled N's
         ref = sampled[-1]["posterior"]
@@ -278,15 +317,7 @@ def main() -> None:
                 print(f"{r['passes']:4d} passes: estimated sampler time "
                       f"{r['posterior_estimate_s']:.0f} s ({ref['evaluations']} evaluations "
                       f"x its time per evaluation; prelude not included)")  # fmt: skip
-    result = {"bench_campaign": {"density": args.density, "seed": args.seed, "sets": args.sets,
-                                 "threads": threads(), "speeds": speeds, "rows": rows}}  # fmt: skip
-    if args.plot is not None:
-        plot(rows, args.plot, args.density)
-    text = json.dumps(result)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
-    print(text)
+    print(finish(rows, args, speeds, partial=False))
 
 
 if __name__ == "__main__":
