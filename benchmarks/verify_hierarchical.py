@@ -124,7 +124,9 @@ def pass_map(lik) -> np.ndarray:
     return ascend(lambda t: -neg(np.atleast_2d(t).T), res.x, (lo, hi))
 
 
-def summary(result: dict, truth: np.ndarray | None) -> dict:
+def summary(result: dict | None, truth: np.ndarray | None) -> dict:
+    if result is None:  # no regular interior maximum (a bound, a plateau): Laplace refuses
+        return {"failed": True}
     row = {}
     for name in BRIDGE:
         m, s = result["mean"][name], result["sd"][name]
@@ -148,6 +150,9 @@ def summary(result: dict, truth: np.ndarray | None) -> dict:
 
 
 def show(seed: int, label: str, row: dict) -> None:
+    if row.get("failed"):
+        print(f"seed {seed} {label:12s}: no regular maximum (Laplace fit refused)", flush=True)
+        return
     text = "; ".join(
         f"{n} {row[n]['mean']:.5f} +- {row[n]['sd']:.5f} (z {row[n]['z']:+.1f}"
         f"{', covers' if row[n]['covers'] else ', MISSES'})"
@@ -249,12 +254,14 @@ def main() -> None:
         show(seed, "independent", row["independent"])
         hier = population_prior(per_pass.names, VEHICLE, BRIDGE)
         loglike = HyperColumns(per_pass, hier.names[per_pass.ndim :])
-        start = np.r_[res["fit"].location, [1.0, 0.05] * len(VEHICLE)]
+        first = start if res is None else res["fit"].location
+        start = np.r_[first, [1.0, 0.05] * len(VEHICLE)]
         res, _ = laplace(hier.names, hier.logpdf, loglike, start, hier.support)
         row["hierarchical"] = summary(res, truth)
-        row["hierarchical"]["laplace_s"] = res["wall_s"]
+        if res is not None:
+            row["hierarchical"]["laplace_s"] = res["wall_s"]
         show(seed, "hierarchical", row["hierarchical"])
-        if args.emcee and seed == args.seeds[0]:
+        if args.emcee and seed == args.seeds[0] and res is not None:
             em = run_emcee(hier.names, hier, loglike, res["fit"], seed, args.emcee)
             row["hierarchical_emcee"] = {
                 **summary(em, truth),
