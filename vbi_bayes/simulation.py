@@ -41,6 +41,7 @@ from vbi_bayes.sensors import (
     NOISE_STEPS,
     SAMPLING_STEPS,
     SensorChain,
+    density_to_sd,
     has_sensor,
     run_steps,
     sensor_chain,
@@ -308,6 +309,28 @@ def noise_amplitude(acc_clean: np.ndarray, vehicle: VehicleModel, noise_percent:
     if not ref or noise_percent == 0:
         return 0.0
     return float(noise_percent / 100.0 * np.max(np.abs(acc_clean[:, ref])))
+
+
+#: ADXL355's noise density (22.5 ug/sqrt(Hz), its data sheet's figure), in m/s^2/sqrt(Hz).
+ADXL355_NOISE_DENSITY = 22.5e-6 * 9.80665
+
+
+def noise_percent_for_density(
+    density: float, dt: float, peak: float, kind: str = "uniform"
+) -> float:
+    """The noise level p (%) whose noise has the sd of a sensor of noise density `density`
+    (m/s^2/sqrt(Hz)) sampled every dt s: sd = density sqrt(1 / (2 dt)) (white noise over
+    the Nyquist band 0..1/(2 dt)), A = sd sqrt(3) for "uniform" noise on [-A, A], A = sd for
+    "gaussian", p = 100 A / peak, with peak the largest absolute unsprung acceleration of
+    the clean record (`noise_amplitude(acc_clean, vehicle, 100.0)`). The sd is
+    `sensors.density_to_sd`'s, what `[measurement] noise_density` gives a record."""
+    if not (np.isfinite(density) and density >= 0 and dt > 0 and peak > 0):
+        raise ConfigError(f"noise density {density!r}, dt {dt!r}, peak {peak!r}: need "
+                          "density >= 0, dt > 0 and peak > 0")  # fmt: skip
+    factors = {"uniform": np.sqrt(3.0), "gaussian": 1.0}
+    if kind not in factors:
+        raise ConfigError(f"noise kind {kind!r}: 'uniform' or 'gaussian'")
+    return float(100.0 * factors[kind] * density_to_sd(density, 1.0 / dt) / peak)
 
 
 def measurement_noise(

@@ -22,8 +22,9 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import parameter_batch
 from vbi_bayes.likelihood.base import Likelihood
 from vbi_bayes.likelihood.registry import make_likelihood
+from vbi_bayes.threads import run_tasks, threads
 
-__all__ = ["MultiPassLikelihood", "pass_name", "problems_from_datasets"]
+__all__ = ["HyperColumns", "MultiPassLikelihood", "pass_name", "problems_from_datasets"]
 
 
 def problems_from_datasets(
@@ -118,8 +119,18 @@ class MultiPassLikelihood:
     def per_pass(self, theta: np.ndarray) -> np.ndarray:
         """(n_passes, n_sets) log-likelihood of each pass."""
         theta = self._as_batch(theta)
-        return np.stack([lik(theta[:, cols]) for lik, cols in zip(self.passes, self._columns,
-                                                                  strict=True)])  # fmt: skip
+        pairs = list(zip(self.passes, self._columns, strict=True))
+        # The passes side by side on the threads (their kernels release the GIL): emcee's
+        # batches of a few dozen sets are too short for `threads.map_batch` to cut, while 100
+        # passes are 100 independent pieces. Each pass is evaluated alone whatever the
+        # grouping, so the numbers do not depend on the thread count.
+        groups = np.array_split(np.arange(len(pairs)), min(threads(), len(pairs)))
+
+        def run(group: np.ndarray) -> list[np.ndarray]:
+            return [pairs[k][0](theta[:, pairs[k][1]]) for k in group]
+
+        parts = run_tasks([lambda g=g: run(g) for g in groups])
+        return np.stack([ll for part in parts for ll in part])
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         """(n_sets,) sum over the passes (and the cross-pass term); -inf where any is."""
@@ -135,3 +146,26 @@ class MultiPassLikelihood:
     def describe(self) -> str:
         cross = "" if self.cross_pass is None else f" + {self.cross_pass.describe()}"
         return f"{self.n_passes} passes, each {self.passes[0].describe()}{cross}"
+
+
+class HyperColumns:
+    """A likelihood over its own columns followed by columns it does not depend on (a
+    population prior's hyper-parameters, `priors.hierarchical`): theta's first
+    ``likelihood.ndim`` columns are passed on, the rest dropped."""
+
+    def __init__(self, likelihood: MultiPassLikelihood, hyper: Sequence[str]):
+        self.likelihood = likelihood
+        self.names: tuple[str, ...] = (*likelihood.names, *hyper)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.names)
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        theta = parameter_batch(theta, self.names)
+        return self.likelihood(theta[:, : self.likelihood.ndim])
+
+    def describe(self) -> str:
+        return f"{self.likelihood.describe()}, population hyper-parameters " + ", ".join(
+            self.names[self.likelihood.ndim :]
+        )
