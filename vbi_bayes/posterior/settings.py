@@ -189,9 +189,12 @@ class InferenceSettings:
         s.validate(model.source)
         return s
 
-    def _validate_discrepancy(self, where: str, noise) -> None:
-        """The discrepancy term: a known kernel, on the whitened likelihood of the white
-        noise model with sigma marginal or given, one pass (`likelihood.discrepancy`)."""
+    def _validate_discrepancy(self, where: str, noise: NoiseModel) -> None:
+        """Check the discrepancy term's settings.
+
+        A known kernel, on the whitened likelihood of the white noise model with sigma
+        marginal or given, one pass (`likelihood.discrepancy`).
+        """
         from vbi_bayes.likelihood.discrepancy import DISCREPANCY
 
         if self.discrepancy not in DISCREPANCY:
