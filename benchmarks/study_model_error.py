@@ -35,6 +35,9 @@ OUT = ROOT / "docs" / "study" / "model_error"
 
 #: Error type -> (the records' overrides, the parameters that model it; None: none does).
 ERRORS: dict[str, tuple[list[str], list[str] | None]] = {
+    # the baseline: the records from the identification model itself (a calibrated posterior
+    # misses its 90 % interval in 1 of 10 replicates: "wrong" by the issue's rule)
+    "none": ([], None),
     "tyre": (["vehicle.c_u1=1000.0", "vehicle.c_u2=1000.0"], ["c_u1", "c_u2"]),
     "vehicle": (
         ["vehicle.k_s1=4725.0", "vehicle.c_s2=1800.0", "vehicle.m_s=9270.0"],
@@ -99,6 +102,7 @@ def summary_rows(error: str, setting: str) -> list[dict]:
             cover = q["posterior_covers_90"].values[done]
             wrong |= (np.abs(z) > 3) | (cover == 0)
             row[f"z_{p}"] = float(np.median(z))
+            row[f"abs_z_{p}"] = float(np.median(np.abs(z)))
             row[f"cover90_{p}"] = int(cover.sum())
         adequate = d["model_adequate"].values[done] == 1 if "model_adequate" in d else wrong * 0
         row["adequate"] = int(adequate.sum())
@@ -110,13 +114,15 @@ def summary_rows(error: str, setting: str) -> list[dict]:
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| error | setting | level % | n | median z EI | median z rhoA | 90 % covers EI "
-            "| 90 % covers rhoA | adequate | adequate and wrong | not converged |")  # fmt: skip
+    head = ("| error | setting | level % | n | median z EI (median abs) | median z rhoA "
+            "(median abs) | 90 % covers EI | 90 % covers rhoA | adequate | adequate and wrong "
+            "| not converged |")  # fmt: skip
     lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append(
-            f"| {r['error']} | {r['setting']} | {r['level']:g} | {r['n']} | {r['z_EI']:+.1f} | "
-            f"{r['z_rhoA']:+.1f} | {r['cover90_EI']}/{r['n']} | {r['cover90_rhoA']}/{r['n']} | "
+            f"| {r['error']} | {r['setting']} | {r['level']:g} | {r['n']} | {r['z_EI']:+.1f} "
+            f"({r['abs_z_EI']:.1f}) | {r['z_rhoA']:+.1f} ({r['abs_z_rhoA']:.1f}) | "
+            f"{r['cover90_EI']}/{r['n']} | {r['cover90_rhoA']}/{r['n']} | "
             f"{r['adequate']} | {r['adequate_wrong']} | {r['not_converged']} |"
         )
     return "\n".join(lines)
