@@ -13,7 +13,8 @@ Every (error type, setting) is one study file, `docs/study/model_error/<error>-<
 STUDY.nc`, resumable: rerunning this script computes only what is missing. At the end the
 coverage table (per error type, setting and level: replicates, the median z of EI and rhoA,
 the 90 % coverage of each, the replicates the model checks judged adequate and the wrong ones
-among them) is printed as Markdown and written to `docs/study/model_error/table.json`.
+among them) is printed as Markdown and written to `docs/study/model_error/table.json` and
+`table.md`, with the figure `coverage.png`.
 
     python benchmarks/study_model_error.py [--replicates 20] [--levels 0.01,0.1]
         [--errors all] [--settings default,freed,discrepancy] [--workers 1] [--table-only]
@@ -128,6 +129,39 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plot(rows: list[dict], path: Path) -> None:
+    """The study's report figure: per error type, the 90 % coverage of EI and the replicates
+    judged adequate and wrong, one bar per setting, a panel per level."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    levels = sorted({r["level"] for r in rows})
+    errors = [e for e in ERRORS if any(r["error"] == e for r in rows)]
+    fig, axes = plt.subplots(2, len(levels), figsize=(5.5 * len(levels), 6.5), squeeze=False)
+    width = 0.8 / len(SETTINGS)
+    for j, level in enumerate(levels):
+        for k, setting in enumerate(SETTINGS):
+            at = {r["error"]: r for r in rows if r["level"] == level and r["setting"] == setting}
+            x = np.arange(len(errors)) + (k - 1) * width
+            cover = [at[e]["cover90_EI"] / at[e]["n"] if e in at else np.nan for e in errors]
+            wrong = [at[e]["adequate_wrong"] / at[e]["n"] if e in at else np.nan for e in errors]
+            axes[0, j].bar(x, cover, width, label=setting)
+            axes[1, j].bar(x, wrong, width, label=setting)
+        axes[0, j].axhline(0.9, color="k", lw=0.8, ls="--")
+        axes[0, j].set_title(f"noise {level:g} %")
+        axes[0, j].set_ylabel("EI: 90 % interval covers (fraction)")
+        axes[1, j].set_ylabel("judged adequate and wrong (fraction)")
+        for ax in axes[:, j]:
+            ax.set_xticks(np.arange(len(errors)), errors, rotation=30)
+            ax.set_ylim(0, 1.05)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--replicates", type=int, default=20)
@@ -152,6 +186,8 @@ def main() -> None:
                     print(f"  ({error}, {setting}) stopped with exit {done.returncode}", flush=True)
     rows = [r for e in ERRORS for s in SETTINGS for r in summary_rows(e, s)]
     (OUT / "table.json").write_text(json.dumps(rows, indent=1) + "\n")
+    (OUT / "table.md").write_text(markdown(rows) + "\n")
+    plot(rows, OUT / "coverage.png")
     print(markdown(rows))
 
 
