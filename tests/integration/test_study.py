@@ -150,7 +150,9 @@ def test_grid_engine_with_the_mode_on_a_prior_bound():
     st = InferenceSettings(free=("rhoA",), likelihood="whitened",
                            priors={"rhoA": "uniform:0.5:0.99"})  # fmt: skip
     s = posterior_summary(ds, m, st, "grid")  # the default coarse grid: 2000 points
-    # all the mass on the coarse grid (no mode to refine on the bound): the verdict says so
+    # all the mass on the coarse grid (no mode to refine on the bound), 85 % of it in the last
+    # cell: the coarse grid does not resolve it (its midpoint rule's error estimate is 3 % of
+    # the mass, samplers.grid.coarse_error), and the verdict says so
     assert s["verdict"] == "not converged (refined_mass)"
     x = np.linspace(0.5, 0.99, 4001)
     lp = build_posterior(ds, m, st).log_posterior(x[:, None])

@@ -9,6 +9,10 @@
 3. Space is partitioned by `modes.assign`: a mode's fine grid counts only the points that
    belong to it, the coarse grid only the points that belong to no refined mode, so no mass
    is counted twice. Each point weighs density x cell volume.
+4. The verdict (`refined_mass`): the coarse grid's own mass (outside every refined box) is
+   trusted when it is below 1 % of the total, or when the coarse grid resolves it: its
+   midpoint rule's error estimate (`coarse_error`, from second differences) is below 1e-3 of
+   the mass, as for a broad posterior at high noise or one piled on a prior bound.
 
 The weighted points go to the ``weighted`` group; the equally weighted draws are a systematic
 resample of them, jittered uniformly within their cell. A checkpoint (``.npz``) stores the
@@ -27,6 +31,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 from scipy.ndimage import maximum_filter
+from scipy.special import logsumexp
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.samplers.base import SamplerDefaults, SamplerResult, Target, check_fingerprint
@@ -57,6 +62,11 @@ class GridSettings:
                 setattr(self, f.name, check_int("grid", f.name, getattr(self, f.name), minimum))
 
 
+#: Largest midpoint-rule error (a fraction of the posterior mass, `coarse_error`) of the mass the
+#: coarse grid weighs alone for the grid's verdict to trust it.
+COARSE_TOLERANCE = 1e-3
+
+
 class _Posterior:
     def __init__(self, target: Target) -> None:
         self.target = target
@@ -78,6 +88,31 @@ def _coarse(log_post, target: Target, n: int):
     axes = [lo[i] + h[i] * (np.arange(n) + 0.5) for i in range(target.ndim)]
     X = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], -1)
     return X, batched(log_post, X), float(np.prod(h)), np.diag(h), (lo, hi)
+
+
+def coarse_error(cube: np.ndarray, background: np.ndarray, cell: float,
+                 log_total: float) -> float:  # fmt: skip
+    """The midpoint rule's error on the mass the coarse grid carries alone, relative to the
+    whole posterior mass: sum over the background cells and axes of |f_{i-1} - 2 f_i + f_{i+1}|
+    / 24 x cell (the rule's error on a cell is h^2 f'' / 24 per axis), f the density.
+
+    cube: the coarse grid's log posterior (n,) * d; background: the cells no refined mode
+    covers; log_total: log of the posterior mass over every grid. Small (below 1e-3) where
+    the coarse grid resolves the density it weighs alone, e.g. a broad posterior of high
+    noise or one piled on a prior bound over many cells; large for a narrow mode between
+    coarse points.
+    """
+    if not background.any():
+        return 0.0
+    top = float(np.max(cube))
+    f = np.exp(cube - top)
+    err = 0.0
+    for axis in range(cube.ndim):
+        inner = [slice(None)] * cube.ndim
+        inner[axis] = slice(1, -1)
+        second = np.abs(np.diff(f, n=2, axis=axis))
+        err += float(np.sum(second[background[tuple(inner)]])) / 24.0
+    return float(err * cell * np.exp(top - log_total))
 
 
 def _evaluate(log_post, target: Target, s: GridSettings) -> dict[str, Any]:
@@ -104,7 +139,11 @@ def _evaluate(log_post, target: Target, s: GridSettings) -> dict[str, Any]:
         keep.append(assign(Xk, refined) == k)
         jitters.append(fit.axes * (2 * BOX / (fine - 1)))
     keep_all = np.concatenate(keep)
+    log_mass = np.concatenate(lps)[keep_all] + np.log(np.concatenate(cells)[keep_all])
+    background = keep[0].reshape(cube.shape)
+    resolution = coarse_error(cube, background, cell, float(logsumexp(log_mass)))
     return {
+        "coarse_error": resolution,
         "x": np.concatenate(xs)[keep_all],
         "log_posterior": np.concatenate(lps)[keep_all],
         "cell": np.concatenate(cells)[keep_all],
@@ -117,7 +156,8 @@ def _evaluate(log_post, target: Target, s: GridSettings) -> dict[str, Any]:
 
 def _save(path: Path, fingerprint: dict[str, Any], g: dict[str, Any], evaluations: int) -> None:
     meta = {"fingerprint": fingerprint, "modes": [m.to_json() for m in g["modes"]],
-            "refined": g["refined"], "evaluations": evaluations}  # fmt: skip
+            "refined": g["refined"], "evaluations": evaluations,
+            "coarse_error": g["coarse_error"]}  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, x=g["x"], log_posterior=g["log_posterior"], cell=g["cell"], grid=g["grid"],
@@ -135,6 +175,8 @@ def _load(path: Path, fingerprint: dict[str, Any]) -> tuple[dict[str, Any], int]
     check_fingerprint(path, meta["fingerprint"], fingerprint)
     g["modes"] = [Mode.from_json(m) for m in meta["modes"]]
     g["refined"] = meta["refined"]
+    # Checkpoints written before the resolution check: the mass check alone, as then.
+    g["coarse_error"] = float(meta.get("coarse_error", np.inf))
     return g, int(meta["evaluations"])
 
 
@@ -220,6 +262,9 @@ class GridSampler(SamplerDefaults):
             }
         )
         background = float(w[g["grid"] == 0].sum())
+        # The coarse grid's own mass is trusted where little of it is left there, or where the
+        # coarse grid resolves it (a broad posterior: the refined boxes cover only its core).
+        resolved = background < 0.01 or g["coarse_error"] < COARSE_TOLERANCE
         shape = (settings.chains, settings.draws)
         return SamplerResult(
             sampler=self.name,
@@ -228,18 +273,20 @@ class GridSampler(SamplerDefaults):
             log_prior=log_prior.reshape(shape),
             n_ensembles=settings.chains,
             converged=True,
-            checks={"refined_mass": background < 0.01},
+            checks={"refined_mass": resolved},
             warnings=[]
-            if background < 0.01
+            if resolved
             else [
                 f"grid: {background:.1%} of the mass lies on the coarse grid, away from every "
-                "refined mode: the grid posterior may be inaccurate there"
+                f"refined mode, where its midpoint rule may be off by {g['coarse_error']:.1%} "
+                "of the mass: the grid posterior may be inaccurate there"
             ],  # fmt: skip
             facts={
                 "grid_points": int(len(w)),
                 "grid_modes": len(g["modes"]),
                 "grid_refined_modes": int(g["refined"]),
                 "grid_unrefined_mass": background,
+                "grid_coarse_error": g["coarse_error"],
                 "modes_found": [m.to_json() for m in g["modes"]],
             },  # fmt: skip
             evaluations=previous + log_post.evaluations,

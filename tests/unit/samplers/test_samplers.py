@@ -357,3 +357,23 @@ def test_laplace_fit_falls_back_where_newton_cannot_work():
     assert abs(fit.covariance[0, 0] - 0.01) < 1e-6  # -d2/dx2 log p = 2 / 0.02 at the top
     box = (np.array([0.5]), np.array([1.5]))
     assert laplace_fit(lambda X: -np.atleast_2d(X)[:, 0], np.array([0.7]), box) is None
+
+
+def test_grid_coarse_error_estimates_the_midpoint_rule_error():
+    """coarse_error bounds the midpoint rule's actual error on a 1-D Gaussian: resolved
+    (sd = 20 cells) it is below the tolerance and above the true error; at sd = 0.6 cells it
+    flags the grid (> 1 %), conservatively: a Gaussian's midpoint sum is still within 2e-3."""
+    from vbi_bayes.samplers.grid import COARSE_TOLERANCE, coarse_error
+
+    n, h = 200, 1.0 / 200
+    x = (np.arange(n) + 0.5) * h
+    for sd, resolved in ((20 * h, True), (0.6 * h, False)):
+        mu = 0.5 + 0.3 * h  # off a grid point
+        lp = -0.5 * ((x - mu) / sd) ** 2 - np.log(sd * np.sqrt(2 * np.pi))
+        true_error = abs(np.exp(lp).sum() * h - 1.0)
+        est = coarse_error(lp, np.ones(n, bool), h, 0.0)  # log_total 0: the exact mass 1
+        assert (est < COARSE_TOLERANCE) is resolved
+        if resolved:
+            assert true_error < est < 10 * COARSE_TOLERANCE
+        else:
+            assert est > 0.01  # the rule's error is no longer small: flagged
