@@ -217,6 +217,15 @@ def test_identification_commands(tmp_path):
     expect_error(["objective", data, "--param", "EX=1"], tmp_path, "EX", "valid names")
     expect_error(["scan", data, "--param", "EI", "--range", "1:2", "-o", tmp_path / "x.nc"],
                  tmp_path, "--range")  # fmt: skip
+    # a parameter in its own unit (nominal 0) takes a value, 0 included: delay_body = 0 is
+    # the record's own model (J at round-off), 1 ms off it is not; a lead is non-physical
+    code, out, err = run(["objective", data, "--param", "delay_body=0", "--json"])
+    assert code == 0, err
+    assert json.loads(out)["J"] < 1e-12 * J10
+    code, out, _ = run(["objective", data, "--param", "delay_body=0.001", "--json"])
+    assert json.loads(out)["J"] > 1e-3 * J10
+    expect_error(["objective", data, "--param", "delay_body=-0.001"], tmp_path,
+                 "delay_body=-0.001", "own unit >= 0")  # fmt: skip
 
 
 def test_import_csv(tmp_path):

@@ -42,14 +42,19 @@ def _objective(args: argparse.Namespace) -> int:
     given = name_values(args.param, "--param")
     params = given or {"EI": "1.0"}
     _, _, problem = inverse_problem(args, list(params))
-    theta = np.array([[parse_multiplier(v, f"--param {k}") for k, v in params.items()]])
+    # A parameter free in its own unit (nominal 0: delay_body, the springs of a simply
+    # supported model, a zero damper) is a value, possibly negative (delay_body), not a
+    # multiplier; the check of its domain is J's finiteness below.
+    own = dict(zip(problem.space.names, problem.space.own_unit, strict=True))
+    parse = {True: parse_float, False: parse_multiplier}
+    theta = np.array([[parse[own[k]](v, f"--param {k}") for k, v in params.items()]])
     with np.errstate(all="ignore"):  # a non-finite J is the error below, not a warning
         J = float(problem.objective(theta)[0])
     if not np.isfinite(J) and given:
         text = " ".join(f"{k}={v}" for k, v in params.items())
         raise VBIError(
             f"--param {text}: J is not finite: the parameters make the model non-physical "
-            "(every value must stay > 0 and damping_ratio < 1)"
+            "(every value must stay > 0, a value in its own unit >= 0, and damping_ratio < 1)"
         )
     if not np.isfinite(J):  # at the nominal model: the data (or the model) are at fault
         raise VBIError(

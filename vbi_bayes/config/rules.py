@@ -131,7 +131,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "quantisation": _NONNEG,
         **{f"gain_{c}": _POS for c in ("z_s1", "z_s2", "z_u1", "z_u2", "z_s", "z_u", "z")},
         "speed_scale": _POS,
-        "delay_body": _FINITE,
+        "delay_body": _NONNEG,  # a lead: the record lacks the body's first motion
     },
 }
 

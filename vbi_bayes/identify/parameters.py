@@ -55,10 +55,13 @@ _UNITS = {"EI": "N m^2", "rhoA": "kg/m", "damping_ratio": "1", "I_s": "kg m^2", 
 #: A support spring: 0..1e10 N m/rad, 0..1.9 EI/L of the paper's beam (EI/L = 5.2e9 N m): on it
 #: both springs at 1e10 raise the first frequency by 29 % (1e9: +3.8 %, 1e8: +0.4 %; clamped
 #: ends: +127 %), as far as the EI prior's 0.5..1.5 moves it (-29 %..+22 %); uniform, so that
-#: 0 (a pin) is in it. A body-channel lag: -0.02..0.02 s (20 samples at 1 ms; a logger's
-#: channel skew is of the order of a sample or an anti-alias filter's group delay, a few ms).
+#: 0 (a pin) is in it. A body-channel lag: 0..0.02 s (20 samples at 1 ms; a logger's channel
+#: skew is of the order of a sample or an anti-alias filter's group delay, a few ms). Not
+#: negative: body channels that lead the unsprung ones lack the body's first |delay| s of
+#: motion, which the map's integrals from rest need (a -5 ms lead left J(truth) at 27 % of the
+#: nominal model's on the paper record, every sample after the start off).
 OWN_UNIT_RANGES: dict[str, tuple[float, float]] = {
-    "N s/m": (0.0, 5000.0), "1": (0.0, 0.1), "N m/rad": (0.0, 1.0e10), "s": (-0.02, 0.02),
+    "N s/m": (0.0, 5000.0), "1": (0.0, 0.1), "N m/rad": (0.0, 1.0e10), "s": (0.0, 0.02),
 }  # fmt: skip
 #: Default range of a multiplier other than `DEFAULT_PRIOR`'s 0.5..1.5, by name prefix: an
 #: accelerometer's gain 0.8..1.2 (calibration errors of a few %), the speed 0.9..1.1 (a
@@ -323,6 +326,8 @@ class ParameterSpace:
                     values <= hi * self.model.measurement.speed_scale)  # fmt: skip
             elif name.startswith("gain_"):
                 ok &= values > 0
+            elif name == "delay_body":  # a lead of the body channels: see OWN_UNIT_RANGES
+                ok &= values >= 0
         return PhysicalBatch(EI, rhoA, zeta, vehicle, ok, k_rot, sensor)
 
     def vehicle_config(self, values: dict[str, float]):

@@ -67,7 +67,11 @@ def test_keys_parse_and_foreign_gain_is_refused():
     assert (default_prior(m, "gain_z_s1").lower, default_prior(m, "speed_scale").upper) == (
         0.8, 1.1)  # fmt: skip
     assert (default_prior(m, "delay_body").lower, default_prior(m, "k_rot2").upper) == (
-        -0.02, 1e10)  # fmt: skip
+        0.0, 1e10)  # fmt: skip
+    # a lead of the body channels is refused: the record would lack their first motion
+    with pytest.raises(ConfigError, match="delay_body"):
+        short_model(delay_body=-0.005)
+    assert not ParameterSpace(m, ["delay_body"]).physical(np.array([[-0.001]])).valid[0]
 
 
 def test_band_limited_delay_of_a_smooth_pulse():
