@@ -16,6 +16,7 @@ exclude_docs: |
 # The study reports' tables are linked from the studies page, not listed in the nav.
 not_in_nav: |
   /study/**/summary.md
+  /study/**/table.md
 
 validation:
   links:
