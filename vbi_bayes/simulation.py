@@ -195,10 +195,13 @@ class Simulation:
         noise (its amplitude from the true accelerations) is added after the sensor errors: it
         is the sensor's own, whatever its gain."""
         m = measurement or self.model.measurement
-        clean = self.record_clean(m)
+        return self._noisy(self.record_clean(m), self._sampled(self.acceleration_clean, m), m)
+
+    def _noisy(self, clean: np.ndarray, true: np.ndarray, m: MeasurementConfig) -> np.ndarray:
+        """`measure` from the noise-free record `clean` and the true accelerations at the
+        record's rate `true` (the noise amplitude's reference)."""
         noisy = clean + measurement_noise(
-            self._sampled(self.acceleration_clean, m), self.vehicle, m.noise_percent,
-            m.noise_kind, m.seed,
+            true, self.vehicle, m.noise_percent, m.noise_kind, m.seed,
             m.channel_scales, m.ar_phi,
         )  # fmt: skip
         if not has_sensor(m):
@@ -213,12 +216,15 @@ class Simulation:
         axles = list(self.vehicle.axle_names)
         tx = ("time", "axle")
         chain = self.sensor(m)
+        # The record's clean and true accelerations once: the noisy record and the noise
+        # amplitude are made from them (`measure`).
+        clean, true = self.record_clean(m), self._sampled(self.acceleration_clean, m)
         at = slice(None, None, chain.factor)  # the record's samples (all: no output_rate)
         lost = self.loss_of_contact
         ds = xr.Dataset(
             {
-                "acceleration": (("time", "channel"), self.measure(m)),
-                "acceleration_clean": (("time", "channel"), self.record_clean(m)),
+                "acceleration": (("time", "channel"), self._noisy(clean, true, m)),
+                "acceleration_clean": (("time", "channel"), clean),
                 "displacement_clean": (("time", "channel"), self.response.z[at]),
                 "axle_position": (tx, self.axle_position[at]),
                 "contact_force": (tx, self.contact_force[at]),
@@ -267,9 +273,7 @@ class Simulation:
                 "noise_seed": m.seed,
                 "noise_percent": m.noise_percent,
                 "noise_kind": m.noise_kind,
-                "noise_amplitude": noise_amplitude(
-                    self._sampled(self.acceleration_clean, m), self.vehicle, m.noise_percent
-                ),
+                "noise_amplitude": noise_amplitude(true, self.vehicle, m.noise_percent),
                 "loss_of_contact_steps": int(lost.any(axis=1).sum()),
                 "max_coupling_iterations": int(self.response.iterations.max()),
                 "simulated": 1,

@@ -411,20 +411,22 @@ def _posterior_columns(ds: xr.Dataset, level, likelihood: str, parameter) -> dic
         "not_converged": sum(v.startswith("not converged") for v in verdicts),
         "median_wall_s": float(ds["posterior_wall_s"].sel(at).where(done).median()),
         "median_evaluations": float(ds["posterior_evaluations"].sel(at).where(done).median()),
-        **_adequacy_columns(ds, at, one, done),
+        **_adequacy_columns(ds, at, one, done, truth),
     }
 
 
-def _adequacy_columns(ds: xr.Dataset, at: dict, one: dict, done: xr.DataArray) -> dict:
+def _adequacy_columns(
+    ds: xr.Dataset, at: dict, one: dict, done: xr.DataArray, truth: xr.DataArray
+) -> dict:
     """adequate (replicates the model checks passed) and adequate_wrong (of those, the ones
-    whose posterior is wrong: |median - truth| > 3 sd or the 90 % interval misses the truth),
-    NaN for a study made before the model checks entered it."""
+    whose posterior is wrong: |median - truth| > 3 sd or the 90 % interval misses the truth;
+    truth: the replicates' own, as `_posterior_columns` selects it), NaN for a study made
+    before the model checks entered it."""
     if "model_adequate" not in ds:
         return {"adequate": math.nan, "adequate_wrong": math.nan}
     ok = ds["model_adequate"].sel(at).where(done)
     if not bool(ok.notnull().any()):
         return {"adequate": math.nan, "adequate_wrong": math.nan}
-    truth = ds["truth"].sel({k: v for k, v in one.items() if k in ds["truth"].dims})
     z = (ds["posterior_median"].sel(one) - truth) / ds["posterior_sd"].sel(one)
     wrong = (np.abs(z) > 3) | (ds["posterior_covers_90"].sel(one) == 0)
     return {"adequate": float((ok == 1).sum()), "adequate_wrong": float(((ok == 1) & wrong).sum())}
