@@ -77,6 +77,16 @@ class Laplace:
 NEWTON_SD = 1e-5
 ROUNDOFF_SD = 1e-3
 NEWTON_ITERATIONS = 40
+#: Where Newton stops unconverged (a Hessian not positive definite, no step that gains), its
+#: difference steps grow by this factor, at most NEWTON_STEP_RETRIES times, before it gives up:
+#: a log density of millions of nats (a campaign of 200 passes: 6.4e6) carries a roundoff
+#: noise of about 1e-6 nats, which swamps the 2e-7 nats that steps of 1e-5 see of its
+#: curvature at an sd of 0.015; steps of 1e-4 see 100 times more.
+NEWTON_STEP_GROWTH = 10.0
+NEWTON_STEP_RETRIES = 3
+#: Nelder-Mead's tolerance on the value: this fraction of |log density| at least (its roundoff
+#: noise, about 1.5e-13 of it at 100-200 passes; an absolute 1e-7 is never met there).
+NELDER_MEAD_RELATIVE_FATOL = 1e-12
 
 
 def _steps(x: np.ndarray) -> np.ndarray:
@@ -95,13 +105,17 @@ def _newton(
     positive definite, a value is not finite, or every trial step leaves the box."""
     lo, hi = (np.full(x.size, -np.inf), np.full(x.size, np.inf)) if bounds is None else bounds
     alphas = 0.5 ** np.arange(12)
+    growth, retries = 1.0, 0
     for _ in range(NEWTON_ITERATIONS):
         with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-            f0, g, H = derivatives(neg, x, _steps(x))
+            f0, g, H = derivatives(neg, x, growth * _steps(x))
         if f0 >= 1e300 or not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             return x, False
         w, V = np.linalg.eigh(0.5 * (H + H.T))
         if not np.all(w > 0):
+            if retries < NEWTON_STEP_RETRIES:  # perhaps roundoff: larger steps
+                growth, retries = growth * NEWTON_STEP_GROWTH, retries + 1
+                continue
             return x, False
         step = -(V @ ((V.T @ g) / w))
         decrement = float(-g @ step)  # g' H^-1 g: squared length of the step in local sd
@@ -115,7 +129,12 @@ def _newton(
         values[inside] = neg(trial[inside])
         gains = values <= f0 - 1e-4 * alphas * decrement  # Armijo
         if not gains.any():
-            return x, bool(np.sqrt(decrement) < ROUNDOFF_SD)
+            if np.sqrt(decrement) < ROUNDOFF_SD:
+                return x, True
+            if retries < NEWTON_STEP_RETRIES:
+                growth, retries = growth * NEWTON_STEP_GROWTH, retries + 1
+                continue
+            return x, False
         x = trial[int(np.argmax(gains))]
     return x, False
 
@@ -142,10 +161,13 @@ def ascend(
     neg = _negated(log_density)
     x, converged = _newton(neg, np.asarray(start, float), bounds)
     if not converged:
+        with np.errstate(over="ignore", invalid="ignore"):
+            value = float(neg(x)[0])
+        fatol = max(1e-7, NELDER_MEAD_RELATIVE_FATOL * abs(value)) if value < 1e300 else 1e-7
         x = scipy.optimize.minimize(
             lambda y: float(neg(y)[0]), x, method="Nelder-Mead",
             bounds=None if bounds is None else list(zip(*bounds, strict=True)),
-            options={"xatol": 1e-9, "fatol": 1e-7, "maxiter": 4000},
+            options={"xatol": 1e-9, "fatol": fatol, "maxiter": 4000},
         ).x  # fmt: skip
     return x
 
