@@ -89,9 +89,29 @@ NEWTON_STEP_RETRIES = 3
 NELDER_MEAD_RELATIVE_FATOL = 1e-12
 
 
-def _steps(x: np.ndarray) -> np.ndarray:
-    """Finite-difference steps: 1e-5, relative beyond |x| = 1 (parameters are multipliers)."""
-    return np.full(x.size, 1e-5) * np.maximum(1.0, np.abs(x))
+def _steps(x: np.ndarray, growth: float = 1.0, bounds=None) -> np.ndarray:
+    """Finite-difference steps: 1e-5, relative beyond |x| = 1 (parameters are multipliers),
+    times `growth` (roundoff, `NEWTON_STEP_GROWTH`), a grown step at most half the distance
+    to a bound (a stencil point outside the support is 1e300: its differences overflow)."""
+    h = np.full(x.size, 1e-5) * np.maximum(1.0, np.abs(x))
+    if growth == 1.0:
+        return h
+    grown = growth * h
+    if bounds is not None:
+        grown = np.minimum(grown, 0.5 * np.minimum(x - bounds[0], bounds[1] - x))
+    return np.maximum(grown, h)
+
+
+def _hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
+    """(value, Hessian) of `neg` at x by differences of 1e-5 (`_steps`), the steps grown as
+    Newton's (`NEWTON_STEP_GROWTH`, at most NEWTON_STEP_RETRIES times) while the Hessian is not
+    positive definite: roundoff, not a saddle, at a campaign's millions of nats."""
+    for retry in range(NEWTON_STEP_RETRIES + 1):
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
+            f0, _, H = derivatives(neg, x, _steps(x, NEWTON_STEP_GROWTH**retry, bounds))
+        if not np.all(np.isfinite(H)) or np.all(np.linalg.eigvalsh(0.5 * (H + H.T)) > 0):
+            break
+    return f0, H
 
 
 def _newton(
@@ -108,7 +128,7 @@ def _newton(
     growth, retries = 1.0, 0
     for _ in range(NEWTON_ITERATIONS):
         with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-            f0, g, H = derivatives(neg, x, growth * _steps(x))
+            f0, g, H = derivatives(neg, x, _steps(x, growth, bounds))
         if f0 >= 1e300 or not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             return x, False
         w, V = np.linalg.eigh(0.5 * (H + H.T))
@@ -270,8 +290,7 @@ def laplace_fit(
     if scaled_steps:
         f0, H = _scaled_hessian(neg, x, bounds)
     else:
-        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-            f0, _, H = derivatives(neg, x, _steps(x))
+        f0, H = _hessian(neg, x, bounds)
     if not np.all(np.isfinite(H)):
         return None
     if principal and x.size > 1 and f0 < 1e300:

@@ -44,3 +44,13 @@ def test_laplace_fit_sd_over_roundoff():
                       (np.full(2, 0.5), np.full(2, 1.5)))  # fmt: skip
     assert fit is not None
     np.testing.assert_allclose(np.sqrt(np.diag(fit.covariance)), SD, rtol=1e-3)
+
+
+def test_laplace_fit_over_roundoff_without_polish():
+    # at this point steps of 1e-5 see a negative definite Hessian (roundoff: eigenvalues -1e4
+    # and -284 where the truth is 4444 and 2500): the fit grows them rather than report no
+    # regular maximum (the Gaussian's curvature is the same everywhere)
+    fit = laplace_fit(noisy_gaussian([0]), np.array([0.975, 1.0]),
+                      (np.full(2, 0.5), np.full(2, 1.5)), polish=False)  # fmt: skip
+    assert fit is not None
+    np.testing.assert_allclose(np.sqrt(np.diag(fit.covariance)), SD, rtol=1e-3)
