@@ -100,6 +100,7 @@ def inference_settings(
     body_equation: str | None = None,
     cross_pass: bool | None = None,
     discrepancy: str | None = None,
+    population: Sequence[str] | str | None = None,
 ) -> InferenceSettings:
     """Return the model's ``[inference]`` settings with the given ones replacing them, validated."""
     from vbi_bayes.errors import ConfigError
@@ -117,6 +118,9 @@ def inference_settings(
                        ("cross_pass", cross_pass), ("discrepancy", discrepancy)):  # fmt: skip
         if value is not None:
             setattr(settings, key, value)
+    if population is not None:  # names free per pass, tied by a population prior
+        names = population.split(",") if isinstance(population, str) else list(population)
+        settings.population = tuple(str(n).strip() for n in names if str(n).strip())
     if priors:
         settings.priors.update(priors)
     settings.validate("arguments")
@@ -138,6 +142,7 @@ def sample(
     body_equation: str | None = None,
     cross_pass: bool | None = None,
     discrepancy: str | None = None,
+    population: Sequence[str] | str | None = None,
     sampler: str | None = None,
     output: PathLike | None = None,
     engine: str | None = None,
@@ -155,7 +160,9 @@ def sample(
     `vbi_bayes.noise.register_noise_model`), ``noise_hyper`` ("plugin", "sample") and
     ``body_equation`` ("auto", "on", "off") and ``cross_pass`` (True: add the passes' road
     consistency, `likelihood.cross_pass`) and ``discrepancy`` ("none", "matern32",
-    "matern52": `likelihood.discrepancy`) replace the model's ``[inference]`` settings
+    "matern52": `likelihood.discrepancy`) and ``population`` (vehicle parameters free per
+    pass, tied by a population prior with the columns ``NAME.median``, ``NAME.spread``;
+    their hyper-priors in ``priors``) replace the model's ``[inference]`` settings
     (pass 1's model where each dataset brings its own);
     ``sampler_options`` are `SamplerSettings` fields (``nwalkers``, ``max_steps``,
     ``min_steps``, ``seed``, ``n_ensembles``, ``ess``, ``threads``, ``checkpoint``, ``resume``,
@@ -190,7 +197,7 @@ def sample(
                                   sigma=sigma, init=init, highpass=highpass,
                                   noise_model=noise_model, noise_hyper=noise_hyper,
                                   body_equation=body_equation, cross_pass=cross_pass,
-                                  discrepancy=discrepancy)  # fmt: skip
+                                  discrepancy=discrepancy, population=population)  # fmt: skip
     run = sampler_settings(settings, **sampler_options)
     sources = [dataset_source(d) for d in datasets]
     if len(datasets) == 1:  # one pass: exactly the single-dataset call

@@ -320,8 +320,10 @@ def print_json(obj: Any) -> None:
     print(json.dumps(obj, indent=2, allow_nan=False, default=float))
 
 
-def free_names(text: str) -> tuple[str, ...]:
+def free_names(text: str, flag: str = "--free") -> tuple[str, ...]:
+    """The names of a comma-separated flag (``--free``, ``--population``), at least one."""
     names = tuple(f.strip() for f in text.split(",") if f.strip())
     if not names:
-        raise VBIError(f"--free {text!r}: no parameter names given (e.g. --free EI,rhoA)")
+        raise VBIError(f"{flag} {text!r}: no parameter names given (e.g. {flag} "
+                       f"{'k_s1,m_s' if flag == '--population' else 'EI,rhoA'})")  # fmt: skip
     return names

@@ -52,6 +52,10 @@ SAMPLE_ARGS: tuple[Arg, ...] = (
         help="a model-discrepancy Gaussian process in position on the road mismatch, its "
         "amplitude and length scale marginalised; <kernel>+none: the evidence chooses between "
         "it and none (default: none)"),
+    arg("--population", metavar="NAMES",
+        help="several passes: comma-separated free vehicle parameters (e.g. k_s1,m_s), each "
+        "free per pass and tied by a population prior whose median and spread (columns "
+        "NAME.median, NAME.spread; priors by --prior NAME.median=SPEC) are sampled too"),
     arg("--prior", action="append", default=[], metavar="NAME=SPEC",
         help="prior of a free parameter, e.g. EI=uniform:0.5:1.5, rhoA=normal:1:0.1 or "
              "EI_3=damage:WEIGHT:SIGMA:MAX_REDUCTION:UPPER (mostly intact) (repeatable; "
@@ -127,9 +131,11 @@ def _inference_settings(args: argparse.Namespace, model):
         st.cross_pass = True
     if getattr(args, "discrepancy", None):
         st.discrepancy = args.discrepancy
+    if getattr(args, "population", None) is not None:
+        st.population = free_names(args.population, "--population")
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in name_values(args.prior, "--prior").items():
-        if name not in free and not st.is_noise_name(name):
+        if name not in free and not st.is_noise_name(name) and not st.is_population_name(name):
             raise VBIError(
                 f"--prior {name}={spec}: {name} is not free (free: {', '.join(sorted(free))}; "
                 "add it to --free)"

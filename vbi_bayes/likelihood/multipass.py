@@ -162,8 +162,20 @@ class HyperColumns:
         return len(self.names)
 
     def __call__(self, theta: np.ndarray) -> np.ndarray:
-        theta = parameter_batch(theta, self.names)
-        return self.likelihood(theta[:, : self.likelihood.ndim])
+        return self.likelihood(self.inner(theta))
+
+    def inner(self, theta: np.ndarray) -> np.ndarray:
+        """The wrapped likelihood's columns of a batch of joint sets."""
+        return parameter_batch(theta, self.names)[:, : self.likelihood.ndim]
+
+    @property
+    def passes(self) -> tuple[Likelihood, ...]:
+        """The passes' likelihoods (the model checks read each pass's innovations)."""
+        return self.likelihood.passes
+
+    def pass_theta(self, theta: np.ndarray, k: int) -> np.ndarray:
+        """Pass k's own parameter sets (k 1-based) from a batch of joint sets."""
+        return self.likelihood.pass_theta(self.inner(theta), k)
 
     def describe(self) -> str:
         return f"{self.likelihood.describe()}, population hyper-parameters " + ", ".join(

@@ -20,7 +20,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.base import Likelihood, white_noise_sd
 from vbi_bayes.likelihood.body_equation import WithBodyEquation, with_body_equation
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm, pass_noise
-from vbi_bayes.likelihood.multipass import MultiPassLikelihood
+from vbi_bayes.likelihood.multipass import HyperColumns, MultiPassLikelihood
 from vbi_bayes.likelihood.noise_hyper import (
     NoiseHyperLikelihood,
     estimate_noise,
@@ -43,7 +43,8 @@ from vbi_bayes.threads import map_batch
 class PosteriorProblem:
     """Likelihood and priors of one data set: what a sampler needs."""
 
-    likelihood: Likelihood | MultiPassLikelihood
+    #: HyperColumns: a population prior's hyper-parameters after the passes' columns.
+    likelihood: Likelihood | MultiPassLikelihood | HyperColumns
     priors: PriorSet
     settings: InferenceSettings
     truths: dict[str, float]
@@ -137,6 +138,11 @@ def build_posterior(
         raise ConfigError(
             f"{model.source}: [inference] cross_pass = true needs two or more passes (got one "
             "dataset)"
+        )
+    if settings.population:
+        raise ConfigError(
+            f"{model.source}: [inference] population = {list(settings.population)}: needs two "
+            "or more passes (got one dataset: nothing to pool)"
         )
     likelihood, defaults = _pass_likelihood(
         _inverse_problem(ds, model, settings, source, solver), settings, model.source
@@ -352,8 +358,45 @@ def _build_multipass(
             truths[name] = _true_multiplier(datasets[int(k or 1) - 1], models[int(k or 1) - 1],
                                             base)  # fmt: skip
     sensor_sds = tuple(sensor_noise_sd(d, m) for d, m in zip(datasets, models, strict=True))
+    if settings.population:
+        likelihood, priors = population_posterior(likelihood, priors, settings, models[0].source)
     return PosteriorProblem(likelihood, priors, settings, truths, sources=tuple(sources),
                             models=tuple(models), sensor_sds=sensor_sds)  # fmt: skip
+
+
+def population_posterior(
+    likelihood: MultiPassLikelihood, priors: PriorSet, settings: InferenceSettings, source: str
+) -> tuple[HyperColumns, PriorSet]:
+    """The likelihood and prior with ``settings.population``'s vehicle parameters tied.
+
+    Their per-pass columns' prior (uniform: the box) and the hyper-priors ``NAME.median``,
+    ``NAME.spread`` from ``settings.priors`` (defaults `DEFAULT_MEDIAN`, `DEFAULT_SPREAD`):
+    `population_prior`; the likelihood gets the hyper-parameters as columns it ignores."""
+    from vbi_bayes.priors.distributions import Uniform
+    from vbi_bayes.priors.hierarchical import (
+        DEFAULT_MEDIAN,
+        DEFAULT_SPREAD,
+        population_names,
+        population_prior,
+    )
+
+    where = f"{source}: [inference] population"
+    vehicle = likelihood.passes[0].problem.space.vehicle_names
+    box, median, spread = {}, {}, {}
+    for name in settings.population:
+        if name not in vehicle:
+            raise ConfigError(f"{where}: {name!r} is not a vehicle parameter (free per pass: "
+                              f"{', '.join(vehicle) or 'none'})")  # fmt: skip
+        member = priors[f"{name}@1"]
+        if not isinstance(member, Uniform):
+            raise ConfigError(f"{where}: {name}: its members' prior must be uniform (the box the "
+                              f"population is truncated to), got {member.to_spec()}")  # fmt: skip
+        box[name] = member.support
+        m, s = population_names(name)
+        median[name] = settings.priors.get(m, DEFAULT_MEDIAN)
+        spread[name] = settings.priors.get(s, DEFAULT_SPREAD)
+    hier = population_prior(likelihood.names, settings.population, priors, box, median, spread)
+    return HyperColumns(likelihood, hier.names[likelihood.ndim :]), hier
 
 
 def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:

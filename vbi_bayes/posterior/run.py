@@ -73,6 +73,7 @@ def _sample_posterior(
         "init_mode": post.settings.init,
         "parameter_units": json.dumps(parameter_units(model, post.names)),
         **_pass_attrs(post),
+        **_population_attrs(post),
     })  # fmt: skip
     target = Target(
         threaded(post.likelihood),
@@ -82,6 +83,7 @@ def _sample_posterior(
             "likelihood": attrs["likelihood"],
             "free_parameters": list(post.names),
             "priors": post.priors.to_spec(),
+            **_population_attrs(post),  # none without one: other fingerprints unchanged
         },
     )
     require_resumable(run.checkpoint, run.resume)
@@ -131,6 +133,16 @@ def _pass_attrs(post: PosteriorProblem) -> dict[str, object]:
         "data_sha256": json.dumps([_sha256(s) for s in post.sources]),
         "pass_models_toml": json.dumps([model_to_toml(m) for m in post.models]),
     }
+
+
+def _population_attrs(post: PosteriorProblem) -> dict[str, object]:
+    """A population prior's members per vehicle parameter (JSON, ``{"k_s1": ["k_s1@1",
+    ...]}``): the tree's ``priors`` attribute holds each column's own prior only, this says
+    which columns are tied (their hyper-parameters ``k_s1.median``, ``k_s1.spread``)."""
+    populations = getattr(post.priors, "populations", None)
+    if not populations:
+        return {}
+    return {"population": json.dumps({p.parameter: list(p.members) for p in populations})}
 
 
 def _sha256(path: str) -> str:

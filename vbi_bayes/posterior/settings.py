@@ -21,9 +21,15 @@ The `[inference]` section of a model file (all keys optional):
     data = ["pass1.nc", "pass2.nc"]  # the passes `vbi-bayes sample --model FILE` and
                                    # `vb.sample(model=FILE)` read when given no data
                                    # (paths relative to the model file)
+    population = ["k_s1", "m_s"]   # several passes: these free vehicle parameters per pass
+                                   # (k_s1@1, k_s1@2, ...) tied by a population prior
+                                   # (`priors.hierarchical`), its hyper-parameters
+                                   # k_s1.median, k_s1.spread free (docs/multipass.md)
     [inference.priors]
     EI = {dist = "uniform", lower = 0.5, upper = 1.5}
     rhoA = "uniform:0.5:2.0"
+    "k_s1.median" = "uniform:0.7:1.3"       # a population's hyper-priors (these defaults);
+    "k_s1.spread" = "loguniform:0.005:0.5"  # k_s1 itself: the members' box (uniform)
     [inference.emcee]              # any SamplerSettings field (also spelled [inference.sampler])
     nwalkers = 32
     max_steps = 5000
@@ -68,6 +74,7 @@ DEFAULT_FREE = ("EI", "rhoA")
 SETTING_KEYS = (
     "free", "likelihood", "sigma", "highpass", "init", "sampler", "engine", "priors",
     "noise_model", "noise_hyper", "body_equation", "cross_pass", "data", "discrepancy",
+    "population",  # the population prior of per-pass vehicle parameters (`population_priors`)
     "EI_zones",  # read by identify.parameters (`ei_zones`): EI_1..EI_k are zone multipliers
 )  # fmt: skip
 
@@ -145,6 +152,9 @@ class InferenceSettings:
     discrepancy: str = "none"
     #: The data files of the passes, as written in the file (see `inference_data_files`).
     data: tuple[str, ...] = ()
+    #: Vehicle parameters free per pass and tied by a population prior (several passes;
+    #: `priors.hierarchical`): their hyper-parameters NAME.median, NAME.spread are free too.
+    population: tuple[str, ...] = ()
 
     @classmethod
     def from_model(cls, model: Model) -> InferenceSettings:
@@ -183,7 +193,9 @@ class InferenceSettings:
                     f"file names (got {raw['data']!r})"
                 )
             s.data = tuple(data)
-        s.priors = dict(raw.get("priors", {}))
+        if "population" in raw:
+            s.population = _population_names(raw["population"], model.source)
+        s.priors = _hyper_prior_keys(dict(raw.get("priors", {})))
         s.run_options = dict(raw.get("emcee", {}))
         s.sampler_options = {k: dict(raw[k]) for k in option_tables() if k in raw}
         s.validate(model.source)
@@ -275,14 +287,47 @@ class InferenceSettings:
         }
         if unknown:
             raise ConfigError(f"{where}.emcee unknown key(s): {', '.join(sorted(unknown))}")
+        self._validate_population(where)
         names = set(self.free) | ({"sigma"} if self.sigma == "sample" else set())
-        extra = {n for n in set(self.priors) - names if not self.is_noise_name(n)}
+        extra = {n for n in set(self.priors) - names
+                 if not self.is_noise_name(n) and not self.is_population_name(n)}  # fmt: skip
         if extra:
             raise ConfigError(
                 f"{where}.priors: prior for {', '.join(sorted(extra))}, which is not free"
             )
         if self.sigma == "sample" and "sigma" not in self.priors:
             raise ConfigError(f"{where}.priors: sigma = 'sample' needs a prior for 'sigma'")
+
+    def _validate_population(self, where: str) -> None:
+        """A population names free parameters, each once; its hyper-priors' keys are
+        NAME.median and NAME.spread of a population parameter (whether each is a vehicle
+        parameter, per pass, is checked by `build_posterior`, which knows the passes)."""
+        from vbi_bayes.priors.hierarchical import population_names
+
+        if isinstance(self.population, str) or not all(
+            isinstance(p, str) and p for p in self.population
+        ):
+            raise ConfigError(f"{where} population: a list of vehicle parameter names "
+                              f"(got {self.population!r})")  # fmt: skip
+        for name in self.population:
+            if name not in self.free:
+                raise ConfigError(f"{where} population: {name!r} is not free (free: "
+                                  f"{', '.join(self.free)}; add it to free)")  # fmt: skip
+            if self.population.count(name) > 1:
+                raise ConfigError(f"{where} population: {name!r} given twice")
+        for key in self.priors:
+            base, dot, suffix = key.rpartition(".")
+            if dot and base in self.population and key not in population_names(base):
+                raise ConfigError(
+                    f"{where}.priors: {key!r}: a population has the hyper-parameters "
+                    f"{' and '.join(population_names(base))} (no {suffix!r})"
+                )
+
+    def is_population_name(self, name: str) -> bool:
+        """Whether `name` is a hyper-parameter of a population: ``k_s1.median``, ...."""
+        from vbi_bayes.priors.hierarchical import population_names
+
+        return any(name in population_names(p) for p in self.population)
 
     @property
     def noise(self) -> NoiseModel:
@@ -296,6 +341,28 @@ class InferenceSettings:
         `build_posterior`.
         """
         return self.noise_hyper == "sample" and self.noise.is_parameter_name(name)
+
+
+def _population_names(value: Any, source: str) -> tuple[str, ...]:
+    """[inference] population: a list of names, or one comma-separated string."""
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{source}: [inference] population: a non-empty list of vehicle "
+                          f"parameter names, e.g. ['k_s1', 'm_s'] (got {value!r})")  # fmt: skip
+    return tuple(value)
+
+
+def _hyper_prior_keys(priors: dict[str, Any]) -> dict[str, Any]:
+    """[inference.priors] with the unquoted spelling ``k_s1.median = "..."`` (TOML reads it as
+    a table k_s1 = {median = ...}) flattened to the column names ``k_s1.median``."""
+    out: dict[str, Any] = {}
+    for name, spec in priors.items():
+        if isinstance(spec, dict) and spec and set(spec) <= {"median", "spread"}:
+            out.update({f"{name}.{k}": v for k, v in spec.items()})
+        else:
+            out[name] = spec
+    return out
 
 
 def inference_data_files(model: Model) -> list[Path]:

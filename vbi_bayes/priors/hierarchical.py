@@ -32,7 +32,14 @@ from vbi_bayes.errors import ConfigError
 from vbi_bayes.priors.distributions import Prior, Uniform
 from vbi_bayes.priors.prior_set import PriorSet
 
-__all__ = ["HierarchicalPriorSet", "Population", "population_names", "population_prior"]
+__all__ = [
+    "DEFAULT_MEDIAN",
+    "DEFAULT_SPREAD",
+    "HierarchicalPriorSet",
+    "Population",
+    "population_names",
+    "population_prior",
+]
 
 _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
 
@@ -125,11 +132,14 @@ class HierarchicalPriorSet(PriorSet):
 
     def logpdf(self, theta: np.ndarray) -> np.ndarray:
         """The independent priors' log density plus each population's log p(members |
-        median, spread) (the members' flat prior is a constant)."""
+        median, spread), less the members' flat log density (a constant, -log(hi - lo)
+        each): the population is their whole prior, so the joint density is normalised, as
+        the proposals that mix it with Gaussians (importance sampling, mode jumps) need."""
         theta = np.asarray(theta, dtype=float)
         out = super().logpdf(theta)
         for pop, (cols, m, s) in zip(self.populations, self._index, strict=True):
-            out = out + pop.logpdf(theta[..., cols], theta[..., m], theta[..., s])
+            flat = len(cols) * np.log(pop.hi - pop.lo)
+            out = out + pop.logpdf(theta[..., cols], theta[..., m], theta[..., s]) + flat
         return out
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -149,27 +159,39 @@ class HierarchicalPriorSet(PriorSet):
                           "columns")  # fmt: skip
 
 
+#: The default hyper-priors of a population (`population_prior`).
+DEFAULT_MEDIAN = "uniform:0.7:1.3"
+DEFAULT_SPREAD = "loguniform:0.005:0.5"
+
+
+def _per_parameter(value: Any, parameter: str) -> Any:
+    """`value` itself, or its entry for `parameter` where it is a mapping per parameter (a
+    prior's own spec, ``{"dist": ...}``, has no parameter's name as a key)."""
+    return value[parameter] if isinstance(value, Mapping) and parameter in value else value
+
+
 def population_prior(
     names: Sequence[str],
     parameters: Sequence[str],
     priors: Mapping[str, Prior | Mapping[str, Any] | str],
-    box: tuple[float, float] = (0.5, 1.5),
-    median: Prior | str = "uniform:0.7:1.3",
-    spread: Prior | str = "loguniform:0.005:0.5",
+    box: tuple[float, float] | Mapping[str, tuple[float, float]] = (0.5, 1.5),
+    median: Prior | str | Mapping[str, Prior | str] = DEFAULT_MEDIAN,
+    spread: Prior | str | Mapping[str, Prior | str] = DEFAULT_SPREAD,
 ) -> HierarchicalPriorSet:
     """The prior of a multi-pass posterior's columns `names` (``MultiPassLikelihood.names``)
     with each vehicle parameter of `parameters` (``k_s1``: its columns ``k_s1@1``, ...) tied
     by a population: members uniform over `box`, then the log-normal population; its
     hyper-parameters appended (``k_s1.median``, ``k_s1.spread``, in that order after every
     column of `names`) with the hyper-priors `median` (a multiplier) and `spread` (sd of the
-    log; log-uniform: no scale preferred). `priors`: every other column's prior."""
+    log; log-uniform: no scale preferred). `box`, `median` and `spread` are one for every
+    parameter or a mapping parameter -> its own. `priors`: every other column's prior."""
     columns: dict[str, Prior | Mapping[str, Any] | str] = {}
     populations: dict[str, list[str]] = {p: [] for p in parameters}
     for name in names:
         base, at, k = name.partition("@")
         if at and base in populations and k.isdigit():
             populations[base].append(name)
-            columns[name] = Uniform(*box)
+            columns[name] = Uniform(*_per_parameter(box, base))
         elif name in priors:
             columns[name] = priors[name]
         else:
@@ -179,5 +201,6 @@ def population_prior(
             raise ConfigError(f"population of {parameter}: no per-pass column "
                               f"{parameter}@k among {', '.join(names)}")  # fmt: skip
         m, s = population_names(parameter)
-        columns[m], columns[s] = median, spread
+        columns[m] = _per_parameter(median, parameter)
+        columns[s] = _per_parameter(spread, parameter)
     return HierarchicalPriorSet(columns, populations)

@@ -353,6 +353,14 @@ class DynestySampler(SamplerDefaults):
     def settings(self, options: Mapping[str, Any]) -> DynestySettings:
         return settings_from_options(DynestySettings, NAME, options)
 
+    def check(self, target: Target, settings: Any) -> None:
+        """Refuse a prior without a prior transform (a population prior's joint columns),
+        before the MAP fit and the scan: nested sampling draws through ``priors.ppf``."""
+        try:
+            target.priors.ppf(np.full(target.ndim, 0.5))
+        except ConfigError as exc:
+            raise ConfigError(f"sampler {NAME}: {exc}") from None
+
     def run(
         self,
         target: Target,

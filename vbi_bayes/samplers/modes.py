@@ -108,9 +108,11 @@ class Scan:
 
 
 def search_box(priors: PriorSet) -> tuple[np.ndarray, np.ndarray]:
-    """The finite box the MAP fit and the scan search: prior quantiles BOX_QUANTILES."""
-    lo = priors.ppf(np.full(priors.ndim, BOX_QUANTILES[0]))
-    hi = priors.ppf(np.full(priors.ndim, BOX_QUANTILES[1]))
+    """The finite box the MAP fit and the scan search: quantiles BOX_QUANTILES of each
+    column's own prior (for independent priors, `PriorSet.ppf`'s; a population prior,
+    `priors.hierarchical`, has no joint transform, its columns' priors bound it)."""
+    lo = np.array([p.ppf(BOX_QUANTILES[0]) for p in priors.values()], dtype=float)
+    hi = np.array([p.ppf(BOX_QUANTILES[1]) for p in priors.values()], dtype=float)
     return lo, hi
 
 
