@@ -135,7 +135,9 @@ def _inference_settings(args: argparse.Namespace, model):
         st.population = free_names(args.population, "--population")
     free = set(st.free) | ({"sigma"} if st.sigma == "sample" else set())
     for name, spec in name_values(args.prior, "--prior").items():
-        if name not in free and not st.is_noise_name(name) and not st.is_population_name(name):
+        # NAME.<anything> of a population: its hyper-priors, the suffix checked by validate
+        hyper = name.rpartition(".")[0] in st.population
+        if name not in free and not st.is_noise_name(name) and not hyper:
             raise VBIError(
                 f"--prior {name}={spec}: {name} is not free (free: {', '.join(sorted(free))}; "
                 "add it to --free)"
