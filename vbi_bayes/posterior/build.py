@@ -86,7 +86,29 @@ class PosteriorProblem:
         # short): a few batches instead of thousands of single evaluations with many
         # parameters (16 per-element EI of a damage posterior).
         local = ascend(self.log_posterior, res.x, (lo, hi))
-        return local if neg(local)[0] <= res.fun else res.x
+        best = local if neg(local)[0] <= res.fun else res.x
+        if isinstance(self.likelihood, HyperColumns):
+            best = self._hyper_maximum(best, lo, hi)
+        return best
+
+    def _hyper_maximum(self, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """theta with a population's hyper-parameters at their maximum given the rest: the
+        likelihood does not depend on them, so the prior alone (no likelihood evaluation)
+        gives the exact conditional maximum. The differential evolution leaves them far off
+        (a skewed, funnel-shaped direction), and every scan start through such a centre
+        would then be climbed on its own."""
+        k = self.likelihood.likelihood.ndim
+        theta = np.array(theta, dtype=float)
+
+        def neg_prior(h: np.ndarray) -> float:
+            v = float(self.priors.logpdf(np.r_[theta[:k], h]))
+            return -v if np.isfinite(v) else 1e300
+
+        res = scipy.optimize.minimize(neg_prior, theta[k:], method="L-BFGS-B",
+                                      bounds=list(zip(lo[k:], hi[k:], strict=True)))  # fmt: skip
+        if res.fun < neg_prior(theta[k:]):
+            theta[k:] = res.x
+        return theta
 
 
 def sensor_noise_sd(ds: xr.Dataset, model: Model) -> float | None:

@@ -134,3 +134,37 @@ def test_search_box_reads_each_column_prior_and_dynesty_refuses_no_transform():
                        "prior has no prior transform"):  # fmt: skip
         dynesty.check(Target(lambda t: np.zeros(len(t)), ps), dynesty.settings({}))
     dynesty.check(Target(lambda t: np.zeros(len(t)), PriorSet(dict(ps))), None)  # independent
+
+
+class _Passes:
+    """A stand-in multi-pass likelihood: EI and three members, Gaussian around a truth."""
+
+    names = ("EI", "k_s1@1", "k_s1@2", "k_s1@3")
+    ndim = 4
+    truth = np.array([1.0, 1.05, 0.95, 1.0])
+
+    def __call__(self, theta):
+        return -0.5 * np.sum(((np.atleast_2d(theta) - self.truth) / 1e-3) ** 2, axis=1)
+
+
+def test_the_map_fit_puts_the_hyper_parameters_at_their_conditional_maximum():
+    """The likelihood ignores the hyper-parameters: given the members, their maximum is the
+    prior's, found here on a grid (median 0.95..1.05 by 2e-4, spread 0.01..0.15 by 2e-4).
+    (On this cheap 6-column stand-in the Newton steps reach it too; on the 12 columns of
+    three real passes they stopped at spread 0.36 against 0.035, the fit's final step.)"""
+    from vbi_bayes.likelihood.multipass import HyperColumns
+    from vbi_bayes.posterior.build import PosteriorProblem
+    from vbi_bayes.priors.hierarchical import population_prior
+
+    passes = _Passes()
+    priors = population_prior(passes.names, ["k_s1"], {"EI": Uniform(0.5, 1.5)})
+    post = PosteriorProblem(HyperColumns(passes, priors.names[4:]), priors, InferenceSettings(), {})
+    best = post.fit(seed=0, maxiter=2)
+    np.testing.assert_allclose(best[:4], passes.truth, atol=1e-4)
+    median, spread = np.meshgrid(np.arange(0.95, 1.05, 2e-4), np.arange(0.01, 0.15, 2e-4))
+    grid = np.column_stack([np.tile(best[:4], (median.size, 1)), median.ravel(), spread.ravel()])
+    top = grid[np.argmax(priors.logpdf(grid)), 4:]
+    np.testing.assert_allclose(best[4:], top, atol=3e-4)
+    # the members' geometric mean, and about their sd of log m (the truncation and the
+    # log-uniform hyper-prior shift it a little)
+    assert best[4] == pytest.approx(np.exp(np.mean(np.log(best[1:4]))), abs=3e-4)
