@@ -299,16 +299,17 @@ class InferenceSettings:
             raise ConfigError(f"{where}.priors: sigma = 'sample' needs a prior for 'sigma'")
 
     def _validate_population(self, where: str) -> None:
-        """A population names free parameters, each once; its hyper-priors' keys are
-        NAME.median and NAME.spread of a population parameter (whether each is a vehicle
-        parameter, per pass, is checked by `build_posterior`, which knows the passes)."""
+        """Check the population: free parameters, each once, and its hyper-priors' keys.
+
+        Those are NAME.median and NAME.spread of a population parameter. Whether each is a
+        vehicle parameter (per pass) is checked by `build_posterior`, which knows the passes.
+        """
         from vbi_bayes.priors.hierarchical import population_names
 
-        if isinstance(self.population, str) or not all(
-            isinstance(p, str) and p for p in self.population
-        ):
+        given: Any = self.population  # set from Python, it may be anything
+        if isinstance(given, str) or not all(isinstance(p, str) and p for p in given):
             raise ConfigError(f"{where} population: a list of vehicle parameter names "
-                              f"(got {self.population!r})")  # fmt: skip
+                              f"(got {given!r})")  # fmt: skip
         for name in self.population:
             if name not in self.free:
                 raise ConfigError(f"{where} population: {name!r} is not free (free: "
@@ -354,8 +355,11 @@ def _population_names(value: Any, source: str) -> tuple[str, ...]:
 
 
 def _hyper_prior_keys(priors: dict[str, Any]) -> dict[str, Any]:
-    """[inference.priors] with the unquoted spelling ``k_s1.median = "..."`` (TOML reads it as
-    a table k_s1 = {median = ...}) flattened to the column names ``k_s1.median``."""
+    """Return [inference.priors] with the hyper-priors' unquoted spelling flattened.
+
+    ``k_s1.median = "..."`` unquoted is a TOML table k_s1 = {median = ...}: read as the column
+    name ``k_s1.median``.
+    """
     out: dict[str, Any] = {}
     for name, spec in priors.items():
         if isinstance(spec, dict) and spec and set(spec) <= {"median", "spread"}:
