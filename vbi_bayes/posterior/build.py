@@ -20,7 +20,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood.base import Likelihood, white_noise_sd
 from vbi_bayes.likelihood.body_equation import WithBodyEquation, with_body_equation
 from vbi_bayes.likelihood.cross_pass import CrossPassTerm, pass_noise
-from vbi_bayes.likelihood.multipass import MultiPassLikelihood
+from vbi_bayes.likelihood.multipass import HyperColumns, MultiPassLikelihood
 from vbi_bayes.likelihood.noise_hyper import (
     NoiseHyperLikelihood,
     estimate_noise,
@@ -43,7 +43,8 @@ from vbi_bayes.threads import map_batch
 class PosteriorProblem:
     """Likelihood and priors of one data set: what a sampler needs."""
 
-    likelihood: Likelihood | MultiPassLikelihood
+    #: HyperColumns: a population prior's hyper-parameters after the passes' columns.
+    likelihood: Likelihood | MultiPassLikelihood | HyperColumns
     priors: PriorSet
     settings: InferenceSettings
     truths: dict[str, float]
@@ -85,7 +86,29 @@ class PosteriorProblem:
         # short): a few batches instead of thousands of single evaluations with many
         # parameters (16 per-element EI of a damage posterior).
         local = ascend(self.log_posterior, res.x, (lo, hi))
-        return local if neg(local)[0] <= res.fun else res.x
+        best = local if neg(local)[0] <= res.fun else res.x
+        if isinstance(self.likelihood, HyperColumns):
+            best = self._hyper_maximum(best, lo, hi)
+        return best
+
+    def _hyper_maximum(self, theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """theta with a population's hyper-parameters at their maximum given the rest: the
+        likelihood does not depend on them, so the prior alone (no likelihood evaluation)
+        gives the exact conditional maximum. The differential evolution leaves them far off
+        (a skewed, funnel-shaped direction), and every scan start through such a centre
+        would then be climbed on its own."""
+        k = self.likelihood.likelihood.ndim
+        theta = np.array(theta, dtype=float)
+
+        def neg_prior(h: np.ndarray) -> float:
+            v = float(self.priors.logpdf(np.r_[theta[:k], h]))
+            return -v if np.isfinite(v) else 1e300
+
+        res = scipy.optimize.minimize(neg_prior, theta[k:], method="L-BFGS-B",
+                                      bounds=list(zip(lo[k:], hi[k:], strict=True)))  # fmt: skip
+        if res.fun < neg_prior(theta[k:]):
+            theta[k:] = res.x
+        return theta
 
 
 def sensor_noise_sd(ds: xr.Dataset, model: Model) -> float | None:
@@ -137,6 +160,11 @@ def build_posterior(
         raise ConfigError(
             f"{model.source}: [inference] cross_pass = true needs two or more passes (got one "
             "dataset)"
+        )
+    if settings.population:
+        raise ConfigError(
+            f"{model.source}: [inference] population = {list(settings.population)}: needs two "
+            "or more passes (got one dataset: nothing to pool)"
         )
     likelihood, defaults = _pass_likelihood(
         _inverse_problem(ds, model, settings, source, solver), settings, model.source
@@ -352,8 +380,45 @@ def _build_multipass(
             truths[name] = _true_multiplier(datasets[int(k or 1) - 1], models[int(k or 1) - 1],
                                             base)  # fmt: skip
     sensor_sds = tuple(sensor_noise_sd(d, m) for d, m in zip(datasets, models, strict=True))
+    if settings.population:
+        likelihood, priors = population_posterior(likelihood, priors, settings, models[0].source)
     return PosteriorProblem(likelihood, priors, settings, truths, sources=tuple(sources),
                             models=tuple(models), sensor_sds=sensor_sds)  # fmt: skip
+
+
+def population_posterior(
+    likelihood: MultiPassLikelihood, priors: PriorSet, settings: InferenceSettings, source: str
+) -> tuple[HyperColumns, PriorSet]:
+    """The likelihood and prior with ``settings.population``'s vehicle parameters tied.
+
+    Their per-pass columns' prior (uniform: the box) and the hyper-priors ``NAME.median``,
+    ``NAME.spread`` from ``settings.priors`` (defaults `DEFAULT_MEDIAN`, `DEFAULT_SPREAD`):
+    `population_prior`; the likelihood gets the hyper-parameters as columns it ignores."""
+    from vbi_bayes.priors.distributions import Uniform
+    from vbi_bayes.priors.hierarchical import (
+        DEFAULT_MEDIAN,
+        DEFAULT_SPREAD,
+        population_names,
+        population_prior,
+    )
+
+    where = f"{source}: [inference] population"
+    vehicle = likelihood.passes[0].problem.space.vehicle_names
+    box, median, spread = {}, {}, {}
+    for name in settings.population:
+        if name not in vehicle:
+            raise ConfigError(f"{where}: {name!r} is not a vehicle parameter (free per pass: "
+                              f"{', '.join(vehicle) or 'none'})")  # fmt: skip
+        member = priors[f"{name}@1"]
+        if not isinstance(member, Uniform):
+            raise ConfigError(f"{where}: {name}: its members' prior must be uniform (the box the "
+                              f"population is truncated to), got {member.to_spec()}")  # fmt: skip
+        box[name] = member.support
+        m, s = population_names(name)
+        median[name] = settings.priors.get(m, DEFAULT_MEDIAN)
+        spread[name] = settings.priors.get(s, DEFAULT_SPREAD)
+    hier = population_prior(likelihood.names, settings.population, priors, box, median, spread)
+    return HyperColumns(likelihood, hier.names[likelihood.ndim :]), hier
 
 
 def observed_passes(datasets: Sequence[xr.Dataset]) -> xr.Dataset:
