@@ -36,8 +36,13 @@ from scipy.special import logsumexp
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
-from vbi_bayes.noise.discrepancy import DISCREPANCY_KERNELS, DiscrepancyKalmanModel
-from vbi_bayes.noise.kalman import KalmanNoiseModel
+from vbi_bayes.noise.discrepancy import (
+    DISCREPANCY_KERNELS,
+    DiscrepancyBandedModel,
+    DiscrepancyKalmanModel,
+    DiscrepancyNodes,
+    grid_step,
+)
 
 __all__ = [
     "DEFAULT_LENGTHS",
@@ -82,10 +87,16 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         lengths: tuple[float, ...] = DEFAULT_LENGTHS,
         reference: np.ndarray | None = None,
         keep_log: float = KEEP_LOG,
+        node_filter: str = "banded",
     ):
         """reference: the parameter set at which the nodes are pruned (default: the maximum of
         the full mixture, searched from the nominal parameters); keep_log: how far below the
-        best (in log posterior weight) a node is kept there (inf: every node)."""
+        best (in log posterior weight) a node is kept there (inf: every node); node_filter:
+        "banded" (`noise.discrepancy.DiscrepancyBandedModel`, the kept nodes in one pass) or
+        "kalman" (`DiscrepancyKalmanModel`, the integrator states' filter per node: the same
+        numbers to about 1e-10, the reference and the benchmark's baseline)."""
+        if node_filter not in ("banded", "kalman"):
+            raise ConfigError(f"discrepancy: node_filter {node_filter!r} (valid: banded, kalman)")
         base, plus, none = kernel.partition("+")
         if base not in DISCREPANCY_KERNELS or (plus and none != "none"):
             raise ConfigError(f"discrepancy: unknown {kernel!r} (valid: {', '.join(DISCREPANCY)})")
@@ -98,19 +109,20 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         if not (min(ratios) > 0 and min(lengths) > 0):
             raise ConfigError("discrepancy: nodes of disc_ratio and disc_length must be > 0")
         self.discrepancy, self.kernel, self.keep_log = kernel, base, float(keep_log)
+        self.node_filter = node_filter
         self.with_none = bool(plus)
         pts = problem.bridge_points
         self._window = (int(pts[0]), int(pts[-1]) + 1)
         self._fixed = problem.residual(problem.space.nominal()[None, :])[0]
-        noise = KalmanNoiseModel(problem, problem.vehicle)
         #: s_1: the residual noise's steady one-step innovation sd per unit sigma (m per m/s^2)
-        self.unit_sd = float(np.sqrt(noise.s[-1]))
+        self.unit_sd = float(np.sqrt(self._nominal.d[-1]))  # the Kalman filter's s at the end
         self.ratios, self.lengths = tuple(map(float, ratios)), tuple(map(float, lengths))
         self.nodes = np.array([(r, ln) for r in ratios for ln in lengths], dtype=float)
         w_none = NONE_WEIGHT if self.with_none else 0.0
         self._log_prior_node = np.log((1.0 - w_none) / len(self.nodes))
         self._log_prior_none = np.log(w_none) if self.with_none else -np.inf
-        self._models: dict[int, DiscrepancyKalmanModel] = {}
+        self._models: dict[int, DiscrepancyBandedModel | DiscrepancyKalmanModel] = {}
+        self._passes: dict[tuple[int, ...], DiscrepancyNodes] = {}
         self.kept = np.arange(len(self.nodes))
         self.none_kept = self.with_none
         if reference is None:
@@ -122,17 +134,39 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         self.reference_weights = np.exp(w - logsumexp(w))
         for j in set(self._models) - set(self.kept.tolist()):
             del self._models[j]  # free the filters of dropped nodes
+        self._passes.clear()
 
-    def _model(self, j: int) -> DiscrepancyKalmanModel:
+    def _model(self, j: int) -> DiscrepancyBandedModel | DiscrepancyKalmanModel:
         """Node j's filter, built and conditioned on the fixed part of the grid once."""
         if j not in self._models:
             r, length = self.nodes[j]
-            model = DiscrepancyKalmanModel(
-                self.problem, self.problem.vehicle, self.kernel, r * self.unit_sd, length
-            )
+            sd = r * self.unit_sd
+            if self.node_filter == "banded":  # on the whitened likelihood's noise factor
+                dx = grid_step(self.problem)
+                model = DiscrepancyBandedModel(self._nominal, self.kernel, sd, length, dx)
+            else:
+                model = DiscrepancyKalmanModel(
+                    self.problem, self.problem.vehicle, self.kernel, sd, length
+                )
             model.condition_on(self._fixed, *self._window)
             self._models[j] = model
         return self._models[j]
+
+    def _node_mahalanobis(self, stretch: np.ndarray) -> list[np.ndarray]:
+        """Q of each kept node for the residuals' stretch (n_sets, g1 - g0)."""
+        if self.node_filter == "banded":
+            key = tuple(self.kept.tolist())
+            models = [self._model(j) for j in key]
+            nodes = self._passes.get(key)
+            if nodes is None or any(a is not b for a, b in zip(nodes.models, models, strict=True)):
+                if len(self._passes) > 16:  # the search prunes and prunes again
+                    self._passes.clear()
+                nodes = self._passes[key] = DiscrepancyNodes(models)
+            return list(nodes.stretch_mahalanobis(stretch).T)
+        g0, g1 = self._window
+        e = np.zeros((stretch.shape[0], g1))  # what the conditioned filters read (from g0)
+        e[:, g0:] = stretch
+        return [self._model(int(j)).mahalanobis(e) for j in self.kept]
 
     def _split_sigma(self, theta: np.ndarray):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
@@ -156,16 +190,13 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         no-discrepancy likelihood where it is kept; prior weights left out; theta with the
         sigma column when sigma is sampled."""
         params, sigma = self._split_sigma(theta)
-        g0, g1 = self._window
         stretch = self._stretch(params)
         bad = ~np.all(np.isfinite(stretch), axis=1)
         stretch = np.where(bad[:, None], 0.0, stretch)
-        e = np.zeros((stretch.shape[0], g1))  # what the conditioned filters read (from g0)
-        e[:, g0:] = stretch
-        cols = []
-        for j in self.kept:
-            model = self._model(int(j))
-            cols.append(self._loglik(model.mahalanobis(e), model.logdet, sigma))
+        cols = [
+            self._loglik(Q, self._model(int(j)).logdet, sigma)
+            for j, Q in zip(self.kept, self._node_mahalanobis(stretch), strict=True)
+        ]
         if self.none_kept:
             Q = self._nominal.stretch_mahalanobis(stretch)
             cols.append(self._loglik(Q, self._nominal.logdet, sigma))

@@ -28,13 +28,17 @@ import math
 import numpy as np
 import scipy.linalg
 from numba import njit
+from numba.np.numpy_support import carray
 
-from vbi_bayes.errors import ConfigError
+from vbi_bayes.errors import ConfigError, DataError
+from vbi_bayes.identify.kernel_tools import stack_f64 as _stack_f64
+from vbi_bayes.noise.banded import BandedNoiseModel
 from vbi_bayes.noise.kalman import KalmanNoiseModel, NoiseStateSpace, noise_state_space
 from vbi_bayes.noise.layout import NoiseLayout
 
 __all__ = [
     "DISCREPANCY_KERNELS",
+    "DiscrepancyBandedModel",
     "DiscrepancyKalmanModel",
     "matern_covariance",
     "matern_state_space",
@@ -188,3 +192,227 @@ class DiscrepancyKalmanModel(KalmanNoiseModel):
         Q, x = _filter_lanes(eT, *self._csr, self.ss.H, self.K, self.s,
                              np.ascontiguousarray(x_prior.T), g0, g1)  # fmt: skip
         return Q, x.T
+
+
+@njit(cache=True, nogil=True)
+def _innovation_form_gains(Lrow, d, A, Qd, Pinf, c):
+    """Gains K (n_grid, m) and innovation variances s (n_grid,) of the filter of
+    `DiscrepancyBandedModel` (data-independent), m = 2 + p + k for the noise's banded factor
+    (Lrow (n_grid, p), d) and the discrepancy's (A, Qd, Pinf, c) of order k."""
+    n, p = Lrow.shape
+    k = A.shape[0]
+    o = 2 + p  # the discrepancy's first state
+    m = o + k
+    P = np.zeros((m, m))
+    P[o:, o:] = Pinf  # X_{-1}: no noise yet, the discrepancy stationary
+    F = np.zeros((m, m))
+    F[1, 0] = 1.0
+    for j in range(1, p):
+        F[2 + j, 1 + j] = 1.0
+    F[o:, o:] = A
+    W = np.zeros((m, m))
+    W[o:, o:] = Qd
+    h = np.zeros(m)
+    h[0] = 1.0
+    h[o:] = c
+    K = np.empty((n, m))
+    s = np.empty(n)
+    for g in range(n):
+        if g >= 2:
+            F[0, 0], F[0, 1] = 2.0, -1.0
+        for j in range(p):
+            F[0, 2 + j] = Lrow[g, j]
+        W[0, 0] = W[0, 2] = W[2, 0] = W[2, 2] = d[g]
+        P = F @ P @ F.T + W
+        Ph = P @ h
+        sg = h @ Ph
+        s[g] = sg
+        K[g] = Ph / sg
+        P = P - np.outer(K[g], Ph)
+        P = 0.5 * (P + P.T)
+    return K, s
+
+
+#: Sets side by side in `_whiten_nodes`, and the most states its buffers hold.
+_LANES = 8
+_MAX_STATES = 24
+_STATE_SIZE = _MAX_STATES * _LANES
+_DISC_SIZE = 4 * _LANES  # the discrepancy's predicted states (k <= 3)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _whiten_nodes(e, Lrow, A, c, K, inv_s, g0, state, nu_out):
+    """sum nu_g^2 / s_g over grid points g0 .. g0 + m - 1 of `DiscrepancyBandedModel`'s filter,
+    for J nodes at once (the residual read once per group of sets): e (n_sets, m); the noise's
+    factor Lrow (n_grid, p); per node j the discrepancy's A[j] (k, k) and c[j] (k,), gains
+    K[j] (n_grid, 2 + p + k) and 1 / s in inv_s[j]. state (J, n_sets, 2 + p + k): the
+    posterior means at g0 - 1 on entry (zeros at g0 = 0), at the end of the range on return
+    (linear in (e, state)); nu_out (J, n_sets, m) the innovations, or empty. Returns Q (J,
+    n_sets). _LANES sets side by side (innermost, in stack buffers, as `noise.banded._whiten`);
+    a last partial group repeats its last set.
+
+    Each step writes every state once: the prediction (n_g from the second difference and the
+    noise's innovations, the innovations shifted by one, the newest zero, A s) plus K nu."""
+    n_sets, m = e.shape
+    n_nodes = K.shape[0]
+    p = Lrow.shape[1]
+    k = A.shape[1]
+    o = 2 + p
+    Q = np.zeros((n_nodes, n_sets))
+    keep = nu_out.shape[0] > 0
+    x = carray(_stack_f64(_STATE_SIZE), (_MAX_STATES, _LANES))
+    sd = carray(_stack_f64(_DISC_SIZE), (4, _LANES))
+    n0 = carray(_stack_f64(_LANES), (_LANES,))
+    nu = carray(_stack_f64(_LANES), (_LANES,))
+    acc = carray(_stack_f64(_LANES), (_LANES,))
+    rows = np.empty(_LANES, dtype=np.int64)
+    buf = np.empty((m, _LANES))  # the group's residuals, lanes innermost, read by every node
+    for b0 in range(0, n_sets, _LANES):
+        for v in range(_LANES):
+            rows[v] = min(b0 + v, n_sets - 1)
+        for r in range(m):
+            for v in range(_LANES):
+                buf[r, v] = e[rows[v], r]
+        for jn in range(n_nodes):
+            for v in range(_LANES):
+                acc[v] = 0.0
+                for i in range(o + k):
+                    x[i, v] = state[jn, rows[v], i]
+            for r in range(m):
+                g = g0 + r
+                # n_g's prediction: sum_j L[g, g-1-j] nu_{g-1-j} (+ 2 n_{g-1} - n_{g-2})
+                c0 = Lrow[g, 0]
+                for v in range(_LANES):
+                    n0[v] = c0 * x[2, v]
+                for j in range(1, p):
+                    cj = Lrow[g, j]
+                    for v in range(_LANES):
+                        n0[v] += cj * x[2 + j, v]
+                if g >= 2:
+                    for v in range(_LANES):
+                        n0[v] += 2.0 * x[0, v] - x[1, v]
+                for i in range(k):
+                    a = A[jn, i, 0]
+                    for v in range(_LANES):
+                        sd[i, v] = a * x[o, v]
+                    for j in range(1, k):
+                        a = A[jn, i, j]
+                        for v in range(_LANES):
+                            sd[i, v] += a * x[o + j, v]
+                # the innovation of e_g = n_g + c . s_g
+                for v in range(_LANES):
+                    nu[v] = buf[r, v] - n0[v]
+                for i in range(k):
+                    ci = c[jn, i]
+                    for v in range(_LANES):
+                        nu[v] -= ci * sd[i, v]
+                w = inv_s[jn, g]
+                for v in range(_LANES):
+                    acc[v] += nu[v] * nu[v] * w
+                # the update, each state from its prediction (oldest innovations first)
+                for i in range(k):
+                    gi = K[jn, g, o + i]
+                    for v in range(_LANES):
+                        x[o + i, v] = gi * nu[v] + sd[i, v]
+                for i in range(o - 1, 2, -1):
+                    gi = K[jn, g, i]
+                    for v in range(_LANES):
+                        x[i, v] = gi * nu[v] + x[i - 1, v]
+                g2, g1, gn = K[jn, g, 2], K[jn, g, 1], K[jn, g, 0]
+                for v in range(_LANES):
+                    x[2, v] = g2 * nu[v]
+                    x[1, v] = g1 * nu[v] + x[0, v]
+                    x[0, v] = gn * nu[v] + n0[v]
+                if keep:
+                    for v in range(_LANES):
+                        nu_out[jn, rows[v], r] = nu[v]
+            for v in range(_LANES):
+                b = rows[v]
+                Q[jn, b] = acc[v]
+                for i in range(o + k):
+                    state[jn, b, i] = x[i, v]
+    return Q
+
+
+class DiscrepancyBandedModel(BandedNoiseModel):
+    """`DiscrepancyKalmanModel`'s likelihood (the same numbers to round-off) on 2 + p + k
+    states instead of n + k (6 instead of 15 on the paper's half car, matern32).
+
+    The sensor noise n enters through its own banded factor (`noise.banded`): its innovations
+    form n_g = 2 n_{g-1} - n_{g-2} + sum_j L[g, g-j] nu_{g-j} + nu_g (g >= 2; without the
+    second difference before), nu_g ~ N(0, d_g) independent, is the same Gaussian law as the
+    integrator states' model, on the state (n_g, n_{g-1}, nu_g, ..., nu_{g-p+1}); the
+    discrepancy's k states are appended and e_g = n_g + c . s_g is observed. The filter's
+    gains depend on the noise and the hyper-parameters only (`_innovation_form_gains`, once per
+    node); per evaluation one linear pass per set (`_whiten_nodes`, several nodes in one pass
+    with `DiscrepancyNodes`). The noise's factor is that of the whitened likelihood's model,
+    shared by every node. `condition_on`, `stretch_mahalanobis`, `mahalanobis`,
+    `innovations`: `BandedNoiseModel`'s (they need only a pass linear in data and state)."""
+
+    def __init__(self, noise: BandedNoiseModel, kernel: str, sd: float, length: float, dx: float):
+        """noise: the sensor noise's banded model (its factor Lrow, d); sd in the unit of the
+        residual (m per unit sensor noise), length and dx in m."""
+        A, Qd, Pinf, c = matern_state_space(kernel, sd, length, dx)
+        if noise.Lrow.shape[1] + 2 + A.shape[0] > _MAX_STATES:
+            raise DataError(f"discrepancy: at most {_MAX_STATES - 6} rear-axle taps")
+        self.kernel, self.sd, self.length = kernel, float(sd), float(length)
+        self.layout, self.n = noise.layout, noise.n
+        self.Lrow, self.A, self.c = noise.Lrow, np.ascontiguousarray(A), c
+        self.K, self.d = _innovation_form_gains(noise.Lrow, noise.d, self.A, Qd, Pinf, c)
+        if not np.all(self.d > 0):
+            raise DataError("discrepancy: singular residual covariance")
+        self.inv_d = 1.0 / self.d
+        self.logdet = float(np.sum(np.log(self.d)))
+        self._split = None
+
+    @property
+    def state_size(self) -> int:
+        return self.K.shape[1]
+
+    def _run(self, e, g0, state=None, innovations=False):
+        e = np.ascontiguousarray(np.atleast_2d(e), dtype=float)
+        if state is None:
+            state = np.zeros((e.shape[0], self.state_size))
+        nu = np.empty((1, *e.shape) if innovations else (0, 0, 0))
+        Q = _whiten_nodes(e, self.Lrow, self.A[None], self.c[None], self.K[None],
+                          self.inv_d[None], g0, state[None], nu)  # fmt: skip
+        return Q[0], state, nu[0] if innovations else nu
+
+
+class DiscrepancyNodes:
+    """Several conditioned `DiscrepancyBandedModel`s of one kernel and noise (the nodes of
+    `likelihood.discrepancy`), evaluated in one pass (`_whiten_nodes`): the residual is read
+    once per group of sets for all of them."""
+
+    def __init__(self, models: list[DiscrepancyBandedModel]):
+        if any(m._split is None for m in models):
+            raise ValueError("DiscrepancyNodes: condition every model first")
+        if len({(m.kernel, m.Lrow.ctypes.data, m._split[:2]) for m in models}) > 1:
+            raise ValueError("DiscrepancyNodes: one kernel, noise and stretch for every model")
+        self.models = list(models)
+        self.logdet = np.array([m.logdet for m in models])
+        if not models:
+            return
+        self.Lrow = models[0].Lrow
+        self.A = np.stack([m.A for m in models])
+        self.c = np.stack([m.c for m in models])
+        self.K = np.stack([m.K for m in models])
+        self.inv_d = np.stack([m.inv_d for m in models])
+        self.g0 = models[0]._split[0]
+        self.state = np.stack([m._split[3][0] for m in models])  # (J, n_states)
+
+    def stretch_mahalanobis(self, e_stretch: np.ndarray) -> np.ndarray:
+        """Q of each model (n_sets, J) for residuals that differ from the conditioned ones only
+        on its stretch (`BandedNoiseModel.stretch_mahalanobis`)."""
+        e = np.ascontiguousarray(np.atleast_2d(e_stretch), dtype=float)
+        if not self.models:
+            return np.empty((e.shape[0], 0))
+        state = np.repeat(self.state[:, None, :], e.shape[0], axis=1)
+        q = _whiten_nodes(e, self.Lrow, self.A, self.c, self.K, self.inv_d, self.g0, state,
+                          np.empty((0, 0, 0)))  # fmt: skip
+        out = np.empty((e.shape[0], len(self.models)))
+        for j, m in enumerate(self.models):
+            _, _, q_before, _, c0, b, Qm = m._split
+            s = state[j]
+            out[:, j] = q_before + q[j] + c0 + 2.0 * s @ b + np.einsum("si,ij,sj->s", s, Qm, s)
+        return out

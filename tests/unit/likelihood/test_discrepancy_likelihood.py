@@ -73,6 +73,25 @@ def test_mixture_of_nodes_equals_the_dense_gaussians(short_problem, noise_cov, s
     assert np.ptp(each[0] - each[1]) > 1e-3  # the nodes weigh the sets differently
 
 
+def test_banded_nodes_equal_the_kalman_nodes(short_problem):  # noqa: F811
+    """The default node filter (the noise's banded factor, the kept nodes in one pass) gives
+    the log-likelihood of the integrator states' Kalman filter per node, to 1e-10 relative,
+    for sets away from the reference; "+none" included."""
+    _, _, problem = short_problem
+    ref = problem.space.nominal()
+    opts = dict(ratios=(1.0, 1e2, 1e4), lengths=(0.5, 4.0), reference=ref, keep_log=np.inf)
+    banded = DiscrepancyLikelihood(problem, None, "matern52+none", **opts)
+    kalman = DiscrepancyLikelihood(problem, None, "matern52+none", node_filter="kalman", **opts)
+    theta = 1.0 + 0.02 * np.random.default_rng(7).normal(size=(5, 2))
+    a, b = banded.node_loglik(theta), kalman.node_loglik(theta)
+    assert a.shape == (5, 7)
+    np.testing.assert_allclose(a, b, rtol=1e-10)
+    np.testing.assert_allclose(banded(theta), kalman(theta), rtol=1e-10)
+    assert np.ptp(a[:, 0] - a[:, -2]) > 1e-3  # the nodes differ
+    with pytest.raises(ConfigError, match="node_filter 'dense'"):
+        DiscrepancyLikelihood(problem, None, "matern32", node_filter="dense", **opts)
+
+
 def test_settings_refuse_a_discrepancy_where_it_does_not_apply():
     model = load_model("paper2021")
     s = InferenceSettings.from_model(model)
