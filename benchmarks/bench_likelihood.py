@@ -17,7 +17,9 @@ machine may be shared). Two problems side by side:
   against the bridge-only log L of the record from rest above (its baseline).
 - the whitened log-likelihood with the discrepancy term (`likelihood.discrepancy`, Matern 3/2
   alone and with no discrepancy in the mixture), bridge only, against the whitened one of the
-  same run (goal: at least half its evaluations/s).
+  same run (goal: at least half its evaluations/s); its nodes on the noise's banded factor in
+  one pass (the default) and, as the baseline, the 15-state Kalman filter per node
+  (`node_filter="kalman"`, the previous implementation), at the same kept nodes.
 
 Prints a table and the largest differences against the baselines, then as the last line one
 JSON object.
@@ -111,13 +113,19 @@ def main() -> None:
     # The discrepancy term (likelihood.discrepancy), its hyper-parameters marginalised over
     # the nodes kept at the mixture's maximum (their number printed below).
     disc = {k: DiscrepancyLikelihood(problem, None, k) for k in ("matern32", "matern32+none")}
+    disc_kalman = {k: DiscrepancyLikelihood(problem, None, k, node_filter="kalman",
+                                            reference=d.reference)
+                   for k, d in disc.items()}  # fmt: skip
     for fn, th in ((problem.objective, theta), (loglike, theta), (previous, theta),
                    (loglike_mid, theta),
                    (vehicle.objective, theta_v), (loglike_v, theta_v),
-                   (body_v, theta_v), *((d, theta) for d in disc.values())):  # fmt: skip
+                   (body_v, theta_v), *((d, theta) for d in disc.values()),
+                   *((d, theta) for d in disc_kalman.values())):  # fmt: skip
         fn(th)  # warm-up: compilation or cache load
     diff = float(np.max(np.abs(loglike(theta) - previous(theta))))
     diff_v = float(np.max(np.abs(loglike_v(theta_v) - exact_v(theta_v))))
+    diff_disc = {k: float(np.max(np.abs(d(theta) / disc_kalman[k](theta) - 1.0)))
+                 for k, d in disc.items()}  # fmt: skip
     n, rep = args.batch, args.repeat
 
     def fresh() -> np.ndarray:
@@ -137,18 +145,25 @@ def main() -> None:
             f"log L + discrepancy {k}, bridge only": rate(lambda d=d: d(theta), n, rep)
             for k, d in disc.items()
         },
+        **{
+            f"  the same, Kalman per node (baseline) {k}": rate(
+                lambda d=d: d(theta), n, max(rep // 2, 3)
+            )
+            for k, d in disc_kalman.items()
+        },
     }
     print(f"paper2021, 0.01 % noise, batch {n}; {meas.n_steps} samples, {problem.x.size} grid "
           f"points, {problem.bridge_points.size} on the bridge")  # fmt: skip
     print(f"one core, CPU time; {platform.processor() or '?'}; python {platform.python_version()}")
-    print(f"{'':<38}{'median evals/s':>16}{'best evals/s':>14}")
+    print(f"{'':<52}{'median evals/s':>16}{'best evals/s':>14}")
     for label, (med, best) in rows.items():
-        print(f"{label:<38}{med:>16.0f}{best:>14.0f}")
+        print(f"{label:<52}{med:>16.0f}{best:>14.0f}")
     print(f"bridge only: log L new vs previous, max |difference| {diff:.1e}; vehicle free: "
           f"banded vs exact Kalman per vehicle {diff_v:.1e} (log L about "
           f"{np.median(loglike(theta)):.6g})")  # fmt: skip
     for k, d in disc.items():
-        print(f"discrepancy {k}: {d.kept.size} of {len(d.nodes)} nodes kept; {d.describe()}")
+        print(f"discrepancy {k}: {d.kept.size} of {len(d.nodes)} nodes kept; {d.describe()}; "
+              f"log L vs the Kalman per node: max rel. difference {diff_disc[k]:.1e}")  # fmt: skip
     med = {k: v[0] for k, v in rows.items()}
     print(json.dumps({
         "batch": n,
@@ -174,6 +189,13 @@ def main() -> None:
         **{f"discrepancy_{k}_vs_whitened": round(med[f"log L + discrepancy {k}, bridge only"]
                                                  / med["log L, bridge only"], 3)
            for k in disc},
+        **{f"discrepancy_{k}_kalman_evals_per_s": round(
+            med[f"  the same, Kalman per node (baseline) {k}"], 1) for k in disc},
+        **{f"discrepancy_{k}_kalman_vs_whitened": round(
+            med[f"  the same, Kalman per node (baseline) {k}"] / med["log L, bridge only"], 3)
+           for k in disc},
+        **{f"discrepancy_{k}_nodes_kept": int(d.kept.size) for k, d in disc.items()},
+        "discrepancy_max_rel_loglike_difference_vs_kalman": max(diff_disc.values()),
     }))  # fmt: skip
 
 
