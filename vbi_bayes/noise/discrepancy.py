@@ -35,6 +35,7 @@ from vbi_bayes.identify.kernel_tools import stack_f64 as _stack_f64
 from vbi_bayes.noise.banded import BandedNoiseModel
 from vbi_bayes.noise.kalman import KalmanNoiseModel, NoiseStateSpace, noise_state_space
 from vbi_bayes.noise.layout import NoiseLayout
+from vbi_bayes.noise.vector8 import WIDTH, data_pointer, vaxpy, vscale, vsquare_acc, vsub
 
 __all__ = [
     "DISCREPANCY_KERNELS",
@@ -233,8 +234,9 @@ def _innovation_form_gains(Lrow, d, A, Qd, Pinf, c):
     return K, s
 
 
-#: Sets side by side in `_whiten_nodes`, and the most states its buffers hold.
-_LANES = 8
+#: Sets side by side in `_whiten_nodes` (one vector of `noise.vector8`), and the most states
+#: its buffers hold.
+_LANES = 2 * WIDTH
 _MAX_STATES = 24
 _STATE_SIZE = _MAX_STATES * _LANES
 _DISC_SIZE = 4 * _LANES  # the discrepancy's predicted states (k <= 3)
@@ -248,8 +250,9 @@ def _whiten_nodes(e, Lrow, A, c, K, inv_s, g0, state, nu_out):
     K[j] (n_grid, 2 + p + k) and 1 / s in inv_s[j]. state (J, n_sets, 2 + p + k): the
     posterior means at g0 - 1 on entry (zeros at g0 = 0), at the end of the range on return
     (linear in (e, state)); nu_out (J, n_sets, m) the innovations, or empty. Returns Q (J,
-    n_sets). _LANES sets side by side (innermost, in stack buffers, as `noise.banded._whiten`);
-    a last partial group repeats its last set.
+    n_sets). _LANES sets side by side, each state two vectors of them (`noise.vector8`, on
+    stack buffers, two independent chains per step); a last partial group repeats its last
+    set.
 
     Each step writes every state once: the prediction (n_g from the second difference and the
     noise's innovations, the innovations shifted by one, the newest zero, A s) plus K nu."""
@@ -258,75 +261,64 @@ def _whiten_nodes(e, Lrow, A, c, K, inv_s, g0, state, nu_out):
     p = Lrow.shape[1]
     k = A.shape[1]
     o = 2 + p
+    L = _LANES
     Q = np.zeros((n_nodes, n_sets))
     keep = nu_out.shape[0] > 0
-    x = carray(_stack_f64(_STATE_SIZE), (_MAX_STATES, _LANES))
-    sd = carray(_stack_f64(_DISC_SIZE), (4, _LANES))
-    n0 = carray(_stack_f64(_LANES), (_LANES,))
-    nu = carray(_stack_f64(_LANES), (_LANES,))
-    acc = carray(_stack_f64(_LANES), (_LANES,))
-    rows = np.empty(_LANES, dtype=np.int64)
-    buf = np.empty((m, _LANES))  # the group's residuals, lanes innermost, read by every node
-    for b0 in range(0, n_sets, _LANES):
-        for v in range(_LANES):
+    X = _stack_f64(_STATE_SIZE)  # state i of lane v at i * L + v
+    x = carray(X, (_MAX_STATES, L))
+    SD = _stack_f64(_DISC_SIZE)  # the discrepancy's predicted states
+    N0 = _stack_f64(_LANES)  # n_g's prediction
+    T = _stack_f64(_LANES)
+    NU = _stack_f64(_LANES)
+    nu = carray(NU, (L,))
+    ACC = _stack_f64(_LANES)
+    acc = carray(ACC, (L,))
+    rows = np.empty(L, dtype=np.int64)
+    buf = np.empty((m, L))  # the group's residuals, lanes innermost, read by every node
+    B = data_pointer(buf)
+    for b0 in range(0, n_sets, L):
+        for v in range(L):
             rows[v] = min(b0 + v, n_sets - 1)
         for r in range(m):
-            for v in range(_LANES):
+            for v in range(L):
                 buf[r, v] = e[rows[v], r]
         for jn in range(n_nodes):
-            for v in range(_LANES):
+            for v in range(L):
                 acc[v] = 0.0
                 for i in range(o + k):
                     x[i, v] = state[jn, rows[v], i]
             for r in range(m):
                 g = g0 + r
-                # n_g's prediction: sum_j L[g, g-1-j] nu_{g-1-j} (+ 2 n_{g-1} - n_{g-2})
-                c0 = Lrow[g, 0]
-                for v in range(_LANES):
-                    n0[v] = c0 * x[2, v]
-                for j in range(1, p):
-                    cj = Lrow[g, j]
-                    for v in range(_LANES):
-                        n0[v] += cj * x[2 + j, v]
-                if g >= 2:
-                    for v in range(_LANES):
-                        n0[v] += 2.0 * x[0, v] - x[1, v]
-                for i in range(k):
-                    a = A[jn, i, 0]
-                    for v in range(_LANES):
-                        sd[i, v] = a * x[o, v]
-                    for j in range(1, k):
-                        a = A[jn, i, j]
-                        for v in range(_LANES):
-                            sd[i, v] += a * x[o + j, v]
-                # the innovation of e_g = n_g + c . s_g
-                for v in range(_LANES):
-                    nu[v] = buf[r, v] - n0[v]
-                for i in range(k):
-                    ci = c[jn, i]
-                    for v in range(_LANES):
-                        nu[v] -= ci * sd[i, v]
-                w = inv_s[jn, g]
-                for v in range(_LANES):
-                    acc[v] += nu[v] * nu[v] * w
-                # the update, each state from its prediction (oldest innovations first)
-                for i in range(k):
-                    gi = K[jn, g, o + i]
-                    for v in range(_LANES):
-                        x[o + i, v] = gi * nu[v] + sd[i, v]
-                for i in range(o - 1, 2, -1):
-                    gi = K[jn, g, i]
-                    for v in range(_LANES):
-                        x[i, v] = gi * nu[v] + x[i - 1, v]
-                g2, g1, gn = K[jn, g, 2], K[jn, g, 1], K[jn, g, 0]
-                for v in range(_LANES):
-                    x[2, v] = g2 * nu[v]
-                    x[1, v] = g1 * nu[v] + x[0, v]
-                    x[0, v] = gn * nu[v] + n0[v]
+                for h in range(0, L, WIDTH):  # the group's vectors, interleaved
+                    # n_g's prediction: sum_j L[g, g-1-j] nu_{g-1-j} (+ 2 n_{g-1} - n_{g-2})
+                    vscale(N0, h, Lrow[g, 0], X, 2 * L + h)
+                    for j in range(1, p):
+                        vaxpy(N0, h, Lrow[g, j], X, (2 + j) * L + h, N0, h)
+                    if g >= 2:
+                        vscale(T, h, 2.0, X, h)
+                        vsub(T, h, T, h, X, L + h)
+                        vaxpy(N0, h, 1.0, T, h, N0, h)
+                    for i in range(k):
+                        vscale(SD, i * L + h, A[jn, i, 0], X, o * L + h)
+                        for j in range(1, k):
+                            vaxpy(SD, i * L + h, A[jn, i, j], X, (o + j) * L + h, SD, i * L + h)
+                    # the innovation of e_g = n_g + c . s_g
+                    vsub(NU, h, B, r * L + h, N0, h)
+                    for i in range(k):
+                        vaxpy(NU, h, -c[jn, i], SD, i * L + h, NU, h)
+                    vsquare_acc(ACC, h, NU, h, inv_s[jn, g])
+                    # the update, each state from its prediction (oldest innovations first)
+                    for i in range(k):
+                        vaxpy(X, (o + i) * L + h, K[jn, g, o + i], NU, h, SD, i * L + h)
+                    for i in range(o - 1, 2, -1):
+                        vaxpy(X, i * L + h, K[jn, g, i], NU, h, X, (i - 1) * L + h)
+                    vscale(X, 2 * L + h, K[jn, g, 2], NU, h)
+                    vaxpy(X, L + h, K[jn, g, 1], NU, h, X, h)
+                    vaxpy(X, h, K[jn, g, 0], NU, h, N0, h)
                 if keep:
-                    for v in range(_LANES):
+                    for v in range(L):
                         nu_out[jn, rows[v], r] = nu[v]
-            for v in range(_LANES):
+            for v in range(L):
                 b = rows[v]
                 Q[jn, b] = acc[v]
                 for i in range(o + k):
