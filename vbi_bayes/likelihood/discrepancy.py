@@ -15,15 +15,18 @@ marginalisation of sigma exact.
 
 The hyper-parameters (disc_ratio, disc_length) are marginalised over a product grid of nodes,
 equally spaced in their logarithms (a log-uniform prior discretised: `DEFAULT_RATIOS`,
-`DEFAULT_LENGTHS`): log L(theta) = log sum_j w_j L_j(theta), each L_j the exact Kalman
-likelihood of node j (`noise.discrepancy.DiscrepancyKalmanModel`, conditioned on the part of
-the grid off the bridge like the whitened likelihood's reference filter). With thousands of
-grid points the nodes' posterior is sharp, so the nodes whose weight at the reference theta
-(the maximum of the full mixture, found once by Nelder-Mead from the nominal parameters) is
-below exp(-`KEEP_LOG`) of the best are dropped: each evaluation then filters only the kept
-nodes (one to four on the cases of docs/model-error.md). The dropped nodes' weights are
-below 1e-13 of the best at that theta; that they stay negligible over the posterior of theta
-(a few sd around it) is assumed, not checked. "<kernel>+none" adds the whitened likelihood
+`DEFAULT_LENGTHS`): log L(theta) = log sum_j w_j L_j(theta), each L_j the exact Gaussian
+likelihood of node j, conditioned on the part of the grid off the bridge like the whitened
+likelihood's (`noise.discrepancy.DiscrepancyBandedModel` on the whitened likelihood's own
+noise factor, the kept nodes in one pass, `DiscrepancyNodes`; `node_filter="kalman"`: the
+15-state `DiscrepancyKalmanModel` per node, the same numbers to about 1e-11, 0.6x the
+speed). With thousands of grid points the nodes' posterior is sharp, so the nodes whose
+weight at the reference theta (the maximum of the full mixture, found once by Nelder-Mead
+from the nominal parameters) is below exp(-`KEEP_LOG`) of the best are dropped: each
+evaluation then filters only the kept nodes (one to four on the cases of
+docs/model-error.md). The dropped nodes' weights are below 1e-13 of the best at that theta;
+that they stay negligible over the posterior of theta (a few sd around it) is assumed, not
+checked. "<kernel>+none" adds the whitened likelihood
 itself to the mixture (prior weight `NONE_WEIGHT`), pruned by the same rule.
 """
 
@@ -152,8 +155,8 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
             self._models[j] = model
         return self._models[j]
 
-    def _node_mahalanobis(self, stretch: np.ndarray) -> list[np.ndarray]:
-        """Q of each kept node for the residuals' stretch (n_sets, g1 - g0)."""
+    def _node_mahalanobis(self, stretch: np.ndarray) -> np.ndarray:
+        """Q of each kept node (n_sets, n_kept) for the residuals' stretch (n_sets, g1 - g0)."""
         if self.node_filter == "banded":
             key = tuple(self.kept.tolist())
             models = [self._model(j) for j in key]
@@ -162,11 +165,12 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
                 if len(self._passes) > 16:  # the search prunes and prunes again
                     self._passes.clear()
                 nodes = self._passes[key] = DiscrepancyNodes(models)
-            return list(nodes.stretch_mahalanobis(stretch).T)
+            return nodes.stretch_mahalanobis(stretch)
         g0, g1 = self._window
         e = np.zeros((stretch.shape[0], g1))  # what the conditioned filters read (from g0)
         e[:, g0:] = stretch
-        return [self._model(int(j)).mahalanobis(e) for j in self.kept]
+        cols = [self._model(int(j)).mahalanobis(e) for j in self.kept]
+        return np.stack(cols, axis=1) if cols else np.empty((stretch.shape[0], 0))
 
     def _split_sigma(self, theta: np.ndarray):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
@@ -174,14 +178,16 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
             return theta[:, :-1], theta[:, -1]
         return theta, self.sigma
 
-    def _loglik(self, Q: np.ndarray, logdet: float, sigma) -> np.ndarray:
-        """log L of the Mahalanobis terms Q under a covariance of log-determinant logdet."""
+    def _loglik(self, Q: np.ndarray, logdet: np.ndarray, sigma) -> np.ndarray:
+        """log L of the Mahalanobis terms Q (n_sets, n_cols) under covariances of
+        log-determinants logdet (n_cols,); sigma None (marginalised), a value or one per set."""
         n = self._nominal.n
         with np.errstate(divide="ignore", invalid="ignore"):
             if sigma is None:
                 ll = -0.5 * n * np.log(Q) - 0.5 * logdet
             else:
                 s = np.asarray(sigma, dtype=float)
+                s = s[:, None] if s.ndim == 1 else s
                 ll = -0.5 * Q / s**2 - n * np.log(s) - 0.5 * logdet
         return ll - 0.5 * n * np.log(2 * np.pi)
 
@@ -192,15 +198,14 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
         params, sigma = self._split_sigma(theta)
         stretch = self._stretch(params)
         bad = ~np.all(np.isfinite(stretch), axis=1)
-        stretch = np.where(bad[:, None], 0.0, stretch)
-        cols = [
-            self._loglik(Q, self._model(int(j)).logdet, sigma)
-            for j, Q in zip(self.kept, self._node_mahalanobis(stretch), strict=True)
-        ]
+        if np.any(bad):  # non-physical sets give NaN residuals
+            stretch = np.where(bad[:, None], 0.0, stretch)
+        Q = self._node_mahalanobis(stretch)
+        logdet = [self._model(int(j)).logdet for j in self.kept]
         if self.none_kept:
-            Q = self._nominal.stretch_mahalanobis(stretch)
-            cols.append(self._loglik(Q, self._nominal.logdet, sigma))
-        out = np.stack(cols, axis=1) if cols else np.empty((params.shape[0], 0))
+            Q = np.column_stack([Q, self._nominal.stretch_mahalanobis(stretch)])
+            logdet.append(self._nominal.logdet)
+        out = self._loglik(Q, np.array(logdet), sigma)
         out[bad] = -np.inf
         return np.where(np.isfinite(out), out, -np.inf)
 
@@ -215,8 +220,9 @@ class DiscrepancyLikelihood(WhitenedLikelihood):
     def __call__(self, theta: np.ndarray) -> np.ndarray:
         """log sum_j w_j L_j(theta) over the kept columns (module docstring)."""
         ll = self.node_loglik(theta) + self._column_priors()
+        top = np.max(ll, axis=1)  # -inf where every column is (then out is NaN: -inf below)
         with np.errstate(invalid="ignore"):
-            out = logsumexp(ll, axis=1)
+            out = top + np.log(np.sum(np.exp(ll - top[:, None]), axis=1))
         return np.where(np.isfinite(out), out, -np.inf)
 
     def terms(self, theta):

@@ -19,6 +19,14 @@ their observation row adds delta to e: the Kalman filter of `noise.kalman` then 
 exact Gaussian likelihood of e under sensor-noise covariance + Matern covariance, with p more
 states (13 -> 15 or 16 on the paper's half car). `matern_covariance` is the dense form the
 tests compare against.
+
+`DiscrepancyBandedModel` gives the same likelihood (to about 1e-11 relative in Q) on 2 + p +
+k states (6 for matern32 on the paper grid): the sensor noise in the innovations form of its
+banded factor (`noise.banded`), whose state is (n_g, n_{g-1}) and the last p innovations, with
+the discrepancy's k states appended. Its gains depend on the noise and the hyper-parameters
+only, once per node; the residual-dependent part is one linear pass per set, and
+`DiscrepancyNodes` runs the nodes of a mixture in one compiled pass (`_whiten_nodes`, on the
+explicit vectors of `noise.vector8`). `DiscrepancyKalmanModel` stays the reference.
 """
 
 from __future__ import annotations
@@ -343,7 +351,8 @@ class DiscrepancyBandedModel(BandedNoiseModel):
 
     def __init__(self, noise: BandedNoiseModel, kernel: str, sd: float, length: float, dx: float):
         """noise: the sensor noise's banded model (its factor Lrow, d); sd in the unit of the
-        residual (m per unit sensor noise), length and dx in m."""
+        residual (m per unit sensor noise), length and dx in m. Built from that factor, not
+        from a problem: `BandedNoiseModel.__init__` (a Kalman filter per model) is not run."""
         A, Qd, Pinf, c = matern_state_space(kernel, sd, length, dx)
         if noise.Lrow.shape[1] + 2 + A.shape[0] > _MAX_STATES:
             raise DataError(f"discrepancy: at most {_MAX_STATES - 6} rear-axle taps")
@@ -392,6 +401,10 @@ class DiscrepancyNodes:
         self.inv_d = np.stack([m.inv_d for m in models])
         self.g0 = models[0]._split[0]
         self.state = np.stack([m._split[3][0] for m in models])  # (J, n_states)
+        # the constant, linear and quadratic terms of the innovations after the stretch
+        self._const = np.array([m._split[2] + m._split[4] for m in models])
+        self._linear = 2.0 * np.stack([m._split[5] for m in models])
+        self._quadratic = np.stack([m._split[6] for m in models])
 
     def stretch_mahalanobis(self, e_stretch: np.ndarray) -> np.ndarray:
         """Q of each model (n_sets, J) for residuals that differ from the conditioned ones only
@@ -402,9 +415,5 @@ class DiscrepancyNodes:
         state = np.repeat(self.state[:, None, :], e.shape[0], axis=1)
         q = _whiten_nodes(e, self.Lrow, self.A, self.c, self.K, self.inv_d, self.g0, state,
                           np.empty((0, 0, 0)))  # fmt: skip
-        out = np.empty((e.shape[0], len(self.models)))
-        for j, m in enumerate(self.models):
-            _, _, q_before, _, c0, b, Qm = m._split
-            s = state[j]
-            out[:, j] = q_before + q[j] + c0 + 2.0 * s @ b + np.einsum("si,ij,sj->s", s, Qm, s)
-        return out
+        out = q.T + self._const + np.einsum("jsi,ji->sj", state, self._linear)
+        return out + np.einsum("jsi,jik,jsk->sj", state, self._quadratic, state)

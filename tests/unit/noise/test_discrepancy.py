@@ -111,7 +111,7 @@ def test_nodes_in_one_pass_equal_the_kalman_reference(short_problem, ratio, leng
             ref.append(k.mahalanobis(e))
         got = DiscrepancyNodes(banded).stretch_mahalanobis(stretch)
         np.testing.assert_allclose(got, np.stack(ref, axis=1), rtol=1e-10)
-        np.testing.assert_array_equal(got[:, 1], banded[1].stretch_mahalanobis(stretch))
+        np.testing.assert_allclose(got[:, 1], banded[1].stretch_mahalanobis(stretch), rtol=1e-13)
 
 
 def test_bad_kernel_or_hyper_parameters_are_refused():
