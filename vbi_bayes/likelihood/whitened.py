@@ -316,6 +316,18 @@ class WhitenedLikelihood(Likelihood):
         return n * sum(np.log(tyre_filter_gain(float(t), dt) / tyre_filter_gain(float(t0), dt))
                        for t, t0 in taus)  # fmt: skip
 
+    def innovations(self, theta) -> np.ndarray | None:
+        """The whitened innovations (n_sets, n_grid) of the road mismatch at sets theta from
+        this likelihood's own noise factor (white, unit variance under the model, in the unit
+        of its unit noise: m/s^2 at sigma = 1), compiled for the banded factor; None where no
+        single factor serves every set (vehicle or sensor parameters free, a record that
+        starts mid-drive). The model checks (`posterior.model_checks`) read them."""
+        space = self.problem.space
+        if space.vehicle_names or space.sensor_names or self.initial_state_unknown:
+            return None
+        e = self.problem.residual(np.atleast_2d(np.asarray(theta, dtype=float)))
+        return self._nominal.innovations(e)
+
     def _stretch(self, theta) -> np.ndarray:
         """The residual over the conditioned stretch [g0, g1), (n_sets, g1 - g0)."""
         e_pts = self.problem.bridge_residual(theta)

@@ -68,6 +68,13 @@ def whitened_innovations(likelihood, theta: np.ndarray) -> np.ndarray | None:
     problem, noise, _ = how
     space = problem.space
     theta = np.atleast_2d(np.asarray(theta, dtype=float))[:, : len(space.names)]
+    base = getattr(likelihood, "base", likelihood)
+    if "scales" in noise and hasattr(base, "innovations"):
+        # The whitened likelihood's own factor (compiled): a time-varying Kalman filter in
+        # numpy per pass costs seconds, which a campaign of 100 passes pays 100 times.
+        nu = base.innovations(theta)
+        if nu is not None:
+            return nu
     e = problem.residual(theta)
     values = space.physical(theta).vehicle
     models: dict[tuple, Any] = {}
