@@ -15,6 +15,11 @@ leave off returns the record as it is. In order:
 4. ``drift``: a random walk per channel, d_0 = 0, d_k = d_{k-1} + D sqrt(dt_out) eta_k.
 5. ``white``: Gaussian white noise of sd = density x sqrt(output_rate / 2) per sample
    (a density D in m/s^2/sqrt(Hz) is the one-sided PSD D^2 over 0 .. output_rate / 2).
+   With ``noise_stage = "before_filter"`` (and decimation) the density's noise enters before
+   the filter instead: white at the simulation step (sd D sqrt(f_sim / 2)), through the
+   causal filter of PSD |H|^4 (`noise_filter_sos`: the Butterworth twice, the covariance of
+   the zero-phase filter's output noise), started stationary, then decimated
+   (`filtered_white`).
 6. ``quantise``: rounding to the nearest multiple of the LSB.
 
 The paper's percent noise (`simulation.measurement_noise`) is added to the decimated clean
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.signal
@@ -39,6 +45,9 @@ AA_ORDER = 4
 AA_FRACTION = 0.4
 #: Relative mismatch tolerated between 1 / output_rate and a whole number of simulation steps.
 _RATE_TOL = 1e-9
+#: The noise filter starts this far (in energy) into its impulse response's tail: the noise
+#: before the filter is made that many steps before the record, stationary to double precision.
+_BURN_TAIL = 1e-32
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,13 @@ class SensorChain:
     offset: np.ndarray
     drift: np.ndarray
     quantisation: float
+    #: Where the density's noise enters: "after_filter" or "before_filter" (`NOISE_STAGES`).
+    noise_stage: str = "after_filter"
+
+    @property
+    def filtered_noise(self) -> bool:
+        """Whether the density's noise passes the anti-aliasing filter (before it, decimated)."""
+        return self.noise_stage == "before_filter" and self.factor > 1
 
     @property
     def rate(self) -> float:
@@ -125,6 +141,7 @@ def sensor_chain(m: MeasurementConfig, channels: Sequence[str], dt: float) -> Se
         _per_channel("offset", m.offset, channels),
         _per_channel("drift", m.drift, channels),
         float(m.quantisation),
+        m.noise_stage,
     )
 
 
@@ -137,9 +154,45 @@ def anti_alias(acc: np.ndarray, chain: SensorChain, rng: np.random.Generator) ->
     """Step 1: the zero-phase low-pass at AA_FRACTION x the output rate (when decimating)."""
     if chain.factor == 1:
         return acc
-    sim_rate = chain.rate * chain.factor
-    sos = scipy.signal.butter(AA_ORDER, AA_FRACTION * chain.rate, fs=sim_rate, output="sos")
-    return scipy.signal.sosfiltfilt(sos, acc, axis=0)
+    return scipy.signal.sosfiltfilt(anti_alias_sos(chain.factor), acc, axis=0)
+
+
+def anti_alias_sos(factor: int) -> np.ndarray:
+    """One pass of the anti-aliasing filter at the simulation step, for `factor` steps per
+    record sample (second-order sections; its cutoff AA_FRACTION / factor of the step's rate)."""
+    return scipy.signal.butter(AA_ORDER, AA_FRACTION, fs=float(factor), output="sos")
+
+
+def noise_filter_sos(factor: int) -> np.ndarray:
+    """The causal filter whose output noise has the covariance of the zero-phase filter's: the
+    Butterworth twice (|H|^2 squared = |H|^4, the PSD `sosfiltfilt` gives white noise)."""
+    sos = anti_alias_sos(factor)
+    return np.vstack([sos, sos])
+
+
+@lru_cache(maxsize=16)
+def noise_filter_burn(factor: int) -> int:
+    """Simulation steps after which the noise filter's impulse response keeps less than
+    `_BURN_TAIL` of its energy: noise started that far back is stationary at the record."""
+    n = 64 * AA_ORDER * factor
+    while True:
+        h = scipy.signal.sosfilt(noise_filter_sos(factor), np.r_[1.0, np.zeros(n - 1)])
+        tail = np.cumsum((h * h)[::-1])[::-1] / np.sum(h * h)
+        if tail[-1] < _BURN_TAIL:
+            return int(np.argmax(tail < _BURN_TAIL))
+        n *= 2
+
+
+def filtered_white(shape: tuple[int, int], chain: SensorChain,
+                   rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+    """The density's noise entered before the filter, on the record's grid (shape (n,
+    n_channels)): white at the simulation step of sd density x sqrt(rate x factor / 2),
+    through `noise_filter_sos` from `noise_filter_burn` steps before the first sample (a
+    stationary process, as the noise model "sensor_filtered" takes it), every factor-th."""
+    n, n_channels = shape
+    m, burn = chain.factor, noise_filter_burn(chain.factor)
+    w = rng.standard_normal((burn + m * (n - 1) + 1, n_channels)) * (chain.white_sd * np.sqrt(m))
+    return scipy.signal.sosfilt(noise_filter_sos(m), w, axis=0)[burn::m]
 
 
 def decimate(acc: np.ndarray, chain: SensorChain, rng: np.random.Generator) -> np.ndarray:
@@ -162,9 +215,12 @@ def add_drift(acc: np.ndarray, chain: SensorChain, rng: np.random.Generator) -> 
 
 
 def add_white(acc: np.ndarray, chain: SensorChain, rng: np.random.Generator) -> np.ndarray:
-    """Step 5: Gaussian white noise of sd density x sqrt(rate / 2)."""
+    """Step 5: Gaussian white noise of sd density x sqrt(rate / 2); entered before the
+    filter (`SensorChain.filtered_noise`), `filtered_white`."""
     if not np.any(chain.density):
         return acc
+    if chain.filtered_noise:
+        return acc + filtered_white(acc.shape, chain, rng)
     return acc + rng.standard_normal(acc.shape) * chain.white_sd
 
 

@@ -293,9 +293,12 @@ def sensor_attributes(chain: SensorChain) -> dict[str, object]:
     """The dataset attributes of a sensor chain (per-channel values as JSON lists): its step
     ``dt`` (the record's), ``output_rate`` (Hz), ``noise_density`` (m/s^2/sqrt(Hz)),
     ``noise_white_sd`` (m/s^2 per sample, with the quantisation's LSB/sqrt(12) folded in),
-    ``offset`` (m/s^2), ``drift`` (m/s^2/sqrt(s)), ``quantisation`` (m/s^2)."""
+    ``offset`` (m/s^2), ``drift`` (m/s^2/sqrt(s)), ``quantisation`` (m/s^2) and, when not
+    "after_filter", ``noise_stage``."""
     white = np.sqrt(chain.white_sd**2 + chain.quantisation_sd**2)
-    return {
+    # ``noise_stage`` (docs/model.md section 10a) only where it is not the default
+    stage = {"noise_stage": chain.noise_stage} if chain.noise_stage != "after_filter" else {}
+    return stage | {
         "dt": chain.dt,
         "simulation_dt": chain.dt / chain.factor,
         "output_rate": chain.rate,

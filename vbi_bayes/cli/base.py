@@ -48,7 +48,7 @@ class LazyChoices:
 #: against the registries): the choices a command checks without importing a registry. A
 #: name registered by the user's code is there too, once that code imported the registry.
 BUILT_IN_SAMPLERS = ("auto", "emcee", "mcmc", "pt", "dynesty", "grid", "importance")
-BUILT_IN_NOISE_MODELS = ("white", "channels", "ar1", "sensor")
+BUILT_IN_NOISE_MODELS = ("white", "channels", "ar1", "sensor", "sensor_filtered")
 
 
 def _registered(module: str, attribute: str, built_in: tuple[str, ...]) -> tuple[str, ...]:

@@ -19,6 +19,7 @@ from vbi_bayes.config.files import (  # noqa: F401
 from vbi_bayes.config.model import (  # noqa: F401
     COUPLINGS,
     NOISE_KINDS,
+    NOISE_STAGES,
     ROAD_CLASSES,
     BridgeConfig,
     DamageZone,
@@ -58,6 +59,7 @@ __all__ = [
     "GAIN_KEYS",
     "MEASUREMENT_KEYS",
     "NOISE_KINDS",
+    "NOISE_STAGES",
     "PRESET_DIR",
     "REQUIRED_SECTIONS",
     "ROAD_CLASSES",

@@ -215,7 +215,7 @@ def _section_dict(obj: Any) -> dict[str, Any]:
 
 
 #: The [measurement] keys of a sensor in physical units, written only when set.
-_SENSOR_FIELDS = ("noise_density", "output_rate", "offset", "drift", "quantisation")
+_SENSOR_FIELDS = ("noise_density", "output_rate", "offset", "drift", "quantisation", "noise_stage")
 
 
 def model_to_dict(model: Model) -> dict[str, Any]:

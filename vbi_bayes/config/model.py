@@ -12,6 +12,10 @@ from vbi_bayes.config.damage import damage_factors
 
 COUPLINGS: tuple[str, ...] = ("iterative", "monolithic")
 NOISE_KINDS: tuple[str, ...] = ("uniform", "gaussian")
+#: Where a noise density's white noise enters the sensor chain (docs/model.md section 10a):
+#: after the anti-aliasing filter (white at the output rate) or before it (low-passed with
+#: the signal, as in a MEMS sensor whose digital filter follows its noisy front end).
+NOISE_STAGES: tuple[str, ...] = ("after_filter", "before_filter")
 #: ISO 8608 road classes, plus "smooth" (no roughness).
 ROAD_CLASSES: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G", "H", "smooth")
 
@@ -202,6 +206,9 @@ class MeasurementConfig:
     offset: tuple[float, ...] = ()
     drift: tuple[float, ...] = ()
     quantisation: float = 0.0
+    # Where the density's white noise enters: "after_filter" (white at the output rate) or
+    # "before_filter" (made at the simulation step, low-passed with the signal; NOISE_STAGES).
+    noise_stage: str = "after_filter"
     # Sensor errors (docs/model.md section 10; `vbi_bayes.physics.sensor_errors`): the gain of
     # each accelerometer (recorded = gain x true acceleration, 1 = exact; one key per channel
     # name, `gain_<channel>`, those of other vehicle kinds must stay 1), the ratio of the true

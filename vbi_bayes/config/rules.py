@@ -19,6 +19,7 @@ import numpy as np
 from vbi_bayes.config.model import (
     COUPLINGS,
     NOISE_KINDS,
+    NOISE_STAGES,
     ROAD_CLASSES,
     BridgeConfig,
     DamageZone,
@@ -129,6 +130,7 @@ _RULES: dict[type, dict[str, _Rule]] = {
         "offset": _Rule("numbers"),
         "drift": _Rule("numbers", lo=0.0, lo_open=False),
         "quantisation": _NONNEG,
+        "noise_stage": _Rule("str", choices=NOISE_STAGES),
         **{f"gain_{c}": _POS for c in ("z_s1", "z_s2", "z_u1", "z_u2", "z_s", "z_u", "z")},
         "speed_scale": _POS,
         "delay_body": _NONNEG,  # a lead: the record lacks the body's first motion

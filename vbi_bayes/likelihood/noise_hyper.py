@@ -83,7 +83,7 @@ class NoiseHyperLikelihood(Likelihood):
     sigma_units = "m/s^2"
 
     def __init__(self, problem, noise_model: str | NoiseModel = "channels"):
-        noise = _noise_model(noise_model)
+        noise = _noise_model(noise_model).for_problem(problem)
         channels = noise_channels(problem.vehicle)
         if noise.takes_sigma or not noise.parameter_names(channels):
             valid = [m.name for m in NOISE_MODELS.values()

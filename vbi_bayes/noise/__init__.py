@@ -5,7 +5,8 @@ The models (`base.NoiseModel`) are registered here by name; the filters are `kal
 
 Built-in models: white (one sd, the likelihood's sigma), channels (an sd per channel), ar1
 (an sd and an AR(1) coefficient per channel), sensor (an sd and a random-walk drift per channel,
-the offsets marginalised).
+the offsets marginalised), sensor_filtered (the same with the white noise entered before the
+anti-aliasing filter).
 """
 
 from vbi_bayes.noise.ar1 import AR1NoiseModel
@@ -19,9 +20,16 @@ from vbi_bayes.noise.registry import (
     unregister_noise_model,
 )
 from vbi_bayes.noise.sensor import SensorNoiseModel
+from vbi_bayes.noise.sensor_filtered import FilteredSensorNoiseModel
 from vbi_bayes.noise.white import WhiteNoiseModel
 
-for _model in (WhiteNoiseModel(), ChannelsNoiseModel(), AR1NoiseModel(), SensorNoiseModel()):
+for _model in (
+    WhiteNoiseModel(),
+    ChannelsNoiseModel(),
+    AR1NoiseModel(),
+    SensorNoiseModel(),
+    FilteredSensorNoiseModel(),
+):
     register_noise_model(_model)
 
 __all__ = [

@@ -163,6 +163,11 @@ class NoiseModel:
         """
         raise NotImplementedError
 
+    def for_problem(self, problem) -> NoiseModel:
+        """The model for one inverse problem (its model file's sensor: e.g. the record's
+        decimation, `noise.sensor_filtered`); default: itself."""
+        return self
+
     def simulated_values(
         self, channels: Sequence[str], sds: Sequence[float], ar_phi: float
     ) -> dict[str, float]:

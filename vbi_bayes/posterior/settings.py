@@ -119,6 +119,9 @@ def default_prior(model: Model, name: str) -> Uniform:
 #: The default noise model of data whose model states a sensor in physical units
 #: (``[measurement] noise_density``, ``offset`` or ``drift``; docs/sensors.md).
 SENSOR_NOISE_MODEL = "sensor"
+#: ... and of one whose density's noise enters before the anti-aliasing filter
+#: (``noise_stage = "before_filter"`` with an ``output_rate``; `noise.sensor_filtered`).
+FILTERED_SENSOR_NOISE_MODEL = "sensor_filtered"
 
 
 @dataclass
@@ -162,6 +165,8 @@ class InferenceSettings:
         m = model.measurement  # a sensor with an offset or a drift: the model that has them
         if m.noise_density or m.offset or m.drift:
             s.noise_model = SENSOR_NOISE_MODEL
+        if m.noise_density and m.noise_stage == "before_filter" and m.output_rate:
+            s.noise_model = FILTERED_SENSOR_NOISE_MODEL  # its noise low-passed with the signal
         if "free" in raw:
             free = raw["free"]
             if isinstance(free, str):
