@@ -102,9 +102,10 @@ def filtered_innovations(factor: int) -> tuple[np.ndarray, ...]:
 
 
 def _psd(M: np.ndarray, scale: float) -> np.ndarray:
-    """M symmetric with its rounding's eigenvalues (above -1e-8 x scale) set to 0."""
+    """M symmetric with its rounding's eigenvalues (above -1e-8 x scale - 1e-12 x its
+    largest entry: a wide offset prior's (offset_sd / sigma)^2) set to 0."""
     values, vectors = np.linalg.eigh(0.5 * (M + M.T))
-    if values[0] < -1e-8 * scale:
+    if values[0] < -1e-8 * scale - 1e-12 * np.abs(M).max():
         raise ValueError(f"start covariance eigenvalue {values[0]:g} (scale {scale:g})")
     return (vectors * np.maximum(values, 0.0)) @ vectors.T
 
