@@ -141,3 +141,23 @@ def test_noise_stage_key_and_default_noise_model():
     assert InferenceSettings.from_model(load_model("paper2021", keys)).noise_model == "sensor"
     with pytest.raises(ConfigError, match="noise_stage"):
         load_model("paper2021", ["measurement.noise_stage='before'"])
+
+
+@pytest.mark.parametrize("stage", ["after_filter", "before_filter"])
+def test_simulated_record_noise_is_white_or_low_passed_by_its_stage(stage):
+    """A record at 100 Hz from a 2 ms simulation (1200 noise samples): after the filter the
+    noise is white with the density's sd at the output rate; before it, 0.849 of that sd and
+    correlated +0.315 at lag 1 (the impulse response's figures for factor 5)."""
+    model = load_model("paper2021", [
+        "scenario.duration=3.0", "scenario.dt=0.002", "measurement.noise_percent=0",
+        "measurement.noise_density=1e-3", "measurement.output_rate=100",
+        f"measurement.noise_stage='{stage}'",
+    ])  # fmt: skip
+    ds = simulate(model, warn=False).to_dataset()
+    assert ds.attrs.get("noise_stage", "after_filter") == stage
+    noise = (ds["acceleration"] - ds["acceleration_clean"]).values
+    ratio = noise.std() / (1e-3 * np.sqrt(50.0))
+    rho = np.mean(noise[1:] * noise[:-1]) / np.mean(noise * noise)
+    want = (0.849, 0.315) if stage == "before_filter" else (1.0, 0.0)
+    assert ratio == pytest.approx(want[0], abs=0.06)
+    assert rho == pytest.approx(want[1], abs=0.09)
