@@ -9,10 +9,16 @@ of --rates Hz with ``noise_stage = "before_filter"``: Gaussian noise of density 
 a drift of 2e-5 m/s^2/sqrt(s); --duration 6 s (both axles off the bridge at 5.5 s; the
 filter-aware model costs 25 times "sensor" per evaluation, `bench_antialias.py`); road and
 noise seeds 100 + i and i. Exact grid posteriors by `vb.sample(..., sampler="grid")`
-(default priors; the noise hyper-parameters a plug-in) under both models on the same record:
-posterior mean, sd, 90 % interval, z = (mean - 1) / sd. The last line is one JSON object
-(--out writes it too).
+(default priors) under both models on the same record: posterior mean, sd, 90 % interval,
+z = (mean - 1) / sd. The noise hyper-parameters are the API's plug-in (--plugin search: the
+maximum-likelihood search, 600 single-set evaluations, minutes per record for
+"sensor_filtered" on a shared machine) or held at the record's own values (--plugin truth:
+sigma = D sqrt(rate / 2), walk = drift x sqrt(dt), the same for both models, the search
+skipped by replacing `noise_hyper.estimate_noise`; the filter, the grid and the priors are
+the API's). The last line is one JSON object (--out writes it too, and after every record).
 
+    python benchmarks/verify_antialias.py --seeds 5 --rates 200,500 --plugin truth \
+        --out docs/sensors/verify_antialias_truth.json
     python benchmarks/verify_antialias.py --seeds 5 --rates 200 \
         --out docs/sensors/verify_antialias_200.json
     python benchmarks/verify_antialias.py --seeds 5 --rates 500 \
@@ -29,6 +35,7 @@ import warnings
 import numpy as np
 
 import vbi_bayes as vb
+import vbi_bayes.likelihood.noise_hyper as noise_hyper
 from vbi_bayes.outputs import atomic_path
 from vbi_bayes.simulation import simulate
 
@@ -52,10 +59,22 @@ def write(path: str, out: dict) -> None:
             tmp.write_text(json.dumps(out) + "\n")
 
 
+def hold_truth(ds) -> None:
+    """The plug-in at the record's own hyper-parameters (`noise_hyper.true_sensor_parameters`)."""
+
+    def truth(likelihood, theta, start_sd, **_):
+        channels = [str(c) for c in ds["channel"].values]
+        values = noise_hyper.true_sensor_parameters(ds.attrs, channels, likelihood)
+        return np.array([values[name] for name in likelihood.noise_names])
+
+    noise_hyper.estimate_noise = truth
+
+
 def run(seeds: int, first: int, rates: list[float], dt: float, density: float, duration: float,
-        path: str = "") -> dict:  # fmt: skip
+        plugin: str = "search", path: str = "") -> dict:  # fmt: skip
     rows: list[dict] = []
-    setup = {"dt": dt, "density": density, "duration": duration, "drift": DRIFT}
+    setup = {"dt": dt, "density": density, "duration": duration, "drift": DRIFT,
+             "plugin": plugin}  # fmt: skip
     for rate in rates:
         for i in range(first, first + seeds):
             keys = [
@@ -66,6 +85,8 @@ def run(seeds: int, first: int, rates: list[float], dt: float, density: float, d
                 "measurement.noise_stage='before_filter'", f"measurement.offset={OFFSET}",
             ]  # fmt: skip
             ds = simulate(vb.load_model("paper2021", keys), warn=False).to_dataset()
+            if plugin == "truth":
+                hold_truth(ds)
             for noise_model in MODELS:
                 t0 = time.time()
                 tree = vb.sample(ds, free=["EI", "rhoA"], sampler="grid",
@@ -104,11 +125,13 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=0.001)
     ap.add_argument("--density", type=float, default=2.2e-5)
     ap.add_argument("--duration", type=float, default=6.0)
+    ap.add_argument("--plugin", choices=("search", "truth"), default="search")
     ap.add_argument("--out", default="")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     rates = [float(r) for r in args.rates.split(",")]
-    out = run(args.seeds, args.first, rates, args.dt, args.density, args.duration, args.out)
+    out = run(args.seeds, args.first, rates, args.dt, args.density, args.duration, args.plugin,
+              args.out)  # fmt: skip
     write(args.out, out)
     print(json.dumps(out))
 

@@ -140,7 +140,8 @@ def test_toy_likelihood_is_channels_with_the_same_sds_and_the_dense_gaussian(rec
 def test_cli_and_api_sample_with_the_toy_model(record, toy, tmp_path):
     model, ds, path, sds = record
     code, out, _ = _run(["sample", "--help"])
-    assert code == 0 and "white, channels, ar1, sensor, toy" in " ".join(out.split())  # lazy
+    listed = "white, channels, ar1, sensor, sensor_filtered, toy"
+    assert code == 0 and listed in " ".join(out.split())  # lazy
     code, _, err = _run(["sample", path, "--noise-model", "toy", "--sampler", "grid", "--free",
                          "EI", "--no-progress", "-o", tmp_path / "p.nc"])  # fmt: skip
     assert code == 0, err
@@ -252,7 +253,9 @@ def test_second_order_noise_model_is_the_dense_gaussian(record):
 def test_unregistered_toy_is_unknown_everywhere(record, tmp_path):
     assert "toy" not in NOISE_MODELS and "toy_ar2" not in NOISE_MODELS  # removed again
     with pytest.raises(
-        ConfigError, match=r"noise_model: unknown 'toy' \(valid: white, channels, ar1, sensor\)"
+        ConfigError,
+        match=r"noise_model: unknown 'toy' \(valid: white, channels, ar1, sensor, sensor_filtered"
+        r"\)",
     ):
         InferenceSettings(noise_model="toy").validate()
     with pytest.raises(ConfigError, match="unknown 'toy'"):
