@@ -15,7 +15,9 @@ maximum-likelihood search, 600 single-set evaluations, minutes per record for
 "sensor_filtered" on a shared machine) or held at the record's own values (--plugin truth:
 sigma = D sqrt(rate / 2), walk = drift x sqrt(dt), the same for both models, the search
 skipped by replacing `noise_hyper.estimate_noise`; the filter, the grid and the priors are
-the API's). The last line is one JSON object (--out writes it too, and after every record).
+the API's). The last line is one JSON object (--out writes it too, and after every record);
+--table FILE ... prints docs/sensors.md's table of result files. The inverse map's own bias
+on these records: --density 2.2e-6 --models sensor (10 times less noise).
 
     python benchmarks/verify_antialias.py --seeds 5 --rates 200,500 --plugin truth \
         --out docs/sensors/verify_antialias_truth.json
@@ -71,7 +73,8 @@ def hold_truth(ds) -> None:
 
 
 def run(seeds: int, first: int, rates: list[float], dt: float, density: float, duration: float,
-        plugin: str = "search", path: str = "") -> dict:  # fmt: skip
+        plugin: str = "search", path: str = "",
+        models: tuple[str, ...] = MODELS) -> dict:  # fmt: skip
     rows: list[dict] = []
     setup = {"dt": dt, "density": density, "duration": duration, "drift": DRIFT,
              "plugin": plugin}  # fmt: skip
@@ -87,7 +90,7 @@ def run(seeds: int, first: int, rates: list[float], dt: float, density: float, d
             ds = simulate(vb.load_model("paper2021", keys), warn=False).to_dataset()
             if plugin == "truth":
                 hold_truth(ds)
-            for noise_model in MODELS:
+            for noise_model in models:
                 t0 = time.time()
                 tree = vb.sample(ds, free=["EI", "rhoA"], sampler="grid",
                                  noise_model=noise_model, progress=False)  # fmt: skip
@@ -102,7 +105,7 @@ def run(seeds: int, first: int, rates: list[float], dt: float, density: float, d
                 ) + f"  [{row['seconds']} s]", flush=True)  # fmt: skip
     summary = {}
     for rate in rates:
-        for noise_model in MODELS:
+        for noise_model in models:
             sel = [r for r in rows if r["rate"] == rate and r["model"] == noise_model]
             s = {}
             for n in ("EI", "rhoA"):
@@ -117,6 +120,31 @@ def run(seeds: int, first: int, rates: list[float], dt: float, density: float, d
     return {"rows": rows, "summary": summary, **setup}
 
 
+def table(paths: list[str]) -> str:
+    """The markdown table of docs/sensors.md from result files: per rate, plug-in and model,
+    90 % coverage of EI and rhoA, their z per seed, rms z and the mean posterior sd of EI."""
+    lines = ["| rate | plug-in | model | EI | rhoA | z of EI | z of rhoA | rms z (EI, rhoA) | "
+             "sd(EI) |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for path in paths:
+        with open(path) as f:
+            out = json.load(f)
+        rows = out["rows"]
+        for rate in sorted({r["rate"] for r in rows}):
+            for model in sorted({r["model"] for r in rows}, key=lambda m: (m != MODELS[0], m)):
+                sel = [r for r in rows if r["rate"] == rate and r["model"] == model]
+                if not sel:
+                    continue
+                cov = [f"{sum(r[n]['covered'] for r in sel)}/{len(sel)}" for n in ("EI", "rhoA")]
+                zs = [[r[n]["z"] for r in sel] for n in ("EI", "rhoA")]
+                rms = ", ".join(f"{np.sqrt(np.mean(np.square(z))):.2f}" for z in zs)
+                sd = np.mean([r["EI"]["sd"] for r in sel])
+                z_text = [", ".join(f"{v:+.2f}" for v in z) for z in zs]
+                lines.append(f"| {rate:g} Hz | {out.get('plugin', 'search')} | {model} | "
+                             f"{cov[0]} | {cov[1]} | {z_text[0]} | {z_text[1]} | {rms} | "
+                             f"{sd:.4f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -126,12 +154,17 @@ def main() -> None:
     ap.add_argument("--density", type=float, default=2.2e-5)
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--plugin", choices=("search", "truth"), default="search")
+    ap.add_argument("--models", default=",".join(MODELS), help="noise models, in order")
     ap.add_argument("--out", default="")
+    ap.add_argument("--table", nargs="*", help="print the table of these result files, only")
     args = ap.parse_args()
+    if args.table:
+        print(table(args.table))
+        return
     warnings.simplefilter("ignore")
     rates = [float(r) for r in args.rates.split(",")]
     out = run(args.seeds, args.first, rates, args.dt, args.density, args.duration, args.plugin,
-              args.out)  # fmt: skip
+              args.out, tuple(args.models.split(",")))  # fmt: skip
     write(args.out, out)
     print(json.dumps(out))
 
