@@ -154,12 +154,15 @@ def anti_alias(acc: np.ndarray, chain: SensorChain, rng: np.random.Generator) ->
     """Step 1: the zero-phase low-pass at AA_FRACTION x the output rate (when decimating)."""
     if chain.factor == 1:
         return acc
-    return scipy.signal.sosfiltfilt(anti_alias_sos(chain.factor), acc, axis=0)
+    sim_rate = chain.rate * chain.factor
+    sos = scipy.signal.butter(AA_ORDER, AA_FRACTION * chain.rate, fs=sim_rate, output="sos")
+    return scipy.signal.sosfiltfilt(sos, acc, axis=0)
 
 
 def anti_alias_sos(factor: int) -> np.ndarray:
     """One pass of the anti-aliasing filter at the simulation step, for `factor` steps per
-    record sample (second-order sections; its cutoff AA_FRACTION / factor of the step's rate)."""
+    record sample (second-order sections; its cutoff AA_FRACTION / factor of the step's rate:
+    `anti_alias`'s filter in the step's units, equal to it to rounding)."""
     return scipy.signal.butter(AA_ORDER, AA_FRACTION, fs=float(factor), output="sos")
 
 
