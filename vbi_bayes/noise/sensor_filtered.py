@@ -127,6 +127,7 @@ def _doubling_riccati(A: np.ndarray, G: np.ndarray, H: np.ndarray, steps: int = 
     return H
 
 
+@lru_cache(maxsize=256)  # the domain check and the filters ask for the same sets
 def filtered_sensor_channel(
     sigma: float, walk: float, factor: int, offset_sd: float = OFFSET_PRIOR_SD
 ) -> ChannelNoise:
@@ -192,6 +193,18 @@ class FilteredSensorNoiseModel(SensorNoiseModel):
         out = copy.copy(self)  # the registered instance stays as it is
         out.factor = factor
         return out
+
+    def in_domain(self, hyper: np.ndarray, channels) -> np.ndarray:
+        """ "sensor"'s domain, and rows whose start covariance is a covariance (the one-input
+        form exists: `filtered_sensor_channel` raises otherwise)."""
+        hyper = np.atleast_2d(np.asarray(hyper, dtype=float))
+        ok = super().in_domain(hyper, channels)
+        for row in np.flatnonzero(ok):
+            try:
+                self.channel_noise(hyper[row], channels)
+            except (ValueError, np.linalg.LinAlgError):
+                ok[row] = False
+        return ok
 
     def channel_noise(self, hyper: np.ndarray, channels) -> tuple[ChannelNoise, ...]:
         parts = self.split(hyper, channels)

@@ -131,6 +131,18 @@ def test_filtered_sensor_likelihood_is_the_dense_gaussian(decimated):
     assert abs(white - dense) > 10.0
 
 
+def test_domain_holds_the_rows_with_a_one_input_form():
+    model = get_noise_model("sensor_filtered")
+    model = type(model)()
+    model.factor = 5
+    ch = ("z_u1", "z_u2")
+    # walk x sigma above the offsets' prior variance: no such form, outside (not an error)
+    rows = np.array([[1e-3, 1e-3, 1e-6, 1e-6], [1e-3, 1e-3, 1e-6, 20.0], [1e-3, 1e-3, 0.0, 1e-6]])
+    np.testing.assert_array_equal(model.in_domain(rows, ch), [True, False, False])
+    with pytest.raises(ValueError, match="start covariance"):
+        filtered_sensor_channel(1e-3, 20.0, 5)
+
+
 def test_noise_stage_key_and_default_noise_model():
     from vbi_bayes.posterior.settings import InferenceSettings
 
