@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -163,9 +164,12 @@ class NoiseModel:
         """
         raise NotImplementedError
 
-    def for_problem(self, problem) -> NoiseModel:
-        """The model for one inverse problem (its model file's sensor: e.g. the record's
-        decimation, `noise.sensor_filtered`); default: itself."""
+    def for_problem(self, problem: Any) -> NoiseModel:
+        """Return the model for one inverse problem; default: itself.
+
+        A model that depends on the problem's model file (the record's decimation,
+        `noise.sensor_filtered`) specialises itself here.
+        """
         return self
 
     def simulated_values(
