@@ -29,7 +29,9 @@ import numpy as np
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem
+from vbi_bayes.identify.sensor_map import gains_only
 from vbi_bayes.likelihood.base import Likelihood
+from vbi_bayes.likelihood.sensor_gains import MAX_GAINS, GainInterpolatedQ
 from vbi_bayes.noise.banded import (
     STEADY_TOLERANCE,
     BandedNoiseModel,
@@ -45,6 +47,9 @@ __all__ = ["WhitenedLikelihood", "WhitenedNoiseModel"]
 
 #: The whitened likelihood's noise model of one vehicle (exact, banded).
 WhitenedNoiseModel = BandedNoiseModel
+#: The paths with free sensor parameters: interpolated over the gains where it applies, or
+#: each set's own map and noise model (the reference).
+SENSOR_PATHS = ("fast", "reference")
 
 
 class WhitenedLikelihood(Likelihood):
@@ -60,11 +65,16 @@ class WhitenedLikelihood(Likelihood):
         exact_vehicle_noise: bool = False,
         channel_scales: np.ndarray | None = None,
         noise_model: str = "channels",
+        sensor_path: str = "fast",
     ):
         """channel_scales: the sensor noise sd of each vehicle channel (n_dof,), relative to
         sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of a noise
         model of white channels, `noise_model`: 'channels' or a registered one, the name
-        `describe` gives); default the same on every channel."""
+        `describe` gives); default the same on every channel. sensor_path: with free channel
+        gains, "fast" (`likelihood.sensor_gains`, where it applies) or "reference" (each
+        set's own map and noise model, the slow reference)."""
+        if sensor_path not in SENSOR_PATHS:
+            raise ConfigError(f"sensor_path: {sensor_path!r} (valid: {', '.join(SENSOR_PATHS)})")
         if problem.highpass is not None:
             raise ConfigError(
                 "the whitened likelihood models the noise drift itself: use it without a "
@@ -74,7 +84,8 @@ class WhitenedLikelihood(Likelihood):
         self._models: dict[tuple, WhitenedNoiseModel] = {}
         self._sensor_likelihoods: dict[int, tuple[InverseProblem, WhitenedLikelihood]] = {}
         self._options = {"exact_vehicle_noise": exact_vehicle_noise,
-                         "channel_scales": channel_scales, "noise_model": noise_model}  # fmt: skip
+                         "channel_scales": channel_scales, "noise_model": noise_model,
+                         "sensor_path": sensor_path}  # fmt: skip
         # A record that starts mid-drive: its initial states marginalised (`_marginal_terms`)
         # on whitened vectors, per vehicle where vehicle parameters are free.
         self.initial_state_unknown = problem.initial_state_unknown
@@ -91,6 +102,14 @@ class WhitenedLikelihood(Likelihood):
             self.exact_vehicle_noise = nominal.exact_vehicle_noise
             self.channel_scales, self.noise_model = nominal.channel_scales, noise_model
             self._nominal = nominal._nominal
+            # Channel gains free (at a constant speed, spring-only tyres, no vehicle
+            # parameter, the fast bridge solver): Q interpolated over the gains, exact to
+            # 4e-11 (`sensor_gains`).
+            self._gains = None
+            if (sensor_path == "fast" and gains_only(problem) and not self.varying
+                    and problem.solver == "fast" and len(problem.space.sensor_names) <= MAX_GAINS
+                    and channel_scales is None):  # fmt: skip
+                self._gains = GainInterpolatedQ(problem)
             return
         # At a varying speed the layout changes along the grid, and through a damped tyre the
         # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
@@ -170,9 +189,23 @@ class WhitenedLikelihood(Likelihood):
         change of the data's coordinates whose Jacobian cancels its change of the residual's
         log-determinant (exactly where it scales every channel alike): the log-determinant is
         held at the nominal sensor values' (with the other parameters' own change)."""
-        n_sets = self.problem.space.as_batch(theta).shape[0]
+        problem = self.problem
+        theta = problem.space.as_batch(theta)
+        n_sets = theta.shape[0]
         Q, logdet = np.full(n_sets, np.inf), np.zeros(n_sets)
-        for b, sub, rest in self.problem.sensor_sets(theta):
+        slow = np.ones(n_sets, dtype=bool)
+        if self._gains is not None:
+            names = problem.space.sensor_names
+            phys = problem.space.physical(theta)
+            gains = np.column_stack([phys.sensor[n] for n in names])
+            fast = phys.valid & self._gains.inside(self._gains.map.scales(gains))
+            slow = phys.valid & ~fast
+            if np.any(fast):
+                rest = [i for i, n in enumerate(problem.space.names) if n not in names]
+                Q[fast] = self._gains(theta[np.ix_(fast, rest)], gains[fast])
+                logdet[fast] = self._nominal.logdet  # held at the nominal sensor values'
+        for b, sub, rest in self.problem.sensor_sets(theta[slow]):
+            b = int(np.flatnonzero(slow)[b])
             if sub is None:
                 continue
             lik = self._sensor_likelihood(sub)

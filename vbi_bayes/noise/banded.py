@@ -441,6 +441,20 @@ def factor_from_kalman(kalman: KalmanNoiseModel, p: int) -> np.ndarray:
     return Lrow
 
 
+@dataclass(frozen=True)
+class AffineSplit:
+    """`BandedNoiseModel.condition_on_affine`'s precomputation: the stretch [g0, g1); the fixed
+    rows' quadratic form outside it (n_terms, n_terms), their state entering it (n_terms,
+    n_state), and the terms in the state s leaving it: 2 s cross c + s q_state s."""
+
+    g0: int
+    g1: int
+    q_fixed: np.ndarray
+    state_before: np.ndarray
+    cross: np.ndarray
+    q_state: np.ndarray
+
+
 class BandedNoiseModel:
     """Exact Gaussian likelihood of the residual under white sensor noise, for one vehicle.
 
@@ -503,6 +517,37 @@ class BandedNoiseModel:
         state = np.repeat(state_before, e_stretch.shape[0], axis=0)
         q, s, _ = self._run(e_stretch, g0, state)
         return q_before + q + c0 + 2.0 * s @ b + np.einsum("si,ij,sj->s", s, Qm, s)
+
+    def condition_on_affine(self, basis: np.ndarray, g0: int, g1: int) -> AffineSplit:
+        """`condition_on` for residuals whose values outside [g0, g1) are a combination
+        c @ basis of fixed rows, basis (n_terms, n_grid), c per set (a free sensor gain:
+        `identify.sensor_map`). The recursion is linear, so the part before g0 is a quadratic
+        form in c and the state entering the stretch is c @ state; after g1 the innovations
+        are affine in (c, the state leaving it)."""
+        basis = np.atleast_2d(np.asarray(basis, dtype=float))
+        n_terms, ns = basis.shape[0], self.state_size
+        _, before, nu = self._run(basis[:, :g0], 0, innovations=True)
+        q_before = (nu * self.inv_d[:g0]) @ nu.T
+        data = np.zeros((n_terms + ns, self.n - g1))
+        data[:n_terms] = basis[:, g1:]
+        state = np.vstack([np.zeros((n_terms, ns)), np.eye(ns)])
+        _, _, nu = self._run(data, g1, state, innovations=True)
+        inv_d = self.inv_d[g1:]
+        nu0, B = nu[:n_terms], nu[n_terms:]  # (n_terms, m), (ns, m)
+        return AffineSplit(g0, g1, q_before + (nu0 * inv_d) @ nu0.T, before,
+                           (B * inv_d) @ nu0.T, (B * inv_d) @ B.T)  # fmt: skip
+
+    def affine_stretch_mahalanobis(
+        self, split: AffineSplit, c: np.ndarray, e_stretch: np.ndarray
+    ) -> np.ndarray:
+        """Q of residuals that are c @ basis outside [g0, g1) (`condition_on_affine`) and
+        e_stretch (n_sets, g1 - g0) on it; c (n_sets, n_terms)."""
+        c = np.atleast_2d(c)
+        state = c @ split.state_before
+        q, s, _ = self._run(e_stretch, split.g0, state)
+        return (q + np.einsum("si,ij,sj->s", c, split.q_fixed, c)
+                + 2.0 * np.einsum("si,ij,sj->s", s, split.cross, c)
+                + np.einsum("si,ij,sj->s", s, split.q_state, s))  # fmt: skip
 
     def innovations(self, e: np.ndarray) -> np.ndarray:
         """The whitened innovations nu_g / sqrt(d_g) of residuals e (n_sets, n_grid) over the

@@ -215,15 +215,23 @@ def test_free_gain_likelihood_is_the_assumed_one(gained):
     model, meas, _ = gained
     base = dataclasses.replace(model, measurement=dataclasses.replace(
         model.measurement, gain_z_s1=1.0))  # fmt: skip
-    free = WhitenedLikelihood(InverseProblem(meas, base, ["gain_z_s1", "EI"]), 1e-4)
+    free = WhitenedLikelihood(InverseProblem(meas, base, ["gain_z_s1", "EI"]), 1e-4,
+                              sensor_path="reference")  # fmt: skip
     assumed = WhitenedLikelihood(InverseProblem(meas, model, ["EI"]), 1e-4)
     nominal = WhitenedLikelihood(InverseProblem(meas, base, ["EI"]), 1e-4)
-    Q, logdet, n = free.terms(np.array([[1.05, 1.0], [1.05, 1.01]]))
+    theta = np.array([[1.05, 1.0], [1.05, 1.01]])
+    Q, logdet, n = free.terms(theta)
     Qa, _, na = assumed.terms(np.array([[1.0], [1.01]]))
     _, ldn, _ = nominal.terms(np.array([[1.0]]))
     np.testing.assert_allclose(Q, Qa, rtol=1e-12)
     np.testing.assert_allclose(logdet, ldn[0], rtol=1e-12)
     assert n == na
+    # The fast path (`likelihood.sensor_gains`): the same, to round-off of the residual's
+    # terms at the truth of clean data (Q 1e-27 there, 3e-21 on it: 3e-13 noise variances)
+    fast = WhitenedLikelihood(InverseProblem(meas, base, ["gain_z_s1", "EI"]), 1e-4)
+    Qf, logdet_f, _ = fast.terms(theta)
+    np.testing.assert_allclose(Qf, Qa, rtol=1e-9, atol=1e-12 * Qa[1])
+    np.testing.assert_allclose(logdet_f, ldn[0], rtol=1e-12)
 
 
 def _quadratic_mode(lik, centre: float, h: float) -> tuple[float, float]:
