@@ -101,6 +101,15 @@ def lagrange_weights_batch(frac: np.ndarray, n_taps: int) -> np.ndarray:
 DELAY_TAPS = INTERPOLATION_TAPS
 
 
+def delay_taps(shift: float) -> tuple[int, np.ndarray]:
+    """The first sample (relative) and the weights that read a record `shift` samples later:
+    the sample itself for whole samples, else the quintic Lagrange taps (`DELAY_TAPS`)."""
+    if abs(shift - round(shift)) <= 1e-9:  # whole samples: the sample itself, exact
+        return int(round(shift)), np.ones(1)
+    base = int(np.floor(shift))
+    return base - (DELAY_TAPS // 2 - 1), lagrange_weights(shift - base, DELAY_TAPS)
+
+
 def sensor_corrected(measurement: Measurement, sensor, vehicle: VehicleModel):
     """The record as the true accelerations and travel under the sensor errors of ``sensor``
     (a `MeasurementConfig`; docs/model.md section 10), and each channel's noise sd relative
@@ -119,12 +128,7 @@ def sensor_corrected(measurement: Measurement, sensor, vehicle: VehicleModel):
     acc = measurement.acceleration / gains[None, :]
     body = body_channels(vehicle.contact_dof, vehicle.n_dof)
     if delay != 0.0 and body.size:
-        shift = delay / measurement.dt
-        if abs(shift - round(shift)) <= 1e-9:  # whole samples: the sample itself, exact
-            first, w = int(round(shift)), np.ones(1)
-        else:
-            base = int(np.floor(shift))
-            first, w = base - (DELAY_TAPS // 2 - 1), lagrange_weights(shift - base, DELAY_TAPS)
+        first, w = delay_taps(delay / measurement.dt)
         n = acc.shape[0]
         rec = acc[:, body]
         out = np.zeros_like(rec)

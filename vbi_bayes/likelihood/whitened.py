@@ -29,9 +29,8 @@ import numpy as np
 
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem
-from vbi_bayes.identify.sensor_map import gains_only
 from vbi_bayes.likelihood.base import Likelihood
-from vbi_bayes.likelihood.sensor_gains import MAX_GAINS, GainInterpolatedQ
+from vbi_bayes.likelihood.sensor_interpolated import interpolated_sensor_q
 from vbi_bayes.noise.banded import (
     STEADY_TOLERANCE,
     BandedNoiseModel,
@@ -47,7 +46,7 @@ __all__ = ["WhitenedLikelihood", "WhitenedNoiseModel"]
 
 #: The whitened likelihood's noise model of one vehicle (exact, banded).
 WhitenedNoiseModel = BandedNoiseModel
-#: The paths with free sensor parameters: interpolated over the gains where it applies, or
+#: The paths with free sensor parameters: interpolated over the noise's scales where it applies, or
 #: each set's own map and noise model (the reference).
 SENSOR_PATHS = ("fast", "reference")
 
@@ -71,8 +70,8 @@ class WhitenedLikelihood(Likelihood):
         sigma (with sigma = 1.0: in m/s^2), for the vehicle-free path (the plug-in of a noise
         model of white channels, `noise_model`: 'channels' or a registered one, the name
         `describe` gives); default the same on every channel. sensor_path: with free channel
-        gains, "fast" (`likelihood.sensor_gains`, where it applies) or "reference" (each
-        set's own map and noise model, the slow reference)."""
+        gains or delay_body, "fast" (`likelihood.sensor_interpolated`, where it applies) or
+        "reference" (each set's own map and noise model, the slow reference)."""
         if sensor_path not in SENSOR_PATHS:
             raise ConfigError(f"sensor_path: {sensor_path!r} (valid: {', '.join(SENSOR_PATHS)})")
         if problem.highpass is not None:
@@ -102,14 +101,12 @@ class WhitenedLikelihood(Likelihood):
             self.exact_vehicle_noise = nominal.exact_vehicle_noise
             self.channel_scales, self.noise_model = nominal.channel_scales, noise_model
             self._nominal = nominal._nominal
-            # Channel gains free (at a constant speed, spring-only tyres, no vehicle
-            # parameter, the fast bridge solver): Q interpolated over the gains, exact to
-            # 4e-11 (`sensor_gains`).
-            self._gains = None
-            if (sensor_path == "fast" and gains_only(problem) and not self.varying
-                    and problem.solver == "fast" and len(problem.space.sensor_names) <= MAX_GAINS
-                    and channel_scales is None):  # fmt: skip
-                self._gains = GainInterpolatedQ(problem)
+            # Channel gains or delay_body free (at a constant speed, spring-only tyres, no
+            # vehicle parameter, the fast bridge solver): Q interpolated over the noise's
+            # scales, exact to 4e-11 (`sensor_interpolated`).
+            self._fast_sensor = None
+            if sensor_path == "fast" and channel_scales is None:
+                self._fast_sensor = interpolated_sensor_q(problem)
             return
         # At a varying speed the layout changes along the grid, and through a damped tyre the
         # noise passes an IIR filter: the time-varying Kalman filter (exact; vehicle
@@ -194,15 +191,13 @@ class WhitenedLikelihood(Likelihood):
         n_sets = theta.shape[0]
         Q, logdet = np.full(n_sets, np.inf), np.zeros(n_sets)
         slow = np.ones(n_sets, dtype=bool)
-        if self._gains is not None:
-            names = problem.space.sensor_names
+        if self._fast_sensor is not None:
             phys = problem.space.physical(theta)
-            gains = np.column_stack([phys.sensor[n] for n in names])
-            fast = phys.valid & self._gains.inside(self._gains.map.scales(gains))
-            slow = phys.valid & ~fast
+            x, c, inside = self._fast_sensor.variables(phys.sensor)
+            fast = phys.valid & inside
+            slow = phys.valid & ~inside
             if np.any(fast):
-                rest = [i for i, n in enumerate(problem.space.names) if n not in names]
-                Q[fast] = self._gains(theta[np.ix_(fast, rest)], gains[fast])
+                Q[fast] = self._fast_sensor(theta[fast], x[fast], c[fast])
                 logdet[fast] = self._nominal.logdet  # held at the nominal sensor values'
         for b, sub, rest in self.problem.sensor_sets(theta[slow]):
             b = int(np.flatnonzero(slow)[b])

@@ -1,11 +1,13 @@
-"""Free channel gains on the fast path (issue 19; `identify.sensor_map`,
-`likelihood.sensor_gains`), against the per-set path (each set's own map and noise model,
+"""Free channel gains and delay_body on the fast path (issue 19; `identify.sensor_map`,
+`likelihood.sensor_interpolated`), against the per-set path (each set's own map and noise model,
 `sensor_path="reference"`), the slow reference:
 
 - the residual is affine in the channels' scales s_c = g0_c / g_c: the map's terms give each
   set's own map's residual at random gains (two free), the bridge's part included;
+- so is it in the delay's taps: the body channels alone at whole-sample shifts give each
+  set's own map's residual at delays over the default range, whole samples and fractions;
 - the interpolated Q gives the per-set path's log-likelihood to 1e-9 of its size on random
-  sets (one gain free, and two), a set outside the gains' range takes the per-set path, and
+  sets (one gain free, two, delay_body), a set outside the range takes the per-set path, and
   a non-physical one gives -inf;
 - the barycentric interpolation is exact on polynomials of degree below its nodes.
 """
@@ -20,8 +22,8 @@ import pytest
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.identify.sensor_map import GainResidualMap
-from vbi_bayes.likelihood.sensor_gains import barycentric_matrix, chebyshev_nodes
+from vbi_bayes.identify.sensor_map import DelayResidualMap, GainResidualMap
+from vbi_bayes.likelihood.sensor_interpolated import barycentric_matrix, chebyshev_nodes
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.simulation import simulate
 
@@ -54,7 +56,7 @@ def test_residual_is_affine_in_the_channel_scales(record):
     problem = InverseProblem(meas, model, ["EI", "rhoA", "gain_z_s1", "gain_z_u2"])
     gm = GainResidualMap(problem)
     theta = random_sets(np.random.default_rng(1), 4, 2)
-    mine = gm.residual(theta[:, :2], gm.scales(theta[:, 2:]))
+    mine = gm.residual(theta[:, :2], gm.coefficients(gm.scales(theta[:, 2:])))
     for b, t in enumerate(theta):
         sub = problem.sensor_problem({"gain_z_s1": t[2], "gain_z_u2": t[3]})
         ref = sub.residual(t[None, :2])[0]
@@ -64,14 +66,14 @@ def test_residual_is_affine_in_the_channel_scales(record):
         assert err < 1e-10
 
 
-@pytest.mark.parametrize("names", [["gain_z_s1"], ["gain_z_s1", "gain_z_u2"]],
-                         ids=["one", "two"])  # fmt: skip
+@pytest.mark.parametrize("names", [["gain_z_s1"], pytest.param(
+    ["gain_z_s1", "gain_z_u2"], marks=pytest.mark.slow)], ids=["one", "two"])  # fmt: skip
 def test_fast_gain_likelihood_is_the_per_set_one(record, names):
     model, meas, sigma = record
     free = ["EI", "rhoA", *names]
     fast = WhitenedLikelihood(InverseProblem(meas, model, free), sigma)
     ref = WhitenedLikelihood(InverseProblem(meas, model, free), sigma, sensor_path="reference")
-    assert fast._gains is not None and ref._gains is None
+    assert fast._fast_sensor is not None and ref._fast_sensor is None
     rng = np.random.default_rng(7)
     theta = random_sets(rng, 12, len(names))
     theta[0, 2:] = [1.02, 0.97][: len(names)]  # the truth
@@ -105,4 +107,49 @@ def test_sensor_path_is_checked(record):
     # speed_scale free: the per-set path
     lik = WhitenedLikelihood(InverseProblem(meas, dataclasses.replace(model),
                                             ["EI", "speed_scale"]), sigma)  # fmt: skip
-    assert lik._gains is None
+    assert lik._fast_sensor is None
+
+
+@pytest.fixture(scope="module")
+def delayed():
+    """0.01 % uniform noise on a record whose body channels lag by 5 ms (2 samples)."""
+    sim = simulate(short_model(delay_body=0.005, noise_percent=0.01, seed=4), warn=False)
+    ds = sim.to_dataset()
+    meas = Measurement.from_dataset(ds, list(sim.vehicle.dof_names))
+    return short_model(), meas, float(ds.attrs["noise_amplitude"]) / np.sqrt(3.0)
+
+
+def delay_sets(rng, n):
+    """Bridge multipliers near 1, delays over the default range: whole samples (dt 2.5 ms)
+    and fractions, the truth and the range's ends."""
+    delay = np.r_[0.005, 0.0, 0.02, 0.0075, rng.uniform(0.0, 0.02, n - 4)]
+    return np.column_stack([1.0 + 0.003 * rng.standard_normal((n, 2)), delay])
+
+
+def test_delay_residual_is_affine_in_the_taps(delayed):
+    model, meas, _ = delayed
+    problem = InverseProblem(meas, model, ["EI", "rhoA", "delay_body"])
+    dm = DelayResidualMap(problem)
+    theta = delay_sets(np.random.default_rng(2), 5)
+    _, c = dm.variables({"delay_body": theta[:, 2]})
+    mine = dm.residual(theta[:, :2], c)
+    for b, t in enumerate(theta):
+        ref = problem.sensor_problem({"delay_body": t[2]}).residual(t[None, :2])[0]
+        err = np.max(np.abs(mine[b] - ref)) / np.max(np.abs(ref))
+        print(f"delay {t[2]:.5f}: max |diff| {err:.2g} of max |e|")
+        assert err < 1e-10
+
+
+def test_fast_delay_likelihood_is_the_per_set_one(delayed):
+    model, meas, sigma = delayed
+    free = ["EI", "rhoA", "delay_body"]
+    fast = WhitenedLikelihood(InverseProblem(meas, model, free), sigma)
+    ref = WhitenedLikelihood(InverseProblem(meas, model, free), sigma, sensor_path="reference")
+    assert isinstance(fast._fast_sensor.map, DelayResidualMap)
+    theta = delay_sets(np.random.default_rng(5), 10)
+    theta[-1, 2] = 0.021  # beyond the terms: the per-set path
+    a, b = fast(theta), ref(theta)
+    scale = np.maximum(np.abs(b), fast.problem.space.ndim + fast._nominal.n)
+    rel = np.abs(a - b) / scale
+    print(f"delay: log L {b.min():.4g}..{b.max():.4g}, max |diff| / |log L| {rel.max():.2g}")
+    assert rel.max() < 1e-9 and a[-1] == b[-1]
