@@ -422,12 +422,12 @@ def factor_from_kalman(kalman: KalmanNoiseModel, p: int) -> np.ndarray:
     """
     ss, K = kalman.ss, kalman.K
     n = K.shape[0]
-    Le = np.zeros((p + 1, n))  # Le[m, c] = L_e[c + m, c]
+    Le = np.zeros((p + 1, n))  # Le[m, c] = L_e[c + m, c] = (H F^m) . K_c
     Le[0] = 1.0
-    W = K.copy()
-    for m in range(1, p + 1):
-        W = W @ ss.F.T
-        Le[m] = W @ ss.H
+    h = np.array(ss.H, dtype=float)
+    for m in range(1, p + 1):  # the row H F^m, then all gains at once (not K F^T per power)
+        h = ss.F.T @ h
+        Le[m] = K @ h
 
     def at(m: int, c: np.ndarray) -> np.ndarray:
         return Le[m, c] if m >= 0 else np.zeros(c.size)

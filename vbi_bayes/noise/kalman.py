@@ -243,21 +243,59 @@ def _kalman_gains(F, GGt, M, P0, n_grid):
     """Gains K (n_grid, m, n) and innovation variances s (n_grid, m) of the filter
     (data-independent) that observes the m rows of M at every grid point, one row after the
     other (no measurement noise: each row's innovation is conditioned on the rows before it;
-    m = 1 for the residual e alone, more for the cross-pass contrasts)."""
+    m = 1 for the residual e alone, more for the cross-pass contrasts). F P F^T runs over F's
+    non-zeros only (integrator chains: about 2 per row), in place."""
     n, m = F.shape[0], M.shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[i + 1] = ptr[i] + np.sum(F[i] != 0.0)
+    cols = np.empty(ptr[n], dtype=np.int64)
+    vals = np.empty(ptr[n])
+    q = 0
+    for i in range(n):
+        for c in range(n):
+            if F[i, c] != 0.0:
+                cols[q] = c
+                vals[q] = F[i, c]
+                q += 1
     K = np.empty((n_grid, m, n))
     s = np.empty((n_grid, m))
     P = P0.copy()
+    T = np.empty((n, n))
+    PH = np.empty(n)
     for g in range(n_grid):
         if g > 0:
-            P = F @ P @ F.T + GGt
+            for i in range(n):  # T = F P
+                for c in range(n):
+                    acc = 0.0
+                    for q in range(ptr[i], ptr[i + 1]):
+                        acc += vals[q] * P[cols[q], c]
+                    T[i, c] = acc
+            for i in range(n):  # P = T F^T + G G^T
+                for j in range(n):
+                    acc = GGt[i, j]
+                    for q in range(ptr[j], ptr[j + 1]):
+                        acc += vals[q] * T[i, cols[q]]
+                    P[i, j] = acc
         for j in range(m):
-            PH = P @ M[j]
-            sj = M[j] @ PH
+            sj = 0.0
+            for i in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += P[i, c] * M[j, c]
+                PH[i] = acc
+                sj += M[j, i] * acc
             s[g, j] = sj
-            K[g, j] = PH / sj
-            P = P - np.outer(K[g, j], PH)
-        P = 0.5 * (P + P.T)
+            for i in range(n):
+                K[g, j, i] = PH[i] / sj
+            for i in range(n):
+                for c in range(n):
+                    P[i, c] -= K[g, j, i] * PH[c]
+        for i in range(n):
+            for c in range(i + 1, n):
+                a = 0.5 * (P[i, c] + P[c, i])
+                P[i, c] = a
+                P[c, i] = a
     return K, s
 
 
