@@ -5,7 +5,7 @@ The residual is affine in the sensor parameters' taps (`identify.sensor_map`), a
 the noise of the channels they correct: a gain g_c by s_c = g0_c / g_c, the delay's taps the
 body channels by x = sqrt(sum w^2) (docs/model.md section 10), so that the noise covariance is
 S(x) = S_0 + sum_c x_c^2 S_c, and Q = e^T S(x)^-1 e needs the noise's factor at each set's x:
-a Kalman filter over the grid, 20-50 ms a set on the paper grid (the per-set path,
+a Kalman filter over the grid, 10-16 ms of CPU a set on the paper grid (the per-set path,
 `WhitenedLikelihood(..., sensor_path="reference")`). For a fixed residual e, t -> e^T S(t)^-1 e
 is analytic except where S(t) is singular, which is only at imaginary t (each S_c is positive
 semi-definite, and S(t) positive definite for every real non-zero t): on a gain's default
