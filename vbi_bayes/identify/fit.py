@@ -47,6 +47,7 @@ import scipy.optimize
 
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.parameters import own_unit_range
+from vbi_bayes.identify.sensor_map import sensor_objective
 
 __all__ = ["DEFAULT_BOUNDS", "METHODS", "FitResult", "fit"]
 
@@ -547,7 +548,8 @@ def fit(
             f"method {method} fits one parameter; got {len(fit_names)} ({', '.join(fit_names)}); "
             "use 'local', 'global' or 'pso'"
         )
-    f = _Objective(objective or problem, full, index)
+    # free gains or delay_body: J from the affine map (no map per set; `sensor_map`)
+    f = _Objective(objective or sensor_objective(problem) or problem, full, index)
     if method == "secant-paper":
         x, J, conv, msg, hist = _secant_root(f, float(_start(fit_names, x0, b)[0]), *b[0], opts)
     elif method == "secant":

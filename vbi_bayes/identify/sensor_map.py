@@ -41,7 +41,16 @@ from vbi_bayes.identify.inverse import (
 from vbi_bayes.identify.parameters import OWN_UNIT_RANGES, nominal_value
 from vbi_bayes.physics.sensor_errors import body_channels
 
-__all__ = ["AffineSensorMap", "DelayResidualMap", "GainResidualMap", "delay_only", "gains_only"]
+__all__ = [
+    "AffineSensorMap",
+    "DelayResidualMap",
+    "GainResidualMap",
+    "SensorObjective",
+    "affine_sensor_map",
+    "delay_only",
+    "gains_only",
+    "sensor_objective",
+]
 
 
 def gains_only(problem: InverseProblem) -> bool:
@@ -248,3 +257,52 @@ class DelayResidualMap(AffineSensorMap):
         scale[self.body] *= float(node[0])
         sub.channel_noise_scale = scale
         return sub
+
+
+def affine_sensor_map(problem: InverseProblem) -> AffineSensorMap | None:
+    """The affine map of a problem whose free sensor parameters are channel gains or
+    delay_body alone (`gains_only`, `delay_only`), else None."""
+    if gains_only(problem):
+        return GainResidualMap(problem)
+    if delay_only(problem):
+        return DelayResidualMap(problem)
+    return None
+
+
+class SensorObjective:
+    """J(theta) of a problem with gains or delay_body free from its affine map (one bridge
+    solve per set, no map per set); sets the map does not cover (a delay beyond its terms)
+    take the problem's own per-set path. Equal to it to round-off."""
+
+    def __init__(self, problem: InverseProblem, smap: AffineSensorMap):
+        self.problem, self.map = problem, smap
+        names = problem.space.names
+        self._rest = [i for i, n in enumerate(names) if n not in smap.names]
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        space = self.problem.space
+        theta = space.as_batch(theta)
+        phys = space.physical(theta)
+        covered = phys.valid.copy()
+        if isinstance(self.map, DelayResidualMap):
+            covered &= self.map.inside(phys.sensor["delay_body"])
+        J = np.full(theta.shape[0], np.inf)
+        if np.any(covered):
+            sensor = {k: v[covered] for k, v in phys.sensor.items()}
+            _, c = self.map.variables(sensor)
+            e = self.map.residual(theta[np.ix_(covered, self._rest)], c)
+            J[covered] = np.sum(e * e, axis=1)
+        other = phys.valid & ~covered
+        if np.any(other):
+            J[other] = self.problem.objective(theta[other])
+        return np.where(np.isfinite(J), J, np.inf)
+
+
+def sensor_objective(problem) -> SensorObjective | None:
+    """The fast J of `SensorObjective` where it applies (an `InverseProblem` with gains or
+    delay_body free, the fast bridge solver, no high-pass), else None (its own objective)."""
+    if not isinstance(problem, InverseProblem) or problem.solver != "fast" or (
+            problem.highpass is not None):  # fmt: skip
+        return None
+    smap = affine_sensor_map(problem)
+    return None if smap is None else SensorObjective(problem, smap)

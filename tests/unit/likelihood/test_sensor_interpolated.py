@@ -22,7 +22,7 @@ import pytest
 from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
-from vbi_bayes.identify.sensor_map import DelayResidualMap, GainResidualMap
+from vbi_bayes.identify.sensor_map import DelayResidualMap, GainResidualMap, sensor_objective
 from vbi_bayes.likelihood.sensor_interpolated import barycentric_matrix, chebyshev_nodes
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.simulation import simulate
@@ -153,3 +153,22 @@ def test_fast_delay_likelihood_is_the_per_set_one(delayed):
     rel = np.abs(a - b) / scale
     print(f"delay: log L {b.min():.4g}..{b.max():.4g}, max |diff| / |log L| {rel.max():.2g}")
     assert rel.max() < 1e-9 and a[-1] == b[-1]
+
+
+@pytest.mark.parametrize("case", ["gain", "delay"])
+def test_fast_objective_is_the_per_set_one(record, delayed, case):
+    """`identify.fit`'s J with a gain or the delay free (`sensor_map.SensorObjective`): the
+    per-set path's J to 1e-10 on random sets; a delay beyond the terms takes that path."""
+    model, meas, _ = record if case == "gain" else delayed
+    name = "gain_z_s1" if case == "gain" else "delay_body"
+    problem = InverseProblem(meas, model, ["EI", "rhoA", name])
+    fast = sensor_objective(problem)
+    rng = np.random.default_rng(8)
+    theta = random_sets(rng, 8, 1) if case == "gain" else delay_sets(rng, 8)
+    theta[-1, 2] = 0.021 if case == "delay" else 1.4
+    theta[0, 0] = -1.0  # non-physical
+    mine, ref = fast(theta), problem.objective(theta)
+    assert np.isinf(mine[0]) and np.isinf(ref[0])
+    print(f"{case}: J {ref[1:].min():.3g}..{ref[1:].max():.3g}, max rel diff "
+          f"{np.max(np.abs(mine[1:] / ref[1:] - 1)):.2g}")  # fmt: skip
+    np.testing.assert_allclose(mine[1:], ref[1:], rtol=1e-10)
