@@ -66,23 +66,31 @@ def whitened_innovations(likelihood, theta: np.ndarray) -> np.ndarray | None:
     if how is None:
         return None
     problem, noise, _ = how
-    space = problem.space
-    theta = np.atleast_2d(np.asarray(theta, dtype=float))[:, : len(space.names)]
-    e = problem.residual(theta)
-    values = space.physical(theta).vehicle
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))[:, : len(problem.space.names)]
+    # With sensor parameters free each set has its own map (its grid moves with speed_scale,
+    # its noise scales with the gains): whitened on that map's noise model.
+    if problem.space.sensor_names:
+        sets = [(sub, rest) for _, sub, rest in problem.sensor_sets(theta)]
+    else:
+        sets = [(problem, t) for t in theta]
     models: dict[tuple, Any] = {}
-    out = np.empty(e.shape)
-    for b in range(theta.shape[0]):
-        key = tuple(float(v[b]) for v in values.values())
+    rows = []
+    for sub, t in sets:
+        if sub is None:  # a non-physical set
+            rows.append(None)
+            continue
+        values = sub.space.physical(t[None, :]).vehicle
+        key = (id(sub), *(float(v[0]) for v in values.values()))
         if key not in models:
             vehicle = (
-                build_vehicle(space.vehicle_config(dict(zip(values, key, strict=True))))
+                build_vehicle(sub.space.vehicle_config({k: float(v[0]) for k, v in values.items()}))
                 if values
-                else problem.vehicle
+                else sub.vehicle
             )
-            models[key] = VaryingKalmanNoiseModel(problem, vehicle, **noise)
-        out[b] = models[key].innovations(e[b : b + 1])[0]
-    return out
+            models[key] = (sub, VaryingKalmanNoiseModel(sub, vehicle, **noise))
+        rows.append(models[key][1].innovations(sub.residual(t[None, :]))[0])
+    n = max(r.size for r in rows if r is not None)
+    return np.array([np.full(n, np.nan) if r is None else r for r in rows])
 
 
 def posterior_model_checks(

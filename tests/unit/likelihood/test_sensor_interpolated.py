@@ -25,6 +25,7 @@ from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.identify.sensor_map import DelayResidualMap, GainResidualMap, sensor_objective
 from vbi_bayes.likelihood.sensor_interpolated import barycentric_matrix, chebyshev_nodes
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood
+from vbi_bayes.posterior.model_checks import whitened_innovations
 from vbi_bayes.simulation import simulate
 
 
@@ -172,3 +173,18 @@ def test_fast_objective_is_the_per_set_one(record, delayed, case):
     print(f"{case}: J {ref[1:].min():.3g}..{ref[1:].max():.3g}, max rel diff "
           f"{np.max(np.abs(mine[1:] / ref[1:] - 1)):.2g}")  # fmt: skip
     np.testing.assert_allclose(mine[1:], ref[1:], rtol=1e-10)
+
+
+def test_model_checks_whiten_each_sets_own_map():
+    """speed_scale free: the model checks' innovations are whitened on each set's own map
+    (its grid moves with the speed; whitening it on the nominal one failed on the grid's
+    size): at the true speed_scale their sd is the noise's (1.009), 1 % off it is 2.6."""
+    sim = simulate(short_model(speed_scale=1.01, noise_percent=0.01, seed=2), warn=False)
+    ds = sim.to_dataset()
+    meas = Measurement.from_dataset(ds, list(sim.vehicle.dof_names))
+    sigma = float(ds.attrs["noise_amplitude"]) / np.sqrt(3.0)
+    lik = WhitenedLikelihood(InverseProblem(meas, short_model(), ["EI", "speed_scale"]), sigma)
+    nu = whitened_innovations(lik, np.array([[1.0, 1.01], [1.0, 1.0101]]))
+    sd = np.std(nu, axis=1) / sigma
+    print(f"innovation sd / sigma: {sd}")
+    assert abs(sd[0] - 1.0) < 0.05 and sd[1] > 2.0
