@@ -15,6 +15,9 @@ no cache hits), CPU time of this process on one core (the machine may be shared)
 - after: the default path (`sensor_path="fast"`: gains and delay_body interpolated,
   `likelihood.sensor_interpolated`; speed_scale stays on the per-set path).
 
+Then J (what `identify.fit` minimises, a study replicate's point estimate): the per-set path
+(`InverseProblem.objective`) against `identify.sensor_map.sensor_objective`, same batches.
+
     python benchmarks/bench_sensor_free.py [--batch 64] [--slow-batch 8] [--repeat 5]
 """
 
@@ -39,6 +42,7 @@ import vbi_bayes.noise.banded as banded  # noqa: E402
 import vbi_bayes.noise.kalman as kalman  # noqa: E402
 from vbi_bayes.config import load_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
+from vbi_bayes.identify.sensor_map import sensor_objective  # noqa: E402
 from vbi_bayes.likelihood.whitened import WhitenedLikelihood  # noqa: E402
 from vbi_bayes.simulation import simulate  # noqa: E402
 
@@ -121,7 +125,7 @@ def main() -> None:
     args = parser.parse_args()
     base = load_model("paper2021")
     rng = np.random.default_rng(0)
-    rows = {}
+    rows, jrows = {}, {}
     for case, (error, prior) in CASES.items():
         true = dataclasses.replace(base, measurement=dataclasses.replace(
             base.measurement, noise_percent=0.01, seed=1, **error))  # fmt: skip
@@ -146,13 +150,27 @@ def main() -> None:
         with legacy_kernels():
             before = ms_per_set(lik("reference"), draw, args.slow_batch, args.repeat)
         rows[case] = {"before": before, "reference": reference, "after": fast}
+        problem = InverseProblem(meas, base, free)
+        objective = sensor_objective(problem)
+        if objective is not None:
+            per_set = ms_per_set(problem.objective, draw, args.slow_batch, args.repeat)
+            jrows[case] = {"per-set": per_set, "after": ms_per_set(objective, draw, args.batch,
+                                                                   args.repeat)}  # fmt: skip
     base_ms = rows["EI, rhoA"]["after"]
     print("| free | before (ms/set) | per-set path today | after | after / EI, rhoA |")
     print("|---|---|---|---|---|")
     for case, r in rows.items():
         print(f"| {case} | {r['before']:.3g} | {r['reference']:.3g} | {r['after']:.3g} | "
               f"{r['after'] / base_ms:.1f} |")  # fmt: skip
-    print(json.dumps({k: {c: round(v, 4) for c, v in r.items()} for k, r in rows.items()}))
+    print("\n| J, free | per-set path (ms/set) | after |\n|---|---|---|")
+    for case, r in jrows.items():
+        print(f"| {case} | {r['per-set']:.3g} | {r['after']:.3g} |")
+    print(
+        json.dumps(
+            {k: {c: round(v, 4) for c, v in r.items()} for k, r in rows.items()}
+            | {f"J {k}": {c: round(v, 4) for c, v in r.items()} for k, r in jrows.items()}
+        )
+    )
 
 
 if __name__ == "__main__":
