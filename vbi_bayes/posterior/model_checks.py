@@ -94,8 +94,8 @@ def whitened_innovations(likelihood, theta: np.ndarray) -> np.ndarray | None:
                 if values
                 else sub.vehicle
             )
-            models[key] = (sub, VaryingKalmanNoiseModel(sub, vehicle, **noise))
-        rows.append(models[key][1].innovations(sub.residual(t[None, :]))[0])
+            models[key] = VaryingKalmanNoiseModel(sub, vehicle, **noise)
+        rows.append(models[key].innovations(sub.residual(t[None, :]))[0])
     n = max(r.size for r in rows if r is not None)
     return np.array([np.full(n, np.nan) if r is None else r for r in rows])
 

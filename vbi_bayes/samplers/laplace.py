@@ -89,6 +89,14 @@ NEWTON_STEP_RETRIES = 3
 NELDER_MEAD_RELATIVE_FATOL = 1e-12
 
 
+def _half_room(x: np.ndarray, bounds) -> np.ndarray:
+    """Half the distance from x to the nearer bound, per parameter (inf without bounds): the
+    largest difference step whose stencil stays inside the support."""
+    if bounds is None:
+        return np.full(x.size, np.inf)
+    return 0.5 * np.minimum(x - bounds[0], bounds[1] - x)
+
+
 def _steps(x: np.ndarray, growth: float = 1.0, bounds=None) -> np.ndarray:
     """Finite-difference steps: 1e-5, relative beyond |x| = 1 (parameters are multipliers),
     times `growth` (roundoff, `NEWTON_STEP_GROWTH`), a grown step at most half the distance
@@ -96,10 +104,7 @@ def _steps(x: np.ndarray, growth: float = 1.0, bounds=None) -> np.ndarray:
     h = np.full(x.size, 1e-5) * np.maximum(1.0, np.abs(x))
     if growth == 1.0:
         return h
-    grown = growth * h
-    if bounds is not None:
-        grown = np.minimum(grown, 0.5 * np.minimum(x - bounds[0], bounds[1] - x))
-    return np.maximum(grown, h)
+    return np.maximum(np.minimum(growth * h, _half_room(x, bounds)), h)
 
 
 def _hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
@@ -208,9 +213,7 @@ def _scaled_hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
     curvature (0.006 nats over 1e-5: an sd 77 times too small); steps at the posterior's own
     scale see its width. For a smooth maximum it is one Hessian more."""
     h = _steps(x)
-    room = np.full(x.size, np.inf)
-    if bounds is not None:
-        room = 0.5 * np.minimum(x - bounds[0], bounds[1] - x)
+    room = _half_room(x, bounds)
     for _ in range(SCALED_ITERATIONS):
         with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
             f0, _, H = derivatives(neg, x, h)
