@@ -8,8 +8,11 @@ warm-up, CPU time of this process on one core (the machine may be shared). Rows:
   recursion on the bridge stretch (conditioned), with c_u = 1000 the time-varying Kalman
   filter of `noise.varying` over the whole residual (docs/model.md section 9: the tyre's IIR
   filter has no finite support);
-- EI, rhoA, c_u1, c_u2 free (c_u = 1000 only): one Kalman filter per vehicle, fresh sets
-  every batch (a new filter each: the sampler's worst case) and the same batch again (cached).
+- EI, rhoA, c_u1, c_u2 free (c_u = 1000 only), fresh sets every batch (a new noise factor
+  each: the sampler's case): the default, each set banded through its own tyre filters
+  (`noise.tyre_banded`), against the time-varying Kalman filter per vehicle
+  (``exact_vehicle_noise=True``, the path before it), with the largest difference of log L
+  between the sets (the two differ by the few grid points the banded density leaves out).
 
     python benchmarks/bench_tyre_likelihood.py [--batch 64] [--repeat 10]
 """
@@ -31,6 +34,7 @@ import numpy as np  # noqa: E402
 from vbi_bayes.config import load_model, model_to_dict, parse_model  # noqa: E402
 from vbi_bayes.identify.inverse import InverseProblem, Measurement  # noqa: E402
 from vbi_bayes.likelihood import make_likelihood  # noqa: E402
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood  # noqa: E402
 from vbi_bayes.simulation import simulate  # noqa: E402
 
 
@@ -72,17 +76,22 @@ def main() -> None:
         rows.append((f"c_u = {cu:g}", "EI, rhoA", f"whitened ({path})",
                      rate(lambda f=lik, t=theta: f(t), n, args.repeat)))  # fmt: skip
     p = problems(1000.0, ["EI", "rhoA", "c_u1", "c_u2"])
-    lik = make_likelihood("whitened", p)
-
-    def fresh():
-        return lik(np.c_[rng.uniform(0.98, 1.02, (n, 2)), rng.uniform(0.9, 1.1, (n, 2))])
-
+    banded = make_likelihood("whitened", p)  # each set banded through its filters
+    kalman = WhitenedLikelihood(p, exact_vehicle_noise=True)  # a Kalman filter per vehicle
     same = np.c_[rng.uniform(0.98, 1.02, (n, 2)), rng.uniform(0.9, 1.1, (n, 2))]
-    lik(same)
-    rows.append(("c_u = 1000", "EI, rhoA, c_u1, c_u2", "whitened, fresh sets (a filter each)",
-                 rate(fresh, n, max(2, args.repeat // 5))))  # fmt: skip
-    rows.append(("c_u = 1000", "EI, rhoA, c_u1, c_u2", "whitened, the same sets (cached)",
-                 rate(lambda: lik(same), n, args.repeat)))  # fmt: skip
+    a, b = banded(same), kalman(same)
+    gap = float(np.max(np.abs((a - a[0]) - (b - b[0]))) / np.ptp(b))
+    for label, lik, repeat in (
+        ("banded per set (noise.tyre_banded)", banded, args.repeat),
+        ("Kalman filter per vehicle", kalman, max(2, args.repeat // 5)),
+    ):
+
+        def fresh(lik=lik):  # new sets every batch: a new filter each (the sampler's case)
+            return lik(np.c_[rng.uniform(0.98, 1.02, (n, 2)), rng.uniform(0.9, 1.1, (n, 2))])
+
+        rows.append(("c_u = 1000", "EI, rhoA, c_u1, c_u2", f"whitened, {label}",
+                     rate(fresh, n, repeat)))  # fmt: skip
+    print(f"log L differences between the sets, banded against Kalman: {gap:.1e} of their range")
     print("| tyre | free | evaluation | evaluations/s |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,.0f} |")

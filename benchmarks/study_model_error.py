@@ -5,7 +5,8 @@ not, given to `vbi-bayes study` as `--data-set` overrides (the records only); ea
 what the identification does about it:
 
 - ``default``: `--free EI,rhoA` (the grid sampler, exact);
-- ``freed``: EI, rhoA and the matching parameters free (the sampler `auto`);
+- ``freed``: EI, rhoA and the matching parameters free (the sampler `auto`); for the mesh,
+  which no parameter models, its cure instead: a finer identification mesh (`CURES`);
 - ``discrepancy``: EI, rhoA with the model-discrepancy term on, `matern32+none` (its
   hyper-parameters marginalised; the grid sampler).
 
@@ -66,17 +67,23 @@ SETTINGS = {
 }
 
 
+#: Error type -> the identification's cure where no parameter models the error: the mesh's
+#: is a finer identification mesh (30 elements against the records' 24; EI, rhoA free).
+CURES: dict[str, list[str]] = {"mesh": ["--free", "EI,rhoA", "--set", "bridge.n_elements=30"]}
+
+
 def study_command(error: str, setting: str, levels: str, replicates: int, workers: int):
     """The `vbi-bayes study` command of one (error type, setting), or None where the
-    setting does not apply (no parameter models a finer mesh)."""
+    setting does not apply (the correct model has nothing to free)."""
     overrides, free = ERRORS[error]
-    if setting == "freed" and free is None:
+    if setting == "freed" and free is None and error not in CURES:
         return None
     path = OUT / f"{error}-{setting}" / "STUDY.nc"
     data = [a for o in overrides for a in ("--data-set", o)]
     return [sys.executable, "-m", "vbi_bayes.cli", "study", "paper2021", "-o", str(path),
             "--levels", levels, "--replicates", str(replicates), "--likelihood", "whitened",
-            *data, *SETTINGS[setting](free or []), "--workers", str(workers),
+            *data, *(CURES[error] if setting == "freed" and free is None
+                     else SETTINGS[setting](free or [])), "--workers", str(workers),
             "--no-progress"]  # fmt: skip
 
 

@@ -37,7 +37,8 @@ from vbi_bayes.noise.banded import (
     NoiseGram,
     whitened_mahalanobis_batch,
 )
-from vbi_bayes.noise.layout import axle_coefficients
+from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
+from vbi_bayes.noise.tyre_banded import TyreBandedGram, tyre_banded_terms
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 from vbi_bayes.physics.newmark import tyre_filter_gain
 from vbi_bayes.physics.vehicle import VehicleModel
@@ -82,6 +83,7 @@ class WhitenedLikelihood(Likelihood):
         super().__init__(problem, sigma)
         self._models: dict[tuple, WhitenedNoiseModel] = {}
         self._sensor_likelihoods: dict[int, tuple[InverseProblem, WhitenedLikelihood]] = {}
+        self._tyre_gram: TyreBandedGram | None = None  # damped tyres, vehicle free: below
         self._options = {"exact_vehicle_noise": exact_vehicle_noise,
                          "channel_scales": channel_scales, "noise_model": noise_model,
                          "sensor_path": sensor_path}  # fmt: skip
@@ -133,18 +135,24 @@ class WhitenedLikelihood(Likelihood):
         self.channel_scales = scales
         self.noise_model = noise_model
         self._nominal = self._model_class(problem, problem.vehicle)
-        if self.varying or self.initial_state_unknown:
-            return
-        # Vehicle parameters free: the noise factor of every set from the banded recursion
-        # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
-        # filter per vehicle (slow: for checks).
-        self._gram = NoiseGram.build(self._nominal.layout)
         ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
         self._h_columns = [
             np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
         ]
         map_scales = self.channel_scales * problem.channel_noise_scale  # sensor gains, ...
         self._axle_scales = [map_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
+        # Damped tyres and vehicle parameters free at a constant speed: each set's noise
+        # factor banded through its own tyre filters (`noise.tyre_banded`, exact for the
+        # residual less its first grid points), unless the Kalman filter per vehicle is asked.
+        if (self.damped_tyres and problem.measurement.x_front is None and not exact_vehicle_noise
+                and problem.space.vehicle_names and not self.initial_state_unknown):  # fmt: skip
+            self._tyre_gram = TyreBandedGram.build(NoiseLayout.from_problem(problem))
+        if self.varying or self.initial_state_unknown:
+            return
+        # Vehicle parameters free: the noise factor of every set from the banded recursion
+        # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
+        # filter per vehicle (slow: for checks).
+        self._gram = NoiseGram.build(self._nominal.layout)
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
@@ -246,6 +254,8 @@ class WhitenedLikelihood(Likelihood):
             return Q, logdet, self._nominal.n
         e = problem.residual(theta)
         phys = space.physical(theta)
+        if self._tyre_gram is not None:
+            return self._tyre_terms(e, phys)
         Q = np.empty(e.shape[0])
         logdet = np.empty(e.shape[0])
         for b, veh in enumerate(problem._vehicles(phys.vehicle, e.shape[0])):
@@ -261,6 +271,22 @@ class WhitenedLikelihood(Likelihood):
             logdet[b] = model.logdet - self._tyre_jacobian(veh)
         Q[~np.all(np.isfinite(e), axis=1)] = np.inf
         return Q, logdet, self._nominal.n
+
+    def _tyre_terms(self, e, phys):
+        """(Q, logdet, n) per set through each set's own tyre filters (`noise.tyre_banded`)."""
+        problem, gram = self.problem, self._tyre_gram
+        vehicles = problem._vehicles(phys.vehicle, e.shape[0])
+        coef, k, _ = problem._vehicle_rows(phys.vehicle)
+        h = [
+            coef[:, i][:, cols] / k[:, i, None, None] * self._axle_scales[i]
+            for i, cols in enumerate(self._h_columns)
+        ]
+        tau = np.stack([v.tyre_time_constants for v in vehicles])
+        with np.errstate(invalid="ignore"):
+            Q, logdet, _ = tyre_banded_terms(gram, e, *h, tau, problem.measurement.dt)
+        logdet -= np.array([self._tyre_jacobian(v) for v in vehicles])
+        Q[~phys.valid | ~np.all(np.isfinite(e), axis=1)] = np.inf
+        return Q, logdet, gram.layout.n_grid
 
     def _marginal_terms(self, theta):
         """(Q, logdet, n - r) with the r basis initial states of the record
@@ -336,10 +362,12 @@ class WhitenedLikelihood(Likelihood):
         themselves carries its Jacobian, which cancels it. Without it the posterior of c_u
         runs towards the prior's upper bound on our own data (log L +1,150 at 1300 against the
         true 1000, where Q alone is least at the truth). Exact where c_u1 = c_u2 (both axles'
-        innovations scale alike), the mean of the two logs otherwise."""
+        innovations scale alike), the mean of the two logs otherwise. n: the points of the
+        density (the grid's, less those `noise.tyre_banded` leaves out)."""
         if not self.problem.tyre_varies:
             return 0.0
-        dt, n = self.problem.measurement.dt, self._nominal.n
+        dt = self.problem.measurement.dt
+        n = self._nominal.n if self._tyre_gram is None else self._tyre_gram.layout.n_grid
         taus = zip(vehicle.tyre_time_constants, self.problem.tyre_tau, strict=True)
         return n * sum(np.log(tyre_filter_gain(float(t), dt) / tyre_filter_gain(float(t0), dt))
                        for t, t0 in taus)  # fmt: skip

@@ -580,6 +580,19 @@ def whitened_mahalanobis_batch(
     covariance is not finite and positive gives Q = inf.
     """
     heads, gammas = gram.covariance(h_front, h_rear)
+    return banded_filter_batch(e, heads, gammas, tol, off_bridge)
+
+
+def banded_filter_batch(
+    e: np.ndarray,
+    heads: np.ndarray,
+    gammas: np.ndarray,
+    tol: float = STEADY_TOLERANCE,
+    off_bridge: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, logdet, frozen_at) per set from each set's covariance of t: head block (n_sets,
+    head, head) and stationary band (n_sets, p + 1); e and off_bridge as in
+    `whitened_mahalanobis_batch`."""
     e = np.ascontiguousarray(e, dtype=float)
     if off_bridge is None:
         column, c, basis = np.arange(e.shape[1]), np.zeros((e.shape[0], 0)), np.zeros((0, 0))

@@ -7,6 +7,7 @@ same update integrates measured accelerations in the inverse map (`integrate_acc
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -102,16 +103,24 @@ def tyre_filter_coefficients(tau: float, dt: float, steps: int = TYRE_FILTER_STE
     at zero frequency is 1 (sum b = 1 - exp(-r) = sum a).
     """
     r = dt / tau
-    moments = _exponential_moments(r, steps)
-    nodes = 1.0 - np.arange(steps + 1.0)
-    b = np.empty(steps + 1)
-    for j in range(steps + 1):
-        others = np.delete(nodes, j)
-        basis = np.poly(others) / np.prod(nodes[j] - others)  # highest power first
-        b[j] = basis[::-1] @ moments
+    b = _lagrange_basis(steps) @ _exponential_moments(r, steps)
     a = np.zeros(steps + 1)
     a[0], a[1] = 1.0, -math.exp(-r)
     return b, a
+
+
+@functools.cache
+def _lagrange_basis(steps: int) -> np.ndarray:
+    """(steps + 1, steps + 1): row j the power coefficients (lowest first) of the Lagrange
+    basis polynomial L_j on the nodes s = 1, 0, -1, ... (the same for every tau: computed once,
+    which makes a filter's coefficients ~20x cheaper where c_u changes from set to set)."""
+    nodes = 1.0 - np.arange(steps + 1.0)
+    out = np.empty((steps + 1, steps + 1))
+    for j in range(steps + 1):
+        others = np.delete(nodes, j)
+        out[j] = (np.poly(others) / np.prod(nodes[j] - others))[::-1]
+    out.setflags(write=False)
+    return out
 
 
 def tyre_filter_gain(tau: float, dt: float) -> float:

@@ -18,6 +18,7 @@ from vbi_bayes.config import load_model, model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
 from vbi_bayes.likelihood import make_likelihood
+from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.noise.banded import BandedNoiseModel
 from vbi_bayes.noise.varying import VaryingKalmanNoiseModel
 from vbi_bayes.physics.newmark import integrate_acceleration, tyre_filter
@@ -120,12 +121,56 @@ def test_whitened_likelihood_routes_to_the_time_varying_filter(short_problem):
     assert got[2] == -np.inf
     ok = np.arange(6) != 2
     np.testing.assert_allclose(got[ok], expected[ok], rtol=1e-12)
-    # Tyre damping free (in its own unit at 0 nominal, or a multiplier here): one filter per
-    # vehicle; at the nominal values the same as held.
+    # Tyre damping free (in its own unit at 0 nominal, or a multiplier here): with the Kalman
+    # filter per vehicle, at the nominal values the same as held.
     free = InverseProblem(problem.measurement, problem.model, ["EI", "rhoA", "c_u1", "c_u2"])
-    lik_free = make_likelihood("whitened", free, sigma=2e-5)
+    exact = WhitenedLikelihood(free, sigma=2e-5, exact_vehicle_noise=True)
     # (to the rounding of the profiles: the per-vehicle filter sums the rows in another order)
-    np.testing.assert_allclose(lik_free(np.c_[theta[ok], np.ones((5, 2))]), got[ok], rtol=1e-10)
+    np.testing.assert_allclose(exact(np.c_[theta[ok], np.ones((5, 2))]), got[ok], rtol=1e-10)
+    # The default: each set banded through its own filters (`noise.tyre_banded`), the density
+    # of the residual less its first grid points; differences of log L between sets as the
+    # exact filter's to the information of those points (0.3 % here: 4 of 570 points).
+    lik_free = make_likelihood("whitened", free, sigma=2e-5)
+    assert lik_free._tyre_gram is not None
+    sets = np.c_[theta[ok], 1.0 + 0.05 * np.random.default_rng(5).standard_normal((5, 2))]
+    a, b = lik_free(sets), exact(sets)
+    np.testing.assert_allclose(a - a[0], b - b[0], rtol=0, atol=3e-3 * np.ptp(b))
+
+
+@pytest.mark.parametrize("c1, c2", [(300.0, 3000.0), (0.0, 800.0)])
+def test_tyre_banded_density_equals_dense_gaussian(short_problem, c1, c2):
+    """Each set's own tyre filters, banded (`noise.tyre_banded`): the density of s = (A_1 A_2
+    e)[d:] against log N(s; 0, M L L^T M^T) with L the brute-force noise map of that vehicle,
+    to 1e-9 (relative; measured 5e-13..2e-12), whole and fractional wheelbase, a spring-only
+    front tyre among them."""
+    from vbi_bayes.noise.layout import NoiseLayout, axle_coefficients
+    from vbi_bayes.noise.tyre_banded import (
+        TyreBandedGram,
+        transformed_residual,
+        tyre_banded_terms,
+        tyre_taps,
+    )
+
+    _, meas, _ = short_problem
+    m = damped_model(speed=meas.speed, c1=c1, c2=c2)
+    sim = simulate(m, warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    problem = InverseProblem(meas, m, ["EI", "rhoA"])
+    L = brute_force_noise_map(problem)
+    e = np.random.default_rng(2).normal(size=(3, L.shape[1])) @ L.T
+    veh = problem.vehicle
+    gram = TyreBandedGram.build(NoiseLayout.from_problem(problem))
+    tau = np.repeat(veh.tyre_time_constants[None], 3, axis=0)
+    rho, _ = tyre_taps(tau, meas.dt)
+    Ls = transformed_residual(L.T, np.repeat(rho[:1], L.shape[1], axis=0), gram.dropped).T
+    s = transformed_residual(e, rho, gram.dropped)
+    ref = dense_log_density(Ls, s)
+    _, hf, _, hr = axle_coefficients(veh)
+    Q, logdet, _ = tyre_banded_terms(gram, e, np.repeat(hf[None], 3, axis=0),
+                                     np.repeat(hr[None], 3, axis=0), tau, meas.dt)  # fmt: skip
+    mine = -0.5 * Q - 0.5 * logdet - 0.5 * s.shape[1] * np.log(2 * np.pi)
+    print(f"\n[tyre banded] c_u {c1:g}/{c2:g}: {np.max(np.abs(mine / ref - 1)):.1e} (relative)")
+    np.testing.assert_allclose(mine, ref, rtol=1e-9)
 
 
 @pytest.mark.slow
@@ -135,7 +180,6 @@ def test_free_tyre_damping_carries_the_filters_jacobian(monkeypatch):
     within 2 % of the truth. Its log-determinant alone falls by 2 n log b0 as c_u grows (the
     map's volume, which the data's own likelihood cancels): without the Jacobian the peak runs
     past 1300."""
-    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 
     d = model_to_dict(load_model("paper2021"))
     d["engine"]["amplitude"] = 0.0
@@ -166,7 +210,6 @@ def test_laplace_fit_with_the_tyre_damping_free_measures_the_common_damping():
     and the difference held) against log L measured along that shift (a quadratic over +-15
     N s/m, 31 evaluations, 6.75 N s/m): within 2 %, where coordinate differences alone gave
     0.28 (`laplace._principal_hessian`)."""
-    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
     from vbi_bayes.samplers.laplace import laplace_fit
 
     d = model_to_dict(load_model("paper2021"))
@@ -193,10 +236,10 @@ def test_multipass_carries_each_pass_tyre_jacobian_and_cross_pass_refuses(monkey
     """Two short passes (dt 10 ms) with c_u1, c_u2 free per pass: the multi-pass sum is each
     pass's whitened likelihood, its tyre filters' Jacobian included (dropping the Jacobian
     moves the sum by half the two passes' n sum_i log(b0_i / b0_i,nominal), n = 570 grid
-    points: tens of nats); the cross-pass term, which has no such Jacobian, refuses."""
+    points less the 4 `noise.tyre_banded` leaves out: tens of nats); the cross-pass term,
+    which has no such Jacobian, refuses."""
     from vbi_bayes.likelihood.cross_pass import CrossPassTerm
     from vbi_bayes.likelihood.multipass import MultiPassLikelihood
-    from vbi_bayes.likelihood.whitened import WhitenedLikelihood
     from vbi_bayes.physics.newmark import tyre_filter_gain
 
     problems = []
@@ -217,7 +260,7 @@ def test_multipass_carries_each_pass_tyre_jacobian_and_cross_pass_refuses(monkey
     without = mp(theta)
     expected = 0.0
     for k, p in enumerate(problems):  # each pass's n sum_i log(b0_i / b0_i,nominal), halved
-        n, dt = p.x.size, p.measurement.dt
+        n, dt = WhitenedLikelihood(p)._tyre_gram.layout.n_grid, p.measurement.dt
         tau0 = 1000.0 / p.model.vehicle.k_u1  # k_u1 = k_u2
         for h in theta[1, 2 + 2 * k : 4 + 2 * k]:
             gain = tyre_filter_gain(h * tau0, dt) / tyre_filter_gain(tau0, dt)
