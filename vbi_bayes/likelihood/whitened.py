@@ -351,17 +351,22 @@ class WhitenedLikelihood(Likelihood):
         return np.linalg.lstsq(W[1:].T, W[0], rcond=None)[0]
 
     def _tyre_jacobian(self, vehicle: VehicleModel) -> float:
-        """2 log|det| of the tyre filters' change from the nominal vehicle, with the tyre free
-        (0 otherwise): n sum_i log(b0_i / b0_i,nominal), b0 the filter's newest-sample weight
-        (`physics.newmark.tyre_filter_gain`).
+        """The tyre filters' change of the residual's log-determinant from the nominal vehicle,
+        with the tyre free (0 otherwise): n sum_i log(m_i / m_i,nominal), m the filter's gain
+        of the innovation sd (`physics.newmark.tyre_filter_gain`: b0 times B's zeros outside
+        the unit circle).
 
         The residual's noise passes each axle's filter, so its log-determinant falls by about
-        2 n log b0 as c_u grows (measured: 1,979 of 1,980 from c_u = 1000 to 1300 N s/m on the
-        paper grid); that is the volume the map x -> u (square, lower-triangular, diagonal b0)
-        takes from the data, not information about c_u, and the likelihood of the data
-        themselves carries its Jacobian, which cancels it. Without it the posterior of c_u
-        runs towards the prior's upper bound on our own data (log L +1,150 at 1300 against the
-        true 1000, where Q alone is least at the truth). Exact where c_u1 = c_u2 (both axles'
+        2 n log m as c_u grows (measured: 1,979 of 1,980 from c_u = 1000 to 1300 N s/m on the
+        paper grid); that is the volume the filter takes from the data, not information
+        about c_u, and the likelihood of the data themselves carries its Jacobian, which
+        cancels it. With b0 alone (the diagonal of the finite filter matrix) instead of m the
+        correction was short by 2 n log 2.3 wherever B's cubic has its zero near -2.3 (c_u
+        above about 20 N s/m): from a spring-only nominal the posterior then took c_u = 14 N
+        s/m and EI 1.19 over the true 1000 and 1.0 (log L 215-248 higher, own data, 0.01 %).
+        Without the correction the posterior of c_u runs towards the prior's upper bound on our
+        own data (log L +1,150 at 1300 against the true 1000, where Q alone is least at the
+        truth). Exact where c_u1 = c_u2 (both axles'
         innovations scale alike), the mean of the two logs otherwise. n: the points of the
         density (the grid's, less those `noise.tyre_banded` leaves out)."""
         if not self.problem.tyre_varies:

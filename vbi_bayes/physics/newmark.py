@@ -124,10 +124,19 @@ def _lagrange_basis(steps: int) -> np.ndarray:
 
 
 def tyre_filter_gain(tau: float, dt: float) -> float:
-    """b_0, the weight of the newest sample of the tyre filter (1 for a spring-only tyre): the
-    noise of x reaches u_k first through it, so the filter scales the innovation variance of
-    the residual's noise by b_0^2 (Kolmogorov-Szego: the filter is minimum-phase)."""
-    return 1.0 if tau == 0.0 else float(tyre_filter_coefficients(tau, dt)[0][0])
+    """The factor by which the tyre filter scales the innovation sd of a stationary input (1
+    for a spring-only tyre): its numerator's Mahler measure |b_0| prod max(1, |z_k|) over the
+    zeros z_k of B (Kolmogorov-Szego; the pole exp(-r) lies inside the unit circle). B is
+    minimum-phase, and the factor b_0 alone, only at large r = dt / tau (c_u below about 20
+    N s/m for the paper's tyre at 1 ms): at smaller r one zero of its cubic lies near -2.3,
+    and b_0 alone would undercount the residual's log-determinant change by 2 n log 2.3
+    (13,000 nats between c_u = 14 and 1000 N s/m on the paper grid; with the Mahler measure
+    the corrected log-determinant stays within 30 nats from 14 to 2000 N s/m)."""
+    if tau == 0.0:
+        return 1.0
+    b = tyre_filter_coefficients(tau, dt)[0]
+    zeros = np.roots(b)
+    return float(abs(b[0]) * np.prod(np.maximum(1.0, np.abs(zeros))))
 
 
 def tyre_static_state(b: np.ndarray, a: np.ndarray) -> np.ndarray:

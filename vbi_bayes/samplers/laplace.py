@@ -252,6 +252,8 @@ def _principal_hessian(
         if not np.all(w > 0) or not np.all(np.isfinite(w)):
             return None
         new = np.minimum(SCALED_SD / np.sqrt(w), room)
+        if not np.all(new > 0.0):  # x on a bound: no room for a step (a bound maximum)
+            return None
         if (
             h is not None
             and np.all(new <= SCALED_SETTLED * h)

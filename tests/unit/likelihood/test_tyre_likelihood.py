@@ -208,8 +208,9 @@ def test_laplace_fit_with_the_tyre_damping_free_measures_the_common_damping():
     """c_u1, c_u2 free (the record of the test above): the residual pins c_u1 - c_u2 and
     hardly their common value. The Laplace fit's conditional sd of the common shift (EI, rhoA
     and the difference held) against log L measured along that shift (a quadratic over +-15
-    N s/m, 31 evaluations, 6.75 N s/m): within 2 %, where coordinate differences alone gave
-    0.28 (`laplace._principal_hessian`)."""
+    N s/m, 31 evaluations: 6.75 N s/m, the same over +-5 and +-30): within 4 % (measured 6.54,
+    3.1 %; 1.8 % before the tyre Jacobian took B's outer zero, `tyre_filter_gain`), where
+    coordinate differences alone gave 0.28 (`laplace._principal_hessian`)."""
     from vbi_bayes.samplers.laplace import laplace_fit
 
     d = model_to_dict(load_model("paper2021"))
@@ -229,7 +230,7 @@ def test_laplace_fit_with_the_tyre_damping_free_measures_the_common_damping():
     conditional = 1.0 / np.sqrt(v @ np.linalg.inv(fit.covariance) @ v)
     print(f"\n[tyre laplace] common c_u: conditional sd {conditional:.3f} (measured "
           f"{measured:.3f}) N s/m; marginal sd {np.sqrt(fit.covariance[2, 2]):.2f}")  # fmt: skip
-    assert conditional == pytest.approx(measured, rel=0.02)
+    assert conditional == pytest.approx(measured, rel=0.04)
 
 
 def test_multipass_carries_each_pass_tyre_jacobian_and_cross_pass_refuses(monkeypatch):
@@ -271,3 +272,27 @@ def test_multipass_carries_each_pass_tyre_jacobian_and_cross_pass_refuses(monkey
     with pytest.raises(ConfigError, match=r"cross_pass: pass 1: the tyre filter changes with "
                        r"c_u1, c_u2 free; the cross-pass term has no Jacobian"):  # fmt: skip
         CrossPassTerm(problems, [1e-4, 1e-4])
+
+
+def test_tyre_jacobian_is_flat_from_small_to_large_damping():
+    """The exact residual log-determinant (Kalman filter with the tyre states) less 2 n log m,
+    m = `tyre_filter_gain` (the Mahler measure of the filter's numerator), is nearly the same
+    from c_u = 5 to 3000 N s/m (measured: within 30 nats on 570 points, dt = 10 ms); with b0
+    alone it drifts by 950, as B's cubic gets a zero near -2.3 outside the unit circle (the
+    correction that let a spring-only nominal's posterior take c_u = 14 N s/m over 1000)."""
+    from vbi_bayes.physics.newmark import tyre_filter_coefficients, tyre_filter_gain
+
+    sim = simulate(damped_model(c1=1000.0, c2=1000.0), warn=False)
+    meas = Measurement.from_dataset(sim.to_dataset(), sim.vehicle.dof_names)
+    with_m, with_b0 = [], []
+    for c in (5.0, 300.0, 3000.0):
+        m = damped_model(c1=c, c2=c)
+        p = InverseProblem(meas, m, ["EI"])
+        logdet, n = VaryingKalmanNoiseModel(p, p.vehicle).logdet, p.x.size
+        tau = c / m.vehicle.k_u1
+        with_m.append(logdet - 2 * n * np.log(tyre_filter_gain(tau, meas.dt)))
+        with_b0.append(logdet - 2 * n * np.log(tyre_filter_coefficients(tau, meas.dt)[0][0]))
+    print(f"\n[tyre jacobian] spread over c_u 5..3000: {np.ptp(with_m):.1f} nats with m, "
+          f"{np.ptp(with_b0):.1f} with b0")  # fmt: skip
+    assert np.ptp(with_m) < 40.0
+    assert np.ptp(with_b0) > 900.0

@@ -54,3 +54,22 @@ def test_laplace_fit_over_roundoff_without_polish():
                       (np.full(2, 0.5), np.full(2, 1.5)), polish=False)  # fmt: skip
     assert fit is not None
     np.testing.assert_allclose(np.sqrt(np.diag(fit.covariance)), SD, rtol=1e-3)
+
+
+def test_laplace_fit_on_a_bound_does_not_raise():
+    """A climb ending on the box's edge (a support spring piled at k_rot = 0 in a model-error
+    study at 0.1 %): the principal-axes re-measure has no room for its steps there and is
+    skipped (the coordinate Hessian stands), where its zero-length steps raised 'Singular
+    matrix' and stopped four replicates of 20."""
+
+    def log_p(X):
+        X = np.atleast_2d(X)
+        return -0.5 * np.sum(((X - [0.5, -0.1]) / [0.1, 0.2]) ** 2, axis=1)
+
+    box = (np.zeros(2), np.ones(2))
+    fit = laplace_fit(log_p, np.array([0.5, 0.0]), box, polish=False, scaled_steps=True)
+    assert fit is None or np.all(np.linalg.eigvalsh(fit.covariance) > 0.0)
+    fit = laplace_fit(log_p, np.array([0.5, 0.4]), (np.zeros(2) - 1.0, np.ones(2)),
+                      scaled_steps=True)  # fmt: skip
+    np.testing.assert_allclose(fit.location, [0.5, -0.1], atol=1e-6)
+    np.testing.assert_allclose(np.sqrt(np.diag(fit.covariance)), [0.1, 0.2], rtol=1e-4)
