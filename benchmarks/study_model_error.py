@@ -107,11 +107,11 @@ def summary_rows(error: str, setting: str) -> list[dict]:
         for p in ("EI", "rhoA"):
             q = d.sel(parameter=p)
             z = ((q["posterior_median"] - 1.0) / q["posterior_sd"]).values[done]
-            cover = q["posterior_covers_90"].values[done]
+            cover = q["posterior_covers_90"].values[done]  # NaN: a failed posterior
             wrong |= (np.abs(z) > 3) | (cover == 0)
-            row[f"z_{p}"] = float(np.median(z))
-            row[f"abs_z_{p}"] = float(np.median(np.abs(z)))
-            row[f"cover90_{p}"] = int(cover.sum())
+            row[f"z_{p}"] = float(np.nanmedian(z))
+            row[f"abs_z_{p}"] = float(np.nanmedian(np.abs(z)))
+            row[f"cover90_{p}"] = int(np.nansum(cover))
         adequate = d["model_adequate"].values[done] == 1 if "model_adequate" in d else wrong * 0
         row["adequate"] = int(adequate.sum())
         row["adequate_wrong"] = int((adequate & wrong).sum())
