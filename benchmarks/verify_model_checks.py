@@ -3,12 +3,14 @@
 For each case, records are made (our simulator with something the identification model does
 not have, or VBI-2D's independent records), noise is added with seeds 1..N at the given level
 (uniform, the paper's), and `vb.sample(..., free=EI,rhoA, sampler="grid")` is run with the
-nominal paper2021 model. Printed per case: how often the model was judged adequate, how often
-the posterior was wrong (|z| > 3 for EI or rhoA, or the truth outside a 90 % interval), and
-how often both (the failure the checks exist to prevent), with the median fitted-sd ratio and
-Ljung-Box p. Last line: the table as JSON.
+nominal paper2021 model (``--free EI,rhoA,c_u1,c_u2``: the matching parameters freed too, with
+the sampler auto; their posterior mean and sd are printed). Printed per case: how often the
+model was judged adequate, how often the posterior was wrong (|z| > 3 for EI or rhoA, or the
+truth outside a 90 % interval), and how often both (the failure the checks exist to prevent),
+with the median fitted-sd ratio and Ljung-Box p. Last line: the table as JSON.
 
     python benchmarks/verify_model_checks.py [--seeds 5] [--noise 0.01] [--cases all]
+        [--free EI,rhoA[,...]]
 """
 
 from __future__ import annotations
@@ -108,7 +110,7 @@ def add_noise(ds, percent, seed):
     return out, A / np.sqrt(3.0)
 
 
-def run_case(name, make, seeds, percent):
+def run_case(name, make, seeds, percent, free=("EI", "rhoA")):
     clean = make()
     rows = []
     for seed in range(1, seeds + 1):
@@ -120,7 +122,8 @@ def run_case(name, make, seeds, percent):
                 *(["engine.amplitude=0"] if "VBI" in name else []),
             ],
         )
-        tree = vb.sample(ds, model, free=["EI", "rhoA"], sampler="grid", progress=False)
+        sampler = "grid" if len(free) <= 2 else "auto"
+        tree = vb.sample(ds, model, free=list(free), sampler=sampler, progress=False)
         checks = json.loads(tree.attrs["model_checks"])
         z, covered = [], []
         for p in ("EI", "rhoA"):
@@ -136,6 +139,8 @@ def run_case(name, make, seeds, percent):
             "z_rhoA": float(z[1]),
             "sd_ratio": checks["figures"].get("noise_sd_ratio"),
             "ljung_box_p": checks["figures"]["ljung_box_p"],
+            **{f"{p}_mean_sd": [float(tree["posterior"][p].mean()),
+                                float(tree["posterior"][p].std())] for p in free[2:]},
         })  # fmt: skip
     return rows
 
@@ -145,6 +150,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--noise", type=float, default=0.01, help="percent (default 0.01)")
     parser.add_argument("--cases", nargs="*", default=None, help="substrings of case names")
+    parser.add_argument("--free", default="EI,rhoA", help="free parameters (EI, rhoA first)")
     args = parser.parse_args()
     table = {}
     print(f"{'case':46s} {'adequate':>9s} {'wrong':>6s} {'both':>5s} {'sd ratio':>9s} "
@@ -153,7 +159,10 @@ def main() -> None:
         if args.cases and not any(c in name for c in args.cases):
             continue
         t = time.perf_counter()
-        rows = run_case(name, make, args.seeds, args.noise)
+        free = tuple(args.free.split(","))
+        if free[:2] != ("EI", "rhoA"):
+            raise SystemExit("--free: EI,rhoA first")
+        rows = run_case(name, make, args.seeds, args.noise, free)
         n = len(rows)
         adequate = sum(r["adequate"] == 1 for r in rows)
         wrong = sum(r["wrong"] for r in rows)
@@ -166,7 +175,8 @@ def main() -> None:
             f"{p:8.2g} {min(zs):+6.1f}..{max(zs):+6.1f}  {time.perf_counter() - t:.0f}"
         )
         table[name] = rows
-    print(json.dumps({"noise_percent": args.noise, "seeds": args.seeds, "cases": table}))
+    print(json.dumps({"noise_percent": args.noise, "seeds": args.seeds, "free": args.free,
+                      "cases": table}))  # fmt: skip
 
 
 if __name__ == "__main__":
