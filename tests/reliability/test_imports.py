@@ -283,6 +283,28 @@ def test_the_command_line_starts_without_the_numerical_libraries(argv):
     assert _loaded_after(_cli(argv)) == []
 
 
+def test_the_command_line_runs_blas_on_one_thread_unless_told():
+    """`main` sets the BLAS pools to one thread before any numerical import (the package's own
+    threads run the sets side by side); a value the user set stands."""
+    code = (
+        "import os\n"
+        + _cli(["--version"])
+        + (
+            "import numpy, sys\n"
+            "print('env:' + ','.join(os.environ.get(n, '-') for n in "
+            "('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')))\n"
+        )
+    )
+    env = {k: v for k, v in os.environ.items() if k not in
+           ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}  # fmt: skip
+    for given, expected in (({}, "env:1,1,1"), ({"OMP_NUM_THREADS": "2"}, "env:1,2,1")):
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                cwd=ROOT, env={**env, **given, "PYTHONPATH": str(ROOT)},
+                                timeout=120)  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.splitlines()[-1] == expected
+
+
 def test_a_usage_error_needs_no_numerical_library_either():
     assert _loaded_after(_cli(["simulate"], expect=2)) == []
 

@@ -14,6 +14,7 @@ writes atomically, so a failed command leaves nothing behind.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -74,8 +75,19 @@ def _os_error(exc: OSError) -> str:
     return f"{where}: {what}" if where else what
 
 
+#: The numerical libraries' thread pools, one thread each unless the user set them: the
+#: package runs parameter sets side by side on threads of its own (`vbi_bayes.threads`, every
+#: core), and BLAS threads inside them oversubscribe the cores (measured on the 2-core VM at
+#: load 2.7: the whitened likelihood with c_u free 3.74 -> 1.77 ms a set; one (32 x 225) x
+#: (225 x 81) product 28 -> 0.02 ms). Set before the first numerical import (the commands
+#: import them when they run).
+BLAS_THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default: sys.argv[1:]); returns the exit code."""
+    for name in BLAS_THREAD_ENV:
+        os.environ.setdefault(name, "1")
     parser = build_parser()
     try:
         args = parser.parse_args(None if argv is None else list(argv))
