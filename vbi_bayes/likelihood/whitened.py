@@ -135,24 +135,20 @@ class WhitenedLikelihood(Likelihood):
         self.channel_scales = scales
         self.noise_model = noise_model
         self._nominal = self._model_class(problem, problem.vehicle)
-        ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
-        self._h_columns = [
-            np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
-        ]
-        map_scales = self.channel_scales * problem.channel_noise_scale  # sensor gains, ...
-        self._axle_scales = [map_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
         # Damped tyres and vehicle parameters free at a constant speed: each set's noise
         # factor banded through its own tyre filters (`noise.tyre_banded`, exact for the
         # residual less its first grid points), unless the Kalman filter per vehicle is asked.
         if (self.damped_tyres and problem.measurement.x_front is None and not exact_vehicle_noise
                 and problem.space.vehicle_names and not self.initial_state_unknown):  # fmt: skip
             self._tyre_gram = TyreBandedGram.build(NoiseLayout.from_problem(problem))
+            self._axle_columns()
         if self.varying or self.initial_state_unknown:
             return
         # Vehicle parameters free: the noise factor of every set from the banded recursion
         # (`whitened_mahalanobis_batch`, to VEHICLE_NOISE_TOLERANCE), or exactly from a Kalman
         # filter per vehicle (slow: for checks).
         self._gram = NoiseGram.build(self._nominal.layout)
+        self._axle_columns()
         if not problem.space.vehicle_names:
             pts = problem.bridge_points
             g0, g1 = int(pts[0]), int(pts[-1]) + 1
@@ -161,6 +157,17 @@ class WhitenedLikelihood(Likelihood):
             self._contiguous = pts.size == g1 - g0
             self._fixed_stretch = fixed[g0:g1]
             self._pts_in_stretch = pts - g0
+
+    def _axle_columns(self) -> None:
+        """Per axle, the columns of its channels' (a, v, z) in the contact rows and their noise
+        scales (the vehicle-free banded paths form each set's coefficients h from them)."""
+        problem, n_dof = self.problem, self.problem.vehicle.n_dof
+        ch_f, _, ch_r, _ = axle_coefficients(problem.vehicle)
+        self._h_columns = [
+            np.stack([ch, n_dof + ch, 2 * n_dof + ch], axis=-1) for ch in (ch_f, ch_r)
+        ]
+        map_scales = self.channel_scales * problem.channel_noise_scale  # sensor gains, ...
+        self._axle_scales = [map_scales[ch][None, :, None] for ch in (ch_f, ch_r)]
 
     def describe(self) -> str:
         if self.sigma == 1.0 and np.any(self.channel_scales != 1.0):
