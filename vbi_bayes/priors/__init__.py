@@ -1,7 +1,8 @@
 """Priors of the free parameters: the distributions, the registry of their specs, `PriorSet`.
 
-The distributions include the damage prior (`MostlyIntact`); `PriorSet` is the set of all free
-parameters' priors.
+The distributions include the damage priors (`MostlyIntact`, and `DamageChain`: its indicators
+a Markov chain along the beam, joined by `damage_chain.DamageChainPriorSet`); `PriorSet` is the
+set of all free parameters' priors.
 
 The built-in distributions are registered here, explicitly; `register_distribution` adds a
 user's own prior class (a `Prior` with its ``dist`` name) to the specs of model files and
@@ -9,6 +10,7 @@ user's own prior class (a `Prior` with its ``dist`` name) to the specs of model 
 """
 
 from vbi_bayes.priors.damage import MostlyIntact
+from vbi_bayes.priors.damage_chain import DamageChain
 from vbi_bayes.priors.distributions import (
     LogNormal,
     LogUniform,
@@ -20,11 +22,12 @@ from vbi_bayes.priors.distributions import (
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.priors.registry import DISTRIBUTIONS, prior_from_spec, register_distribution
 
-for _cls in (Uniform, LogUniform, Normal, LogNormal, TruncatedNormal, MostlyIntact):
+for _cls in (Uniform, LogUniform, Normal, LogNormal, TruncatedNormal, MostlyIntact, DamageChain):
     register_distribution(_cls)
 
 __all__ = [
     "DISTRIBUTIONS",
+    "DamageChain",
     "LogNormal",
     "LogUniform",
     "MostlyIntact",

@@ -90,6 +90,7 @@ def test_spec_forms():
     assert prior_from_spec("EI_1", " lognormal : 2 : 0.3 ") == LogNormal(2.0, 0.3)
     assert set(DISTRIBUTIONS) == {
         "uniform", "loguniform", "normal", "lognormal", "truncnormal", "damage",
+        "damage_chain",
     }  # fmt: skip
 
 
