@@ -33,6 +33,7 @@ from vbi_bayes.likelihood.whitened import WhitenedLikelihood
 from vbi_bayes.noise import NOISE_MODELS
 from vbi_bayes.physics.vehicle import build_vehicle
 from vbi_bayes.posterior.settings import InferenceSettings, default_prior
+from vbi_bayes.priors.damage_chain import chained
 from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers.laplace import ascend
 from vbi_bayes.samplers.modes import search_box
@@ -169,10 +170,11 @@ def build_posterior(
     likelihood, defaults = _pass_likelihood(
         _inverse_problem(ds, model, settings, source, solver), settings, model.source
     )
-    priors = PriorSet({
+    # chained: columns with the damage_chain prior joined into one chain along the beam
+    priors = chained(PriorSet({
         name: settings.priors.get(name, defaults.get(name, default_prior(model, name)))
         for name in likelihood.names
-    })  # fmt: skip
+    }))  # fmt: skip
     truths: dict[str, float] = {}
     if int(ds.attrs.get("simulated", 0)):
         truths = {name: _true_multiplier(ds, model, name) for name in settings.free}
@@ -363,10 +365,10 @@ def _build_multipass(
         cross = CrossPassTerm(problems, lanes=lanes, noises=noises)
     likelihood = MultiPassLikelihood(passes, cross_pass=cross)
     # A pass's own parameter NAME@k takes the prior given for NAME.
-    priors = PriorSet({
+    priors = chained(PriorSet({
         name: settings.priors.get(name.partition("@")[0], default_prior(models[0], name))
         for name in likelihood.names
-    })  # fmt: skip
+    }))  # fmt: skip
     simulated = [bool(int(d.attrs.get("simulated", 0))) for d in datasets]
     truths: dict[str, float] = {}
     for name in likelihood.names:
