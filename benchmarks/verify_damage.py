@@ -44,12 +44,16 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.optimize
+import scipy.special
 
 from vbi_bayes.campaign import parse_speeds, plan_campaign, uniform_passes
 from vbi_bayes.config import load_model
+from vbi_bayes.errors import ConfigError
 from vbi_bayes.likelihood.multipass import MultiPassLikelihood, problems_from_datasets
 from vbi_bayes.posterior.damage_map import detection_rates, summarize_damage, true_reductions
-from vbi_bayes.priors.damage import MostlyIntact
+from vbi_bayes.priors.damage import DEFAULT_THRESHOLD, MostlyIntact
+from vbi_bayes.priors.damage_chain import DamageChain
+from vbi_bayes.priors.registry import prior_from_spec
 from vbi_bayes.simulation import simulate
 
 ZONE = "bridge.damage=[{x_start = 6.5, x_end = 8.5, reduction = 0.2}]"
@@ -81,6 +85,12 @@ def multipass(data, nominal, n: int) -> MultiPassLikelihood:
 
 
 def parse_prior(spec: str) -> MostlyIntact:
+    """``W:S:M:U`` (`MostlyIntact`) or a damage prior's full spec (``damage_chain:...``)."""
+    if spec[:1].isalpha():
+        prior = prior_from_spec("EI_j", spec)
+        if not isinstance(prior, MostlyIntact):
+            raise ConfigError(f"--prior {spec!r}: not a damage prior")
+        return prior
     w, s, m, u = (float(v) for v in spec.split(":"))
     return MostlyIntact(w, s, m, u)
 
@@ -161,42 +171,41 @@ def quadratic_model(loglike, u0: np.ndarray, step: float):
 
 
 def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100, cells=96,
-          swaps=False):  # fmt: skip
-    """Draws (n_chains * (sweeps - burn), n) of u from exp(quadratic) x prior(e^u) e^u.
+          swaps=False, lines=False, line_cells=256, thin=1, start="mode"):  # fmt: skip
+    """Draws (n_chains * (sweeps - burn) / thin, n) of u from exp(quadratic) x prior(e^u) e^u.
 
-    Each coordinate is drawn from its exact conditional: Gaussian from the quadratic (mean
-    mu, sd s) times the prior, tabulated on ``cells`` cells over mu +- 6 s within the
-    support (the prior density is bounded, so the conditional's mass lies there), a cell
-    drawn by its mass and the point uniformly inside it. ``swaps``: after each sweep, a
-    Metropolis swap of each pair of neighbours' values (the prior is the same on every
-    element, so only the quadratic changes): it moves a loss from one element to the next,
-    which single-coordinate draws cannot where neighbours trade stiffness."""
+    Each sweep draws every coordinate from its conditional (`line_move` along e_j: a griddy
+    proposal on ``cells`` cells, Metropolised, so exact). ``lines``: then the same move along
+    each neighbour pair's direction e_j - e_{j+1} (``line_cells`` cells: that line spans most of
+    the support): it transfers loss from one element to the next, which coordinate draws
+    cannot where neighbours trade stiffness (the likelihood's weakest directions are these
+    differences; its well-measured ones their sums). ``swaps``: after each sweep, a Metropolis
+    swap of each pair of neighbours' values (the first remedy, kept for the runs made with it;
+    the line moves include the swap's point). ``start``: "mode" (chains started near the
+    expansion point u0, the posterior mode) or "prior" (each element drawn from the prior:
+    overdispersed, so that R-hat across chains can expose a chain that has not mixed)."""
     n = u0.size
+    if swaps and isinstance(prior, DamageChain):
+        raise ValueError("swap moves need a prior that swapping neighbours leaves unchanged")
     lo, hi = COORDS.from_h(prior.support[0]), COORDS.from_h(prior.support[1])
-    # Start near the expansion point, the posterior mode (a Gibbs chain moves by conditional
-    # sds, far less than the marginal ones where the elements trade stiffness).
-    u = np.clip(u0 + 0.005 * rng.standard_normal((n_chains, n)), lo + 1e-9, hi - 1e-9)
-    sd = 1.0 / np.sqrt(np.diag(P))
-    frac = (np.arange(cells) + 0.5) / cells
+    if start == "prior":
+        u = COORDS.from_h(prior.sample(rng, (n_chains, n)))
+    else:
+        u = u0 + 0.005 * rng.standard_normal((n_chains, n))
+    u = np.clip(u, lo + 1e-9, hi - 1e-9)
+    passes = [[([j], [1.0], cells) for j in range(n)]]
+    if lines:
+        passes.append([([j, j + 1], [1.0, -1.0], line_cells) for j in range(n - 1)])
+    windows = ChainWindows(prior) if isinstance(prior, DamageChain) else IndependentWindows(prior)
     out = []
     for sweep in range(sweeps):
-        for j in range(n):
-            d = u - u0
-            mu = u0[j] + (g[j] - d @ P[j] + P[j, j] * d[:, j]) / P[j, j]
-            left = np.clip(mu - 6 * sd[j], lo, max(lo, hi - 12 * sd[j]))
-            right = np.minimum(left + 12 * sd[j], hi)
-            t = left[:, None] + frac[None, :] * (right - left)[:, None]
-            logp = (
-                -0.5 * ((t - mu[:, None]) / sd[j]) ** 2
-                + prior.logpdf(COORDS.to_h(t))
-                + COORDS.log_jac(t)
-            )
-            p = np.exp(logp - logp.max(axis=1, keepdims=True))
-            c = np.cumsum(p, axis=1)
-            k = np.argmax(c >= rng.random(n_chains)[:, None] * c[:, -1:], axis=1)
-            u[:, j] = left + (k + rng.random(n_chains)) * (right - left) / cells
+        Pd = (u - u0) @ P  # kept up to date by the moves; recomputed against drift
+        for moves in passes:  # each pass left to right, as `ChainWindows` needs
+            windows.start(u)
+            for idx, coef, m in moves:
+                line_move(u, Pd, idx, coef, u0, g, P, windows.logpdf(idx), rng, m, lo, hi)
+                windows.moved(idx[0], u)
         if swaps:
-            Pd = (u - u0) @ P
             for j in range(n - 1):
                 dj = u[:, j + 1] - u[:, j]  # u_j += dj, u_j+1 -= dj
                 curv = P[j, j] - 2 * P[j, j + 1] + P[j + 1, j + 1]
@@ -204,9 +213,130 @@ def gibbs(u0, g, P, prior: MostlyIntact, rng, n_chains=64, sweeps=300, burn=100,
                 ok = np.log(rng.random(n_chains)) < dq
                 u[ok, j], u[ok, j + 1] = u[ok, j + 1], u[ok, j]
                 Pd[ok] += dj[ok, None] * (P[j] - P[j + 1])
-        if sweep >= burn:
+        if sweep >= burn and (sweep - burn) % thin == 0:
             out.append(u.copy())
     return np.concatenate(out)
+
+
+class IndependentWindows:
+    """The log prior of a window of elements under an independent prior (`MostlyIntact`):
+    the sum of its elements' (the others do not enter). The interface of `ChainWindows`."""
+
+    def __init__(self, prior: MostlyIntact) -> None:
+        self.prior = prior
+
+    def start(self, u: np.ndarray) -> None:
+        """A pass over the elements begins at the state u (nothing to prepare)."""
+
+    def logpdf(self, idx):
+        """x (chains, m, len(idx)) -> the window's log prior in u (chains, m)."""
+        return lambda x: np.sum(self.prior.logpdf(COORDS.to_h(x)) + COORDS.log_jac(x), axis=-1)
+
+    def moved(self, j: int, u: np.ndarray) -> None:
+        """Element j has its new value in u (nothing to update)."""
+
+
+def _step(a: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """log sum_a exp(a[..., a] + T[a, b]) -> (..., b), for the chain's two states (explicit:
+    scipy's logsumexp costs far more on these small trailing axes)."""
+    return np.stack([np.logaddexp(a[..., 0] + T[0, b], a[..., 1] + T[1, b]) for b in (0, 1)], -1)
+
+
+class ChainWindows(IndependentWindows):
+    """The log prior of a window of consecutive elements j..k under `DamageChain`, given the
+    others: the indicator chain's forward message into j (from the elements before it) and
+    backward message out of k (from those after), summed over the window's own indicator
+    paths. The backward messages are computed at the start of a pass; a pass moves windows
+    left to right, and after each the forward message is carried one element on (`moved`):
+    the elements behind the window have their new values, those ahead not yet."""
+
+    def _emission(self, x: np.ndarray) -> np.ndarray:
+        return self.prior.log_components(COORDS.to_h(x)) + COORDS.log_jac(x)[..., None]
+
+    def start(self, u: np.ndarray) -> None:
+        T, e = self.prior.log_transition, self._emission(u)  # e: (chains, n, 2)
+        n = u.shape[1]
+        self.back = np.zeros((n, len(u), 2))  # log p(h_k+1..n | z_k)
+        for k in range(n - 2, -1, -1):
+            self.back[k] = _step(e[:, k + 1] + self.back[k + 1], T.T)
+        self.into = np.broadcast_to(self.prior.log_initial, (len(u), 2))  # log p(z_j, h_<j)
+
+    def logpdf(self, idx):
+        T, into, back = self.prior.log_transition, self.into, self.back[idx[-1]]
+
+        def window(x):  # x: (chains, m, k)
+            e = self._emission(x)
+            a = into[:, None, :] + e[:, :, 0]
+            for i in range(1, e.shape[2]):
+                a = _step(a, T) + e[:, :, i]
+            return np.logaddexp(*np.moveaxis(a + back[:, None, :], -1, 0))
+
+        return window
+
+    def moved(self, j: int, u: np.ndarray) -> None:
+        self.into = _step(self.into + self._emission(u[:, j]), self.prior.log_transition)
+
+
+#: The share of a line move's proposals drawn uniformly over the whole line inside the
+#: support (the rest from the grid): the proposal then has no gap, so a chain that finds
+#: itself outside the grid (the conditional's +- 6 sd) can still leave.
+UNIFORM_SHARE = 0.02
+
+
+def line_move(u, Pd, idx, coef, u0, g, P, log_prior, rng, cells: int, lo, hi):
+    """Move every chain (rows of u) along the direction a = sum_k coef_k e_idx_k, exactly.
+
+    Along a line the density is the quadratic's Gaussian in the step t (mean mu, sd
+    1 / sqrt(a'Pa); the same for every point of the line) times the prior of the moved
+    elements. The proposal: a cell of a grid over mu +- 6 sd within the support, drawn by
+    the density at its centre, and a point uniform inside it (or, with `UNIFORM_SHARE`, a
+    point uniform on the line): an independence proposal on the line, accepted by the
+    Metropolis-Hastings ratio, so the move leaves the surrogate exactly invariant (the
+    griddy draw alone would be the conditional only to the grid's resolution). ``log_prior``:
+    the moved elements' log prior (Jacobian included) given the others, of their values
+    (chains, m, len(idx)) (`IndependentWindows.logpdf`). Updates u and Pd = (u - u0) P in
+    place; returns the acceptance rate."""
+    idx, c = np.asarray(idx), np.asarray(coef, dtype=float)
+    aP = c @ P[idx]
+    curv = float(c @ aP[idx])
+    sd = 1.0 / np.sqrt(curv)
+    mu = (g[idx] - Pd[:, idx]) @ c / curv
+    x0 = u[:, idx]
+    with np.errstate(divide="ignore"):
+        t1, t2 = (lo - x0) / c, (hi - x0) / c
+    tlo, thi = np.minimum(t1, t2).max(axis=1), np.maximum(t1, t2).min(axis=1)
+    left = np.clip(mu - 6 * sd, tlo, np.maximum(tlo, thi - 12 * sd))
+    right = np.minimum(left + 12 * sd, thi)
+    width = np.maximum((right - left) / cells, 1e-300)
+
+    def log_target(t):  # (chains, m) steps -> log density up to a constant per chain
+        x = x0[:, None, :] + t[..., None] * c
+        inside = -0.5 * curv * (t - mu[:, None]) ** 2
+        return inside + log_prior(x)
+
+    rows = np.arange(len(u))
+    logp = log_target(left[:, None] + (np.arange(cells) + 0.5) / cells * (right - left)[:, None])
+    log_cell = logp - scipy.special.logsumexp(logp, axis=1, keepdims=True)
+    log_uniform = -np.log(np.maximum(thi - tlo, 1e-300))
+
+    def log_q(t):  # the proposal's density at steps t (chains,)
+        k = np.floor((t - left) / width).astype(int)
+        on = (k >= 0) & (k < cells)
+        grid = np.where(on, log_cell[rows, np.clip(k, 0, cells - 1)] - np.log(width), -np.inf)
+        return np.logaddexp(np.log1p(-UNIFORM_SHARE) + grid, np.log(UNIFORM_SHARE) + log_uniform)
+
+    cum = np.cumsum(np.exp(log_cell), axis=1)
+    k = np.minimum(np.argmax(cum >= rng.random(len(u))[:, None] * cum[:, -1:], axis=1), cells - 1)
+    t = left + (k + rng.random(len(u))) * width
+    wide = rng.random(len(u)) < UNIFORM_SHARE
+    t[wide] = tlo[wide] + rng.random(wide.sum()) * (thi - tlo)[wide]
+    lt = log_target(np.stack([t, np.zeros_like(t)], axis=1))
+    log_ratio = lt[:, 0] - lt[:, 1] + log_q(np.zeros_like(t)) - log_q(t)
+    ok = np.log(rng.random(len(u))) < log_ratio
+    t = np.where(ok, t, 0.0)
+    u[:, idx] += t[:, None] * c
+    Pd += t[:, None] * aP
+    return float(ok.mean())
 
 
 @dataclasses.dataclass
@@ -220,8 +350,12 @@ class Surrogate:
 
 
 def log_prior_u(prior: MostlyIntact, u: np.ndarray) -> np.ndarray:
-    """log prior density of u = log h (rows), the Jacobian e^u included."""
-    return np.sum(prior.logpdf(COORDS.to_h(u)) + COORDS.log_jac(u), axis=-1)
+    """log prior density of u (rows; `COORDS`), the Jacobian included (`DamageChain`: its
+    joint density along the elements)."""
+    h, jac = COORDS.to_h(u), np.sum(COORDS.log_jac(u), axis=-1)
+    if isinstance(prior, DamageChain):
+        return prior.joint_logpdf(h) + jac
+    return np.sum(prior.logpdf(h), axis=-1) + jac
 
 
 #: Start of the mode search: h = 0.998 for every element (inside the intact spike).
@@ -276,16 +410,19 @@ SWEEP_GIBBS = (32, 150, 50, 64)
 
 def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float = 5e-4,
                         n_weighted: int = 800, run=HEADLINE_GIBBS,
-                        quadratic=quadratic_model, swaps=False) -> Surrogate:  # fmt: skip
+                        quadratic=quadratic_model, swaps=False, mode=None,
+                        **moves) -> Surrogate:  # fmt: skip
     """The cheap posterior of EI_1..EI_n (see the module docstring): the quadratic model at
     the posterior mode (`posterior_mode`) times the exact prior, sampled by Gibbs, then
     importance-corrected with the exact likelihood. ``quadratic``: see `posterior_mode`;
-    ``swaps``: see `gibbs`."""
-    u0, f0, g, P, evaluations, moves = posterior_mode(loglike, prior, n, step,
-                                                      quadratic=quadratic)  # fmt: skip
+    ``swaps`` and ``moves`` (lines, thin, start, line_cells): see `gibbs`; ``mode``:
+    `posterior_mode`'s result when already known (a cached one: the sampler alone reruns)."""
+    if mode is None:
+        mode = posterior_mode(loglike, prior, n, step, quadratic=quadratic)
+    u0, f0, g, P, evaluations, moves_made = mode
     chains, sweeps, burn, cells = run
     U = gibbs(u0, g, P, prior, rng, n_chains=chains, sweeps=sweeps, burn=burn, cells=cells,
-              swaps=swaps)  # fmt: skip
+              swaps=swaps, **moves)  # fmt: skip
     V = U[rng.choice(len(U), n_weighted, replace=False)]
     d = V - u0
     quad = f0 + d @ g - 0.5 * np.einsum("ij,jk,ik->i", d, P, d)
@@ -295,7 +432,139 @@ def surrogate_posterior(loglike, prior: MostlyIntact, n: int, rng, step: float =
     w /= w.sum()
     pick = rng.choice(n_weighted, size=4000, p=w)
     return Surrogate(COORDS.to_h(V[pick]), COORDS.to_h(U), float(1.0 / np.sum(w**2)), n_weighted,
-                     evaluations, moves)  # fmt: skip
+                     evaluations, moves_made)  # fmt: skip
+
+
+def chain_diagnostics(raw: np.ndarray, n_chains: int) -> dict:
+    """Mixing of `gibbs`'s draws of h (sweep-major, chain-minor rows), per element's reduction
+    1 - h: the plain Gelman-Rubin R-hat across the chains (the figure of the first runs), the
+    rank-normalised split R-hat and the bulk ESS (arviz), and the split R-hat of the damage
+    indicator (reduction > 5 %: does every chain agree on P(damaged)?)."""
+    import arviz_stats as azs
+
+    n = raw.shape[-1]
+    red = (1 - raw).reshape(-1, n_chains, n).transpose(1, 0, 2)  # (chain, draw, n)
+    m = red.shape[1]
+    within = red.var(axis=1, ddof=1).mean(axis=0)
+    between = m * red.mean(axis=1).var(axis=0, ddof=1)
+    plain = np.sqrt(((m - 1) / m * within + between / m) / np.maximum(within, 1e-300))
+    rank = np.array([float(azs.rhat(red[..., j])) for j in range(n)])
+    ess = np.array([float(azs.ess(red[..., j])) for j in range(n)])
+    flag = (red > DEFAULT_THRESHOLD).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):  # NaN where no chain ever flags it
+        ind = np.array([float(azs.rhat(flag[..., j], method="split")) for j in range(n)])
+    return {"max_rhat": float(plain.max()), "max_rhat_rank": float(rank.max()),
+            "argmax_rhat_rank": int(rank.argmax()) + 1, "min_ess_bulk": float(ess.min()),
+            "max_rhat_indicator": float(np.nanmax(ind)) if np.isfinite(ind).any() else None,
+            "rhat_rank": rank.tolist(), "ess_bulk": ess.tolist()}  # fmt: skip
+
+
+#: The sampler check's case (`part_check`): 6 elements, the loss of 20 % of EI (v = -0.25)
+#: in elements 3 and 4, "measured" by Gaussian rows (value, sd): each element's own
+#: flexibility and each neighbour pair's sum. The pair 3-4's sum is tight, the elements
+#: themselves loose: the data fix the zone's total, not its split, and the prior prefers the
+#: loss in one element (v = -0.5) to two, so the posterior has two modes (the loss in 3 or
+#: in 4) that single-coordinate draws cannot join. The precision is tridiagonal, so the
+#: exact marginals come from a forward-backward pass on a fine grid (`chain_marginals`).
+CHECK_TRUTH = np.array([0.0, 0.0, -0.25, -0.25, 0.0, 0.0])
+CHECK_SD_OWN = np.array([0.02, 0.05, 0.3, 0.3, 0.05, 0.02])
+CHECK_SD_SUM = np.array([0.05, 0.3, 0.01, 0.3, 0.05])
+
+
+def check_case():
+    """(g, P) of the check's quadratic about u0 = 0: the Gaussian rows of `CHECK_TRUTH`."""
+    n = CHECK_TRUTH.size
+    S = np.eye(n, k=0)[:-1] + np.eye(n, k=1)[:-1]  # rows e_j + e_j+1
+    P = S.T @ np.diag(CHECK_SD_SUM**-2) @ S + np.diag(CHECK_SD_OWN**-2)
+    g = S.T @ (S @ CHECK_TRUTH / CHECK_SD_SUM**2) + CHECK_TRUTH / CHECK_SD_OWN**2
+    return g, P
+
+
+def chain_marginals(prior: MostlyIntact, points: int = 2400):
+    """The exact marginals of the check case's density exp(g.v - v'Pv / 2) x prior, P
+    tridiagonal: on a grid of ``points`` cells over the support in v, the unary factors
+    (each element's own row and prior, Jacobian included) and the pair factors (each
+    neighbour sum's row, <= 1) joined by a forward and a backward pass. Under `DamageChain`
+    the chain's state is (v_j, z_j) (the value and the indicator): the unary factor is then
+    the indicator's component and the pair factor carries the indicators' transition.
+    Returns the grid (cell centres) and the marginal probabilities (n, points) of its cells."""
+    lo, hi = COORDS.from_h(prior.support[0]), COORDS.from_h(prior.support[1])
+    v = lo + (np.arange(points) + 0.5) * (hi - lo) / points
+    n = CHECK_TRUTH.size
+    if isinstance(prior, DamageChain):
+        comp = np.moveaxis(prior.log_components(COORDS.to_h(v)), -1, 0)  # (2, points)
+        T, start = np.exp(prior.log_transition), np.exp(prior.log_initial)
+    else:
+        comp, T, start = prior.logpdf(COORDS.to_h(v))[None], np.ones((1, 1)), np.ones(1)
+    unary = np.array([comp - 0.5 * ((v - CHECK_TRUTH[j]) / CHECK_SD_OWN[j]) ** 2
+                      for j in range(n)]) + COORDS.log_jac(v)  # (n, K, points)  # fmt: skip
+    unary = np.exp(unary - unary.max(axis=(1, 2), keepdims=True))
+    s = CHECK_TRUTH[:-1] + CHECK_TRUTH[1:]
+    pair = [np.exp(-0.5 * ((v[:, None] + v[None, :] - s[j]) / CHECK_SD_SUM[j]) ** 2)
+            for j in range(n - 1)]  # fmt: skip
+    a = start[:, None] * unary[0]
+    fwd, bwd = [a / a.sum()], [np.ones_like(unary[0])]
+    for j in range(1, n):
+        a = unary[j] * (T.T @ (fwd[-1] @ pair[j - 1]))
+        fwd.append(a / a.sum())
+    for j in range(n - 2, -1, -1):
+        b = (T @ (unary[j + 1] * bwd[0])) @ pair[j].T
+        bwd.insert(0, b / b.sum())
+    marg = (np.array(fwd) * np.array(bwd)).sum(axis=1)  # the indicators summed out
+    return v, marg / marg.sum(axis=1, keepdims=True)
+
+
+def part_check(args) -> dict:
+    """`gibbs` against the exact marginals of the check case (`CHECK_TRUTH`): under the
+    damage prior with and without the line moves, under `DamageChain` (``--check-stay``)
+    with them: per element P(damaged), the mean reduction and its 5 / 95 % quantiles, each
+    sampled figure with its Monte Carlo error (the spread over independent chains)."""
+    global COORDS
+    COORDS = FLEXIBILITY
+    prior = parse_prior(args.prior_spec.removeprefix("damage:"))
+    chain = DamageChain(*dataclasses.astuple(prior), stay=args.check_stay)
+    g, P = check_case()
+    n = g.size
+    out = {"part": "check", "stay": args.check_stay}
+    runs = (("damage, coordinates + swaps", prior, {"swaps": True}),
+            ("damage, lines", prior, {"lines": True}),
+            ("damage_chain, lines", chain, {"lines": True}))  # fmt: skip
+    for name, pr, moves in runs:
+        v, marg = chain_marginals(pr)
+        red = 1 - COORDS.to_h(v)
+        cdf = np.cumsum(marg[:, ::-1], axis=1)  # over the reduction, ascending
+        exact = {"P": marg[:, red > DEFAULT_THRESHOLD].sum(axis=1), "mean": marg @ red,
+                 "q05": red[::-1][np.argmax(cdf >= 0.05, axis=1)],
+                 "q95": red[::-1][np.argmax(cdf >= 0.95, axis=1)]}  # fmt: skip
+        chains, sweeps, burn = 64, args.check_sweeps, args.check_sweeps // 4
+        t0 = time.perf_counter()
+        U = gibbs(np.zeros(n), g, P, pr, np.random.default_rng(args.seed), n_chains=chains,
+                  sweeps=sweeps, burn=burn, start="prior", **moves)  # fmt: skip
+        wall = time.perf_counter() - t0
+        R = (1 - COORDS.to_h(U)).reshape(-1, chains, n)  # (draw, chain, n)
+        per_chain = {"P": (R > DEFAULT_THRESHOLD).mean(axis=0), "mean": R.mean(axis=0)}
+        got = {k: x.mean(axis=0) for k, x in per_chain.items()}
+        got["q05"], got["q95"] = np.quantile(R.reshape(-1, n), [0.05, 0.95], axis=0)
+        err = {k: x.std(axis=0, ddof=1) / np.sqrt(chains) for k, x in per_chain.items()}
+        diag = chain_diagnostics(COORDS.to_h(U), chains)
+        print(f"\n{name}: {chains} chains x {sweeps} sweeps ({burn} burn-in), {wall:.1f} s, "
+              f"R-hat (rank) <= {diag['max_rhat_rank']:.3f}")  # fmt: skip
+        print(f"{'el.':>4} {'P exact':>8} {'P Gibbs':>15} {'mean exact':>10} {'mean Gibbs':>17} "
+              f"{'q05, q95 exact':>15} {'q05, q95 Gibbs':>15}")  # fmt: skip
+        for j in range(n):
+            print(f"{j + 1:4d} {exact['P'][j]:8.3f} {got['P'][j]:7.3f} +- {err['P'][j]:.3f} "
+                  f"{exact['mean'][j]:10.4f} {got['mean'][j]:8.4f} +- {err['mean'][j]:.4f} "
+                  f"{exact['q05'][j]:7.3f} {exact['q95'][j]:7.3f} "
+                  f"{got['q05'][j]:7.3f} {got['q95'][j]:7.3f}")  # fmt: skip
+        dP = np.abs(got["P"] - exact["P"])
+        z = dP / np.maximum(err["P"], 1e-3)
+        print(f"max |P - exact| {dP.max():.3f} (max {z.max():.1f} Monte Carlo errors)")
+        out[name] = {"exact": {k: x.tolist() for k, x in exact.items()},
+                     **{k: x.tolist() for k, x in got.items()},
+                     "mcse_P": err["P"].tolist(), "mcse_mean": err["mean"].tolist(),
+                     "max_abs_dP": float(dP.max()), "max_dP_in_mcse": float(z.max()),
+                     "wall_s": wall, "max_rhat_rank": diag["max_rhat_rank"]}  # fmt: skip
+    return out
 
 
 def headline_data(args):
@@ -542,7 +811,7 @@ def plot_sweep(summary: dict, noise: float, path: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("part", choices=["headline", "prelude", "sweep", "plot"])
+    parser.add_argument("part", choices=["headline", "prelude", "sweep", "plot", "check"])
     parser.add_argument("--elements", type=int, default=16)
     parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--noise", type=float, default=0.01)
@@ -551,6 +820,9 @@ def main() -> None:
     parser.add_argument("--walkers", type=int, default=32)
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--replicates", type=int, default=20)
+    parser.add_argument("--check-sweeps", type=int, default=2000, help="check: Gibbs sweeps")
+    parser.add_argument("--check-stay", type=float, default=0.75,
+                        help="check: the damage_chain prior's stay")  # fmt: skip
     parser.add_argument("--json", help="also write the JSON line to this file")
     parser.add_argument("--plot", help="sweep, plot: the figure (PNG)")
     parser.add_argument(
@@ -570,7 +842,8 @@ def main() -> None:
             summary.update(done["summary"])
         plot_sweep(summary, done["headline_noise"], args.plot)
         return
-    parts = {"headline": part_headline, "prelude": part_prelude, "sweep": part_sweep}
+    parts = {"headline": part_headline, "prelude": part_prelude, "sweep": part_sweep,
+             "check": part_check}  # fmt: skip
     out = parts[args.part](args)
     line = json.dumps({"verify_damage": out})
     print(line)

@@ -75,7 +75,8 @@ tyre = _benchmark("verify_tyre_damping")
 
 
 def true_reduction() -> np.ndarray:
-    """Per element, the reduction of VBI-2D's case (the zones' edges are nodes)."""
+    """Per element, the reduction of VBI-2D's case (the zones' edges are nodes; `ZONES`,
+    none for ``--intact``)."""
     x = (np.arange(N_ELEMENTS) + 0.5) * LENGTH / N_ELEMENTS
     out = np.zeros(N_ELEMENTS)
     for a, b, r in ZONES:
@@ -149,8 +150,25 @@ def one_seed(records: list, seed: int, args, prior) -> dict:
     rng = np.random.default_rng(seed)
     damage.COORDS = damage.FLEXIBILITY if args.coords == "flexibility" else damage.LOG
     quadratic = gauss_newton_model if args.model == "gauss-newton" else damage.quadratic_model
+    mode, cache = None, None
+    if args.mode_cache:  # the mode and its model of log L: the costly part, kept per case
+        name = f"{args.record.name.split('.')[0]}_seed{seed}_{args.noise:g}pct_{len(records)}"
+        cache = args.mode_cache / f"mode_{name}passes_{args.prior.replace(':', '_')}.npz"
+        if cache.exists():
+            with np.load(cache) as z:
+                mode = (z["u0"], float(z["f0"]), z["g"], z["P"], int(z["evaluations"]),
+                        int(z["moves"]))  # fmt: skip
+    if mode is None:
+        mode = damage.posterior_mode(loglike, prior, N_ELEMENTS, 5e-4, quadratic=quadratic)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(cache, u0=mode[0], f0=mode[1], g=mode[2], P=mode[3],
+                     evaluations=mode[4], moves=mode[5])  # fmt: skip
+    run = (args.chains, args.sweeps, args.burn, damage.HEADLINE_GIBBS[3])
     sur = damage.surrogate_posterior(loglike, prior, N_ELEMENTS, rng, n_weighted=args.weighted,
-                                     quadratic=quadratic, swaps=not args.no_swaps)  # fmt: skip
+                                     run=run, quadratic=quadratic, mode=mode,
+                                     swaps=args.sampler == "swaps", lines=args.sampler == "lines",
+                                     thin=args.thin, start=args.start)  # fmt: skip
     wall = time.perf_counter() - t0
     truth = true_reduction()
     fig = damage.damage_figures(sur.draws, truth)
@@ -166,19 +184,14 @@ def one_seed(records: list, seed: int, args, prior) -> dict:
         ess=round(sur.ess, 1), n_weighted=sur.n_weighted,
         coverage=float(np.mean(fig["covers"])), zones_found=zones, zone_P=zone_P,
         max_P_intact=float(P[truth == 0].max()),
-        min_P_damaged=float(P[truth > 0].min()),
+        min_P_damaged=float(P[truth > 0].min()) if np.any(truth > 0) else None,
     )  # fmt: skip
-    # Mixing of the Gibbs chains (before the importance correction): Gelman-Rubin R-hat of
-    # each element's reduction across the chains (raw draws: sweep-major, chain-minor).
-    chains = damage.HEADLINE_GIBBS[0]
-    raw = (1 - sur.raw).reshape(-1, chains, N_ELEMENTS)  # (kept sweeps, chains, n)
-    within = raw.var(axis=0, ddof=1).mean(axis=0)
-    between = raw.shape[0] * raw.mean(axis=0).var(axis=0, ddof=1)
-    m = raw.shape[0]
-    rhat = np.sqrt(((m - 1) / m * within + between / m) / np.maximum(within, 1e-300))
-    fig["max_rhat"] = float(rhat.max())
+    # Mixing of the Gibbs chains (before the importance correction), per element's reduction.
+    fig.update(damage.chain_diagnostics(sur.raw, args.chains), sampler=args.sampler,
+               gibbs={"chains": args.chains, "sweeps": args.sweeps, "burn": args.burn,
+                      "thin": args.thin, "start": args.start})  # fmt: skip
     fig["passes"] = bool(fig["coverage"] >= 0.9 and all(zones) and fig["max_P_intact"] <= 0.5)
-    fig["passes_by_zone"] = bool(fig["coverage"] >= 0.9 and min(zone_P) > 0.9
+    fig["passes_by_zone"] = bool(fig["coverage"] >= 0.9 and all(p > 0.9 for p in zone_P)
                                  and fig["max_P_intact"] <= 0.5)  # fmt: skip
     return fig
 
@@ -224,8 +237,24 @@ def main() -> None:
                         help="the surrogate's coordinates (verify_damage.Coordinates)")  # fmt: skip
     parser.add_argument("--extra", action="append", default=[], metavar="SPEED:FILE",
                         help="another pass: a VBI-2D record (csv.gz) at SPEED m/s")  # fmt: skip
-    parser.add_argument("--no-swaps", action="store_true",
-                        help="Gibbs without the neighbour swaps (verify_damage.gibbs)")  # fmt: skip
+    parser.add_argument("--sampler", choices=("lines", "swaps", "coordinates"), default="lines",
+                        help="verify_damage.gibbs's moves: coordinates and neighbour-pair "
+                        "lines (mixes), coordinates and swaps (the first runs), coordinates "
+                        "alone")  # fmt: skip
+    parser.add_argument("--chains", type=int, default=48)
+    parser.add_argument("--sweeps", type=int, default=1200)
+    parser.add_argument("--burn", type=int, default=400)
+    parser.add_argument("--thin", type=int, default=2)
+    parser.add_argument("--start", choices=("prior", "mode"), default="prior",
+                        help="the chains' start: prior draws (overdispersed) or the "
+                        "mode")  # fmt: skip
+    parser.add_argument("--record", type=Path, default=RECORD,
+                        help="the first pass (10 m/s), a VBI-2D record (csv.gz)")  # fmt: skip
+    parser.add_argument("--intact", action="store_true",
+                        help="the records are of the intact beam (no damage zone)")  # fmt: skip
+    parser.add_argument("--mode-cache", type=Path, metavar="DIR",
+                        help="keep (and reuse) each case's posterior mode and its model of "
+                        "log L here")  # fmt: skip
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path)
     parser.add_argument("--merge", nargs="+", type=Path, metavar="JSON",
@@ -237,7 +266,7 @@ def main() -> None:
         out = {**runs[0], "seeds": [s for r in runs for s in r["seeds"]]}
         for r in out["seeds"]:
             print(f"seed {r['seed']}: coverage {r['coverage']:.3f}, zone P {r['zone_P']}, "
-                  f"min P damaged {r['min_P_damaged']:.3f}, max P intact "
+                  f"min P damaged {r['min_P_damaged']}, max P intact "
                   f"{r['max_P_intact']:.3f}, ESS {r['ess']:.0f}: per element "
                   f"{'PASS' if r['passes'] else 'FAIL'}")  # fmt: skip
         if args.json:
@@ -246,7 +275,10 @@ def main() -> None:
             plot(out["seeds"], args.plot)
         return
     prior = damage.parse_prior(args.prior)
-    records = [tyre.read_record(RECORD)]
+    global ZONES
+    if args.intact:
+        ZONES = ()
+    records = [tyre.read_record(args.record)]
     for extra in args.extra:  # more passes: SPEED:FILE, VBI-2D records made as its README says
         speed, _, path = extra.partition(":")
         records.append(tyre.read_record(Path(path), float(speed)))
@@ -257,14 +289,17 @@ def main() -> None:
         results.append(r)
         damage.print_map(f"seed {seed}, {args.noise:g} % noise", r, truth, LENGTH / N_ELEMENTS)
         print(f"seed {seed}: coverage {r['coverage']:.3f}, zones found {r['zones_found']} "
-              f"(every element P > 0.9; the zone as a whole: P {r['zone_P'][0]:.3f}, "
-              f"{r['zone_P'][1]:.3f}), "
-              f"min P damaged {r['min_P_damaged']:.3f}, max P intact {r['max_P_intact']:.3f}, "
-              f"ESS {r['ess']:.0f} of {r['n_weighted']}, Gibbs R-hat <= {r['max_rhat']:.3f}, "
+              f"(every element P > 0.9; the zone as a whole: P "
+              f"{', '.join(f'{p:.3f}' for p in r['zone_P'])}), "
+              f"min P damaged {r['min_P_damaged']}, max P intact {r['max_P_intact']:.3f}, "
+              f"ESS {r['ess']:.0f} of {r['n_weighted']}, Gibbs R-hat <= {r['max_rhat']:.3f} "
+              f"(rank-normalised split {r['max_rhat_rank']:.3f}, element "
+              f"{r['argmax_rhat_rank']}; indicator {r['max_rhat_indicator']:.3f}), bulk ESS >= "
+              f"{r['min_ess_bulk']:.0f}, "
               f"{r['evaluations']} evaluations, "
               f"{r['wall_s']:.0f} s: per element {'PASS' if r['passes'] else 'FAIL'}, by zone "
               f"{'PASS' if r['passes_by_zone'] else 'FAIL'}", flush=True)  # fmt: skip
-        out = {"record": RECORD.name, "extra_passes": args.extra, "elements": N_ELEMENTS,
+        out = {"record": args.record.name, "extra_passes": args.extra, "elements": N_ELEMENTS,
                "prior": args.prior,
                "noise_percent": args.noise, "seeds": results}  # fmt: skip
         if args.json:
