@@ -19,7 +19,11 @@ draws, whose effective sample size is printed), here in the flexibility coordina
 v_j = 1 - 1/h_j (``--coords``; the residual is nearly linear in them, so the correction keeps
 most of its draws: ESS 1200-2000 of 2000, against 3-38 in u = log h) and with a Gauss-Newton
 model of log L (``--model``, `gauss_newton_model`: 121 bridge solves a model instead of 1891).
-The Gibbs chains' R-hat (before the correction) is printed. "Damaged" = P(EI_j < 0.95
+The Gibbs sampler (``--sampler``, `verify_damage.gibbs`): by default coordinate and
+neighbour-pair line moves ("lines", which mix; "swaps": the first runs' coordinate draws and
+neighbour swaps), 48 chains from prior draws. Their mixing (before the correction) is printed:
+the plain and the rank-normalised split R-hat of each element's reduction, the indicator's, the
+bulk ESS. "Damaged" = P(EI_j < 0.95
 EI_j,intact); a zone as a whole: P(its flexibility-weighted reduction > 5 %).
 
 Must hold (issue 19 item 5): the 90 % intervals of the reduction cover the truth in >= 90 % of
@@ -35,10 +39,27 @@ the elements, both zones found (P > 0.9 on every element of each zone) and no fa
     python benchmarks/verify_vbi2d_damage.py --merge seed1.json seed2.json seed3.json \
         --json docs/damage/vbi2d_case3_0.01pct_3passes.json --plot docs/figures/...png
 
+(those with the first sampler, now ``--sampler swaps --chains 48 --sweeps 200 --burn 60 --thin 1
+--start mode``); with the mixing sampler and with the contiguous-zone prior (``--prior
+damage_chain:0.1:0.01:0.5:1.2:0.75``, `priors.damage_chain`), seeds one after the other:
+
+    python benchmarks/verify_vbi2d_damage.py --seeds 1,2,3 --noise 0.01 --sweeps 3000 \
+        --burn 600 --thin 4 --extra 8:docs/damage/vbi2d/case3_damage_v8.csv.gz \
+        --extra 12:docs/damage/vbi2d/case3_damage_v12.csv.gz [--prior damage_chain:...] \
+        --json docs/damage/vbi2d_case3_0.01pct_3passes_lines.json (_chain.json) \
+        --plot docs/figures/vbi2d_damage_0.01pct_3passes_lines.png (_chain.png)
+
+and on the intact beam (no false alarm; ``--intact``: VBI-2D's case1 road and beam, no damage,
+56 m travelled like case3, at 10, 8 and 12 m/s: ``docs/damage/vbi2d/case1_intact_v*.csv.gz``):
+the same with ``--intact --record docs/damage/vbi2d/case1_intact_v10.csv.gz --extra
+8:docs/damage/vbi2d/case1_intact_v8.csv.gz --extra 12:docs/damage/vbi2d/case1_intact_v12.csv.gz``.
+
 More passes: ``--extra SPEED:FILE`` (VBI-2D records of the same case at other speeds, made
 with the README's Octave driver: ``DAMAGE=1 NELE=60 DISTANCE=56 ROAD=A ROAD_SEED=2021 CU=0
-SPEED=8`` (and 12); the driver's 10 m/s run reproduces case3_damage_v10 bit for bit). Pass k
-(0-based, the 10 m/s record first) gets the noise seed 1000 k + seed.
+SPEED=8`` (and 12); the driver's 10 m/s run reproduces case3_damage_v10 bit for bit; the
+intact ones: ``DAMAGE=0``, the same otherwise, and SPEED=10 too; that one agrees with VBI-2D's
+case1_cu0 over their common 56 m to 2.2e-8 m/s^2). Pass k (0-based, the 10 m/s record first)
+gets the noise seed 1000 k + seed.
 """
 
 from __future__ import annotations
@@ -196,6 +217,11 @@ def one_seed(records: list, seed: int, args, prior) -> dict:
     return fig
 
 
+def _num(x: float | None) -> float:
+    """A figure that may be absent (no damaged element; no chain flagging one) to print."""
+    return float("nan") if x is None else x
+
+
 def plot(results: list[dict], path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -266,7 +292,7 @@ def main() -> None:
         out = {**runs[0], "seeds": [s for r in runs for s in r["seeds"]]}
         for r in out["seeds"]:
             print(f"seed {r['seed']}: coverage {r['coverage']:.3f}, zone P {r['zone_P']}, "
-                  f"min P damaged {r['min_P_damaged']}, max P intact "
+                  f"min P damaged {_num(r['min_P_damaged']):.3f}, max P intact "
                   f"{r['max_P_intact']:.3f}, ESS {r['ess']:.0f}: per element "
                   f"{'PASS' if r['passes'] else 'FAIL'}")  # fmt: skip
         if args.json:
@@ -291,10 +317,12 @@ def main() -> None:
         print(f"seed {seed}: coverage {r['coverage']:.3f}, zones found {r['zones_found']} "
               f"(every element P > 0.9; the zone as a whole: P "
               f"{', '.join(f'{p:.3f}' for p in r['zone_P'])}), "
-              f"min P damaged {r['min_P_damaged']}, max P intact {r['max_P_intact']:.3f}, "
+              f"min P damaged {_num(r['min_P_damaged']):.3f}, max P intact "
+              f"{r['max_P_intact']:.3f}, "
               f"ESS {r['ess']:.0f} of {r['n_weighted']}, Gibbs R-hat <= {r['max_rhat']:.3f} "
               f"(rank-normalised split {r['max_rhat_rank']:.3f}, element "
-              f"{r['argmax_rhat_rank']}; indicator {r['max_rhat_indicator']:.3f}), bulk ESS >= "
+              f"{r['argmax_rhat_rank']}; indicator {_num(r['max_rhat_indicator']):.3f}), "
+              f"bulk ESS >= "
               f"{r['min_ess_bulk']:.0f}, "
               f"{r['evaluations']} evaluations, "
               f"{r['wall_s']:.0f} s: per element {'PASS' if r['passes'] else 'FAIL'}, by zone "
