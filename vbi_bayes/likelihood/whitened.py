@@ -373,16 +373,21 @@ class WhitenedLikelihood(Likelihood):
         s/m and EI 1.19 over the true 1000 and 1.0 (log L 215-248 higher, own data, 0.01 %).
         Without the correction the posterior of c_u runs towards the prior's upper bound on our
         own data (log L +1,150 at 1300 against the true 1000, where Q alone is least at the
-        truth). Exact where c_u1 = c_u2 (both axles'
-        innovations scale alike), the mean of the two logs otherwise. n: the points of the
-        density (the grid's, less those `noise.tyre_banded` leaves out)."""
+        truth). Exact where c_u1 = c_u2 (both axles' innovations scale alike), the mean of
+        the two logs otherwise. n: the points of the density (the grid's, less those
+        `noise.tyre_banded` leaves out)."""
         if not self.problem.tyre_varies:
             return 0.0
         dt = self.problem.measurement.dt
         n = self._nominal.n if self._tyre_gram is None else self._tyre_gram.layout.n_grid
-        taus = zip(vehicle.tyre_time_constants, self.problem.tyre_tau, strict=True)
-        return n * sum(np.log(tyre_filter_gain(float(t), dt) / tyre_filter_gain(float(t0), dt))
-                       for t, t0 in taus)  # fmt: skip
+        logs = [np.log(tyre_filter_gain(float(t), dt)) for t in vehicle.tyre_time_constants]
+        return n * (sum(logs) - self._nominal_tyre_log_gain)
+
+    @cached_property
+    def _nominal_tyre_log_gain(self) -> float:
+        """sum_i log m_i of the nominal vehicle's tyre filters (once: every set divides by it)."""
+        dt = self.problem.measurement.dt
+        return float(sum(np.log(tyre_filter_gain(float(t), dt)) for t in self.problem.tyre_tau))
 
     def innovations(self, theta) -> np.ndarray | None:
         """The whitened innovations (n_sets, n_grid) of the road mismatch at sets theta from
