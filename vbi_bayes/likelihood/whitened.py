@@ -291,7 +291,9 @@ class WhitenedLikelihood(Likelihood):
         tau = np.stack([v.tyre_time_constants for v in vehicles])
         with np.errstate(invalid="ignore"):
             Q, logdet, _ = tyre_banded_terms(gram, e, *h, tau, problem.measurement.dt)
-        logdet -= np.array([self._tyre_jacobian(v) for v in vehicles])
+        # Only physical sets: a negative c_u's time constant overflows the filter's pole.
+        logdet -= np.array([self._tyre_jacobian(v) if ok else 0.0
+                            for v, ok in zip(vehicles, phys.valid, strict=True)])  # fmt: skip
         Q[~phys.valid | ~np.all(np.isfinite(e), axis=1)] = np.inf
         return Q, logdet, gram.layout.n_grid
 

@@ -296,3 +296,18 @@ def test_tyre_jacobian_is_flat_from_small_to_large_damping():
           f"{np.ptp(with_b0):.1f} with b0")  # fmt: skip
     assert np.ptp(with_m) < 40.0
     assert np.ptp(with_b0) > 900.0
+
+
+def test_negative_tyre_damping_is_outside_the_model_not_an_error(short_problem):
+    """A set with c_u < 0 (a difference step or a proposal past the prior's bound at 0) gets
+    log L = -inf like any non-physical set; it used to raise OverflowError in the tyre
+    Jacobian (exp(-dt/tau) of a negative time constant). The physical sets beside it keep
+    their values."""
+    m, meas, _ = short_problem
+    lik = WhitenedLikelihood(InverseProblem(meas, m, ["EI", "rhoA", "c_u1"]), None)
+    theta = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, -1e-9], [1.0, 1.0, 0.5]])  # -1e-6 N s/m
+    out = lik(theta)
+    assert out[1] == -np.inf
+    assert np.all(np.isfinite(out[[0, 2]]))
+    # (to round-off: a batch's lane groups differ with its composition)
+    np.testing.assert_allclose(out[[0, 2]], lik(theta[[0, 2]]), rtol=1e-9)
