@@ -7,7 +7,9 @@ nominal paper2021 model (``--free EI,rhoA,c_u1,c_u2``: the matching parameters f
 the sampler auto; their posterior mean and sd are printed). Printed per case: how often the
 model was judged adequate, how often the posterior was wrong (|z| > 3 for EI or rhoA, or the
 truth outside a 90 % interval), and how often both (the failure the checks exist to prevent),
-with the median fitted-sd ratio and Ljung-Box p. Last line: the table as JSON.
+with the median fitted-sd ratio and Ljung-Box p, and the first culprit of the misfit warnings
+(the held parameter that gains the most log-likelihood when freed, `posterior.culprits`).
+Last line: the table as JSON.
 
     python benchmarks/verify_model_checks.py [--seeds 5] [--noise 0.01] [--cases all]
         [--free EI,rhoA[,...]]
@@ -91,6 +93,8 @@ CASES = {
     "+2 % gain on z_s1": _ours([], gain=("z_s1", 1.02)),
     "damping ratio 0.025": _ours(["bridge.damping_ratio=0.025"]),
     "true speed 10.1 m/s, recorded 10.0": _ours(["scenario.speed=10.1"], recorded_speed=10.0),
+    "our simulator, tyre damping 1000": _ours(["vehicle.c_u1=1000.0", "vehicle.c_u2=1000.0"]),
+    "body channels 5 ms late": _ours(["measurement.delay_body=0.005"]),
     "bridge meshed with 24 elements": _ours(
         ["bridge.n_elements=24", "bridge.EI=1.56e11", "bridge.rhoA=3000.0"]
     ),
@@ -139,6 +143,8 @@ def run_case(name, make, seeds, percent, free=("EI", "rhoA")):
             "z_rhoA": float(z[1]),
             "sd_ratio": checks["figures"].get("noise_sd_ratio"),
             "ljung_box_p": checks["figures"]["ljung_box_p"],
+            # the held parameters ranked by their log-likelihood gain (posterior.culprits)
+            "culprits": dict(list(checks.get("culprit_gains", {}).items())[:3]),
             **{f"{p}_mean_sd": [float(tree["posterior"][p].mean()),
                                 float(tree["posterior"][p].std())] for p in free[2:]},
         })  # fmt: skip
@@ -170,9 +176,11 @@ def main() -> None:
         ratio = np.median([r["sd_ratio"] for r in rows if r["sd_ratio"] is not None] or [np.nan])
         p = np.median([r["ljung_box_p"] for r in rows])
         zs = [r["z_EI"] for r in rows]
+        top = sorted({next(iter(r["culprits"]), "-") for r in rows if r["adequate"] == 0})
         print(
             f"{name:46s} {adequate:>5d}/{n:<3d} {wrong:>3d}/{n:<2d} {both:>3d}  {ratio:9.3g} "
-            f"{p:8.2g} {min(zs):+6.1f}..{max(zs):+6.1f}  {time.perf_counter() - t:.0f}"
+            f"{p:8.2g} {min(zs):+6.1f}..{max(zs):+6.1f}  {time.perf_counter() - t:.0f}  "
+            f"first culprit: {', '.join(top) or '-'}"
         )
         table[name] = rows
     print(json.dumps({"noise_percent": args.noise, "seeds": args.seeds, "free": args.free,

@@ -826,6 +826,10 @@ class InverseProblem:
 
     # ---------------------------------------------------------------- free sensor parameters
 
+    def with_free(self, free: Sequence[str]) -> InverseProblem:
+        """The map of the same record, model and options with other parameters free."""
+        return InverseProblem(self.recorded, self.model, free, **self._options)
+
     def sensor_problem(self, values: dict[str, float]) -> InverseProblem:
         """The map of the record under given sensor values (gains, speed_scale, delay_body;
         physical), the other parameters free as here; cached (samplers revisit values).

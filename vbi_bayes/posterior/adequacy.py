@@ -52,6 +52,9 @@ class ModelChecks:
     checks: dict[str, bool]
     figures: dict[str, float]
     culprits: tuple[str, ...] = ()
+    #: Where ranked (`posterior.culprits`): each held parameter's log-likelihood gain (nats)
+    #: when freed, by name ("c_u1 = c_u2" for a pair at one value).
+    gains: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def adequate(self) -> bool:

@@ -107,11 +107,15 @@ def posterior_model_checks(
     *,
     free: Sequence[str] = (),
     seed: int = 0,
+    settings=None,
 ) -> ModelChecks | None:
     """Check the model of a posterior at `N_DRAWS` of its draws (n, ndim).
 
     Each pass against its sensor's stated sd (`sensor_sds`, one per pass, None: unknown).
     None where the likelihood has no innovations to read (the verdict says "not checked").
+    With the posterior's `InferenceSettings` (`settings`), a failed check of one pass under
+    white noise ranks the held parameters by the log-likelihood they gain when freed
+    (`posterior.culprits`); else the culprits are named by kind.
     """
     rng = np.random.default_rng(seed)
     pick = draws[rng.choice(draws.shape[0], size=min(N_DRAWS, draws.shape[0]), replace=False)]
@@ -131,7 +135,33 @@ def posterior_model_checks(
             checks = check_innovations(nu, sensor_sd=sensor_sd, culprits=culprits,
                                        channel_sds=sds)  # fmt: skip
         results.append(checks)
+    if len(results) == 1 and not results[0].adequate and settings is not None:
+        return _ranked(results[0], likelihood, draws, settings)
     return _joined(results)
+
+
+def _ranked(checks: ModelChecks, likelihood, draws: np.ndarray, settings) -> ModelChecks:
+    """The checks with their culprits ranked by `posterior.culprits` where that applies
+    (white noise, no discrepancy term, at most `MAX_FREE` free parameters; the draws' columns
+    the likelihood's own), else as they are."""
+    import dataclasses
+
+    from vbi_bayes.posterior.culprits import MAX_FREE, culprit_phrases, rank_culprits
+
+    problem = _whitening(likelihood)[0]
+    p = len(problem.space.names)
+    if (
+        not settings.noise.takes_sigma
+        or settings.discrepancy != "none"
+        or p > MAX_FREE
+        or draws.shape[1] != p
+        or draws.shape[0] < 2 * p + 2
+    ):
+        return checks
+    ranked = rank_culprits(problem, settings, np.median(draws, axis=0), np.cov(draws.T),
+                           source=problem.measurement.source)  # fmt: skip
+    gains = {" = ".join(c.names): round(c.gain, 1) for c in ranked}
+    return dataclasses.replace(checks, culprits=culprit_phrases(ranked), gains=gains)
 
 
 def channel_noise_sds(likelihood, theta: np.ndarray, start_sd: float) -> dict[str, float]:

@@ -162,14 +162,15 @@ def attach_model_checks(tree: xr.DataTree, post: PosteriorProblem, seed: int = 0
     posterior = tree["posterior"]
     draws = np.column_stack([posterior[n].values.reshape(-1) for n in post.names])
     sensor = post.sensor_sds or (None,) * len(getattr(post.likelihood, "passes", (0,)))
-    checks = posterior_model_checks(post.likelihood, draws, sensor,
-                                    free=post.settings.free, seed=seed)  # fmt: skip
+    checks = posterior_model_checks(post.likelihood, draws, sensor, free=post.settings.free,
+                                    seed=seed, settings=post.settings)  # fmt: skip
     if checks is None:
         tree.attrs["model_checks"] = json.dumps({"checked": False})
         return
     tree.attrs["model_adequate"] = int(checks.adequate)
     tree.attrs["model_checks"] = json.dumps(
-        {"checks": checks.checks, "figures": checks.figures, "culprits": list(checks.culprits)}
-    )
+        {"checks": checks.checks, "figures": checks.figures, "culprits": list(checks.culprits),
+         **({"culprit_gains": checks.gains} if checks.gains else {})}
+    )  # fmt: skip
     if not checks.adequate:
         tree.attrs["model_warning"] = checks.warning()
