@@ -665,6 +665,65 @@ def test_a_study_that_fails_before_its_first_replicate_leaves_nothing(tmp_path, 
     assert listing(tmp_path) == {}
 
 
+def _fake_replicate(design, level, replicate, fails=()):
+    """A replicate's record without the computation: its posteriors all "failed: ..." where
+    (level, replicate) is in ``fails``, else a two-draw summary (`weighted_summary`)."""
+    from vbi_bayes.study.design import replicate_seeds
+    from vbi_bayes.study.replicate import failed_summary, weighted_summary
+
+    n = len(design.free)
+    if (level, replicate) in fails:
+        summary = failed_summary(n, "failed: ValueError: no finite mode")
+    else:
+        summary = weighted_summary(np.array([[0.9] * n, [1.1] * n]), np.ones(2), np.ones(n))
+        summary.update(rank=[1.0] * n, rank_draws=2, n_modes=[1.0] * n,
+                       mass_outside_main=[0.0] * n, verdict="converged", evaluations=2,
+                       wall_s=0.0, model_adequate=1.0)  # fmt: skip
+    point = {"estimate": [1.0] * n, "objective": 0.0, "evaluations": 1, "converged": 1.0,
+             "wall_s": 0.0}  # fmt: skip
+    seeds = replicate_seeds(design.seed, level, replicate).to_dict()
+    return {"level": level, "replicate": replicate, "truth": [1.0] * n, "noise_amplitude": 0.0,
+            "seeds": seeds, "point": point, "wall_s": 0.0,
+            "posterior": {lik: dict(summary) for lik in design.likelihoods}}  # fmt: skip
+
+
+def test_retry_failed_recomputes_the_failed_replicates_only(tmp_path, monkeypatch):
+    """A replicate whose posterior failed counts as done on resume; ``--retry-failed``
+    computes that one again (and no other), and the file then holds no failed verdict."""
+    from vbi_bayes.study import execution
+    from vbi_bayes.study.store import read_study
+
+    calls, fails = [], {(0.01, 1)}
+
+    def replicate(design, level, rep, keep=None):
+        calls.append((level, rep))
+        return _fake_replicate(design, level, rep, fails)
+
+    monkeypatch.setattr(execution, "run_replicate", replicate)
+    monkeypatch.setattr(execution, "warm_up", lambda design: 0.0)
+    out = tmp_path / "st.nc"
+    study = ["study", "paper2021", "-o", str(out), "--set", "scenario.duration=2.0",
+             "--levels", "0.01,0.1", "--replicates", "2", "--likelihood", "iid,whitened",
+             "--workers", "1", "--no-progress"]  # fmt: skip
+
+    def failed() -> int:
+        return int(np.char.startswith(read_study(out)["verdict"].values.astype(str),
+                                      "failed").sum())  # fmt: skip
+
+    assert cli.main(study) == 0
+    assert sorted(calls) == [(0.01, 0), (0.01, 1), (0.1, 0), (0.1, 1)] and failed() == 2
+    calls.clear()
+    assert cli.main(study) == 0  # a plain rerun: everything is done, the failure kept
+    assert calls == [] and failed() == 2
+    fails.clear()  # whatever made it fail is gone
+    assert cli.main([*study, "--retry-failed"]) == 0
+    assert calls == [(0.01, 1)] and failed() == 0
+    assert int(read_study(out)["done"].sum()) == 4
+    calls.clear()
+    assert cli.main([*study, "--retry-failed"]) == 0  # nothing failed: nothing to do
+    assert calls == []
+
+
 # --------------------------------------------------------------------------- writers' locks
 
 _HOLD = """

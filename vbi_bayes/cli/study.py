@@ -127,6 +127,9 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
         metavar="SECTION.KEY=VALUE",
         help="override a key of the model for the data only (repeatable): the records are "
         "made with it, the identification keeps the model (coverage under model error)"),
+    arg("--retry-failed", action="store_true",
+        help="on resume, run again the done replicates whose posterior failed (verdict "
+        "'failed: ...'); without it they count as done"),
     arg("--no-progress", action="store_true", help="no progress bar"),
 )  # fmt: skip
 def _study(args: argparse.Namespace) -> int:
@@ -154,7 +157,7 @@ def _study(args: argparse.Namespace) -> int:
     ds = run_study(
         design, args.output, workers=args.workers, scheduler=args.scheduler,
         scheduler_file=args.scheduler_file, keep_posteriors=args.keep_posteriors,
-        progress=not args.no_progress,
+        progress=not args.no_progress, retry_failed=args.retry_failed,
     )  # fmt: skip
     say(f"wrote {args.output}: {int(ds['done'].sum())} of {ds['done'].size} replicates done")
     return 0

@@ -189,12 +189,15 @@ def run_study(
     keep_posteriors: str | os.PathLike[str] | None = None,
     progress: bool = True,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    retry_failed: bool = False,
 ) -> xr.Dataset:
     """Run every replicate of `design` that is not done yet; write and return STUDY.nc.
 
     workers: local processes (default: all cores; 1 runs in this process); scheduler: a Dask
     scheduler address (tcp://HOST:PORT) or scheduler_file: its JSON file (then `workers` is
     ignored). keep_posteriors: a folder for each posterior's draws (or grid points).
+    retry_failed: also run again the done replicates with a failed posterior
+    (`PartStore.is_failed`; their parts are replaced); by default they count as done.
     """
     output = Path(output)
     if scheduler and scheduler_file:
@@ -215,7 +218,8 @@ def run_study(
     except BaseException:
         _remove_if_empty(keep, made)
         raise
-    keys = [key for key in design.keys() if not store.is_done(*key)]
+    keys = [key for key in design.keys()
+            if not store.is_done(*key) or (retry_failed and store.is_failed(*key))]  # fmt: skip
     total = len(design.keys())
     recorded = [0]  # replicates this run stored
 

@@ -92,6 +92,14 @@ class PartStore:
     def is_done(self, level: float, replicate: int) -> bool:
         return self.path(level, replicate).exists()
 
+    def is_failed(self, level: float, replicate: int) -> bool:
+        """Whether a done replicate has a posterior that failed (its verdict "failed: ...",
+        `replicate.failed_summary`): what ``study --retry-failed`` computes again."""
+        if not self.is_done(level, replicate):
+            return False
+        posteriors = self.read(level, replicate)["posterior"].values()
+        return any(str(p.get("verdict", "")).startswith("failed") for p in posteriors)
+
     def write(self, result: dict[str, Any]) -> Path:
         """Store one replicate's result (atomically: a killed run leaves no half file)."""
         path = self.path(result["level"], result["replicate"])
