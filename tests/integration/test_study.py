@@ -319,6 +319,41 @@ def test_pool_workers_end_with_a_killed_driver(tmp_path):
     assert left == [], "pool workers outlived their killed driver"
 
 
+def test_a_data_override_of_a_free_parameter_is_the_truth_of_part_coverage_and_file(
+    tmp_path, monkeypatch
+):
+    """--data-set of freed nuisance parameters: the part file's truth is the data's value
+    (k_rot1 = 1e9 N m/rad, free in its own unit; speed_scale 1.01), the same truth the
+    posterior's coverage is computed against, the one a posterior built on the record states,
+    and the one of STUDY.nc (the report's bias and z)."""
+    from vbi_bayes.posterior.build import build_posterior
+    from vbi_bayes.study import replicate as rep
+    from vbi_bayes.study.store import merge_parts
+
+    free = ("EI", "rhoA", "k_rot1", "speed_scale")
+    overrides = ("bridge.k_rot1=1e9", "measurement.speed_scale=1.01")
+    design = dataclasses.replace(_tiny_design(), levels=(0.01,), replicates=1, free=free,
+                                 sampler="auto", data_overrides=overrides)  # fmt: skip
+    seen = {}
+
+    def summary(ds, model, settings, sampler, **kw):
+        seen["coverage"] = kw["truth"]
+        seen["record"] = build_posterior(ds, model, settings).truths
+        return rep.failed_summary(len(free), "failed: not sampled here")
+
+    point = {"estimate": [1.0] * 4, "objective": 0.0, "evaluations": 0, "converged": 0.0,
+             "wall_s": 0.0}  # fmt: skip
+    monkeypatch.setattr(rep, "posterior_summary", summary)
+    monkeypatch.setattr(rep, "point_estimate", lambda *a: point)
+    result = run_replicate(design, 0.01, 0)
+    assert result["truth"] == [1.0, 1.0, 1e9, 1.01]
+    np.testing.assert_array_equal(seen["coverage"], result["truth"])
+    assert [seen["record"][n] for n in free] == result["truth"]
+    store = PartStore(tmp_path / "st.nc", design)
+    store.write(result)
+    np.testing.assert_array_equal(merge_parts(store)["truth"].values[0, 0], result["truth"])
+
+
 # ------------------------------------------------------------------ science and report
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vbi_bayes.config import VEHICLE_CHANNELS, VEHICLE_KEYS, Model
-from vbi_bayes.errors import ConfigError
+from vbi_bayes.errors import ConfigError, VBIError
 
 #: Support springs (N m/rad, docs/model.md section 4), free like the bridge parameters.
 SUPPORT_NAMES = ("k_rot1", "k_rot2")
@@ -157,6 +157,22 @@ def nominal_value(model: Model, name: str, zones: np.ndarray | None = None) -> f
         return float(value) if value is not None else None
     value = getattr(model.vehicle, name, None)
     return float(value) if isinstance(value, int | float) else None
+
+
+def true_multiplier(data_model: Model, model: Model, name: str) -> float:
+    """The true value of parameter ``name`` of the identification model ``model`` where the
+    data were made with ``data_model``: the multiplier of ``model``'s value (1.0 for the same
+    value; e.g. 0.8 for EI_j of a damaged bridge against the intact one, read by ``model``'s
+    EI zones), the value itself where ``name`` is free in its own unit (nominal 0), 1.0 where
+    either value is not one number."""
+    try:
+        true = nominal_value(data_model, name, ei_zones(model))
+        nominal = nominal_value(model, name)
+    except VBIError:
+        return 1.0
+    if nominal == 0.0 and true is not None:  # free in its own unit: the true value itself
+        return float(true)
+    return 1.0 if true is None or not nominal else float(true / nominal)
 
 
 def in_own_unit(model: Model, name: str) -> bool:

@@ -286,23 +286,17 @@ def _vehicle_free_plugin(
 
 
 def _true_multiplier(ds: xr.Dataset, model: Model, name: str) -> float:
-    """The multiplier of ``model``'s value that a simulated dataset's own model has: 1.0
-    when the data were simulated with the nominal model; e.g. 0.8 for EI_j of a damaged
-    bridge sampled against the intact one (1.0 where either value is not one number)."""
+    """`identify.parameters.true_multiplier` of the model a simulated dataset was made with
+    (1.0 where the dataset holds no readable model)."""
     from vbi_bayes.errors import VBIError
-    from vbi_bayes.identify.parameters import ei_zones, nominal_value
+    from vbi_bayes.identify.parameters import true_multiplier
     from vbi_bayes.io import dataset_model
 
     try:
-        # EI_j of EI zones: the data's EI over the identification model's zone j.
-        zones = ei_zones(model)
-        true = nominal_value(dataset_model(ds), name, zones)
-        nominal = nominal_value(model, name)
+        data_model = dataset_model(ds)
     except VBIError:
         return 1.0
-    if nominal == 0.0 and true is not None:  # free in its own unit: the true value itself
-        return float(true)
-    return 1.0 if true is None or not nominal else float(true / nominal)
+    return true_multiplier(data_model, model, name)
 
 
 def _inverse_problem(

@@ -23,7 +23,7 @@ import numpy as np
 
 from vbi_bayes.config import Model, model_to_dict, model_to_toml, parse_model
 from vbi_bayes.errors import ConfigError
-from vbi_bayes.identify.parameters import ParameterSpace, model_at
+from vbi_bayes.identify.parameters import ParameterSpace, model_at, true_multiplier
 from vbi_bayes.likelihood.registry import LIKELIHOODS
 from vbi_bayes.posterior.sampling import SamplerSettings
 from vbi_bayes.posterior.settings import InferenceSettings, default_prior
@@ -231,10 +231,14 @@ class StudyDesign:
 
     def true_parameters(self, level: float, replicate: int) -> np.ndarray:
         """The true parameter set of one replicate (multipliers, or values in their own unit):
-        the nominal one, or a draw from the prior (``truth = "prior"``)."""
+        the nominal one, or a draw from the prior (``truth = "prior"``). The nominal one is
+        that of the data's model (`data_model`, by `identify.parameters.true_multiplier`,
+        as a posterior built on the records has it): a data override of a free parameter
+        moves it, e.g. 1e9 for ``bridge.k_rot1=1e9``, 1.01 for ``measurement.speed_scale=1.01``."""
         if self.truth == "prior":
             return self.priors().sample(truth_rng(self.seed, level, replicate), 1)[0]
-        return ParameterSpace(self.model, self.free).nominal()
+        data = self.data_model(self.model)
+        return np.array([true_multiplier(data, self.model, name) for name in self.free])
 
     def pass_models(self, model: Model, noise_seed: int) -> list[Model]:
         """The models of a replicate's passes: `model` itself for one pass; else a campaign

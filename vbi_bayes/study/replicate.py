@@ -241,9 +241,9 @@ def run_replicate(
     ds, data, models_arg = datasets[0], datasets, models
     if design.passes == 1:
         data, models_arg = ds, model
-    # Nominal truths: the one the record states, as before (a --data-set of a free parameter
-    # moves it); drawn truths: the exact draw (the record's is its ratio, to round-off).
-    given = truth if design.truth == "prior" else None
+    # The truth the record states (a --data-set of a free parameter moves it), or the exact
+    # draw (the record's is its ratio, to round-off): the coverage is against the truth the
+    # part file records.
     sampler = design.sampler_overrides()
     posteriors = {}
     for lik in design.likelihoods:
@@ -253,7 +253,7 @@ def run_replicate(
         try:
             posteriors[lik] = posterior_summary(
                 data, models_arg, design.settings_for(lik), design.sampler, seed=seeds.sampler,
-                run_options=sampler, grid_points=design.grid_points, keep=keep, truth=given,
+                run_options=sampler, grid_points=design.grid_points, keep=keep, truth=truth,
             )  # fmt: skip
         except (VBIError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # One failed posterior (e.g. no finite mode at zero noise) must not stop a study
