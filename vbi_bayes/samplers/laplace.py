@@ -77,6 +77,8 @@ class Laplace:
 NEWTON_SD = 1e-5
 ROUNDOFF_SD = 1e-3
 NEWTON_ITERATIONS = 40
+#: The line search's trial fractions of the Newton step: 1, 1/2, ..., 1/2048.
+NEWTON_ALPHAS = 0.5 ** np.arange(12)
 #: Where Newton stops unconverged (a Hessian not positive definite, no step that gains), its
 #: difference steps grow by this factor, at most NEWTON_STEP_RETRIES times, before it gives up:
 #: a log density of millions of nats (a campaign of 200 passes: 6.4e6) carries a roundoff
@@ -119,48 +121,60 @@ def _hessian(neg, x: np.ndarray, bounds) -> tuple[float, np.ndarray]:
     return f0, H
 
 
+def _newton_step(
+    neg: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    f0: float,
+    g: np.ndarray,
+    H: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, str]:
+    """One Newton step from x (value f0, gradient g, Hessian H) with a backtracking line
+    search in the box (lo, hi), one batch of line-search points: (the point reached, "moved"),
+    or x with "converged", "stuck" (every trial step leaves the box) or "retry" (the Hessian
+    is not positive definite, or no step gains above roundoff: perhaps the differences'
+    roundoff, which larger steps overcome)."""
+    w, V = np.linalg.eigh(0.5 * (H + H.T))
+    if not np.all(w > 0):
+        return x, "retry"
+    step = -(V @ ((V.T @ g) / w))
+    decrement = float(-g @ step)  # g' H^-1 g: squared length of the step in local sd
+    if np.sqrt(max(decrement, 0.0)) < NEWTON_SD:
+        return x, "converged"
+    trial = x + NEWTON_ALPHAS[:, None] * step
+    inside = np.all((trial >= box[0]) & (trial <= box[1]), axis=1)
+    if not inside.any():
+        return x, "stuck"
+    values = np.full(NEWTON_ALPHAS.size, np.inf)
+    values[inside] = neg(trial[inside])
+    gains = values <= f0 - 1e-4 * NEWTON_ALPHAS * decrement  # Armijo
+    if gains.any():
+        return trial[int(np.argmax(gains))], "moved"
+    return x, "converged" if np.sqrt(decrement) < ROUNDOFF_SD else "retry"
+
+
 def _newton(
     neg: Callable[[np.ndarray], np.ndarray],
     x: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None,
 ) -> tuple[np.ndarray, bool]:
-    """Minimise `neg` (batched) by Newton steps with a backtracking line search, each
-    iteration one batch of derivative points and one of line-search points. Returns (the
-    point reached, whether it converged); it stops unconverged where the Hessian is not
-    positive definite, a value is not finite, or every trial step leaves the box."""
-    lo, hi = (np.full(x.size, -np.inf), np.full(x.size, np.inf)) if bounds is None else bounds
-    alphas = 0.5 ** np.arange(12)
-    growth, retries = 1.0, 0
+    """Minimise `neg` (batched) by Newton steps with a backtracking line search
+    (`_newton_step`), each iteration one batch of derivative points and one of line-search
+    points. Returns (the point reached, whether it converged); it stops unconverged where the
+    Hessian is not positive definite or no step gains (after NEWTON_STEP_RETRIES growths of
+    the difference steps), a value is not finite, or every trial step leaves the box."""
+    box = (np.full(x.size, -np.inf), np.full(x.size, np.inf)) if bounds is None else bounds
+    retries = 0
     for _ in range(NEWTON_ITERATIONS):
         with np.errstate(over="ignore", invalid="ignore"):  # 1e300 outside the support
-            f0, g, H = derivatives(neg, x, _steps(x, growth, bounds))
+            f0, g, H = derivatives(neg, x, _steps(x, NEWTON_STEP_GROWTH**retries, bounds))
         if f0 >= 1e300 or not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             return x, False
-        w, V = np.linalg.eigh(0.5 * (H + H.T))
-        if not np.all(w > 0):
-            if retries < NEWTON_STEP_RETRIES:  # perhaps roundoff: larger steps
-                growth, retries = growth * NEWTON_STEP_GROWTH, retries + 1
-                continue
-            return x, False
-        step = -(V @ ((V.T @ g) / w))
-        decrement = float(-g @ step)  # g' H^-1 g: squared length of the step in local sd
-        if np.sqrt(max(decrement, 0.0)) < NEWTON_SD:
-            return x, True
-        trial = x + alphas[:, None] * step
-        inside = np.all((trial >= lo) & (trial <= hi), axis=1)
-        if not inside.any():
-            return x, False
-        values = np.full(alphas.size, np.inf)
-        values[inside] = neg(trial[inside])
-        gains = values <= f0 - 1e-4 * alphas * decrement  # Armijo
-        if not gains.any():
-            if np.sqrt(decrement) < ROUNDOFF_SD:
-                return x, True
-            if retries < NEWTON_STEP_RETRIES:
-                growth, retries = growth * NEWTON_STEP_GROWTH, retries + 1
-                continue
-            return x, False
-        x = trial[int(np.argmax(gains))]
+        x, outcome = _newton_step(neg, x, f0, g, H, box)
+        if outcome == "retry" and retries < NEWTON_STEP_RETRIES:  # perhaps roundoff
+            retries += 1  # larger difference steps next iteration
+        elif outcome != "moved":
+            return x, outcome == "converged"
     return x, False
 
 
