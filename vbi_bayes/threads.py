@@ -16,18 +16,27 @@ whatever the thread count:
 The thread count: `set_threads` / `using_threads` (``--threads``, ``[inference.emcee]
 threads``), else the environment variable ``VBI_BAYES_THREADS``, else every core this process
 may run on. 1 is the one-core behaviour.
+
+While several pool threads are busy (`run_tasks` with more than one), the BLAS libraries
+(OpenBLAS, MKL, BLIS: threadpoolctl's ``user_api="blas"``) run on one thread
+(`one_blas_thread`, from the main thread), and the user's setting is back afterwards: BLAS
+threads inside the pool's threads oversubscribe the cores. The command line sets
+``OPENBLAS_NUM_THREADS`` etc. to 1 before numpy loads; this protects the Python API too
+(``vb.sample(...)`` in a notebook, numpy already imported).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from vbi_bayes.errors import ConfigError
 
@@ -47,6 +56,10 @@ _local = threading.local()
 _pool: ThreadPoolExecutor | None = None
 _pool_key: tuple[int, int] = (0, 0)  # (pid, workers) of _pool
 _pool_lock = threading.Lock()
+# `one_blas_thread`'s scan of the BLAS libraries with the size of sys.modules when made (a
+# library loaded since, e.g. scipy's own OpenBLAS, comes with new modules: then scan again);
+# a scan costs about 1 ms, a limit with it 10 us.
+_blas_scan: tuple[int, ThreadpoolController | None] = (-1, None)
 
 
 def available_cores() -> int:
@@ -109,6 +122,27 @@ def chunk_bounds(n: int) -> list[tuple[int, int]]:
     return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
+def _blas_controller() -> ThreadpoolController:
+    global _blas_scan
+    if _blas_scan[0] != len(sys.modules) or _blas_scan[1] is None:
+        _blas_scan = (len(sys.modules), ThreadpoolController())
+    return _blas_scan[1]
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """BLAS on one thread inside the block (threadpoolctl, ``user_api="blas"``), the setting
+    before it back after it. In the main thread only: a count that another thread sets (and
+    its restore) did not reach the other threads (OpenBLAS 0.3.34, numpy's and scipy's,
+    measured), so elsewhere the setting is left as it is (a Dask worker's thread: its nanny
+    sets OMP_NUM_THREADS etc. to 1 already)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        yield
+
+
 def _in_worker() -> bool:
     return getattr(_local, "worker", False)
 
@@ -145,6 +179,14 @@ def run_tasks[T](
     workers = 1 if _in_worker() else min(threads(), len(tasks))
     if workers <= 1:
         return [task() for task in tasks]
+    with one_blas_thread():  # several threads busy: BLAS threads would oversubscribe
+        return _run_on_pool(tasks, workers, on_error)
+
+
+def _run_on_pool[T](
+    tasks: Sequence[Callable[[], T]], workers: int, on_error: Callable[[], None] | None
+) -> list[T]:
+    """`run_tasks` on `workers` threads: the caller's and workers - 1 of the pool's."""
     pool = _executor(workers - 1)
     futures: list[Future[T]] = [pool.submit(_marked, task) for task in tasks[1:]]
     results: list[Any] = [None] * len(tasks)

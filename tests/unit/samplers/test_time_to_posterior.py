@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from vbi_bayes.config import load_model
 from vbi_bayes.identify.inverse import InverseProblem, Measurement
@@ -17,7 +18,7 @@ from vbi_bayes.priors.prior_set import PriorSet
 from vbi_bayes.samplers import SAMPLERS, Target
 from vbi_bayes.samplers.emcee.sampler import SamplerSettings
 from vbi_bayes.simulation import simulate
-from vbi_bayes.threads import ALIGN, chunk_bounds, threaded, using_threads
+from vbi_bayes.threads import ALIGN, chunk_bounds, run_tasks, threaded, using_threads
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +36,37 @@ def test_batches_are_cut_by_their_length_only_on_lane_groups():
         assert all(b == c for (_, b), (c, _) in zip(bounds, bounds[1:], strict=False))
         assert all(a % ALIGN == 0 for a, _ in bounds)
     assert len(chunk_bounds(100)) == 1 and len(chunk_bounds(4096)) == 16
+
+
+def _blas_threads() -> list[int]:
+    """The thread counts of the BLAS libraries loaded (numpy's and scipy's OpenBLAS)."""
+    return sorted({int(i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas"})
+
+
+def test_blas_runs_on_one_thread_inside_pooled_work_only():
+    """A batch on the pool's threads runs BLAS on one thread (the Python API gets what the
+    command line's OPENBLAS_NUM_THREADS=1 gives); outside it the user's setting is back, and
+    with one thread (no pool) it stands."""
+    seen = []
+
+    def fn(theta: np.ndarray) -> np.ndarray:
+        seen.append(_blas_threads())
+        return (theta @ np.eye(2)).sum(axis=1)  # a BLAS product
+
+    theta = np.ones((4 * 64, 2))
+    with threadpool_limits(3, user_api="blas"):  # the user's setting
+        assert _blas_threads() == [3]
+        with using_threads(2):
+            np.testing.assert_array_equal(threaded(fn)(theta), np.full(len(theta), 2.0))
+        assert len(seen) == len(chunk_bounds(len(theta))) == 4 and seen == [[1]] * 4
+        assert _blas_threads() == [3]
+        seen.clear()
+        with using_threads(1):
+            threaded(fn)(theta)
+        assert seen == [[3]] * 4
+        with using_threads(2), pytest.raises(ValueError, match="a set"):  # a failed batch
+            run_tasks([_blas_threads, lambda: int("a set")])
+        assert _blas_threads() == [3]
 
 
 @pytest.mark.parametrize("free", [("EI", "rhoA"), ("EI", "rhoA", "k_s1")])
