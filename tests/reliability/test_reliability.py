@@ -690,6 +690,7 @@ def _fake_replicate(design, level, replicate, fails=()):
 def test_retry_failed_recomputes_the_failed_replicates_only(tmp_path, monkeypatch):
     """A replicate whose posterior failed counts as done on resume; ``--retry-failed``
     computes that one again (and no other), and the file then holds no failed verdict."""
+    from vbi_bayes.cli.study import _done_parts
     from vbi_bayes.study import execution
     from vbi_bayes.study.store import read_study
 
@@ -712,12 +713,14 @@ def test_retry_failed_recomputes_the_failed_replicates_only(tmp_path, monkeypatc
 
     assert cli.main(study) == 0
     assert sorted(calls) == [(0.01, 0), (0.01, 1), (0.1, 0), (0.1, 1)] and failed() == 2
+    # the preflight's cost counts the failed one as to do only with the flag
+    assert _done_parts(out) == 4 and _done_parts(out, retry_failed=True) == 3
     calls.clear()
     assert cli.main(study) == 0  # a plain rerun: everything is done, the failure kept
     assert calls == [] and failed() == 2
     fails.clear()  # whatever made it fail is gone
     assert cli.main([*study, "--retry-failed"]) == 0
-    assert calls == [(0.01, 1)] and failed() == 0
+    assert calls == [(0.01, 1)] and failed() == 0 and _done_parts(out, retry_failed=True) == 4
     assert int(read_study(out)["done"].sum()) == 4
     calls.clear()
     assert cli.main([*study, "--retry-failed"]) == 0  # nothing failed: nothing to do

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import vbi_bayes.cli.preflight as preflight
@@ -18,7 +19,13 @@ from vbi_bayes.cli.base import (
 )
 from vbi_bayes.errors import OutputError
 from vbi_bayes.outputs import check_output_folder
-from vbi_bayes.study.defaults import DEFAULT_LEVELS, NOISE_KINDS, TRUTHS, parse_levels
+from vbi_bayes.study.defaults import (
+    DEFAULT_LEVELS,
+    NOISE_KINDS,
+    TRUTHS,
+    parse_levels,
+    part_failed,
+)
 
 DEFAULT_LEVELS_TEXT = ",".join(f"{v:g}" for v in DEFAULT_LEVELS)
 
@@ -27,13 +34,25 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
-def _done_parts(output: Path) -> int:
-    """Replicates an earlier run of this study already stored (its part files)."""
+def _done_parts(output: Path, retry_failed: bool = False) -> int:
+    """Replicates an earlier run of this study already stored (its part files), less the
+    failed ones where they are to run again (`retry_failed`; an unreadable part counts done:
+    the run itself says what is wrong with it)."""
     folder = output.with_name(output.name + ".parts")
     try:
-        return sum(1 for p in folder.iterdir() if p.name.startswith("L") and p.suffix == ".json")
+        parts = [p for p in folder.iterdir() if p.name.startswith("L") and p.suffix == ".json"]
     except OSError:
         return 0
+    if not retry_failed:
+        return len(parts)
+
+    def failed(path: Path) -> bool:
+        try:
+            return part_failed(json.loads(path.read_text()))
+        except (OSError, ValueError, AttributeError):
+            return False
+
+    return sum(not failed(p) for p in parts)
 
 
 def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
@@ -74,7 +93,8 @@ def _preflight(args: argparse.Namespace, model) -> tuple[float, ...]:
     dask = bool(args.scheduler or args.scheduler_file)
     workers = 1 if dask else preflight.env_workers(args.workers)
     cost = study_cost(
-        todo=max(0, total - _done_parts(args.output)), total=total, workers=workers,
+        todo=max(0, total - _done_parts(args.output, args.retry_failed)), total=total,
+        workers=workers,
         # a pass's simulation and likelihood each: about passes times one pass's cost
         replicate_s=args.passes
         * replicate_seconds(model, len(free), per_posterior * len(likelihoods)),

@@ -4,7 +4,8 @@ that imports nothing numerical (`vbi_bayes.study.design` uses them; the prefligh
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from vbi_bayes.errors import ConfigError
 
@@ -18,6 +19,13 @@ TRUTHS: tuple[str, ...] = ("nominal", "prior")
 #: The largest noise level (percent of the largest unsprung acceleration): noise as large as
 #: the signal's peak; beyond it a record holds no measurement, only noise.
 MAX_LEVEL = 100.0
+
+
+def part_failed(part: Mapping[str, Any]) -> bool:
+    """Whether a replicate's part (its JSON record) has a posterior that failed (a verdict
+    "failed: ...", `replicate.failed_summary`): what ``study --retry-failed`` runs again."""
+    posteriors = part.get("posterior", {}).values()
+    return any(str(p.get("verdict", "")).startswith("failed") for p in posteriors)
 
 
 def parse_levels(text: str | Sequence[float]) -> tuple[float, ...]:

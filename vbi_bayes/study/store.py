@@ -30,6 +30,7 @@ import xarray as xr
 from vbi_bayes.config import model_to_dict, parse_model
 from vbi_bayes.errors import ConfigError, DataError
 from vbi_bayes.io import atomic_path
+from vbi_bayes.study.defaults import part_failed
 from vbi_bayes.study.design import OPTIONAL_SETTINGS, QUANTILES, StudyDesign, replicate_seeds
 from vbi_bayes.study.replicate import RANK_KEYS, SUMMARY_KEYS, replicate_name
 from vbi_bayes.version import __version__
@@ -93,12 +94,8 @@ class PartStore:
         return self.path(level, replicate).exists()
 
     def is_failed(self, level: float, replicate: int) -> bool:
-        """Whether a done replicate has a posterior that failed (its verdict "failed: ...",
-        `replicate.failed_summary`): what ``study --retry-failed`` computes again."""
-        if not self.is_done(level, replicate):
-            return False
-        posteriors = self.read(level, replicate)["posterior"].values()
-        return any(str(p.get("verdict", "")).startswith("failed") for p in posteriors)
+        """Whether a done replicate has a posterior that failed (`defaults.part_failed`)."""
+        return self.is_done(level, replicate) and part_failed(self.read(level, replicate))
 
     def write(self, result: dict[str, Any]) -> Path:
         """Store one replicate's result (atomically: a killed run leaves no half file)."""
