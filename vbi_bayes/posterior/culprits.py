@@ -32,19 +32,24 @@ from vbi_bayes.errors import VBIError
 MULTIPLIER_FRACTIONS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0)
 #: Scan values of a parameter in its own unit (nominal 0): these fractions of its upper bound.
 OWN_UNIT_FRACTIONS = (1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0)
-#: Points refining the scan between the best value's neighbours.
+#: Points refining the scan between the best value's neighbours, in this many passes.
 REFINE_POINTS = 4
+REFINE_PASSES = 2
 #: Newton steps of the free parameters at each scan value, each the best of these multiples
 #: of the step (the curvature is the restricted posterior's, not the point's own).
 NEWTON_STEPS = 5
 LINE_STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
 #: Difference steps of the free parameters' gradient: this fraction of their posterior sd.
 STEP_SD = 0.25
-#: A candidate gaining less (nats) does not explain the misfit.
-GAIN_FLOOR = 10.0
-#: Listed: the candidates gaining at least this fraction of the best one's gain, at most
+#: A candidate gaining less (nats) does not explain the misfit: on mesh errors, which no
+#: parameter models, the largest gain seen was 11.7 (VBI-2D's 60 elements against the model's
+#: 6 at 0.001 %; 3.5 on a 24-element record), on the matching parameter of a held error 83 or
+#: more (the damping ratio 0.025 against 0.02 at 0.01 %).
+GAIN_FLOOR = 20.0
+#: Listed: the candidates gaining at least this fraction of the best one's gain (a quarter:
+#: below, a partial mimic such as m_s for the tyre damping, +870 against +4,250), at most
 #: `MAX_LISTED` of them.
-RELATIVE_FLOOR = 0.1
+RELATIVE_FLOOR = 0.25
 MAX_LISTED = 3
 #: Above this many free parameters no ranking (its gradients cost 2 x that many evaluations
 #: per scan value and step): the culprits are named by kind only.
@@ -141,11 +146,14 @@ def rank_culprits(
         if not np.isfinite(base):
             continue
         best = _profile(likelihood, theta, cov, sd, values, len(group))
-        k = int(np.argmax(best))
-        lo, hi = values[max(k - 1, 0)], values[min(k + 1, values.size - 1)]
-        fine = np.linspace(lo, hi, REFINE_POINTS + 2)[1:-1]
-        fine_best = _profile(likelihood, theta, cov, sd, fine, len(group))
-        values, best = np.append(values, fine), np.append(best, fine_best)
+        for _ in range(REFINE_PASSES):
+            order = np.argsort(values)
+            values, best = values[order], best[order]
+            k = int(np.argmax(best))
+            lo, hi = values[max(k - 1, 0)], values[min(k + 1, values.size - 1)]
+            fine = np.linspace(lo, hi, REFINE_POINTS + 2)[1:-1]
+            fine_best = _profile(likelihood, theta, cov, sd, fine, len(group))
+            values, best = np.append(values, fine), np.append(best, fine_best)
         k = int(np.argmax(best))
         if not np.isfinite(best[k]):
             continue
@@ -194,8 +202,9 @@ def culprit_phrases(ranked: Sequence[Culprit]) -> tuple[str, ...]:
     physics = "or physics the model leaves out (docs: model error)"
     if not ranked or ranked[0].gain < GAIN_FLOOR:
         top = f" (the most: {ranked[0].describe()})" if ranked else ""
-        return (f"no held parameter explains it{top}", "physics the model leaves out "
-                "(docs: model error)")  # fmt: skip
+        return (f"no held parameter explains it{top}", "physics the model leaves out, e.g. "
+                "a mesh too coarse for the record (identify on a finer one, --set "
+                "bridge.n_elements=30; docs: model error)")  # fmt: skip
     floor = max(GAIN_FLOOR, RELATIVE_FLOOR * ranked[0].gain)
     listed = [c for c in ranked if c.gain >= floor][:MAX_LISTED]
     return ("free " + ", or ".join(c.describe() for c in listed), physics)

@@ -385,7 +385,9 @@ def headline(
     elif info.model_adequate:
         lines.append(("model", "adequate: the residuals are white, with the sensor's sd", "ok"))
     else:
-        lines.append(("model", f"misfit: {info.model_warning or 'see Diagnostics'}", "bad"))
+        # the warning says "model misfit: ..." itself
+        warning = (info.model_warning or "").removeprefix("model misfit: ")
+        lines.append(("model", f"misfit: {warning or 'see Diagnostics'}", "bad"))
     return lines
 
 
