@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vbi_bayes.config import VEHICLE_KEYS
 from vbi_bayes.errors import VBIError
 
 #: Scan values of a multiplier: 1 +- these fractions of its prior's half-width (the larger
@@ -42,10 +43,11 @@ LINE_STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
 #: Difference steps of the free parameters' gradient: this fraction of their posterior sd.
 STEP_SD = 0.25
 #: A candidate gaining less (nats) does not explain the misfit: on mesh errors, which no
-#: parameter models, the largest gain seen was 11.7 (VBI-2D's 60 elements against the model's
-#: 6 at 0.001 %; 3.5 on a 24-element record), on the matching parameter of a held error 83 or
-#: more (the damping ratio 0.025 against 0.02 at 0.01 %).
-GAIN_FLOOR = 20.0
+#: parameter models, the largest gain seen was 20.4 (a gain on z_s2 absorbing a little of a
+#: 24-element record's error, and 11.7 on VBI-2D's 60 elements, against the model's 6 at
+#: 0.001 %, 3 seeds each); on the matching parameter of a held error 83 or more (the damping
+#: ratio 0.025 against 0.02 at 0.01 %, the smallest error measured: docs/model-error.md).
+GAIN_FLOOR = 50.0
 #: Listed: the candidates gaining at least this fraction of the best one's gain (a quarter:
 #: below, a partial mimic such as m_s for the tyre damping, +870 against +4,250), at most
 #: `MAX_LISTED` of them.
@@ -66,6 +68,8 @@ class Culprit:
     #: The scan value of that gain (a multiplier, or the value in its own unit).
     value: float
     unit: str
+    #: Whether it is a vehicle value (not the bridge's, the sensor's or the supports').
+    vehicle: bool = False
 
     def describe(self) -> str:
         """One phrase: the names, the gain and where."""
@@ -160,7 +164,8 @@ def rank_culprits(
         unit = parameter_unit(group[0]) if nominal == 0.0 else ""
         # no gain where every scan value fits worse than the nominal one
         gain, value = (best[k] - base, values[k]) if best[k] > base else (0.0, nominal)
-        out.append(Culprit(group, float(gain), float(value), unit))
+        vehicle = group[0] in VEHICLE_KEYS[model.vehicle.type]
+        out.append(Culprit(group, float(gain), float(value), unit, vehicle))
     return sorted(out, key=lambda c: -c.gain)
 
 
@@ -207,4 +212,11 @@ def culprit_phrases(ranked: Sequence[Culprit]) -> tuple[str, ...]:
                 "bridge.n_elements=30; docs: model error)")  # fmt: skip
     floor = max(GAIN_FLOOR, RELATIVE_FLOOR * ranked[0].gain)
     listed = [c for c in ranked if c.gain >= floor][:MAX_LISTED]
-    return ("free " + ", or ".join(c.describe() for c in listed), physics)
+    text = "free " + ", or ".join(c.describe() for c in listed)
+    if sum(c.vehicle for c in listed) >= 2:
+        # One value at a time: a vehicle off in several values shows as several that each
+        # absorb part of it (k_s1, c_s2 and m_s off: c_s1 and c_s2 named).
+        text += (
+            " (several vehicle values: free the vehicle's together, e.g. k_s1,k_s2,c_s1,c_s2,m_s)"
+        )
+    return (text, physics)

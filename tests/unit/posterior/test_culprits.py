@@ -66,7 +66,7 @@ def test_the_matching_parameter_ranks_first_near_its_truth(overrides, first, tru
     print("\n" + "; ".join(c.describe() for c in ranked[:4]))
     assert ranked[0].names == first
     # the nearest rival: the other body channel's gain (0.98 on z_s2 mimics part of it)
-    assert ranked[0].gain > max(10 * GAIN_FLOOR, 1.5 * ranked[1].gain)
+    assert ranked[0].gain > max(5 * GAIN_FLOOR, 1.5 * ranked[1].gain)
     assert ranked[0].value == pytest.approx(truth, rel=0.25)
     # a lower bound of the exact profile gain at that value (the free parameters climbed)
     names = ("EI", "rhoA", *first)
@@ -85,13 +85,15 @@ def test_the_matching_parameter_ranks_first_near_its_truth(overrides, first, tru
 
 @pytest.mark.slow
 def test_a_correct_model_gains_nothing_worth_naming():
-    """On the identification model's own data no held parameter gains GAIN_FLOOR nats: the
-    warning (were the checks to fail by chance) says no held parameter explains it."""
+    """On the identification model's own data no held parameter gains a fifth of GAIN_FLOOR
+    (chance gains: a few nats): the warning (were the checks to fail by chance) says no held
+    parameter explains it."""
     settings = InferenceSettings(free=("EI", "rhoA"))
     problem = problem_of([])
     x, cov = posterior_fit(problem, settings)
     ranked = rank_culprits(problem, settings, x, cov)
-    assert ranked[0].gain < GAIN_FLOOR
+    print(f"\n[correct model] largest gain {ranked[0].describe()}")
+    assert ranked[0].gain < 0.2 * GAIN_FLOOR
     assert all(c.gain >= 0.0 for c in ranked)
     assert culprit_phrases(ranked)[0].startswith("no held parameter explains it")
 
@@ -104,3 +106,18 @@ def test_candidates_are_the_held_parameters_and_the_axle_pairs():
     assert {"gain_z_s1", "speed_scale", "delay_body", "damping_ratio", "m_s"} <= singles
     assert "k_s1" not in singles and not any(g[0].startswith(("EI", "rhoA")) for g in groups)
     assert "I_s" not in singles  # enters no input profile: its likelihood is constant
+
+
+def test_several_vehicle_values_are_told_to_be_freed_together():
+    """A vehicle off in several values shows as several single values each absorbing part
+    (measured: k_s1, c_s2, m_s off -> c_s1 and c_s2 named): the phrase says so."""
+    from vbi_bayes.posterior.culprits import Culprit
+
+    ranked = [Culprit(("c_s1",), 18296.0, 0.9, "", True),
+              Culprit(("c_s2",), 16843.0, 0.9, "", True),
+              Culprit(("gain_z_u2",), 2511.0, 1.01, "", False)]  # fmt: skip
+    text = culprit_phrases(ranked)[0]
+    assert text.startswith("free c_s1 (log L +18,296 or more at 0.9), or c_s2")
+    assert "gain_z_u2" not in text and "free the vehicle's together" in text
+    one = culprit_phrases([ranked[0], ranked[2]])[0]
+    assert "together" not in one
