@@ -127,7 +127,7 @@ def rank_culprits(
     covariance. Candidates whose likelihood cannot be built (a combination the likelihoods
     refuse) are left out. Sorted, largest gain first.
     """
-    from vbi_bayes.identify.parameters import in_own_unit, parameter_unit
+    from vbi_bayes.identify.parameters import parameter_unit
     from vbi_bayes.posterior.build import _pass_likelihood
 
     theta = np.asarray(theta, dtype=float)
@@ -141,12 +141,15 @@ def rank_culprits(
             # The road mismatch alone for every candidate: the body equation (on by default
             # with a vehicle parameter free) would add a term the others do not have.
             extended = dataclasses.replace(settings, free=names, body_equation="off")
-            likelihood, _ = _pass_likelihood(problem.with_free(names), extended, source)
+            freed = problem.with_free(names)
+            likelihood, _ = _pass_likelihood(freed, extended, source)
         except VBIError:
             continue
         values = scan_values(model, group[0])
-        nominal = 0.0 if in_own_unit(model, group[0]) else 1.0
-        base = float(likelihood(np.append(theta, [nominal] * len(group))[None])[0])
+        start = freed.space.nominal()  # the group at its nominal value (1, or 0 in its unit)
+        start[: theta.size] = theta
+        nominal = float(start[-1])
+        base = float(likelihood(start[None])[0])
         if not np.isfinite(base):
             continue
         best = _profile(likelihood, theta, cov, sd, values, len(group))
